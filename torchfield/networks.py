@@ -1,0 +1,364 @@
+"""Communication networks of a robot swarm (SPEC §1).
+
+A :class:`Network` is a small immutable value: the number of robots ``n``, an
+undirected weighted edge list, robot ``positions`` on the unit square, and, for
+the lattice families, the analytic spectrum and the shape that lets the
+propagators diagonalise the Laplacian with a DCT or an FFT (SPEC §4).
+
+Constructors: :func:`chain`, :func:`grid`, :func:`ring`, :func:`torus`,
+:func:`random_geometric`, :func:`from_edges`, :func:`from_networkx`.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+
+__all__ = [
+    "Network",
+    "chain",
+    "grid",
+    "ring",
+    "torus",
+    "random_geometric",
+    "from_edges",
+    "from_networkx",
+    "path_eigenvalues",
+    "cycle_eigenvalues",
+]
+
+_F64 = torch.float64
+
+
+def path_eigenvalues(n: int, dtype=_F64, device=None) -> torch.Tensor:
+    """Laplacian eigenvalues of the path graph P_n, ``4 sin^2(pi j / 2n)``, j = 0..n-1 (ascending)."""
+    j = torch.arange(n, dtype=dtype, device=device)
+    return 4.0 * torch.sin(math.pi * j / (2 * n)) ** 2
+
+
+def cycle_eigenvalues(n: int, dtype=_F64, device=None) -> torch.Tensor:
+    """Laplacian eigenvalues of the cycle C_n in FFT-bin order, ``4 sin^2(pi j / n)``, j = 0..n-1."""
+    j = torch.arange(n, dtype=dtype, device=device)
+    return 4.0 * torch.sin(math.pi * j / n) ** 2
+
+
+@dataclass(frozen=True, eq=False)
+class Network:
+    """An undirected, weighted communication graph on ``n`` robots.
+
+    Attributes
+    ----------
+    n : int
+        Number of robots N.
+    edges : LongTensor (E, 2)
+        Each undirected edge once, ``edges[e, 0] < edges[e, 1]``.
+    weights : Tensor (E,), float64
+        Positive edge weights (1 for the unweighted families).
+    positions : Tensor (N, 2), float64
+        Robot positions on the unit square (x east, y north), SPEC §1.
+    name : str
+        Human-readable name, e.g. ``"grid(10x10)"``.
+    kind : str
+        ``"chain"``, ``"grid"``, ``"ring"``, ``"torus"`` or ``"general"``. The lattice
+        kinds have an analytic spectrum and a fast exact propagator.
+    shape : tuple of int
+        Lattice shape: ``(n,)`` for chain/ring, ``(l1, l2)`` for grid/torus
+        (``l1`` robots per row along x, ``l2`` rows along y), ``()`` otherwise.
+    """
+
+    n: int
+    edges: torch.Tensor
+    weights: torch.Tensor
+    positions: torch.Tensor
+    name: str
+    kind: str = "general"
+    shape: tuple = ()
+    _cache: dict = field(default_factory=dict, repr=False, compare=False)
+
+    # ------------------------------------------------------------------ matrices
+    def laplacian(self, dtype=_F64, device=None, layout: str = "sparse") -> torch.Tensor:
+        """The graph Laplacian ``L = Delta - A`` (N, N).
+
+        ``layout="sparse"`` (default) gives a coalesced ``torch.sparse_coo_tensor``;
+        ``layout="csr"`` a sparse CSR tensor; ``layout="dense"`` a strided tensor.
+        """
+        i, j = self.edges[:, 0], self.edges[:, 1]
+        w = self.weights.to(dtype)
+        deg = torch.zeros(self.n, dtype=dtype).index_add_(0, i, w).index_add_(0, j, w)
+        diag = torch.arange(self.n)
+        rows = torch.cat([i, j, diag])
+        cols = torch.cat([j, i, diag])
+        vals = torch.cat([-w, -w, deg])
+        L = torch.sparse_coo_tensor(torch.stack([rows, cols]), vals, (self.n, self.n),
+                                    check_invariants=False).coalesce()
+        L = L.to(device) if device is not None else L
+        if layout == "sparse":
+            return L
+        if layout == "csr":
+            return L.to_sparse_csr()
+        if layout == "dense":
+            return L.to_dense()
+        raise ValueError(f"unknown layout {layout!r}; expected 'sparse', 'csr' or 'dense'")
+
+    def dense_laplacian(self, dtype=_F64, device=None) -> torch.Tensor:
+        """The Laplacian as a dense (N, N) tensor."""
+        return self.laplacian(dtype, device, layout="dense")
+
+    @property
+    def degrees(self) -> torch.Tensor:
+        """Weighted degree of each robot, (N,) float64."""
+        w = self.weights
+        return (
+            torch.zeros(self.n, dtype=w.dtype)
+            .index_add_(0, self.edges[:, 0], w)
+            .index_add_(0, self.edges[:, 1], w)
+        )
+
+    @property
+    def num_edges(self) -> int:
+        return int(self.edges.shape[0])
+
+    # -------------------------------------------------------------- structure
+    def components(self) -> int:
+        """Number of connected components."""
+        if "components" not in self._cache:
+            from scipy.sparse import coo_matrix
+            from scipy.sparse.csgraph import connected_components
+
+            e = self.edges.numpy()
+            A = coo_matrix((np.ones(len(e)), (e[:, 0], e[:, 1])), shape=(self.n, self.n))
+            self._cache["components"] = int(connected_components(A, directed=False)[0])
+        return self._cache["components"]
+
+    @property
+    def is_connected(self) -> bool:
+        return self.components() == 1
+
+    @property
+    def is_lattice(self) -> bool:
+        """True for chain, grid, ring and torus: analytic spectrum, DCT/FFT propagator."""
+        return self.kind in ("chain", "grid", "ring", "torus")
+
+    @property
+    def is_weighted(self) -> bool:
+        return bool((self.weights != 1).any())
+
+    def analytic_eigenvalues(self, dtype=_F64, device=None) -> torch.Tensor | None:
+        """Laplacian eigenvalues in the lattice's natural mode order, or ``None`` for general graphs.
+
+        chain(n): ``lambda_j = 4 sin^2(pi j / 2n)``; grid(l1, l2): mode ``(b, a)`` at flat index
+        ``b*l1 + a`` has ``lambda_a(l1) + lambda_b(l2)`` (SPEC §4); ring and torus the same with
+        the cycle spectrum in FFT-bin order. Not sorted: the order matches the transform.
+        """
+        if self.kind == "chain":
+            return path_eigenvalues(self.n, dtype, device)
+        if self.kind == "ring":
+            return cycle_eigenvalues(self.n, dtype, device)
+        if self.kind in ("grid", "torus"):
+            l1, l2 = self.shape
+            f = path_eigenvalues if self.kind == "grid" else cycle_eigenvalues
+            return (f(l2, dtype, device)[:, None] + f(l1, dtype, device)[None, :]).reshape(-1)
+        return None
+
+    def eigenvalues(self, dtype=_F64, device=None) -> torch.Tensor:
+        """All Laplacian eigenvalues, ascending (N,): analytic where known, else ``eigvalsh``."""
+        lam = self.analytic_eigenvalues(dtype, device)
+        if lam is None:
+            lam = torch.linalg.eigvalsh(self.dense_laplacian(dtype, device))
+        return torch.sort(lam).values
+
+    # ------------------------------------------------------------ accessible sets
+    def first(self, k: int) -> torch.Tensor:
+        """The first ``k`` robots ``0..k-1`` (SPEC §1: the paper's yellow region)."""
+        _check_k(k, self.n)
+        return torch.arange(int(k))
+
+    def ratio(self, rho: float) -> torch.Tensor:
+        """The first ``round(rho * N)`` robots (at least 1), for a sensor ratio ``0 < rho <= 1``."""
+        return self.first(sensor_count(rho, self.n))
+
+    def random(self, k: int, seed: int = 0) -> torch.Tensor:
+        """``k`` distinct robots drawn uniformly with a seeded generator, sorted."""
+        _check_k(k, self.n)
+        g = torch.Generator().manual_seed(int(seed))
+        return torch.sort(torch.randperm(self.n, generator=g)[: int(k)]).values
+
+    def __repr__(self) -> str:
+        return f"Network({self.name}, n={self.n}, edges={self.num_edges})"
+
+
+def sensor_count(rho: float, n: int) -> int:
+    """``k = round(rho * N)``, at least 1 (SPEC §1)."""
+    rho = float(rho)
+    if not (0.0 < rho <= 1.0) or math.isnan(rho):
+        raise ValueError(f"sensor ratio must satisfy 0 < ratio <= 1, got {rho}")
+    return max(1, int(round(rho * n)))
+
+
+def _check_k(k, n):
+    if isinstance(k, bool) or not isinstance(k, (int, np.integer)) and not (
+        isinstance(k, float) and float(k).is_integer()
+    ):
+        raise TypeError(f"number of accessible robots k must be an integer, got {k!r}")
+    if not 1 <= int(k) <= n:
+        raise ValueError(f"number of accessible robots k must satisfy 1 <= k <= N={n}, got {k}")
+
+
+def _positive_int(value, what: str, minimum: int = 1) -> int:
+    if isinstance(value, bool) or int(value) != value or int(value) < minimum:
+        raise ValueError(f"{what} must be an integer >= {minimum}, got {value!r}")
+    return int(value)
+
+
+def _lattice_positions(l1: int, l2: int) -> torch.Tensor:
+    """Cell centres of an l1 x l2 lattice on the unit square, row-major (SPEC §1)."""
+    r, c = torch.meshgrid(torch.arange(l2, dtype=_F64), torch.arange(l1, dtype=_F64), indexing="ij")
+    return torch.stack([(c.reshape(-1) + 0.5) / l1, (r.reshape(-1) + 0.5) / l2], dim=1)
+
+
+def _lattice_edges(l1: int, l2: int, periodic: bool) -> torch.Tensor:
+    idx = torch.arange(l1 * l2).reshape(l2, l1)
+    pairs = [
+        torch.stack([idx[:, :-1].reshape(-1), idx[:, 1:].reshape(-1)], 1),  # along x (rows)
+        torch.stack([idx[:-1, :].reshape(-1), idx[1:, :].reshape(-1)], 1),  # along y (columns)
+    ]
+    if periodic:
+        if l1 > 2:
+            pairs.append(torch.stack([idx[:, -1], idx[:, 0]], 1))
+        if l2 > 2:
+            pairs.append(torch.stack([idx[-1, :], idx[0, :]], 1))
+    return _canonical(torch.cat(pairs))
+
+
+def _canonical(edges: torch.Tensor) -> torch.Tensor:
+    return torch.sort(edges, dim=1).values
+
+
+def grid(l1: int, l2: int | None = None) -> Network:
+    """The l1 x l2 grid (4-neighbour lattice), robot ``i = r*l1 + c`` at ``((c+1/2)/l1, (r+1/2)/l2)``.
+
+    Its Laplacian has the paper's block form [Lap_grid] with ``l2`` diagonal blocks of size ``l1``.
+    """
+    l1 = _positive_int(l1, "grid side l1")
+    l2 = l1 if l2 is None else _positive_int(l2, "grid side l2")
+    if l1 * l2 < 2:
+        raise ValueError("a grid needs at least 2 robots")
+    e = _lattice_edges(l1, l2, periodic=False)
+    return Network(l1 * l2, e, torch.ones(len(e), dtype=_F64), _lattice_positions(l1, l2),
+                   f"grid({l1}x{l2})", "grid", (l1, l2))
+
+
+def torus(l1: int, l2: int | None = None) -> Network:
+    """The l1 x l2 periodic grid (needs ``l1, l2 >= 3`` so that wrap edges are simple)."""
+    l1 = _positive_int(l1, "torus side l1", 3)
+    l2 = l1 if l2 is None else _positive_int(l2, "torus side l2", 3)
+    e = _lattice_edges(l1, l2, periodic=True)
+    return Network(l1 * l2, e, torch.ones(len(e), dtype=_F64), _lattice_positions(l1, l2),
+                   f"torus({l1}x{l2})", "torus", (l1, l2))
+
+
+def _serpentine_positions(n: int) -> torch.Tensor:
+    """Chain positions: the sqrt(n) x sqrt(n) lattice in serpentine order, else a line (SPEC §1)."""
+    side = math.isqrt(n)
+    if side * side != n:
+        x = (torch.arange(n, dtype=_F64) + 0.5) / n
+        return torch.stack([x, torch.full_like(x, 0.5)], 1)
+    lattice = _lattice_positions(side, side).reshape(side, side, 2)
+    lattice[1::2] = lattice[1::2].flip(1)  # odd rows run right to left
+    return lattice.reshape(n, 2)
+
+
+def chain(n: int) -> Network:
+    """The path graph ``0 - 1 - ... - (n-1)`` [Lap_chain], laid on the serpentine lattice (SPEC §1)."""
+    n = _positive_int(n, "chain length n", 2)
+    i = torch.arange(n - 1)
+    e = torch.stack([i, i + 1], 1)
+    return Network(n, e, torch.ones(n - 1, dtype=_F64), _serpentine_positions(n),
+                   f"chain({n})", "chain", (n,))
+
+
+def ring(n: int) -> Network:
+    """The cycle graph on ``n >= 3`` robots, laid like a chain (serpentine lattice or a line)."""
+    n = _positive_int(n, "ring length n", 3)
+    i = torch.arange(n)
+    e = _canonical(torch.stack([i, (i + 1) % n], 1))
+    return Network(n, e, torch.ones(n, dtype=_F64), _serpentine_positions(n),
+                   f"ring({n})", "ring", (n,))
+
+
+def random_geometric(n: int, radius: float, seed: int = 0, connected: bool = True,
+                     max_tries: int = 100) -> Network:
+    """A random geometric graph: ``n`` robots uniform on the unit square, edges within ``radius``.
+
+    With ``connected=True`` positions are redrawn (same seed stream) until the graph is
+    connected, up to ``max_tries``; an observable reconstruction needs a connected swarm.
+    """
+    n = _positive_int(n, "number of robots n", 2)
+    if not radius > 0:
+        raise ValueError(f"radius must be > 0, got {radius}")
+    g = torch.Generator().manual_seed(int(seed))
+    for _ in range(max_tries):
+        pos = torch.rand(n, 2, generator=g, dtype=_F64)
+        d = torch.cdist(pos, pos)
+        i, j = torch.triu_indices(n, n, offset=1)
+        keep = d[i, j] <= radius
+        e = torch.stack([i[keep], j[keep]], 1)
+        net = Network(n, e, torch.ones(len(e), dtype=_F64), pos,
+                      f"rgg(n={n},r={radius:g},seed={seed})", "general", ())
+        if not connected or (len(e) and net.is_connected):
+            return net
+    raise ValueError(
+        f"no connected random geometric graph with n={n}, radius={radius} in {max_tries} draws; "
+        "increase the radius or pass connected=False"
+    )
+
+
+def from_edges(edges, n: int, weights=None, positions=None, name: str = "custom") -> Network:
+    """A network from an edge list ``[(i, j), ...]`` on robots ``0..n-1``, optionally weighted.
+
+    Duplicate edges (in either direction) are rejected, as are self-loops, out-of-range
+    indices and non-positive weights. Without ``positions`` robots sit on a line.
+    """
+    n = _positive_int(n, "number of robots n", 1)
+    e = torch.as_tensor(np.asarray(edges, dtype=np.int64).reshape(-1, 2))
+    if e.numel() == 0:
+        raise ValueError("a network needs at least one edge (got an empty edge list)")
+    if (e < 0).any() or (e >= n).any():
+        raise ValueError(f"edge endpoints must lie in 0..{n - 1}")
+    if (e[:, 0] == e[:, 1]).any():
+        raise ValueError("self-loops are not allowed in a communication graph")
+    e = _canonical(e)
+    if len(torch.unique(e, dim=0)) != len(e):
+        raise ValueError("duplicate edges in the edge list")
+    if weights is None:
+        w = torch.ones(len(e), dtype=_F64)
+    else:
+        w = torch.as_tensor(np.asarray(weights, dtype=np.float64))
+        if w.shape != (len(e),):
+            raise ValueError(f"weights must have shape ({len(e)},), got {tuple(w.shape)}")
+        if not (torch.isfinite(w).all() and (w > 0).all()):
+            raise ValueError("edge weights must be finite and > 0")
+    if positions is None:
+        pos = torch.stack([(torch.arange(n, dtype=_F64) + 0.5) / n, torch.full((n,), 0.5, dtype=_F64)], 1)
+    else:
+        pos = torch.as_tensor(np.asarray(positions, dtype=np.float64))
+        if pos.shape != (n, 2):
+            raise ValueError(f"positions must have shape ({n}, 2), got {tuple(pos.shape)}")
+    return Network(n, e, w, pos, name, "general", ())
+
+
+def from_networkx(g, weight: str = "weight", pos: str = "pos", name: str | None = None) -> Network:
+    """A network from a ``networkx`` graph; nodes are relabelled ``0..n-1`` in ``g.nodes`` order.
+
+    Edge attribute ``weight`` (default 1) and node attribute ``pos`` (optional) are used.
+    """
+    nodes = list(g.nodes)
+    index = {v: i for i, v in enumerate(nodes)}
+    edges = [(index[u], index[v]) for u, v in g.edges]
+    weights = [float(d.get(weight, 1.0)) for _, _, d in g.edges(data=True)]
+    have_pos = all(pos in g.nodes[v] for v in nodes)
+    positions = [g.nodes[v][pos] for v in nodes] if have_pos else None
+    return from_edges(edges, len(nodes), weights, positions, name or f"networkx({len(nodes)})")

@@ -1,0 +1,390 @@
+"""The measurement model, the objective and its hand-written discrete adjoint (SPEC §2, §3).
+
+An :class:`Observer` holds the Laplacian(s), the accessible robots, the sampling
+(``T``, ``rate``), dtype, device and a propagator. It maps initial fields to the accessible
+robots' time series (:meth:`Observer.observe`), evaluates the Tikhonov objective ``J``
+(:meth:`Observer.objective`) and its gradient by the discrete adjoint recursion
+(:meth:`Observer.gradient`)::
+
+    p_M = w_M C^T r_M;   p_m = exp(-L h) p_{m+1} + w_m C^T r_m;   grad J = p_0 + lam (x0 - prior)
+
+which needs one state per field (not M+1) and equals autograd's gradient to rounding.
+
+Shapes
+------
+One network: ``x0`` is (N,) or (B, N) and ``y`` is (M+1, k) or (B, M+1, k).
+A batch of ``G`` topologies (``Observer([net1, net2, ...], ...)``, all with the same N and
+k): the topology is the first batch dimension; ``x0`` is (G, N) or (G, B, N), and an (N,)
+field is broadcast to every topology; ``y`` is (G, M+1, k) or (G, B, M+1, k). Internally
+everything is (G, B, ...), the layout the propagators batch over.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import torch
+
+from .networks import Network
+from .propagators import Propagator, make_propagator, resolve_propagator, trapezoid_weights
+
+__all__ = ["Observer", "as_accessible"]
+
+
+def as_accessible(accessible, n: int) -> torch.Tensor:
+    """Validate an accessible set: a 1-D integer index list of distinct robots in ``0..n-1``.
+
+    Returns a LongTensor (k,). A 2-D (G, k) tensor gives one set per topology.
+    """
+    if isinstance(accessible, (int, float)) and not isinstance(accessible, bool):
+        raise TypeError("accessible must be an index list (use net.first(k) or net.ratio(rho))")
+    acc = torch.as_tensor(accessible)
+    if acc.dtype == torch.bool:
+        if acc.shape[-1] != n:
+            raise ValueError(f"a boolean accessible mask needs length N={n}, got {acc.shape[-1]}")
+        acc = acc.nonzero()[:, -1].reshape(*acc.shape[:-1], -1)
+    if acc.is_floating_point() or acc.is_complex():
+        if not torch.equal(acc, acc.round()):
+            raise TypeError("accessible indices must be integers")
+    acc = acc.long().cpu()
+    if acc.dim() not in (1, 2):
+        raise ValueError(f"accessible must be 1-D (k,) or 2-D (G, k), got shape {tuple(acc.shape)}")
+    if acc.shape[-1] == 0:
+        raise ValueError("the accessible set is empty: at least one robot must be read (k >= 1)")
+    if acc.shape[-1] > n:
+        raise ValueError(f"k = {acc.shape[-1]} accessible robots exceeds N = {n}")
+    if (acc < 0).any() or (acc >= n).any():
+        bad = acc[(acc < 0) | (acc >= n)].unique().tolist()
+        raise ValueError(f"accessible indices out of range 0..{n - 1}: {bad[:10]}")
+    for row in acc.reshape(-1, acc.shape[-1]):
+        if len(row.unique()) != len(row):
+            raise ValueError(f"duplicate accessible indices: {sorted(set(row[row.bincount(minlength=n)[row] > 1].tolist()))}")
+    return acc
+
+
+def _check_finite(t: torch.Tensor, what: str):
+    if not torch.isfinite(t).all():
+        bad = (~torch.isfinite(t)).sum().item()
+        raise ValueError(f"{what} contains {bad} NaN or inf value(s)")
+
+
+@dataclass(frozen=True)
+class _Lead:
+    """How a user tensor's leading dimensions map to the internal (G, B) layout."""
+
+    shape: tuple  # the user's leading shape, restored on outputs
+
+    def out(self, t: torch.Tensor, tail: int) -> torch.Tensor:
+        return t.reshape(*self.shape, *t.shape[2:]) if tail else t.reshape(self.shape)
+
+
+class Observer:
+    """Measurement model ``y_m = C exp(-L t_m) x0 (+ noise)`` with ``t_m = m / rate`` (SPEC §2).
+
+    Parameters
+    ----------
+    network : Network or list of Network
+        One network, or a batch of topologies with the same number of robots.
+    accessible : index list (k,), or (G, k) for one set per topology
+        The robots that are read (``C``).
+    T : float
+        Observation horizon in seconds (> 0). ``M = round(T * rate)`` steps, M + 1 samples.
+    rate : float
+        Sampling rate in Hz (> 0).
+    propagator : str
+        ``"auto"``, ``"spectral"``, ``"eigh"``, ``"expm"`` or ``"rk4"`` (see :mod:`torchfield.propagators`).
+    dtype, device
+        float64 on CPU by default; float32 works (use it for speed once verified).
+    propagator_options
+        Extra options of the propagator (``rk4``: ``tol``).
+    """
+
+    def __init__(self, network, accessible, T: float = 50.0, rate: float = 10.0,
+                 propagator: str = "auto", dtype=torch.float64, device=None, **propagator_options):
+        networks = list(network) if isinstance(network, (list, tuple)) else [network]
+        if not networks or not all(isinstance(n, Network) for n in networks):
+            raise TypeError("network must be a Network or a non-empty list of Networks")
+        n = networks[0].n
+        if any(net.n != n for net in networks):
+            raise ValueError(f"all topologies in a batch need the same N; got {[net.n for net in networks]}")
+        for net in networks:
+            if net.num_edges == 0:
+                raise ValueError(f"network {net.name} has no edges: nothing propagates, no robot but "
+                                 "the accessible ones can be reconstructed")
+        T, rate = float(T), float(rate)
+        if not (T > 0 and math.isfinite(T)):
+            raise ValueError(f"observation horizon T must be a finite number > 0 s, got {T}")
+        if not (rate > 0 and math.isfinite(rate)):
+            raise ValueError(f"sampling rate must be a finite number > 0 Hz, got {rate}")
+        M = round(T * rate)
+        if M < 1:
+            raise ValueError(f"T * rate = {T * rate:g} gives fewer than two samples")
+        if dtype not in (torch.float32, torch.float64):
+            raise TypeError(f"dtype must be torch.float32 or torch.float64, got {dtype}")
+        acc = as_accessible(accessible, n)
+        G = len(networks)
+        if acc.dim() == 1:
+            acc = acc.expand(G, -1)
+        elif acc.shape[0] != G:
+            raise ValueError(f"accessible has {acc.shape[0]} rows for {G} topologies")
+        self.networks = networks
+        self.batched = isinstance(network, (list, tuple))
+        self.n, self.G, self.k = n, G, acc.shape[1]
+        self.T, self.rate, self.M = T, rate, M
+        self.dtype = dtype
+        self.device = torch.device(device) if device is not None else torch.device("cpu")
+        self.accessible = acc if self.batched else acc[0]
+        self.propagator_name = resolve_propagator(propagator, networks)
+        if self.propagator_name == "rk4":
+            propagator_options.setdefault("T", T)
+        self.propagator: Propagator = make_propagator(
+            propagator, networks, acc, 1.0 / rate, dtype, self.device, **propagator_options)
+        self.t = torch.arange(M + 1, dtype=dtype, device=self.device) / rate
+        self.weights = trapezoid_weights(M, 1.0 / rate, dtype, self.device)
+
+    # ------------------------------------------------------------------ shapes
+    @property
+    def network(self) -> Network:
+        return self.networks[0]
+
+    def _fields(self, x, what="x0") -> tuple[torch.Tensor, _Lead]:
+        x = torch.as_tensor(x, dtype=self.dtype, device=self.device)
+        if x.shape[-1:] != (self.n,):
+            raise ValueError(f"{what} must end in N={self.n}, got shape {tuple(x.shape)}")
+        _check_finite(x, what)
+        if not self.batched:
+            if x.dim() > 2:
+                raise ValueError(f"{what} must be (N,) or (B, N) for one network, got {tuple(x.shape)}")
+            return x.reshape(1, -1, self.n), _Lead(tuple(x.shape[:-1]))
+        if x.dim() == 1:
+            x = x.expand(self.G, self.n)
+        if x.dim() > 3 or x.shape[0] != self.G:
+            raise ValueError(f"{what} must be (N,), (G, N) or (G, B, N) with G={self.G}, got {tuple(x.shape)}")
+        return x.reshape(self.G, -1, self.n), _Lead(tuple(x.shape[:-1]))
+
+    def _series(self, y) -> tuple[torch.Tensor, _Lead]:
+        y = torch.as_tensor(y, dtype=self.dtype, device=self.device)
+        tail = (self.M + 1, self.k)
+        if y.shape[-2:] != tail:
+            raise ValueError(f"y must end in (M+1, k) = {tail} (T={self.T:g} s at {self.rate:g} Hz, "
+                             f"k={self.k}), got shape {tuple(y.shape)}")
+        _check_finite(y, "y")
+        lead = tuple(y.shape[:-2])
+        if not self.batched:
+            if len(lead) > 1:
+                raise ValueError(f"y must be (M+1, k) or (B, M+1, k) for one network, got {tuple(y.shape)}")
+            return y.reshape(1, -1, *tail), _Lead(lead)
+        if len(lead) not in (1, 2) or lead[0] != self.G:
+            raise ValueError(f"y must be (G, M+1, k) or (G, B, M+1, k) with G={self.G}, got {tuple(y.shape)}")
+        return y.reshape(self.G, -1, *tail), _Lead(lead)
+
+    def _prior(self, prior, y3: torch.Tensor, like: torch.Tensor) -> torch.Tensor:
+        """The prior as a (G, B, N) tensor: 0, a given field, or the consensus of the last sample."""
+        if prior is None or (isinstance(prior, str) and prior == "zero"):
+            return torch.zeros_like(like)
+        if isinstance(prior, str):
+            if prior != "consensus":
+                raise ValueError(f"unknown prior {prior!r}; use None/'zero', 'consensus' or a tensor")
+            # At t = T the swarm is near consensus: the accessible mean estimates the field's mean.
+            return y3[:, :, -1, :].mean(-1, keepdim=True).expand_as(like).clone()
+        p = torch.as_tensor(prior, dtype=self.dtype, device=self.device)
+        _check_finite(p, "prior")
+        if p.shape[-1:] != (self.n,):
+            raise ValueError(f"prior must end in N={self.n}, got shape {tuple(p.shape)}")
+        if p.dim() == 1:
+            return p.expand_as(like).clone()
+        if p.numel() != like.numel():
+            raise ValueError(f"prior of shape {tuple(p.shape)} does not match the fields' batch")
+        return p.reshape(like.shape).clone()
+
+    # --------------------------------------------------------------- core sweeps
+    def _forward(self, x3: torch.Tensor) -> torch.Tensor:
+        """(G, B, N) -> (G, B, M+1, k): the accessible time series, in blocks of samples."""
+        P = self.propagator
+        c = P.block_size(x3.shape[1])
+        s, out, m = P.encode(x3), [], 0
+        while m <= self.M:
+            reads, s = P.forward_block(s, min(c, self.M + 1 - m))
+            out.append(reads)
+            m += reads.shape[2]
+        return torch.cat(out, dim=2)
+
+    def _adjoint(self, r3: torch.Tensor) -> torch.Tensor:
+        """(G, B, M+1, k) -> (G, B, N): ``sum_m exp(-L t_m) C^T r_m`` by the backward recursion.
+
+        ``p_m = exp(-L h) p_{m+1} + C^T r_m`` from m = M down to 0, a block of samples at a
+        time (``p_start = Phi^c p_end + sum_j Phi^j C^T r_{start+j}``), holding one state per
+        field plus at most one block. Pass weighted residuals ``w_m r_m`` for the gradient of J.
+        """
+        P = self.propagator
+        c = P.block_size(r3.shape[1])
+        p, end = None, self.M + 1
+        while end > 0:
+            start = max(0, end - c)
+            p = P.adjoint_block(p, r3[:, :, start:end])
+            end = start
+        return P.decode(p)
+
+    def _weighted(self, r3):
+        return r3 * self.weights[:, None]
+
+    def _objective(self, x3, y3, lam, prior3):
+        """J (G, B) and the residuals (G, B, M+1, k) by plain torch ops (autograd can trace it)."""
+        r = self._forward(x3) - y3
+        J = 0.5 * (self._weighted(r) * r).sum((-2, -1))
+        if lam:
+            J = J + 0.5 * lam * ((x3 - prior3) ** 2).sum(-1)
+        return J, r
+
+    def _gradient(self, x3, y3, lam, prior3):
+        J, r = self._objective(x3, y3, lam, prior3)
+        g = self._adjoint(self._weighted(r))
+        if lam:
+            g = g + lam * (x3 - prior3)
+        return J, g
+
+    def _normal(self, v3, lam):
+        """Hessian-vector product ``(G + lam I) v``: one forward and one adjoint sweep."""
+        Hv = self._adjoint(self._weighted(self._forward(v3)))
+        return Hv + lam * v3 if lam else Hv
+
+    def _rhs(self, y3, lam, prior3):
+        """``sum_m w_m exp(-L t_m) C^T y_m + lam prior``: the right side of the normal equations."""
+        b = self._adjoint(self._weighted(y3))
+        return b + lam * prior3 if lam else b
+
+    # --------------------------------------------------------------- public API
+    def observe(self, x0, noise: float = 0.0, generator: torch.Generator | None = None,
+                adjoint: bool = False) -> torch.Tensor:
+        """Time series of the accessible robots, (..., M+1, k) (SPEC §2).
+
+        ``noise`` is the standard deviation sigma of i.i.d. Gaussian measurement noise
+        (field units); ``generator`` seeds it. With ``adjoint=True`` the backward pass uses
+        the hand-written adjoint sweep instead of autograd's stored graph (memory flat in M).
+        """
+        x3, lead = self._fields(x0)
+        noise = float(noise)
+        if not (noise >= 0 and math.isfinite(noise)):
+            raise ValueError(f"noise must be a finite standard deviation >= 0, got {noise}")
+        y = _AdjointObserve.apply(x3, self) if adjoint else self._forward(x3)
+        if noise > 0:
+            e = torch.randn(y.shape, generator=generator, dtype=self.dtype,
+                            device=generator.device if generator is not None else self.device)
+            y = y + noise * e.to(self.device)
+        return lead.out(y, tail=2)
+
+    def _pair(self, x0, y, lam, prior):
+        lam = _check_lam(lam)
+        y3, ylead = self._series(y)
+        x0 = torch.as_tensor(x0, dtype=self.dtype, device=self.device)
+        if x0.dim() == 1 and len(ylead.shape) > (1 if self.batched else 0):
+            x0 = x0.expand(*ylead.shape, self.n)
+        x3, xlead = self._fields(x0)
+        if xlead.shape != ylead.shape and not (self.batched and x0.dim() == 1 and len(ylead.shape) == 1):
+            raise ValueError(f"x0 batch shape {xlead.shape} does not match y batch shape {ylead.shape}")
+        return x3, y3, lam, self._prior(prior, y3, x3), ylead
+
+    def objective(self, x0, y, lam: float = 0.0, prior=None, adjoint: bool = True) -> torch.Tensor:
+        """``J(x0)`` of SPEC §3, one value per field (batch shape of ``y``).
+
+        Differentiable in ``x0``: by default the backward pass is the hand-written adjoint
+        (:class:`_AdjointObjective`), so J composes with other losses at the memory of one
+        state; ``adjoint=False`` lets autograd trace the forward sweep instead.
+        """
+        x3, y3, lam, p3, lead = self._pair(x0, y, lam, prior)
+        if adjoint:
+            J = _AdjointObjective.apply(x3, y3, p3, lam, self)
+        else:
+            J, _ = self._objective(x3, y3, lam, p3)
+        return lead.out(J, tail=0)
+
+    def gradient(self, x0, y, lam: float = 0.0, prior=None) -> torch.Tensor:
+        """``grad J(x0)`` by the discrete adjoint recursion (SPEC §3); shape of ``x0``'s batch."""
+        x3, y3, lam, p3, lead = self._pair(x0, y, lam, prior)
+        with torch.no_grad():
+            _, g = self._gradient(x3, y3, lam, p3)
+        return lead.out(g, tail=1)
+
+    def objective_and_gradient(self, x0, y, lam: float = 0.0, prior=None):
+        """``(J, grad J)`` from one forward and one adjoint sweep."""
+        x3, y3, lam, p3, lead = self._pair(x0, y, lam, prior)
+        with torch.no_grad():
+            J, g = self._gradient(x3, y3, lam, p3)
+        return lead.out(J, tail=0), lead.out(g, tail=1)
+
+    def gramian(self, chunk: int = 256) -> torch.Tensor:
+        """The sampled Gramian ``G = sum_m w_m exp(-L t_m) C^T C exp(-L t_m)`` (SPEC §3).
+
+        (N, N), or (G, N, N) for a topology batch. Closed form for the spectral propagators;
+        otherwise probed with forward+adjoint sweeps on ``chunk`` unit vectors at a time.
+        Dense: for moderate N only.
+        """
+        with torch.no_grad():
+            Gm = self.propagator.gramian(self.M)
+            if Gm is None:
+                cols = []
+                eye = torch.eye(self.n, dtype=self.dtype, device=self.device)
+                for start in range(0, self.n, chunk):
+                    e = eye[start:start + chunk].expand(self.G, -1, -1)
+                    cols.append(self._normal(e, 0.0))
+                Gm = torch.cat(cols, dim=1)  # rows of a symmetric matrix
+            Gm = 0.5 * (Gm + Gm.transpose(1, 2))
+        return Gm if self.batched else Gm[0]
+
+    def select(self, g: int) -> "Observer":
+        """The observer of topology ``g`` alone (a single-network observer sharing tensors)."""
+        new = object.__new__(Observer)
+        new.__dict__.update(self.__dict__)
+        new.networks = [self.networks[g]]
+        new.batched, new.G = False, 1
+        new.accessible = self.propagator.acc[g].cpu()
+        new.propagator = self.propagator.select(g)
+        return new
+
+    def __repr__(self):
+        nets = ", ".join(n.name for n in self.networks[:3]) + (", ..." if self.G > 3 else "")
+        return (f"Observer([{nets}], k={self.k}, T={self.T:g} s, rate={self.rate:g} Hz, M={self.M}, "
+                f"propagator={self.propagator_name}, dtype={self.dtype}, device={self.device})")
+
+
+def _check_lam(lam) -> float:
+    lam = float(lam)
+    if not (lam >= 0 and math.isfinite(lam)):
+        raise ValueError(f"regularisation lam must be a finite number >= 0, got {lam}")
+    return lam
+
+
+class _AdjointObjective(torch.autograd.Function):
+    """J with a backward pass by the discrete adjoint: stores the residual series, not the states."""
+
+    @staticmethod
+    def forward(ctx, x3, y3, p3, lam, obs):
+        with torch.no_grad():
+            J, r = obs._objective(x3, y3, lam, p3)
+        ctx.save_for_backward(x3, p3, r)
+        ctx.lam, ctx.obs = lam, obs
+        return J
+
+    @staticmethod
+    def backward(ctx, gJ):
+        x3, p3, r = ctx.saved_tensors
+        obs = ctx.obs
+        g = obs._adjoint(obs._weighted(r))
+        if ctx.lam:
+            g = g + ctx.lam * (x3 - p3)
+        return gJ[..., None] * g, None, None, None, None
+
+
+class _AdjointObserve(torch.autograd.Function):
+    """The forward map with its transpose (the adjoint sweep) as the backward pass."""
+
+    @staticmethod
+    def forward(ctx, x3, obs):
+        ctx.obs = obs
+        with torch.no_grad():
+            return obs._forward(x3)
+
+    @staticmethod
+    def backward(ctx, gy):
+        return ctx.obs._adjoint(gy), None

@@ -1,0 +1,448 @@
+"""Propagators: one sample step ``exp(-L h)``, ``h = 1/rate``, for a batch of topologies (SPEC §2, §4).
+
+Every propagator works on a *state* that it alone interprets (physical values, modal
+coordinates, a sparse-friendly layout) for a batch of ``G`` topologies on the same ``N``
+robots and ``B`` fields per topology, and offers:
+
+- ``encode(x)`` / ``decode(s)``: fields ``x`` of shape (G, B, N) to and from the state;
+- ``step(s)``: ``exp(-L h)`` applied once. It is self-adjoint (``L`` is symmetric), so the
+  same step serves the forward sweep and the discrete adjoint recursion of SPEC §3;
+- ``read(s)``: the accessible robots' values ``C x``, shape (G, B, k);
+- ``scatter(r)``: the state of ``C^T r`` for ``r`` of shape (G, B, k);
+- ``gramian(M)``: the sampled Gramian of SPEC §3 in closed form where the propagator
+  knows the spectrum, else ``None`` (the Observer then probes it column by column).
+
+The registry (:data:`PROPAGATORS`, :func:`make_propagator`):
+
+``expm``      dense ``torch.matrix_exp(-L h)``; exact; O(N^2) per step; moderate N.
+``rk4``       classical RK4 on the sparse Laplacian (for linear autonomous ODEs it equals
+              the 4th-order Taylor polynomial, evaluated by Horner in 4 sparse products),
+              with sub-steps chosen from the spectrum bound so that the propagated state's
+              error is at most ``tol`` (default 1e-11) relative to ``||x0||`` at every sample
+              over [0, T]; O(E) per sub-step; any N.
+``eigh``      exact through the eigendecomposition ``L = V diag(lambda) V^T``; the state is
+              modal, a step is elementwise; O(N k) per step; moderate N.
+``spectral``  exact: for chains and grids the orthonormal DCT-II (SPEC §4), for rings and
+              tori the discrete Hartley transform (a real orthonormal Fourier basis), both on
+              ``torch.fft`` at O(N log N) per step for any N; ``eigh`` for other graphs.
+``auto``      the fastest exact choice: ``eigh`` up to :data:`EIGH_MAX_N` robots, then
+              ``spectral`` for lattices and ``rk4`` for general graphs.
+
+No propagator differentiates through ``torch.linalg.eigh`` (its backward is undefined for
+the repeated eigenvalues that grids have): the spectrum is a constant of the model.
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+
+import torch
+
+from .dct import dct, idct
+from .networks import Network
+
+__all__ = [
+    "Propagator",
+    "ExpmPropagator",
+    "RK4Propagator",
+    "EighPropagator",
+    "LatticePropagator",
+    "PROPAGATORS",
+    "make_propagator",
+    "resolve_propagator",
+    "trapezoid_weights",
+    "rk4_substeps",
+    "EIGH_MAX_N",
+]
+
+#: ``auto`` uses the dense eigendecomposition up to this many robots (measured crossover,
+#: scripts/bench_core.py): above it, the O(N^2) memory of V and O(N k) reads lose to
+#: O(N log N) transforms on lattices and to sparse RK4 elsewhere.
+EIGH_MAX_N = 1024
+
+
+def trapezoid_weights(M: int, h: float, dtype=torch.float64, device=None) -> torch.Tensor:
+    """Trapezoid weights on ``t_m = m h``, m = 0..M: ``h/2`` at both ends, ``h`` inside (SPEC §3)."""
+    w = torch.full((M + 1,), h, dtype=dtype, device=device)
+    if M == 0:
+        return w * 0.0  # a single sample spans no time
+    w[0] = w[-1] = h / 2
+    return w
+
+
+def _acc_index(acc: torch.Tensor, shape) -> torch.Tensor:
+    """acc (G, k) shaped to gather from / scatter into a tensor of ``shape`` (G, ..., N)."""
+    G, k = acc.shape
+    return acc.reshape(G, *([1] * (len(shape) - 2)), k).expand(*shape[:-1], k)
+
+
+def _gather(x: torch.Tensor, acc: torch.Tensor) -> torch.Tensor:
+    """x (G, ..., N), acc (G, k) -> x[g, ..., acc[g]] of shape (G, ..., k)."""
+    return torch.gather(x, -1, _acc_index(acc, x.shape))
+
+
+def _scatter(r: torch.Tensor, acc: torch.Tensor, n: int) -> torch.Tensor:
+    """r (G, ..., k) -> C^T r of shape (G, ..., N)."""
+    out = torch.zeros(*r.shape[:-1], n, dtype=r.dtype, device=r.device)
+    return out.scatter_(-1, _acc_index(acc, out.shape), r)
+
+
+#: Elements of the (G, B, c, N) block of states that a blocked sweep may hold at once.
+BLOCK_ELEMENTS = 1 << 22
+
+
+class Propagator:
+    """Base class: ``exp(-L h)`` for ``G`` topologies on ``N`` robots with accessible sets ``acc``."""
+
+    name = "base"
+    exact = True
+    _batched: tuple = ("acc",)  # tensors with a leading topology dimension, sliced by select()
+
+    def __init__(self, networks: list[Network], acc: torch.Tensor, h: float, dtype, device):
+        self.networks = list(networks)
+        self.n = networks[0].n
+        self.G = len(networks)
+        self.acc = acc.to(device)
+        self.k = acc.shape[1]
+        self.h = float(h)
+        self.dtype = dtype
+        self.device = device
+
+    # Physical-space defaults; modal propagators override encode/decode.
+    def encode(self, x: torch.Tensor) -> torch.Tensor:
+        return x
+
+    def decode(self, s: torch.Tensor) -> torch.Tensor:
+        return s
+
+    def read(self, s: torch.Tensor) -> torch.Tensor:
+        return _gather(self.decode(s), self.acc)
+
+    def scatter(self, r: torch.Tensor) -> torch.Tensor:
+        return self.encode(_scatter(r, self.acc, self.n))
+
+    def step(self, s: torch.Tensor) -> torch.Tensor:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def gramian(self, M: int) -> torch.Tensor | None:
+        return None
+
+    # Blocked sweeps: ``c`` samples per call. The defaults loop over ``step``; the exact
+    # propagators override them with a few large tensor ops (same arithmetic, far fewer
+    # kernel launches), holding at most ``c`` states per field whatever M is.
+    def block_size(self, B: int) -> int:
+        return 1
+
+    def forward_block(self, s, c: int):
+        """Reads of ``c`` consecutive samples starting at state ``s``: ((G, B, c, k), state c steps on)."""
+        reads = []
+        for j in range(c):
+            if j:
+                s = self.step(s)
+            reads.append(self.read(s))
+        return torch.stack(reads, dim=2), self.step(s)
+
+    def adjoint_block(self, p, q):
+        """``Phi^c p + sum_j Phi^j C^T q_j`` for ``q`` of shape (G, B, c, k): c steps of the recursion."""
+        for j in range(q.shape[2] - 1, -1, -1):
+            p = self.step(p) + self.scatter(q[:, :, j]) if p is not None else self.scatter(q[:, :, j])
+        return p
+
+    def select(self, g: int) -> "Propagator":
+        """The same propagator restricted to topology ``g`` (shares its tensors)."""
+        new = object.__new__(type(self))
+        new.__dict__.update(self.__dict__)
+        new.__dict__.pop("_ops", None)  # cached block operators of the whole batch
+        for name in self._batched:
+            setattr(new, name, getattr(self, name)[g : g + 1])
+        new.networks = [self.networks[g]]
+        new.G = 1
+        return new
+
+    def __repr__(self):
+        return f"{type(self).__name__}(G={self.G}, N={self.n}, k={self.k}, h={self.h:g})"
+
+
+def _dense_laplacians(networks, dtype, device) -> torch.Tensor:
+    return torch.stack([net.dense_laplacian(dtype, device) for net in networks])
+
+
+class ExpmPropagator(Propagator):
+    """Dense one-step matrix ``Phi = exp(-L h)`` by ``torch.matrix_exp``; a step is ``x Phi``."""
+
+    name = "expm"
+    _batched = ("acc", "phi")
+
+    def __init__(self, networks, acc, h, dtype, device):
+        super().__init__(networks, acc, h, dtype, device)
+        self.phi = torch.linalg.matrix_exp(-self.h * _dense_laplacians(networks, dtype, device))
+
+    def step(self, s):
+        return torch.matmul(s, self.phi)  # Phi symmetric: (Phi x^T)^T = x Phi
+
+    def block_size(self, B):
+        # The block holds C Phi^j for j < c: (G, c, k, N).
+        return int(max(1, min(32, BLOCK_ELEMENTS // max(1, self.G * self.k * self.n))))
+
+    def _read_ops(self, c):
+        """(C Phi^j)^T for j = 0..c-1 as (G, c, N, k), and Phi^c; cached per block length."""
+        cache = self.__dict__.setdefault("_ops", {})
+        if c not in cache:
+            powers = [torch.eye(self.n, dtype=self.dtype, device=self.device).expand(self.G, -1, -1)]
+            for _ in range(c):
+                powers.append(powers[-1] @ self.phi)
+            # Phi^j is symmetric, so its accessible columns are (C Phi^j)^T.
+            cache[c] = (torch.stack([_gather(Pj, self.acc) for Pj in powers[:c]], 1), powers[c])
+        return cache[c]
+
+    def forward_block(self, s, c):
+        R, power = self._read_ops(c)
+        return torch.einsum("gbn,gjnk->gbjk", s, R), torch.matmul(s, power)
+
+    def adjoint_block(self, p, q):
+        R, power = self._read_ops(q.shape[2])
+        acc = torch.einsum("gbjk,gjnk->gbn", q, R)
+        return acc if p is None else acc + torch.matmul(p, power)
+
+
+def rk4_substeps(lam_max: float, h: float, M: int, tol: float, max_substeps: int = 100_000) -> int:
+    """Fewest RK4 sub-steps per sample interval ``h`` keeping the propagated error below ``tol``.
+
+    For symmetric ``L`` the error of ``m`` samples on an eigenmode ``lambda`` is
+    ``|R(-lambda h / s)^(s m) - exp(-lambda h m)|`` with ``R`` the RK4 stability polynomial;
+    its maximum over ``lambda in [0, lam_max]`` and ``m = 1..M`` bounds the 2-norm error
+    relative to ``||x0||``. ``lambda`` is sampled finely (the error is smooth in it).
+    """
+    lam = torch.linspace(0.0, float(lam_max), 2049, dtype=torch.float64)
+    m = torch.arange(1, max(M, 1) + 1, dtype=torch.float64)
+    exact = torch.exp(-lam[:, None] * h * m[None, :])
+    s = max(1, math.ceil(lam_max * h / 2.5))  # stability: |lambda dt| < 2.78 for RK4
+    while s <= max_substeps:
+        z = -lam * h / s
+        R = 1 + z * (1 + z / 2 * (1 + z / 3 * (1 + z / 4)))
+        err = (R[:, None] ** (s * m[None, :]) - exact).abs().max()
+        if err <= tol:
+            return s
+        s = math.ceil(s * 1.25)
+    raise ValueError(f"RK4 needs more than {max_substeps} sub-steps for tol={tol}; use 'spectral' or 'expm'")
+
+
+class RK4Propagator(Propagator):
+    """Batched RK4 on the block-diagonal sparse (CSR) Laplacian of all ``G`` topologies.
+
+    State layout: (G*N, B), so one sparse product serves every topology and field.
+    """
+
+    name = "rk4"
+    exact = False
+    _batched = ()
+
+    def __init__(self, networks, acc, h, dtype, device, T: float = 50.0, tol: float = 1e-11):
+        super().__init__(networks, acc, h, dtype, device)
+        n, G = self.n, self.G
+        blocks = [net.laplacian(dtype) for net in networks]
+        idx = torch.cat([b.indices() + g * n for g, b in enumerate(blocks)], dim=1)
+        val = torch.cat([b.values() for b in blocks])
+        L = torch.sparse_coo_tensor(idx, val, (G * n, G * n), check_invariants=False).coalesce()
+        with warnings.catch_warnings():  # "sparse CSR support is in beta": it is what we want
+            warnings.simplefilter("ignore", UserWarning)
+            self.L = L.to_sparse_csr().to(device)
+        # Gershgorin: lambda_max <= 2 * max weighted degree.
+        lam_max = 2.0 * max(float(net.degrees.max()) for net in networks)
+        M = max(1, round(T / h))
+        self.T, self.tol = float(T), tol
+        self.substeps = rk4_substeps(lam_max, h, M, tol)
+        self.dt = h / self.substeps
+
+    def encode(self, x):
+        G, B, n = x.shape
+        return x.permute(0, 2, 1).reshape(G * n, B)
+
+    def decode(self, s):
+        B = s.shape[1]
+        return s.reshape(self.G, self.n, B).permute(0, 2, 1)
+
+    def step(self, s):
+        dt = self.dt
+        for _ in range(self.substeps):
+            y = s
+            for j in (4, 3, 2, 1):  # Horner: (I - dt L (I - dt L/2 (I - dt L/3 (I - dt L/4))))
+                y = s - (dt / j) * torch.sparse.mm(self.L, y)
+            s = y
+        return s
+
+    def select(self, g):
+        # Rebuild: the block-diagonal matrix cannot be sliced cheaply.
+        return RK4Propagator([self.networks[g]], self.acc[g : g + 1], self.h, self.dtype,
+                             self.device, T=self.T, tol=self.tol)
+
+    def __repr__(self):
+        return super().__repr__()[:-1] + f", substeps={self.substeps})"
+
+
+class _ModalPropagator(Propagator):
+    """Shared by the exact spectral propagators: modal state, elementwise step, closed-form Gramian."""
+
+    _batched = ("acc", "lam", "decay")
+
+    def _set_spectrum(self, lam: torch.Tensor):
+        self.lam = lam  # (G, N), in the order of the modal coordinates
+        self.decay = torch.exp(-self.h * lam)[:, None, :]
+
+    def step(self, s):
+        return s * self.decay
+
+    def block_size(self, B):
+        return int(max(1, min(64, BLOCK_ELEMENTS // max(1, self.G * B * self.n))))
+
+    def _powers(self, c):
+        j = torch.arange(c, dtype=self.dtype, device=self.device)
+        return torch.exp(-self.h * j[:, None] * self.lam[:, None, :])[:, None]  # (G, 1, c, N)
+
+    def forward_block(self, s, c):
+        P = self._powers(c + 1)
+        return self.read(s[:, :, None, :] * P[:, :, :c]), s * P[:, :, c]
+
+    def adjoint_block(self, p, q):
+        c = q.shape[2]
+        P = self._powers(c + 1)
+        acc = (self.scatter(q) * P[:, :, :c]).sum(2)
+        return acc if p is None else acc + p * P[:, :, c]
+
+    def accessible_modes(self) -> torch.Tensor:
+        """Rows of V at the accessible robots in modal coordinates, ``C V`` of shape (G, k, N)."""
+        eye = torch.zeros(self.G, self.k, self.n, dtype=self.dtype, device=self.device)
+        eye.scatter_(2, self.acc[:, :, None], 1.0)
+        return self.encode(eye)
+
+    def gramian(self, M: int) -> torch.Tensor:
+        """``G = sum_m w_m exp(-L t_m) C^T C exp(-L t_m)`` exactly, (G, N, N); needs O(N^2) memory.
+
+        In modal coordinates ``G_hat = S * (V_C^T V_C)`` with the trapezoid sum of the
+        geometric series ``S_ij = sum_m w_m q^m``, ``q = exp(-(lambda_i + lambda_j) h)``,
+        evaluated with ``expm1`` so that slow modes keep full precision.
+        """
+        h = self.h
+        s = (self.lam[:, :, None] + self.lam[:, None, :]) * h
+        s = s.clamp_min(0.0)
+        geo = torch.where(s > 0, torch.expm1(-(M + 1) * s) / torch.expm1(-s).where(s > 0, -1.0),
+                          torch.full_like(s, M + 1.0))
+        S = h * (geo - 0.5 * (1.0 + torch.exp(-M * s)))
+        Vc = self.accessible_modes()
+        Ghat = S * (Vc.transpose(1, 2) @ Vc)
+        # Back to physical coordinates: V Ghat V^T, using decode on rows then columns.
+        A = self.decode(Ghat)  # rows: Ghat V^T
+        return self.decode(A.transpose(1, 2)).transpose(1, 2)
+
+
+class EighPropagator(_ModalPropagator):
+    """Exact through ``torch.linalg.eigh`` of the dense Laplacian (no gradient flows through it)."""
+
+    name = "eigh"
+    _batched = ("acc", "lam", "decay", "V", "Vc")
+
+    def __init__(self, networks, acc, h, dtype, device):
+        super().__init__(networks, acc, h, dtype, device)
+        with torch.no_grad():
+            lam, V = torch.linalg.eigh(_dense_laplacians(networks, dtype, device))
+        self.V = V
+        self._set_spectrum(lam)
+        self.Vc = torch.gather(V, 1, self.acc[:, :, None].expand(self.G, self.k, self.n))
+
+    def encode(self, x):
+        return torch.matmul(x, self.V)
+
+    def decode(self, s):
+        return torch.matmul(s, self.V.transpose(1, 2))
+
+    def _Vc(self, dim):
+        return self.Vc.reshape(self.G, *([1] * (dim - 3)), self.k, self.n)
+
+    def read(self, s):
+        return torch.matmul(s, self._Vc(s.dim()).transpose(-1, -2))
+
+    def scatter(self, r):
+        return torch.matmul(r, self._Vc(r.dim()))
+
+    def accessible_modes(self):
+        return self.Vc
+
+
+def _hartley(x: torch.Tensor, dim: int) -> torch.Tensor:
+    """Orthonormal discrete Hartley transform along ``dim`` (self-inverse, real)."""
+    X = torch.fft.fft(x, dim=dim, norm="ortho")
+    return X.real - X.imag
+
+
+class LatticePropagator(_ModalPropagator):
+    """Exact O(N log N) propagator for chains and grids (DCT-II) and rings and tori (Hartley).
+
+    Every topology in the batch must be the same lattice (same kind and shape); only the
+    accessible sets may differ. The modal order matches ``Network.analytic_eigenvalues``.
+    """
+
+    name = "spectral"
+
+    def __init__(self, networks, acc, h, dtype, device):
+        super().__init__(networks, acc, h, dtype, device)
+        first = networks[0]
+        if not first.is_lattice or first.is_weighted:
+            raise ValueError(f"the DCT/Hartley propagator needs an unweighted lattice, got {first.name}")
+        if any(net.kind != first.kind or net.shape != first.shape for net in networks):
+            raise ValueError("the DCT/Hartley propagator needs every topology in a batch to be the "
+                             "same lattice; use 'eigh' or 'expm' for mixed batches")
+        self.kind, self.shape = first.kind, first.shape
+        lam = first.analytic_eigenvalues(dtype, device)
+        self._set_spectrum(lam.expand(self.G, self.n))
+
+    def _transform(self, x, inverse: bool):
+        if self.kind in ("ring", "torus"):
+            f = lambda t, d: _hartley(t, d)  # noqa: E731 - self-inverse
+        else:
+            f = idct if inverse else dct
+        if len(self.shape) == 1:
+            return f(x, -1)
+        l1, l2 = self.shape
+        y = x.reshape(*x.shape[:-1], l2, l1)
+        return f(f(y, -1), -2).reshape(x.shape)
+
+    def encode(self, x):
+        return self._transform(x, inverse=False)
+
+    def decode(self, s):
+        return self._transform(s, inverse=True)
+
+
+PROPAGATORS = {
+    "expm": ExpmPropagator,
+    "rk4": RK4Propagator,
+    "eigh": EighPropagator,
+    "spectral": None,  # resolved per network by resolve_propagator
+}
+
+
+def resolve_propagator(name: str, networks: list[Network]) -> str:
+    """The concrete registry entry that ``name`` means for these networks."""
+    if name not in (*PROPAGATORS, "auto"):
+        raise ValueError(f"unknown propagator {name!r}; choose from {sorted([*PROPAGATORS, 'auto'])}")
+    first = networks[0]
+    same_lattice = (first.is_lattice and not first.is_weighted
+                    and all(n.kind == first.kind and n.shape == first.shape for n in networks))
+    if name == "spectral":
+        return "lattice" if same_lattice else "eigh"
+    if name == "auto":
+        if first.n <= EIGH_MAX_N:
+            return "eigh"
+        return "lattice" if same_lattice else "rk4"
+    return name
+
+
+def make_propagator(name: str, networks: list[Network], acc: torch.Tensor, h: float,
+                    dtype=torch.float64, device=None, **options) -> Propagator:
+    """Build the propagator ``name`` (see the module docstring) for ``networks`` and ``acc`` (G, k)."""
+    concrete = resolve_propagator(name, networks)
+    cls = LatticePropagator if concrete == "lattice" else PROPAGATORS[concrete]
+    if concrete != "rk4" and options:
+        raise TypeError(f"propagator {concrete!r} takes no options, got {sorted(options)}")
+    return cls(networks, acc, h, dtype, device, **options)
