@@ -12,6 +12,7 @@ Constructors: :func:`chain`, :func:`grid`, :func:`ring`, :func:`torus`,
 from __future__ import annotations
 
 import math
+import warnings
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -98,7 +99,7 @@ class Network:
         if layout == "sparse":
             return L
         if layout == "csr":
-            return L.to_sparse_csr()
+            return to_csr(L)
         if layout == "dense":
             return L.to_dense()
         raise ValueError(f"unknown layout {layout!r}; expected 'sparse', 'csr' or 'dense'")
@@ -188,6 +189,13 @@ class Network:
 
     def __repr__(self) -> str:
         return f"Network({self.name}, n={self.n}, edges={self.num_edges})"
+
+
+def to_csr(L: torch.Tensor) -> torch.Tensor:
+    """COO -> CSR, silencing torch's "sparse CSR support is in beta" warning (it is what we want)."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)
+        return L.to_sparse_csr()
 
 
 def sensor_count(rho: float, n: int) -> int:

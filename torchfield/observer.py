@@ -275,14 +275,19 @@ class Observer:
         return lead.out(y, tail=2)
 
     def _pair(self, x0, y, lam, prior):
+        """Validate and broadcast ``x0`` (..., N) against ``y`` (..., M+1, k) to (G, B, ...)."""
         lam = _check_lam(lam)
-        y3, ylead = self._series(y)
+        y = torch.as_tensor(y, dtype=self.dtype, device=self.device)
         x0 = torch.as_tensor(x0, dtype=self.dtype, device=self.device)
-        if x0.dim() == 1 and len(ylead.shape) > (1 if self.batched else 0):
-            x0 = x0.expand(*ylead.shape, self.n)
-        x3, xlead = self._fields(x0)
-        if xlead.shape != ylead.shape and not (self.batched and x0.dim() == 1 and len(ylead.shape) == 1):
-            raise ValueError(f"x0 batch shape {xlead.shape} does not match y batch shape {ylead.shape}")
+        if x0.dim() == 0 or y.dim() < 2:
+            raise ValueError(f"x0 must be (..., N) and y (..., M+1, k); got {tuple(x0.shape)}, {tuple(y.shape)}")
+        try:
+            lead = torch.broadcast_shapes(x0.shape[:-1], y.shape[:-2])
+        except RuntimeError:
+            raise ValueError(f"x0 batch shape {tuple(x0.shape[:-1])} does not match y batch shape "
+                             f"{tuple(y.shape[:-2])}") from None
+        x3, _ = self._fields(x0.expand(*lead, x0.shape[-1]))
+        y3, ylead = self._series(y.expand(*lead, *y.shape[-2:]))
         return x3, y3, lam, self._prior(prior, y3, x3), ylead
 
     def objective(self, x0, y, lam: float = 0.0, prior=None, adjoint: bool = True) -> torch.Tensor:

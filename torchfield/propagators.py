@@ -35,12 +35,11 @@ the repeated eigenvalues that grids have): the spectrum is a constant of the mod
 from __future__ import annotations
 
 import math
-import warnings
 
 import torch
 
 from .dct import dct, idct
-from .networks import Network
+from .networks import Network, to_csr
 
 __all__ = [
     "Propagator",
@@ -245,9 +244,7 @@ class RK4Propagator(Propagator):
         idx = torch.cat([b.indices() + g * n for g, b in enumerate(blocks)], dim=1)
         val = torch.cat([b.values() for b in blocks])
         L = torch.sparse_coo_tensor(idx, val, (G * n, G * n), check_invariants=False).coalesce()
-        with warnings.catch_warnings():  # "sparse CSR support is in beta": it is what we want
-            warnings.simplefilter("ignore", UserWarning)
-            self.L = L.to_sparse_csr().to(device)
+        self.L = to_csr(L).to(device)
         # Gershgorin: lambda_max <= 2 * max weighted degree.
         lam_max = 2.0 * max(float(net.degrees.max()) for net in networks)
         M = max(1, round(T / h))

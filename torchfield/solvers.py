@@ -3,11 +3,15 @@
 One public entry point, :func:`reconstruct`, with the solvers in a registry
 (:data:`SOLVERS`):
 
-``cg``      (default) matrix-free conjugate gradient on the normal equations
-            ``(G + lam I) x = sum_m w_m exp(-L t_m) C^T y_m + lam prior``; each Hessian-vector
-            product is one forward and one adjoint sweep. Batched: every field has its own
-            step sizes and its own stopping test (relative residual ``tol``); converged fields
-            are frozen while the rest go on.
+``cg``      (default) conjugate gradient on the normal equations
+            ``(G + lam I) x = sum_m w_m exp(-L t_m) C^T y_m + lam prior``. With
+            ``operator="sweep"`` it is matrix-free: each Hessian-vector product is one forward
+            and one adjoint sweep (any N, any propagator). ``operator="gramian"`` multiplies by
+            the sampled Gramian formed once in closed form (spectral propagators, moderate N),
+            which is far cheaper per product for many fields; ``"auto"`` (default) picks it up
+            to :data:`GRAMIAN_MAX_N` robots. Batched: every field has its own step sizes and
+            its own stopping test (relative residual ``tol``); converged fields are frozen
+            while the rest go on.
 ``direct``  the exact minimiser ``x*`` by a Cholesky factorisation of ``G + lam I`` (dense,
             moderate N): the yardstick for the iterative methods.
 ``lbfgs``   ``torch.optim.LBFGS`` with a strong-Wolfe line search, run **per problem**:
@@ -32,7 +36,7 @@ import torch
 
 from .observer import Observer
 
-__all__ = ["Reconstruction", "reconstruct", "SOLVERS", "DivergenceError"]
+__all__ = ["Reconstruction", "reconstruct", "SOLVERS", "DivergenceError", "GRAMIAN_MAX_N"]
 
 log = logging.getLogger("torchfield")
 
@@ -90,13 +94,33 @@ def _check(x, what, it):
                               "lam, and (for adam) the learning rate")
 
 
-def _cg(obs: Observer, y3, lam, p3, x3, tol=None, max_iter=None, log_every=0):
+def _normal_operator(obs: Observer, lam: float, operator: str):
+    """``v -> (G + lam I) v``: matrix-free sweeps, or the dense closed-form Gramian when cheaper."""
+    if operator not in ("auto", "sweep", "gramian"):
+        raise ValueError(f"unknown CG operator {operator!r}; use 'auto', 'sweep' or 'gramian'")
+    closed_form = hasattr(obs.propagator, "accessible_modes")
+    if operator == "gramian" or (operator == "auto" and closed_form and obs.n <= GRAMIAN_MAX_N):
+        Gm = obs.gramian()
+        Gm = Gm if obs.batched else Gm[None]
+        return lambda v: torch.matmul(v, Gm) + lam * v, "gramian"
+    return lambda v: obs._normal(v, lam), "sweep"
+
+
+#: ``cg`` with ``operator="auto"`` multiplies by the dense sampled Gramian (formed once in
+#: closed form, O(N^2) per product) up to this N when the propagator is spectral; beyond it,
+#: or for expm/rk4, every product is a forward and an adjoint sweep, O(M) propagations.
+GRAMIAN_MAX_N = 2048
+
+
+def _cg(obs: Observer, y3, lam, p3, x3, tol=None, max_iter=None, operator="auto", log_every=0):
     # 50 eps: 1e-14 in float64 reaches x* to ~1e-9 on the paper's case (cond ~1.6e7).
     tol = 50 * torch.finfo(obs.dtype).eps if tol is None else tol
     max_iter = max_iter or max(500, 4 * obs.n)
+    A, used = _normal_operator(obs, lam, operator)
     b = obs._rhs(y3, lam, p3)
+    _check(b, "CG right-hand side", 0)
     const = 0.5 * (obs._weighted(y3) * y3).sum((-2, -1)) + 0.5 * lam * _dot(p3, p3)
-    r = b - obs._normal(x3, lam)
+    r = b - A(x3)
     d = r.clone()
     rr = _dot(r, r)
     bnorm = b.norm(dim=-1).clamp_min(torch.finfo(b.dtype).tiny)
@@ -106,7 +130,7 @@ def _cg(obs: Observer, y3, lam, p3, x3, tol=None, max_iter=None, log_every=0):
     it = 0
     while active.any() and it < max_iter:
         it += 1
-        Ad = obs._normal(d, lam)
+        Ad = A(d)
         dAd = _dot(d, Ad)
         if (dAd[active] <= 0).any():
             raise DivergenceError(f"CG met a direction of non-positive curvature at iteration {it}: "
@@ -125,7 +149,7 @@ def _cg(obs: Observer, y3, lam, p3, x3, tol=None, max_iter=None, log_every=0):
         if log_every and it % log_every == 0:
             log.info("cg iteration %d: %d/%d fields active, max rel. residual %.3e", it,
                      int(active.sum()), active.numel(), float((rr.sqrt() / bnorm).max()))
-    return x3, iters, ~active, history
+    return x3, iters, ~active, history, {"operator": used}
 
 
 def _direct(obs: Observer, y3, lam, p3, x3, **unused):
@@ -139,7 +163,7 @@ def _direct(obs: Observer, y3, lam, p3, x3, **unused):
     b = obs._rhs(y3, lam, p3)
     x = torch.cholesky_solve(b.transpose(1, 2), chol).transpose(1, 2)
     zeros = torch.zeros(x.shape[:2], dtype=torch.long, device=x.device)
-    return x, zeros, torch.ones_like(zeros, dtype=torch.bool), []
+    return x, zeros, torch.ones_like(zeros, dtype=torch.bool), [], {}
 
 
 def _lbfgs(obs: Observer, y3, lam, p3, x3, tol=1e-10, max_iter=1000, history_size=20, log_every=0):
@@ -180,7 +204,7 @@ def _lbfgs(obs: Observer, y3, lam, p3, x3, tol=1e-10, max_iter=1000, history_siz
     history = [torch.stack([torch.stack([histories[g, b][min(i, len(histories[g, b]) - 1)]
                                          for b in range(B)]) for g in range(G)])
                for i in range(length)]
-    return out, iters, conv, history
+    return out, iters, conv, history, {"per_problem": True}
 
 
 def _adam(obs: Observer, y3, lam, p3, x3, tol=1e-8, max_iter=5000, lr=None, log_every=0):
@@ -189,6 +213,7 @@ def _adam(obs: Observer, y3, lam, p3, x3, tol=1e-8, max_iter=5000, lr=None, log_
         lr = 1e-2 * max(float(y3.abs().max()), 1e-12)
     opt = torch.optim.Adam([x], lr=lr)
     J, g = obs._gradient(x.detach(), y3, lam, p3)
+    _check(J, "Adam objective", 0)
     g0 = g.norm(dim=-1).clamp_min(torch.finfo(g.dtype).tiny)
     active = g.norm(dim=-1) > tol * g0
     iters = torch.zeros(active.shape, dtype=torch.long, device=x.device)
@@ -203,12 +228,13 @@ def _adam(obs: Observer, y3, lam, p3, x3, tol=1e-8, max_iter=5000, lr=None, log_
             x.copy_(torch.where(active[..., None], x, before))  # frozen fields stay put
         J, g = obs._gradient(x.detach(), y3, lam, p3)
         _check(J, "Adam objective", it)
+        _check(g, "Adam gradient", it)
         iters += active.long()
         history.append(J)
         active = active & (g.norm(dim=-1) > tol * g0)
         if log_every and it % log_every == 0:
             log.info("adam iteration %d: %d fields active, max J %.6g", it, int(active.sum()), float(J.max()))
-    return x.detach(), iters, ~active, history
+    return x.detach(), iters, ~active, history, {"lr": lr}
 
 
 SOLVERS = {"cg": _cg, "direct": _direct, "lbfgs": _lbfgs, "adam": _adam}
@@ -246,10 +272,12 @@ def reconstruct(obs: Observer, y, lam: float = 1e-6, method: str = "cg", prior=N
         x3 = p3.clone()
     t0 = time.perf_counter()
     with torch.no_grad():
-        x, iters, conv, history = SOLVERS[method](obs, y3, lam, p3, x3, **options)
+        x, iters, conv, history, extra = SOLVERS[method](obs, y3, lam, p3, x3, **options)
     with torch.no_grad():
         J, g = obs._gradient(x, y3, lam, p3)
-    _check(x, f"{method} result", int(iters.max()) if iters.numel() else 0)
+    final = int(iters.max()) if iters.numel() else 0
+    _check(x, f"{method} result", final)
+    _check(J, f"{method} objective", final)
     seconds = time.perf_counter() - t0
     hist = torch.stack([*history, J]) if history else J[None]
     return Reconstruction(
@@ -262,6 +290,6 @@ def reconstruct(obs: Observer, y, lam: float = 1e-6, method: str = "cg", prior=N
         history=hist.reshape(hist.shape[0], *lead.shape),
         seconds=seconds,
         lam=lam,
-        info={"propagator": obs.propagator_name, "options": options,
+        info={"propagator": obs.propagator_name, "options": options, **extra,
               "prior": prior if isinstance(prior, (str, type(None))) else "tensor"},
     )

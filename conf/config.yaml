@@ -1,0 +1,26 @@
+# The default job, the README's main one: the paper's grid case -- a Gaussian field on a
+# 10 x 10 grid, the first 30 robots read at 10 Hz for 50 s, reconstructed by CG on the
+# adjoint gradient. `python -m torchfield --cfg job` prints the composed config.
+defaults:
+  - config_schema        # the structured config (torchfield/app/config.py): types every key
+  - _self_
+  - network: grid
+  - field: gaussian
+  - sensors: first
+  - solver: cg
+  - propagator: auto
+  - noise: none
+  - hydra: default
+  - experiment: null     # conf/experiment/*.yaml: named runs, e.g. experiment=paper_chain
+
+mode: reconstruct        # reconstruct | observability (the observability figures)
+T: 50.0                  # observation horizon, s
+rate: 10.0               # sampling rate, Hz (M = round(T * rate) steps)
+lam: 1.0e-6              # Tikhonov weight
+prior: zero              # zero (the paper) | consensus (the accessible mean at t = T)
+dtype: float64           # float64 | float32
+device: cpu              # cpu | cuda | cuda:<i> | mps
+seed: 0                  # measurement noise, random sensors, random geometric graphs
+threads: 1               # torch intra-op threads per job; 0 = torch's default
+exact_max_n: 2500        # direct solve for dist_to_exact up to this N
+plot: true               # write field.png

@@ -1,0 +1,5 @@
+# Parallel jobs on this machine with joblib: hydra/launcher=local (or hydra/launcher=joblib).
+# Keep n_jobs * threads <= cores.
+defaults:
+  - joblib
+n_jobs: 2

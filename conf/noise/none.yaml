@@ -1,0 +1,2 @@
+# Noise-free measurements (the paper).
+sigma: 0.0

@@ -1,0 +1,2 @@
+# exp(-L t) by the 'auto' propagator (torchfield.propagators).
+name: auto

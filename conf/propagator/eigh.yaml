@@ -1,0 +1,2 @@
+# exp(-L t) by the 'eigh' propagator (torchfield.propagators).
+name: eigh

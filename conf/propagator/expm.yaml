@@ -1,0 +1,2 @@
+# exp(-L t) by the 'expm' propagator (torchfield.propagators).
+name: expm

@@ -1,0 +1,2 @@
+# exp(-L t) by the 'spectral' propagator (torchfield.propagators).
+name: spectral

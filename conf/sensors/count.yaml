@@ -1,0 +1,4 @@
+# The first `count` robots.
+kind: first
+ratio: null
+count: 30

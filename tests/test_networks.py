@@ -1,0 +1,164 @@
+import math
+
+import networkx as nx
+import numpy as np
+import pytest
+import torch
+
+import torchfield as tf
+
+
+def paper_chain(n):
+    """[Lap_chain]: 1 at both ends, 2 inside, -1 beside the diagonal."""
+    L = np.diag(np.r_[1.0, np.full(n - 2, 2.0), 1.0]) - np.eye(n, k=1) - np.eye(n, k=-1)
+    return L
+
+
+def paper_grid(l1, l2):
+    """[Lap_grid]: l2 diagonal blocks D1, D2, ..., D2, D1 of size l1, off-diagonal blocks -I."""
+    def D(edge_deg):
+        d = np.full(l1, edge_deg + 1.0)
+        d[[0, -1]] = edge_deg
+        return np.diag(d) - np.eye(l1, k=1) - np.eye(l1, k=-1)
+
+    L = np.zeros((l1 * l2, l1 * l2))
+    for b in range(l2):
+        blk = D(2.0) if b in (0, l2 - 1) else D(3.0)
+        L[b * l1:(b + 1) * l1, b * l1:(b + 1) * l1] = blk
+        if b + 1 < l2:
+            L[b * l1:(b + 1) * l1, (b + 1) * l1:(b + 2) * l1] = -np.eye(l1)
+            L[(b + 1) * l1:(b + 2) * l1, b * l1:(b + 1) * l1] = -np.eye(l1)
+    return L
+
+
+@pytest.mark.parametrize("n", [2, 3, 10, 49])
+def test_chain_laplacian_is_paper_form(n):
+    L = tf.chain(n).laplacian()
+    assert L.is_sparse
+    np.testing.assert_array_equal(L.to_dense().numpy(), paper_chain(n))
+
+
+@pytest.mark.parametrize("l1,l2", [(2, 2), (3, 3), (10, 10), (5, 3), (3, 7)])
+def test_grid_laplacian_is_paper_block_form(l1, l2):
+    np.testing.assert_array_equal(tf.grid(l1, l2).dense_laplacian().numpy(), paper_grid(l1, l2))
+
+
+@pytest.mark.parametrize("net", [tf.chain(17), tf.grid(6, 4), tf.grid(5), tf.ring(9), tf.torus(3, 5),
+                                 tf.torus(4)], ids=str)
+def test_analytic_spectrum_matches_eigvalsh(net):
+    exact = np.linalg.eigvalsh(net.dense_laplacian().numpy())
+    np.testing.assert_allclose(net.eigenvalues().numpy(), exact, atol=1e-10, rtol=0)
+
+
+def test_ring_and_torus_laplacians_are_circulant_degree_two_and_four():
+    for net, deg in [(tf.ring(7), 2), (tf.torus(4, 3), 4)]:
+        L = net.dense_laplacian().numpy()
+        np.testing.assert_array_equal(np.diag(L), deg)
+        np.testing.assert_allclose(L.sum(1), 0)
+
+
+@pytest.mark.parametrize("net", [tf.chain(25), tf.grid(4, 6), tf.random_geometric(40, 0.3, seed=3)], ids=str)
+def test_laplacian_is_symmetric_psd_with_zero_row_sums(net):
+    L = net.dense_laplacian()
+    assert torch.equal(L, L.T)
+    assert torch.allclose(L.sum(1), torch.zeros(net.n, dtype=L.dtype))
+    assert torch.linalg.eigvalsh(L).min() > -1e-12
+    assert torch.equal(net.laplacian(layout="csr").to_dense(), L)
+
+
+def test_grid_positions_follow_spec_labelling():
+    net = tf.grid(4, 3)
+    i = 2 * 4 + 1  # row 2, column 1
+    assert net.positions[i].tolist() == [(1 + 0.5) / 4, (2 + 0.5) / 3]
+
+
+def test_chain_is_serpentine_on_the_square_lattice():
+    n, side = 36, 6
+    pos = tf.chain(n).positions.numpy()
+    steps = np.linalg.norm(np.diff(pos, axis=0), axis=1)
+    np.testing.assert_allclose(steps, 1 / side)  # chain neighbours are lattice neighbours
+    grid_sites = {tuple(p) for p in np.round(tf.grid(side).positions.numpy(), 12)}
+    assert {tuple(p) for p in np.round(pos, 12)} == grid_sites
+    assert pos[side - 1, 0] > pos[0, 0] and pos[side, 0] == pos[side - 1, 0]  # row 1 turns back
+
+
+def test_chain_falls_back_to_a_line():
+    pos = tf.chain(10).positions
+    assert torch.allclose(pos[:, 1], torch.full((10,), 0.5, dtype=pos.dtype))
+    assert torch.allclose(pos[:, 0], (torch.arange(10) + 0.5).double() / 10)
+
+
+def test_from_edges_weighted_laplacian_against_dense_construction():
+    edges = [(0, 1), (1, 2), (2, 0), (2, 3)]
+    w = [1.0, 2.5, 0.5, 4.0]
+    net = tf.from_edges(edges, 4, weights=w)
+    A = np.zeros((4, 4))
+    for (i, j), wij in zip(edges, w):
+        A[i, j] = A[j, i] = wij
+    np.testing.assert_allclose(net.dense_laplacian().numpy(), np.diag(A.sum(1)) - A)
+    assert net.is_weighted and net.is_connected
+
+
+def test_from_networkx_matches_networkx_laplacian():
+    g = nx.petersen_graph()
+    for u, v in g.edges:
+        g[u][v]["weight"] = 1.0 + (u + v) % 3
+    net = tf.from_networkx(g)
+    ref = nx.laplacian_matrix(g, nodelist=list(g.nodes), weight="weight").toarray()
+    np.testing.assert_allclose(net.dense_laplacian().numpy(), ref)
+
+
+@pytest.mark.parametrize("edges,n,kw,match", [
+    ([], 3, {}, "at least one edge"),
+    ([(0, 0)], 3, {}, "self-loops"),
+    ([(0, 1), (1, 0)], 3, {}, "duplicate"),
+    ([(0, 3)], 3, {}, "0..2"),
+    ([(0, 1)], 2, {"weights": [-1.0]}, "> 0"),
+    ([(0, 1)], 2, {"weights": [1.0, 2.0]}, "shape"),
+])
+def test_from_edges_rejects_bad_graphs(edges, n, kw, match):
+    with pytest.raises(ValueError, match=match):
+        tf.from_edges(edges, n, **kw)
+
+
+def test_random_geometric_is_seeded_connected_and_respects_radius():
+    a, b = tf.random_geometric(60, 0.25, seed=7), tf.random_geometric(60, 0.25, seed=7)
+    assert torch.equal(a.edges, b.edges) and a.is_connected
+    d = torch.cdist(a.positions, a.positions)
+    i, j = a.edges.T
+    assert (d[i, j] <= 0.25).all()
+    mask = torch.triu(d <= 0.25, diagonal=1)
+    assert int(mask.sum()) == a.num_edges  # every close pair is an edge
+
+
+def test_disconnected_components_counted():
+    net = tf.from_edges([(0, 1), (2, 3)], 5)
+    assert net.components() == 3 and not net.is_connected
+
+
+def test_accessible_sets():
+    net = tf.grid(10)
+    assert torch.equal(net.first(30), torch.arange(30))
+    assert len(net.ratio(0.3)) == 30 and len(net.ratio(0.001)) == 1
+    r = net.random(12, seed=1)
+    assert len(r.unique()) == 12 and torch.equal(r, net.random(12, seed=1))
+    assert tf.sensor_count(0.25, 10) == round(2.5)
+
+
+@pytest.mark.parametrize("call,match", [
+    (lambda n: n.first(0), "1 <= k"),
+    (lambda n: n.first(101), "1 <= k"),
+    (lambda n: n.ratio(1.5), "0 < ratio"),
+    (lambda n: n.ratio(0.0), "0 < ratio"),
+    (lambda n: n.first(2.5), "integer"),
+])
+def test_accessible_errors(call, match):
+    with pytest.raises((ValueError, TypeError), match=match):
+        call(tf.grid(10))
+
+
+def test_bad_sizes():
+    for f, arg in [(tf.grid, 0), (tf.chain, 1), (tf.ring, 2), (tf.torus, 2)]:
+        with pytest.raises(ValueError):
+            f(arg)
+    assert math.isclose(float(tf.chain(2).eigenvalues()[1]), 2.0)

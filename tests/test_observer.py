@@ -1,0 +1,196 @@
+import numpy as np
+import pytest
+import torch
+
+import torchfield as tf
+from torchfield.networks import Network
+
+from conftest import dense_series, trapezoid
+
+F64 = torch.float64
+
+
+def _autograd_grad(obs, x0, y, lam, prior=None, adjoint=False):
+    x = x0.clone().requires_grad_(True)
+    J = obs.objective(x, y, lam, prior=prior, adjoint=adjoint)
+    (g,) = torch.autograd.grad(J.sum(), x)
+    return g
+
+
+def _rel(a, b):
+    return float((a - b).norm() / b.norm())
+
+
+@pytest.mark.parametrize("prop", ["eigh", "spectral", "expm", "rk4"])
+def test_hand_adjoint_equals_autograd_float64_batched(prop):
+    net = tf.grid(6, 5)
+    # rk4 at a loose tol: the adjoint is exact for the discrete scheme whatever its accuracy.
+    opts = {"tol": 1e-5} if prop == "rk4" else {}
+    obs = tf.Observer(net, net.first(9), T=5.0, propagator=prop, **opts)
+    x_true = torch.randn(4, net.n, dtype=F64)
+    y = obs.observe(x_true, noise=0.05, generator=torch.Generator().manual_seed(1))
+    x0 = torch.randn(4, net.n, dtype=F64)
+    prior = torch.randn(net.n, dtype=F64)
+    g = obs.gradient(x0, y, lam=1e-2, prior=prior)
+    assert g.shape == (4, net.n)
+    assert _rel(g, _autograd_grad(obs, x0, y, 1e-2, prior)) <= 1e-10
+
+
+def test_hand_adjoint_equals_autograd_for_a_batch_of_topologies():
+    nets = [tf.chain(36), tf.grid(6), tf.grid(9, 4), tf.random_geometric(36, 0.35, seed=1)]
+    obs = tf.Observer(nets, torch.arange(10), T=5.0, propagator="eigh")
+    x0 = torch.randn(4, 3, 36, dtype=F64)
+    y = obs.observe(torch.randn(4, 3, 36, dtype=F64))
+    g = obs.gradient(x0, y, lam=1e-3)
+    assert g.shape == (4, 3, 36)
+    assert _rel(g, _autograd_grad(obs, x0, y, 1e-3)) <= 1e-10
+    # and each topology's gradient is that network's own
+    for i, net in enumerate(nets):
+        gi = tf.Observer(net, torch.arange(10), T=5.0, propagator="expm").gradient(x0[i], y[i], 1e-3)
+        assert _rel(g[i], gi) <= 1e-10
+
+
+def test_hand_adjoint_float32_close_to_autograd():
+    net = tf.grid(8)
+    obs = tf.Observer(net, net.first(20), T=10.0, dtype=torch.float32)
+    y = obs.observe(tf.gaussian_field(net.positions))
+    x0 = torch.rand(2, net.n)
+    g = obs.gradient(x0, y, lam=1e-4)
+    assert g.dtype == torch.float32
+    assert _rel(g, _autograd_grad(obs, x0, y, 1e-4)) <= 1e-4
+
+
+def test_gradient_against_finite_differences_and_closed_form():
+    net = tf.ring(15)
+    obs = tf.Observer(net, [0, 4, 7], T=3.0, rate=5.0, propagator="expm")
+    x0 = torch.randn(net.n, dtype=F64)
+    y = obs.observe(torch.randn(net.n, dtype=F64))
+    lam = 0.1
+    g = obs.gradient(x0, y, lam)
+    for _ in range(3):
+        v = torch.randn(net.n, dtype=F64)
+        eps = 1e-3  # J is quadratic: the central difference is exact up to rounding
+        fd = (obs.objective(x0 + eps * v, y, lam) - obs.objective(x0 - eps * v, y, lam)) / (2 * eps)
+        assert abs(float(fd - g @ v)) <= 1e-8 * max(1.0, abs(float(fd)))
+
+
+def test_objective_matches_an_independent_dense_computation():
+    net = tf.grid(4, 3)
+    acc = np.array([0, 5, 11])
+    T, rate, lam = 2.0, 10.0, 0.3
+    x0 = np.random.randn(net.n)
+    prior = np.random.randn(net.n)
+    y = np.random.randn(round(T * rate) + 1, 3)
+    L = net.dense_laplacian().numpy()
+    r = dense_series(L, acc, x0, T, rate)[0] - y
+    w = trapezoid(round(T * rate), rate)
+    J_ref = 0.5 * np.sum(w[:, None] * r**2) + 0.5 * lam * np.sum((x0 - prior) ** 2)
+    g_ref = sum(w[m] * (np.linalg.matrix_power(np.eye(net.n), 1) @ __import__("scipy").linalg.expm(-L * m / rate))[acc].T @ r[m]
+                for m in range(len(w))) + lam * (x0 - prior)
+    for prop in ["eigh", "spectral", "expm"]:
+        obs = tf.Observer(net, torch.as_tensor(acc), T=T, rate=rate, propagator=prop)
+        J, g = obs.objective_and_gradient(torch.as_tensor(x0), torch.as_tensor(y), lam, prior=torch.as_tensor(prior))
+        assert abs(float(J) - J_ref) <= 1e-12 * J_ref
+        np.testing.assert_allclose(g.numpy(), g_ref, rtol=1e-10, atol=1e-12)
+
+
+def test_objective_composes_with_other_losses_through_the_adjoint_function():
+    net = tf.grid(5)
+    obs = tf.Observer(net, net.first(5), T=5.0)
+    y = obs.observe(tf.gaussian_field(net.positions))
+    x = torch.zeros(net.n, dtype=F64, requires_grad=True)
+    loss = obs.objective(x, y, 1e-3) * 2.0 + (x**2).sum()
+    loss.backward()
+    expected = 2.0 * obs.gradient(torch.zeros(net.n, dtype=F64), y, 1e-3) + 0.0
+    assert torch.allclose(x.grad, expected, atol=1e-13)
+
+
+def test_observe_with_adjoint_backward_matches_autograd():
+    net = tf.chain(20)
+    obs = tf.Observer(net, net.first(4), T=2.0)
+    x = torch.randn(3, 20, dtype=F64, requires_grad=True)
+    w = torch.randn(3, 21, 4, dtype=F64)
+    (ga,) = torch.autograd.grad((obs.observe(x) * w).sum(), x)
+    (gh,) = torch.autograd.grad((obs.observe(x, adjoint=True) * w).sum(), x)
+    assert _rel(gh, ga) <= 1e-12
+
+
+def test_shapes_single_and_batched():
+    net = tf.grid(4)
+    obs = tf.Observer(net, net.first(3), T=1.0)
+    assert obs.M == 10 and obs.observe(torch.zeros(16)).shape == (11, 3)
+    assert obs.observe(torch.zeros(5, 16)).shape == (5, 11, 3)
+    assert obs.t[-1] == 1.0 and abs(float(obs.weights.sum()) - 1.0) < 1e-15
+    nets = tf.Observer([net, tf.chain(16)], net.first(3), T=1.0)
+    assert nets.observe(torch.zeros(16)).shape == (2, 11, 3)  # one field on every topology
+
+
+def test_noise_is_seeded_and_has_the_requested_level():
+    net = tf.grid(10)
+    obs = tf.Observer(net, net.first(30))
+    x0 = tf.gaussian_field(net.positions)
+    clean = obs.observe(x0)
+    a = obs.observe(x0, noise=0.05, generator=torch.Generator().manual_seed(3))
+    b = obs.observe(x0, noise=0.05, generator=torch.Generator().manual_seed(3))
+    assert torch.equal(a, b)
+    assert abs(float((a - clean).std()) - 0.05) < 0.002  # 15030 samples
+
+
+def test_consensus_prior_is_the_mean_of_the_last_sample():
+    net = tf.grid(5)
+    obs = tf.Observer(net, net.first(5), T=50.0)
+    y = obs.observe(torch.full((25,), 36.0, dtype=F64) + torch.randn(25, dtype=F64))
+    lam = 1.0
+    x0 = torch.zeros(25, dtype=F64)
+    g = obs.gradient(x0, y, lam, prior="consensus")
+    g0 = obs.gradient(x0, y, 0.0)
+    assert torch.allclose(g - g0, lam * (x0 - y[-1].mean()), atol=1e-12)
+
+
+BAD = [
+    (lambda n: tf.Observer(n, [], T=1.0), ValueError, "empty"),
+    (lambda n: tf.Observer(n, torch.arange(17), T=1.0), ValueError, "exceeds N"),
+    (lambda n: tf.Observer(n, [0, 3, 3], T=1.0), ValueError, "duplicate accessible indices: \\[3\\]"),
+    (lambda n: tf.Observer(n, [0, 16], T=1.0), ValueError, "out of range 0..15: \\[16\\]"),
+    (lambda n: tf.Observer(n, [-1], T=1.0), ValueError, "out of range"),
+    (lambda n: tf.Observer(n, [0.5], T=1.0), TypeError, "integers"),
+    (lambda n: tf.Observer(n, [0], T=0.0), ValueError, "horizon T"),
+    (lambda n: tf.Observer(n, [0], T=-1.0), ValueError, "horizon T"),
+    (lambda n: tf.Observer(n, [0], T=1.0, rate=0.0), ValueError, "sampling rate"),
+    (lambda n: tf.Observer(n, [0], T=1.0, rate=float("nan")), ValueError, "sampling rate"),
+    (lambda n: tf.Observer(n, [0], T=1.0, propagator="euler"), ValueError, "unknown propagator 'euler'"),
+    (lambda n: tf.Observer(n, [0], T=1.0, dtype=torch.int64), TypeError, "dtype"),
+    (lambda n: tf.Observer([n, tf.grid(5)], [0], T=1.0), ValueError, "same N"),
+]
+
+
+@pytest.mark.parametrize("make,exc,match", BAD)
+def test_bad_observer_input_is_named(make, exc, match):
+    with pytest.raises(exc, match=match):
+        make(tf.grid(4))
+
+
+def test_network_with_no_edges_is_rejected():
+    empty = Network(3, torch.zeros(0, 2, dtype=torch.long), torch.zeros(0, dtype=F64),
+                    torch.rand(3, 2, dtype=F64), "isolated")
+    with pytest.raises(ValueError, match="no edges"):
+        tf.Observer(empty, [0], T=1.0)
+
+
+@pytest.mark.parametrize("call,match", [
+    (lambda o, y: o.gradient(torch.zeros(16), y, lam=-1.0), "lam"),
+    (lambda o, y: o.gradient(torch.zeros(16), y[:-1]), "M\\+1, k"),
+    (lambda o, y: o.gradient(torch.zeros(16), y[:, :2]), "M\\+1, k"),
+    (lambda o, y: o.gradient(torch.zeros(15), y), "N=16"),
+    (lambda o, y: o.gradient(torch.zeros(16), y.clone().index_fill_(0, torch.tensor([2]), float("nan"))), "y contains"),
+    (lambda o, y: o.gradient(torch.full((16,), float("inf")), y), "x0 contains"),
+    (lambda o, y: o.observe(torch.full((16,), float("nan"))), "x0 contains"),
+    (lambda o, y: o.observe(torch.zeros(16), noise=-1.0), "noise"),
+    (lambda o, y: o.gradient(torch.zeros(2, 16), torch.stack([y] * 3)), "does not match"),
+    (lambda o, y: o.gradient(torch.zeros(16), y, prior="mean"), "unknown prior"),
+])
+def test_bad_call_input_is_named(call, match):
+    obs = tf.Observer(tf.grid(4), [0, 1, 2], T=1.0)
+    y = obs.observe(torch.ones(16))
+    with pytest.raises(ValueError, match=match):
+        call(obs, y)

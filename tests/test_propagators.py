@@ -1,0 +1,115 @@
+import numpy as np
+import pytest
+import torch
+
+import torchfield as tf
+from torchfield.propagators import rk4_substeps, resolve_propagator
+
+from conftest import dense_gramian, dense_series, requires_cuda
+
+NETS = [tf.chain(30), tf.grid(6), tf.grid(7, 4), tf.ring(20), tf.torus(5, 4),
+        tf.random_geometric(30, 0.35, seed=2), tf.from_edges([(0, 1), (1, 2), (2, 3), (3, 0), (1, 3)], 4,
+                                                          weights=[1.0, 0.5, 2.0, 1.5, 0.25])]
+EXACT = ["expm", "eigh", "spectral"]
+
+
+@pytest.mark.parametrize("net", NETS, ids=str)
+@pytest.mark.parametrize("prop", EXACT + ["rk4"])
+def test_propagators_match_dense_scipy_expm(net, prop):
+    acc = net.random(min(5, net.n - 1), seed=1)
+    x0 = torch.randn(3, net.n, dtype=torch.float64)
+    T, rate = (1.5 if prop == "rk4" else 3.0), 10.0
+    y = tf.Observer(net, acc, T=T, rate=rate, propagator=prop).observe(x0).numpy()
+    ref = dense_series(net.dense_laplacian().numpy(), acc.numpy(), x0.numpy(), T, rate)
+    err = np.abs(y - ref).max() / np.abs(ref).max()
+    assert err <= 1e-10, f"{prop} on {net.name}: rel. error {err:.2e}"
+
+
+@pytest.mark.parametrize("net", [tf.chain(100), tf.grid(10), tf.grid(12, 8)], ids=str)
+def test_exact_propagators_agree_over_the_paper_horizon(net):
+    x0 = tf.gaussian_field(net.positions)
+    ys = [tf.Observer(net, net.first(30), propagator=p).observe(x0) for p in EXACT]
+    for y in ys[1:]:
+        assert (y - ys[0]).abs().max() <= 1e-10 * ys[0].abs().max()
+
+
+def test_rk4_error_bound_holds_and_substeps_are_minimal_enough():
+    net = tf.grid(5)
+    x0 = torch.randn(net.n, dtype=torch.float64)
+    ref = tf.Observer(net, torch.arange(net.n), T=5.0, propagator="expm").observe(x0)
+    for tol in (1e-6, 1e-9):
+        # The full state, not just the accessible robots, against the stated bound.
+        obs = tf.Observer(net, torch.arange(net.n), T=5.0, propagator="rk4", tol=tol)
+        err = (obs.observe(x0) - ref).norm(dim=-1).max() / x0.norm()
+        assert err <= tol
+        # Gershgorin bound 2 * max degree = 8 for a grid.
+        assert obs.propagator.substeps == rk4_substeps(8.0, 0.1, 50, tol)
+    assert rk4_substeps(8.0, 0.1, 50, 1e-12) > rk4_substeps(8.0, 0.1, 50, 1e-6) > 1
+
+
+@pytest.mark.parametrize("prop", ["eigh", "spectral", "expm"])
+def test_sampled_gramian_matches_dense_sum(prop):
+    net = tf.grid(5, 4)
+    acc = net.random(6, seed=4)
+    T, rate = 4.0, 5.0
+    G = tf.Observer(net, acc, T=T, rate=rate, propagator=prop).gramian().numpy()
+    ref = dense_gramian(net.dense_laplacian().numpy(), acc.numpy(), T, rate)
+    np.testing.assert_allclose(G, ref, atol=1e-11 * np.abs(ref).max())
+
+
+def test_topology_batch_equals_one_network_at_a_time():
+    nets = [tf.chain(36), tf.grid(6), tf.ring(36), tf.random_geometric(36, 0.35, seed=5)]
+    x0 = torch.randn(4, 2, 36, dtype=torch.float64)
+    for prop in ["eigh", "expm", "rk4"]:
+        kw = {"tol": 1e-12} if prop == "rk4" else {}
+        y = tf.Observer(nets, torch.arange(8), T=1.0, propagator=prop, **kw).observe(x0)
+        assert y.shape == (4, 2, 11, 8)
+        for g, net in enumerate(nets):
+            yg = tf.Observer(net, torch.arange(8), T=1.0, propagator="expm").observe(x0[g])
+            assert (y[g] - yg).abs().max() <= 1e-10 * yg.abs().max()
+
+
+def test_topology_batch_with_per_topology_accessible_sets():
+    nets = [tf.grid(6), tf.grid(6)]
+    acc = torch.stack([torch.arange(6), torch.arange(30, 36)])
+    x0 = torch.randn(36, dtype=torch.float64)
+    y = tf.Observer(nets, acc, T=1.0, propagator="spectral").observe(x0)  # same lattice: DCT path
+    assert y.shape == (2, 11, 6)
+    for g in range(2):
+        ref = tf.Observer(nets[g], acc[g], T=1.0, propagator="expm").observe(x0)
+        assert torch.allclose(y[g], ref, atol=1e-12)
+
+
+def test_auto_picks_an_exact_fast_propagator():
+    assert resolve_propagator("auto", [tf.grid(10)]) == "eigh"
+    assert resolve_propagator("auto", [tf.grid(64)]) == "lattice"
+    assert resolve_propagator("auto", [tf.random_geometric(1500, 0.05, seed=0, connected=False)]) == "rk4"
+    assert resolve_propagator("spectral", [tf.chain(10), tf.grid(2, 5)]) == "eigh"
+
+
+def test_unknown_propagator_is_named():
+    with pytest.raises(ValueError, match="unknown propagator 'magic'"):
+        tf.Observer(tf.grid(3), [0], propagator="magic")
+
+
+def test_float32_agrees_with_float64():
+    net = tf.grid(8)
+    x0 = tf.gaussian_field(net.positions)
+    for prop in ["eigh", "spectral", "expm", "rk4"]:
+        T = 1.0 if prop == "rk4" else 5.0
+        y32 = tf.Observer(net, net.first(16), T=T, propagator=prop, dtype=torch.float32).observe(x0)
+        y64 = tf.Observer(net, net.first(16), T=T, propagator=prop).observe(x0)
+        assert y32.dtype == torch.float32
+        assert (y32.double() - y64).abs().max() < 1e-5
+
+
+@requires_cuda
+@pytest.mark.gpu
+@pytest.mark.parametrize("prop", ["eigh", "spectral", "expm", "rk4"])
+def test_cuda_matches_cpu(prop):
+    net = tf.grid(8)
+    x0 = torch.randn(4, net.n, dtype=torch.float64)
+    yc = tf.Observer(net, net.first(10), T=2.0, propagator=prop, device="cuda").observe(x0)
+    assert yc.device.type == "cuda"
+    y = tf.Observer(net, net.first(10), T=2.0, propagator=prop).observe(x0)
+    assert torch.allclose(yc.cpu(), y, atol=1e-11)

@@ -1,0 +1,280 @@
+"""The analysis figures of SPEC §4-§5, each as a PNG with its data beside it (CSV and JSON).
+
+:func:`trace_bounds_figure`      Theorem 1 bounds and the exact trace vs sensor ratio, chain vs grid
+                                 (the paper's Fig. "bounds"; exact at N = 10^4 too).
+:func:`energy_figure`            first-order Laplacian energy vs N, chain vs grid (Fig. "performance").
+:func:`metrics_vs_error_figure`  every degree-of-observability metric against the reconstruction
+                                 error over sensor ratios: which metric predicts estimation quality.
+
+Each function returns a JSON-serialisable dict: the numbers drawn plus ``files`` (the paths
+written). Non-finite floats become ``None`` in the JSON. Chains and grids of equal N share the
+lattice sites (SPEC §1), the accessible robots are the first k (the paper's convention).
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import os
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from .fields import gaussian_field
+from .networks import chain, grid, sensor_count
+from .observability import gramian_diagonal, laplacian_energy, observability_metrics, trace_bounds
+from .observer import Observer
+from .plots import _save  # also selects the Agg backend
+from .solvers import reconstruct
+
+import matplotlib.pyplot as plt  # noqa: E402  (after .plots chose the backend)
+
+__all__ = ["trace_bounds_figure", "energy_figure", "metrics_vs_error_figure"]
+
+_COLORS = {"chain": "tab:red", "grid": "tab:blue"}
+
+
+def _square_side(n: int) -> int:
+    n = int(n)
+    side = math.isqrt(n)
+    if n < 4 or side * side != n:
+        raise ValueError(f"chain and grid are compared on a square lattice: N must be a perfect "
+                         f"square >= 4, got {n}")
+    return side
+
+
+def _ratios(ratios, default) -> np.ndarray:
+    r = np.asarray(default if ratios is None else ratios, dtype=float).reshape(-1)
+    if r.size == 0 or not np.all((r > 0) & (r <= 1)):
+        raise ValueError(f"sensor ratios must be a non-empty list in (0, 1], got {r.tolist()}")
+    return r
+
+
+def _clean(v):
+    """JSON-safe: tensors/arrays to lists, non-finite floats to None."""
+    if isinstance(v, dict):
+        return {k: _clean(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [_clean(x) for x in v]
+    if isinstance(v, (torch.Tensor, np.ndarray)):
+        return _clean(v.tolist())
+    if isinstance(v, (np.floating, float)):
+        return float(v) if math.isfinite(v) else None
+    if isinstance(v, np.integer):
+        return int(v)
+    if isinstance(v, np.bool_):
+        return bool(v)
+    return v
+
+
+def _write_atomic(path: Path, text: str) -> str:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+    return str(path)
+
+
+def _write_csv(path: Path, header: list, rows: list) -> str:
+    import io
+
+    buf = io.StringIO()
+    w = csv.writer(buf)
+    w.writerow(header)
+    w.writerows([[("" if isinstance(x, float) and not math.isfinite(x) else x) for x in r] for r in rows])
+    return _write_atomic(path, buf.getvalue())
+
+
+def _finish(result: dict, outdir: Path, stem: str, fig, header: list, rows: list) -> dict:
+    files = {
+        "png": str(_save(fig, outdir / f"{stem}.png")),
+        "csv": _write_csv(outdir / f"{stem}.csv", header, rows),
+    }
+    files["json"] = str(outdir / f"{stem}.json")
+    result = _clean({**result, "files": files})
+    _write_atomic(Path(files["json"]), json.dumps(result, indent=1))
+    return result
+
+
+# -------------------------------------------------------------------------- Fig. "bounds"
+def trace_bounds_figure(outdir, n: int = 100, ratios=None, T: float = 50.0) -> dict:
+    """Theorem 1 bounds and the exact ``tr W_O(0, T)`` vs sensor ratio, chain(n) vs grid(√n x √n).
+
+    The exact trace of the first k robots for every k at once: one :func:`gramian_diagonal`
+    (O(N log N)) and a cumulative sum. Writes ``trace_bounds_n{n}.{png,csv,json}``.
+    Default ratios: 0.01, 0.02, ..., 1. Returns ``ratio``, ``k``, per topology ``lower``,
+    ``exact``, ``upper`` (seconds), ``chain_over_grid`` (exact-trace ratio), ``files``.
+    """
+    side = _square_side(n)
+    r = _ratios(ratios, np.linspace(0.01, 1.0, 100))
+    ks = torch.tensor([sensor_count(x, n) for x in r])
+    result = {"n": n, "T": float(T), "ratio": r.tolist(), "k": ks.tolist()}
+    for name, net in (("chain", chain(n)), ("grid", grid(side))):
+        lower, upper = trace_bounds(net, ks, T)
+        exact = torch.cumsum(gramian_diagonal(net, T), 0)[ks - 1]
+        result[name] = {"lower": lower.tolist(), "exact": exact.tolist(), "upper": upper.tolist()}
+    result["chain_over_grid"] = (np.array(result["chain"]["exact"]) / np.array(result["grid"]["exact"])).tolist()
+
+    fig, ax = plt.subplots(figsize=(6.4, 4.6), constrained_layout=True)
+    for name in ("chain", "grid"):
+        d, col = result[name], _COLORS[name]
+        ax.fill_between(r, d["lower"], d["upper"], color=col, alpha=0.12)
+        ax.plot(r, d["upper"], "--", color=col, lw=1, label=f"{name}: upper bound")
+        ax.plot(r, d["exact"], "-", color=col, lw=2, label=f"{name}: exact (first k)")
+        ax.plot(r, d["lower"], ":", color=col, lw=1.5, label=f"{name}: lower bound")
+    ax.set_yscale("log")
+    ax.set_xlabel("sensor ratio k / N")
+    ax.set_ylabel(r"tr $W_O(0, T)$  (s)")
+    ax.set_title(f"Trace of the observability Gramian, N = {n}, T = {T:g} s")
+    ax.legend(fontsize=7, ncol=2)
+    ax.grid(True, which="both", alpha=0.3)
+    header = ["ratio", "k"] + [f"{t}_{q}" for t in ("chain", "grid") for q in ("lower", "exact", "upper")]
+    rows = [[r[i], int(ks[i])] + [result[t][q][i] for t in ("chain", "grid") for q in ("lower", "exact", "upper")]
+            for i in range(len(r))]
+    return _finish(result, Path(outdir), f"trace_bounds_n{n}", fig, header, rows)
+
+
+# --------------------------------------------------------------------- Fig. "performance"
+_DEFAULT_SIDES = (2, 3, 4, 5, 6, 8, 10, 13, 16, 20, 25, 32, 40, 50, 63, 79, 100, 200, 500, 1000)
+
+
+def _loglog_slope(x, y) -> float:
+    half = len(x) // 2  # the large-N half: the asymptotic growth, not the small-N transient
+    return float(np.polyfit(np.log(x[half:]), np.log(y[half:]), 1)[0]) if len(x) - half >= 2 else math.nan
+
+
+def energy_figure(outdir, sizes=None) -> dict:
+    """First-order Laplacian energy (SPEC §5) vs N for chain(N) and grid(√N x √N), log axes.
+
+    ``sizes``: perfect squares >= 4 (default 4 .. 10^6). Writes ``energy.{png,csv,json}``.
+    Returns ``n``, ``chain``, ``grid`` (seconds), ``chain_over_grid`` and the log-log
+    ``slope`` of each over the larger half of the sizes (chain: 2, as (N^2 - 1)/12).
+    """
+    sizes = [s * s for s in _DEFAULT_SIDES] if sizes is None else [int(s) for s in sizes]
+    if not sizes:
+        raise ValueError("sizes is empty: give at least one network size")
+    sides = [_square_side(s) for s in sizes]
+    order = np.argsort(sizes)
+    sizes, sides = [sizes[i] for i in order], [sides[i] for i in order]
+    hc = np.array([laplacian_energy(chain(s * s)) for s in sides])
+    hg = np.array([laplacian_energy(grid(s)) for s in sides])
+    n = np.array(sizes, dtype=float)
+    result = {"n": sizes, "chain": hc.tolist(), "grid": hg.tolist(),
+              "chain_over_grid": (hc / hg).tolist(),
+              "slope": {"chain": _loglog_slope(n, hc), "grid": _loglog_slope(n, hg)}}
+
+    fig, ax = plt.subplots(figsize=(6.4, 4.6), constrained_layout=True)
+    for name, h in (("chain", hc), ("grid", hg)):
+        ax.loglog(n, h, "o-", ms=3, color=_COLORS[name],
+                  label=f"{name} (slope {result['slope'][name]:.2f})")
+    ax.set_xlabel("number of robots N")
+    ax.set_ylabel(r"first-order Laplacian energy $\sum_{\lambda_i>0} 1/(2\lambda_i)$  (s)")
+    ax.set_title("Robustness to noise: lower is better")
+    ax.legend()
+    ax.grid(True, which="both", alpha=0.3)
+    rows = [[sizes[i], hc[i], hg[i]] for i in range(len(sizes))]
+    return _finish(result, Path(outdir), "energy", fig, ["n", "chain", "grid"], rows)
+
+
+# ------------------------------------------------------------ metrics vs reconstruction error
+# (key, label, log-x): the metrics drawn, one panel each.
+_PANELS = [
+    ("W_trace", r"tr $W_O$ (s)", True),
+    ("W_lambda_min", r"$\lambda_{min}(W_O)$ (noise; $\leq 0$ not drawn)", True),
+    ("W_pseudo_logdet", r"$\sum \log\lambda(W_O)$ above floor", False),
+    ("W_cond", r"cond $W_O$ (saturated)", True),
+    ("W_rank", r"numerical rank of $W_O$", False),
+    ("G_lambda_min", r"$\lambda_{min}(G+\lambda I)$", True),
+    ("G_logdet", r"log det$(G+\lambda I)$", False),
+    ("G_cond", r"cond$(G+\lambda I)$", True),
+    ("G_effective_rank", r"#eig$(G) > \lambda$", False),
+]
+
+
+def _few_log_ticks(ax):
+    # Log axes over dozens of decades get hundreds of minor tick labels, and laying them out
+    # costs matplotlib seconds per panel: a handful of major ticks reads just as well.
+    from matplotlib.ticker import LogLocator, NullLocator
+
+    for axis in (ax.xaxis, ax.yaxis):
+        if axis.get_scale() == "log":
+            axis.set_major_locator(LogLocator(numticks=5))
+            axis.set_minor_locator(NullLocator())
+
+
+def _average_ranks(a: np.ndarray) -> np.ndarray:
+    _, inverse, counts = np.unique(a, return_inverse=True, return_counts=True)
+    start = np.cumsum(counts) - counts
+    return (start + (counts - 1) / 2.0)[inverse]
+
+
+def _spearman(x, y) -> float:
+    """Spearman rank correlation (average ranks for ties); NaN where it is undefined."""
+    x, y = np.asarray(x, float), np.asarray(y, float)
+    ok = np.isfinite(x) & np.isfinite(y)
+    if ok.sum() < 3 or np.ptp(x[ok]) == 0 or np.ptp(y[ok]) == 0:
+        return math.nan
+    return float(np.corrcoef(_average_ranks(x[ok]), _average_ranks(y[ok]))[0, 1])
+
+
+def metrics_vs_error_figure(outdir, n: int = 100, ratios=None, T: float = 50.0, rate: float = 10.0,
+                            lam: float = 1e-6) -> dict:
+    """Each observability metric against the reconstruction error, chain(n) vs grid(√n x √n).
+
+    For every sensor ratio (default 0.05 .. 0.9): the first k robots, the Gaussian test field
+    (SPEC §6), noise-free data, ``reconstruct(method="direct")`` and its relative error, beside
+    :func:`~torchfield.observability.observability_metrics`. ``spearman`` is the rank
+    correlation of each metric with the error, pooled over both topologies: a metric that
+    predicts estimation quality across topologies has a strongly negative value.
+    Writes ``metrics_vs_error_n{n}.{png,csv,json}``.
+    """
+    side = _square_side(n)
+    r = _ratios(ratios, [0.05, 0.1, 0.15, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9])
+    nets = [chain(n), grid(side)]
+    x_true = torch.stack([gaussian_field(net.positions) for net in nets])  # (2, N): same lattice, two labellings
+    per = {"chain": {"error": []}, "grid": {"error": []}}
+    ks = []
+    for rho in r:
+        k = sensor_count(rho, n)
+        ks.append(k)
+        obs = Observer(nets, nets[0].first(k), T=T, rate=rate)  # the two topologies as one batch
+        err = reconstruct(obs, obs.observe(x_true), lam=lam, method="direct").relative_error(x_true)
+        m = observability_metrics(obs, lam)
+        for g, name in enumerate(("chain", "grid")):
+            per[name]["error"].append(float(err[g]))
+            for key, *_ in _PANELS:
+                per[name].setdefault(key, []).append(m[key][g])
+    pooled_err = per["chain"]["error"] + per["grid"]["error"]
+    spearman = {key: _spearman(per["chain"][key] + per["grid"][key], pooled_err) for key, *_ in _PANELS}
+    # The headline comparison at the paper's sensor ratio 0.3 (or the nearest one computed).
+    i = int(np.argmin(np.abs(r - 0.3)))
+    c, gr = per["chain"], per["grid"]
+    note = (f"at sensor ratio {r[i]:g} (k = {ks[i]}), the chain's trace {c['W_trace'][i]:.3g} s is "
+            f"{c['W_trace'][i] / gr['W_trace'][i]:.2f}x the grid's {gr['W_trace'][i]:.3g} s, yet its "
+            f"reconstruction error is {100 * c['error'][i]:.1f} % against {100 * gr['error'][i]:.2f} %")
+    result = {"n": n, "T": float(T), "rate": float(rate), "lam": float(lam), "ratio": r.tolist(), "k": ks,
+              "chain": per["chain"], "grid": per["grid"], "spearman": spearman, "note": note}
+
+    fig, axes = plt.subplots(3, 3, figsize=(12, 10), constrained_layout=True)
+    for ax, (key, label, logx) in zip(axes.flat, _PANELS):
+        for name in ("chain", "grid"):
+            x = np.array(per[name][key], float)
+            ax.plot(x, per[name]["error"], "o-", ms=4, color=_COLORS[name], label=name)
+        if logx:
+            ax.set_xscale("log")
+        ax.set_yscale("log")
+        _few_log_ticks(ax)
+        ax.set_xlabel(label)
+        ax.set_ylabel("relative error")
+        ax.set_title(f"Spearman (pooled) = {spearman[key]:+.2f}", fontsize=9)
+        ax.grid(True, which="both", alpha=0.3)
+    axes.flat[0].legend()
+    fig.suptitle(f"Which metric predicts reconstruction error? N = {n}, T = {T:g} s, {rate:g} Hz, "
+                 f"lam = {lam:g}, ratios {r.min():g}..{r.max():g}\n{note}", fontsize=9)
+    keys = ["error"] + [key for key, *_ in _PANELS]
+    header = ["ratio", "k", "topology"] + keys
+    rows = [[r[i], ks[i], name] + [per[name][key][i] for key in keys]
+            for name in ("chain", "grid") for i in range(len(r))]
+    return _finish(result, Path(outdir), f"metrics_vs_error_n{n}", fig, header, rows)

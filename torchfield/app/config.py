@@ -1,0 +1,374 @@
+"""Structured configs of the ``torchfield`` app, registered in Hydra's ConfigStore.
+
+The YAML files in ``conf/`` fill these dataclasses; the dataclasses give every key a type,
+so Hydra rejects a misspelt key or a wrong type at start-up, and Enums give the closed
+choices (an unknown ``solver.method`` fails with "expected one of [cg, direct, ...]").
+What types cannot say (ranges, a perfect-square grid, k <= N) is checked in
+``__post_init__``, which runs when :func:`to_config` turns the composed DictConfig into
+these objects, before the job computes or writes anything. Every message starts with the
+offending key and value, as it would be typed on the command line.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from dataclasses import dataclass
+from dataclasses import field as dc_field  # `field` is also a config key
+from enum import Enum
+from typing import List, Optional
+
+from hydra.core.config_store import ConfigStore
+from omegaconf import DictConfig, OmegaConf
+
+__all__ = [
+    "ConfigError", "AppConfig", "NetworkConf", "SensorsConf", "FieldConf", "SolverConf",
+    "PropagatorConf", "NoiseConf", "ObservabilityConf", "register", "to_config",
+]
+
+
+class ConfigError(ValueError):
+    """A configuration value is out of range or inconsistent; the message names the key."""
+
+
+def _choices(enum) -> str:
+    return ", ".join(m.name for m in enum)
+
+
+# Enum member names are what the user types (``network.kind=grid``); values mirror them.
+class NetworkKind(Enum):
+    chain = "chain"
+    grid = "grid"
+    ring = "ring"
+    torus = "torus"
+    random_geometric = "random_geometric"
+
+
+class SensorKind(Enum):
+    first = "first"
+    random = "random"
+
+
+class FieldKind(Enum):
+    gaussian = "gaussian"
+    salinity = "salinity"
+
+
+class Land(Enum):
+    error = "error"
+    nearest = "nearest"
+
+
+class Method(Enum):
+    cg = "cg"
+    direct = "direct"
+    lbfgs = "lbfgs"
+    adam = "adam"
+
+
+class PropagatorName(Enum):
+    auto = "auto"
+    spectral = "spectral"
+    eigh = "eigh"
+    expm = "expm"
+    rk4 = "rk4"
+
+
+class Prior(Enum):
+    zero = "zero"
+    consensus = "consensus"
+
+
+class DType(Enum):
+    float64 = "float64"
+    float32 = "float32"
+
+
+class Mode(Enum):
+    reconstruct = "reconstruct"
+    observability = "observability"
+
+
+class Figure(Enum):
+    trace_bounds = "trace_bounds"
+    energy = "energy"
+    metrics_vs_error = "metrics_vs_error"
+
+
+def _int_at_least(value, key: str, minimum: int):
+    if value is not None and value < minimum:
+        raise ConfigError(f"{key}={value}: must be an integer >= {minimum}")
+
+
+@dataclass
+class NetworkConf:
+    """``network`` group. ``n`` robots; for grid/torus ``n`` must be a perfect square unless
+    ``l1`` (robots per row) or ``l1`` and ``l2`` give the shape. ``radius``/``seed``: random_geometric."""
+
+    kind: NetworkKind = NetworkKind.grid
+    n: Optional[int] = 100
+    l1: Optional[int] = None
+    l2: Optional[int] = None
+    radius: float = 0.2
+    seed: int = 0
+
+    def __post_init__(self):
+        lattice = self.kind in (NetworkKind.grid, NetworkKind.torus)
+        side_min = 3 if self.kind is NetworkKind.torus else 1
+        for key in ("l1", "l2"):
+            value = getattr(self, key)
+            if value is not None and not lattice:
+                raise ConfigError(f"network.{key}={value}: only grid and torus take l1/l2 "
+                                  f"(network.kind={self.kind.name}); set network.n instead")
+            _int_at_least(value, f"network.{key}", side_min)
+        n_min = {NetworkKind.ring: 3, NetworkKind.torus: 9}.get(self.kind, 2)
+        _int_at_least(self.n, "network.n", n_min)
+        if self.kind is NetworkKind.random_geometric and not self.radius > 0:
+            raise ConfigError(f"network.radius={self.radius}: must be > 0")
+        if lattice:
+            self.shape()  # raises for a non-square n or an inconsistent l1/l2/n
+        elif self.n is None:
+            raise ConfigError(f"network.n=null: {self.kind.name} needs a number of robots")
+
+    def shape(self) -> tuple[int, int]:
+        """``(l1, l2)`` of a grid or torus, from ``n``, ``l1`` and ``l2``."""
+        n, l1, l2 = self.n, self.l1, self.l2
+        if l1 is not None and l2 is not None:
+            if n is not None and n != l1 * l2:
+                raise ConfigError(f"network.n={n} conflicts with network.l1 * network.l2 = "
+                                  f"{l1} * {l2} = {l1 * l2}; set network.n=null or drop l1/l2")
+            return l1, l2
+        if n is None:
+            raise ConfigError(f"network.n=null: a {self.kind.name} needs network.n, or both "
+                              "network.l1 and network.l2")
+        if l1 is not None or l2 is not None:
+            side = l1 if l1 is not None else l2
+            if n % side:
+                key = "l1" if l1 is not None else "l2"
+                raise ConfigError(f"network.n={n} is not a multiple of network.{key}={side}")
+            return (side, n // side) if l1 is not None else (n // side, side)
+        side = math.isqrt(n)
+        if side * side != n:
+            lo, hi = side * side, (side + 1) ** 2
+            raise ConfigError(
+                f"network.n={n} is not a perfect square: a square {self.kind.name} needs n = l*l "
+                f"(e.g. {lo} or {hi}); for an l1 x l2 {self.kind.name} set network.l1 (and "
+                "network.l2, or network.n=null)")
+        return side, side
+
+    def size(self) -> int:
+        if self.kind in (NetworkKind.grid, NetworkKind.torus):
+            l1, l2 = self.shape()
+            return l1 * l2
+        return int(self.n)
+
+
+@dataclass
+class SensorsConf:
+    """``sensors`` group: the accessible robots, ``first`` k labels or a seeded ``random`` set.
+    Exactly one of ``ratio`` (k = round(ratio N), at least 1) and ``count`` (k) is set."""
+
+    kind: SensorKind = SensorKind.first
+    ratio: Optional[float] = 0.3
+    count: Optional[int] = None
+    seed: int = 0
+
+    def __post_init__(self):
+        if (self.ratio is None) == (self.count is None):
+            raise ConfigError(
+                f"sensors.ratio={_show(self.ratio)} and sensors.count={_show(self.count)}: set exactly "
+                "one (e.g. sensors=count sensors.count=30, or sensors.ratio=0.3)")
+        if self.ratio is not None and not (0.0 < self.ratio <= 1.0):
+            raise ConfigError(f"sensors.ratio={self.ratio}: must satisfy 0 < ratio <= 1")
+        _int_at_least(self.count, "sensors.count", 1)
+
+
+@dataclass
+class FieldConf:
+    """``field`` group. gaussian: ``center``, ``width``, ``amplitude`` on the unit square.
+    salinity: a shipped ``box`` at ``depth`` m, or a NetCDF ``path`` (``variable``, ``bbox``
+    = [lon_min, lon_max, lat_min, lat_max]); ``land`` says what a robot on land reads."""
+
+    kind: FieldKind = FieldKind.gaussian
+    center: List[float] = dc_field(default_factory=lambda: [0.5, 0.5])
+    width: float = 0.15
+    amplitude: float = 1.0
+    box: str = "natl_subtropical"
+    depth: float = 25.0
+    path: Optional[str] = None
+    variable: str = "s_an"
+    bbox: Optional[List[float]] = None
+    land: Land = Land.nearest
+
+    def __post_init__(self):
+        if len(self.center) != 2:
+            raise ConfigError(f"field.center={list(self.center)}: must be [x, y]")
+        if not self.width > 0:
+            raise ConfigError(f"field.width={self.width}: must be > 0")
+        if self.bbox is not None and len(self.bbox) != 4:
+            raise ConfigError(f"field.bbox={list(self.bbox)}: must be [lon_min, lon_max, lat_min, lat_max]")
+
+
+@dataclass
+class SolverConf:
+    """``solver`` group: ``method`` and its stopping rule (``null`` = the library's default).
+    ``log_every`` > 0 logs progress every that many iterations."""
+
+    method: Method = Method.cg
+    tol: Optional[float] = None
+    max_iter: Optional[int] = None
+    log_every: int = 0
+    lr: Optional[float] = None  # adam
+    history_size: int = 20  # lbfgs
+
+    def __post_init__(self):
+        if self.tol is not None and not self.tol > 0:
+            raise ConfigError(f"solver.tol={self.tol}: must be > 0 (or null for the default)")
+        _int_at_least(self.max_iter, "solver.max_iter", 1)
+        _int_at_least(self.log_every, "solver.log_every", 0)
+        if self.lr is not None and not self.lr > 0:
+            raise ConfigError(f"solver.lr={self.lr}: must be > 0")
+        _int_at_least(self.history_size, "solver.history_size", 1)
+
+    def options(self) -> dict:
+        """Keyword options of :func:`torchfield.reconstruct` for this method."""
+        if self.method is Method.direct:
+            return {}
+        opts = {"log_every": self.log_every}
+        if self.tol is not None:
+            opts["tol"] = self.tol
+        if self.max_iter is not None:
+            opts["max_iter"] = self.max_iter
+        if self.method is Method.adam and self.lr is not None:
+            opts["lr"] = self.lr
+        if self.method is Method.lbfgs:
+            opts["history_size"] = self.history_size
+        return opts
+
+
+@dataclass
+class PropagatorConf:
+    """``propagator`` group: how ``exp(-L t)`` is applied; ``tol`` is rk4's step-size target."""
+
+    name: PropagatorName = PropagatorName.auto
+    tol: Optional[float] = None
+
+    def __post_init__(self):
+        if self.tol is not None and self.name is not PropagatorName.rk4:
+            raise ConfigError(f"propagator.tol={self.tol}: only propagator=rk4 takes a tolerance")
+        if self.tol is not None and not self.tol > 0:
+            raise ConfigError(f"propagator.tol={self.tol}: must be > 0")
+
+
+@dataclass
+class NoiseConf:
+    """``noise`` group: i.i.d. Gaussian measurement noise of standard deviation ``sigma``
+    (field units), seeded by the top-level ``seed``."""
+
+    sigma: float = 0.0
+
+    def __post_init__(self):
+        if not (self.sigma >= 0 and math.isfinite(self.sigma)):
+            raise ConfigError(f"noise.sigma={self.sigma}: must be a finite number >= 0")
+
+
+@dataclass
+class ObservabilityConf:
+    """``mode=observability``: which figures of the observability analysis to draw.
+    ``n`` is the network size of the trace-bounds and metrics figures (a perfect square),
+    ``ratios``/``sizes`` null for the analysis' defaults."""
+
+    figures: List[Figure] = dc_field(default_factory=lambda: list(Figure))
+    n: int = 100
+    ratios: Optional[List[float]] = None
+    sizes: Optional[List[int]] = None
+
+    def __post_init__(self):
+        side = math.isqrt(self.n) if self.n > 0 else 0
+        if side < 2 or side * side != self.n:
+            raise ConfigError(f"observability.n={self.n}: must be a perfect square >= 4 "
+                              "(chain(n) is compared with the sqrt(n) x sqrt(n) grid)")
+        for r in self.ratios or []:
+            if not 0 < r <= 1:
+                raise ConfigError(f"observability.ratios contains {r}: each must satisfy 0 < ratio <= 1")
+        for s in self.sizes or []:
+            if s < 4:
+                raise ConfigError(f"observability.sizes contains {s}: each must be >= 4")
+
+
+_DEVICE = re.compile(r"^(cpu|cuda(:\d+)?|mps)$")
+
+
+@dataclass
+class AppConfig:
+    """The whole job. ``T`` (s), ``rate`` (Hz), ``lam`` (Tikhonov weight), ``prior``,
+    ``dtype``, ``device``, ``seed`` (noise and random draws), ``threads`` (torch intra-op
+    threads; 0 keeps torch's default; 1 suits parallel sweeps on few cores),
+    ``exact_max_n`` (largest N for the direct solve behind ``dist_to_exact``)."""
+
+    network: NetworkConf = dc_field(default_factory=NetworkConf)
+    field: FieldConf = dc_field(default_factory=FieldConf)
+    sensors: SensorsConf = dc_field(default_factory=SensorsConf)
+    solver: SolverConf = dc_field(default_factory=SolverConf)
+    propagator: PropagatorConf = dc_field(default_factory=PropagatorConf)
+    noise: NoiseConf = dc_field(default_factory=NoiseConf)
+    observability: ObservabilityConf = dc_field(default_factory=ObservabilityConf)
+    mode: Mode = Mode.reconstruct
+    T: float = 50.0
+    rate: float = 10.0
+    lam: float = 1e-6
+    prior: Prior = Prior.zero
+    dtype: DType = DType.float64
+    device: str = "cpu"
+    seed: int = 0
+    threads: int = 1
+    exact_max_n: int = 2500
+    plot: bool = True
+
+    def __post_init__(self):
+        for key in ("T", "rate"):
+            value = getattr(self, key)
+            if not (value > 0 and math.isfinite(value)):
+                unit = "s" if key == "T" else "Hz"
+                raise ConfigError(f"{key}={value}: must be a finite number > 0 {unit}")
+        if round(self.T * self.rate) < 1:
+            raise ConfigError(f"T={self.T}, rate={self.rate}: T * rate < 1 gives fewer than two samples")
+        if not (self.lam >= 0 and math.isfinite(self.lam)):
+            raise ConfigError(f"lam={self.lam}: must be a finite number >= 0")
+        if self.lam == 0 and self.solver.method is Method.direct:
+            raise ConfigError("lam=0 with solver=direct: G is singular for k < N; use lam > 0")
+        if not _DEVICE.match(self.device):
+            raise ConfigError(f"device={self.device}: expected cpu, cuda, cuda:<index> or mps")
+        _int_at_least(self.threads, "threads", 0)
+        _int_at_least(self.exact_max_n, "exact_max_n", 0)
+        if self.mode is Mode.reconstruct:
+            n = self.network.size()
+            if self.sensors.count is not None and self.sensors.count > n:
+                raise ConfigError(f"sensors.count={self.sensors.count}: exceeds the network's N={n}")
+
+    @property
+    def torch_dtype(self):
+        import torch
+
+        return getattr(torch, self.dtype.name)
+
+
+def _show(v) -> str:
+    return "null" if v is None else str(v)
+
+
+def register(cs: ConfigStore | None = None) -> ConfigStore:
+    """Store the schema. ``config.yaml`` lists ``config_schema`` first in its defaults, so the
+    group files merge into typed nodes: an unknown key or a wrong type fails at composition."""
+    cs = cs or ConfigStore.instance()
+    cs.store(name="config_schema", node=AppConfig)
+    return cs
+
+
+def to_config(cfg: DictConfig) -> AppConfig:
+    """The composed DictConfig as an :class:`AppConfig`, validated (raises :class:`ConfigError`)."""
+    cfg = OmegaConf.masked_copy(cfg, [k for k in cfg if k != "hydra"]) if "hydra" in cfg else cfg
+    obj = OmegaConf.to_object(cfg)
+    if not isinstance(obj, AppConfig):  # composed without the schema (should not happen)
+        raise ConfigError("the configuration was not composed against config_schema")
+    return obj

@@ -1,0 +1,74 @@
+"""Atomic file writes: a reader (or ``torchfield-collect``) never sees a half-written file.
+
+Each writer fills a hidden temporary file in the destination folder and ``os.replace``-s
+it onto the final name, which is atomic on POSIX and Windows within one file system.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["write_json", "write_npz", "json_safe"]
+
+
+def json_safe(v):
+    """Tensors/arrays to lists, numpy scalars to Python, non-finite floats to None, paths to str."""
+    if hasattr(v, "detach"):
+        v = v.detach().cpu().numpy()
+    if isinstance(v, np.ndarray):
+        return json_safe(v.tolist())
+    if isinstance(v, dict):
+        return {str(k): json_safe(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [json_safe(x) for x in v]
+    if isinstance(v, (np.floating, float)):
+        v = float(v)
+        return v if math.isfinite(v) else None
+    if isinstance(v, np.integer):
+        return int(v)
+    if isinstance(v, np.bool_):
+        return bool(v)
+    if isinstance(v, Path):
+        return str(v)
+    return v
+
+
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
+def _atomic(path, write) -> Path:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            write(f)
+            f.flush()
+            os.fsync(f.fileno())
+        os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes 0600; give the usual permissions
+        os.replace(tmp, path)
+    except BaseException:
+        # Leave nothing behind, not even the temporary file, on any failure (incl. Ctrl-C).
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+    return path
+
+
+def write_json(path, obj) -> Path:
+    text = json.dumps(json_safe(obj), indent=2, sort_keys=False, allow_nan=False) + "\n"
+    return _atomic(path, lambda f: f.write(text.encode()))
+
+
+def write_npz(path, **arrays) -> Path:
+    # A file object, not a name: np.savez would append ".npz" to the temporary name.
+    return _atomic(path, lambda f: np.savez(f, **arrays))

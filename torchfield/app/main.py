@@ -1,0 +1,79 @@
+"""``torchfield`` / ``python -m torchfield``: one configured job, or a sweep with ``-m``.
+
+    python -m torchfield                                   # the default: paper's grid case
+    python -m torchfield network=chain sensors.ratio=0.5
+    python -m torchfield -m network=chain,grid sensors.ratio=0.1,0.2,0.3,0.5 network.n=100,400,2500
+    python -m torchfield experiment=paper_chain
+    python -m torchfield mode=observability observability.n=10000
+
+Where the configs come from: ``$TORCHFIELD_CONFIG_DIR`` if set, else the repository's
+``conf/`` (a clone or an editable install), else ``torchfield/conf/`` inside an installed
+package. Add your own groups with Hydra's ``--config-dir``.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import sys
+from pathlib import Path
+
+import hydra
+from hydra.core.hydra_config import HydraConfig
+from hydra.types import RunMode
+from omegaconf import DictConfig
+
+from .config import ConfigError, register, to_config
+from .run import run_job, write_failure
+
+__all__ = ["main", "config_dir"]
+
+log = logging.getLogger("torchfield.app")
+
+
+def config_dir() -> Path:
+    """The folder holding ``config.yaml`` (see the module docstring for the search order)."""
+    env = os.environ.get("TORCHFIELD_CONFIG_DIR")
+    if env:
+        return Path(env).expanduser().resolve()
+    here = Path(__file__).resolve()
+    candidates = [here.parents[2] / "conf", here.parents[1] / "conf"]  # repo conf/, packaged copy
+    for c in candidates:
+        if (c / "config.yaml").is_file():
+            return c
+    return candidates[0]
+
+
+register()  # the schema must be in the ConfigStore before Hydra composes
+
+
+@hydra.main(version_base="1.3", config_path=str(config_dir()), config_name="config")
+def _app(cfg: DictConfig):
+    hc = HydraConfig.get()
+    outdir = Path(hc.runtime.output_dir)
+    single = hc.mode == RunMode.RUN
+    try:
+        conf = to_config(cfg)
+        return run_job(conf, outdir)
+    except (ConfigError, RuntimeError) as e:
+        # Our own messages name the key or the missing piece: no traceback for a single run.
+        # In a sweep, raise so the launcher marks this job failed and the others go on.
+        if isinstance(e, ConfigError):
+            write_failure(outdir, e)
+        if single:
+            log.error("%s", e)
+            raise SystemExit(f"torchfield: {e}") from None
+        raise
+
+
+def main():
+    """Console-script entry point (``torchfield``)."""
+    conf = config_dir()
+    if not (conf / "config.yaml").is_file():
+        sys.exit(f"torchfield: no config.yaml in {conf}; set TORCHFIELD_CONFIG_DIR to the conf/ folder "
+                 "of a torchfield checkout")
+    _app()
+
+
+if __name__ == "__main__":
+    main()
