@@ -12,7 +12,7 @@ RSS before the call (torch's import alone is ~0.3 GB).
 The networks are spectrum-only lattice descriptors (a ``Network`` with the lattice kind and
 shape and an empty edge list): the analysis reads nothing else, while the core constructors
 materialise every edge and position (``tf.grid(10**4)``: 2e8 edges, ~15 GB). Their cost is
-measured separately (``build`` rows, N <= 1e7) so the table shows what each part costs.
+measured separately (``build`` rows, N <= 1e6) so the table shows what each part costs.
 """
 
 from __future__ import annotations
@@ -37,6 +37,7 @@ def _descriptor(kind: str, n: int):
     import math
 
     import torch
+
     import torchfield as tf
 
     if kind == "chain":
@@ -70,10 +71,10 @@ def run_case(kind: str, n: int, op: str, repeats: int, threads: int | None) -> d
         net = _descriptor(kind, n)
         if op == "trace":
             acc = torch.arange(n // 10)
-            call = lambda: float(gramian_trace(net, acc, 50.0))  # noqa: E731
+            call = lambda: float(gramian_trace(net, acc, 50.0))
         else:
             ks = torch.clamp((torch.linspace(0.01, 1.0, 100) * n).round().long(), 1, n)
-            call = lambda: float(trace_bounds(net, ks, 50.0)[1][-1])  # noqa: E731
+            call = lambda: float(trace_bounds(net, ks, 50.0)[1][-1])
         base = _rss_bytes()
         times = []
         for _ in range(repeats):
@@ -108,7 +109,7 @@ def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--out", default="docs/bench_observability.json")
     p.add_argument("--sizes", nargs="+", type=float, default=[1e4, 1e6, 1e8])
-    p.add_argument("--build-max", type=float, default=1e7, help="largest N whose constructor is timed")
+    p.add_argument("--build-max", type=float, default=1e6, help="largest N whose constructor is timed")
     p.add_argument("--threads", type=int, default=None)
     p.add_argument("--case", nargs=4, metavar=("KIND", "N", "OP", "REPEATS"), help=argparse.SUPPRESS)
     a = p.parse_args(argv)
@@ -121,14 +122,14 @@ def main(argv=None):
 
     sizes = [int(s) for s in a.sizes]
     cases = [(k, n, op) for n in sizes for k in ("chain", "grid") for op in ("trace", "bounds")]
-    cases += [(k, n, "build") for n in sorted(set(sizes) | {10**7}) if n <= a.build_max for k in ("chain", "grid")]
+    cases += [(k, n, "build") for n in sizes if n <= a.build_max for k in ("chain", "grid")]
     rows = []
     print(f"{'topology':8} {'N':>11} {'op':7} {'median s':>10} {'repeats':>7} {'peak extra':>11} {'B/robot':>8}")
     for kind, n, op in cases:
         cmd = [sys.executable, __file__, "--case", kind, str(n), op, str(_repeats(n) if op != "build" else 1)]
         if a.threads:
             cmd += ["--threads", str(a.threads)]
-        res = subprocess.run(cmd, capture_output=True, text=True)
+        res = subprocess.run(cmd, capture_output=True, text=True, check=False)
         if res.returncode != 0:
             row = {"kind": kind, "n": n, "op": op, "error": res.stderr.strip().splitlines()[-1:]}
             print(f"{kind:8} {n:>11,} {op:7} FAILED {row['error']}")

@@ -6,6 +6,7 @@ diagonalise them with numpy/scipy, so none of them shares code with torchfield.
 
 import json
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -89,14 +90,15 @@ DENSE_NETS = [tf.chain(2), tf.chain(3), tf.chain(17), tf.chain(400), tf.grid(1, 
 
 
 @pytest.mark.parametrize("net", DENSE_NETS, ids=lambda n: n.name)
-@pytest.mark.parametrize("T", [0.3, 50.0])
-def test_fast_diagonal_matches_dense_eigh(net, T):
-    d_ref = dense_diagonal(reference_laplacian(net), T)
-    assert rel(gramian_diagonal(net, T).numpy(), d_ref) < REL
-    k = max(1, net.n // 3)
-    for acc in (net.first(k), net.random(k, seed=1)):
-        ref = d_ref[acc.numpy()].sum()
-        assert abs(float(gramian_trace(net, acc, T)) - ref) < REL * ref
+def test_fast_diagonal_matches_dense_eigh(net):
+    w, V = np.linalg.eigh(reference_laplacian(net))
+    for T in (0.3, 50.0):
+        d_ref = (V**2) @ c_of(w, T)
+        assert rel(gramian_diagonal(net, T).numpy(), d_ref) < REL
+        k = max(1, net.n // 3)
+        for acc in (net.first(k), net.random(k, seed=1)):
+            ref = d_ref[acc.numpy()].sum()
+            assert abs(float(gramian_trace(net, acc, T)) - ref) < REL * ref
 
 
 @pytest.mark.parametrize("shape", [(2500,), (50, 50), (25, 100)])
@@ -372,7 +374,7 @@ def test_trace_bounds_figure_files(tmp_path):
     assert _is_png(out["files"]["png"])
     data = _strict_json(out["files"]["json"])
     assert data["k"] == [10, 30, 100]
-    lines = open(out["files"]["csv"]).read().strip().splitlines()
+    lines = Path(out["files"]["csv"]).read_text().strip().splitlines()
     assert len(lines) == 4 and lines[0].startswith("ratio,k,chain_lower")
     for name, L in (("chain", path_laplacian(100)), ("grid", grid_laplacian(10, 10))):
         d = dense_diagonal(L, 50.0)
@@ -394,7 +396,9 @@ def test_energy_figure_files(tmp_path):
 
 
 def test_metrics_vs_error_figure_files(tmp_path):
+    threads = torch.get_num_threads()
     out = metrics_vs_error_figure(tmp_path, n=100, ratios=[0.3, 0.6])
+    assert torch.get_num_threads() == threads  # its one-thread section restores the setting
     data = _strict_json(out["files"]["json"])
     assert _is_png(out["files"]["png"]) and data["k"] == [30, 60]
     c, g = data["chain"], data["grid"]
@@ -403,7 +407,7 @@ def test_metrics_vs_error_figure_files(tmp_path):
     d = dense_diagonal(path_laplacian(100), 50.0)
     assert c["W_trace"][0] == pytest.approx(d[:30].sum(), rel=1e-9)
     assert all(e_small > e_big for e_small, e_big in zip(c["error"], c["error"][1:]))
-    assert len(open(out["files"]["csv"]).read().strip().splitlines()) == 1 + 2 * 2
+    assert len(Path(out["files"]["csv"]).read_text().strip().splitlines()) == 1 + 2 * 2
 
 
 @pytest.mark.parametrize("net", [tf.chain(300), tf.grid(20, 31), tf.grid(3, 100)], ids=lambda n: n.name)

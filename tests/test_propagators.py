@@ -83,7 +83,8 @@ def test_topology_batch_with_per_topology_accessible_sets():
 def test_auto_picks_an_exact_fast_propagator():
     assert resolve_propagator("auto", [tf.grid(10)]) == "eigh"
     assert resolve_propagator("auto", [tf.grid(64)]) == "lattice"
-    assert resolve_propagator("auto", [tf.random_geometric(1500, 0.05, seed=0, connected=False)]) == "rk4"
+    assert resolve_propagator("auto", [tf.random_geometric(1500, 0.05, seed=0, connected=False)]) == "eigh"
+    assert resolve_propagator("auto", [tf.chain(5000), tf.grid(50, 100)]) == "rk4"
     assert resolve_propagator("spectral", [tf.chain(10), tf.grid(2, 5)]) == "eigh"
 
 

@@ -6,7 +6,7 @@ communication topology matters. Conventions: ``SPEC.md`` (shipped as ``docs/SPEC
 """
 
 from .dct import dct, idct
-from .fields import gaussian_field
+from .fields import GriddedField, gaussian_field
 from .networks import (
     Network,
     chain,
@@ -18,7 +18,17 @@ from .networks import (
     sensor_count,
     torus,
 )
+from .observability import (
+    gramian,
+    gramian_diagonal,
+    gramian_trace,
+    laplacian_energy,
+    modal_weights,
+    observability_metrics,
+    trace_bounds,
+)
 from .observer import Observer
+from .ocean import open_netcdf, salinity, salinity_boxes, salinity_study
 from .propagators import PROPAGATORS, make_propagator
 from .solvers import SOLVERS, DivergenceError, Reconstruction, reconstruct
 
@@ -28,4 +38,6 @@ __all__ = [
     "Network", "chain", "grid", "ring", "torus", "random_geometric", "from_edges", "from_networkx",
     "sensor_count", "Observer", "PROPAGATORS", "make_propagator", "SOLVERS", "reconstruct",
     "Reconstruction", "DivergenceError", "gaussian_field", "dct", "idct",
+    "gramian", "gramian_diagonal", "gramian_trace", "trace_bounds", "laplacian_energy",
+    "observability_metrics", "modal_weights", "GriddedField", "salinity", "salinity_boxes", "open_netcdf", "salinity_study",
 ]

@@ -14,11 +14,14 @@ lattice sites (SPEC §1), the accessible robots are the first k (the paper's con
 from __future__ import annotations
 
 import csv
+import io
 import json
 import math
 import os
+from contextlib import contextmanager
 from pathlib import Path
 
+import matplotlib.pyplot as plt
 import numpy as np
 import torch
 
@@ -26,12 +29,10 @@ from .fields import gaussian_field
 from .networks import chain, grid, sensor_count
 from .observability import gramian_diagonal, laplacian_energy, observability_metrics, trace_bounds
 from .observer import Observer
-from .plots import _save  # also selects the Agg backend
+from .plots import _save
 from .solvers import reconstruct
 
-import matplotlib.pyplot as plt  # noqa: E402  (after .plots chose the backend)
-
-__all__ = ["trace_bounds_figure", "energy_figure", "metrics_vs_error_figure"]
+__all__ = ["energy_figure", "metrics_vs_error_figure", "trace_bounds_figure"]
 
 _COLORS = {"chain": "tab:red", "grid": "tab:blue"}
 
@@ -78,8 +79,6 @@ def _write_atomic(path: Path, text: str) -> str:
 
 
 def _write_csv(path: Path, header: list, rows: list) -> str:
-    import io
-
     buf = io.StringIO()
     w = csv.writer(buf)
     w.writerow(header)
@@ -210,6 +209,21 @@ def _average_ranks(a: np.ndarray) -> np.ndarray:
     return (start + (counts - 1) / 2.0)[inverse]
 
 
+@contextmanager
+def _one_thread():
+    """Run small dense LAPACK work on one thread, restoring the caller's setting after.
+
+    Matrices of ~100 rows gain nothing from threads, and on a busy 2-core machine OpenMP
+    spin-waiting made a 100x100 eigh 500x slower (0.8 s against 1.5 ms).
+    """
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before)
+
+
 def _spearman(x, y) -> float:
     """Spearman rank correlation (average ranks for ties); NaN where it is undefined."""
     x, y = np.asarray(x, float), np.asarray(y, float)
@@ -236,16 +250,17 @@ def metrics_vs_error_figure(outdir, n: int = 100, ratios=None, T: float = 50.0, 
     x_true = torch.stack([gaussian_field(net.positions) for net in nets])  # (2, N): same lattice, two labellings
     per = {"chain": {"error": []}, "grid": {"error": []}}
     ks = []
-    for rho in r:
-        k = sensor_count(rho, n)
-        ks.append(k)
-        obs = Observer(nets, nets[0].first(k), T=T, rate=rate)  # the two topologies as one batch
-        err = reconstruct(obs, obs.observe(x_true), lam=lam, method="direct").relative_error(x_true)
-        m = observability_metrics(obs, lam)
-        for g, name in enumerate(("chain", "grid")):
-            per[name]["error"].append(float(err[g]))
-            for key, *_ in _PANELS:
-                per[name].setdefault(key, []).append(m[key][g])
+    with _one_thread():
+        for rho in r:
+            k = sensor_count(rho, n)
+            ks.append(k)
+            obs = Observer(nets, nets[0].first(k), T=T, rate=rate)  # the two topologies as one batch
+            err = reconstruct(obs, obs.observe(x_true), lam=lam, method="direct").relative_error(x_true)
+            m = observability_metrics(obs, lam)
+            for g, name in enumerate(("chain", "grid")):
+                per[name]["error"].append(float(err[g]))
+                for key, *_ in _PANELS:
+                    per[name].setdefault(key, []).append(m[key][g])
     pooled_err = per["chain"]["error"] + per["grid"]["error"]
     spearman = {key: _spearman(per["chain"][key] + per["grid"][key], pooled_err) for key, *_ in _PANELS}
     # The headline comparison at the paper's sensor ratio 0.3 (or the nearest one computed).

@@ -32,20 +32,19 @@ from __future__ import annotations
 
 import math
 
-import numpy as np
 import torch
 
-from .networks import Network
+from .networks import Network, path_eigenvalues
 from .observer import Observer, as_accessible
 
 __all__ = [
     "gramian",
     "gramian_diagonal",
     "gramian_trace",
-    "trace_bounds",
     "laplacian_energy",
-    "observability_metrics",
     "modal_weights",
+    "observability_metrics",
+    "trace_bounds",
 ]
 
 _F64 = torch.float64
@@ -72,10 +71,13 @@ def _phi(s: torch.Tensor, T: float) -> torch.Tensor:
     """``int_0^T exp(-s t) dt = (1 - exp(-s T)) / s``, ``T`` at ``s = 0``.
 
     expm1 keeps full relative accuracy for the slow modes (``s T << 1``), which dominate
-    the trace; the plain formula loses digits exactly there.
+    the trace; the plain formula loses digits exactly there. In-place steps: this runs on
+    every eigenvalue of a 1e8-robot lattice.
     """
-    safe = torch.where(s == 0, torch.ones_like(s), s)
-    return torch.where(s == 0, torch.full_like(s, T), -torch.expm1(-safe * T) / safe)
+    out = torch.expm1(s * -T)
+    out.div_(s).neg_()
+    out[s == 0] = T  # 0/0 above
+    return out
 
 
 def modal_weights(eigenvalues, T: float) -> torch.Tensor:
@@ -91,12 +93,27 @@ def modal_weights(eigenvalues, T: float) -> torch.Tensor:
 _BLOCK = 1 << 20
 
 
+def _fresh_lattice_eigenvalues(net: Network) -> torch.Tensor:
+    """Chain/grid eigenvalues in modal order (as ``net.analytic_eigenvalues()``), freshly built.
+
+    The callers overwrite them in place; building them here means no cached tensor of the
+    network can ever be clobbered.
+    """
+    if net.kind == "chain":
+        return path_eigenvalues(net.n)
+    l1, l2 = net.shape
+    return path_eigenvalues(l2)[:, None] + path_eigenvalues(l1)[None, :]  # mode (b, a) at b*l1 + a
+
+
 def _modal_weights_(lam: torch.Tensor, T: float) -> torch.Tensor:
     """Overwrite eigenvalues ``lam`` (any shape, contiguous) with ``c = phi(2 lam, T)``, blockwise."""
     flat = lam.view(-1)
     for s in range(0, flat.numel(), _BLOCK):
         x = flat[s:s + _BLOCK]
-        x.copy_(_phi(2.0 * x, T))
+        c = torch.expm1(x * (-2.0 * T))
+        c.div_(x).mul_(-0.5)
+        c[x == 0] = T
+        x.copy_(c)
     return lam
 
 
@@ -163,11 +180,10 @@ def gramian_diagonal(net: Network, T: float) -> torch.Tensor:
     """
     net, T = _check_net(net), _check_T(T)
     if net.kind == "chain":
-        c = _modal_weights_(net.analytic_eigenvalues().contiguous(), T)
+        c = _modal_weights_(_fresh_lattice_eigenvalues(net), T)
         return _squared_dct_long_(c) if c.numel() > _BLOCK else _squared_dct_rows(c[None])[0]
     if net.kind == "grid":
-        l1, l2 = net.shape
-        c = _modal_weights_(net.analytic_eigenvalues().contiguous(), T).view(l2, l1)  # mode (b, a)
+        c = _modal_weights_(_fresh_lattice_eigenvalues(net), T)  # (l2, l1): mode (b, a)
         _squared_dct_axis_(c, 1)  # mode a -> column
         _squared_dct_axis_(c, 0)  # mode b -> row
         return c.view(-1)
@@ -241,14 +257,13 @@ def trace_bounds(net: Network, k, T: float = 50.0) -> tuple[torch.Tensor, torch.
     """
     net, T = _check_net(net), _check_T(T)
     ks = _check_ks(k, net.n)
-    if net.kind == "chain":
-        lam = net.analytic_eigenvalues()  # already ascending
-    elif net.kind == "grid":
-        lam = net.analytic_eigenvalues().contiguous()
-        lam.numpy().sort()  # in place: torch.sort would add values and int64 indices (16 B/robot)
+    if net.kind in ("chain", "grid"):
+        lam = _fresh_lattice_eigenvalues(net).reshape(-1)  # a chain's are already ascending
+        if net.kind == "grid":
+            lam.numpy().sort()  # in place: torch.sort would add values and int64 indices (16 B/robot)
     else:
-        lam = net.eigenvalues()
-    c = _modal_weights_(lam.contiguous(), T)  # descending, since c falls with lambda
+        lam = net.eigenvalues().clone()
+    c = _modal_weights_(lam, T)  # descending, since c falls with lambda
     ascending = c.flip(0)
     lower = ascending.cumsum_(0)[ks - 1]
     del ascending

@@ -26,7 +26,8 @@ The registry (:data:`PROPAGATORS`, :func:`make_propagator`):
               tori the discrete Hartley transform (a real orthonormal Fourier basis), both on
               ``torch.fft`` at O(N log N) per step for any N; ``eigh`` for other graphs.
 ``auto``      the fastest exact choice: ``eigh`` up to :data:`EIGH_MAX_N` robots, then
-              ``spectral`` for lattices and ``rk4`` for general graphs.
+              ``spectral`` for lattices; for other graphs ``eigh`` up to
+              :data:`EIGH_GENERAL_MAX_N`, then ``rk4``.
 
 No propagator differentiates through ``torch.linalg.eigh`` (its backward is undefined for
 the repeated eigenvalues that grids have): the spectrum is a constant of the model.
@@ -59,6 +60,10 @@ __all__ = [
 #: scripts/bench_core.py): above it, the O(N^2) memory of V and O(N k) reads lose to
 #: O(N log N) transforms on lattices and to sparse RK4 elsewhere.
 EIGH_MAX_N = 1024
+
+#: For graphs without a fast transform (general graphs, mixed topology batches) ``auto``
+#: still prefers ``eigh`` up to this many robots.
+EIGH_GENERAL_MAX_N = 4096
 
 
 def trapezoid_weights(M: int, h: float, dtype=torch.float64, device=None) -> torch.Tensor:
@@ -431,7 +436,11 @@ def resolve_propagator(name: str, networks: list[Network]) -> str:
     if name == "auto":
         if first.n <= EIGH_MAX_N:
             return "eigh"
-        return "lattice" if same_lattice else "rk4"
+        if same_lattice:
+            return "lattice"
+        # A dense eigh of a few thousand robots takes seconds and makes every later product
+        # exact and cheap; RK4 pays ~100 sub-steps per sample for 1e-11 accuracy.
+        return "eigh" if first.n <= EIGH_GENERAL_MAX_N else "rk4"
     return name
 
 

@@ -7,6 +7,9 @@ defaults:
   - override /solver: direct
 noise:
   sigma: 0.01
+# With noise the paper's lam = 1e-6 amplifies it (errors > 100 %); 1e-3 is near the best
+# for the grid at these ratios (sweep lam=1e-6,1e-4,1e-3,1e-2 to see the trade-off).
+lam: 1.0e-3
 hydra:
   sweeper:
     params:

@@ -7,4 +7,4 @@ depth: 25.0
 path: null
 variable: s_an
 bbox: null
-land: nearest
+land: error

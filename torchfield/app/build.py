@@ -14,9 +14,17 @@ import torch
 
 import torchfield as tf
 
-from .config import AppConfig, FieldConf, FieldKind, NetworkConf, NetworkKind, SensorKind, SensorsConf
+from .config import (
+    AppConfig,
+    FieldConf,
+    FieldKind,
+    NetworkConf,
+    NetworkKind,
+    SensorKind,
+    SensorsConf,
+)
 
-__all__ = ["Field", "build_network", "build_accessible", "build_field", "build_observer", "optional_module"]
+__all__ = ["Field", "build_accessible", "build_field", "build_network", "build_observer", "optional_module"]
 
 
 def optional_module(name: str, feature: str):

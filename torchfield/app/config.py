@@ -9,6 +9,8 @@ these objects, before the job computes or writes anything. Every message starts 
 offending key and value, as it would be typed on the command line.
 """
 
+# ruff: noqa: UP006, UP035, UP045 -- OmegaConf 2.3 reads typing.Optional/List, not `X | None`/`list[X]`
+
 from __future__ import annotations
 
 import math
@@ -22,8 +24,17 @@ from hydra.core.config_store import ConfigStore
 from omegaconf import DictConfig, OmegaConf
 
 __all__ = [
-    "ConfigError", "AppConfig", "NetworkConf", "SensorsConf", "FieldConf", "SolverConf",
-    "PropagatorConf", "NoiseConf", "ObservabilityConf", "register", "to_config",
+    "AppConfig",
+    "ConfigError",
+    "FieldConf",
+    "NetworkConf",
+    "NoiseConf",
+    "ObservabilityConf",
+    "PropagatorConf",
+    "SensorsConf",
+    "SolverConf",
+    "register",
+    "to_config",
 ]
 
 
@@ -198,7 +209,7 @@ class FieldConf:
     path: Optional[str] = None
     variable: str = "s_an"
     bbox: Optional[List[float]] = None
-    land: Land = Land.nearest
+    land: Land = Land.error
 
     def __post_init__(self):
         if len(self.center) != 2:

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["write_json", "write_npz", "json_safe"]
+__all__ = ["json_safe", "write_json", "write_npz"]
 
 
 def json_safe(v):

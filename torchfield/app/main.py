@@ -26,7 +26,7 @@ from omegaconf import DictConfig
 from .config import ConfigError, register, to_config
 from .run import run_job, write_failure
 
-__all__ = ["main", "config_dir"]
+__all__ = ["config_dir", "main"]
 
 log = logging.getLogger("torchfield.app")
 
@@ -55,9 +55,11 @@ def _app(cfg: DictConfig):
     try:
         conf = to_config(cfg)
         return run_job(conf, outdir)
-    except (ConfigError, RuntimeError) as e:
-        # Our own messages name the key or the missing piece: no traceback for a single run.
-        # In a sweep, raise so the launcher marks this job failed and the others go on.
+    except (ValueError, RuntimeError) as e:
+        # Config and library messages name the key or the value at fault: a single run shows
+        # just that (the traceback is in error.json; run_job wrote it, or we do for a config
+        # error, raised before run_job). In a sweep, raise so the launcher marks this job
+        # failed and the others go on.
         if isinstance(e, ConfigError):
             write_failure(outdir, e)
         if single:

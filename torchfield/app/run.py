@@ -28,16 +28,22 @@ from .build import build_accessible, build_field, build_network, build_observer,
 from .config import AppConfig, Figure, Method, Mode
 from .io import write_json, write_npz
 
-__all__ = ["run_job", "reconstruction_job", "observability_job", "error_metrics"]
+__all__ = ["error_metrics", "observability_job", "reconstruction_job", "run_job"]
 
 log = logging.getLogger("torchfield.app")
 
 
 def error_metrics(x_true: np.ndarray, x_hat: np.ndarray, x_exact: np.ndarray | None = None) -> dict:
-    """rel_error, rmse, max_abs_error vs the truth; dist_to_exact = ||x_hat - x*|| / ||x*||."""
+    """rel_error, rmse, max_abs_error vs the truth; dist_to_exact = ||x_hat - x*|| / ||x*||.
+
+    rel_anomaly_error = ||x_hat - x|| / ||x - mean(x)||: the error against the field's
+    variation, the informative number for a field far from 0 (salinity ~36 psu makes
+    rel_error tiny whatever the estimate's shape)."""
     e = x_hat - x_true
+    anomaly = np.linalg.norm(x_true - x_true.mean())
     out = {
         "rel_error": float(np.linalg.norm(e) / np.linalg.norm(x_true)),
+        "rel_anomaly_error": float(np.linalg.norm(e) / anomaly) if anomaly > 0 else None,
         "rmse": float(np.sqrt(np.mean(e**2))),
         "max_abs_error": float(np.max(np.abs(e))),
         "dist_to_exact": None,
@@ -76,15 +82,15 @@ def reconstruction_job(conf: AppConfig, outdir) -> dict:
     elif net.n <= conf.exact_max_n:
         # The exact minimiser of the same J: how far the optimiser is from where it should end.
         x_exact = tf.reconstruct(obs, y, lam=conf.lam, method="direct", prior=conf.prior.name).x0
-    np_ = lambda t: t.detach().cpu().double().numpy()  # noqa: E731
+    np_ = lambda t: t.detach().cpu().double().numpy()
     x_true_np, x_hat_np = np_(x_true), np_(rec.x0)
     x_exact_np = None if x_exact is None else np_(x_exact)
 
-    arrays = dict(x_true=x_true_np, x_hat=x_hat_np, positions=np_(net.positions),
-                  accessible=obs.accessible.numpy(), t=np_(obs.t), y_obs=np_(y),
-                  edges=net.edges.numpy(), weights=np_(net.weights),
-                  T=np.float64(conf.T), rate=np.float64(conf.rate), lam=np.float64(conf.lam),
-                  sigma=np.float64(conf.noise.sigma))
+    arrays = {"x_true": x_true_np, "x_hat": x_hat_np, "positions": np_(net.positions),
+                  "accessible": obs.accessible.numpy(), "t": np_(obs.t), "y_obs": np_(y),
+                  "edges": net.edges.numpy(), "weights": np_(net.weights),
+                  "T": np.float64(conf.T), "rate": np.float64(conf.rate), "lam": np.float64(conf.lam),
+                  "sigma": np.float64(conf.noise.sigma)}
     if x_exact_np is not None:
         arrays["x_exact"] = x_exact_np
     write_npz(outdir / "result.npz", **arrays)
@@ -92,10 +98,14 @@ def reconstruction_job(conf: AppConfig, outdir) -> dict:
     if conf.plot:
         from torchfield.plots import plot_field_comparison
 
+        em = error_metrics(x_true_np, x_hat_np)
         title = (f"{net.name}, k = {obs.k}, T = {conf.T:g} s at {conf.rate:g} Hz, {method.name}: "
-                 f"relative error {100 * error_metrics(x_true_np, x_hat_np)['rel_error']:.2f} %")
+                 f"relative error {100 * em['rel_error']:.2f} %")
+        if truth.units and em["rel_anomaly_error"] is not None:
+            title += f" ({100 * em['rel_anomaly_error']:.1f} % of the anomaly)"
         plot_field_comparison(net.positions, x_true_np, x_hat_np, outdir / "field.png",
-                              extent=truth.extent, units=truth.units, title=title)
+                              extent=truth.extent, units=truth.units, title=title,
+                              accessible=obs.accessible)
 
     metrics = {
         "status": "finished",

@@ -1,0 +1,251 @@
+#!/usr/bin/env python
+"""Regenerate every figure of the paper and write REPORT.md, each number beside the paper's claim.
+
+    python scripts/reproduce_paper.py                 # -> outputs/reproduction/ (about 3 min on 2 CPUs)
+    python scripts/reproduce_paper.py --out DIR --jobs 2 --no-sweeps
+
+Every figure comes out of the ``torchfield`` app itself -- the paper's runs are the named
+experiments in ``conf/experiment/``, composed with Hydra's compose API and run by the same
+job function as ``python -m torchfield`` -- so the report checks the configs that users run:
+
+- Figs. "estimate chain" / "estimate grid": experiment=paper_chain / paper_grid (N = 100,
+  k = 30, T = 50 s, 10 Hz), solved by CG on the adjoint gradient, checked against the exact x*;
+- Fig. "estimate grid_saline": experiment=paper_salinity;
+- Figs. "bound 100" / "bound 10000": mode=observability, observability.n=100 / 10000;
+- Fig. "performance": the Laplacian energy vs N;
+- beyond the paper: metrics vs error, the error-vs-ratio sweep over N = 100, 400, 2500
+  (experiment=paper_sweep, a real Hydra multirun on the joblib launcher, then
+  torchfield-collect) and noisy runs over 5 seeds with 95 % intervals (experiment=noise_seeds).
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def compose_and_run(overrides, outdir, threads):
+    """One app job, in-process: Hydra's compose API, then the app's job function."""
+    from hydra import compose, initialize_config_dir
+
+    from torchfield.app.config import register, to_config
+    from torchfield.app.main import config_dir
+    from torchfield.app.run import run_job
+
+    register()
+    with initialize_config_dir(config_dir=str(config_dir()), version_base="1.3", job_name="reproduce"):
+        cfg = compose(config_name="config", overrides=[*overrides, f"threads={threads}"])
+    return run_job(to_config(cfg), outdir)
+
+
+def multirun(args, sweep_dir, jobs, log):
+    """A Hydra sweep in a subprocess, on the joblib launcher, then collected."""
+    from torchfield.app.collect import collect, report
+
+    cmd = [sys.executable, "-m", "torchfield", "-m", *args, "plot=false", "threads=1",
+           "hydra/launcher=joblib", f"hydra.launcher.n_jobs={jobs}", f"hydra.sweep.dir={sweep_dir}"]
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONWARNINGS": "ignore"}
+    with open(log, "w") as f:
+        p = subprocess.run(cmd, check=False, cwd=REPO, env=env, stdout=f, stderr=subprocess.STDOUT)
+    res = collect(sweep_dir)
+    text = report(res, Path(sweep_dir), 0.95)
+    (Path(sweep_dir) / "collect.txt").write_text(text + "\n")
+    return p.returncode, res, text
+
+
+def pct(x):
+    return "n/a" if x is None else f"{100 * x:.2f} %"
+
+
+def rel(path: Path, out: Path) -> str:
+    return os.path.relpath(path, out)
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--out", type=Path, default=REPO / "outputs" / "reproduction",
+                    help="output folder (default: outputs/reproduction, git-ignored)")
+    ap.add_argument("--jobs", type=int, default=2, help="parallel sweep jobs (default 2)")
+    ap.add_argument("--threads", type=int, default=2, help="torch threads of the in-process runs")
+    ap.add_argument("--no-sweeps", action="store_true", help="skip the two multiruns (the paper's "
+                    "figures only)")
+    a = ap.parse_args(argv)
+    out = a.out.resolve()
+    out.mkdir(parents=True, exist_ok=True)
+    t_all = time.perf_counter()
+    times, R = {}, {}
+
+    def step(name, fn):
+        t0 = time.perf_counter()
+        print(f"[reproduce] {name} ...", flush=True)
+        R[name] = fn()
+        times[name] = time.perf_counter() - t0
+        print(f"[reproduce] {name}: {times[name]:.1f} s", flush=True)
+
+    step("chain", lambda: compose_and_run(["experiment=paper_chain"], out / "estimate_chain", a.threads))
+    step("grid", lambda: compose_and_run(["experiment=paper_grid"], out / "estimate_grid", a.threads))
+    step("salinity", lambda: compose_and_run(["experiment=paper_salinity"], out / "estimate_grid_saline",
+                                             a.threads))
+    step("observability_100", lambda: compose_and_run(["experiment=paper_observability"],
+                                                      out / "observability_n100", a.threads))
+    step("observability_10000", lambda: compose_and_run(
+        ["experiment=paper_observability", "observability.n=10000", "observability.figures=[trace_bounds]"],
+        out / "observability_n10000", a.threads))
+    if not a.no_sweeps:
+        step("sweep", lambda: multirun(["experiment=paper_sweep"], out / "sweep_ratio_size", a.jobs,
+                                       out / "sweep_ratio_size.log"))
+        step("seeds", lambda: multirun(["experiment=noise_seeds"], out / "sweep_noise_seeds", a.jobs,
+                                       out / "sweep_noise_seeds.log"))
+    total = time.perf_counter() - t_all
+    report_path = write_report(out, R, times, total)
+    print(f"[reproduce] wrote {report_path} in {total:.0f} s")
+    return 0
+
+
+def _bounds_rows(tb: dict, ratios=(0.1, 0.3, 0.5, 1.0)):
+    rows = []
+    for target in ratios:
+        i = min(range(len(tb["ratio"])), key=lambda j: abs(tb["ratio"][j] - target))
+        c, g = tb["chain"], tb["grid"]
+        rows.append((tb["ratio"][i], tb["k"][i], c["lower"][i], c["exact"][i], c["upper"][i],
+                     g["lower"][i], g["exact"][i], g["upper"][i]))
+    return rows
+
+
+def _bounds_hold(tb: dict) -> bool:
+    tol = 1e-9
+    return all(lo <= ex * (1 + tol) and ex <= up * (1 + tol)
+               for t in ("chain", "grid")
+               for lo, ex, up in zip(tb[t]["lower"], tb[t]["exact"], tb[t]["upper"]))
+
+
+def write_report(out: Path, R: dict, times: dict, total: float) -> Path:
+    ch, gr, sal = R["chain"], R["grid"], R["salinity"]
+    o100, o10k = R["observability_100"]["figures"], R["observability_10000"]["figures"]
+    tb100, tb10k, en, mve = o100["trace_bounds"], o10k["trace_bounds"], o100["energy"], o100["metrics_vs_error"]
+    L = []
+    w = L.append
+    w("# Reproduction of Ramachandran & Berman, \"The Effect of Communication Topology on Scalar "
+      "Field Estimation by Networked Robotic Swarms\"\n")
+    w(f"Generated by `python scripts/reproduce_paper.py` in {total:.0f} s "
+      f"(torch {ch['torch']}, {ch['dtype']}, {ch['device']}). The paper states its results "
+      "qualitatively, from figures; each claim is quoted beside the number that tests it. "
+      "Relative errors are ||x_hat - x|| / ||x||; `dist_to_exact` is the optimiser's relative "
+      "distance to the exact minimiser x* of the same objective (direct Cholesky solve).\n")
+
+    w("## Figs. \"estimate chain\" and \"estimate grid\": Gaussian field, N = 100, k = 30, T = 50 s, 10 Hz\n")
+    w("| | paper | torchfield | figure |")
+    w("|---|---|---|---|")
+    w(f"| chain | \"the system with the chain topology [is] practically unobservable\" | relative error "
+      f"**{pct(ch['rel_error'])}**, max abs error {ch['max_abs_error']:.3f} (field max 1); CG {ch['iterations']} "
+      f"iterations, dist_to_exact {ch['dist_to_exact']:.1e} | [{rel(out / 'estimate_chain/field.png', out)}]"
+      f"({rel(out / 'estimate_chain/field.png', out)}) |")
+    w(f"| grid | the grid reconstructs the field (Fig. \"estimate grid\") | relative error "
+      f"**{pct(gr['rel_error'])}**, max abs error {gr['max_abs_error']:.3f}; CG {gr['iterations']} iterations, "
+      f"dist_to_exact {gr['dist_to_exact']:.1e} | [{rel(out / 'estimate_grid/field.png', out)}]"
+      f"({rel(out / 'estimate_grid/field.png', out)}) |")
+    w(f"\nChain / grid error ratio: **{ch['rel_error'] / gr['rel_error']:.0f}x** on the same field, "
+      "the same lattice sites and the same 30 accessible labels.\n")
+
+    w("## Fig. \"estimate grid_saline\": Atlantic salinity at 25 m, grid N = 100, k = 30\n")
+    meta = sal.get("field_meta", {})
+    w("| paper | torchfield | figure |")
+    w("|---|---|---|")
+    w(f"| \"the estimated salinity field reproduces the key features of the actual field with reasonable "
+      f"accuracy\" | relative error {pct(sal['rel_error'])}; against the field's variation "
+      f"(||x_hat - x|| / ||x - mean||) **{pct(sal['rel_anomaly_error'])}**; rmse {sal['rmse']:.3f} psu, max abs "
+      f"error {sal['max_abs_error']:.3f} psu; prior {sal['prior']} | "
+      f"[{rel(out / 'estimate_grid_saline/field.png', out)}]({rel(out / 'estimate_grid_saline/field.png', out)}) |")
+    if meta:
+        w(f"\nData: {meta.get('box', '')}, {meta.get('product', '')}. {meta.get('interpolation', '')}\n")
+
+    for n, tb in ((100, tb100), (10000, tb10k)):
+        w(f"## Fig. \"bound {n}\": trace of the observability Gramian and Theorem 1's bounds, N = {n}\n")
+        w("Paper: \"the average sensing effort required by the chain network is greater than that of the "
+          "grid network\" (a larger trace for the chain), and lower <= tr W_O <= upper (Theorem 1).\n")
+        w("| k/N | k | chain lower | chain exact | chain upper | grid lower | grid exact | grid upper | chain/grid |")
+        w("|---|---|---|---|---|---|---|---|---|")
+        for r, k, cl, ce, cu, gl, ge, gu in _bounds_rows(tb):
+            w(f"| {r:g} | {k} | {cl:.4g} | {ce:.4g} | {cu:.4g} | {gl:.4g} | {ge:.4g} | {gu:.4g} | {ce / ge:.3g} |")
+        ratio = tb["chain_over_grid"]
+        w(f"\nChain trace > grid trace at {sum(x > 1 for x in ratio)} of {len(ratio)} sensor ratios "
+          f"(equal at k = N); bounds hold at every ratio: **{_bounds_hold(tb)}**. "
+          f"Figure: [{rel(Path(tb['files']['png']), out)}]({rel(Path(tb['files']['png']), out)})\n")
+
+    w("## Fig. \"performance\": first-order Laplacian energy vs N\n")
+    w("Paper: \"the grid network is more effective than the chain network at mitigating the effect of "
+      "noise on the system output for a given number of nodes\" (lower energy is better).\n")
+    w("| N | chain | (N^2 - 1)/12 | grid | chain/grid |")
+    w("|---|---|---|---|---|")
+    for i, n in enumerate(en["n"]):
+        if n in (4, 100, 400, 2500, 10000, 1000000):
+            w(f"| {n} | {en['chain'][i]:.6g} | {(n * n - 1) / 12:.6g} | {en['grid'][i]:.6g} | "
+              f"{en['chain_over_grid'][i]:.3g} |")
+    w(f"\nGrid lower at every N > 4 tested: **{all(c > g for n, c, g in zip(en['n'], en['chain'], en['grid']) if n > 4)}**; "
+      f"log-log slopes chain {en['slope']['chain']:.2f} (closed form: 2), grid {en['slope']['grid']:.2f}. "
+      f"Figure: [{rel(Path(en['files']['png']), out)}]({rel(Path(en['files']['png']), out)})\n")
+
+    w("## Beyond the paper: which observability metric predicts the error (N = 100)\n")
+    w(f"{mve['note']}. Spearman rank correlation of each metric with the error, pooled over both topologies "
+      "(strongly negative = predictive):\n")
+    w("| metric | Spearman |")
+    w("|---|---|")
+    for k, v in mve["spearman"].items():
+        w(f"| {k} | {'n/a' if v is None or (isinstance(v, float) and math.isnan(v)) else f'{v:+.2f}'} |")
+    w(f"\nFigure: [{rel(Path(mve['files']['png']), out)}]({rel(Path(mve['files']['png']), out)})\n")
+
+    if "sweep" in R:
+        rc, res, _ = R["sweep"]
+        w("## Sweep: error vs sensor ratio, chain and grid, N = 100, 400, 2500\n")
+        w("`python -m torchfield -m experiment=paper_sweep hydra/launcher=joblib` (24 jobs, direct solve), "
+          f"then `torchfield-collect`: {res['counts']['finished']} finished, {res['counts']['failed']} failed, "
+          f"{res['counts']['unfinished']} unfinished (exit code {rc}).\n")
+        w("| network | N | " + " | ".join(f"k/N = {r}" for r in ("0.1", "0.2", "0.3", "0.5")) + " |")
+        w("|---|---|---|---|---|---|")
+        by = {(g["network"], g["network.n"], g["sensors.ratio"]): g for g in res["groups"]}
+        for net in ("chain", "grid"):
+            for n in ("100", "400", "2500"):
+                cells = [pct(by.get((net, n, r), {}).get("rel_error_mean")) for r in ("0.1", "0.2", "0.3", "0.5")]
+                w(f"| {net} | {n} | " + " | ".join(cells) + " |")
+        png = Path(res["files"].get("plot", ""))
+        w(f"\nFigure: [{rel(png, out)}]({rel(png, out)}); table: {rel(Path(res['files']['jobs']), out)}\n")
+    if "seeds" in R:
+        rc, res, _ = R["seeds"]
+        w("## Noisy measurements (sigma = 0.01, lam = 1e-3) over 5 seeds: mean and 95 % t-interval\n")
+        w(f"`python -m torchfield -m experiment=noise_seeds` (30 jobs): {res['counts']['finished']} finished, "
+          f"{res['counts']['failed']} failed.\n")
+        w("| network | k/N | n | rel_error mean | 95 % CI |")
+        w("|---|---|---|---|---|")
+        for g in sorted(res["groups"], key=lambda g: (g["network"], float(g["sensors.ratio"]))):
+            w(f"| {g['network']} | {g['sensors.ratio']} | {g['n']} | {pct(g['rel_error_mean'])} | "
+              f"[{pct(g['rel_error_ci_low'])}, {pct(g['rel_error_ci_high'])}] |")
+        png = Path(res["files"].get("plot", ""))
+        w(f"\nFigure: [{rel(png, out)}]({rel(png, out)})\n")
+
+    w("## Timings\n")
+    w("| step | seconds |")
+    w("|---|---|")
+    for k, v in times.items():
+        w(f"| {k} | {v:.1f} |")
+    w(f"| total | {total:.1f} |\n")
+    path = out / "REPORT.md"
+    tmp = path.with_name(".REPORT.md.tmp")
+    tmp.write_text("\n".join(L) + "\n")
+    tmp.replace(path)
+    json_path = out / "report.json"
+    from torchfield.app.io import write_json
+
+    write_json(json_path, {k: (v if not isinstance(v, tuple) else {"returncode": v[0], "counts": v[1]["counts"]})
+                           for k, v in R.items()} | {"seconds": times, "total_seconds": total})
+    return path
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,265 @@
+"""Shipped salinity extracts, the NetCDF reader and the salinity reconstruction (issue 5)."""
+
+import csv
+import json
+import sys
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from torchfield.ocean import open_netcdf, salinity, salinity_boxes, salinity_study
+
+DATA = Path(str(resources.files("torchfield") / "data" / "salinity"))
+LAYERS = {0: "woa13_0m", 20: "levitus82_20m", 30: "levitus82_30m"}
+BOXES = ("natl_subtropical", "natl_front", "satl_gyre")
+
+
+def read_csv(box, depth):
+    """Independent parse of a shipped CSV: (lat, lon, values (ny, nx) as float32 -> float64)."""
+    with open(DATA / f"{box}_{LAYERS[depth]}.csv", newline="") as f:
+        rows = list(csv.DictReader(f))
+    lat = sorted({float(r["lat"]) for r in rows})
+    lon = sorted({float(r["lon"]) for r in rows})
+    v = np.full((len(lat), len(lon)), np.inf)
+    for r in rows:
+        # The CSV holds float32 values in shortest round-trip form: parse as float32.
+        v[lat.index(float(r["lat"])), lon.index(float(r["lon"]))] = np.float32(r["salinity_psu"])
+    assert np.isfinite(v).all(), "CSV does not fill its grid"
+    return np.array(lat), np.array(lon), v
+
+
+def test_boxes_listed():
+    boxes = salinity_boxes()
+    assert sorted(boxes) == sorted(BOXES)
+    assert boxes["natl_subtropical"]["shape"] == (30, 30)
+    assert boxes["natl_subtropical"]["lat_range"] == (10.5, 39.5)
+    assert boxes["natl_subtropical"]["depths"] == (0.0, 20.0, 25.0, 30.0)
+
+
+def test_package_ships_provenance_and_manifest():
+    assert "Levitus" in (DATA / "PROVENANCE.md").read_text()
+    man = json.loads((DATA / "manifest.json").read_text())
+    for entry in man["shared"]:
+        assert (DATA / entry["file"]).exists() and (DATA / entry["npz"]).exists()
+
+
+@pytest.mark.parametrize("box", BOXES)
+@pytest.mark.parametrize("depth", [0, 20, 30])
+def test_loader_returns_shipped_values_exactly(box, depth):
+    lat, lon, v = read_csv(box, depth)
+    f = salinity(box, depth)
+    assert np.array_equal(f.lat.numpy(), lat) and np.array_equal(f.lon.numpy(), lon)
+    assert np.array_equal(f.values.numpy(), v)
+    assert f.units == "psu" and f.meta["depth_m"] == depth and f.meta["box"] == box
+    assert ("World Ocean Atlas 2013" if depth == 0 else "Levitus (1982)") in f.meta["product"]
+    assert ("Zweng" if depth == 0 else "Levitus, S., 1982") in f.meta["citation"]
+
+
+@pytest.mark.parametrize("box", BOXES)
+def test_depth_25_is_mean_of_20_and_30(box):
+    _, _, v20 = read_csv(box, 20)
+    _, _, v30 = read_csv(box, 30)
+    f = salinity(box, 25)
+    assert np.array_equal(f.values.numpy(), (v20 + v30) / 2)
+    assert f.meta["depth_m"] == 25.0
+    assert "20 m and 30 m" in f.meta["interpolation"] and "Levitus" in f.meta["interpolation"]
+
+
+def test_salinity_errors():
+    with pytest.raises(ValueError, match="unknown salinity box"):
+        salinity("pacific")
+    with pytest.raises(ValueError, match="not shipped"):
+        salinity(depth=50)
+
+
+# ----------------------------------------------------------------------------- NetCDF
+
+xr = pytest.importorskip("xarray")
+LEVELS = np.array([0.0, 10.0, 20.0, 30.0, 50.0])
+
+
+def write_woa(path, lat, lon360, data, fill=-99.0):
+    """A small file in WOA13's layout: s_an(time, depth, lat, lon), 0..360 longitudes."""
+    ds = xr.Dataset(
+        {"s_an": (("time", "depth", "lat", "lon"), data[None].astype(np.float32),
+                  {"units": "1", "long_name": "Objectively analyzed mean fields for salinity"})},
+        coords={"time": ("time", [6.0], {"units": "months since 1955-01-01 00:00:00", "calendar": "360_day"}),
+                "depth": ("depth", LEVELS, {"units": "meters", "positive": "down"}),
+                "lat": ("lat", lat, {"units": "degrees_north"}),
+                "lon": ("lon", lon360, {"units": "degrees_east"})},
+        attrs={"title": "test file in World Ocean Atlas layout"})
+    ds.to_netcdf(path, encoding={"s_an": {"_FillValue": np.float32(fill)}})
+
+
+@pytest.fixture
+def woa_file(tmp_path):
+    """natl_subtropical's shipped 20 m / 30 m values at those levels, other levels synthetic,
+    inside a wider grid in 0..360 longitudes (its box lies at 300.5..329.5 E)."""
+    f20, f30 = salinity("natl_subtropical", 20), salinity("natl_subtropical", 30)
+    lat = np.arange(5.5, 45.0, 1.0)
+    lon360 = np.arange(280.5, 340.0, 1.0)
+    ia = np.searchsorted(lat, f20.lat.numpy())
+    io = np.searchsorted(lon360, f20.lon.numpy() + 360)
+    rng = np.random.default_rng(0)
+    data = 35 + rng.random((len(LEVELS), lat.size, lon360.size))
+    data[2][np.ix_(ia, io)] = f20.values.numpy()
+    data[3][np.ix_(ia, io)] = f30.values.numpy()
+    data[:, 0, 0] = np.nan   # a land cell, written as the fill value
+    path = tmp_path / "woa13_test_s00_01.nc"
+    write_woa(path, lat, lon360, data)
+    return path, data, lat, lon360
+
+
+def test_netcdf_reads_back_the_shipped_field(woa_file):
+    path, *_ = woa_file
+    box = salinity_boxes()["natl_subtropical"]
+    bbox = (*box["lat_range"], *box["lon_range"])
+    for depth in (20, 25, 30):
+        ref = salinity("natl_subtropical", depth)
+        got = open_netcdf(path, depth=depth, bbox=bbox)
+        assert torch.equal(got.lat, ref.lat) and torch.equal(got.lon, ref.lon)
+        assert torch.equal(got.values, ref.values)
+        assert got.units == "psu" and got.meta["file_units"] == "1"
+    assert "interpolation" in open_netcdf(path, depth=25, bbox=bbox).meta
+
+
+def test_netcdf_depth_between_levels_and_fill(woa_file):
+    path, data, lat, lon360 = woa_file
+    # No bbox: the whole file, longitudes mapped to -180..180 and sorted.
+    got = open_netcdf(path, depth=42.0)
+    w = (42.0 - 30.0) / 20.0
+    want = (1 - w) * data[3].astype(np.float32).astype(np.float64) + w * data[4].astype(np.float32).astype(np.float64)
+    assert np.array_equal(got.lon.numpy(), lon360 - 360) and np.array_equal(got.lat.numpy(), lat)
+    np.testing.assert_allclose(got.values.numpy(), want, rtol=0, atol=1e-12, equal_nan=True)
+    assert torch.isnan(got.values[0, 0]) and got.meta["land_cells"] == 1
+    assert got.meta["levels_used"] == [(30.0, 1 - w), (50.0, w)]
+    # On disk the land cell really is the fill value, not a NaN.
+    with xr.open_dataset(path, mask_and_scale=False, decode_times=False) as raw:
+        assert float(raw["s_an"][0, 3, 0, 0]) == -99.0
+    # The land cell is named by GriddedField.at, and filled on request.
+    with pytest.raises(ValueError, match=r"\(5\.5N, -79\.5E\)"):
+        got.at([[0.0, 0.0]])
+    assert float(got.at([[0.0, 0.0]], land="nearest")[0]) in (got.values[0, 1].item(), got.values[1, 0].item())
+
+
+def test_netcdf_box_across_greenwich(tmp_path):
+    lat = np.array([0.5, 1.5, 2.5])
+    lon360 = np.concatenate([np.arange(0.5, 5.0), np.arange(355.5, 360.0)])  # 0.5..4.5, 355.5..359.5
+    data = np.broadcast_to(lon360 % 360, (len(LEVELS), 3, lon360.size)).copy() + np.arange(3)[:, None]
+    path = tmp_path / "greenwich.nc"
+    write_woa(path, lat, lon360, data)
+    got = open_netcdf(path, depth=0, bbox=(0, 3, -3, 3))
+    assert got.lon.tolist() == [-2.5, -1.5, -0.5, 0.5, 1.5, 2.5]
+    assert np.array_equal(got.values.numpy()[0], np.float32(got.lon.numpy() % 360))
+
+
+def test_netcdf_errors(woa_file, monkeypatch):
+    path, *_ = woa_file
+    with pytest.raises(KeyError, match="'t_an' not in .*s_an"):
+        open_netcdf(path, variable="t_an")
+    with pytest.raises(ValueError, match="outside the file's depth levels 0..50"):
+        open_netcdf(path, depth=75)
+    with pytest.raises(ValueError, match="outside"):
+        open_netcdf(path, depth=-1)
+    with pytest.raises(ValueError, match="selects 0 latitude"):
+        open_netcdf(path, bbox=(60, 70, -60, -30))
+    with pytest.raises(ValueError, match="lat_min"):
+        open_netcdf(path, bbox=(30, 10, -60, -30))
+    with pytest.raises(FileNotFoundError):
+        open_netcdf(path.with_name("missing.nc"))
+    monkeypatch.setitem(sys.modules, "xarray", None)  # simulate the extra not being installed
+    with pytest.raises(ImportError, match=r"pip install torchfield\[ocean\]"):
+        open_netcdf(path)
+
+
+# ----------------------------------------------------------------------------- end to end
+
+def _reconstruct(net, field, k=30, prior="zero", noise=0.0):
+    """The paper's case through the public API, independently of salinity_study."""
+    from torchfield.observer import Observer
+    from torchfield.solvers import reconstruct
+
+    x = field.at(net.positions)
+    obs = Observer(net, net.first(k), T=50.0, rate=10.0)
+    rec = reconstruct(obs, obs.observe(x), lam=1e-6, method="direct", prior=prior)
+    return x, rec.x0
+
+
+def test_end_to_end_natl_subtropical_25m():
+    from torchfield.networks import chain, grid
+
+    fld = salinity("natl_subtropical", 25)
+    res = {}
+    for topo, net in (("grid", grid(10)), ("chain", chain(100))):
+        for prior in ("zero", "consensus"):
+            x, xh = _reconstruct(net, fld, prior=prior)
+            res[topo, prior] = float((xh - x).pow(2).mean().sqrt())
+    x = fld.at(grid(10).positions)
+    std = float(x.std(unbiased=False))
+    assert 0.3 < std < 1.0   # the box's real contrast, ~0.49 psu at these sites
+    # The grid recovers the field to a few percent of its own variability.
+    assert res["grid", "zero"] < 0.1 * std and res["grid", "consensus"] < 0.1 * std
+    # The grid beats the chain (same sites, same accessible robots) with either prior.
+    assert res["grid", "consensus"] < 0.2 * res["chain", "consensus"]
+    assert res["grid", "zero"] < 0.01 * res["chain", "zero"]
+    # On the chain the zero prior drags the poorly observed modes toward 0 psu: tens of psu off,
+    # while the consensus prior keeps them at the field's mean.
+    assert res["chain", "consensus"] < 0.05 * res["chain", "zero"]
+    assert res["chain", "zero"] > 10 * std
+    # On the well-observed grid the prior barely matters at lam = 1e-6 (they agree to 1 %):
+    # the constant mode it shifts is the best-observed one.
+    assert abs(res["grid", "consensus"] - res["grid", "zero"]) < 0.01 * res["grid", "zero"]
+
+
+def _check_rows_against_api(rows, outdir, figures):
+    from torchfield.networks import chain, grid
+
+    fld = salinity("natl_subtropical", 25)
+    # Noise-free rows agree with the independent reconstruction above. That one runs through
+    # the "eigh" propagator, the study through the DCT one. Their Gramians differ by rounding,
+    # ||dG|| ~ eps T sqrt(N) ~ 1e-13, and the solve amplifies that by ||x|| / lam:
+    # ||dx|| <~ 1e-13 * 365 psu / 1e-6 ~ 4e-5 psu. Hence absolute tolerances of 1e-4 psu.
+    for topo, net in (("grid", grid(10)), ("chain", chain(100))):
+        for prior in ("zero", "consensus"):
+            x, xh = _reconstruct(net, fld, prior=prior)
+            (row,) = [r for r in rows if r["topology"] == topo and r["prior"] == prior and r["noise_psu"] == 0]
+            assert row["k"] == 30 and row["N"] == 100
+            e = (xh - x).numpy()
+            assert row["rmse_psu"] == pytest.approx(np.sqrt(np.mean(e ** 2)), abs=1e-4)
+            assert row["max_abs_psu"] == pytest.approx(np.abs(e).max(), abs=1e-4)
+            assert row["rel_error"] == pytest.approx(np.linalg.norm(e) / np.linalg.norm(x.numpy()), abs=1e-4 / 36)
+            assert row["field_std_psu"] == pytest.approx(float(x.numpy().std()), rel=1e-12)
+            if figures:
+                assert (outdir / row["figure"]).stat().st_size > 10_000
+            else:
+                assert row["figure"] == ""
+
+
+def test_salinity_study_rows_and_files(tmp_path):
+    rows = salinity_study(tmp_path, sizes=(100,), noises=(0.0, 0.01), figures="none")
+    assert len(rows) == 2 * 2 * 2   # topology x noise x prior
+    keys = {"topology", "N", "k", "noise_psu", "prior", "rel_error", "rmse_psu", "max_abs_psu",
+            "field_std_psu"}
+    assert keys <= set(rows[0])
+    _check_rows_against_api(rows, tmp_path, figures=False)
+    # Noise costs accuracy.
+    clean = {(r["topology"], r["prior"]): r["rmse_psu"] for r in rows if r["noise_psu"] == 0}
+    for r in rows:
+        if r["noise_psu"] > 0:
+            assert r["rmse_psu"] > clean[r["topology"], r["prior"]]
+    with open(tmp_path / "rows.csv", newline="") as f:
+        back = list(csv.DictReader(f))
+    assert len(back) == len(rows) and float(back[0]["rmse_psu"]) == rows[0]["rmse_psu"]
+    meta = json.loads((tmp_path / "rows.json").read_text())["field"]
+    assert "Levitus" in meta["interpolation"]
+    assert not list(tmp_path.glob("*.png"))
+
+
+@pytest.mark.slow
+def test_salinity_study_figures(tmp_path):
+    rows = salinity_study(tmp_path, sizes=(100,), noises=(0.0,), figures="clean")
+    _check_rows_against_api(rows, tmp_path, figures=True)
+    assert len(list(tmp_path.glob("*.png"))) == 4

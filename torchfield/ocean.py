@@ -1,0 +1,404 @@
+"""Real ocean salinity (SPEC §6): the shipped Atlantic extracts, a WOA NetCDF reader, and the
+scripted salinity reconstructions of the paper's validation.
+
+Shipped data (``torchfield/data/salinity/``, provenance and citations in ``PROVENANCE.md``
+there): three Atlantic boxes of 1-degree cell centres, each at three layers,
+
+* depth 0 m  -- World Ocean Atlas 2013 annual objectively analysed ``s_an`` (Zweng et al. 2013);
+* depth 20 m, 30 m -- Levitus (1982) NODC annual climatology;
+* depth 25 m -- **not a WOA level**: the linear interpolation in depth between the Levitus
+  20 m and 30 m levels, i.e. exactly their mean (25 m lies halfway). The paper validates on
+  WOA at 25 m; no WOA 25 m field could be shipped.
+
+:func:`open_netcdf` reads a user's own WOA13/18/23 file through xarray (the ``ocean`` extra:
+``pip install torchfield[ocean]``). :func:`salinity_study` runs the paper's salinity case
+(grid 10x10 over ``natl_subtropical`` at 25 m, 30 accessible robots, T = 50 s at 10 Hz) and its
+extensions (N = 400, 2500; chain beside grid; noise; zero vs consensus prior).
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import time
+from functools import lru_cache
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from .fields import GriddedField
+
+__all__ = ["SHIPPED_DEPTHS", "open_netcdf", "salinity", "salinity_boxes", "salinity_study"]
+
+#: Depths (m) the shipped extracts provide: 0 (WOA13), 20 and 30 (Levitus 1982), 25 (their mean).
+SHIPPED_DEPTHS = (0.0, 20.0, 25.0, 30.0)
+
+_LAYER_TAGS = {0.0: "woa13_0m", 20.0: "levitus82_20m", 30.0: "levitus82_30m"}
+
+_CITATIONS = {
+    "woa13": ("Zweng, M.M, J.R. Reagan, J.I. Antonov, R.A. Locarnini, A.V. Mishonov, T.P. Boyer, "
+              "H.E. Garcia, O.K. Baranova, D.R. Johnson, D. Seidov, M.M. Biddle, 2013. World Ocean "
+              "Atlas 2013, Volume 2: Salinity. S. Levitus, Ed., A. Mishonov Technical Ed.; NOAA Atlas "
+              "NESDIS 74, 39 pp."),
+    "levitus82": ("Levitus, S., 1982: Climatological Atlas of the World Ocean. NOAA Professional "
+                  "Paper 13, U.S. Government Printing Office, Washington, D.C., 173 pp."),
+}
+
+_INTERP_25 = ("25 m is not a level of the shipped products: this field is the linear interpolation "
+              "in depth between the Levitus (1982) 20 m and 30 m levels, i.e. exactly their mean "
+              "(25 m lies halfway). The paper used World Ocean Atlas salinity at 25 m.")
+
+
+def _data_dir():
+    return resources.files("torchfield") / "data" / "salinity"
+
+
+@lru_cache(maxsize=1)
+def _manifest() -> dict:
+    return json.loads((_data_dir() / "manifest.json").read_text())
+
+
+def salinity_boxes() -> dict:
+    """The shipped boxes: ``{name: info}`` with ``description``, ``lat_range``, ``lon_range``
+    (first and last cell centres, degrees N / E), ``shape`` (ny, nx) and ``depths`` (m).
+
+    Iterating gives the names (``natl_subtropical``, ``natl_front``, ``satl_gyre``).
+    """
+    boxes: dict = {}
+    for entry in _manifest()["shared"]:
+        b = boxes.setdefault(entry["box"], {
+            "description": entry["description"], "lat_range": tuple(entry["lat_range"]),
+            "lon_range": tuple(entry["lon_range"]), "shape": tuple(entry["shape"]), "depths": [],
+        })
+        b["depths"].append(float(entry["depth_m"]))
+    for b in boxes.values():
+        b["depths"] = tuple(sorted(set(b["depths"]) | {25.0}))
+    return boxes
+
+
+def _load_layer(box: str, depth: float) -> GriddedField:
+    stem = f"{box}_{_LAYER_TAGS[depth]}"
+    with (_data_dir() / f"{stem}.npz").open("rb") as f, np.load(f, allow_pickle=False) as d:
+        lat, lon = d["lat"], d["lon"]
+        values = d["salinity_psu"].astype(np.float64)  # float32 on disk; the upcast is exact
+        info = {k: str(d[k]) for k in ("product", "units", "source", "description")}
+    family = "woa13" if depth == 0.0 else "levitus82"
+    meta = {
+        "box": box, "depth_m": depth, "product": info["product"], "citation": _CITATIONS[family],
+        "units_as_stored": info["units"], "source": info["source"], "description": info["description"],
+        "files": [f"{stem}.npz"], "provenance": "torchfield/data/salinity/PROVENANCE.md",
+    }
+    return GriddedField(lat, lon, values, units="psu", meta=meta)
+
+
+def salinity(box: str = "natl_subtropical", depth: float = 25) -> GriddedField:
+    """A shipped salinity extract as a :class:`GriddedField` (psu), ``[lat, lon]`` on 1-degree cells.
+
+    Parameters
+    ----------
+    box : one of :func:`salinity_boxes` (``natl_subtropical`` -- the paper's case --,
+        ``natl_front``, ``satl_gyre``).
+    depth : metres; 0 (WOA13 annual ``s_an``), 20 or 30 (Levitus 1982 annual), or 25: the mean
+        of the Levitus 20 m and 30 m fields, i.e. their linear interpolation in depth (no WOA
+        25 m level ships; ``meta["interpolation"]`` says so).
+
+    The product, citation, source file and this interpolation note are in ``field.meta``.
+    """
+    boxes = salinity_boxes()
+    if box not in boxes:
+        raise ValueError(f"unknown salinity box {box!r}; shipped boxes: {sorted(boxes)} "
+                         "(use open_netcdf for your own file)")
+    try:
+        d = float(depth)
+    except (TypeError, ValueError):
+        raise TypeError(f"depth must be a number of metres, got {depth!r}") from None
+    if d not in SHIPPED_DEPTHS:
+        raise ValueError(f"depth {depth!r} m is not shipped; shipped depths: 0 (WOA13), 20, 30 "
+                         "(Levitus 1982) and 25 (mean of 20 and 30). For other depths read a WOA "
+                         "file with open_netcdf(path, depth=...)")
+    if d != 25.0:
+        return _load_layer(box, d)
+    f20, f30 = _load_layer(box, 20.0), _load_layer(box, 30.0)
+    if not (torch.equal(f20.lat, f30.lat) and torch.equal(f20.lon, f30.lon)):
+        raise RuntimeError(f"shipped 20 m and 30 m grids of {box!r} differ; the package data are corrupt")
+    values = 0.5 * (f20.values + f30.values)  # exact in float64 for float32 data
+    meta = dict(f20.meta, depth_m=25.0, interpolation=_INTERP_25,
+                files=f20.meta["files"] + f30.meta["files"],
+                product=f20.meta["product"] + "; 25 m = mean of the 20 m and 30 m levels")
+    return GriddedField(f20.lat, f20.lon, values, units="psu", meta=meta)
+
+
+# ----------------------------------------------------------------------------- NetCDF
+
+_LAT_NAMES = ("lat", "latitude", "nav_lat", "y", "yaxlevitr")
+_LON_NAMES = ("lon", "longitude", "nav_lon", "x", "xaxlevitr")
+_DEPTH_NAMES = ("depth", "z", "lev", "level", "deptht", "zaxlevitr")
+
+
+def _find_dim(da, names, units_hint, what):
+    """The dimension of ``da`` that is the ``what`` axis: by CF units / standard_name, then by name."""
+    for dim in da.dims:
+        c = da.coords.get(dim)
+        attrs = c.attrs if c is not None else {}
+        if attrs.get("standard_name") == what or str(attrs.get("units", "")).lower() in units_hint:
+            return dim
+    for dim in da.dims:
+        if dim.lower() in names:
+            return dim
+    return None
+
+
+def _import_xarray():
+    try:
+        import xarray
+    except ImportError as e:  # the ``ocean`` extra is optional
+        raise ImportError("open_netcdf needs xarray and a netCDF engine (netCDF4 or h5netcdf): "
+                          "pip install torchfield[ocean]") from e
+    return xarray
+
+
+def _depth_weights(levels: np.ndarray, depth: float):
+    """``[(index, weight), ...]`` that give ``depth`` linearly between the bracketing levels."""
+    order = np.argsort(levels)
+    z = levels[order]
+    if not (z[0] <= depth <= z[-1]):
+        raise ValueError(f"depth {depth:g} m is outside the file's depth levels {z[0]:g}..{z[-1]:g} m")
+    hit = np.nonzero(z == depth)[0]
+    if hit.size:
+        return [(int(order[hit[0]]), 1.0)]
+    hi = int(np.searchsorted(z, depth))
+    lo = hi - 1
+    w = (depth - z[lo]) / (z[hi] - z[lo])
+    return [(int(order[lo]), 1.0 - w), (int(order[hi]), w)]
+
+
+def _lon_frame(lon: np.ndarray, lon_min: float, lon_max: float):
+    """Longitudes and box bounds in one frame: -180..180, or 0..360 for a box across 180E."""
+    wrap = lambda a: ((np.asarray(a, dtype=np.float64) + 180.0) % 360.0) - 180.0
+    if lon_max - lon_min >= 360.0:
+        return wrap(lon), -180.0, 180.0
+    a, b = float(wrap(lon_min)), float(wrap(lon_max))
+    if lon_max == 180.0:
+        b = 180.0
+    if a <= b:
+        return wrap(lon), a, b
+    return np.mod(lon, 360.0), a % 360.0, b % 360.0  # crosses the antimeridian
+
+
+def open_netcdf(path, variable: str = "s_an", depth: float | None = 25, bbox=None,
+                time_index: int | None = None, units: str = "psu") -> GriddedField:
+    """Read one depth of a gridded NetCDF field (World Ocean Atlas layout) as a :class:`GriddedField`.
+
+    Parameters
+    ----------
+    path : a WOA13/18/23 file or any CF-like file with ``variable(time?, depth?, lat, lon)``.
+    variable : the data variable (WOA: ``s_an`` objectively analysed salinity, ``s_mn`` the
+        statistical mean, ...).
+    depth : metres. A standard level is read as is; a depth between two levels is their linear
+        interpolation in depth (a cell that is NaN at either level stays NaN); outside the
+        levels raises. ``None`` for a variable without a depth axis.
+    bbox : ``(lat_min, lat_max, lon_min, lon_max)`` in degrees, inclusive bounds on the cell
+        centres; longitudes in -180..180 or 0..360 in either the file or the box
+        (``lon_min > lon_max`` after wrapping is a box across 180E). ``None``: the whole grid.
+    time_index : index along a time axis of length > 1 (monthly/seasonal files); a length-1
+        time axis (annual WOA files) is taken as is.
+    units : the returned field's units label; the file's own ``units`` is in ``meta``.
+
+    Fill values become NaN (xarray's CF decoding of ``_FillValue``/``missing_value``; values
+    beyond 1e20 in magnitude, netCDF's default fill for files lacking the attribute, too).
+    """
+    xr = _import_xarray()
+    path = Path(path)
+    if not path.exists():
+        raise FileNotFoundError(f"no such NetCDF file: {path}")
+    # decode_times=False: WOA's "months since 1955-01-01" on a 360_day calendar need not decode.
+    with xr.open_dataset(path, decode_times=False) as ds:
+        if variable not in ds.data_vars:
+            raise KeyError(f"variable {variable!r} not in {path.name}; data variables: {sorted(ds.data_vars)}")
+        da = ds[variable]
+        lat_dim = _find_dim(da, _LAT_NAMES, ("degrees_north", "degree_north", "degrees_n"), "latitude")
+        lon_dim = _find_dim(da, _LON_NAMES, ("degrees_east", "degree_east", "degrees_e"), "longitude")
+        if lat_dim is None or lon_dim is None:
+            raise ValueError(f"{variable!r} has dims {da.dims}; could not tell which are latitude and longitude")
+        depth_dim = _find_dim(da, _DEPTH_NAMES, (), "depth")
+        if depth_dim in (lat_dim, lon_dim):
+            depth_dim = None
+        attrs = dict(da.attrs)
+        title = str(ds.attrs.get("title", ""))
+        # Remaining axes (time, ...): length 1 is squeezed, longer ones need time_index.
+        sel = {}
+        for dim in da.dims:
+            if dim in (lat_dim, lon_dim, depth_dim):
+                continue
+            if da.sizes[dim] == 1:
+                sel[dim] = 0
+            elif time_index is not None:
+                if not -da.sizes[dim] <= time_index < da.sizes[dim]:
+                    raise IndexError(f"time_index {time_index} out of range for axis {dim!r} of length {da.sizes[dim]}")
+                sel[dim] = int(time_index)
+            else:
+                raise ValueError(f"axis {dim!r} of {variable!r} has length {da.sizes[dim]}; pass time_index=")
+        da = da.isel(sel)
+        levels, weights = None, None
+        if depth_dim is None:
+            if depth is not None:
+                raise ValueError(f"{variable!r} has no depth axis (dims {da.dims}); pass depth=None")
+        else:
+            if depth is None:
+                raise ValueError(f"{variable!r} has a depth axis; pass depth= in metres")
+            levels = np.asarray(da[depth_dim].values, dtype=np.float64)
+            weights = _depth_weights(levels, float(depth))
+        lat = np.asarray(da[lat_dim].values, dtype=np.float64)
+        lon = np.asarray(da[lon_dim].values, dtype=np.float64)
+        lat_min, lat_max, lon_min, lon_max = (
+            (-90.0, 90.0, -180.0, 180.0) if bbox is None else tuple(float(b) for b in bbox))
+        if lat_min > lat_max:
+            raise ValueError(f"bbox lat_min {lat_min:g} > lat_max {lat_max:g}; bbox is (lat_min, lat_max, lon_min, lon_max)")
+        lon_f, a, b = _lon_frame(lon, lon_min, lon_max)
+        ila = np.nonzero((lat >= lat_min) & (lat <= lat_max))[0]
+        ilo = np.nonzero((lon_f >= a) & (lon_f <= b))[0]
+        if ila.size < 2 or ilo.size < 2:
+            raise ValueError(
+                f"bbox {bbox} selects {ila.size} latitude(s) x {ilo.size} longitude(s) of {path.name} "
+                f"(file: lat {lat.min():g}..{lat.max():g}, lon {lon.min():g}..{lon.max():g}); "
+                "a field needs at least 2 x 2 cell centres")
+        ilo = ilo[np.argsort(lon_f[ilo], kind="stable")]
+        ila = ila[np.argsort(lat[ila], kind="stable")]
+        # Files holding both 0 and 360 (or -180 and 180) repeat a column: keep the first.
+        _, first = np.unique(lon_f[ilo], return_index=True)
+        ilo = ilo[np.sort(first)]
+        da = da.isel({lat_dim: ila, lon_dim: ilo})
+        if weights is None:
+            v = np.asarray(da.transpose(lat_dim, lon_dim).values, dtype=np.float64)
+        else:
+            v = 0.0
+            for idx, w in weights:
+                layer = np.asarray(da.isel({depth_dim: idx}).transpose(lat_dim, lon_dim).values, dtype=np.float64)
+                v = v + w * layer
+        v = np.where(np.abs(v) > 1e20, np.nan, v)
+        lat_sel, lon_sel = lat[ila], lon_f[ilo]
+    if np.isnan(v).all():
+        raise ValueError(f"bbox {bbox} of {path.name} holds only land / no-data cells at {depth} m")
+    meta = {
+        "path": str(path), "variable": variable, "depth_m": None if depth is None else float(depth),
+        "levels_used": None if weights is None else [(float(levels[i]), float(w)) for i, w in weights],
+        "bbox": bbox, "file_units": attrs.get("units"), "long_name": attrs.get("long_name"),
+        "title": title, "land_cells": int(np.isnan(v).sum()),
+    }
+    if weights is not None and len(weights) == 2:
+        meta["interpolation"] = (f"{float(depth):g} m is not a level of the file: linear interpolation in "
+                                 f"depth between {levels[weights[0][0]]:g} m and {levels[weights[1][0]]:g} m")
+    return GriddedField(lat_sel, lon_sel, v, units=units, meta=meta)
+
+
+# ----------------------------------------------------------------------------- the study
+
+_ROW_FIELDS = (
+    "box", "depth_m", "topology", "network", "N", "k", "T", "rate", "lam", "method", "propagator",
+    "noise_psu", "prior", "rel_error", "anomaly_rel_error", "rmse_psu", "max_abs_psu",
+    "field_std_psu", "field_mean_psu", "rmse_over_std", "seconds", "seed", "figure",
+)
+
+
+def _networks(N: int):
+    from .networks import chain, grid
+
+    side = math.isqrt(int(N))
+    if side * side != N:
+        raise ValueError(f"study sizes must be perfect squares (an l x l grid beside a chain on the "
+                         f"same sites), got N={N}")
+    return [("grid", grid(side)), ("chain", chain(N))]
+
+
+def salinity_study(outdir, sizes=(100, 400, 2500), noises=(0.0, 0.01, 0.05),
+                   priors=("zero", "consensus"), box: str = "natl_subtropical", depth: float = 25,
+                   ratio: float = 0.3, T: float = 50.0, rate: float = 10.0, lam: float = 1e-6,
+                   seed: int = 0, method: str = "direct", figures: str = "clean",
+                   field: GriddedField | None = None, land: str = "error") -> list[dict]:
+    """The paper's salinity reconstruction and its extensions; rows of metrics, figures, CSV/JSON.
+
+    For each ``N`` in ``sizes`` (perfect squares) a grid ``l x l`` and a chain of ``N`` robots
+    on the same lattice sites (serpentine, SPEC §1) sample the field at their positions; the
+    first ``round(ratio N)`` robots are read for ``T`` s at ``rate`` Hz, with Gaussian noise of
+    each std in ``noises`` (psu; one seeded draw per (N, noise), the same for grid and chain),
+    and the initial field is reconstructed with each prior (``"zero"``: the paper's Tikhonov
+    term toward 0; ``"consensus"``: toward the accessible mean at t = T).
+
+    ``method="direct"`` (default) gives the exact minimiser ``x*`` through the closed-form
+    Gramian: on 2 CPUs it takes seconds at N = 2500, where CG needs thousands of sweeps.
+    ``figures``: ``"clean"`` (noise-free rows), ``"all"`` or ``"none"``. ``field`` replaces the
+    shipped ``box``/``depth`` by any GriddedField (e.g. from :func:`open_netcdf`).
+
+    Returns one dict per (N, topology, noise, prior) with, in psu: ``rmse_psu``,
+    ``max_abs_psu``, ``field_std_psu`` (std of the true field at the robots), and the unitless
+    ``rel_error`` = ||x - x_true|| / ||x_true||, ``anomaly_rel_error`` = ||x - x_true|| /
+    ||x_true - mean||, ``rmse_over_std``. Writes ``rows.csv``, ``rows.json`` and PNGs to ``outdir``.
+    """
+    from .observer import Observer
+    from .solvers import reconstruct
+
+    if figures not in ("clean", "all", "none"):
+        raise ValueError(f"figures must be 'clean', 'all' or 'none', got {figures!r}")
+    outdir = Path(outdir)
+    outdir.mkdir(parents=True, exist_ok=True)
+    fld = field if field is not None else salinity(box, depth)
+    box_name = fld.meta.get("box", box if field is None else "custom")
+    depth_m = fld.meta.get("depth_m", depth)
+    noises = tuple(float(s) for s in noises)
+    rows = []
+    for N in sizes:
+        for topo, net in _networks(int(N)):
+            x = fld.at(net.positions, land=land)  # (N,) psu
+            acc = net.ratio(ratio)
+            # "spectral": the exact DCT propagator with a closed-form Gramian for grid and chain.
+            obs = Observer(net, acc, T=T, rate=rate, propagator="spectral")
+            ys = []
+            for s_i, sigma in enumerate(noises):
+                g = torch.Generator().manual_seed(int(seed) * 1_000_003 + int(N) * 101 + s_i)
+                ys.append(obs.observe(x, noise=sigma, generator=g))
+            y = torch.stack(ys)  # (len(noises), M+1, k): one batched solve per prior
+            std = float(x.std(unbiased=False))
+            for prior in priors:
+                t0 = time.perf_counter()
+                rec = reconstruct(obs, y, lam=lam, method=method, prior=prior)
+                seconds = time.perf_counter() - t0
+                for b, sigma in enumerate(noises):
+                    xh = rec.x0[b]
+                    e = xh - x
+                    rmse = float(e.pow(2).mean().sqrt())
+                    row = {
+                        "box": box_name, "depth_m": depth_m, "topology": topo, "network": net.name,
+                        "N": net.n, "k": int(acc.numel()), "T": T, "rate": rate, "lam": lam,
+                        "method": method, "propagator": obs.propagator_name, "noise_psu": sigma,
+                        "prior": prior, "rel_error": float(e.norm() / x.norm()),
+                        "anomaly_rel_error": float(e.norm() / (x - x.mean()).norm()),
+                        "rmse_psu": rmse, "max_abs_psu": float(e.abs().max()),
+                        "field_std_psu": std, "field_mean_psu": float(x.mean()),
+                        "rmse_over_std": rmse / std, "seconds": seconds / len(noises), "seed": seed,
+                        "figure": "",
+                    }
+                    if figures == "all" or (figures == "clean" and sigma == 0.0):
+                        from .plots import plot_field_comparison
+
+                        name = f"{topo}_N{net.n}_{prior}_noise{sigma:g}.png"
+                        title = (f"{box_name} {depth_m:g} m: {net.name}, k={row['k']}, noise {sigma:g} psu, "
+                                 f"{prior} prior; RMSE {rmse:.3g} psu (field std {std:.3g})")
+                        plot_field_comparison(net.positions, x, xh, outdir / name, extent=fld.extent,
+                                              units="psu", title=title)
+                        row["figure"] = name
+                    rows.append(row)
+    _write_rows(rows, outdir, fld)
+    return rows
+
+
+def _write_rows(rows, outdir: Path, fld: GriddedField):
+    with open(outdir / "rows.csv", "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(_ROW_FIELDS))
+        w.writeheader()
+        w.writerows(rows)
+    meta = {k: v for k, v in fld.meta.items() if isinstance(v, (str, int, float, list, type(None)))}
+    with open(outdir / "rows.json", "w") as f:
+        json.dump({"field": meta, "rows": rows}, f, indent=1)
