@@ -2,8 +2,8 @@
 
 Prints three tables and writes them as JSON (default docs/bench_core.json):
 
-1. one gradient of J by the hand-written adjoint vs autograd through the same forward
-   sweep, per propagator, for grids and chains of N = 100, 1024, 4096, 16384 robots,
+1. one gradient of J by the hand-written adjoint vs autograd through the same (blocked)
+   forward sweep, and vs autograd through a per-sample forward (block size 1), per propagator, for grids and chains of N = 100, 1024, 4096, 16384 robots,
    B = 1 and 64 fields, k = 30 accessible robots, T = 50 s at 10 Hz (M = 500);
 2. peak memory of one gradient with M = 501 vs M = 5001 samples, hand adjoint vs autograd
    (each case in a fresh subprocess: peak RSS above the RSS after set-up);
@@ -51,7 +51,7 @@ def make_net(kind: str, n: int):
 
 
 # Above these sizes a propagator's set-up or per-step cost makes one gradient take minutes.
-LIMITS = {"expm": 1024, "eigh": 4096, "spectral": 10**9, "rk4": 1024}
+LIMITS = {"expm": 1024, "eigh": 4096, "spectral": 10**9, "rk4": 100}
 
 
 def gradient_table(sizes, batches, props):
@@ -77,12 +77,23 @@ def gradient_table(sizes, batches, props):
                         xa = x.clone().requires_grad_(True)
                         obs.objective(xa, y, 1e-6, adjoint=False).sum().backward()
 
+                    def auto_per_step():
+                        # The textbook forward: one propagation per sample, each taped.
+                        P = obs.propagator
+                        P.block_size = lambda B: 1
+                        try:
+                            auto()
+                        finally:
+                            del P.block_size
+
                     th, ta = median_time(hand, reps), median_time(auto, reps)
+                    ts = median_time(auto_per_step, max(1, reps // 2))
                     rows.append(dict(network=kind, N=net.n, B=B, propagator=obs.propagator_name,
-                                     setup_s=setup, hand_s=th, autograd_s=ta, speedup=ta / th))
+                                     setup_s=setup, hand_s=th, autograd_s=ta, autograd_per_step_s=ts,
+                                     speedup=ta / th, speedup_per_step=ts / th))
                     print(f"{kind:5s} N={net.n:6d} B={B:3d} {obs.propagator_name:8s} "
-                          f"hand {th * 1e3:9.1f} ms  autograd {ta * 1e3:9.1f} ms  x{ta / th:5.2f}",
-                          flush=True)
+                          f"hand {th * 1e3:9.1f} ms  autograd {ta * 1e3:9.1f} ms (x{ta / th:5.2f})  "
+                          f"autograd per-step {ts * 1e3:9.1f} ms (x{ts / th:5.2f})", flush=True)
     return rows
 
 

@@ -9,10 +9,9 @@ Each (topology, N, operation) runs in a fresh subprocess, so its peak resident m
 sensor ratios. Times are medians over repeats; memory is the peak RSS above the process's
 RSS before the call (torch's import alone is ~0.3 GB).
 
-The networks are spectrum-only lattice descriptors (a ``Network`` with the lattice kind and
-shape and an empty edge list): the analysis reads nothing else, while the core constructors
-materialise every edge and position (``tf.grid(10**4)``: 2e8 edges, ~15 GB). Their cost is
-measured separately (``build`` rows, N <= 1e6) so the table shows what each part costs.
+Lattice networks build their edge list and positions only on first use, and the analysis
+reads only their kind and shape, so ``tf.grid(10**4)`` costs nothing here; materialising the
+edges and positions is measured separately (``build`` rows, N <= 1e6).
 """
 
 from __future__ import annotations
@@ -34,20 +33,16 @@ def _rss_bytes() -> int:
 
 
 def _descriptor(kind: str, n: int):
+    """The network; lattices build no edge list until one is asked for (the trace needs none)."""
     import math
-
-    import torch
 
     import torchfield as tf
 
     if kind == "chain":
-        shape = (n,)
-    else:
-        side = math.isqrt(n)
-        assert side * side == n, "grid sizes must be perfect squares"
-        shape = (side, side)
-    return tf.Network(n, torch.empty(0, 2, dtype=torch.long), torch.empty(0, dtype=torch.float64),
-                      torch.empty(0, 2, dtype=torch.float64), f"{kind}{shape}", kind, shape)
+        return tf.chain(n)
+    side = math.isqrt(n)
+    assert side * side == n, "grid sizes must be perfect squares"
+    return tf.grid(side)
 
 
 def run_case(kind: str, n: int, op: str, repeats: int, threads: int | None) -> dict:
@@ -63,9 +58,10 @@ def run_case(kind: str, n: int, op: str, repeats: int, threads: int | None) -> d
 
         import torchfield as tf
 
+        net = tf.chain(n) if kind == "chain" else tf.grid(math.isqrt(n))
         base = _rss_bytes()
         t0 = time.perf_counter()
-        tf.chain(n) if kind == "chain" else tf.grid(math.isqrt(n))
+        net.edges, net.positions  # noqa: B018 - materialise the lazy lattice
         times, value = [time.perf_counter() - t0], None
     else:
         net = _descriptor(kind, n)

@@ -68,16 +68,39 @@ class Network:
     shape : tuple of int
         Lattice shape: ``(n,)`` for chain/ring, ``(l1, l2)`` for grid/torus
         (``l1`` robots per row along x, ``l2`` rows along y), ``()`` otherwise.
+
+    Lattices build ``edges``, ``weights`` and ``positions`` on first use: the spectral
+    analysis of a 10^8-robot grid needs only its shape, not 3 GB of edge list.
     """
 
     n: int
-    edges: torch.Tensor
-    weights: torch.Tensor
-    positions: torch.Tensor
+    _edges: torch.Tensor | None
+    _weights: torch.Tensor | None
+    _positions: torch.Tensor | None
     name: str
     kind: str = "general"
     shape: tuple = ()
     _cache: dict = field(default_factory=dict, repr=False, compare=False)
+
+    def _lazy(self, key: str, build):
+        value = getattr(self, "_" + key)
+        if value is None:
+            value = self._cache.get(key)
+            if value is None:
+                value = self._cache[key] = build()
+        return value
+
+    @property
+    def edges(self) -> torch.Tensor:
+        return self._lazy("edges", lambda: _LATTICE_EDGES[self.kind](*self.shape))
+
+    @property
+    def weights(self) -> torch.Tensor:
+        return self._lazy("weights", lambda: torch.ones(len(self.edges), dtype=_F64))
+
+    @property
+    def positions(self) -> torch.Tensor:
+        return self._lazy("positions", lambda: _LATTICE_POSITIONS[self.kind](*self.shape))
 
     # ------------------------------------------------------------------ matrices
     def laplacian(self, dtype=_F64, device=None, layout: str = "sparse") -> torch.Tensor:
@@ -86,7 +109,8 @@ class Network:
         ``layout="sparse"`` (default) gives a coalesced ``torch.sparse_coo_tensor``;
         ``layout="csr"`` a sparse CSR tensor; ``layout="dense"`` a strided tensor.
         """
-        i, j = self.edges[:, 0], self.edges[:, 1]
+        e = self.edges
+        i, j = e[:, 0], e[:, 1]
         w = self.weights.to(dtype)
         deg = torch.zeros(self.n, dtype=dtype).index_add_(0, i, w).index_add_(0, j, w)
         diag = torch.arange(self.n)
@@ -120,6 +144,11 @@ class Network:
 
     @property
     def num_edges(self) -> int:
+        if self._edges is None and self.is_lattice:  # without building a lazy edge list
+            if self.kind in ("chain", "ring"):
+                return self.n - (self.kind == "chain")
+            l1, l2 = self.shape
+            return 2 * self.n if self.kind == "torus" else (l1 - 1) * l2 + l1 * (l2 - 1)
         return int(self.edges.shape[0])
 
     # -------------------------------------------------------------- structure
@@ -145,6 +174,8 @@ class Network:
 
     @property
     def is_weighted(self) -> bool:
+        if self._weights is None and self.is_lattice:
+            return False
         return bool((self.weights != 1).any())
 
     def analytic_eigenvalues(self, dtype=_F64, device=None) -> torch.Tensor | None:
@@ -254,18 +285,14 @@ def grid(l1: int, l2: int | None = None) -> Network:
     l2 = l1 if l2 is None else _positive_int(l2, "grid side l2")
     if l1 * l2 < 2:
         raise ValueError("a grid needs at least 2 robots")
-    e = _lattice_edges(l1, l2, periodic=False)
-    return Network(l1 * l2, e, torch.ones(len(e), dtype=_F64), _lattice_positions(l1, l2),
-                   f"grid({l1}x{l2})", "grid", (l1, l2))
+    return Network(l1 * l2, None, None, None, f"grid({l1}x{l2})", "grid", (l1, l2))
 
 
 def torus(l1: int, l2: int | None = None) -> Network:
     """The l1 x l2 periodic grid (needs ``l1, l2 >= 3`` so that wrap edges are simple)."""
     l1 = _positive_int(l1, "torus side l1", 3)
     l2 = l1 if l2 is None else _positive_int(l2, "torus side l2", 3)
-    e = _lattice_edges(l1, l2, periodic=True)
-    return Network(l1 * l2, e, torch.ones(len(e), dtype=_F64), _lattice_positions(l1, l2),
-                   f"torus({l1}x{l2})", "torus", (l1, l2))
+    return Network(l1 * l2, None, None, None, f"torus({l1}x{l2})", "torus", (l1, l2))
 
 
 def _serpentine_positions(n: int) -> torch.Tensor:
@@ -282,19 +309,37 @@ def _serpentine_positions(n: int) -> torch.Tensor:
 def chain(n: int) -> Network:
     """The path graph ``0 - 1 - ... - (n-1)`` [Lap_chain], laid on the serpentine lattice (SPEC §1)."""
     n = _positive_int(n, "chain length n", 2)
-    i = torch.arange(n - 1)
-    e = torch.stack([i, i + 1], 1)
-    return Network(n, e, torch.ones(n - 1, dtype=_F64), _serpentine_positions(n),
-                   f"chain({n})", "chain", (n,))
+    return Network(n, None, None, None, f"chain({n})", "chain", (n,))
 
 
 def ring(n: int) -> Network:
     """The cycle graph on ``n >= 3`` robots, laid like a chain (serpentine lattice or a line)."""
     n = _positive_int(n, "ring length n", 3)
+    return Network(n, None, None, None, f"ring({n})", "ring", (n,))
+
+
+def _path_edges(n: int) -> torch.Tensor:
+    i = torch.arange(n - 1)
+    return torch.stack([i, i + 1], 1)
+
+
+def _cycle_edges(n: int) -> torch.Tensor:
     i = torch.arange(n)
-    e = _canonical(torch.stack([i, (i + 1) % n], 1))
-    return Network(n, e, torch.ones(n, dtype=_F64), _serpentine_positions(n),
-                   f"ring({n})", "ring", (n,))
+    return _canonical(torch.stack([i, (i + 1) % n], 1))
+
+
+_LATTICE_EDGES = {
+    "chain": _path_edges,
+    "ring": _cycle_edges,
+    "grid": lambda l1, l2: _lattice_edges(l1, l2, periodic=False),
+    "torus": lambda l1, l2: _lattice_edges(l1, l2, periodic=True),
+}
+_LATTICE_POSITIONS = {
+    "chain": _serpentine_positions,
+    "ring": _serpentine_positions,
+    "grid": _lattice_positions,
+    "torus": _lattice_positions,
+}
 
 
 def random_geometric(n: int, radius: float, seed: int = 0, connected: bool = True,

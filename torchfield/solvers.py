@@ -109,11 +109,14 @@ def _normal_operator(obs: Observer, lam: float, operator: str):
 #: ``cg`` with ``operator="auto"`` multiplies by the dense sampled Gramian (formed once in
 #: closed form, O(N^2) per product) up to this N when the propagator is spectral; beyond it,
 #: or for expm/rk4, every product is a forward and an adjoint sweep, O(M) propagations.
-GRAMIAN_MAX_N = 2048
+GRAMIAN_MAX_N = 4096
 
 
-def _cg(obs: Observer, y3, lam, p3, x3, tol=None, max_iter=None, operator="auto", log_every=0):
-    # 50 eps: 1e-14 in float64 reaches x* to ~1e-9 on the paper's case (cond ~1.6e7).
+def _cg(obs: Observer, y3, lam, p3, x3, tol=None, max_iter=None, operator="auto", stall=1000,
+        log_every=0):
+    # 50 eps: 1e-14 in float64 reaches x* to ~1e-9 on the paper's case (cond ~1.6e7). Larger or
+    # worse-conditioned problems hit their rounding floor above it: a field whose residual has
+    # not reached a new minimum for `stall` iterations stops there (converged=False, "stalled").
     tol = 50 * torch.finfo(obs.dtype).eps if tol is None else tol
     max_iter = max_iter or max(500, 4 * obs.n)
     A, used = _normal_operator(obs, lam, operator)
@@ -126,6 +129,8 @@ def _cg(obs: Observer, y3, lam, p3, x3, tol=None, max_iter=None, operator="auto"
     bnorm = b.norm(dim=-1).clamp_min(torch.finfo(b.dtype).tiny)
     active = r.norm(dim=-1) > tol * bnorm
     iters = torch.zeros(rr.shape, dtype=torch.long, device=b.device)
+    best, best_it = rr.clone(), torch.zeros_like(iters)
+    stalled = torch.zeros_like(active)
     history = [const - 0.5 * _dot(x3, b + r)]
     it = 0
     while active.any() and it < max_iter:
@@ -145,11 +150,21 @@ def _cg(obs: Observer, y3, lam, p3, x3, tol=None, max_iter=None, operator="auto"
         iters += active.long()
         _check(x3, "CG iterate", it)
         history.append(const - 0.5 * _dot(x3, b + r))
-        active = active & (rr.sqrt() > tol * bnorm)
+        improved = rr < best
+        best = torch.where(improved, rr, best)
+        best_it = torch.where(improved, it, best_it)
+        newly_stalled = active & (it - best_it >= stall)
+        stalled |= newly_stalled
+        active = active & (rr.sqrt() > tol * bnorm) & ~newly_stalled
         if log_every and it % log_every == 0:
             log.info("cg iteration %d: %d/%d fields active, max rel. residual %.3e", it,
                      int(active.sum()), active.numel(), float((rr.sqrt() / bnorm).max()))
-    return x3, iters, ~active, history, {"operator": used}
+    converged = ~active & ~stalled
+    if stalled.any():
+        log.warning("cg: %d/%d fields stalled at their rounding floor above tol=%.1e (max rel. "
+                    "residual %.2e)", int(stalled.sum()), stalled.numel(), tol,
+                    float((best.sqrt() / bnorm).max()))
+    return x3, iters, converged, history, {"operator": used, "stalled": int(stalled.sum())}
 
 
 def _direct(obs: Observer, y3, lam, p3, x3, **unused):
