@@ -54,9 +54,9 @@ def make_net(kind: str, n: int):
 LIMITS = {"expm": 1024, "eigh": 4096, "spectral": 10**9, "rk4": 100}
 
 
-def gradient_table(sizes, batches, props):
+def gradient_table(sizes, batches, props, kinds=("grid", "chain")):
     rows = []
-    for kind in ("grid", "chain"):
+    for kind in kinds:
         for n in sizes:
             net = make_net(kind, n)
             for prop in props:
@@ -66,6 +66,8 @@ def gradient_table(sizes, batches, props):
                 obs = tf.Observer(net, net.first(30), T=50.0, rate=10.0, propagator=prop)
                 setup = time.perf_counter() - t0
                 for B in batches:
+                    if prop == "rk4" and B > 1:
+                        continue  # ~20 s per gradient already at B = 1 (118 sub-steps per sample)
                     x = torch.randn(B, net.n, dtype=torch.float64)
                     y = obs.observe(torch.randn(B, net.n, dtype=torch.float64))
                     reps = 5 if n * B <= 4096 * 64 and prop != "rk4" else 1
@@ -87,7 +89,8 @@ def gradient_table(sizes, batches, props):
                             del P.block_size
 
                     th, ta = median_time(hand, reps), median_time(auto, reps)
-                    ts = median_time(auto_per_step, max(1, reps // 2))
+                    # rk4 has no blocked form: its forward is already per sample.
+                    ts = ta if prop == "rk4" else median_time(auto_per_step, max(1, reps // 2))
                     rows.append(dict(network=kind, N=net.n, B=B, propagator=obs.propagator_name,
                                      setup_s=setup, hand_s=th, autograd_s=ta, autograd_per_step_s=ts,
                                      speedup=ta / th, speedup_per_step=ts / th))
@@ -133,11 +136,13 @@ def memory_table():
     return rows
 
 
-def batch_table(batches=(1, 1024)):
+def batch_table(batches=(1, 1024), methods=("cg", "cg-sweep", "direct")):
+    torch.manual_seed(0)
     net = tf.grid(10)
     obs = tf.Observer(net, net.first(30))
     rows = []
-    for method, opts in [("cg", {}), ("cg", {"operator": "sweep"}), ("direct", {})]:
+    chosen = {"cg": ("cg", {}), "cg-sweep": ("cg", {"operator": "sweep"}), "direct": ("direct", {})}
+    for method, opts in [chosen[m] for m in methods]:
         for B in batches:
             centers = torch.rand(B, 2, dtype=torch.float64) * 0.5 + 0.25
             x = torch.stack([tf.gaussian_field(net.positions, center=c) for c in centers])
@@ -166,6 +171,12 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--out", default="docs/bench_core.json")
     ap.add_argument("--quick", action="store_true", help="N = 100 and 1024 only, no memory/batch runs")
+    ap.add_argument("--sections", default="gradient,memory,batch",
+                    help="comma-separated subset of gradient,memory,batch")
+    ap.add_argument("--kinds", default="grid,chain", help="topologies of the gradient table")
+    ap.add_argument("--sizes", default=None, help="comma-separated N of the gradient table")
+    ap.add_argument("--props", default="eigh,spectral,expm,rk4", help="propagators of the gradient table")
+    ap.add_argument("--batch-methods", default="cg,cg-sweep,direct", help="subset of cg,cg-sweep,direct")
     ap.add_argument("--memory-case", nargs=2, metavar=("M", "MODE"), help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.memory_case:
@@ -174,15 +185,20 @@ def main():
     machine = dict(platform=platform.platform(), processor=platform.processor(),
                    cpus=os.cpu_count(), torch=torch.__version__, threads=torch.get_num_threads())
     print("machine:", machine)
+    sections = set(args.sections.split(","))
     sizes = (100, 1024) if args.quick else (100, 1024, 4096, 16384)
-    print("\n## gradient: hand adjoint vs autograd (k = 30, M + 1 = 501)")
-    grads = gradient_table(sizes, (1, 64), ["eigh", "spectral", "expm", "rk4"])
-    mem = batch = []
-    if not args.quick:
+    if args.sizes:
+        sizes = tuple(int(n) for n in args.sizes.split(","))
+    grads = mem = batch = []
+    if "gradient" in sections:
+        print("\n## gradient: hand adjoint vs autograd (k = 30, M + 1 = 501)")
+        grads = gradient_table(sizes, (1, 64), args.props.split(","), args.kinds.split(","))
+    if not args.quick and "memory" in sections:
         print("\n## peak memory of one gradient (grid 64x64, spectral, B = 16)")
         mem = memory_table()
+    if not args.quick and "batch" in sections:
         print("\n## reconstruction, paper's case, B = 1 vs 1024")
-        batch = batch_table()
+        batch = batch_table(methods=args.batch_methods.split(","))
     os.makedirs(os.path.dirname(args.out) or ".", exist_ok=True)
     with open(args.out, "w") as f:
         json.dump(dict(machine=machine, gradient=grads, memory=mem, batch=batch), f, indent=1)

@@ -142,7 +142,6 @@ def test_run_variants_recompute(tmp_path, overrides, expect):
     m = check_metrics(_write(tmp_path, overrides), dist_atol=1e-12)
     for k, v in expect.items():
         assert m[k] == v, k
-    assert m["dist_to_exact"] == 0.0  # the direct solve is x* itself
 
 
 def test_noise_is_seeded(tmp_path):

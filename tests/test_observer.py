@@ -1,4 +1,5 @@
 import numpy as np
+import scipy.linalg
 import pytest
 import torch
 
@@ -85,7 +86,7 @@ def test_objective_matches_an_independent_dense_computation():
     r = dense_series(L, acc, x0, T, rate)[0] - y
     w = trapezoid(round(T * rate), rate)
     J_ref = 0.5 * np.sum(w[:, None] * r**2) + 0.5 * lam * np.sum((x0 - prior) ** 2)
-    g_ref = sum(w[m] * (np.linalg.matrix_power(np.eye(net.n), 1) @ __import__("scipy").linalg.expm(-L * m / rate))[acc].T @ r[m]
+    g_ref = sum(w[m] * scipy.linalg.expm(-L * m / rate)[acc].T @ r[m]
                 for m in range(len(w))) + lam * (x0 - prior)
     for prop in ["eigh", "spectral", "expm"]:
         obs = tf.Observer(net, torch.as_tensor(acc), T=T, rate=rate, propagator=prop)
@@ -194,3 +195,29 @@ def test_bad_call_input_is_named(call, match):
     y = obs.observe(torch.ones(16))
     with pytest.raises(ValueError, match=match):
         call(obs, y)
+
+
+def test_topology_batch_aligns_fields_with_topologies_even_when_G_equals_B():
+    nets = [tf.chain(16), tf.grid(4)]
+    obs = tf.Observer(nets, torch.arange(4), T=1.0)
+    X = torch.randn(2, 16, dtype=F64)
+    y = obs.observe(X[:, None].expand(2, 2, 16))  # (G=2, B=2): field g on topology g, twice
+    J = obs.objective(X, y, 0.0)  # (G, N) must pair with topology g, not with field b
+    assert J.shape == (2, 2) and float(J.abs().max()) < 1e-25
+
+
+def test_objective_backward_reaches_the_data_and_the_prior():
+    obs = tf.Observer(tf.grid(4), [0, 1, 5], T=1.0)
+    x = torch.randn(16, dtype=F64)
+    y0, p0 = obs.observe(torch.randn(16, dtype=F64)), torch.randn(16, dtype=F64)
+    for adjoint in (True, False):
+        y, p = y0.clone().requires_grad_(True), p0.clone().requires_grad_(True)
+        obs.objective(x, y, 0.5, prior=p, adjoint=adjoint).backward()
+        if adjoint:
+            gy, gp = y.grad, p.grad
+    assert torch.allclose(gy, y.grad, atol=1e-14) and torch.allclose(gp, p.grad, atol=1e-14)
+
+
+def test_horizon_is_the_sampled_one():
+    obs = tf.Observer(tf.grid(4), [0], T=1.04, rate=10.0)
+    assert obs.M == 10 and obs.T == 1.0 and float(obs.t[-1]) == obs.T

@@ -153,3 +153,13 @@ def test_adam_divergence_raises():
     y = obs.observe(torch.ones(16)) * 1e300  # J overflows to inf on the first step
     with pytest.raises(DivergenceError, match="NaN/inf"):
         tf.reconstruct(obs, y, 1e-6, method="adam", max_iter=5)
+
+
+def test_growing_objective_is_divergence_and_unknown_options_are_named():
+    net = tf.grid(4)
+    obs = tf.Observer(net, net.first(4), T=1.0)
+    y = obs.observe(torch.rand(16, dtype=F64))
+    with pytest.raises(DivergenceError, match="grew"):
+        tf.reconstruct(obs, y, 1e-6, method="adam", lr=1e3, max_iter=50)
+    with pytest.raises(TypeError, match="'direct' takes no option"):
+        tf.reconstruct(obs, y, 1e-6, method="direct", tol=1e-3)

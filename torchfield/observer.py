@@ -131,13 +131,14 @@ class Observer:
         self.networks = networks
         self.batched = isinstance(network, (list, tuple))
         self.n, self.G, self.k = n, G, acc.shape[1]
-        self.T, self.rate, self.M = T, rate, M
+        # The horizon actually sampled: t_M = M / rate (SPEC §2 rounds T * rate).
+        self.T, self.rate, self.M = M / rate, rate, M
         self.dtype = dtype
         self.device = torch.device(device) if device is not None else torch.device("cpu")
         self.accessible = acc if self.batched else acc[0]
         self.propagator_name = resolve_propagator(propagator, networks)
         if self.propagator_name == "rk4":
-            propagator_options.setdefault("T", T)
+            propagator_options.setdefault("T", self.T)
         self.propagator: Propagator = make_propagator(
             propagator, networks, acc, 1.0 / rate, dtype, self.device, **propagator_options)
         self.t = torch.arange(M + 1, dtype=dtype, device=self.device) / rate
@@ -281,8 +282,14 @@ class Observer:
         x0 = torch.as_tensor(x0, dtype=self.dtype, device=self.device)
         if x0.dim() == 0 or y.dim() < 2:
             raise ValueError(f"x0 must be (..., N) and y (..., M+1, k); got {tuple(x0.shape)}, {tuple(y.shape)}")
+        xl, yl = x0.shape[:-1], y.shape[:-2]
+        if self.batched and (len(xl) == 2 or len(yl) == 2):
+            # The topology is the *first* batch dimension: align it, not the last one.
+            xl = (1, 1) if len(xl) == 0 else (xl[0], 1) if len(xl) == 1 else xl
+            yl = (yl[0], 1) if len(yl) == 1 else yl
+            x0, y = x0.reshape(*xl, x0.shape[-1]), y.reshape(*yl, *y.shape[-2:])
         try:
-            lead = torch.broadcast_shapes(x0.shape[:-1], y.shape[:-2])
+            lead = torch.broadcast_shapes(xl, yl)
         except RuntimeError:
             raise ValueError(f"x0 batch shape {tuple(x0.shape[:-1])} does not match y batch shape "
                              f"{tuple(y.shape[:-2])}") from None
@@ -375,10 +382,18 @@ class _AdjointObjective(torch.autograd.Function):
     def backward(ctx, gJ):
         x3, p3, r = ctx.saved_tensors
         obs = ctx.obs
-        g = obs._adjoint(obs._weighted(r))
-        if ctx.lam:
-            g = g + ctx.lam * (x3 - p3)
-        return gJ[..., None] * g, None, None, None, None
+        wr = obs._weighted(r)
+        gx = gy = gp = None
+        if ctx.needs_input_grad[0]:
+            gx = obs._adjoint(wr)
+            if ctx.lam:
+                gx = gx + ctx.lam * (x3 - p3)
+            gx = gJ[..., None] * gx
+        if ctx.needs_input_grad[1]:
+            gy = -gJ[..., None, None] * wr  # dJ/dy_m = -w_m r_m
+        if ctx.needs_input_grad[2]:
+            gp = -gJ[..., None] * ctx.lam * (x3 - p3)
+        return gx, gy, gp, None, None
 
 
 class _AdjointObserve(torch.autograd.Function):

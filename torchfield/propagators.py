@@ -190,24 +190,31 @@ class ExpmPropagator(Propagator):
         return int(max(1, min(32, BLOCK_ELEMENTS // max(1, self.G * self.k * self.n))))
 
     def _read_ops(self, c):
-        """(C Phi^j)^T for j = 0..c-1 as (G, c, N, k), and Phi^c; cached per block length."""
+        """(C Phi^j)^T for j = 0..c-1 as (G, c, N, k); cached per block length."""
         cache = self.__dict__.setdefault("_ops", {})
         if c not in cache:
-            powers = [torch.eye(self.n, dtype=self.dtype, device=self.device).expand(self.G, -1, -1)]
-            for _ in range(c):
-                powers.append(powers[-1] @ self.phi)
-            # Phi^j is symmetric, so its accessible columns are (C Phi^j)^T.
-            cache[c] = (torch.stack([_gather(Pj, self.acc) for Pj in powers[:c]], 1), powers[c])
+            # Phi^j is symmetric, so its accessible columns (C Phi^j)^T = Phi^j C^T: advance
+            # only those k columns (N^2 k per power), never the N x N powers themselves.
+            cols = [_scatter(torch.eye(self.k, dtype=self.dtype, device=self.device)
+                             .expand(self.G, -1, -1), self.acc, self.n).transpose(1, 2)]
+            for _ in range(c - 1):
+                cols.append(self.phi @ cols[-1])
+            cache[c] = torch.stack(cols, 1)
         return cache[c]
 
+    def _advance(self, s, c):
+        for _ in range(c):
+            s = self.step(s)
+        return s
+
     def forward_block(self, s, c):
-        R, power = self._read_ops(c)
-        return torch.einsum("gbn,gjnk->gbjk", s, R), torch.matmul(s, power)
+        reads = torch.einsum("gbn,gjnk->gbjk", s, self._read_ops(c))
+        return reads, self._advance(s, c)
 
     def adjoint_block(self, p, q):
-        R, power = self._read_ops(q.shape[2])
-        acc = torch.einsum("gbjk,gjnk->gbn", q, R)
-        return acc if p is None else acc + torch.matmul(p, power)
+        c = q.shape[2]
+        acc = torch.einsum("gbjk,gjnk->gbn", q, self._read_ops(c))
+        return acc if p is None else acc + self._advance(p, c)
 
 
 def rk4_substeps(lam_max: float, h: float, M: int, tol: float, max_substeps: int = 100_000) -> int:

@@ -88,6 +88,13 @@ def _dot(a, b):
     return (a * b).sum(-1)
 
 
+def _check_growth(J, J0, what, it, factor=1e3):
+    """An objective far above its starting value means the optimiser is diverging."""
+    if (J > factor * J0.clamp_min(torch.finfo(J0.dtype).tiny)).any():
+        raise DivergenceError(f"{what} grew from {float(J0.max()):.3g} to {float(J.max()):.3g} by "
+                              f"iteration {it}; lower the learning rate")
+
+
 def _check(x, what, it):
     if not torch.isfinite(x).all():
         raise DivergenceError(f"{what} became NaN/inf at iteration {it}; check the data's scale, "
@@ -118,7 +125,7 @@ def _cg(obs: Observer, y3, lam, p3, x3, tol=None, max_iter=None, operator="auto"
     # worse-conditioned problems hit their rounding floor above it: a field whose residual has
     # not reached a new minimum for `stall` iterations stops there (converged=False, "stalled").
     tol = 50 * torch.finfo(obs.dtype).eps if tol is None else tol
-    max_iter = max_iter or max(500, 4 * obs.n)
+    max_iter = max_iter or max(1000, 4 * obs.n)
     A, used = _normal_operator(obs, lam, operator)
     b = obs._rhs(y3, lam, p3)
     _check(b, "CG right-hand side", 0)
@@ -167,7 +174,7 @@ def _cg(obs: Observer, y3, lam, p3, x3, tol=None, max_iter=None, operator="auto"
     return x3, iters, converged, history, {"operator": used, "stalled": int(stalled.sum())}
 
 
-def _direct(obs: Observer, y3, lam, p3, x3, **unused):
+def _direct(obs: Observer, y3, lam, p3, x3):
     Gm = obs.gramian()
     Gm = Gm if obs.batched else Gm[None]
     A = Gm + lam * torch.eye(obs.n, dtype=obs.dtype, device=obs.device)
@@ -202,6 +209,8 @@ def _lbfgs(obs: Observer, y3, lam, p3, x3, tol=1e-10, max_iter=1000, history_siz
             def closure():
                 J, grad = og._gradient(x.detach(), yb, lam, pb)
                 _check(grad, "L-BFGS gradient", len(hist))
+                if hist:
+                    _check_growth(J.reshape(()), hist[0], "L-BFGS objective", len(hist))
                 x.grad = grad
                 hist.append(J.reshape(()))
                 return J.sum()
@@ -244,6 +253,7 @@ def _adam(obs: Observer, y3, lam, p3, x3, tol=1e-8, max_iter=5000, lr=None, log_
         J, g = obs._gradient(x.detach(), y3, lam, p3)
         _check(J, "Adam objective", it)
         _check(g, "Adam gradient", it)
+        _check_growth(J, history[0], "Adam objective", it)
         iters += active.long()
         history.append(J)
         active = active & (g.norm(dim=-1) > tol * g0)
@@ -281,6 +291,13 @@ def reconstruct(obs: Observer, y, lam: float = 1e-6, method: str = "cg", prior=N
     """
     if method not in SOLVERS:
         raise ValueError(f"unknown method {method!r}; choose from {sorted(SOLVERS)}")
+    import inspect
+
+    accepted = set(inspect.signature(SOLVERS[method]).parameters) - {"obs", "y3", "lam", "p3", "x3"}
+    unknown = set(options) - accepted
+    if unknown:
+        raise TypeError(f"method {method!r} takes no option(s) {sorted(unknown)}; it accepts "
+                        f"{sorted(accepted) or 'none'}")
     start = x_init if x_init is not None else torch.zeros(obs.n)
     x3, y3, lam, p3, lead = obs._pair(start, y, lam, prior)
     if x_init is None:

@@ -1,5 +1,5 @@
 # Atlantic salinity (psu) at `depth` m in a shipped box (torchfield.ocean.salinity_boxes()),
-# or from a NetCDF file: field.path=... field.variable=s_an field.bbox=[lon0,lon1,lat0,lat1].
+# or from a NetCDF file: field.path=... field.variable=s_an field.bbox=[lat_min,lat_max,lon_min,lon_max].
 # land: what a robot over land reads -- nearest (the nearest ocean cell) or error.
 kind: salinity
 box: natl_subtropical

@@ -198,7 +198,7 @@ class SensorsConf:
 class FieldConf:
     """``field`` group. gaussian: ``center``, ``width``, ``amplitude`` on the unit square.
     salinity: a shipped ``box`` at ``depth`` m, or a NetCDF ``path`` (``variable``, ``bbox``
-    = [lon_min, lon_max, lat_min, lat_max]); ``land`` says what a robot on land reads."""
+    = [lat_min, lat_max, lon_min, lon_max]); ``land`` says what a robot on land reads."""
 
     kind: FieldKind = FieldKind.gaussian
     center: List[float] = dc_field(default_factory=lambda: [0.5, 0.5])
@@ -217,7 +217,8 @@ class FieldConf:
         if not self.width > 0:
             raise ConfigError(f"field.width={self.width}: must be > 0")
         if self.bbox is not None and len(self.bbox) != 4:
-            raise ConfigError(f"field.bbox={list(self.bbox)}: must be [lon_min, lon_max, lat_min, lat_max]")
+            raise ConfigError(f"field.bbox={list(self.bbox)}: must be [lat_min, lat_max, lon_min, lon_max] "
+                              "(degrees N, degrees E), as open_netcdf takes it")
 
 
 @dataclass

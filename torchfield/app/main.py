@@ -7,8 +7,10 @@
     python -m torchfield mode=observability observability.n=10000
 
 Where the configs come from: ``$TORCHFIELD_CONFIG_DIR`` if set, else the repository's
-``conf/`` (a clone or an editable install), else ``torchfield/conf/`` inside an installed
-package. Add your own groups with Hydra's ``--config-dir``.
+``conf/`` (a clone or an editable install, as the README installs it), else a
+``torchfield/conf/`` copy beside the package if someone placed one there. A plain wheel does
+not ship ``conf/``: point ``TORCHFIELD_CONFIG_DIR`` at a checkout's ``conf/``. Add your own
+groups with Hydra's ``--config-dir``.
 """
 
 from __future__ import annotations
@@ -55,7 +57,7 @@ def _app(cfg: DictConfig):
     try:
         conf = to_config(cfg)
         return run_job(conf, outdir)
-    except (ValueError, RuntimeError) as e:
+    except (ValueError, RuntimeError, FloatingPointError) as e:
         # Config and library messages name the key or the value at fault: a single run shows
         # just that (the traceback is in error.json; run_job wrote it, or we do for a config
         # error, raised before run_job). In a sweep, raise so the launcher marks this job
