@@ -190,7 +190,7 @@ class ExpmPropagator(Propagator):
         return int(max(1, min(32, BLOCK_ELEMENTS // max(1, self.G * self.k * self.n))))
 
     def _read_ops(self, c):
-        """(C Phi^j)^T for j = 0..c-1 as (G, c, N, k); cached per block length."""
+        """(C Phi^j)^T for j = 0..c-1 as (G, c, N, k), and Phi^c; cached per block length."""
         cache = self.__dict__.setdefault("_ops", {})
         if c not in cache:
             # Phi^j is symmetric, so its accessible columns (C Phi^j)^T = Phi^j C^T: advance
@@ -199,22 +199,18 @@ class ExpmPropagator(Propagator):
                              .expand(self.G, -1, -1), self.acc, self.n).transpose(1, 2)]
             for _ in range(c - 1):
                 cols.append(self.phi @ cols[-1])
-            cache[c] = torch.stack(cols, 1)
+            # One N x N power to jump a block: log2(c) products once, not c steps per block.
+            cache[c] = torch.stack(cols, 1), torch.linalg.matrix_power(self.phi, c)
         return cache[c]
 
-    def _advance(self, s, c):
-        for _ in range(c):
-            s = self.step(s)
-        return s
-
     def forward_block(self, s, c):
-        reads = torch.einsum("gbn,gjnk->gbjk", s, self._read_ops(c))
-        return reads, self._advance(s, c)
+        R, power = self._read_ops(c)
+        return torch.einsum("gbn,gjnk->gbjk", s, R), torch.matmul(s, power)
 
     def adjoint_block(self, p, q):
-        c = q.shape[2]
-        acc = torch.einsum("gbjk,gjnk->gbn", q, self._read_ops(c))
-        return acc if p is None else acc + self._advance(p, c)
+        R, power = self._read_ops(q.shape[2])
+        acc = torch.einsum("gbjk,gjnk->gbn", q, R)
+        return acc if p is None else acc + torch.matmul(p, power)
 
 
 def rk4_substeps(lam_max: float, h: float, M: int, tol: float, max_substeps: int = 100_000) -> int:
