@@ -1,12 +1,11 @@
 import numpy as np
-import scipy.linalg
 import pytest
+import scipy.linalg
 import torch
+from conftest import dense_series, trapezoid
 
 import torchfield as tf
 from torchfield.networks import Network
-
-from conftest import dense_series, trapezoid
 
 F64 = torch.float64
 

@@ -1,11 +1,10 @@
 import numpy as np
 import pytest
 import torch
+from conftest import dense_gramian, dense_series, requires_cuda
 
 import torchfield as tf
-from torchfield.propagators import rk4_substeps, resolve_propagator
-
-from conftest import dense_gramian, dense_series, requires_cuda
+from torchfield.propagators import resolve_propagator, rk4_substeps
 
 NETS = [tf.chain(30), tf.grid(6), tf.grid(7, 4), tf.ring(20), tf.torus(5, 4),
         tf.random_geometric(30, 0.35, seed=2), tf.from_edges([(0, 1), (1, 2), (2, 3), (3, 0), (1, 3)], 4,

@@ -1,11 +1,10 @@
 import numpy as np
 import pytest
 import torch
+from conftest import dense_gramian, trapezoid
 
 import torchfield as tf
 from torchfield.solvers import DivergenceError
-
-from conftest import dense_gramian, dense_series, trapezoid
 
 F64 = torch.float64
 

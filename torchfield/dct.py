@@ -17,7 +17,7 @@ import math
 
 import torch
 
-__all__ = ["dct", "idct", "dct_basis"]
+__all__ = ["dct", "dct_basis", "idct"]
 
 
 def _twiddle(n: int, dtype, device, sign: float) -> torch.Tensor:

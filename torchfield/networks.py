@@ -21,14 +21,14 @@ import torch
 __all__ = [
     "Network",
     "chain",
-    "grid",
-    "ring",
-    "torus",
-    "random_geometric",
+    "cycle_eigenvalues",
     "from_edges",
     "from_networkx",
+    "grid",
     "path_eigenvalues",
-    "cycle_eigenvalues",
+    "random_geometric",
+    "ring",
+    "torus",
 ]
 
 _F64 = torch.float64

@@ -344,7 +344,7 @@ class Observer:
             Gm = 0.5 * (Gm + Gm.transpose(1, 2))
         return Gm if self.batched else Gm[0]
 
-    def select(self, g: int) -> "Observer":
+    def select(self, g: int) -> Observer:
         """The observer of topology ``g`` alone (a single-network observer sharing tensors)."""
         new = object.__new__(Observer)
         new.__dict__.update(self.__dict__)

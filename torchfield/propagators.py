@@ -43,17 +43,17 @@ from .dct import dct, idct
 from .networks import Network, to_csr
 
 __all__ = [
-    "Propagator",
-    "ExpmPropagator",
-    "RK4Propagator",
-    "EighPropagator",
-    "LatticePropagator",
+    "EIGH_MAX_N",
     "PROPAGATORS",
+    "EighPropagator",
+    "ExpmPropagator",
+    "LatticePropagator",
+    "Propagator",
+    "RK4Propagator",
     "make_propagator",
     "resolve_propagator",
-    "trapezoid_weights",
     "rk4_substeps",
-    "EIGH_MAX_N",
+    "trapezoid_weights",
 ]
 
 #: ``auto`` uses the dense eigendecomposition up to this many robots (measured crossover,
@@ -153,7 +153,7 @@ class Propagator:
             p = self.step(p) + self.scatter(q[:, :, j]) if p is not None else self.scatter(q[:, :, j])
         return p
 
-    def select(self, g: int) -> "Propagator":
+    def select(self, g: int) -> Propagator:
         """The same propagator restricted to topology ``g`` (shares its tensors)."""
         new = object.__new__(type(self))
         new.__dict__.update(self.__dict__)
@@ -403,7 +403,7 @@ class LatticePropagator(_ModalPropagator):
 
     def _transform(self, x, inverse: bool):
         if self.kind in ("ring", "torus"):
-            f = lambda t, d: _hartley(t, d)  # noqa: E731 - self-inverse
+            f = lambda t, d: _hartley(t, d)
         else:
             f = idct if inverse else dct
         if len(self.shape) == 1:

@@ -28,7 +28,6 @@ stall percent-level away from it; use them to compose J with other losses, not f
 from __future__ import annotations
 
 import logging
-import math
 import time
 from dataclasses import dataclass, field
 
@@ -36,7 +35,7 @@ import torch
 
 from .observer import Observer
 
-__all__ = ["Reconstruction", "reconstruct", "SOLVERS", "DivergenceError", "GRAMIAN_MAX_N"]
+__all__ = ["GRAMIAN_MAX_N", "SOLVERS", "DivergenceError", "Reconstruction", "reconstruct"]
 
 log = logging.getLogger("torchfield")
 
@@ -188,8 +187,32 @@ def _direct(obs: Observer, y3, lam, p3, x3):
     return x, zeros, torch.ones_like(zeros, dtype=torch.bool), [], {}
 
 
+def _lbfgs_one(obs: Observer, x0, y, lam, prior, tol, max_iter, history_size):
+    """torch.optim.LBFGS on one problem (shapes (1, 1, ...)): (x, iterations, converged, J history)."""
+    x = x0.clone().requires_grad_(True)
+    _, g0 = obs._gradient(x0, y, lam, prior)
+    gtol = tol * float(g0.abs().max())
+    opt = torch.optim.LBFGS([x], lr=1.0, max_iter=max_iter, max_eval=2 * max_iter,
+                            tolerance_grad=gtol, tolerance_change=0.0,
+                            history_size=history_size, line_search_fn="strong_wolfe")
+    hist = []
+
+    def closure():
+        J, grad = obs._gradient(x.detach(), y, lam, prior)
+        _check(grad, "L-BFGS gradient", len(hist))
+        if hist:
+            _check_growth(J.reshape(()), hist[0], "L-BFGS objective", len(hist))
+        x.grad = grad
+        hist.append(J.reshape(()))
+        return J.sum()
+
+    opt.step(closure)
+    _, gf = obs._gradient(x.detach(), y, lam, prior)
+    return x.detach(), opt.state[x].get("n_iter", 0), float(gf.abs().max()) <= gtol, torch.stack(hist)
+
+
 def _lbfgs(obs: Observer, y3, lam, p3, x3, tol=1e-10, max_iter=1000, history_size=20, log_every=0):
-    G, B, N = x3.shape
+    G, B, _ = x3.shape
     out = x3.clone()
     iters = torch.zeros(G, B, dtype=torch.long)
     conv = torch.zeros(G, B, dtype=torch.bool)
@@ -197,33 +220,13 @@ def _lbfgs(obs: Observer, y3, lam, p3, x3, tol=1e-10, max_iter=1000, history_siz
     for g in range(G):
         og = obs.select(g) if obs.batched else obs
         for b in range(B):
-            yb, pb = y3[g:g + 1, b:b + 1], p3[g:g + 1, b:b + 1]
-            x = x3[g:g + 1, b:b + 1].clone().requires_grad_(True)
-            _, g0 = og._gradient(x.detach(), yb, lam, pb)
-            gtol = tol * float(g0.abs().max())
-            opt = torch.optim.LBFGS([x], lr=1.0, max_iter=max_iter, max_eval=2 * max_iter,
-                                    tolerance_grad=gtol, tolerance_change=0.0,
-                                    history_size=history_size, line_search_fn="strong_wolfe")
-            hist = []
-
-            def closure():
-                J, grad = og._gradient(x.detach(), yb, lam, pb)
-                _check(grad, "L-BFGS gradient", len(hist))
-                if hist:
-                    _check_growth(J.reshape(()), hist[0], "L-BFGS objective", len(hist))
-                x.grad = grad
-                hist.append(J.reshape(()))
-                return J.sum()
-
-            opt.step(closure)
-            state = opt.state[x]
-            out[g, b] = x.detach()[0, 0]
-            iters[g, b] = state.get("n_iter", 0)
-            _, gf = og._gradient(x.detach(), yb, lam, pb)
-            conv[g, b] = float(gf.abs().max()) <= gtol
-            histories[g, b] = torch.stack(hist)
+            sl = (slice(g, g + 1), slice(b, b + 1))
+            x, iters[g, b], conv[g, b], histories[g, b] = _lbfgs_one(
+                og, x3[sl], y3[sl], lam, p3[sl], tol, max_iter, history_size)
+            out[g, b] = x[0, 0]
             if log_every:
-                log.info("lbfgs problem (%d, %d): %d iterations, J=%.6g", g, b, iters[g, b], hist[-1])
+                log.info("lbfgs problem (%d, %d): %d iterations, J=%.6g", g, b, iters[g, b],
+                         histories[g, b][-1])
     length = max(len(h) for h in histories.values())
     history = [torch.stack([torch.stack([histories[g, b][min(i, len(histories[g, b]) - 1)]
                                          for b in range(B)]) for g in range(G)])
