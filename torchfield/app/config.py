@@ -23,6 +23,9 @@ from typing import List, Optional
 from hydra.core.config_store import ConfigStore
 from omegaconf import DictConfig, OmegaConf
 
+from torchfield.propagators import PROPAGATORS
+from torchfield.solvers import SOLVERS
+
 __all__ = [
     "AppConfig",
     "ConfigError",
@@ -70,19 +73,9 @@ class Land(Enum):
     nearest = "nearest"
 
 
-class Method(Enum):
-    cg = "cg"
-    direct = "direct"
-    lbfgs = "lbfgs"
-    adam = "adam"
-
-
-class PropagatorName(Enum):
-    auto = "auto"
-    spectral = "spectral"
-    eigh = "eigh"
-    expm = "expm"
-    rk4 = "rk4"
+# One source of truth: the choices are the library's registries.
+Method = Enum("Method", {name: name for name in SOLVERS})
+PropagatorName = Enum("PropagatorName", {name: name for name in ("auto", *PROPAGATORS)})
 
 
 class Prior(Enum):
