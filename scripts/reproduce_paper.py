@@ -240,7 +240,7 @@ def write_report(out: Path, R: dict, times: dict, total: float) -> Path:
     tmp.write_text("\n".join(L) + "\n")
     tmp.replace(path)
     json_path = out / "report.json"
-    from torchfield.app.io import write_json
+    from torchfield.io import write_json
 
     write_json(json_path, {k: (v if not isinstance(v, tuple) else {"returncode": v[0], "counts": v[1]["counts"]})
                            for k, v in R.items()} | {"seconds": times, "total_seconds": total})

@@ -25,9 +25,9 @@ from hydra.errors import MissingConfigException
 import torchfield as tf
 from torchfield.app import collect as collect_mod
 from torchfield.app.config import ConfigError, NetworkConf, NetworkKind, register, to_config
-from torchfield.app.io import write_json
 from torchfield.app.main import config_dir
 from torchfield.app.run import run_job
+from torchfield.io import write_json
 
 REPO = Path(__file__).resolve().parents[1]
 CONF = config_dir()

@@ -17,7 +17,6 @@ import csv
 import io
 import json
 import math
-import os
 from contextlib import contextmanager
 from pathlib import Path
 
@@ -26,6 +25,7 @@ import numpy as np
 import torch
 
 from .fields import gaussian_field
+from .io import json_safe, write_text
 from .networks import chain, grid, sensor_count
 from .observability import gramian_diagonal, laplacian_energy, observability_metrics, trace_bounds
 from .observer import Observer
@@ -53,37 +53,12 @@ def _ratios(ratios, default) -> np.ndarray:
     return r
 
 
-def _clean(v):
-    """JSON-safe: tensors/arrays to lists, non-finite floats to None."""
-    if isinstance(v, dict):
-        return {k: _clean(x) for k, x in v.items()}
-    if isinstance(v, (list, tuple)):
-        return [_clean(x) for x in v]
-    if isinstance(v, (torch.Tensor, np.ndarray)):
-        return _clean(v.tolist())
-    if isinstance(v, (np.floating, float)):
-        return float(v) if math.isfinite(v) else None
-    if isinstance(v, np.integer):
-        return int(v)
-    if isinstance(v, np.bool_):
-        return bool(v)
-    return v
-
-
-def _write_atomic(path: Path, text: str) -> str:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
-    return str(path)
-
-
 def _write_csv(path: Path, header: list, rows: list) -> str:
     buf = io.StringIO()
     w = csv.writer(buf)
     w.writerow(header)
     w.writerows([[("" if isinstance(x, float) and not math.isfinite(x) else x) for x in r] for r in rows])
-    return _write_atomic(path, buf.getvalue())
+    return str(write_text(path, buf.getvalue()))
 
 
 def _finish(result: dict, outdir: Path, stem: str, fig, header: list, rows: list) -> dict:
@@ -92,8 +67,8 @@ def _finish(result: dict, outdir: Path, stem: str, fig, header: list, rows: list
         "csv": _write_csv(outdir / f"{stem}.csv", header, rows),
     }
     files["json"] = str(outdir / f"{stem}.json")
-    result = _clean({**result, "files": files})
-    _write_atomic(Path(files["json"]), json.dumps(result, indent=1))
+    result = json_safe({**result, "files": files})
+    write_text(Path(files["json"]), json.dumps(result, indent=1))
     return result
 
 

@@ -19,6 +19,7 @@ extensions (N = 400, 2500; chain beside grid; noise; zero vs consensus prior).
 from __future__ import annotations
 
 import csv
+import io
 import json
 import math
 import time
@@ -30,6 +31,7 @@ import numpy as np
 import torch
 
 from .fields import GriddedField
+from .io import json_safe, write_text
 
 __all__ = ["SHIPPED_DEPTHS", "open_netcdf", "salinity", "salinity_boxes", "salinity_study"]
 
@@ -395,10 +397,10 @@ def salinity_study(outdir, sizes=(100, 400, 2500), noises=(0.0, 0.01, 0.05),
 
 
 def _write_rows(rows, outdir: Path, fld: GriddedField):
-    with open(outdir / "rows.csv", "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=list(_ROW_FIELDS))
-        w.writeheader()
-        w.writerows(rows)
+    buf = io.StringIO(newline="")
+    w = csv.DictWriter(buf, fieldnames=list(_ROW_FIELDS))
+    w.writeheader()
+    w.writerows(rows)
+    write_text(outdir / "rows.csv", buf.getvalue())
     meta = {k: v for k, v in fld.meta.items() if isinstance(v, (str, int, float, list, type(None)))}
-    with open(outdir / "rows.json", "w") as f:
-        json.dump({"field": meta, "rows": rows}, f, indent=1)
+    write_text(outdir / "rows.json", json.dumps(json_safe({"field": meta, "rows": rows}), indent=1))

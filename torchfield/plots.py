@@ -7,7 +7,6 @@ to get lon/lat axes; ``units`` labels the colorbars (e.g. ``"psu"``).
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import matplotlib
@@ -16,6 +15,8 @@ matplotlib.use("Agg", force=False)
 import matplotlib.pyplot as plt
 import matplotlib.tri as mtri
 import numpy as np
+
+from .io import atomic_write
 
 __all__ = ["field_colormap", "plot_field_comparison", "plot_sweep"]
 
@@ -92,12 +93,10 @@ def plot_field_comparison(positions, actual, estimate, path, *, extent=None, uni
 def _save(fig, path) -> Path:
     """Write atomically: a crash never leaves a half-written PNG under the final name."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp")
-    fig.savefig(tmp, dpi=110, format=path.suffix.lstrip(".") or "png")
-    plt.close(fig)
-    os.replace(tmp, path)
-    return path
+    try:
+        return atomic_write(path, lambda f: fig.savefig(f, dpi=110, format=path.suffix.lstrip(".") or "png"))
+    finally:
+        plt.close(fig)
 
 
 def plot_sweep(groups, path, *, metric: str = "rel_error", x: str = "_ratio",

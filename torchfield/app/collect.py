@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import io
 import json
 import math
 import sys
@@ -32,6 +33,8 @@ from pathlib import Path
 
 import numpy as np
 import yaml
+
+from torchfield.io import write_text
 
 __all__ = ["Job", "collect", "expected_jobs", "find_jobs", "group_stats", "main"]
 
@@ -153,15 +156,13 @@ def group_stats(jobs: list[Job], over=("seed",), metrics=METRICS, confidence: fl
 
 def _write_csv(path: Path, rows: list[dict], first=()):
     cols = list(first) + sorted({k for r in rows for k in r if k not in first and not k.startswith("_")})
-    tmp = path.with_name(f".{path.name}.tmp")
-    with open(tmp, "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=cols, extrasaction="ignore")
-        w.writeheader()
-        for r in rows:
-            w.writerow({k: ("" if v is None or (isinstance(v, float) and math.isnan(v)) else v)
-                        for k, v in r.items() if k in cols})
-    tmp.replace(path)
-    return path
+    buf = io.StringIO(newline="")
+    w = csv.DictWriter(buf, fieldnames=cols, extrasaction="ignore")
+    w.writeheader()
+    for r in rows:
+        w.writerow({k: ("" if v is None or (isinstance(v, float) and math.isnan(v)) else v)
+                    for k, v in r.items() if k in cols})
+    return write_text(path, buf.getvalue())
 
 
 def _write_parquet(path: Path, rows: list[dict]):

@@ -23,10 +23,10 @@ import numpy as np
 import torch
 
 import torchfield as tf
+from torchfield.io import write_json, write_npz
 
 from .build import build_accessible, build_field, build_network, build_observer, optional_module
 from .config import AppConfig, Figure, Method, Mode
-from .io import write_json, write_npz
 
 __all__ = ["error_metrics", "observability_job", "reconstruction_job", "run_job"]
 

@@ -1,4 +1,5 @@
-"""Atomic file writes: a reader (or ``torchfield-collect``) never sees a half-written file.
+"""Atomic file writes for the library and the app: a reader (or ``torchfield-collect``)
+never sees a half-written file.
 
 Each writer fills a hidden temporary file in the destination folder and ``os.replace``-s
 it onto the final name, which is atomic on POSIX and Windows within one file system.
@@ -14,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["json_safe", "write_json", "write_npz"]
+__all__ = ["atomic_write", "json_safe", "write_json", "write_npz", "write_text"]
 
 
 def json_safe(v):
@@ -45,7 +46,8 @@ def _umask() -> int:
     return mask
 
 
-def _atomic(path, write) -> Path:
+def atomic_write(path, write) -> Path:
+    """Call ``write(f)`` on a binary temporary file, then move it onto ``path`` atomically."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
@@ -66,9 +68,13 @@ def _atomic(path, write) -> Path:
 
 def write_json(path, obj) -> Path:
     text = json.dumps(json_safe(obj), indent=2, sort_keys=False, allow_nan=False) + "\n"
-    return _atomic(path, lambda f: f.write(text.encode()))
+    return write_text(path, text)
 
 
 def write_npz(path, **arrays) -> Path:
     # A file object, not a name: np.savez would append ".npz" to the temporary name.
-    return _atomic(path, lambda f: np.savez(f, **arrays))
+    return atomic_write(path, lambda f: np.savez(f, **arrays))
+
+
+def write_text(path, text: str) -> Path:
+    return atomic_write(path, lambda f: f.write(text.encode()))
