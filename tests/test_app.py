@@ -137,9 +137,13 @@ def _write(tmp_path, overrides):
       "noise=gaussian", "seed=3", "prior=consensus"], {"N": 200, "k": 20}),
     (["network=random_geometric", "network.n=60", "network.radius=0.3", "sensors=random",
       "solver=direct", "T=10", "rate=5"], {"N": 60, "k": 18, "M": 50}),
+    (["network=random_geometric", "network.n=60", "network.radius=0.3", "propagator=chebyshev",
+      "solver=cg", "solver.operator=sweep", "T=10", "rate=5"],
+     {"propagator": "chebyshev", "method": "cg"}),
 ])
 def test_run_variants_recompute(tmp_path, overrides, expect):
-    m = check_metrics(_write(tmp_path, overrides), dist_atol=1e-12)
+    cg = "solver=cg" in overrides
+    m = check_metrics(_write(tmp_path, overrides), dist_atol=1e-6 if cg else 1e-12)
     for k, v in expect.items():
         assert m[k] == v, k
 

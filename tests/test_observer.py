@@ -21,8 +21,9 @@ def _rel(a, b):
     return float((a - b).norm() / b.norm())
 
 
-@pytest.mark.parametrize("prop", ["eigh", "spectral", "expm", "rk4"])
-def test_hand_adjoint_equals_autograd_float64_batched(prop):
+@pytest.mark.parametrize("operator", ["sweep", "gramian"])
+@pytest.mark.parametrize("prop", ["eigh", "spectral", "expm", "rk4", "chebyshev"])
+def test_hand_adjoint_equals_autograd_float64_batched(prop, operator):
     net = tf.grid(6, 5)
     # rk4 at a loose tol: the adjoint is exact for the discrete scheme whatever its accuracy.
     opts = {"tol": 1e-5} if prop == "rk4" else {}
@@ -31,23 +32,105 @@ def test_hand_adjoint_equals_autograd_float64_batched(prop):
     y = obs.observe(x_true, noise=0.05, generator=torch.Generator().manual_seed(1))
     x0 = torch.randn(4, net.n, dtype=F64)
     prior = torch.randn(net.n, dtype=F64)
-    g = obs.gradient(x0, y, lam=1e-2, prior=prior)
+    g = obs.gradient(x0, y, lam=1e-2, prior=prior, operator=operator)
     assert g.shape == (4, net.n)
     assert _rel(g, _autograd_grad(obs, x0, y, 1e-2, prior)) <= 1e-10
 
 
-def test_hand_adjoint_equals_autograd_for_a_batch_of_topologies():
+@pytest.mark.parametrize("operator", ["sweep", "gramian"])
+def test_hand_adjoint_equals_autograd_for_a_batch_of_topologies(operator):
     nets = [tf.chain(36), tf.grid(6), tf.grid(9, 4), tf.random_geometric(36, 0.35, seed=1)]
     obs = tf.Observer(nets, torch.arange(10), T=5.0, propagator="eigh")
     x0 = torch.randn(4, 3, 36, dtype=F64)
     y = obs.observe(torch.randn(4, 3, 36, dtype=F64))
-    g = obs.gradient(x0, y, lam=1e-3)
+    g = obs.gradient(x0, y, lam=1e-3, operator=operator)
     assert g.shape == (4, 3, 36)
     assert _rel(g, _autograd_grad(obs, x0, y, 1e-3)) <= 1e-10
-    # and each topology's gradient is that network's own
+    # and each topology's gradient is that network's own, also through select() (which
+    # must slice the cached Gramian, not reuse the batch's)
     for i, net in enumerate(nets):
-        gi = tf.Observer(net, torch.arange(10), T=5.0, propagator="expm").gradient(x0[i], y[i], 1e-3)
+        gi = tf.Observer(net, torch.arange(10), T=5.0, propagator="expm").gradient(
+            x0[i], y[i], 1e-3, operator="sweep")
         assert _rel(g[i], gi) <= 1e-10
+        assert _rel(obs.select(i).gradient(x0[i], y[i], 1e-3, operator=operator), gi) <= 1e-10
+    assert _rel(obs.select(-1).gradient(x0[-1], y[-1], 1e-3, operator=operator), gi) <= 1e-10
+    with pytest.raises(IndexError):
+        obs.select(4)
+
+
+@pytest.mark.parametrize("prop", ["rk4", "chebyshev"])
+def test_select_keeps_the_batch_polynomial(prop):
+    """A topology selected from a batch uses the batch's polynomial (spectrum bound), so its
+    results, and the batch's cached Gramian sliced to it, are the batch's topology g exactly."""
+    nets = [tf.grid(6), tf.random_geometric(36, 0.4, seed=3)]  # very different max degrees
+    obs = tf.Observer(nets, torch.arange(6), T=2.0, propagator=prop, tol=1e-4)
+    x0 = torch.randn(2, 36, dtype=F64)
+    y = obs.observe(torch.randn(2, 36, dtype=F64))
+    obs.gramian()  # fills the batch's cache
+    for g in range(2):
+        one = obs.select(g)
+        assert torch.allclose(one.observe(x0[g]), obs.observe(x0)[g], rtol=0, atol=1e-14)
+        gs = one.gradient(x0[g], y[g], 1e-3)
+        assert _rel(one.gradient(x0[g], y[g], 1e-3, operator="gramian"), gs) <= 1e-10
+
+
+@pytest.mark.parametrize("prop", ["eigh", "spectral", "expm"])
+def test_gramian_form_of_the_objective_matches_the_residual_form(prop):
+    """J and grad J from the expanded quadratic (one adjoint sweep over the data, then products
+    with the cached Gramian) equal the residual-series evaluation."""
+    net = tf.grid(7, 4)
+    obs = tf.Observer(net, net.first(8), T=4.0, propagator=prop)
+    y = obs.observe(torch.randn(3, net.n, dtype=F64), noise=0.1, generator=torch.Generator().manual_seed(2))
+    x0 = torch.randn(3, net.n, dtype=F64)
+    Js, gs = obs.objective_and_gradient(x0, y, 1e-2, prior="consensus")  # default: sweeps
+    Jg, gg = obs.objective_and_gradient(x0, y, 1e-2, prior="consensus", operator="gramian")
+    assert float(((Jg - Js) / Js).abs().max()) <= 1e-12
+    assert _rel(gg, gs) <= 1e-12
+    # expm has no closed form: its Gramian was probed by sweeps and cached on the observer.
+    assert ("gramian" in obs._cache) == (prop == "expm")
+    assert obs._operator("auto") == ("sweep" if prop == "expm" else "gramian")
+
+
+def test_optimiser_form_keeps_J_accurate_at_the_minimum():
+    """The optimisers' Gramian form re-anchors on exact evaluations, so J stays accurate where
+    the expanded quadratic cancels (at the truth J = 0 exactly for noise-free data)."""
+    net = tf.grid(10)
+    obs = tf.Observer(net, net.first(30))
+    x = tf.gaussian_field(net.positions) + 1.0
+    x3, y3, lam, p3, _ = obs._pair(x, obs.observe(x), 0.0, None)
+    value_and_grad, used = obs._quadratic(y3, lam, p3, "auto", anchor_every=4)
+    assert used == "gramian"
+    J0, _ = value_and_grad(torch.zeros_like(x3))  # evaluation 0: an anchor (J0 ~ 1e3)
+    for t in (0.5, 0.8, 0.95):  # expansions
+        J, g = value_and_grad(t * x3)
+        J_exact, g_exact = obs._gradient(t * x3, y3, lam, p3)
+        assert float((J - J_exact).abs()) <= 1e-12 * float(J0) and _rel(g, g_exact) <= 1e-10
+    Ja, _ = value_and_grad(0.99 * x3)  # evaluation 4: a new anchor near the minimum (~1e-4 J0)
+    J, g = value_and_grad(x3)  # expanded about it: J = 0 and g = 0 at the truth
+    # Rounding relative to the anchor's J, not to J0: the expanded quadratic about 0
+    # (Observer._gramian_form) gives ~2e-13 here, cancellation against J0 ~ 1e3.
+    assert abs(float(J)) <= 1e-13 * float(Ja) and float(g.norm()) <= 1e-12
+
+
+def test_caches_survive_inference_mode():
+    net = tf.grid(5)
+    for prop in ("eigh", "spectral", "expm"):
+        obs = tf.Observer(net, net.first(5), T=2.0, propagator=prop)
+        with torch.inference_mode():
+            y = obs.observe(torch.randn(25, dtype=F64))
+            obs.gramian()
+        xa = torch.randn(25, dtype=F64, requires_grad=True)
+        obs.objective(xa, y.clone(), 1e-3, adjoint=False).backward()  # taped: saves cached operators
+        assert xa.grad is not None and torch.isfinite(xa.grad).all()
+
+
+def test_the_public_gramian_is_a_copy_of_the_cached_one():
+    net = tf.grid(4)
+    obs = tf.Observer(net, net.first(5), T=3.0)
+    y = obs.observe(torch.randn(net.n, dtype=F64))
+    before = tf.reconstruct(obs, y, 1e-3, method="direct").x0
+    obs.gramian().zero_()
+    assert torch.equal(tf.reconstruct(obs, y, 1e-3, method="direct").x0, before)
 
 
 def test_hand_adjoint_float32_close_to_autograd():
@@ -188,6 +271,7 @@ def test_network_with_no_edges_is_rejected():
     (lambda o, y: o.observe(torch.zeros(16), noise=-1.0), "noise"),
     (lambda o, y: o.gradient(torch.zeros(2, 16), torch.stack([y] * 3)), "does not match"),
     (lambda o, y: o.gradient(torch.zeros(16), y, prior="mean"), "unknown prior"),
+    (lambda o, y: o.gradient(torch.zeros(16), y, operator="dense"), "unknown operator 'dense'"),
 ])
 def test_bad_call_input_is_named(call, match):
     obs = tf.Observer(tf.grid(4), [0, 1, 2], T=1.0)

@@ -4,12 +4,12 @@ import torch
 from conftest import dense_gramian, dense_series, requires_cuda
 
 import torchfield as tf
-from torchfield.propagators import resolve_propagator, rk4_substeps
+from torchfield.propagators import chebyshev_coefficients, resolve_propagator, rk4_substeps
 
 NETS = [tf.chain(30), tf.grid(6), tf.grid(7, 4), tf.ring(20), tf.torus(5, 4),
         tf.random_geometric(30, 0.35, seed=2), tf.from_edges([(0, 1), (1, 2), (2, 3), (3, 0), (1, 3)], 4,
                                                           weights=[1.0, 0.5, 2.0, 1.5, 0.25])]
-EXACT = ["expm", "eigh", "spectral"]
+EXACT = ["expm", "eigh", "spectral", "chebyshev"]
 
 
 @pytest.mark.parametrize("net", NETS, ids=str)
@@ -46,6 +46,36 @@ def test_rk4_error_bound_holds_and_substeps_are_minimal_enough():
     assert rk4_substeps(8.0, 0.1, 50, 1e-12) > rk4_substeps(8.0, 0.1, 50, 1e-6) > 1
 
 
+def test_chebyshev_expansion_and_its_error_bound():
+    # The coefficients reproduce exp(-alpha (1 + t)) on [-1, 1] (closed form of the series).
+    alpha = 2.5
+    c = chebyshev_coefficients(alpha, 1, 1e-15).numpy()
+    t = np.linspace(-1, 1, 201)
+    series = np.polynomial.chebyshev.chebval(t, c)
+    assert np.abs(series - np.exp(-alpha * (1 + t))).max() <= 1e-15 * 10
+    # The stated bound on the full state over every sample for every unit field (the columns
+    # of the propagated identity: the worst case up to sqrt(N)), weighted graph included, and
+    # a degree that grows with tol. Rounding (~1e-13) is far below these tolerances.
+    for net in (tf.random_geometric(40, 0.3, seed=3),
+                tf.from_edges([(0, 1), (1, 2), (2, 3), (3, 0), (1, 3)], 4, weights=[9.0, 0.5, 20.0, 1.5, 7.0])):
+        x0 = torch.eye(net.n, dtype=torch.float64)
+        ref = tf.Observer(net, torch.arange(net.n), T=5.0, propagator="expm").observe(x0)
+        degrees = []
+        for tol in (1e-4, 1e-8):
+            obs = tf.Observer(net, torch.arange(net.n), T=5.0, propagator="chebyshev", tol=tol)
+            err = (obs.observe(x0) - ref).norm(dim=-1).max()
+            assert err <= tol
+            degrees.append(obs.propagator.degree)
+        assert degrees[0] < degrees[1]
+
+
+@pytest.mark.parametrize("tol", [0.0, -1e-3, float("nan"), float("inf"), "1e-9"])
+@pytest.mark.parametrize("prop", ["rk4", "chebyshev"])
+def test_polynomial_propagators_reject_a_bad_tol(prop, tol):
+    with pytest.raises(ValueError, match=f"{prop} tol must be a finite number > 0"):
+        tf.Observer(tf.grid(3), [0], T=1.0, propagator=prop, tol=tol)
+
+
 @pytest.mark.parametrize("prop", ["eigh", "spectral", "expm"])
 def test_sampled_gramian_matches_dense_sum(prop):
     net = tf.grid(5, 4)
@@ -59,7 +89,7 @@ def test_sampled_gramian_matches_dense_sum(prop):
 def test_topology_batch_equals_one_network_at_a_time():
     nets = [tf.chain(36), tf.grid(6), tf.ring(36), tf.random_geometric(36, 0.35, seed=5)]
     x0 = torch.randn(4, 2, 36, dtype=torch.float64)
-    for prop in ["eigh", "expm", "rk4"]:
+    for prop in ["eigh", "expm", "rk4", "chebyshev"]:
         kw = {"tol": 1e-12} if prop == "rk4" else {}
         y = tf.Observer(nets, torch.arange(8), T=1.0, propagator=prop, **kw).observe(x0)
         assert y.shape == (4, 2, 11, 8)
@@ -83,7 +113,7 @@ def test_auto_picks_an_exact_fast_propagator():
     assert resolve_propagator("auto", [tf.grid(10)]) == "eigh"
     assert resolve_propagator("auto", [tf.grid(64)]) == "lattice"
     assert resolve_propagator("auto", [tf.random_geometric(1500, 0.05, seed=0, connected=False)]) == "eigh"
-    assert resolve_propagator("auto", [tf.chain(5000), tf.grid(50, 100)]) == "rk4"
+    assert resolve_propagator("auto", [tf.chain(5000), tf.grid(50, 100)]) == "chebyshev"
     assert resolve_propagator("spectral", [tf.chain(10), tf.grid(2, 5)]) == "eigh"
 
 
@@ -95,7 +125,7 @@ def test_unknown_propagator_is_named():
 def test_float32_agrees_with_float64():
     net = tf.grid(8)
     x0 = tf.gaussian_field(net.positions)
-    for prop in ["eigh", "spectral", "expm", "rk4"]:
+    for prop in ["eigh", "spectral", "expm", "rk4", "chebyshev"]:
         T = 1.0 if prop == "rk4" else 5.0
         y32 = tf.Observer(net, net.first(16), T=T, propagator=prop, dtype=torch.float32).observe(x0)
         y64 = tf.Observer(net, net.first(16), T=T, propagator=prop).observe(x0)
@@ -105,7 +135,7 @@ def test_float32_agrees_with_float64():
 
 @requires_cuda
 @pytest.mark.gpu
-@pytest.mark.parametrize("prop", ["eigh", "spectral", "expm", "rk4"])
+@pytest.mark.parametrize("prop", ["eigh", "spectral", "expm", "rk4", "chebyshev"])
 def test_cuda_matches_cpu(prop):
     net = tf.grid(8)
     x0 = torch.randn(4, net.n, dtype=torch.float64)

@@ -81,6 +81,25 @@ def test_lbfgs_and_adam_lower_J_and_report_how_far_they_got(paper_grid):
         assert float(res.grad_norm) > 0 and res.seconds > 0
 
 
+def test_lbfgs_and_adam_take_the_same_steps_with_either_operator():
+    """With the Gramian the data sweep is done once and each evaluation is one product with G;
+    the optimisers must see the same J and gradient as with forward+adjoint sweeps."""
+    net = tf.grid(5, 4)
+    obs = tf.Observer(net, net.first(6), T=5.0)
+    y = obs.observe(torch.randn(2, net.n, dtype=F64))
+    xstar = tf.reconstruct(obs, y, 1e-1, method="direct").x0
+    runs = {}
+    for method, opts in [("lbfgs", {"max_iter": 300}), ("adam", {"max_iter": 100})]:
+        for op in ("sweep", "gramian"):
+            res = tf.reconstruct(obs, y, 1e-1, method=method, operator=op, **opts)
+            assert res.info["operator"] == op
+            runs[method, op] = res.x0
+    for op in ("sweep", "gramian"):  # well conditioned at lam = 0.1: L-BFGS reaches x*
+        assert float((runs["lbfgs", op] - xstar).norm() / xstar.norm()) <= 1e-6
+    adam_gap = (runs["adam", "gramian"] - runs["adam", "sweep"]).norm() / runs["adam", "sweep"].norm()
+    assert float(adam_gap) <= 1e-8
+
+
 def test_batched_fields_converge_independently():
     net = tf.grid(6)
     obs = tf.Observer(net, net.first(8), T=10.0)
@@ -129,7 +148,7 @@ def test_unknown_method_and_singular_problem_are_named():
     y = obs.observe(torch.ones(9))
     with pytest.raises(ValueError, match="unknown method 'newton'"):
         tf.reconstruct(obs, y, 1e-6, method="newton")
-    with pytest.raises(ValueError, match="unknown CG operator"):
+    with pytest.raises(ValueError, match="unknown operator .magic."):
         tf.reconstruct(obs, y, 1e-6, operator="magic")
     # Robots 2 and 3 form a component nobody reads: G is exactly singular at lam = 0.
     split = tf.from_edges([(0, 1), (2, 3)], 4)

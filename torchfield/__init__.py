@@ -27,7 +27,7 @@ from .observability import (
     observability_metrics,
     trace_bounds,
 )
-from .observer import Observer
+from .observer import GRAMIAN_MAX_N, Observer
 from .ocean import open_netcdf, salinity, salinity_boxes, salinity_study
 from .propagators import PROPAGATORS, make_propagator
 from .solvers import SOLVERS, DivergenceError, Reconstruction, reconstruct
@@ -35,6 +35,7 @@ from .solvers import SOLVERS, DivergenceError, Reconstruction, reconstruct
 __version__ = "0.1.0"
 
 __all__ = [
+    "GRAMIAN_MAX_N",
     "PROPAGATORS",
     "SOLVERS",
     "DivergenceError",

@@ -9,6 +9,9 @@ robots' time series (:meth:`Observer.observe`), evaluates the Tikhonov objective
     p_M = w_M C^T r_M;   p_m = exp(-L h) p_{m+1} + w_m C^T r_m;   grad J = p_0 + lam (x0 - prior)
 
 which needs one state per field (not M+1) and equals autograd's gradient to rounding.
+``operator="gramian"`` computes the same gradient from one adjoint sweep over the data and
+one product with the cached sampled Gramian; the optimisers use that form (re-anchored on
+exact sweep evaluations) where the Gramian is closed-form (``operator="auto"``).
 
 Shapes
 ------
@@ -27,9 +30,27 @@ from dataclasses import dataclass
 import torch
 
 from .networks import Network
-from .propagators import Propagator, make_propagator, resolve_propagator, trapezoid_weights
+from .propagators import (
+    Propagator,
+    _ModalPropagator,
+    make_propagator,
+    resolve_propagator,
+    trapezoid_weights,
+)
 
-__all__ = ["Observer", "as_accessible"]
+__all__ = ["ANCHOR_EVERY", "GRAMIAN_MAX_ELEMENTS", "GRAMIAN_MAX_N", "Observer", "as_accessible"]
+
+#: With ``operator="auto"``, gradients and CG products use the dense sampled Gramian (closed
+#: form for the spectral propagators, O(N^2) per product) up to this N; beyond it, or for
+#: expm/chebyshev/rk4, every product is a forward and an adjoint sweep, O(M) propagations.
+GRAMIAN_MAX_N = 4096
+#: ... and while the cached Gramians of all topologies hold at most this many elements
+#: (512 MB in float64).
+GRAMIAN_MAX_ELEMENTS = 1 << 26
+
+#: Optimisers evaluating J through the Gramian re-anchor on an exact sweep evaluation this
+#: often (see :meth:`Observer._quadratic`).
+ANCHOR_EVERY = 25
 
 
 def as_accessible(accessible, n: int) -> torch.Tensor:
@@ -93,11 +114,12 @@ class Observer:
     rate : float
         Sampling rate in Hz (> 0).
     propagator : str
-        ``"auto"``, ``"spectral"``, ``"eigh"``, ``"expm"`` or ``"rk4"`` (see :mod:`torchfield.propagators`).
+        ``"auto"``, ``"spectral"``, ``"eigh"``, ``"expm"``, ``"chebyshev"`` or ``"rk4"`` (see
+        :mod:`torchfield.propagators`).
     dtype, device
         float64 on CPU by default; float32 works (use it for speed once verified).
     propagator_options
-        Extra options of the propagator (``rk4``: ``tol``).
+        Extra options of the propagator (``rk4``, ``chebyshev``: ``tol``).
     """
 
     def __init__(self, network, accessible, T: float = 50.0, rate: float = 10.0,
@@ -137,12 +159,13 @@ class Observer:
         self.device = torch.device(device) if device is not None else torch.device("cpu")
         self.accessible = acc if self.batched else acc[0]
         self.propagator_name = resolve_propagator(propagator, networks)
-        if self.propagator_name == "rk4":
+        if self.propagator_name in ("rk4", "chebyshev"):
             propagator_options.setdefault("T", self.T)
         self.propagator: Propagator = make_propagator(
             propagator, networks, acc, 1.0 / rate, dtype, self.device, **propagator_options)
         self.t = torch.arange(M + 1, dtype=dtype, device=self.device) / rate
         self.weights = trapezoid_weights(M, 1.0 / rate, dtype, self.device)
+        self._cache: dict[str, torch.Tensor] = {}  # the dense Gramian, once asked for
 
     # ------------------------------------------------------------------ shapes
     @property
@@ -212,6 +235,9 @@ class Observer:
         return torch.cat(out, dim=2)
 
     def _adjoint(self, r3: torch.Tensor) -> torch.Tensor:
+        return self.propagator.decode(self._adjoint_state(r3))
+
+    def _adjoint_state(self, r3: torch.Tensor) -> torch.Tensor:
         """(G, B, M+1, k) -> (G, B, N): ``sum_m exp(-L t_m) C^T r_m`` by the backward recursion.
 
         ``p_m = exp(-L h) p_{m+1} + C^T r_m`` from m = M down to 0, a block of samples at a
@@ -225,7 +251,7 @@ class Observer:
             start = max(0, end - c)
             p = P.adjoint_block(p, r3[:, :, start:end])
             end = start
-        return P.decode(p)
+        return p  # in the propagator's state coordinates (modal for spectral propagators)
 
     def _weighted(self, r3):
         return r3 * self.weights[:, None]
@@ -249,6 +275,91 @@ class Observer:
         """Hessian-vector product ``(G + lam I) v``: one forward and one adjoint sweep."""
         Hv = self._adjoint(self._weighted(self._forward(v3)))
         return Hv + lam * v3 if lam else Hv
+
+    # ------------------------------------------------------ normal-equations form
+    # J is quadratic: J(x) = c + 1/2 x.(G + lam I) x - x.b with b = sum_m w_m Phi^m C^T y_m +
+    # lam prior. With G known, a gradient costs one product with G instead of a forward and
+    # an adjoint sweep. The spectral propagators give G in closed form in their own (modal)
+    # coordinates, where forming it is O(N^2 k); others probe it by sweeps, once.
+    def _operator(self, operator: str) -> str:
+        """Resolve ``"auto"``/``"sweep"``/``"gramian"`` to the one used for products with G."""
+        if operator not in ("auto", "sweep", "gramian"):
+            raise ValueError(f"unknown operator {operator!r}; use 'auto', 'sweep' or 'gramian'")
+        if operator == "auto":
+            closed_form = isinstance(self.propagator, _ModalPropagator)
+            fits = self.n <= GRAMIAN_MAX_N and self.G * self.n**2 <= GRAMIAN_MAX_ELEMENTS
+            return "gramian" if closed_form and fits else "sweep"
+        return operator
+
+    def _hessian(self, lam: float, operator: str = "auto"):
+        """``(v -> (G + lam I) v, used)`` on (G, B, N) fields, by sweeps or by the dense Gramian."""
+        used = self._operator(operator)
+        if used == "gramian":
+            Gm = self._gramian3()
+            return (lambda v: torch.matmul(v, Gm) + lam * v), used
+        return (lambda v: self._normal(v, lam)), used
+
+    def _state_gramian(self):
+        """``(encode, decode, G_s, modal)``: G in the coordinates where it is cheapest to form."""
+        P = self.propagator
+        if isinstance(P, _ModalPropagator):
+            # Modal: G_hat is O(N^2 k) to form, while G = V G_hat V^T costs O(N^3) for eigh.
+            return P.encode, P.decode, P.modal_gramian(self.M), True
+        identity = lambda t: t  # no closed form: G probed by sweeps, cached
+        return identity, identity, self._gramian3(), False
+
+    def _gramian_form(self, x3, y3, lam, prior3):
+        """(J, grad J) as ``G x0 + lam (x0 - prior) - b`` from one adjoint sweep over the data.
+
+        J from the expanded quadratic loses digits by cancellation near the minimum (absolute
+        error ~ eps * sum_m w_m |y_m|^2, which can exceed J itself); the gradient is as accurate
+        as the sweep's to ~eps * |b|.
+        """
+        encode, decode, Gs, modal = self._state_gramian()
+        wy = self._weighted(y3)
+        b = self._adjoint_state(wy) if modal else self._adjoint(wy)
+        s = encode(x3)  # orthonormal: x.(G x) = s.(G_s s) and x.b = s.b_s
+        sG = torch.matmul(s, Gs)
+        J = 0.5 * (wy * y3).sum((-2, -1)) + ((0.5 * sG - b) * s).sum(-1)
+        g = decode(sG - b)
+        if lam:
+            d = x3 - prior3
+            J, g = J + 0.5 * lam * (d * d).sum(-1), g + lam * d
+        return J, g
+
+    def _quadratic(self, y3, lam, prior3, operator: str = "auto", anchor_every: int = ANCHOR_EVERY):
+        """``(x3 -> (J, grad J), used)`` for an optimiser's repeated evaluations on fixed data.
+
+        With the Gramian, every ``anchor_every``-th evaluation is exact (forward and adjoint
+        sweeps on the residuals) and the ones between are its Taylor expansion, exact for a
+        quadratic: ``g = g_a + A d``, ``J = J_a + (g_a + A d / 2).d`` with ``d = x - x_a`` and
+        ``A = G + lam I``, one product with G each. Re-anchoring keeps the rounding error at
+        ~eps * (|J_a| + |A d|.|d|), i.e. near the residual form's even close to the minimum,
+        where the expanded quadratic of :meth:`_gramian_form` loses J to cancellation. In
+        float32 ``"auto"`` means sweeps: at eps ~ 1e-7 the expansions' rounding stalls
+        L-BFGS's line search (measured: J 30x higher on the paper's case).
+        """
+        single = operator == "auto" and self.dtype == torch.float32
+        used = "sweep" if single else self._operator(operator)
+        exact = lambda x3: self._gradient(x3, y3, lam, prior3)
+        if used == "sweep":
+            return exact, used
+        encode, decode, Gs, _ = self._state_gramian()
+        anchor = {"calls": 0}
+
+        def value_and_grad(x3):
+            if anchor["calls"] % anchor_every == 0:
+                J, g = exact(x3)
+                anchor.update(x=x3.clone(), J=J, g=g)
+            else:
+                d = x3 - anchor["x"]
+                Ad = decode(torch.matmul(encode(d), Gs)) + lam * d
+                g = anchor["g"] + Ad
+                J = anchor["J"] + ((anchor["g"] + 0.5 * Ad) * d).sum(-1)
+            anchor["calls"] += 1
+            return J, g
+
+        return value_and_grad, used
 
     def _rhs(self, y3, lam, prior3):
         """``sum_m w_m exp(-L t_m) C^T y_m + lam prior``: the right side of the normal equations."""
@@ -311,18 +422,29 @@ class Observer:
             J, _ = self._objective(x3, y3, lam, p3)
         return lead.out(J, tail=0)
 
-    def gradient(self, x0, y, lam: float = 0.0, prior=None) -> torch.Tensor:
-        """``grad J(x0)`` by the discrete adjoint recursion (SPEC §3); shape of ``x0``'s batch."""
-        x3, y3, lam, p3, lead = self._pair(x0, y, lam, prior)
-        with torch.no_grad():
-            _, g = self._gradient(x3, y3, lam, p3)
-        return lead.out(g, tail=1)
+    def gradient(self, x0, y, lam: float = 0.0, prior=None, operator: str = "sweep") -> torch.Tensor:
+        """``grad J(x0)`` (SPEC §3), shape of the fields' batch.
 
-    def objective_and_gradient(self, x0, y, lam: float = 0.0, prior=None):
-        """``(J, grad J)`` from one forward and one adjoint sweep."""
+        ``operator="sweep"`` (default, SPEC §3): the hand-written discrete adjoint recursion on
+        the residuals, one forward and one adjoint sweep, memory of one state per field.
+        ``"gramian"``: the same gradient as ``G x0 + lam (x0 - prior) - b``, from one adjoint
+        sweep over the data and one product with the sampled Gramian (formed once and cached,
+        O(N^2) memory per topology; closed-form and cheap for the spectral propagators).
+        ``"auto"``: the Gramian where it is closed-form and fits (spectral propagators, N up
+        to ``GRAMIAN_MAX_N``), else sweeps.
+        """
+        return self.objective_and_gradient(x0, y, lam, prior, operator)[1]
+
+    def objective_and_gradient(self, x0, y, lam: float = 0.0, prior=None, operator: str = "sweep"):
+        """``(J, grad J)``; ``operator`` as in :meth:`gradient`. With the Gramian, J comes from the
+        expanded quadratic and loses digits by cancellation near the minimum (use the default
+        ``"sweep"`` or :meth:`objective` for J there)."""
         x3, y3, lam, p3, lead = self._pair(x0, y, lam, prior)
         with torch.no_grad():
-            J, g = self._gradient(x3, y3, lam, p3)
+            if self._operator(operator) == "sweep":
+                J, g = self._gradient(x3, y3, lam, p3)
+            else:
+                J, g = self._gramian_form(x3, y3, lam, p3)
         return lead.out(J, tail=0), lead.out(g, tail=1)
 
     def gramian(self, chunk: int = 256) -> torch.Tensor:
@@ -332,26 +454,34 @@ class Observer:
         otherwise probed with forward+adjoint sweeps on ``chunk`` unit vectors at a time.
         Dense: for moderate N only.
         """
-        with torch.no_grad():
-            Gm = self.propagator.gramian(self.M)
-            if Gm is None:
-                cols = []
-                eye = torch.eye(self.n, dtype=self.dtype, device=self.device)
-                for start in range(0, self.n, chunk):
-                    e = eye[start:start + chunk].expand(self.G, -1, -1)
-                    cols.append(self._normal(e, 0.0))
-                Gm = torch.cat(cols, dim=1)  # rows of a symmetric matrix
-            Gm = 0.5 * (Gm + Gm.transpose(1, 2))
+        Gm = self._gramian3(chunk).clone()  # a copy: the cached one serves the solvers
         return Gm if self.batched else Gm[0]
+
+    def _gramian3(self, chunk: int = 256) -> torch.Tensor:
+        """G as (G, N, N), formed once and cached on the observer."""
+        if "gramian" not in self._cache:
+            with torch.inference_mode(False), torch.no_grad():  # a cache any later call can use
+                Gm = self.propagator.gramian(self.M)
+                if Gm is None:
+                    cols = []
+                    eye = torch.eye(self.n, dtype=self.dtype, device=self.device)
+                    for start in range(0, self.n, chunk):
+                        e = eye[start:start + chunk].expand(self.G, -1, -1)
+                        cols.append(self._normal(e, 0.0))
+                    Gm = torch.cat(cols, dim=1)  # rows of a symmetric matrix
+                self._cache["gramian"] = 0.5 * (Gm + Gm.transpose(1, 2))
+        return self._cache["gramian"]
 
     def select(self, g: int) -> Observer:
         """The observer of topology ``g`` alone (a single-network observer sharing tensors)."""
+        g = range(self.G)[g]  # negative indices; IndexError when out of range
         new = object.__new__(Observer)
         new.__dict__.update(self.__dict__)
         new.networks = [self.networks[g]]
         new.batched, new.G = False, 1
         new.accessible = self.propagator.acc[g].cpu()
         new.propagator = self.propagator.select(g)
+        new._cache = {key: v[g : g + 1] for key, v in self._cache.items()}
         return new
 
     def __repr__(self):

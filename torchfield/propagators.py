@@ -10,7 +10,8 @@ robots and ``B`` fields per topology, and offers:
 - ``read(s)``: the accessible robots' values ``C x``, shape (G, B, k);
 - ``scatter(r)``: the state of ``C^T r`` for ``r`` of shape (G, B, k);
 - ``gramian(M)``: the sampled Gramian of SPEC §3 in closed form where the propagator
-  knows the spectrum, else ``None`` (the Observer then probes it column by column).
+  knows the spectrum, else ``None`` (the Observer then probes it column by column);
+  ``modal_gramian(M)`` the same in the state's (modal) coordinates, cheaper to form.
 
 The registry (:data:`PROPAGATORS`, :func:`make_propagator`):
 
@@ -20,14 +21,18 @@ The registry (:data:`PROPAGATORS`, :func:`make_propagator`):
               with sub-steps chosen from the spectrum bound so that the propagated state's
               error is at most ``tol`` (default 1e-11) relative to ``||x0||`` at every sample
               over [0, T]; O(E) per sub-step; any N.
+``chebyshev`` the truncated Chebyshev expansion of ``exp(-L h)`` on the sparse Laplacian
+              (Bessel coefficients, degree chosen so that the error is at most ``tol``,
+              default 1e-13, relative to ``||x0||`` at every sample over [0, T]); O(E) per
+              degree, ~10-30 degrees per sample; any N, any graph.
 ``eigh``      exact through the eigendecomposition ``L = V diag(lambda) V^T``; the state is
               modal, a step is elementwise; O(N k) per step; moderate N.
 ``spectral``  exact: for chains and grids the orthonormal DCT-II (SPEC §4), for rings and
               tori the discrete Hartley transform (a real orthonormal Fourier basis), both on
               ``torch.fft`` at O(N log N) per step for any N; ``eigh`` for other graphs.
-``auto``      the fastest exact choice: ``eigh`` up to :data:`EIGH_MAX_N` robots, then
+``auto``      the fastest choice accurate to rounding: ``eigh`` up to :data:`EIGH_MAX_N` robots, then
               ``spectral`` for lattices; for other graphs ``eigh`` up to
-              :data:`EIGH_GENERAL_MAX_N`, then ``rk4``.
+              :data:`EIGH_GENERAL_MAX_N`, then ``chebyshev``.
 
 No propagator differentiates through ``torch.linalg.eigh`` (its backward is undefined for
 the repeated eigenvalues that grids have): the spectrum is a constant of the model.
@@ -45,11 +50,13 @@ from .networks import Network, to_csr
 __all__ = [
     "EIGH_MAX_N",
     "PROPAGATORS",
+    "ChebyshevPropagator",
     "EighPropagator",
     "ExpmPropagator",
     "LatticePropagator",
     "Propagator",
     "RK4Propagator",
+    "chebyshev_coefficients",
     "make_propagator",
     "resolve_propagator",
     "rk4_substeps",
@@ -58,7 +65,7 @@ __all__ = [
 
 #: ``auto`` uses the dense eigendecomposition up to this many robots (measured crossover,
 #: scripts/bench_core.py): above it, the O(N^2) memory of V and O(N k) reads lose to
-#: O(N log N) transforms on lattices and to sparse RK4 elsewhere.
+#: O(N log N) transforms on lattices.
 EIGH_MAX_N = 1024
 
 #: For graphs without a fast transform (general graphs, mixed topology batches) ``auto``
@@ -95,6 +102,9 @@ def _scatter(r: torch.Tensor, acc: torch.Tensor, n: int) -> torch.Tensor:
 #: Elements of the (G, B, c, N) block of states that a blocked sweep may hold at once.
 BLOCK_ELEMENTS = 1 << 22
 
+#: Cached operators (block powers, read columns, the modal Gramian) kept per propagator.
+_CACHE_ENTRIES = 8
+
 
 class Propagator:
     """Base class: ``exp(-L h)`` for ``G`` topologies on ``N`` robots with accessible sets ``acc``."""
@@ -130,6 +140,11 @@ class Propagator:
         raise NotImplementedError
 
     def gramian(self, M: int) -> torch.Tensor | None:
+        """The sampled Gramian in closed form, (G, N, N), or None when there is none."""
+        return None
+
+    def modal_gramian(self, M: int) -> torch.Tensor | None:
+        """The sampled Gramian in the coordinates of the state (``encode``), or None."""
         return None
 
     # Blocked sweeps: ``c`` samples per call. The defaults loop over ``step``; the exact
@@ -153,8 +168,23 @@ class Propagator:
             p = self.step(p) + self.scatter(q[:, :, j]) if p is not None else self.scatter(q[:, :, j])
         return p
 
+    def _cached(self, key, build):
+        """``build()`` once per key: operators that depend only on the propagator, not on data.
+
+        Built outside inference mode and autograd, so that a first call made under
+        ``torch.inference_mode()`` does not leave tensors that a later taped call cannot save.
+        At most ``_CACHE_ENTRIES`` keys are kept (block lengths vary with the batch size)."""
+        cache = self.__dict__.setdefault("_ops", {})
+        if key not in cache:
+            if len(cache) >= _CACHE_ENTRIES:
+                cache.clear()
+            with torch.inference_mode(False), torch.no_grad():
+                cache[key] = build()
+        return cache[key]
+
     def select(self, g: int) -> Propagator:
         """The same propagator restricted to topology ``g`` (shares its tensors)."""
+        g = range(self.G)[g]  # negative indices; IndexError when out of range
         new = object.__new__(type(self))
         new.__dict__.update(self.__dict__)
         new.__dict__.pop("_ops", None)  # cached block operators of the whole batch
@@ -186,13 +216,15 @@ class ExpmPropagator(Propagator):
         return torch.matmul(s, self.phi)  # Phi symmetric: (Phi x^T)^T = x Phi
 
     def block_size(self, B):
-        # The block holds C Phi^j for j < c: (G, c, k, N).
+        # The block holds C Phi^j for j < c: (G, N, c * k).
         return int(max(1, min(32, BLOCK_ELEMENTS // max(1, self.G * self.k * self.n))))
 
     def _read_ops(self, c):
-        """(C Phi^j)^T for j = 0..c-1 as (G, c, N, k), and Phi^c; cached per block length."""
-        cache = self.__dict__.setdefault("_ops", {})
-        if c not in cache:
+        """(C Phi^j)^T for j = 0..c-1 as (G, N, c*k), and Phi^c; cached per block length.
+
+        The (N, c*k) layout makes the forward read one matmul and the adjoint one matmul with
+        the transposed operand, neither of which copies the block."""
+        def build():
             # Phi^j is symmetric, so its accessible columns (C Phi^j)^T = Phi^j C^T: advance
             # only those k columns (N^2 k per power), never the N x N powers themselves.
             cols = [_scatter(torch.eye(self.k, dtype=self.dtype, device=self.device)
@@ -200,16 +232,20 @@ class ExpmPropagator(Propagator):
             for _ in range(c - 1):
                 cols.append(self.phi @ cols[-1])
             # One N x N power to jump a block: log2(c) products once, not c steps per block.
-            cache[c] = torch.stack(cols, 1), torch.linalg.matrix_power(self.phi, c)
-        return cache[c]
+            R = torch.stack(cols, 2).reshape(self.G, self.n, c * self.k)  # (G, N, c, k) flattened
+            return R, torch.linalg.matrix_power(self.phi, c)
+
+        return self._cached(c, build)
 
     def forward_block(self, s, c):
         R, power = self._read_ops(c)
-        return torch.einsum("gbn,gjnk->gbjk", s, R), torch.matmul(s, power)
+        G, B, _ = s.shape
+        return torch.matmul(s, R).reshape(G, B, c, self.k), torch.matmul(s, power)
 
     def adjoint_block(self, p, q):
-        R, power = self._read_ops(q.shape[2])
-        acc = torch.einsum("gbjk,gjnk->gbn", q, R)
+        G, B, c, k = q.shape
+        R, power = self._read_ops(c)
+        acc = torch.matmul(q.reshape(G, B, c * k), R.transpose(1, 2))
         return acc if p is None else acc + torch.matmul(p, power)
 
 
@@ -235,30 +271,31 @@ def rk4_substeps(lam_max: float, h: float, M: int, tol: float, max_substeps: int
     raise ValueError(f"RK4 needs more than {max_substeps} sub-steps for tol={tol}; use 'spectral' or 'expm'")
 
 
-class RK4Propagator(Propagator):
-    """Batched RK4 on the block-diagonal sparse (CSR) Laplacian of all ``G`` topologies.
+class _SparsePropagator(Propagator):
+    """Shared by the polynomial propagators: the block-diagonal sparse (CSR) Laplacian of all
+    ``G`` topologies and the state layout (G*N, B), so one sparse product serves every
+    topology and field. Subclasses choose their polynomial from ``lam_max`` (Gershgorin)."""
 
-    State layout: (G*N, B), so one sparse product serves every topology and field.
-    """
-
-    name = "rk4"
-    exact = False
     _batched = ()
 
-    def __init__(self, networks, acc, h, dtype, device, T: float = 50.0, tol: float = 1e-11):
+    def __init__(self, networks, acc, h, dtype, device, T: float = 50.0, tol: float = 1e-11,
+                 lam_max: float | None = None):
         super().__init__(networks, acc, h, dtype, device)
-        n, G = self.n, self.G
+        if isinstance(tol, bool) or not isinstance(tol, (int, float)) or not (0 < tol < math.inf):
+            raise ValueError(f"{self.name} tol must be a finite number > 0, got {tol!r}")
+        n = self.n
         blocks = [net.laplacian(dtype) for net in networks]
         idx = torch.cat([b.indices() + g * n for g, b in enumerate(blocks)], dim=1)
         val = torch.cat([b.values() for b in blocks])
-        L = torch.sparse_coo_tensor(idx, val, (G * n, G * n), check_invariants=False).coalesce()
+        L = torch.sparse_coo_tensor(idx, val, (self.G * n, self.G * n), check_invariants=False).coalesce()
         self.L = to_csr(L).to(device)
-        # Gershgorin: lambda_max <= 2 * max weighted degree.
-        lam_max = 2.0 * max(float(net.degrees.max()) for net in networks)
-        M = max(1, round(T / h))
-        self.T, self.tol = float(T), tol
-        self.substeps = rk4_substeps(lam_max, h, M, tol)
-        self.dt = h / self.substeps
+        # Gershgorin: the spectrum of L lies in [0, 2 * max weighted degree] (of the whole
+        # batch; select() passes it on so that a topology keeps the batch's polynomial).
+        if lam_max is None:
+            lam_max = 2.0 * max(float(net.degrees.max()) for net in networks)
+        self.lam_max = float(lam_max)
+        self.M = max(1, round(T / h))
+        self.T, self.tol = float(T), float(tol)
 
     def encode(self, x):
         G, B, n = x.shape
@@ -267,6 +304,26 @@ class RK4Propagator(Propagator):
     def decode(self, s):
         B = s.shape[1]
         return s.reshape(self.G, self.n, B).permute(0, 2, 1)
+
+    def select(self, g):
+        # Rebuild: the block-diagonal matrix cannot be sliced cheaply. The same polynomial
+        # (spectrum bound) as the batch, so that the result is the batch's topology g exactly.
+        g = range(self.G)[g]
+        return type(self)([self.networks[g]], self.acc[g : g + 1], self.h, self.dtype,
+                          self.device, T=self.T, tol=self.tol, lam_max=self.lam_max)
+
+
+class RK4Propagator(_SparsePropagator):
+    """Batched classical RK4, ``substeps`` per sample interval, on the sparse Laplacian."""
+
+    name = "rk4"
+    exact = False
+
+    def __init__(self, networks, acc, h, dtype, device, T: float = 50.0, tol: float = 1e-11,
+                 lam_max: float | None = None):
+        super().__init__(networks, acc, h, dtype, device, T=T, tol=tol, lam_max=lam_max)
+        self.substeps = rk4_substeps(self.lam_max, h, self.M, tol)
+        self.dt = h / self.substeps
 
     def step(self, s):
         dt = self.dt
@@ -277,13 +334,66 @@ class RK4Propagator(Propagator):
             s = y
         return s
 
-    def select(self, g):
-        # Rebuild: the block-diagonal matrix cannot be sliced cheaply.
-        return RK4Propagator([self.networks[g]], self.acc[g : g + 1], self.h, self.dtype,
-                             self.device, T=self.T, tol=self.tol)
-
     def __repr__(self):
         return super().__repr__()[:-1] + f", substeps={self.substeps})"
+
+
+def chebyshev_coefficients(alpha: float, M: int, tol: float, max_degree: int = 10_000) -> torch.Tensor:
+    """Coefficients ``c_0..c_d`` (float64) of ``exp(-alpha (1 + t)) = sum_j c_j T_j(t)`` on [-1, 1].
+
+    ``c_0 = e^-alpha I_0(alpha)``, ``c_j = 2 (-1)^j e^-alpha I_j(alpha)`` (the Bessel generating
+    function). The degree ``d`` is the least with ``M * sum_{j>d} |c_j| <= tol``: since
+    ``|T_j| <= 1`` on the spectrum, one step then errs by at most ``tol / M`` in the 2-norm and
+    M steps by at most ``tol`` relative to ``||x0||``.
+    """
+    from scipy.special import ive  # exponentially scaled: e^-alpha I_j(alpha), no overflow
+
+    j = torch.arange(0, max_degree + 2, dtype=torch.float64)
+    c = torch.as_tensor(ive(j.numpy(), alpha), dtype=torch.float64) * 2.0 * (-1.0) ** j
+    c[0] /= 2.0
+    # tail[d] = sum_{j>d} |c_j|; for large alpha the terms fall like exp(-j^2 / (2 alpha)).
+    tail = c.abs().flip(0).cumsum(0).flip(0)[1:]
+    ok = torch.nonzero(M * tail <= tol)
+    if ok.numel() == 0:
+        raise ValueError(f"Chebyshev needs a degree above {max_degree} for tol={tol}")
+    return c[: int(ok[0]) + 1]
+
+
+class ChebyshevPropagator(_SparsePropagator):
+    """``exp(-L h)`` by its truncated Chebyshev expansion on the sparse Laplacian.
+
+    With ``L = (lam_max / 2)(I + L~)`` the spectrum of ``L~`` is in [-1, 1] and
+    ``exp(-L h) = sum_j c_j T_j(L~)`` with Bessel coefficients (:func:`chebyshev_coefficients`);
+    the three-term recurrence costs one sparse product per degree. For the paper's grids
+    (``lam_max h <= 0.8``) degree 11 bounds the truncation error by 1e-13 over M = 500
+    samples, where RK4 needs ~470 sparse products per sample for 1e-11. Rounding adds to
+    ``tol``: about 1e-13 to 1e-11 in float64 (more for large ``lam_max h``), ~1e-6 in float32.
+    The polynomial is symmetric in ``L``, so the adjoint recursion uses the same step.
+    """
+
+    name = "chebyshev"
+    exact = False
+
+    def __init__(self, networks, acc, h, dtype, device, T: float = 50.0, tol: float = 1e-13,
+                 lam_max: float | None = None):
+        super().__init__(networks, acc, h, dtype, device, T=T, tol=tol, lam_max=lam_max)
+        self.coef = chebyshev_coefficients(0.5 * self.lam_max * h, self.M, tol).tolist()
+        self.degree = len(self.coef) - 1
+        self._scale = 2.0 / self.lam_max  # L~ = scale * L - I
+
+    def step(self, s):
+        c, scale = self.coef, self._scale
+        if len(c) == 1:
+            return c[0] * s
+        t_prev, t = s, scale * torch.sparse.mm(self.L, s) - s
+        out = c[0] * t_prev + c[1] * t
+        for cj in c[2:]:
+            t_prev, t = t, 2.0 * (scale * torch.sparse.mm(self.L, t) - t) - t_prev
+            out = out + cj * t
+        return out
+
+    def __repr__(self):
+        return super().__repr__()[:-1] + f", degree={self.degree})"
 
 
 class _ModalPropagator(Propagator):
@@ -302,8 +412,12 @@ class _ModalPropagator(Propagator):
         return int(max(1, min(64, BLOCK_ELEMENTS // max(1, self.G * B * self.n))))
 
     def _powers(self, c):
-        j = torch.arange(c, dtype=self.dtype, device=self.device)
-        return torch.exp(-self.h * j[:, None] * self.lam[:, None, :])[:, None]  # (G, 1, c, N)
+        """``exp(-lam h j)`` for j < c as (G, 1, c, N); cached per block length (flat in M)."""
+        def build():
+            j = torch.arange(c, dtype=self.dtype, device=self.device)
+            return torch.exp(-self.h * j[:, None] * self.lam[:, None, :])[:, None]
+
+        return self._cached(c, build)
 
     def forward_block(self, s, c):
         P = self._powers(c + 1)
@@ -321,23 +435,30 @@ class _ModalPropagator(Propagator):
         eye.scatter_(2, self.acc[:, :, None], 1.0)
         return self.encode(eye)
 
-    def gramian(self, M: int) -> torch.Tensor:
-        """``G = sum_m w_m exp(-L t_m) C^T C exp(-L t_m)`` exactly, (G, N, N); needs O(N^2) memory.
+    def modal_gramian(self, M: int) -> torch.Tensor:
+        """The sampled Gramian in modal coordinates, ``V^T G V`` of shape (G, N, N); cached per M.
 
-        In modal coordinates ``G_hat = S * (V_C^T V_C)`` with the trapezoid sum of the
-        geometric series ``S_ij = sum_m w_m q^m``, ``q = exp(-(lambda_i + lambda_j) h)``,
-        evaluated with ``expm1`` so that slow modes keep full precision.
+        ``G_hat = S * (V_C^T V_C)`` with the trapezoid sum of the geometric series
+        ``S_ij = sum_m w_m q^m``, ``q = exp(-(lambda_i + lambda_j) h)``, evaluated with
+        ``expm1`` so that slow modes keep full precision. O(N^2 k) to form, O(N^2) memory.
+        Cached: the returned tensor is shared, do not modify it.
         """
-        h = self.h
-        s = (self.lam[:, :, None] + self.lam[:, None, :]) * h
-        s = s.clamp_min(0.0)
-        geo = torch.where(s > 0, torch.expm1(-(M + 1) * s) / torch.expm1(-s).where(s > 0, -1.0),
-                          torch.full_like(s, M + 1.0))
-        S = h * (geo - 0.5 * (1.0 + torch.exp(-M * s)))
-        Vc = self.accessible_modes()
-        Ghat = S * (Vc.transpose(1, 2) @ Vc)
-        # Back to physical coordinates: V Ghat V^T, using decode on rows then columns.
-        A = self.decode(Ghat)  # rows: Ghat V^T
+        def build():
+            h = self.h
+            s = (self.lam[:, :, None] + self.lam[:, None, :]) * h
+            s = s.clamp_min(0.0)
+            geo = torch.where(s > 0, torch.expm1(-(M + 1) * s) / torch.expm1(-s).where(s > 0, -1.0),
+                              torch.full_like(s, M + 1.0))
+            S = h * (geo - 0.5 * (1.0 + torch.exp(-M * s)))
+            Vc = self.accessible_modes()
+            return S * (Vc.transpose(1, 2) @ Vc)
+
+        return self._cached(("gramian", M), build)
+
+    def gramian(self, M: int) -> torch.Tensor:
+        """``G = sum_m w_m exp(-L t_m) C^T C exp(-L t_m)`` exactly, (G, N, N); needs O(N^2) memory."""
+        # Back to physical coordinates: V G_hat V^T, using decode on rows then columns.
+        A = self.decode(self.modal_gramian(M))  # rows: G_hat V^T
         return self.decode(A.transpose(1, 2)).transpose(1, 2)
 
 
@@ -422,6 +543,7 @@ class LatticePropagator(_ModalPropagator):
 PROPAGATORS = {
     "expm": ExpmPropagator,
     "rk4": RK4Propagator,
+    "chebyshev": ChebyshevPropagator,
     "eigh": EighPropagator,
     "spectral": None,  # resolved per network by resolve_propagator
 }
@@ -442,8 +564,8 @@ def resolve_propagator(name: str, networks: list[Network]) -> str:
         if same_lattice:
             return "lattice"
         # A dense eigh of a few thousand robots takes seconds and makes every later product
-        # exact and cheap; RK4 pays ~100 sub-steps per sample for 1e-11 accuracy.
-        return "eigh" if first.n <= EIGH_GENERAL_MAX_N else "rk4"
+        # exact and cheap; beyond it, a Chebyshev step is ~10-30 sparse products (RK4: ~500).
+        return "eigh" if first.n <= EIGH_GENERAL_MAX_N else "chebyshev"
     return name
 
 
@@ -452,6 +574,6 @@ def make_propagator(name: str, networks: list[Network], acc: torch.Tensor, h: fl
     """Build the propagator ``name`` (see the module docstring) for ``networks`` and ``acc`` (G, k)."""
     concrete = resolve_propagator(name, networks)
     cls = LatticePropagator if concrete == "lattice" else PROPAGATORS[concrete]
-    if concrete != "rk4" and options:
+    if concrete not in ("rk4", "chebyshev") and options:
         raise TypeError(f"propagator {concrete!r} takes no options, got {sorted(options)}")
     return cls(networks, acc, h, dtype, device, **options)

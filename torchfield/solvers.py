@@ -20,6 +20,11 @@ One public entry point, :func:`reconstruct`, with the solvers in a registry
 ``adam``    ``torch.optim.Adam`` on the whole batch (its updates are elementwise, so fields
             stay independent); each field stops on its own gradient test and is frozen.
 
+``lbfgs`` and ``adam`` take the same ``operator`` as ``cg``: with the Gramian, the adjoint
+sweep over the data is done once and each (J, grad J) is one product with G
+(:meth:`Observer.objective_and_gradient`); with ``"sweep"`` each is a forward and an adjoint
+sweep.
+
 J is a badly conditioned quadratic (condition number ~1e8 on the paper's grid case at
 lam = 1e-6): CG reaches ``x*`` to ~1e-8 in a few hundred products, while L-BFGS and Adam
 stall percent-level away from it; use them to compose J with other losses, not for accuracy.
@@ -33,7 +38,7 @@ from dataclasses import dataclass, field
 
 import torch
 
-from .observer import Observer
+from .observer import GRAMIAN_MAX_N, Observer
 
 __all__ = ["GRAMIAN_MAX_N", "SOLVERS", "DivergenceError", "Reconstruction", "reconstruct"]
 
@@ -100,24 +105,6 @@ def _check(x, what, it):
                               "lam, and (for adam) the learning rate")
 
 
-def _normal_operator(obs: Observer, lam: float, operator: str):
-    """``v -> (G + lam I) v``: matrix-free sweeps, or the dense closed-form Gramian when cheaper."""
-    if operator not in ("auto", "sweep", "gramian"):
-        raise ValueError(f"unknown CG operator {operator!r}; use 'auto', 'sweep' or 'gramian'")
-    closed_form = hasattr(obs.propagator, "accessible_modes")
-    if operator == "gramian" or (operator == "auto" and closed_form and obs.n <= GRAMIAN_MAX_N):
-        Gm = obs.gramian()
-        Gm = Gm if obs.batched else Gm[None]
-        return lambda v: torch.matmul(v, Gm) + lam * v, "gramian"
-    return lambda v: obs._normal(v, lam), "sweep"
-
-
-#: ``cg`` with ``operator="auto"`` multiplies by the dense sampled Gramian (formed once in
-#: closed form, O(N^2) per product) up to this N when the propagator is spectral; beyond it,
-#: or for expm/rk4, every product is a forward and an adjoint sweep, O(M) propagations.
-GRAMIAN_MAX_N = 4096
-
-
 def _cg(obs: Observer, y3, lam, p3, x3, tol=None, max_iter=None, operator="auto", stall=1000,
         log_every=0):
     # 50 eps: 1e-14 in float64 reaches x* to ~1e-9 on the paper's case (cond ~1.6e7). Larger or
@@ -125,7 +112,7 @@ def _cg(obs: Observer, y3, lam, p3, x3, tol=None, max_iter=None, operator="auto"
     # not reached a new minimum for `stall` iterations stops there (converged=False, "stalled").
     tol = 50 * torch.finfo(obs.dtype).eps if tol is None else tol
     max_iter = max_iter or max(1000, 4 * obs.n)
-    A, used = _normal_operator(obs, lam, operator)
+    A, used = obs._hessian(lam, operator)
     b = obs._rhs(y3, lam, p3)
     _check(b, "CG right-hand side", 0)
     const = 0.5 * (obs._weighted(y3) * y3).sum((-2, -1)) + 0.5 * lam * _dot(p3, p3)
@@ -174,9 +161,7 @@ def _cg(obs: Observer, y3, lam, p3, x3, tol=None, max_iter=None, operator="auto"
 
 
 def _direct(obs: Observer, y3, lam, p3, x3):
-    Gm = obs.gramian()
-    Gm = Gm if obs.batched else Gm[None]
-    A = Gm + lam * torch.eye(obs.n, dtype=obs.dtype, device=obs.device)
+    A = obs._gramian3() + lam * torch.eye(obs.n, dtype=obs.dtype, device=obs.device)
     chol, info = torch.linalg.cholesky_ex(A)
     if (info != 0).any():
         raise DivergenceError("G + lam I is not positive definite to working precision "
@@ -187,10 +172,11 @@ def _direct(obs: Observer, y3, lam, p3, x3):
     return x, zeros, torch.ones_like(zeros, dtype=torch.bool), [], {}
 
 
-def _lbfgs_one(obs: Observer, x0, y, lam, prior, tol, max_iter, history_size):
+def _lbfgs_one(obs: Observer, x0, y, lam, prior, tol, max_iter, history_size, operator):
     """torch.optim.LBFGS on one problem (shapes (1, 1, ...)): (x, iterations, converged, J history)."""
     x = x0.clone().requires_grad_(True)
-    _, g0 = obs._gradient(x0, y, lam, prior)
+    value_and_grad, _ = obs._quadratic(y, lam, prior, operator)
+    _, g0 = value_and_grad(x0)
     gtol = tol * float(g0.abs().max())
     opt = torch.optim.LBFGS([x], lr=1.0, max_iter=max_iter, max_eval=2 * max_iter,
                             tolerance_grad=gtol, tolerance_change=0.0,
@@ -198,7 +184,7 @@ def _lbfgs_one(obs: Observer, x0, y, lam, prior, tol, max_iter, history_size):
     hist = []
 
     def closure():
-        J, grad = obs._gradient(x.detach(), y, lam, prior)
+        J, grad = value_and_grad(x.detach())
         _check(grad, "L-BFGS gradient", len(hist))
         if hist:
             _check_growth(J.reshape(()), hist[0], "L-BFGS objective", len(hist))
@@ -207,11 +193,12 @@ def _lbfgs_one(obs: Observer, x0, y, lam, prior, tol, max_iter, history_size):
         return J.sum()
 
     opt.step(closure)
-    _, gf = obs._gradient(x.detach(), y, lam, prior)
+    _, gf = value_and_grad(x.detach())
     return x.detach(), opt.state[x].get("n_iter", 0), float(gf.abs().max()) <= gtol, torch.stack(hist)
 
 
-def _lbfgs(obs: Observer, y3, lam, p3, x3, tol=1e-10, max_iter=1000, history_size=20, log_every=0):
+def _lbfgs(obs: Observer, y3, lam, p3, x3, tol=1e-10, max_iter=1000, history_size=20,
+           operator="auto", log_every=0):
     G, B, _ = x3.shape
     out = x3.clone()
     iters = torch.zeros(G, B, dtype=torch.long)
@@ -222,7 +209,7 @@ def _lbfgs(obs: Observer, y3, lam, p3, x3, tol=1e-10, max_iter=1000, history_siz
         for b in range(B):
             sl = (slice(g, g + 1), slice(b, b + 1))
             x, iters[g, b], conv[g, b], histories[g, b] = _lbfgs_one(
-                og, x3[sl], y3[sl], lam, p3[sl], tol, max_iter, history_size)
+                og, x3[sl], y3[sl], lam, p3[sl], tol, max_iter, history_size, operator)
             out[g, b] = x[0, 0]
             if log_every:
                 log.info("lbfgs problem (%d, %d): %d iterations, J=%.6g", g, b, iters[g, b],
@@ -231,15 +218,17 @@ def _lbfgs(obs: Observer, y3, lam, p3, x3, tol=1e-10, max_iter=1000, history_siz
     history = [torch.stack([torch.stack([histories[g, b][min(i, len(histories[g, b]) - 1)]
                                          for b in range(B)]) for g in range(G)])
                for i in range(length)]
-    return out, iters, conv, history, {"per_problem": True}
+    return out, iters, conv, history, {"per_problem": True, "operator": obs._operator(operator)}
 
 
-def _adam(obs: Observer, y3, lam, p3, x3, tol=1e-8, max_iter=5000, lr=None, log_every=0):
+def _adam(obs: Observer, y3, lam, p3, x3, tol=1e-8, max_iter=5000, lr=None, operator="auto",
+          log_every=0):
     x = x3.clone().requires_grad_(True)
+    value_and_grad, used = obs._quadratic(y3, lam, p3, operator)
     if lr is None:  # a step of ~1 % of the field's scale
         lr = 1e-2 * max(float(y3.abs().max()), 1e-12)
     opt = torch.optim.Adam([x], lr=lr)
-    J, g = obs._gradient(x.detach(), y3, lam, p3)
+    J, g = value_and_grad(x.detach())
     _check(J, "Adam objective", 0)
     g0 = g.norm(dim=-1).clamp_min(torch.finfo(g.dtype).tiny)
     active = g.norm(dim=-1) > tol * g0
@@ -253,7 +242,7 @@ def _adam(obs: Observer, y3, lam, p3, x3, tol=1e-8, max_iter=5000, lr=None, log_
         opt.step()
         with torch.no_grad():
             x.copy_(torch.where(active[..., None], x, before))  # frozen fields stay put
-        J, g = obs._gradient(x.detach(), y3, lam, p3)
+        J, g = value_and_grad(x.detach())
         _check(J, "Adam objective", it)
         _check(g, "Adam gradient", it)
         _check_growth(J, history[0], "Adam objective", it)
@@ -262,7 +251,7 @@ def _adam(obs: Observer, y3, lam, p3, x3, tol=1e-8, max_iter=5000, lr=None, log_
         active = active & (g.norm(dim=-1) > tol * g0)
         if log_every and it % log_every == 0:
             log.info("adam iteration %d: %d fields active, max J %.6g", it, int(active.sum()), float(J.max()))
-    return x.detach(), iters, ~active, history, {"lr": lr}
+    return x.detach(), iters, ~active, history, {"lr": lr, "operator": used}
 
 
 SOLVERS = {"cg": _cg, "direct": _direct, "lbfgs": _lbfgs, "adam": _adam}
@@ -281,8 +270,9 @@ def reconstruct(obs: Observer, y, lam: float = 1e-6, method: str = "cg", prior=N
     prior : ``None``/``"zero"`` (the paper), ``"consensus"`` (the mean of the accessible robots
         at t = T, for fields far from 0 such as salinity), or a field broadcastable to x0.
     x_init : starting point (default: the prior).
-    options : solver options: ``tol``, ``max_iter``, ``log_every``; ``lbfgs``:
-        ``history_size``; ``adam``: ``lr``.
+    options : solver options: ``tol``, ``max_iter``, ``log_every``; ``cg``, ``lbfgs`` and
+        ``adam``: ``operator`` (``"auto"``, ``"sweep"``, ``"gramian"``); ``cg``: ``stall``;
+        ``lbfgs``: ``history_size``; ``adam``: ``lr``.
 
     Returns
     -------

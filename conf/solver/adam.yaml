@@ -4,3 +4,4 @@ tol: 1.0e-8
 max_iter: 5000
 lr: null
 log_every: 500
+operator: auto

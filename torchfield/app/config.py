@@ -78,6 +78,12 @@ Method = Enum("Method", {name: name for name in SOLVERS})
 PropagatorName = Enum("PropagatorName", {name: name for name in ("auto", *PROPAGATORS)})
 
 
+class Operator(Enum):
+    auto = "auto"
+    sweep = "sweep"
+    gramian = "gramian"
+
+
 class Prior(Enum):
     zero = "zero"
     consensus = "consensus"
@@ -225,6 +231,9 @@ class SolverConf:
     log_every: int = 0
     lr: Optional[float] = None  # adam
     history_size: int = 20  # lbfgs
+    # cg/lbfgs/adam: products with G by sweeps or by the dense Gramian (auto: the Gramian for
+    # spectral propagators up to torchfield.GRAMIAN_MAX_N robots).
+    operator: Operator = Operator.auto
 
     def __post_init__(self):
         if self.tol is not None and not self.tol > 0:
@@ -239,7 +248,7 @@ class SolverConf:
         """Keyword options of :func:`torchfield.reconstruct` for this method."""
         if self.method is Method.direct:
             return {}
-        opts = {"log_every": self.log_every}
+        opts = {"log_every": self.log_every, "operator": self.operator.value}
         if self.tol is not None:
             opts["tol"] = self.tol
         if self.max_iter is not None:
@@ -253,14 +262,16 @@ class SolverConf:
 
 @dataclass
 class PropagatorConf:
-    """``propagator`` group: how ``exp(-L t)`` is applied; ``tol`` is rk4's step-size target."""
+    """``propagator`` group: how ``exp(-L t)`` is applied; ``tol`` is the error target of the
+    polynomial propagators (rk4, chebyshev), relative to ``||x0||`` over the horizon."""
 
     name: PropagatorName = PropagatorName.auto
     tol: Optional[float] = None
 
     def __post_init__(self):
-        if self.tol is not None and self.name is not PropagatorName.rk4:
-            raise ConfigError(f"propagator.tol={self.tol}: only propagator=rk4 takes a tolerance")
+        if self.tol is not None and self.name not in (PropagatorName.rk4, PropagatorName.chebyshev):
+            raise ConfigError(f"propagator.tol={self.tol}: only propagator=rk4 or chebyshev takes "
+                              "a tolerance")
         if self.tol is not None and not self.tol > 0:
             raise ConfigError(f"propagator.tol={self.tol}: must be > 0")
 
