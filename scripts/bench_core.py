@@ -244,6 +244,29 @@ def optimiser_table():
     return rows
 
 
+def show(path):
+    """Print a gradient JSON as the README's markdown table (ratios: autograd over each)."""
+    with open(path) as f:
+        data = json.load(f)
+
+    def t(sec):
+        return f"{sec * 1e3:.1f} ms" if sec < 1 else f"{sec:.2f} s"
+
+    print(f"machine: {data['machine']}\n")
+    print("| network | N | B | propagator | adjoint | Gramian form | autograd | per-step autograd |")
+    print("|---|---:|---:|---|---:|---:|---:|---:|")
+    for r in data["gradient"]:
+        a, g, au = r["adjoint_s"], r.get("gramian_s"), r.get("autograd_s")
+        gcol = "—" if g is None else t(g) + (f" (×{au / g:.2f})" if au else "")
+        if au is None:
+            acol, pcol = f"does not fit (~{r['autograd_estimated_bytes'] / 2**30:.0f} GB)", "—"
+        else:
+            acol = f"{t(au)} (×{au / a:.2f})"
+            pcol = "(same)" if r["propagator"] in POLY_B64_MAX_N else \
+                f"{t(r['autograd_per_step_s'])} (×{r['autograd_per_step_s'] / a:.1f})"
+        print(f"| {r['network']} | {r['N']} | {r['B']} | {r['propagator']} | {t(a)} | {gcol} | {acol} | {pcol} |")
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--out", default="docs/bench_core.json")
@@ -256,8 +279,12 @@ def main():
     ap.add_argument("--props", default="eigh,spectral,expm,chebyshev,rk4",
                     help="propagators of the gradient table")
     ap.add_argument("--batch-methods", default="cg,cg-sweep,direct", help="subset of cg,cg-sweep,direct")
+    ap.add_argument("--show", metavar="JSON", help="print a gradient JSON as a markdown table and exit")
     ap.add_argument("--memory-case", nargs=2, metavar=("M", "MODE"), help=argparse.SUPPRESS)
     args = ap.parse_args()
+    if args.show:
+        show(args.show)
+        return
     if args.memory_case:
         print(json.dumps(memory_case(int(args.memory_case[0]), args.memory_case[1])))
         return

@@ -45,8 +45,8 @@ __all__ = ["ANCHOR_EVERY", "GRAMIAN_MAX_ELEMENTS", "GRAMIAN_MAX_N", "Observer", 
 #: expm/chebyshev/rk4, every product is a forward and an adjoint sweep, O(M) propagations.
 GRAMIAN_MAX_N = 4096
 #: ... and while the cached Gramians of all topologies hold at most this many elements
-#: (512 MB in float64).
-GRAMIAN_MAX_ELEMENTS = 1 << 26
+#: (2 GiB in float64; forming them needs a few times that in temporaries).
+GRAMIAN_MAX_ELEMENTS = 1 << 28
 
 #: Optimisers evaluating J through the Gramian re-anchor on an exact sweep evaluation this
 #: often (see :meth:`Observer._quadratic`).
