@@ -304,3 +304,14 @@ def test_objective_backward_reaches_the_data_and_the_prior():
 def test_horizon_is_the_sampled_one():
     obs = tf.Observer(tf.grid(4), [0], T=1.04, rate=10.0)
     assert obs.M == 10 and obs.T == 1.0 and float(obs.t[-1]) == obs.T
+
+
+def test_auto_operator_respects_the_gramian_memory_budget(monkeypatch):
+    import torchfield.observer as observer
+
+    obs = tf.Observer([tf.grid(4)] * 3, torch.arange(4), T=1.0)  # 3 topologies, N = 16
+    assert obs._operator("auto") == "gramian"
+    monkeypatch.setattr(observer, "GRAMIAN_MAX_ELEMENTS", 2 * 16**2)  # room for two, not three
+    assert obs._operator("auto") == "sweep"
+    assert obs.select(0)._operator("auto") == "gramian"
+    assert tf.Observer(tf.grid(4), [0], T=1.0, propagator="expm")._operator("auto") == "sweep"
