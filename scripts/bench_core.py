@@ -53,7 +53,7 @@ def median_time(fn, repeats: int) -> float:
 
 def make_net(kind: str, n: int):
     if kind == "grid":
-        side = int(round(n**0.5))
+        side = round(n**0.5)
         return tf.grid(side)
     return tf.chain(n)
 

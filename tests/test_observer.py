@@ -307,7 +307,7 @@ def test_horizon_is_the_sampled_one():
 
 
 def test_auto_operator_respects_the_gramian_memory_budget(monkeypatch):
-    import torchfield.observer as observer
+    from torchfield import observer
 
     obs = tf.Observer([tf.grid(4)] * 3, torch.arange(4), T=1.0)  # 3 topologies, N = 16
     assert obs._operator("auto") == "gramian"

@@ -46,7 +46,7 @@ def test_direct_equals_an_independent_dense_solve():
 
 @pytest.mark.parametrize("operator", ["sweep", "gramian"])
 def test_cg_reaches_the_exact_minimiser_on_the_paper_case(paper_grid, operator):
-    net, obs, x, y = paper_grid
+    _, obs, _, y = paper_grid
     xstar = tf.reconstruct(obs, y, 1e-6, method="direct").x0
     res = tf.reconstruct(obs, y, 1e-6, method="cg", operator=operator)
     assert res.info["operator"] == operator
@@ -57,7 +57,7 @@ def test_cg_reaches_the_exact_minimiser_on_the_paper_case(paper_grid, operator):
 
 
 def test_grid_reconstructs_far_better_than_chain(paper_grid):
-    net, obs, x, y = paper_grid
+    _, obs, x, y = paper_grid
     grid_err = float(tf.reconstruct(obs, y, 1e-6, method="direct").relative_error(x))
     chain = tf.chain(100)
     oc = tf.Observer(chain, chain.first(30))
@@ -69,7 +69,7 @@ def test_grid_reconstructs_far_better_than_chain(paper_grid):
 
 
 def test_lbfgs_and_adam_lower_J_and_report_how_far_they_got(paper_grid):
-    net, obs, x, y = paper_grid
+    net, obs, _, y = paper_grid
     xstar = tf.reconstruct(obs, y, 1e-6, method="direct").x0
     J0 = float(obs.objective(torch.zeros(net.n, dtype=F64), y, 1e-6))
     Jstar = float(obs.objective(xstar, y, 1e-6))
@@ -158,7 +158,7 @@ def test_unknown_method_and_singular_problem_are_named():
 
 
 def test_nan_data_is_refused_before_solving(paper_grid):
-    net, obs, x, y = paper_grid
+    _, obs, _, y = paper_grid
     bad = y.clone()
     bad[3, 2] = float("nan")
     with pytest.raises(ValueError, match="NaN or inf"):

@@ -234,7 +234,7 @@ def sensor_count(rho: float, n: int) -> int:
     rho = float(rho)
     if not (0.0 < rho <= 1.0) or math.isnan(rho):
         raise ValueError(f"sensor ratio must satisfy 0 < ratio <= 1, got {rho}")
-    return max(1, int(round(rho * n)))
+    return max(1, round(rho * n))
 
 
 def _check_k(k, n):

@@ -65,9 +65,8 @@ def as_accessible(accessible, n: int) -> torch.Tensor:
         if acc.shape[-1] != n:
             raise ValueError(f"a boolean accessible mask needs length N={n}, got {acc.shape[-1]}")
         acc = acc.nonzero()[:, -1].reshape(*acc.shape[:-1], -1)
-    if acc.is_floating_point() or acc.is_complex():
-        if not torch.equal(acc, acc.round()):
-            raise TypeError("accessible indices must be integers")
+    if (acc.is_floating_point() or acc.is_complex()) and not torch.equal(acc, acc.round()):
+        raise TypeError("accessible indices must be integers")
     acc = acc.long().cpu()
     if acc.dim() not in (1, 2):
         raise ValueError(f"accessible must be 1-D (k,) or 2-D (G, k), got shape {tuple(acc.shape)}")
