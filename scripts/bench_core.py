@@ -127,7 +127,7 @@ def gradient_table(sizes, batches, props, kinds=("grid", "chain"), out=None):
                         # Autograd would not fit in memory (it was OOM-killed at 24 GB for
                         # grid N = 16384, B = 64): report the hand adjoint alone.
                         row["autograd_estimated_bytes"] = taped
-                        line += f"  autograd skipped: ~{taped / 2**30:.0f} GB > 70 % of RAM"
+                        line += f"  autograd skipped: ~{taped / 2**30:.0f} GiB > 70 % of RAM"
                     else:
                         row["autograd_s"] = ta = median_time(auto, reps)
                         # rk4/chebyshev have no blocked form: their forward is already per sample.
@@ -186,7 +186,7 @@ def memory_table():
             row = json.loads(out.stdout.strip().splitlines()[-1])
             rows.append(row)
             print(f"M+1={row['M']:5d} {mode:8s} N={row['N']} B={row['B']}: peak above set-up "
-                  f"{row['extra_peak_MB']:8.1f} MB (the series y itself: {row['data_MB']:.1f} MB)",
+                  f"{row['extra_peak_MB']:8.1f} MiB (the series y itself: {row['data_MB']:.1f} MiB)",
                   flush=True)
     return rows
 
@@ -259,7 +259,7 @@ def show(path):
         a, g, au = r["adjoint_s"], r.get("gramian_s"), r.get("autograd_s")
         gcol = "—" if g is None else t(g) + (f" (×{au / g:.2f})" if au else "")
         if au is None:
-            acol, pcol = f"does not fit (~{r['autograd_estimated_bytes'] / 2**30:.0f} GB)", "—"
+            acol, pcol = f"does not fit (~{r['autograd_estimated_bytes'] / 2**30:.0f} GiB)", "—"
         else:
             acol = f"{t(au)} (×{au / a:.2f})"
             pcol = "(same)" if r["propagator"] in POLY_B64_MAX_N else \

@@ -315,3 +315,16 @@ def test_auto_operator_respects_the_gramian_memory_budget(monkeypatch):
     assert obs._operator("auto") == "sweep"
     assert obs.select(0)._operator("auto") == "gramian"
     assert tf.Observer(tf.grid(4), [0], T=1.0, propagator="expm")._operator("auto") == "sweep"
+
+
+def test_block_caches_do_not_evict_the_modal_gramian_and_cg_keeps_one_copy():
+    net = tf.grid(5)
+    obs = tf.Observer(net, net.first(5), T=2.0, propagator="eigh")
+    y = obs.observe(torch.randn(net.n, dtype=F64))
+    tf.reconstruct(obs, y, 1e-3)  # cg with the physical Gramian: no modal copy kept as well
+    assert ("gramian", obs.M) not in obs.propagator._ops and "gramian" in obs._cache
+    Gh = obs.propagator.modal_gramian(obs.M)
+    for c in range(1, 30):  # many block lengths (they vary with B and with the tail block)
+        obs.propagator._powers(c)
+    assert obs.propagator.modal_gramian(obs.M) is Gh
+    assert sum(isinstance(k, int) for k in obs.propagator._ops) <= 8

@@ -100,6 +100,16 @@ def test_lbfgs_and_adam_take_the_same_steps_with_either_operator():
     assert float(adam_gap) <= 1e-8
 
 
+def test_optimisers_report_the_operator_they_used():
+    net = tf.grid(4)
+    for dtype, expected in ((torch.float64, "gramian"), (torch.float32, "sweep")):
+        obs = tf.Observer(net, net.first(4), T=2.0, dtype=dtype)
+        y = obs.observe(torch.rand(net.n))
+        for method in ("lbfgs", "adam"):
+            res = tf.reconstruct(obs, y, 1e-2, method=method, max_iter=5)
+            assert res.info["operator"] == expected, (method, dtype)
+
+
 def test_batched_fields_converge_independently():
     net = tf.grid(6)
     obs = tf.Observer(net, net.first(8), T=10.0)

@@ -8,10 +8,12 @@ robots' time series (:meth:`Observer.observe`), evaluates the Tikhonov objective
 
     p_M = w_M C^T r_M;   p_m = exp(-L h) p_{m+1} + w_m C^T r_m;   grad J = p_0 + lam (x0 - prior)
 
-which needs one state per field (not M+1) and equals autograd's gradient to rounding.
-``operator="gramian"`` computes the same gradient from one adjoint sweep over the data and
-one product with the cached sampled Gramian; the optimisers use that form (re-anchored on
-exact sweep evaluations) where the Gramian is closed-form (``operator="auto"``).
+which needs one state per field plus one block of at most 64 samples (not M+1 states) and
+equals autograd's gradient to rounding. ``operator="gramian"`` computes the same gradient
+from one adjoint sweep over the data and one product with the cached sampled Gramian. The
+optimisers (``lbfgs``, ``adam``) evaluate J and its gradient every 25th time by the sweeps
+and in between by the Taylor expansion about that exact evaluation, one product with the
+Gramian each, where it is closed-form (``operator="auto"``, float64).
 
 Shapes
 ------
@@ -44,8 +46,9 @@ __all__ = ["ANCHOR_EVERY", "GRAMIAN_MAX_ELEMENTS", "GRAMIAN_MAX_N", "Observer", 
 #: form for the spectral propagators, O(N^2) per product) up to this N; beyond it, or for
 #: expm/chebyshev/rk4, every product is a forward and an adjoint sweep, O(M) propagations.
 GRAMIAN_MAX_N = 4096
-#: ... and while the cached Gramians of all topologies hold at most this many elements
-#: (2 GiB in float64; forming them needs a few times that in temporaries).
+#: ... and while a cached Gramian of all topologies holds at most this many elements
+#: (2 GiB in float64; CG/direct keep the physical one on the observer, the optimisers the
+#: modal one on the propagator; forming either needs a few times that in temporaries).
 GRAMIAN_MAX_ELEMENTS = 1 << 28
 
 #: Optimisers evaluating J through the Gramian re-anchor on an exact sweep evaluation this
@@ -425,12 +428,13 @@ class Observer:
         """``grad J(x0)`` (SPEC §3), shape of the fields' batch.
 
         ``operator="sweep"`` (default, SPEC §3): the hand-written discrete adjoint recursion on
-        the residuals, one forward and one adjoint sweep, memory of one state per field.
+        the residuals, one forward and one adjoint sweep, memory of one state per field plus
+        one block of at most 64 samples.
         ``"gramian"``: the same gradient as ``G x0 + lam (x0 - prior) - b``, from one adjoint
         sweep over the data and one product with the sampled Gramian (formed once and cached,
         O(N^2) memory per topology; closed-form and cheap for the spectral propagators).
         ``"auto"``: the Gramian where it is closed-form and fits (spectral propagators, N up
-        to ``GRAMIAN_MAX_N``), else sweeps.
+        to ``GRAMIAN_MAX_N``, float64), else sweeps.
         """
         return self.objective_and_gradient(x0, y, lam, prior, operator)[1]
 
@@ -439,8 +443,9 @@ class Observer:
         expanded quadratic and loses digits by cancellation near the minimum (use the default
         ``"sweep"`` or :meth:`objective` for J there)."""
         x3, y3, lam, p3, lead = self._pair(x0, y, lam, prior)
+        single = operator == "auto" and self.dtype == torch.float32  # J would lose its digits
         with torch.no_grad():
-            if self._operator(operator) == "sweep":
+            if single or self._operator(operator) == "sweep":
                 J, g = self._gradient(x3, y3, lam, p3)
             else:
                 J, g = self._gramian_form(x3, y3, lam, p3)

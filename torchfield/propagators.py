@@ -173,11 +173,14 @@ class Propagator:
 
         Built outside inference mode and autograd, so that a first call made under
         ``torch.inference_mode()`` does not leave tensors that a later taped call cannot save.
-        At most ``_CACHE_ENTRIES`` keys are kept (block lengths vary with the batch size)."""
+        At most ``_CACHE_ENTRIES`` block-length (int) keys are kept, as block lengths vary with
+        the batch size; other keys (the modal Gramian) are not evicted."""
         cache = self.__dict__.setdefault("_ops", {})
         if key not in cache:
-            if len(cache) >= _CACHE_ENTRIES:
-                cache.clear()
+            blocks = [k for k in cache if isinstance(k, int)]
+            if isinstance(key, int) and len(blocks) >= _CACHE_ENTRIES:
+                for k in blocks:
+                    del cache[k]
             with torch.inference_mode(False), torch.no_grad():
                 cache[key] = build()
         return cache[key]
@@ -443,7 +446,10 @@ class _ModalPropagator(Propagator):
         ``expm1`` so that slow modes keep full precision. O(N^2 k) to form, O(N^2) memory.
         Cached: the returned tensor is shared, do not modify it.
         """
-        def build():
+        return self._cached(("gramian", M), lambda: self._build_modal_gramian(M))
+
+    def _build_modal_gramian(self, M: int) -> torch.Tensor:
+        with torch.inference_mode(False), torch.no_grad():
             h = self.h
             s = (self.lam[:, :, None] + self.lam[:, None, :]) * h
             s = s.clamp_min(0.0)
@@ -453,12 +459,12 @@ class _ModalPropagator(Propagator):
             Vc = self.accessible_modes()
             return S * (Vc.transpose(1, 2) @ Vc)
 
-        return self._cached(("gramian", M), build)
-
     def gramian(self, M: int) -> torch.Tensor:
         """``G = sum_m w_m exp(-L t_m) C^T C exp(-L t_m)`` exactly, (G, N, N); needs O(N^2) memory."""
-        # Back to physical coordinates: V G_hat V^T, using decode on rows then columns.
-        A = self.decode(self.modal_gramian(M))  # rows: G_hat V^T
+        # Back to physical coordinates: V G_hat V^T, using decode on rows then columns. The
+        # modal one is reused if cached but not cached here: the caller caches the result.
+        cached = self.__dict__.get("_ops", {}).get(("gramian", M))
+        A = self.decode(cached if cached is not None else self._build_modal_gramian(M))
         return self.decode(A.transpose(1, 2)).transpose(1, 2)
 
 

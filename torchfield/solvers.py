@@ -20,10 +20,10 @@ One public entry point, :func:`reconstruct`, with the solvers in a registry
 ``adam``    ``torch.optim.Adam`` on the whole batch (its updates are elementwise, so fields
             stay independent); each field stops on its own gradient test and is frozen.
 
-``lbfgs`` and ``adam`` take the same ``operator`` as ``cg``: with the Gramian, the adjoint
-sweep over the data is done once and each (J, grad J) is one product with G
-(:meth:`Observer.objective_and_gradient`); with ``"sweep"`` each is a forward and an adjoint
-sweep.
+``lbfgs`` and ``adam`` take the same ``operator`` as ``cg``: with the Gramian, every 25th
+evaluation of (J, grad J) is exact by a forward and an adjoint sweep and the ones between are
+its Taylor expansion, one product with G each (``Observer._quadratic``); with ``"sweep"``
+every evaluation is a forward and an adjoint sweep. In float32 ``"auto"`` means sweeps.
 
 J is a badly conditioned quadratic (condition number ~1e8 on the paper's grid case at
 lam = 1e-6): CG reaches ``x*`` to ~1e-8 in a few hundred products, while L-BFGS and Adam
@@ -173,9 +173,10 @@ def _direct(obs: Observer, y3, lam, p3, x3):
 
 
 def _lbfgs_one(obs: Observer, x0, y, lam, prior, tol, max_iter, history_size, operator):
-    """torch.optim.LBFGS on one problem (shapes (1, 1, ...)): (x, iterations, converged, J history)."""
+    """torch.optim.LBFGS on one problem (shapes (1, 1, ...)): (x, iterations, converged, J history,
+    the operator used)."""
     x = x0.clone().requires_grad_(True)
-    value_and_grad, _ = obs._quadratic(y, lam, prior, operator)
+    value_and_grad, used = obs._quadratic(y, lam, prior, operator)
     _, g0 = value_and_grad(x0)
     gtol = tol * float(g0.abs().max())
     opt = torch.optim.LBFGS([x], lr=1.0, max_iter=max_iter, max_eval=2 * max_iter,
@@ -194,7 +195,8 @@ def _lbfgs_one(obs: Observer, x0, y, lam, prior, tol, max_iter, history_size, op
 
     opt.step(closure)
     _, gf = value_and_grad(x.detach())
-    return x.detach(), opt.state[x].get("n_iter", 0), float(gf.abs().max()) <= gtol, torch.stack(hist)
+    return (x.detach(), opt.state[x].get("n_iter", 0), float(gf.abs().max()) <= gtol,
+            torch.stack(hist), used)
 
 
 def _lbfgs(obs: Observer, y3, lam, p3, x3, tol=1e-10, max_iter=1000, history_size=20,
@@ -203,13 +205,14 @@ def _lbfgs(obs: Observer, y3, lam, p3, x3, tol=1e-10, max_iter=1000, history_siz
     out = x3.clone()
     iters = torch.zeros(G, B, dtype=torch.long)
     conv = torch.zeros(G, B, dtype=torch.bool)
-    histories = {}
+    histories, used = {}, set()
     for g in range(G):
         og = obs.select(g) if obs.batched else obs
         for b in range(B):
             sl = (slice(g, g + 1), slice(b, b + 1))
-            x, iters[g, b], conv[g, b], histories[g, b] = _lbfgs_one(
+            x, iters[g, b], conv[g, b], histories[g, b], op = _lbfgs_one(
                 og, x3[sl], y3[sl], lam, p3[sl], tol, max_iter, history_size, operator)
+            used.add(op)
             out[g, b] = x[0, 0]
             if log_every:
                 log.info("lbfgs problem (%d, %d): %d iterations, J=%.6g", g, b, iters[g, b],
@@ -218,7 +221,7 @@ def _lbfgs(obs: Observer, y3, lam, p3, x3, tol=1e-10, max_iter=1000, history_siz
     history = [torch.stack([torch.stack([histories[g, b][min(i, len(histories[g, b]) - 1)]
                                          for b in range(B)]) for g in range(G)])
                for i in range(length)]
-    return out, iters, conv, history, {"per_problem": True, "operator": obs._operator(operator)}
+    return out, iters, conv, history, {"per_problem": True, "operator": "/".join(sorted(used))}
 
 
 def _adam(obs: Observer, y3, lam, p3, x3, tol=1e-8, max_iter=5000, lr=None, operator="auto",

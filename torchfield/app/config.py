@@ -272,8 +272,8 @@ class PropagatorConf:
         if self.tol is not None and self.name not in (PropagatorName.rk4, PropagatorName.chebyshev):
             raise ConfigError(f"propagator.tol={self.tol}: only propagator=rk4 or chebyshev takes "
                               "a tolerance")
-        if self.tol is not None and not self.tol > 0:
-            raise ConfigError(f"propagator.tol={self.tol}: must be > 0")
+        if self.tol is not None and not (0 < self.tol < math.inf):
+            raise ConfigError(f"propagator.tol={self.tol}: must be a finite number > 0")
 
 
 @dataclass
