@@ -40,7 +40,8 @@ from .propagators import (
     trapezoid_weights,
 )
 
-__all__ = ["ANCHOR_EVERY", "GRAMIAN_MAX_ELEMENTS", "GRAMIAN_MAX_N", "Observer", "as_accessible"]
+__all__ = ["ANCHOR_EVERY", "GRAMIAN_MAX_ELEMENTS", "GRAMIAN_MAX_N", "OPERATORS", "Observer",
+           "as_accessible"]
 
 #: With ``operator="auto"``, gradients and CG products use the dense sampled Gramian (closed
 #: form for the spectral propagators, O(N^2) per product) up to this N; beyond it, or for
@@ -50,6 +51,9 @@ GRAMIAN_MAX_N = 4096
 #: (2 GiB in float64; CG/direct keep the physical one on the observer, the optimisers the
 #: modal one on the propagator; forming either needs a few times that in temporaries).
 GRAMIAN_MAX_ELEMENTS = 1 << 28
+
+#: How products with the sampled Gramian G are formed (``operator=`` of gradients and solvers).
+OPERATORS = ("auto", "sweep", "gramian")
 
 #: Optimisers evaluating J through the Gramian re-anchor on an exact sweep evaluation this
 #: often (see :meth:`Observer._quadratic`).
@@ -285,7 +289,7 @@ class Observer:
     # coordinates, where forming it is O(N^2 k); others probe it by sweeps, once.
     def _operator(self, operator: str) -> str:
         """Resolve ``"auto"``/``"sweep"``/``"gramian"`` to the one used for products with G."""
-        if operator not in ("auto", "sweep", "gramian"):
+        if operator not in OPERATORS:
             raise ValueError(f"unknown operator {operator!r}; use 'auto', 'sweep' or 'gramian'")
         if operator == "auto":
             closed_form = isinstance(self.propagator, _ModalPropagator)

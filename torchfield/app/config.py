@@ -23,6 +23,7 @@ from typing import List, Optional
 from hydra.core.config_store import ConfigStore
 from omegaconf import DictConfig, OmegaConf
 
+from torchfield.observer import OPERATORS
 from torchfield.propagators import PROPAGATORS
 from torchfield.solvers import SOLVERS
 
@@ -76,12 +77,7 @@ class Land(Enum):
 # One source of truth: the choices are the library's registries.
 Method = Enum("Method", {name: name for name in SOLVERS})
 PropagatorName = Enum("PropagatorName", {name: name for name in ("auto", *PROPAGATORS)})
-
-
-class Operator(Enum):
-    auto = "auto"
-    sweep = "sweep"
-    gramian = "gramian"
+Operator = Enum("Operator", {name: name for name in OPERATORS})
 
 
 class Prior(Enum):
