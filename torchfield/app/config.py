@@ -50,55 +50,24 @@ def _choices(enum) -> str:
     return ", ".join(m.name for m in enum)
 
 
-# Enum member names are what the user types (``network.kind=grid``); values mirror them.
-class NetworkKind(Enum):
-    chain = "chain"
-    grid = "grid"
-    ring = "ring"
-    torus = "torus"
-    random_geometric = "random_geometric"
+def _choices(name: str, names) -> type[Enum]:
+    """A closed set of choices: member names are what the user types (``network.kind=grid``),
+    values mirror them."""
+    return Enum(name, {n: n for n in names})
 
 
-class SensorKind(Enum):
-    first = "first"
-    random = "random"
-
-
-class FieldKind(Enum):
-    gaussian = "gaussian"
-    salinity = "salinity"
-
-
-class Land(Enum):
-    error = "error"
-    nearest = "nearest"
-
-
-# One source of truth: the choices are the library's registries.
-Method = Enum("Method", {name: name for name in SOLVERS})
-PropagatorName = Enum("PropagatorName", {name: name for name in ("auto", *PROPAGATORS)})
-Operator = Enum("Operator", {name: name for name in OPERATORS})
-
-
-class Prior(Enum):
-    zero = "zero"
-    consensus = "consensus"
-
-
-class DType(Enum):
-    float64 = "float64"
-    float32 = "float32"
-
-
-class Mode(Enum):
-    reconstruct = "reconstruct"
-    observability = "observability"
-
-
-class Figure(Enum):
-    trace_bounds = "trace_bounds"
-    energy = "energy"
-    metrics_vs_error = "metrics_vs_error"
+NetworkKind = _choices("NetworkKind", ("chain", "grid", "ring", "torus", "random_geometric"))
+SensorKind = _choices("SensorKind", ("first", "random"))
+FieldKind = _choices("FieldKind", ("gaussian", "salinity"))
+Land = _choices("Land", ("error", "nearest"))
+# One source of truth: these choices are the library's registries.
+Method = _choices("Method", SOLVERS)
+PropagatorName = _choices("PropagatorName", ("auto", *PROPAGATORS))
+Operator = _choices("Operator", OPERATORS)
+Prior = _choices("Prior", ("zero", "consensus"))
+DType = _choices("DType", ("float64", "float32"))
+Mode = _choices("Mode", ("reconstruct", "observability"))
+Figure = _choices("Figure", ("trace_bounds", "energy", "metrics_vs_error"))
 
 
 def _int_at_least(value, key: str, minimum: int):
