@@ -86,9 +86,9 @@ def test_gramian_form_of_the_objective_matches_the_residual_form(prop):
     Jg, gg = obs.objective_and_gradient(x0, y, 1e-2, prior="consensus", operator="gramian")
     assert float(((Jg - Js) / Js).abs().max()) <= 1e-12
     assert _rel(gg, gs) <= 1e-12
-    # expm has no closed form: its Gramian was probed by sweeps and cached on the observer.
-    assert ("gramian" in obs._cache) == (prop == "expm")
-    assert obs._operator("auto") == ("sweep" if prop == "expm" else "gramian")
+    # expm has no closed form: "gramian" probes G by sweeps (the dense form); auto keeps sweeps.
+    assert obs._operator_form("gramian") == ("dense" if prop == "expm" else "modal")
+    assert obs._operator_form("auto") == ("sweep" if prop == "expm" else "modal")
 
 
 def test_optimiser_form_keeps_J_accurate_at_the_minimum():
@@ -98,8 +98,8 @@ def test_optimiser_form_keeps_J_accurate_at_the_minimum():
     obs = tf.Observer(net, net.first(30))
     x = tf.gaussian_field(net.positions) + 1.0
     x3, y3, lam, p3, _ = obs._pair(x, obs.observe(x), 0.0, None)
-    value_and_grad, used = obs._quadratic(y3, lam, p3, "auto", anchor_every=4)
-    assert used == "gramian"
+    value_and_grad, used = obs.quadratic(y3, lam, p3, "auto", anchor_every=4)
+    assert used == "rows"  # the first 30 robots of a 10 x 10 grid: three whole rows
     J0, _ = value_and_grad(torch.zeros_like(x3))  # evaluation 0: an anchor (J0 ~ 1e3)
     for t in (0.5, 0.8, 0.95):  # expansions
         J, g = value_and_grad(t * x3)
@@ -306,23 +306,23 @@ def test_horizon_is_the_sampled_one():
     assert obs.M == 10 and obs.T == 1.0 and float(obs.t[-1]) == obs.T
 
 
-def test_auto_operator_respects_the_gramian_memory_budget(monkeypatch):
-    from torchfield import observer
+def test_auto_form_holds_g_as_a_matrix_only_where_it_is_closed_form_and_fits(monkeypatch):
+    from torchfield import normal
 
-    obs = tf.Observer([tf.grid(4)] * 3, torch.arange(4), T=1.0)  # 3 topologies, N = 16
-    assert obs._operator("auto") == "gramian"
-    monkeypatch.setattr(observer, "GRAMIAN_MAX_ELEMENTS", 2 * 16**2)  # room for two, not three
-    assert obs._operator("auto") == "sweep"
-    assert obs.select(0)._operator("auto") == "gramian"
-    assert tf.Observer(tf.grid(4), [0], T=1.0, propagator="expm")._operator("auto") == "sweep"
+    obs = tf.Observer([tf.grid(4)] * 3, torch.tensor([0, 5, 6, 9]), T=1.0)  # 3 topologies, N = 16
+    assert obs._operator_form("auto") == "modal"
+    monkeypatch.setattr(normal, "MATRIX_MAX_N", 15)
+    assert obs._operator_form("auto") == "sweep"
+    assert obs._operator_form("gramian") == "modal"  # asked for explicitly: still a matrix
+    assert tf.Observer(tf.grid(4), [0], T=1.0, propagator="expm")._operator_form("auto") == "sweep"
 
 
-def test_block_caches_do_not_evict_the_modal_gramian_and_cg_keeps_one_copy():
+def test_block_caches_do_not_evict_the_modal_gramian():
     net = tf.grid(5)
-    obs = tf.Observer(net, net.first(5), T=2.0, propagator="eigh")
+    obs = tf.Observer(net, [0, 7, 12], T=2.0, propagator="eigh")
     y = obs.observe(torch.randn(net.n, dtype=F64))
-    tf.reconstruct(obs, y, 1e-3)  # cg with the physical Gramian: no modal copy kept as well
-    assert ("gramian", obs.M) not in obs.propagator._ops and "gramian" in obs._cache
+    res = tf.reconstruct(obs, y, 1e-3)
+    assert res.route == "direct/modal"
     Gh = obs.propagator.modal_gramian(obs.M)
     for c in range(1, 30):  # many block lengths (they vary with B and with the tail block)
         obs.propagator._powers(c)

@@ -159,12 +159,15 @@ def test_unknown_method_and_singular_problem_are_named():
     with pytest.raises(ValueError, match="unknown method 'newton'"):
         tf.reconstruct(obs, y, 1e-6, method="newton")
     with pytest.raises(ValueError, match="unknown operator .magic."):
-        tf.reconstruct(obs, y, 1e-6, operator="magic")
-    # Robots 2 and 3 form a component nobody reads: G is exactly singular at lam = 0.
+        tf.reconstruct(obs, y, 1e-6, method="cg", operator="magic")
+    # Robots 2 and 3 form a component nobody reads: refused by default; with the prior
+    # returned there, G is exactly singular at lam = 0.
     split = tf.from_edges([(0, 1), (2, 3)], 4)
     o2 = tf.Observer(split, [0], T=1.0)
+    with pytest.raises(ValueError, match=r"2 robot\(s\) \(first: \[2, 3\]\).*no accessible robot"):
+        tf.reconstruct(o2, o2.observe(torch.ones(4)), 1e-3)
     with pytest.raises(DivergenceError, match="not positive definite"):
-        tf.reconstruct(o2, o2.observe(torch.ones(4)), 0.0, method="direct")
+        tf.reconstruct(o2, o2.observe(torch.ones(4)), 0.0, method="direct", unobservable="prior")
 
 
 def test_nan_data_is_refused_before_solving(paper_grid):

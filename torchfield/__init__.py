@@ -27,20 +27,30 @@ from .observability import (
     observability_metrics,
     trace_bounds,
 )
-from .observer import GRAMIAN_MAX_N, Observer
+from .normal import FORMS, NormalEquations, normal_equations
+from .observer import Observer
 from .ocean import open_netcdf, salinity, salinity_boxes, salinity_study
 from .propagators import PROPAGATORS, make_propagator
-from .solvers import SOLVERS, DivergenceError, Reconstruction, reconstruct
+from .solvers import (
+    SOLVERS,
+    AccuracyWarning,
+    DivergenceError,
+    Reconstruction,
+    reconstruct,
+    unobservable_robots,
+)
 
 __version__ = "0.1.0"
 
 __all__ = [
-    "GRAMIAN_MAX_N",
+    "FORMS",
     "PROPAGATORS",
     "SOLVERS",
+    "AccuracyWarning",
     "DivergenceError",
     "GriddedField",
     "Network",
+    "NormalEquations",
     "Observer",
     "Reconstruction",
     "chain",
@@ -56,6 +66,7 @@ __all__ = [
     "laplacian_energy",
     "make_propagator",
     "modal_weights",
+    "normal_equations",
     "observability_metrics",
     "open_netcdf",
     "random_geometric",
@@ -66,5 +77,6 @@ __all__ = [
     "salinity_study",
     "sensor_count",
     "torus",
+    "unobservable_robots",
     "trace_bounds",
 ]

@@ -31,26 +31,11 @@ from dataclasses import dataclass
 
 import torch
 
+from .normal.base import check_lam
 from .networks import Network
-from .propagators import (
-    Propagator,
-    _ModalPropagator,
-    make_propagator,
-    resolve_propagator,
-    trapezoid_weights,
-)
+from .propagators import Propagator, make_propagator, resolve_propagator, trapezoid_weights
 
-__all__ = ["ANCHOR_EVERY", "GRAMIAN_MAX_ELEMENTS", "GRAMIAN_MAX_N", "OPERATORS", "Observer",
-           "as_accessible"]
-
-#: With ``operator="auto"``, gradients and CG products use the dense sampled Gramian (closed
-#: form for the spectral propagators, O(N^2) per product) up to this N; beyond it, or for
-#: expm/chebyshev/rk4, every product is a forward and an adjoint sweep, O(M) propagations.
-GRAMIAN_MAX_N = 4096
-#: ... and while a cached Gramian of all topologies holds at most this many elements
-#: (2 GiB in float64; CG/direct keep the physical one on the observer, the optimisers the
-#: modal one on the propagator; forming either needs a few times that in temporaries).
-GRAMIAN_MAX_ELEMENTS = 1 << 28
+__all__ = ["ANCHOR_EVERY", "OPERATORS", "Observer", "as_accessible", "check_number"]
 
 #: How products with the sampled Gramian G are formed (``operator=`` of gradients and solvers).
 OPERATORS = ("auto", "sweep", "gramian")
@@ -88,6 +73,49 @@ def as_accessible(accessible, n: int) -> torch.Tensor:
         if len(row.unique()) != len(row):
             raise ValueError(f"duplicate accessible indices: {sorted(set(row[row.bincount(minlength=n)[row] > 1].tolist()))}")
     return acc
+
+
+def check_number(value, what: str, minimum: float = 0.0, strict: bool = True,
+                 unit: str = "") -> float:
+    """A finite real number above ``minimum`` (``>=`` when ``strict=False``); booleans,
+    strings and complex numbers are refused with a message naming ``what``."""
+    if isinstance(value, bool) or isinstance(value, (str, bytes, complex)) or (
+            isinstance(value, torch.Tensor) and (value.numel() != 1 or value.dtype.is_complex
+                                                 or value.dtype == torch.bool)):
+        raise TypeError(f"{what} must be a real number{unit and ' of ' + unit}, got {value!r}")
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise TypeError(f"{what} must be a real number, got {value!r}") from None
+    ok = v > minimum if strict else v >= minimum
+    if not (ok and math.isfinite(v)):
+        rel = ">" if strict else ">="
+        raise ValueError(f"{what} must be a finite number {rel} {minimum:g}{unit and ' ' + unit}, got {v}")
+    return v
+
+
+#: Series longer than this many elements ((M+1) * k * fields) are refused up front.
+MAX_SERIES_ELEMENTS = 1 << 31
+
+
+def _as_real(t, what: str, dtype, device) -> torch.Tensor:
+    """A real tensor in ``dtype``; complex or boolean input is refused, not cast."""
+    if isinstance(t, torch.Tensor):
+        if t.is_complex():
+            raise TypeError(f"{what} must be real, got a complex tensor")
+        if t.dtype == torch.bool:
+            raise TypeError(f"{what} must be real numbers, got a boolean tensor")
+    else:
+        import numpy as np
+
+        a = np.asarray(t)
+        if np.iscomplexobj(a):
+            raise TypeError(f"{what} must be real, got complex values")
+        if a.dtype.kind not in "biuf":
+            raise TypeError(f"{what} must be real numbers, got {a.dtype}")
+        if a.dtype.kind == "b":
+            raise TypeError(f"{what} must be real numbers, got booleans")
+    return torch.as_tensor(t, dtype=dtype, device=device)
 
 
 def _check_finite(t: torch.Tensor, what: str):
@@ -140,14 +168,16 @@ class Observer:
             if net.num_edges == 0:
                 raise ValueError(f"network {net.name} has no edges: nothing propagates, no robot but "
                                  "the accessible ones can be reconstructed")
-        T, rate = float(T), float(rate)
-        if not (T > 0 and math.isfinite(T)):
-            raise ValueError(f"observation horizon T must be a finite number > 0 s, got {T}")
-        if not (rate > 0 and math.isfinite(rate)):
-            raise ValueError(f"sampling rate must be a finite number > 0 Hz, got {rate}")
+        T = check_number(T, "observation horizon T", unit="s")
+        rate = check_number(rate, "sampling rate", unit="Hz")
         M = round(T * rate)
         if M < 1:
             raise ValueError(f"T * rate = {T * rate:g} gives fewer than two samples")
+        acc_k = as_accessible(accessible, n).shape[-1]
+        if (M + 1) * acc_k * len(networks) > MAX_SERIES_ELEMENTS:
+            nbytes = (M + 1) * acc_k * len(networks) * (4 if dtype == torch.float32 else 8)
+            raise ValueError(f"T * rate = {M} samples of k = {acc_k} robots make a series of "
+                             f"{nbytes / 2**30:.1f} GiB per field; lower T or rate")
         if dtype not in (torch.float32, torch.float64):
             raise TypeError(f"dtype must be torch.float32 or torch.float64, got {dtype}")
         acc = as_accessible(accessible, n)
@@ -164,6 +194,7 @@ class Observer:
         self.dtype = dtype
         self.device = torch.device(device) if device is not None else torch.device("cpu")
         self.accessible = acc if self.batched else acc[0]
+        self._request = (propagator, dict(propagator_options))  # for a twin in another dtype
         self.propagator_name = resolve_propagator(propagator, networks)
         if self.propagator_name in ("rk4", "chebyshev"):
             propagator_options.setdefault("T", self.T)
@@ -171,7 +202,7 @@ class Observer:
             propagator, networks, acc, 1.0 / rate, dtype, self.device, **propagator_options)
         self.t = torch.arange(M + 1, dtype=dtype, device=self.device) / rate
         self.weights = trapezoid_weights(M, 1.0 / rate, dtype, self.device)
-        self._cache: dict[str, torch.Tensor] = {}  # the dense Gramian, once asked for
+        self._forms: dict = {}  # forms of G + lam I (torchfield.normal), built on demand
 
     # ------------------------------------------------------------------ shapes
     @property
@@ -179,7 +210,7 @@ class Observer:
         return self.networks[0]
 
     def _fields(self, x, what="x0") -> tuple[torch.Tensor, _Lead]:
-        x = torch.as_tensor(x, dtype=self.dtype, device=self.device)
+        x = _as_real(x, what, self.dtype, self.device)
         if x.shape[-1:] != (self.n,):
             raise ValueError(f"{what} must end in N={self.n}, got shape {tuple(x.shape)}")
         _check_finite(x, what)
@@ -194,7 +225,7 @@ class Observer:
         return x.reshape(self.G, -1, self.n), _Lead(tuple(x.shape[:-1]))
 
     def _series(self, y) -> tuple[torch.Tensor, _Lead]:
-        y = torch.as_tensor(y, dtype=self.dtype, device=self.device)
+        y = _as_real(y, "y", self.dtype, self.device)
         tail = (self.M + 1, self.k)
         if y.shape[-2:] != tail:
             raise ValueError(f"y must end in (M+1, k) = {tail} (T={self.T:g} s at {self.rate:g} Hz, "
@@ -218,7 +249,7 @@ class Observer:
                 raise ValueError(f"unknown prior {prior!r}; use None/'zero', 'consensus' or a tensor")
             # At t = T the swarm is near consensus: the accessible mean estimates the field's mean.
             return y3[:, :, -1, :].mean(-1, keepdim=True).expand_as(like).clone()
-        p = torch.as_tensor(prior, dtype=self.dtype, device=self.device)
+        p = _as_real(prior, "prior", self.dtype, self.device)
         _check_finite(p, "prior")
         if p.shape[-1:] != (self.n,):
             raise ValueError(f"prior must end in N={self.n}, got shape {tuple(p.shape)}")
@@ -229,7 +260,7 @@ class Observer:
         return p.reshape(like.shape).clone()
 
     # --------------------------------------------------------------- core sweeps
-    def _forward(self, x3: torch.Tensor) -> torch.Tensor:
+    def forward(self, x3: torch.Tensor) -> torch.Tensor:
         """(G, B, N) -> (G, B, M+1, k): the accessible time series, in blocks of samples."""
         P = self.propagator
         c = P.block_size(x3.shape[1])
@@ -240,10 +271,10 @@ class Observer:
             m += reads.shape[2]
         return torch.cat(out, dim=2)
 
-    def _adjoint(self, r3: torch.Tensor) -> torch.Tensor:
-        return self.propagator.decode(self._adjoint_state(r3))
+    def adjoint(self, r3: torch.Tensor) -> torch.Tensor:
+        return self.propagator.decode(self.adjoint_state(r3))
 
-    def _adjoint_state(self, r3: torch.Tensor) -> torch.Tensor:
+    def adjoint_state(self, r3: torch.Tensor) -> torch.Tensor:
         """(G, B, M+1, k) -> (G, B, N): ``sum_m exp(-L t_m) C^T r_m`` by the backward recursion.
 
         ``p_m = exp(-L h) p_{m+1} + C^T r_m`` from m = M down to 0, a block of samples at a
@@ -259,98 +290,77 @@ class Observer:
             end = start
         return p  # in the propagator's state coordinates (modal for spectral propagators)
 
-    def _weighted(self, r3):
+    def weighted(self, r3):
         return r3 * self.weights[:, None]
 
     def _objective(self, x3, y3, lam, prior3):
         """J (G, B) and the residuals (G, B, M+1, k) by plain torch ops (autograd can trace it)."""
-        r = self._forward(x3) - y3
-        J = 0.5 * (self._weighted(r) * r).sum((-2, -1))
+        r = self.forward(x3) - y3
+        J = 0.5 * (self.weighted(r) * r).sum((-2, -1))
         if lam:
             J = J + 0.5 * lam * ((x3 - prior3) ** 2).sum(-1)
         return J, r
 
     def _gradient(self, x3, y3, lam, prior3):
         J, r = self._objective(x3, y3, lam, prior3)
-        g = self._adjoint(self._weighted(r))
+        g = self.adjoint(self.weighted(r))
         if lam:
             g = g + lam * (x3 - prior3)
         return J, g
 
-    def _normal(self, v3, lam):
-        """Hessian-vector product ``(G + lam I) v``: one forward and one adjoint sweep."""
-        Hv = self._adjoint(self._weighted(self._forward(v3)))
-        return Hv + lam * v3 if lam else Hv
-
     # ------------------------------------------------------ normal-equations form
     # J is quadratic: J(x) = c + 1/2 x.(G + lam I) x - x.b with b = sum_m w_m Phi^m C^T y_m +
-    # lam prior. With G known, a gradient costs one product with G instead of a forward and
-    # an adjoint sweep. The spectral propagators give G in closed form in their own (modal)
-    # coordinates, where forming it is O(N^2 k); others probe it by sweeps, once.
-    def _operator(self, operator: str) -> str:
-        """Resolve ``"auto"``/``"sweep"``/``"gramian"`` to the one used for products with G."""
+    # lam prior. With G held as a matrix (torchfield.normal), a gradient costs one product
+    # with G instead of a forward and an adjoint sweep.
+    def normal_equations(self, lam: float = 0.0, form: str = "auto"):
+        """``G + lam I`` in the form ``form`` (:func:`torchfield.normal.normal_equations`)."""
+        from .normal import normal_equations
+
+        return normal_equations(self, lam, form)
+
+    def _operator_form(self, operator: str) -> str:
+        """The form of G that ``operator`` (``"auto"``/``"sweep"``/``"gramian"``) means here."""
         if operator not in OPERATORS:
             raise ValueError(f"unknown operator {operator!r}; use 'auto', 'sweep' or 'gramian'")
-        if operator == "auto":
-            closed_form = isinstance(self.propagator, _ModalPropagator)
-            fits = self.n <= GRAMIAN_MAX_N and self.G * self.n**2 <= GRAMIAN_MAX_ELEMENTS
-            return "gramian" if closed_form and fits else "sweep"
-        return operator
+        from .normal import resolve_form
 
-    def _hessian(self, lam: float, operator: str = "auto"):
-        """``(v -> (G + lam I) v, used)`` on (G, B, N) fields, by sweeps or by the dense Gramian."""
-        used = self._operator(operator)
-        if used == "gramian":
-            Gm = self._gramian3()
-            return (lambda v: torch.matmul(v, Gm) + lam * v), used
-        return (lambda v: self._normal(v, lam)), used
+        return resolve_form(self, {"gramian": "matrix"}.get(operator, operator))
 
-    def _state_gramian(self):
-        """``(encode, decode, G_s, modal)``: G in the coordinates where it is cheapest to form."""
-        P = self.propagator
-        if isinstance(P, _ModalPropagator):
-            # Modal: G_hat is O(N^2 k) to form, while G = V G_hat V^T costs O(N^3) for eigh.
-            return P.encode, P.decode, P.modal_gramian(self.M), True
-        identity = lambda t: t  # no closed form: G probed by sweeps, cached
-        return identity, identity, self._gramian3(), False
-
-    def _gramian_form(self, x3, y3, lam, prior3):
+    def _gramian_form(self, x3, y3, lam, prior3, ne):
         """(J, grad J) as ``G x0 + lam (x0 - prior) - b`` from one adjoint sweep over the data.
 
         J from the expanded quadratic loses digits by cancellation near the minimum (absolute
         error ~ eps * sum_m w_m |y_m|^2, which can exceed J itself); the gradient is as accurate
         as the sweep's to ~eps * |b|.
         """
-        encode, decode, Gs, modal = self._state_gramian()
-        wy = self._weighted(y3)
-        b = self._adjoint_state(wy) if modal else self._adjoint(wy)
-        s = encode(x3)  # orthonormal: x.(G x) = s.(G_s s) and x.b = s.b_s
-        sG = torch.matmul(s, Gs)
-        J = 0.5 * (wy * y3).sum((-2, -1)) + ((0.5 * sG - b) * s).sum(-1)
-        g = decode(sG - b)
+        wy = self.weighted(y3)
+        b = self.adjoint(wy)
+        Gx = ne.gram(x3)
+        J = 0.5 * (wy * y3).sum((-2, -1)) + ((0.5 * Gx - b) * x3).sum(-1)
+        g = Gx - b
         if lam:
             d = x3 - prior3
             J, g = J + 0.5 * lam * (d * d).sum(-1), g + lam * d
         return J, g
 
-    def _quadratic(self, y3, lam, prior3, operator: str = "auto", anchor_every: int = ANCHOR_EVERY):
-        """``(x3 -> (J, grad J), used)`` for an optimiser's repeated evaluations on fixed data.
+    def quadratic(self, y3, lam, prior3, operator: str = "auto", anchor_every: int = ANCHOR_EVERY):
+        """``(x3 -> (J, grad J), form)`` for an optimiser's repeated evaluations on fixed data.
 
-        With the Gramian, every ``anchor_every``-th evaluation is exact (forward and adjoint
-        sweeps on the residuals) and the ones between are its Taylor expansion, exact for a
-        quadratic: ``g = g_a + A d``, ``J = J_a + (g_a + A d / 2).d`` with ``d = x - x_a`` and
-        ``A = G + lam I``, one product with G each. Re-anchoring keeps the rounding error at
+        With G held as a matrix, every ``anchor_every``-th evaluation is exact (forward and
+        adjoint sweeps on the residuals) and the ones between are its Taylor expansion, exact
+        for a quadratic: ``g = g_a + A d``, ``J = J_a + (g_a + A d / 2).d`` with ``d = x - x_a``
+        and ``A = G + lam I``, one product with G each. Re-anchoring keeps the rounding error at
         ~eps * (|J_a| + |A d|.|d|), i.e. near the residual form's even close to the minimum,
         where the expanded quadratic of :meth:`_gramian_form` loses J to cancellation. In
         float32 ``"auto"`` means sweeps: at eps ~ 1e-7 the expansions' rounding stalls
         L-BFGS's line search (measured: J 30x higher on the paper's case).
         """
         single = operator == "auto" and self.dtype == torch.float32
-        used = "sweep" if single else self._operator(operator)
+        used = "sweep" if single else self._operator_form(operator)
         exact = lambda x3: self._gradient(x3, y3, lam, prior3)
         if used == "sweep":
             return exact, used
-        encode, decode, Gs, _ = self._state_gramian()
+        ne = self.normal_equations(lam, used)
         anchor = {"calls": 0}
 
         def value_and_grad(x3):
@@ -359,18 +369,13 @@ class Observer:
                 anchor.update(x=x3.clone(), J=J, g=g)
             else:
                 d = x3 - anchor["x"]
-                Ad = decode(torch.matmul(encode(d), Gs)) + lam * d
+                Ad = ne.matvec(d)
                 g = anchor["g"] + Ad
                 J = anchor["J"] + ((anchor["g"] + 0.5 * Ad) * d).sum(-1)
             anchor["calls"] += 1
             return J, g
 
         return value_and_grad, used
-
-    def _rhs(self, y3, lam, prior3):
-        """``sum_m w_m exp(-L t_m) C^T y_m + lam prior``: the right side of the normal equations."""
-        b = self._adjoint(self._weighted(y3))
-        return b + lam * prior3 if lam else b
 
     # --------------------------------------------------------------- public API
     def observe(self, x0, noise: float = 0.0, generator: torch.Generator | None = None,
@@ -382,10 +387,8 @@ class Observer:
         the hand-written adjoint sweep instead of autograd's stored graph (memory flat in M).
         """
         x3, lead = self._fields(x0)
-        noise = float(noise)
-        if not (noise >= 0 and math.isfinite(noise)):
-            raise ValueError(f"noise must be a finite standard deviation >= 0, got {noise}")
-        y = _AdjointObserve.apply(x3, self) if adjoint else self._forward(x3)
+        noise = check_number(noise, "noise (the standard deviation sigma)", strict=False)
+        y = _AdjointObserve.apply(x3, self) if adjoint else self.forward(x3)
         if noise > 0:
             e = torch.randn(y.shape, generator=generator, dtype=self.dtype,
                             device=generator.device if generator is not None else self.device)
@@ -394,9 +397,9 @@ class Observer:
 
     def _pair(self, x0, y, lam, prior):
         """Validate and broadcast ``x0`` (..., N) against ``y`` (..., M+1, k) to (G, B, ...)."""
-        lam = _check_lam(lam)
-        y = torch.as_tensor(y, dtype=self.dtype, device=self.device)
-        x0 = torch.as_tensor(x0, dtype=self.dtype, device=self.device)
+        lam = check_lam(lam)
+        y = _as_real(y, "y", self.dtype, self.device)
+        x0 = _as_real(x0, "x0", self.dtype, self.device)
         if x0.dim() == 0 or y.dim() < 2:
             raise ValueError(f"x0 must be (..., N) and y (..., M+1, k); got {tuple(x0.shape)}, {tuple(y.shape)}")
         xl, yl = x0.shape[:-1], y.shape[:-2]
@@ -438,7 +441,7 @@ class Observer:
         sweep over the data and one product with the sampled Gramian (formed once and cached,
         O(N^2) memory per topology; closed-form and cheap for the spectral propagators).
         ``"auto"``: the Gramian where it is closed-form and fits (spectral propagators, N up
-        to ``GRAMIAN_MAX_N``, float64), else sweeps.
+        to ``torchfield.normal.MATRIX_MAX_N``, float64), else sweeps.
         """
         return self.objective_and_gradient(x0, y, lam, prior, operator)[1]
 
@@ -448,37 +451,37 @@ class Observer:
         ``"sweep"`` or :meth:`objective` for J there)."""
         x3, y3, lam, p3, lead = self._pair(x0, y, lam, prior)
         single = operator == "auto" and self.dtype == torch.float32  # J would lose its digits
+        form = "sweep" if single else self._operator_form(operator)
         with torch.no_grad():
-            if single or self._operator(operator) == "sweep":
+            if form == "sweep":
                 J, g = self._gradient(x3, y3, lam, p3)
             else:
-                J, g = self._gramian_form(x3, y3, lam, p3)
+                J, g = self._gramian_form(x3, y3, lam, p3, self.normal_equations(lam, form))
         return lead.out(J, tail=0), lead.out(g, tail=1)
 
-    def gramian(self, chunk: int = 256) -> torch.Tensor:
-        """The sampled Gramian ``G = sum_m w_m exp(-L t_m) C^T C exp(-L t_m)`` (SPEC §3).
+    def gramian(self) -> torch.Tensor:
+        """The sampled Gramian ``G = sum_m w_m exp(-L t_m) C^T C exp(-L t_m)`` (SPEC §3), a copy.
 
-        (N, N), or (G, N, N) for a topology batch. Closed form for the spectral propagators;
-        otherwise probed with forward+adjoint sweeps on ``chunk`` unit vectors at a time.
+        (N, N), or (G, N, N) for a topology batch, in robot coordinates. Closed form for the
+        spectral propagators; otherwise probed with forward+adjoint sweeps on unit vectors.
         Dense: for moderate N only.
         """
-        Gm = self._gramian3(chunk).clone()  # a copy: the cached one serves the solvers
+        Gm = self.normal_equations(0.0, "dense").blocks()[:, 0].clone()
         return Gm if self.batched else Gm[0]
 
-    def _gramian3(self, chunk: int = 256) -> torch.Tensor:
-        """G as (G, N, N), formed once and cached on the observer."""
-        if "gramian" not in self._cache:
-            with torch.inference_mode(False), torch.no_grad():  # a cache any later call can use
-                Gm = self.propagator.gramian(self.M)
-                if Gm is None:
-                    cols = []
-                    eye = torch.eye(self.n, dtype=self.dtype, device=self.device)
-                    for start in range(0, self.n, chunk):
-                        e = eye[start:start + chunk].expand(self.G, -1, -1)
-                        cols.append(self._normal(e, 0.0))
-                    Gm = torch.cat(cols, dim=1)  # rows of a symmetric matrix
-                self._cache["gramian"] = 0.5 * (Gm + Gm.transpose(1, 2))
-        return self._cache["gramian"]
+    def astype(self, dtype) -> Observer:
+        """The same observer in another dtype (``self`` when it already is): float64 twins
+        compute the residuals of mixed-precision refinement."""
+        if dtype == self.dtype:
+            return self
+        twins = self.__dict__.setdefault("_twins", {})
+        if dtype not in twins:
+            name, options = self._request
+            net = self.networks if self.batched else self.networks[0]
+            acc = self.propagator.acc.cpu() if self.batched else self.accessible
+            twins[dtype] = Observer(net, acc, T=self.M / self.rate, rate=self.rate, propagator=name,
+                                    dtype=dtype, device=self.device, **options)
+        return twins[dtype]
 
     def select(self, g: int) -> Observer:
         """The observer of topology ``g`` alone (a single-network observer sharing tensors)."""
@@ -489,20 +492,14 @@ class Observer:
         new.batched, new.G = False, 1
         new.accessible = self.propagator.acc[g].cpu()
         new.propagator = self.propagator.select(g)
-        new._cache = {key: v[g : g + 1] for key, v in self._cache.items()}
+        new._forms = {}  # forms hold the batch's observer; rebuilt (cheaply) on demand
+        new._twins = {}
         return new
 
     def __repr__(self):
         nets = ", ".join(n.name for n in self.networks[:3]) + (", ..." if self.G > 3 else "")
         return (f"Observer([{nets}], k={self.k}, T={self.T:g} s, rate={self.rate:g} Hz, M={self.M}, "
                 f"propagator={self.propagator_name}, dtype={self.dtype}, device={self.device})")
-
-
-def _check_lam(lam) -> float:
-    lam = float(lam)
-    if not (lam >= 0 and math.isfinite(lam)):
-        raise ValueError(f"regularisation lam must be a finite number >= 0, got {lam}")
-    return lam
 
 
 class _AdjointObjective(torch.autograd.Function):
@@ -520,10 +517,10 @@ class _AdjointObjective(torch.autograd.Function):
     def backward(ctx, gJ):
         x3, p3, r = ctx.saved_tensors
         obs = ctx.obs
-        wr = obs._weighted(r)
+        wr = obs.weighted(r)
         gx = gy = gp = None
         if ctx.needs_input_grad[0]:
-            gx = obs._adjoint(wr)
+            gx = obs.adjoint(wr)
             if ctx.lam:
                 gx = gx + ctx.lam * (x3 - p3)
             gx = gJ[..., None] * gx
@@ -541,8 +538,8 @@ class _AdjointObserve(torch.autograd.Function):
     def forward(ctx, x3, obs):
         ctx.obs = obs
         with torch.no_grad():
-            return obs._forward(x3)
+            return obs.forward(x3)
 
     @staticmethod
     def backward(ctx, gy):
-        return ctx.obs._adjoint(gy), None
+        return ctx.obs.adjoint(gy), None

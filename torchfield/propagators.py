@@ -449,15 +449,11 @@ class _ModalPropagator(Propagator):
         return self._cached(("gramian", M), lambda: self._build_modal_gramian(M))
 
     def _build_modal_gramian(self, M: int) -> torch.Tensor:
+        from .normal.kernel import sampled_kernel
+
         with torch.inference_mode(False), torch.no_grad():
-            h = self.h
-            s = (self.lam[:, :, None] + self.lam[:, None, :]) * h
-            s = s.clamp_min(0.0)
-            geo = torch.where(s > 0, torch.expm1(-(M + 1) * s) / torch.expm1(-s).where(s > 0, -1.0),
-                              torch.full_like(s, M + 1.0))
-            S = h * (geo - 0.5 * (1.0 + torch.exp(-M * s)))
             Vc = self.accessible_modes()
-            return S * (Vc.transpose(1, 2) @ Vc)
+            return sampled_kernel(self.lam, self.lam, M, self.h) * (Vc.transpose(1, 2) @ Vc)
 
     def gramian(self, M: int) -> torch.Tensor:
         """``G = sum_m w_m exp(-L t_m) C^T C exp(-L t_m)`` exactly, (G, N, N); needs O(N^2) memory."""

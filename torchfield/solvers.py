@@ -1,52 +1,51 @@
 """Reconstruction of the initial field: minimise J of SPEC §3 for every field of a batch.
 
-One public entry point, :func:`reconstruct`, with the solvers in a registry
-(:data:`SOLVERS`):
+One public entry point, :func:`reconstruct`, with the solvers in a registry (:data:`SOLVERS`):
 
-``cg``      (default) conjugate gradient on the normal equations
-            ``(G + lam I) x = sum_m w_m exp(-L t_m) C^T y_m + lam prior``. With
-            ``operator="sweep"`` it is matrix-free: each Hessian-vector product is one forward
-            and one adjoint sweep (any N, any propagator). ``operator="gramian"`` multiplies by
-            the sampled Gramian formed once in closed form (spectral propagators, moderate N),
-            which is far cheaper per product for many fields; ``"auto"`` (default) picks it up
-            to :data:`GRAMIAN_MAX_N` robots. Batched: every field has its own step sizes and
-            its own stopping test (relative residual ``tol``); converged fields are frozen
-            while the rest go on.
-``direct``  the exact minimiser ``x*`` by a Cholesky factorisation of ``G + lam I`` (dense,
-            moderate N): the yardstick for the iterative methods.
-``lbfgs``   ``torch.optim.LBFGS`` with a strong-Wolfe line search, run **per problem**:
-            torch's L-BFGS flattens a batch into one vector with one shared line search
-            (pytorch #49993), which would couple independent fields.
-``adam``    ``torch.optim.Adam`` on the whole batch (its updates are elementwise, so fields
-            stay independent); each field stops on its own gradient test and is frozen.
+``auto``    (default) the fastest exact route: ``direct`` through a form of G that holds it
+            as a matrix (closed form for spectral propagators; block by block for grids read
+            on whole rows, any N that fits in memory), else ``cg`` with matrix-free sweeps.
+``cg``      conjugate gradient on the normal equations ``(G + lam I) x = b`` (SPEC §3).
+            ``operator="sweep"``: every product is one forward and one adjoint sweep (any N,
+            any propagator); ``"gramian"``: products with G held as a matrix; ``"auto"``
+            picks the matrix where it is closed-form. Every field has its own step sizes and
+            stopping test; converged fields are frozen while the rest go on.
+``direct``  ``x*`` by Cholesky factorisations of ``G + lam I`` (dense, modal or per block).
+``lbfgs``   ``torch.optim.LBFGS`` (strong Wolfe), **per problem**: torch's L-BFGS flattens a
+            batch into one vector with one line search (pytorch #49993).
+``adam``    ``torch.optim.Adam`` on the batch (elementwise, so fields stay independent).
 
-``lbfgs`` and ``adam`` take the same ``operator`` as ``cg``: with the Gramian, every 25th
-evaluation of (J, grad J) is exact by a forward and an adjoint sweep and the ones between are
-its Taylor expansion, one product with G each (``Observer._quadratic``); with ``"sweep"``
-every evaluation is a forward and an adjoint sweep. In float32 ``"auto"`` means sweeps.
-
-J is a badly conditioned quadratic (condition number ~1e8 on the paper's grid case at
-lam = 1e-6): CG reaches ``x*`` to ~1e-8 in a few hundred products, while L-BFGS and Adam
-stall percent-level away from it; use them to compose J with other losses, not for accuracy.
+Every result certifies itself (:class:`Reconstruction`): the residual of the normal
+equations is recomputed at the end, and ``error_bound`` bounds the distance to the exact
+minimiser from it and a lower bound on the spectrum of ``G + lam I``. ``converged`` is
+True only where that bound is below ``max_error_bound`` (default 1e-3). In float32 the
+default is mixed-precision refinement: the expensive products and factorisations run in
+float32 and the residuals and corrections are accumulated in float64.
 """
 
 from __future__ import annotations
 
+import inspect
 import logging
+import math
 import time
+import warnings
 from dataclasses import dataclass, field
 
 import torch
 
-from .observer import GRAMIAN_MAX_N, Observer
+from .normal import normal_equations, resolve_form
+from .normal.base import DivergenceError
+from .observer import Observer, check_number
 
-__all__ = ["GRAMIAN_MAX_N", "SOLVERS", "DivergenceError", "Reconstruction", "reconstruct"]
+__all__ = ["SOLVERS", "AccuracyWarning", "DivergenceError", "Reconstruction", "reconstruct",
+           "unobservable_robots"]
 
 log = logging.getLogger("torchfield")
 
 
-class DivergenceError(FloatingPointError):
-    """An optimiser produced NaN/inf or a growing objective."""
+class AccuracyWarning(UserWarning):
+    """A reconstruction could not certify its accuracy (``error_bound`` above the threshold)."""
 
 
 @dataclass
@@ -55,26 +54,44 @@ class Reconstruction:
 
     Attributes
     ----------
-    x0 : (*lead, N)      the reconstructed initial field.
-    objective : (*lead,) final J.
-    grad_norm : (*lead,) final ``||grad J||`` (recomputed exactly by one adjoint sweep).
-    iterations : (*lead,) iterations per field (CG/L-BFGS/Adam steps; 0 for direct).
-    converged : (*lead,) bool, the field met its stopping test.
-    history : (iterations + 1, *lead) J after each iteration (fields that stopped early
-        repeat their final value).
+    x0 : (*lead, N)       the reconstructed initial field.
+    objective : (*lead,)  final J.
+    grad_norm : (*lead,)  final ``||grad J||``, recomputed.
+    residual : (*lead,)   ``||(G + lam I) x - b|| / ||b||`` of the normal equations, recomputed
+        at the end (in float64 where refinement ran), not the solver's own recurrence.
+    error_bound : (*lead,) a bound on ``||x0 - x*|| / ||x*||``, ``x*`` the exact minimiser of J
+        (``inf`` where none can be given, e.g. lam = 0 without a known spectrum). It covers the
+        residual, the rounding of the products and, for rk4/chebyshev, their stated ``tol``.
+    iterations : (*lead,) iterations per field (0 for direct).
+    converged : (*lead,)  bool: the recomputed residual met ``tol`` (or its rounding floor) and
+        ``error_bound <= max_error_bound``.
+    history : (iterations + 1, *lead) J after each iteration.
     seconds : wall-clock time of the solve.
+    lam : (*lead,) the lam of each field; ``lam_rule`` the rule that chose it (or None).
+    unobservable : (N,) bool mask (or (G, N)) of robots in components without an accessible
+        robot, returned at the prior (``unobservable="prior"``), or None.
+    info : route ("direct/rows", "cg/sweep", ...), propagator, form, refinement, options.
     """
 
     x0: torch.Tensor
     method: str
     objective: torch.Tensor
     grad_norm: torch.Tensor
+    residual: torch.Tensor
+    error_bound: torch.Tensor
     iterations: torch.Tensor
     converged: torch.Tensor
     history: torch.Tensor
     seconds: float
-    lam: float
+    lam: torch.Tensor
+    lam_rule: str | None = None
+    unobservable: torch.Tensor | None = None
     info: dict = field(default_factory=dict)
+
+    @property
+    def route(self) -> str:
+        """Which route ran, e.g. ``"direct/rows"`` or ``"cg/sweep"``."""
+        return self.info.get("route", self.method)
 
     def relative_error(self, x_true) -> torch.Tensor:
         """``||x0 - x_true|| / ||x_true||`` per field."""
@@ -82,9 +99,9 @@ class Reconstruction:
         return (self.x0 - x_true).norm(dim=-1) / x_true.norm(dim=-1)
 
     def __repr__(self):
-        return (f"Reconstruction(method={self.method}, shape={tuple(self.x0.shape)}, "
+        return (f"Reconstruction(route={self.route}, shape={tuple(self.x0.shape)}, "
                 f"iterations≤{int(self.iterations.max())}, converged={int(self.converged.sum())}/"
-                f"{self.converged.numel()}, grad_norm≤{float(self.grad_norm.max()):.3g}, "
+                f"{self.converged.numel()}, error_bound≤{float(self.error_bound.max()):.2g}, "
                 f"seconds={self.seconds:.3g})")
 
 
@@ -105,78 +122,129 @@ def _check(x, what, it):
                               "lam, and (for adam) the learning rate")
 
 
-def _cg(obs: Observer, y3, lam, p3, x3, tol=None, max_iter=None, operator="auto", stall=1000,
-        log_every=0):
-    # 50 eps: 1e-14 in float64 reaches x* to ~1e-9 on the paper's case (cond ~1.6e7). Larger or
-    # worse-conditioned problems hit their rounding floor above it: a field whose residual has
-    # not reached a new minimum for `stall` iterations stops there (converged=False, "stalled").
-    tol = 50 * torch.finfo(obs.dtype).eps if tol is None else tol
-    max_iter = max_iter or max(1000, 4 * obs.n)
-    A, used = obs._hessian(lam, operator)
-    b = obs._rhs(y3, lam, p3)
-    _check(b, "CG right-hand side", 0)
-    const = 0.5 * (obs._weighted(y3) * y3).sum((-2, -1)) + 0.5 * lam * _dot(p3, p3)
-    r = b - A(x3)
-    d = r.clone()
-    rr = _dot(r, r)
+# ---------------------------------------------------------------------------- option checks
+def _int_option(value, what, minimum):
+    if isinstance(value, bool) or not isinstance(value, int) and not (
+            isinstance(value, float) and value.is_integer()):
+        raise TypeError(f"{what} must be an integer >= {minimum}, got {value!r}")
+    if int(value) < minimum:
+        raise ValueError(f"{what} must be an integer >= {minimum}, got {value!r}")
+    return int(value)
+
+
+_OPTION_CHECKS = {
+    "tol": lambda v: check_number(v, "tol"),
+    "max_iter": lambda v: _int_option(v, "max_iter", 1),
+    "history_size": lambda v: _int_option(v, "history_size", 1),
+    "lr": lambda v: check_number(v, "lr (the learning rate)"),
+    "log_every": lambda v: _int_option(v, "log_every", 0),
+    "stall": lambda v: _int_option(v, "stall", 1),
+    "sync_every": lambda v: _int_option(v, "sync_every", 1),
+}
+
+
+# ------------------------------------------------------------------------ conjugate gradients
+def _pcg(A, b, x, precond=None, tol=1e-14, max_iter=1000, stall=1000, log_every=0,
+         sync_every=8, const=None, what="cg"):
+    """Batched (flexible) preconditioned CG on ``A x = b`` for (G, B, N) fields.
+
+    Fields stop on their own (relative residual ``tol``) and are frozen; the host reads the
+    masks once every ``sync_every`` iterations only (no device sync per iteration). With a
+    preconditioner the Polak-Ribiere beta keeps CG convergent when it varies (an inner solve).
+    Returns x, iterations, reached (residual test met), stalled, history (J if ``const``).
+    """
+    r = b - A(x)
+    z = precond(r) if precond else r
+    d = z.clone()
+    rz = _dot(r, z)
     bnorm = b.norm(dim=-1).clamp_min(torch.finfo(b.dtype).tiny)
-    active = r.norm(dim=-1) > tol * bnorm
-    iters = torch.zeros(rr.shape, dtype=torch.long, device=b.device)
-    best, best_it = rr.clone(), torch.zeros_like(iters)
+    rn = r.norm(dim=-1)
+    active = rn > tol * bnorm
+    iters = torch.zeros(rz.shape, dtype=torch.long, device=b.device)
+    best, best_it = rn.clone(), torch.zeros_like(iters)
     stalled = torch.zeros_like(active)
-    history = [const - 0.5 * _dot(x3, b + r)]
+    bad = torch.zeros_like(active)
+    history = [] if const is None else [const - 0.5 * _dot(x, b + r)]
     it = 0
-    while active.any() and it < max_iter:
+    while it < max_iter:
+        if it % sync_every == 0:
+            if bad.any():
+                raise DivergenceError(
+                    f"{what} met a direction of non-positive curvature by iteration {it}: G + lam I "
+                    "is singular to working precision; use lam > 0")
+            if not active.any():
+                break
         it += 1
         Ad = A(d)
         dAd = _dot(d, Ad)
-        if (dAd[active] <= 0).any():
-            raise DivergenceError(f"CG met a direction of non-positive curvature at iteration {it}: "
-                                  "G + lam I is singular to working precision; use lam > 0")
-        alpha = torch.where(active, rr / torch.where(active, dAd, 1.0), 0.0)
-        x3 = x3 + alpha[..., None] * d
+        bad |= active & ~(dAd > 0)
+        step = active & (dAd > 0)
+        alpha = torch.where(step, rz / torch.where(step, dAd, 1.0), 0.0)
+        x = x + alpha[..., None] * d
         r = r - alpha[..., None] * Ad
-        rr_new = _dot(r, r)
-        beta = torch.where(active, rr_new / torch.where(active, rr, 1.0), 0.0)
-        d = torch.where(active[..., None], r + beta[..., None] * d, d)
-        rr = torch.where(active, rr_new, rr)
+        z_new = precond(r) if precond else r
+        rz_new = _dot(r, z_new)
+        num = _dot(r, z_new - z) if precond else rz_new
+        beta = torch.where(step, num / torch.where(step, rz, 1.0), 0.0)
+        d = torch.where(active[..., None], z_new + beta[..., None] * d, d)
+        rz = torch.where(active, rz_new, rz)
+        z = z_new
         iters += active.long()
-        _check(x3, "CG iterate", it)
-        history.append(const - 0.5 * _dot(x3, b + r))
-        improved = rr < best
-        best = torch.where(improved, rr, best)
+        if const is not None:
+            history.append(const - 0.5 * _dot(x, b + r))
+        rn = r.norm(dim=-1)
+        improved = rn < best
+        best = torch.where(improved, rn, best)
         best_it = torch.where(improved, it, best_it)
         newly_stalled = active & (it - best_it >= stall)
         stalled |= newly_stalled
-        active = active & (rr.sqrt() > tol * bnorm) & ~newly_stalled
+        active = active & (rn > tol * bnorm) & ~newly_stalled
         if log_every and it % log_every == 0:
-            log.info("cg iteration %d: %d/%d fields active, max rel. residual %.3e", it,
-                     int(active.sum()), active.numel(), float((rr.sqrt() / bnorm).max()))
-    converged = ~active & ~stalled
+            log.info("%s iteration %d: %d/%d fields active, max rel. residual %.3e", what, it,
+                     int(active.sum()), active.numel(), float((rn / bnorm).max()))
+    if not torch.isfinite(x).all():
+        raise DivergenceError(f"{what} iterate became NaN/inf; check the data's scale and lam")
+    return x, iters, ~active & ~stalled, stalled, history
+
+
+def _default_tol(dtype):
+    # 50 eps: 1e-14 in float64 reaches x* to ~1e-9 on the paper's case (cond ~1.6e7).
+    return 50 * torch.finfo(dtype).eps
+
+
+def _cg(obs: Observer, y3, lam, p3, x3, ne, tol=None, max_iter=None, operator="auto", stall=1000,
+        log_every=0, sync_every=8):
+    tol = _default_tol(obs.dtype) if tol is None else tol
+    max_iter = max_iter or max(1000, 4 * obs.n)
+    b = ne.rhs(y3, p3)
+    _check(b, "CG right-hand side", 0)
+    const = 0.5 * (obs.weighted(y3) * y3).sum((-2, -1)) + 0.5 * lam * _dot(p3, p3)
+    x, iters, reached, stalled, history = _pcg(ne.matvec, b, x3, tol=tol, max_iter=max_iter,
+                                               stall=stall, log_every=log_every,
+                                               sync_every=sync_every, const=const)
     if stalled.any():
-        log.warning("cg: %d/%d fields stalled at their rounding floor above tol=%.1e (max rel. "
-                    "residual %.2e)", int(stalled.sum()), stalled.numel(), tol,
-                    float((best.sqrt() / bnorm).max()))
-    return x3, iters, converged, history, {"operator": used, "stalled": int(stalled.sum())}
+        log.warning("cg: %d/%d fields stalled at their rounding floor above tol=%.1e",
+                    int(stalled.sum()), stalled.numel(), tol)
+    return x, iters, history, {"stalled": int(stalled.sum())}
 
 
-def _direct(obs: Observer, y3, lam, p3, x3):
-    A = obs._gramian3() + lam * torch.eye(obs.n, dtype=obs.dtype, device=obs.device)
-    chol, info = torch.linalg.cholesky_ex(A)
-    if (info != 0).any():
-        raise DivergenceError("G + lam I is not positive definite to working precision "
-                              f"(lam={lam:g}); use a larger lam or float64")
-    b = obs._rhs(y3, lam, p3)
-    x = torch.cholesky_solve(b.transpose(1, 2), chol).transpose(1, 2)
+def _direct(obs: Observer, y3, lam, p3, x3, ne):
+    if not ne.has_matrix:
+        ne = obs.normal_equations(lam, "matrix")
+    b = ne.rhs(y3, p3)
+    x = ne.solve(b)
+    # One step of iterative refinement in working precision: cheap, and it removes most of
+    # the factorisation's backward error on ill-conditioned problems.
+    x = x + ne.solve(b - ne.matvec(x))
     zeros = torch.zeros(x.shape[:2], dtype=torch.long, device=x.device)
-    return x, zeros, torch.ones_like(zeros, dtype=torch.bool), [], {}
+    return x, zeros, [], {"form": ne.form}
 
 
+# ---------------------------------------------------------------------- L-BFGS and Adam
 def _lbfgs_one(obs: Observer, x0, y, lam, prior, tol, max_iter, history_size, operator):
-    """torch.optim.LBFGS on one problem (shapes (1, 1, ...)): (x, iterations, converged, J history,
-    the operator used)."""
+    """torch.optim.LBFGS on one problem (shapes (1, 1, ...)): (x, iterations, J history, form)."""
     x = x0.clone().requires_grad_(True)
-    value_and_grad, used = obs._quadratic(y, lam, prior, operator)
+    value_and_grad, used = obs.quadratic(y, lam, prior, operator)
     _, g0 = value_and_grad(x0)
     gtol = tol * float(g0.abs().max())
     opt = torch.optim.LBFGS([x], lr=1.0, max_iter=max_iter, max_eval=2 * max_iter,
@@ -194,23 +262,20 @@ def _lbfgs_one(obs: Observer, x0, y, lam, prior, tol, max_iter, history_size, op
         return J.sum()
 
     opt.step(closure)
-    _, gf = value_and_grad(x.detach())
-    return (x.detach(), opt.state[x].get("n_iter", 0), float(gf.abs().max()) <= gtol,
-            torch.stack(hist), used)
+    return x.detach(), opt.state[x].get("n_iter", 0), torch.stack(hist), used
 
 
-def _lbfgs(obs: Observer, y3, lam, p3, x3, tol=1e-10, max_iter=1000, history_size=20,
+def _lbfgs(obs: Observer, y3, lam, p3, x3, ne, tol=1e-10, max_iter=1000, history_size=20,
            operator="auto", log_every=0):
     G, B, _ = x3.shape
     out = x3.clone()
-    iters = torch.zeros(G, B, dtype=torch.long)
-    conv = torch.zeros(G, B, dtype=torch.bool)
+    iters = torch.zeros(G, B, dtype=torch.long, device=x3.device)
     histories, used = {}, set()
     for g in range(G):
         og = obs.select(g) if obs.batched else obs
         for b in range(B):
             sl = (slice(g, g + 1), slice(b, b + 1))
-            x, iters[g, b], conv[g, b], histories[g, b], op = _lbfgs_one(
+            x, iters[g, b], histories[g, b], op = _lbfgs_one(
                 og, x3[sl], y3[sl], lam, p3[sl], tol, max_iter, history_size, operator)
             used.add(op)
             out[g, b] = x[0, 0]
@@ -221,13 +286,13 @@ def _lbfgs(obs: Observer, y3, lam, p3, x3, tol=1e-10, max_iter=1000, history_siz
     history = [torch.stack([torch.stack([histories[g, b][min(i, len(histories[g, b]) - 1)]
                                          for b in range(B)]) for g in range(G)])
                for i in range(length)]
-    return out, iters, conv, history, {"per_problem": True, "operator": "/".join(sorted(used))}
+    return out, iters, history, {"per_problem": True, "operator": "/".join(sorted(used))}
 
 
-def _adam(obs: Observer, y3, lam, p3, x3, tol=1e-8, max_iter=5000, lr=None, operator="auto",
-          log_every=0):
+def _adam(obs: Observer, y3, lam, p3, x3, ne, tol=1e-8, max_iter=5000, lr=None, operator="auto",
+          log_every=0, sync_every=8):
     x = x3.clone().requires_grad_(True)
-    value_and_grad, used = obs._quadratic(y3, lam, p3, operator)
+    value_and_grad, used = obs.quadratic(y3, lam, p3, operator)
     if lr is None:  # a step of ~1 % of the field's scale
         lr = 1e-2 * max(float(y3.abs().max()), 1e-12)
     opt = torch.optim.Adam([x], lr=lr)
@@ -238,7 +303,13 @@ def _adam(obs: Observer, y3, lam, p3, x3, tol=1e-8, max_iter=5000, lr=None, oper
     iters = torch.zeros(active.shape, dtype=torch.long, device=x.device)
     history = [J]
     it = 0
-    while active.any() and it < max_iter:
+    while it < max_iter:
+        if it % sync_every == 0:  # host reads once every sync_every steps
+            _check(J, "Adam objective", it)
+            _check(g, "Adam gradient", it)
+            _check_growth(J, history[0], "Adam objective", it)
+            if not active.any():
+                break
         it += 1
         x.grad = g
         before = x.detach().clone()
@@ -246,36 +317,171 @@ def _adam(obs: Observer, y3, lam, p3, x3, tol=1e-8, max_iter=5000, lr=None, oper
         with torch.no_grad():
             x.copy_(torch.where(active[..., None], x, before))  # frozen fields stay put
         J, g = value_and_grad(x.detach())
-        _check(J, "Adam objective", it)
-        _check(g, "Adam gradient", it)
-        _check_growth(J, history[0], "Adam objective", it)
         iters += active.long()
         history.append(J)
         active = active & (g.norm(dim=-1) > tol * g0)
         if log_every and it % log_every == 0:
             log.info("adam iteration %d: %d fields active, max J %.6g", it, int(active.sum()), float(J.max()))
-    return x.detach(), iters, ~active, history, {"lr": lr, "operator": used}
+    _check(J, "Adam objective", it)
+    return x.detach(), iters, history, {"lr": lr, "operator": used}
 
 
-SOLVERS = {"cg": _cg, "direct": _direct, "lbfgs": _lbfgs, "adam": _adam}
+def _auto(obs: Observer, y3, lam, p3, x3, ne, **options):
+    if ne.has_matrix:
+        return _direct(obs, y3, lam, p3, x3, ne)
+    return _cg(obs, y3, lam, p3, x3, ne, **options)
 
 
-def reconstruct(obs: Observer, y, lam: float = 1e-6, method: str = "cg", prior=None,
-                x_init=None, **options) -> Reconstruction:
+SOLVERS = {"auto": _auto, "cg": _cg, "direct": _direct, "lbfgs": _lbfgs, "adam": _adam}
+
+
+# -------------------------------------------------------------------- unobservable robots
+def unobservable_robots(obs: Observer) -> torch.Tensor:
+    """Robots in connected components that hold no accessible robot: (G, N) bool.
+
+    Nothing of such a component ever reaches an accessible robot, so G is zero on it and
+    its initial values cannot be reconstructed (only the prior is returned there)."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    acc = obs.propagator.acc.cpu()
+    out = torch.zeros(obs.G, obs.n, dtype=torch.bool)
+    for g, net in enumerate(obs.networks):
+        if net.is_connected:
+            continue
+        e = net.edges.numpy()
+        A = coo_matrix((torch.ones(len(e)).numpy(), (e[:, 0], e[:, 1])), shape=(net.n, net.n))
+        _, labels = connected_components(A, directed=False)
+        labels = torch.as_tensor(labels)
+        seen = torch.zeros(int(labels.max()) + 1, dtype=torch.bool)
+        seen[labels[acc[g]]] = True
+        out[g] = ~seen[labels]
+    return out
+
+
+def _unobservable_message(mask, obs):
+    rows = mask.nonzero()[:, -1].unique()
+    comps = 0
+    for g, net in enumerate(obs.networks):
+        if mask[g].any():
+            comps = max(comps, net.components() - 1)
+    first = rows[:8].tolist()
+    return (f"{int(rows.numel())} robot(s) (first: {first}) lie in connected component(s) with no "
+            "accessible robot: nothing they hold ever reaches a sensor, so they cannot be "
+            "reconstructed. Read a robot in every component, or pass unobservable='prior' to "
+            "return the prior there (res.unobservable marks them)")
+
+
+# --------------------------------------------------------------------- honest convergence
+def _certify(obs_c: Observer, ne_c, y3c, lam, p3c, x_c, extra_rel=None):
+    """Residual and error bound of ``x_c`` for ``(G + lam I) x = b`` in ``obs_c``'s precision.
+
+    ``||x - x*|| <= (||r|| + e) / mu`` with ``mu`` a rigorous lower bound on
+    ``lambda_min(G + lam I)`` (lam, raised by the spectrum where known) and ``e`` a bound on
+    the rounding of the computed residual and of G itself, ``(8 + sqrt N) eps (||A|| ||x|| +
+    ||b||)``, plus ``2 tol T (||x|| + ||b||)`` for the polynomial propagators. Relative to
+    ``||x*|| >= ||x|| - ||x - x*||``. Returns (residual, error_bound, floor) per field.
+    """
+    b = ne_c.rhs(y3c, p3c)
+    r = b - ne_c.matvec(x_c)
+    eps = torch.finfo(obs_c.dtype).eps
+    bn = b.norm(dim=-1).double()
+    xn = x_c.norm(dim=-1).double()
+    rn = r.norm(dim=-1).double()
+    Anorm = (ne_c.norm_bound().double() + lam)[:, None]
+    slack = (8 + math.sqrt(obs_c.n)) * eps * (Anorm * xn + bn)
+    P = obs_c.propagator
+    if not P.exact:  # rk4 / chebyshev: products exact to their stated tol over [0, T]
+        slack = slack + 2 * P.tol * obs_c.T * (xn + bn)
+    mu = ne_c.lower_bound()[:, None]
+    dist = torch.where(mu > 0, (rn + slack) / mu.clamp_min(torch.finfo(torch.float64).tiny),
+                       torch.full_like(rn, math.inf))
+    denom = xn - dist
+    bound = torch.where(denom > 0, dist / denom.clamp_min(torch.finfo(torch.float64).tiny),
+                        torch.full_like(rn, math.inf))
+    if extra_rel is not None:
+        bound = bound + extra_rel
+    tiny = torch.finfo(torch.float64).tiny
+    return rn / bn.clamp_min(tiny), bound, slack / bn.clamp_min(tiny)
+
+
+# ------------------------------------------------------------------- mixed precision
+def _refined(method, obs, obs64, y3, lam, p3, x3, ne, options):
+    """float32 solve, float64 residuals: flexible PCG in float64 preconditioned by the
+    float32 solver (a Cholesky solve, or a few float32 CG iterations)."""
+    form = ne.form
+    ne64 = obs64.normal_equations(lam, form)
+    y64, p64 = y3.double(), p3.double()
+    b64 = ne64.rhs(y64, p64)
+    scale = lambda r: r.norm(dim=-1, keepdim=True).clamp_min(torch.finfo(torch.float64).tiny)
+    if method == "direct" or (method == "auto" and ne.has_matrix):
+        if not ne.has_matrix:
+            ne = obs.normal_equations(lam, "matrix")
+            ne64 = obs64.normal_equations(lam, ne.form)
+            b64 = ne64.rhs(y64, p64)
+        inner_ne, shift = ne, 0.0
+        for _ in range(6):  # float32 Cholesky of an ill-conditioned G + lam I may fail: shift it
+            try:
+                inner_ne.solve(torch.zeros_like(x3[:, :1]))
+                break
+            except DivergenceError:
+                shift = shift * 10 if shift else 16 * torch.finfo(torch.float32).eps * float(ne.norm_bound().max())
+                inner_ne = ne.shift(lam + shift)
+        else:
+            raise DivergenceError("float32 Cholesky of G + lam I failed even when shifted; use float64")
+
+        def precond(r):
+            s = scale(r)
+            return inner_ne.solve((r / s).float()).double() * s
+
+        route = f"direct/{ne.form}+refine"
+        inner_iters = 0
+    else:
+        inner_max = 50
+
+        def precond(r):
+            s = scale(r)
+            z, *_ = _pcg(ne.matvec, (r / s).float(), torch.zeros_like(r, dtype=torch.float32),
+                         tol=1e-3, max_iter=inner_max, sync_every=inner_max + 1)
+            return z.double() * s
+
+        route = f"cg/{form}+refine"
+        inner_iters = inner_max
+    tol = options.get("tol") or _default_tol(torch.float64)
+    max_iter = options.get("max_iter") or max(200, obs.n)
+    x64, iters, _, stalled, _ = _pcg(ne64.matvec, b64, x3.double(), precond=precond, tol=tol,
+                                     max_iter=max_iter, stall=options.get("stall", 50),
+                                     log_every=options.get("log_every", 0), what="refinement")
+    return x64, iters, {"refine": True, "route": route, "inner_iterations": inner_iters,
+                        "stalled": int(stalled.sum()), "form": ne.form}, ne64
+
+
+# ------------------------------------------------------------------------------ entry point
+def reconstruct(obs: Observer, y, lam=1e-6, method: str = "auto", prior=None, x_init=None,
+                sigma=None, refine=None, max_error_bound: float = 1e-3,
+                unobservable: str = "error", **options) -> Reconstruction:
     """Reconstruct the initial field from the accessible robots' series ``y`` (SPEC §3).
 
     Parameters
     ----------
     obs : Observer
     y : (..., M+1, k) tensor, the measured series (see :mod:`torchfield.observer` for shapes).
-    lam : Tikhonov weight (>= 0).
-    method : ``"cg"`` (default), ``"direct"``, ``"lbfgs"`` or ``"adam"``.
+    lam : Tikhonov weight (a number >= 0), or a rule that chooses it per field from the data
+        (SPEC §7): ``"gcv"``, ``"discrepancy"`` (needs ``sigma``), ``"lcurve"``, ``"evidence"``.
+    method : ``"auto"`` (default), ``"cg"``, ``"direct"``, ``"lbfgs"`` or ``"adam"``.
     prior : ``None``/``"zero"`` (the paper), ``"consensus"`` (the mean of the accessible robots
-        at t = T, for fields far from 0 such as salinity), or a field broadcastable to x0.
-    x_init : starting point (default: the prior).
-    options : solver options: ``tol``, ``max_iter``, ``log_every``; ``cg``, ``lbfgs`` and
-        ``adam``: ``operator`` (``"auto"``, ``"sweep"``, ``"gramian"``); ``cg``: ``stall``;
-        ``lbfgs``: ``history_size``; ``adam``: ``lr``.
+        at t = T), or a field broadcastable to x0.
+    x_init : starting point of the iterative methods (default: the prior).
+    sigma : the noise level (field units), for the lam rules that need it.
+    refine : mixed-precision refinement (float32 products, float64 residuals); default True
+        for float32 observers and cg/direct/auto.
+    max_error_bound : fields whose ``error_bound`` exceeds it are not ``converged`` and an
+        :class:`AccuracyWarning` says so (raise lam, or use float64).
+    unobservable : ``"error"`` (default) refuses a network with a component that holds no
+        accessible robot; ``"prior"`` returns the prior there and marks it.
+    options : solver options: ``tol``, ``max_iter``, ``log_every``; ``cg``: ``operator``,
+        ``stall``, ``sync_every``; ``lbfgs``: ``history_size``, ``operator``; ``adam``:
+        ``lr``, ``operator``, ``sync_every``.
 
     Returns
     -------
@@ -283,41 +489,159 @@ def reconstruct(obs: Observer, y, lam: float = 1e-6, method: str = "cg", prior=N
 
     Raises
     ------
-    DivergenceError on NaN/inf or loss of positive definiteness.
+    ValueError / TypeError on bad input; DivergenceError on NaN/inf or a singular problem.
     """
+    if not isinstance(obs, Observer):
+        raise TypeError(f"obs must be a torchfield Observer, got {type(obs).__name__}")
     if method not in SOLVERS:
         raise ValueError(f"unknown method {method!r}; choose from {sorted(SOLVERS)}")
-    import inspect
-
-    accepted = set(inspect.signature(SOLVERS[method]).parameters) - {"obs", "y3", "lam", "p3", "x3"}
+    accepted = set(inspect.signature(SOLVERS[method]).parameters) - {"obs", "y3", "lam", "p3", "x3", "ne"}
+    if method == "auto":
+        accepted = set(inspect.signature(_cg).parameters) - {"obs", "y3", "lam", "p3", "x3", "ne"}
     unknown = set(options) - accepted
     if unknown:
         raise TypeError(f"method {method!r} takes no option(s) {sorted(unknown)}; it accepts "
                         f"{sorted(accepted) or 'none'}")
+    options = {k: (_OPTION_CHECKS[k](v) if k in _OPTION_CHECKS and v is not None else v)
+               for k, v in options.items()}
+    max_error_bound = check_number(max_error_bound, "max_error_bound")
+    if unobservable not in ("error", "prior"):
+        raise ValueError(f"unobservable must be 'error' or 'prior', got {unobservable!r}")
+    if refine is not None and not isinstance(refine, bool):
+        raise TypeError(f"refine must be True, False or None, got {refine!r}")
+
+    rule = lam if isinstance(lam, str) else None
     start = x_init if x_init is not None else torch.zeros(obs.n)
-    x3, y3, lam, p3, lead = obs._pair(start, y, lam, prior)
+    x3, y3, _, p3, lead = obs._pair(start, y, 0.0 if rule else lam, prior)
+    if rule is None:
+        lam = float(lam) if not isinstance(lam, torch.Tensor) else float(lam)
+        from .normal import check_lam
+
+        lam = check_lam(lam)
     if x_init is None:
         x3 = p3.clone()
+
+    mask = unobservable_robots(obs)
+    if mask.any() and unobservable == "error":
+        raise ValueError(_unobservable_message(mask, obs))
+
     t0 = time.perf_counter()
+    if rule is not None:
+        return _reconstruct_with_rule(obs, y, y3, rule, sigma, p3, lead, mask, method, t0,
+                                      max_error_bound, prior)
+
+    refine = (obs.dtype == torch.float32 and method in ("auto", "cg", "direct")) if refine is None else refine
+    if refine and method in ("lbfgs", "adam"):
+        raise ValueError("refine=True applies to the auto, cg and direct methods")
+    operator = options.get("operator", "auto")
+    form = "matrix" if method == "direct" else obs._operator_form(operator) if method == "cg" else \
+        resolve_form(obs, "auto")
+    ne = obs.normal_equations(lam, form)
     with torch.no_grad():
-        x, iters, conv, history, extra = SOLVERS[method](obs, y3, lam, p3, x3, **options)
-    with torch.no_grad():
+        if refine and obs.dtype != torch.float64:
+            obs64 = obs.astype(torch.float64)
+            x64, iters, extra, ne64 = _refined(method, obs, obs64, y3, lam, p3, x3, ne, options)
+            history = []
+            x = x64.to(obs.dtype)
+            obs_c, ne_c, y3c, p3c, x_c = obs64, ne64, y3.double(), p3.double(), x64
+        else:
+            x, iters, history, extra = SOLVERS[method](obs, y3, lam, p3, x3, ne, **options)
+            obs_c, ne_c, y3c, p3c, x_c = obs, ne, y3, p3, x
+            if method in ("lbfgs", "adam"):  # certify against the best matrix form where cheap
+                ne_c = ne if not ne.has_matrix else ne
+        if mask.any():  # exactly the prior where nothing was observed
+            m3 = mask.to(x.device)[:, None, :]
+            x = torch.where(m3, p3, x)
+            x_c = torch.where(m3, p3c, x_c)
+        extra_rel = None
+        if x_c.dtype != x.dtype:  # the returned field is the refined one rounded to float32
+            extra_rel = ((x.double() - x_c).norm(dim=-1) / x_c.norm(dim=-1).clamp_min(1e-300))
+        residual, bound, floor = _certify(obs_c, ne_c, y3c, lam, p3c, x_c, extra_rel)
         J, g = obs._gradient(x, y3, lam, p3)
     final = int(iters.max()) if iters.numel() else 0
     _check(x, f"{method} result", final)
     _check(J, f"{method} objective", final)
+    tol = options.get("tol") or _default_tol(obs_c.dtype)
+    converged = (residual <= torch.maximum(torch.full_like(residual, tol), 4 * floor)) & \
+        (bound <= max_error_bound)
     seconds = time.perf_counter() - t0
     hist = torch.stack([*history, J]) if history else J[None]
-    return Reconstruction(
+    route = extra.pop("route", None) or (
+        f"{'direct' if method == 'auto' and ne.has_matrix else 'cg' if method == 'auto' else method}"
+        f"/{ne.form if method != 'direct' else extra.get('form', ne.form)}")
+    res = Reconstruction(
         x0=lead.out(x, tail=1),
         method=method,
         objective=lead.out(J, tail=0),
         grad_norm=lead.out(g.norm(dim=-1), tail=0),
+        residual=lead.out(residual.to(x.device), tail=0),
+        error_bound=lead.out(bound.to(x.device), tail=0),
         iterations=lead.out(iters, tail=0),
-        converged=lead.out(conv, tail=0),
+        converged=lead.out(converged.to(x.device), tail=0),
         history=hist.reshape(hist.shape[0], *lead.shape),
         seconds=seconds,
-        lam=lam,
-        info={"propagator": obs.propagator_name, "options": options, **extra,
-              "prior": prior if isinstance(prior, (str, type(None))) else "tensor"},
+        lam=torch.full(lead.shape, lam, dtype=torch.float64),
+        unobservable=(mask if obs.batched else mask[0]) if mask.any() else None,
+        info={"route": route, "propagator": obs.propagator_name, "options": options,
+              "form": ne.form, "operator": _label(extra.pop("operator", ne.form)),
+              **extra, "prior": prior if isinstance(prior, (str, type(None))) else "tensor"},
     )
+    _warn_if_uncertified(res, max_error_bound)
+    return res
+
+
+def _label(form: str) -> str:
+    """The user's word for how products with G were formed: ``sweep`` or ``gramian``."""
+    return "sweep" if form == "sweep" else "gramian"
+
+
+def _warn_if_uncertified(res: Reconstruction, max_error_bound: float):
+    bad = ~res.converged
+    if bad.any():
+        worst = float(res.error_bound[bad].max())
+        warnings.warn(
+            f"{int(bad.sum())}/{bad.numel()} field(s) not certified: error bound on the distance "
+            f"to the exact minimiser up to {worst:.2g} (threshold {max_error_bound:g}, relative "
+            f"residual up to {float(res.residual[bad].max()):.2g}). Raise lam, use float64, or "
+            "give the solver more iterations", AccuracyWarning, stacklevel=3)
+
+
+def _reconstruct_with_rule(obs, y, y3, rule, sigma, p3, lead, mask, method, t0, max_error_bound,
+                           prior):
+    """Choose lam per field by ``rule`` (SPEC §7) and solve each field at its own lam."""
+    from .noise import choose_lam
+
+    if method not in ("auto", "direct"):
+        raise ValueError(f"lam={rule!r} chooses lam from G's spectrum: use method 'auto' or 'direct'")
+    choice = choose_lam(obs, y, rule=rule, sigma=sigma, prior=prior)
+    lam_f = choice.lam.reshape(obs.G, -1).to(torch.float64)  # (G, B)
+    ne = obs.normal_equations(0.0, "matrix")
+    b0 = ne.rhs(y3)  # data part; + lam prior per field below
+    with torch.no_grad():
+        g, _ = ne.eigh()
+        c = ne.project(b0 + lam_f[..., None].to(b0.dtype) * p3)
+        x = ne.unproject(c / (g[:, None, :] + lam_f[..., None].to(g.dtype)))
+        if mask.any():
+            x = torch.where(mask.to(x.device)[:, None, :], p3, x)
+        residual = torch.empty_like(lam_f)
+        bound = torch.empty_like(lam_f)
+        for lv in lam_f.unique():
+            sel = lam_f == lv
+            r_, b_, _ = _certify(obs, ne.shift(float(lv)), y3, float(lv), p3, x)
+            residual[sel], bound[sel] = r_[sel], b_[sel]
+        J, gr = obs._gradient(x, y3, 0.0, p3)
+        J = J + 0.5 * lam_f.to(J.dtype) * ((x - p3) ** 2).sum(-1)
+    converged = bound <= max_error_bound
+    res = Reconstruction(
+        x0=lead.out(x, tail=1), method=method, objective=lead.out(J, tail=0),
+        grad_norm=lead.out((gr + lam_f[..., None].to(gr.dtype) * (x - p3)).norm(dim=-1), tail=0),
+        residual=lead.out(residual, tail=0), error_bound=lead.out(bound, tail=0),
+        iterations=lead.out(torch.zeros_like(lam_f, dtype=torch.long), tail=0),
+        converged=lead.out(converged, tail=0), history=lead.out(J, tail=0)[None],
+        seconds=time.perf_counter() - t0, lam=lead.out(lam_f, tail=0), lam_rule=rule,
+        unobservable=(mask if obs.batched else mask[0]) if mask.any() else None,
+        info={"route": f"direct/{ne.form}/eigh", "propagator": obs.propagator_name, "form": ne.form,
+              "rule": rule, "sigma": None if choice.sigma is None else choice.sigma,
+              "prior": prior if isinstance(prior, (str, type(None))) else "tensor"})
+    _warn_if_uncertified(res, max_error_bound)
+    return res

@@ -1,0 +1,127 @@
+"""The normal equations ``(G + lam I) x = b`` of an observer, in the form that suits it (SPEC §3, §4).
+
+One entry point, :func:`normal_equations`, returns an object with the interface of
+:class:`~torchfield.normal.base.NormalEquations` (products, right-hand side, shift to
+another lam, spectrum, solve, diagonals). The forms (:data:`FORMS`):
+
+``sweep``   matrix-free: a forward and an adjoint sweep per product; any N, any propagator.
+``dense``   G as an N x N matrix in robot coordinates (closed form for spectral
+            propagators, probed by N sweeps otherwise).
+``modal``   G in the spectral propagator's modal coordinates, ``(V_S^T V_S) o K``: closed
+            form in O(N^2 k), no O(N^3) change of basis.
+``rows``    a grid read on whole rows (any exact propagator): one ``l2 x l2`` block per column
+            frequency, formed chunk by chunk (O(l1 l2^3) to factor; N = 10^6 fits in memory).
+``matrix``  the cheapest of rows / modal / dense that applies (``"gramian"`` is an alias).
+``auto``    rows where it applies; modal for spectral propagators up to
+            :data:`MATRIX_MAX_N` robots; sweeps otherwise.
+"""
+
+from __future__ import annotations
+
+import torch
+
+from ..propagators import _ModalPropagator
+from .base import DivergenceError, NormalEquations, check_lam
+from .forms import BlockForm, RowsForm, SweepForm, whole_rows
+from .kernel import sampled_kernel
+
+__all__ = ["FORMS", "MATRIX_MAX_N", "DivergenceError", "NormalEquations", "check_lam",
+           "normal_equations", "resolve_form", "sampled_kernel"]
+
+FORMS = ("auto", "sweep", "dense", "modal", "rows", "matrix")
+
+#: ``auto`` holds G as one N x N matrix (modal form) up to this many robots: 512 MiB in
+#: float64, a Cholesky of a few seconds on 2 cores. Beyond it, products are sweeps.
+MATRIX_MAX_N = 8192
+
+
+def _rows(obs):
+    """The accessible rows of each topology when all are the same unweighted grid read on
+    whole rows and the propagator is exact (G itself is diagonalised by the 2-D DCT,
+    whichever exact propagator runs the sweeps), else None."""
+    first = obs.networks[0]
+    if not obs.propagator.exact:  # rk4/chebyshev: G is that of their polynomial (probed)
+        return None
+    if first.kind != "grid" or first.is_weighted or any(
+            net.kind != "grid" or net.shape != first.shape or net.is_weighted for net in obs.networks):
+        return None
+    l1, l2 = first.shape
+    return whole_rows(obs.propagator.acc, l1, l2)
+
+
+def resolve_form(obs, form: str = "auto") -> str:
+    """The concrete form ``form`` means for this observer."""
+    if form == "gramian":
+        form = "matrix"
+    if form not in FORMS:
+        raise ValueError(f"unknown form {form!r}; choose from {list(FORMS)}")
+    modal = isinstance(obs.propagator, _ModalPropagator)
+    if form in ("auto", "matrix"):
+        if _rows(obs) is not None:
+            return "rows"
+        if modal and (form == "matrix" or obs.n <= MATRIX_MAX_N):
+            return "modal"
+        return "dense" if form == "matrix" else "sweep"
+    if form == "modal" and not modal:
+        raise ValueError(f"the modal form needs a spectral propagator (eigh or spectral), not "
+                         f"{obs.propagator_name!r}")
+    if form == "rows" and _rows(obs) is None:
+        raise ValueError("the rows form needs a grid with the spectral propagator whose accessible "
+                         "robots are whole rows")
+    return form
+
+
+def _check_matrix(obs, nb: int, bs: int, form: str):
+    nbytes = obs.G * nb * bs * bs * torch.finfo(obs.dtype).bits // 8
+    try:
+        from ..memory import check_memory
+    except ImportError:  # pragma: no cover - the memory module ships with the package
+        return
+    check_memory(3 * nbytes, f"the {form} form of the sampled Gramian (G = {obs.G}, N = {obs.n})",
+                 hint="use form='sweep' (matrix-free) or a smaller network")
+
+
+def _dense_builder(obs):
+    P = obs.propagator
+
+    def build(lo, hi):
+        Gm = P.gramian(obs.M)  # closed form for the spectral propagators, else None
+        if Gm is None:
+            cols, chunk = [], 256
+            eye = torch.eye(obs.n, dtype=obs.dtype, device=obs.device)
+            for start in range(0, obs.n, chunk):
+                e = eye[start:start + chunk].expand(obs.G, -1, -1)
+                cols.append(obs.adjoint(obs.weighted(obs.forward(e))))
+            Gm = torch.cat(cols, dim=1)
+        return (0.5 * (Gm + Gm.transpose(1, 2)))[:, None]
+
+    return build
+
+
+def normal_equations(obs, lam: float = 0.0, form: str = "auto") -> NormalEquations:
+    """``G + lam I`` of ``obs`` in the form ``form`` (see the module docstring).
+
+    Forms are built once per observer and cached on it; the returned object is a
+    :meth:`~NormalEquations.shift` of the cached one, so its factorisations are shared
+    between calls and between values of lam.
+    """
+    lam = check_lam(lam)
+    concrete = resolve_form(obs, form)
+    forms = obs.__dict__.setdefault("_forms", {})
+    if concrete not in forms:
+        if concrete == "sweep":
+            ne = SweepForm(obs, 0.0)
+        elif concrete == "rows":
+            l1, l2 = obs.network.shape
+            _check_matrix(obs, l1, l2, "rows")
+            ne = RowsForm(obs, 0.0, _rows(obs))
+        elif concrete == "modal":
+            _check_matrix(obs, 1, obs.n, "modal")
+            P, M = obs.propagator, obs.M
+            ne = BlockForm(obs, 0.0, "modal", lambda lo, hi: P.modal_gramian(M)[:, None], 1, obs.n,
+                           encode=P.encode, decode=P.decode, cache_blocks=False)
+        else:
+            _check_matrix(obs, 1, obs.n, "dense")
+            ne = BlockForm(obs, 0.0, "dense", _dense_builder(obs), 1, obs.n)
+        forms[concrete] = ne
+    return forms[concrete].shift(lam)

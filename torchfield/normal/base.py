@@ -1,0 +1,160 @@
+"""The interface every form of the normal equations ``(G + lam I) x = b`` offers (SPEC §3, §7).
+
+``G = sum_m w_m exp(-L t_m) C^T C exp(-L t_m)`` is the sampled Gramian of an
+:class:`~torchfield.observer.Observer`; every solver, error bound, lambda rule, posterior
+and placement criterion needs its products, its spectrum or its diagonal. One object per
+*form* of G (how its products are formed), one interface:
+
+=====================  ===========================================================
+``gram(v)``            ``G v``                         every form
+``matvec(v)``          ``(G + lam I) v``               every form
+``rhs(y, prior)``      ``sum_m w_m exp(-L t_m) C^T y_m + lam prior``
+``shift(lam)``         the same G at another lam, sharing every cached factor
+``norm_bound()``       an upper bound on ``||G||_2`` (seconds)
+``lower_bound()``      a lower bound on ``lambda_min(G + lam I)`` (rigorous)
+``eigh()``             eigenvalues ``g`` (ascending) and eigenvectors, in the form's coordinates
+``project(v)``         ``U^T v``: coordinates in G's eigenbasis; ``unproject`` the inverse
+``solve(b)``           ``(G + lam I)^-1 b`` (Cholesky, cached per lam)
+``diagonal()``         ``diag(G)``; ``inverse_diagonal()``: ``diag((G + lam I)^-1)``
+``logdet()``           ``log det(G + lam I)``
+=====================  ===========================================================
+
+Vectors use the observer's internal layout (G, B, N): topology, field, robot. Forms that
+cannot offer a spectral method (the matrix-free sweeps) raise ``NotImplementedError``
+naming the form that can.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+
+import torch
+
+__all__ = ["DivergenceError", "NormalEquations", "check_lam"]
+
+
+class DivergenceError(FloatingPointError):
+    """An optimiser produced NaN/inf or a growing objective, or G + lam I is not positive
+    definite to working precision."""
+
+
+def check_lam(lam) -> float:
+    """A Tikhonov weight: a finite real number >= 0 (booleans and strings refused)."""
+    if isinstance(lam, bool) or not isinstance(lam, (int, float)) and not (
+            isinstance(lam, torch.Tensor) and lam.numel() == 1 and not lam.dtype.is_complex):
+        raise TypeError(f"regularisation lam must be a number >= 0, got {lam!r}")
+    lam = float(lam)
+    if not (lam >= 0 and math.isfinite(lam)):
+        raise ValueError(f"regularisation lam must be a finite number >= 0, got {lam}")
+    return lam
+
+
+class NormalEquations:
+    """``G + lam I`` of one observer (all its topologies), in one form.
+
+    Build it with :func:`torchfield.normal.normal_equations` (or ``obs.normal_equations``);
+    the subclasses are the forms. ``lam`` is a float shared by every topology and field.
+    """
+
+    form = "base"
+    #: The form holds G as a matrix (so ``solve``/``eigh``/``diagonal`` are available).
+    has_matrix = False
+
+    def __init__(self, obs, lam: float = 0.0):
+        self.obs = obs
+        self.lam = check_lam(lam)
+        self.n, self.G = obs.n, obs.G
+        self.dtype, self.device = obs.dtype, obs.device
+        self._cache: dict = {}  # factors shared by every shift(); keys name lam where they depend on it
+
+    # --------------------------------------------------------------- products
+    def gram(self, v: torch.Tensor) -> torch.Tensor:  # pragma: no cover - abstract
+        """``G v`` for v (G, B, N)."""
+        raise NotImplementedError
+
+    def matvec(self, v: torch.Tensor) -> torch.Tensor:
+        """``(G + lam I) v`` for v (G, B, N)."""
+        Gv = self.gram(v)
+        return Gv + self.lam * v if self.lam else Gv
+
+    def rhs(self, y3: torch.Tensor, prior3: torch.Tensor | None = None) -> torch.Tensor:
+        """``b = sum_m w_m exp(-L t_m) C^T y_m + lam prior`` for y (G, B, M+1, k): (G, B, N)."""
+        b = self.obs.adjoint(self.obs.weighted(y3))
+        if self.lam and prior3 is not None:
+            b = b + self.lam * prior3
+        return b
+
+    def shift(self, lam: float) -> NormalEquations:
+        """The same G at another ``lam``; cached factorisations are shared, not recomputed."""
+        new = copy.copy(self)
+        new.lam = check_lam(lam)
+        return new
+
+    # ------------------------------------------------------------- spectrum
+    def norm_bound(self) -> torch.Tensor:
+        """Upper bound on ``||G||_2`` per topology (G,): ``sum_m w_m`` (``||C exp(-L t)|| <= 1``),
+        or the largest eigenvalue when the spectrum has been computed."""
+        if "eigh" in self._cache:
+            g = self._cache["eigh"][0]
+            return g.amax(-1).clamp_min(0.0) * (1 + 8 * self.n * torch.finfo(self.dtype).eps)
+        return torch.full((self.G,), float(self.obs.weights.sum()), dtype=self.dtype,
+                          device=self.device)
+
+    def lower_bound(self) -> torch.Tensor:
+        """A rigorous lower bound on ``lambda_min(G + lam I)`` per topology (G,).
+
+        ``lam`` (G is positive semidefinite), raised by G's smallest eigenvalue less its
+        rounding error when the spectrum is known."""
+        lo = torch.full((self.G,), self.lam, dtype=torch.float64, device=self.device)
+        if "eigh" in self._cache:
+            g = self._cache["eigh"][0].double().reshape(self.G, -1)
+            slack = 8 * self.n * torch.finfo(self.dtype).eps * g.abs().amax(-1)
+            lo = lo + (g.amin(-1) - slack).clamp_min(0.0)
+        return lo
+
+    def _no(self, what: str):
+        raise NotImplementedError(
+            f"the {self.form!r} form of G has no {what}: it is matrix-free. Use a form that "
+            "holds G (form='modal' for spectral propagators, 'dense' for moderate N)")
+
+    def eigh(self):
+        """``(g, U)``: eigenvalues (G, N) and eigenvectors in the form's own coordinates and order
+        (block by block for block-diagonal forms; :meth:`eigvalsh` sorts)."""
+        self._no("eigendecomposition")
+
+    def eigvalsh(self) -> torch.Tensor:
+        """Eigenvalues of G, (G, N) ascending."""
+        return self.eigh()[0].reshape(self.G, self.n).sort(-1).values
+
+    def project(self, v: torch.Tensor) -> torch.Tensor:
+        """``U^T v``: v (G, B, N) in G's eigenbasis (orthonormal)."""
+        self._no("eigenbasis")
+
+    def unproject(self, c: torch.Tensor) -> torch.Tensor:
+        """``U c``: the inverse of :meth:`project`."""
+        self._no("eigenbasis")
+
+    def solve(self, b: torch.Tensor) -> torch.Tensor:
+        """``(G + lam I)^-1 b`` for b (G, B, N)."""
+        self._no("factorisation")
+
+    def diagonal(self) -> torch.Tensor:
+        """``diag(G)``, (G, N)."""
+        self._no("diagonal")
+
+    def inverse_diagonal(self) -> torch.Tensor:
+        """``diag((G + lam I)^-1)``, (G, N): the posterior variances up to ``sigma^2 h`` (SPEC §7)."""
+        self._no("inverse diagonal")
+
+    def logdet(self) -> torch.Tensor:
+        """``log det(G + lam I)`` per topology (G,)."""
+        g = self.eigvalsh().double()
+        return torch.log(g.clamp_min(0.0) + self.lam).sum(-1)
+
+    def trace(self) -> torch.Tensor:
+        """``tr G`` per topology (G,)."""
+        return self.diagonal().sum(-1)
+
+    def __repr__(self):
+        return f"{type(self).__name__}(form={self.form}, G={self.G}, N={self.n}, lam={self.lam:g})"

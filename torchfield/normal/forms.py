@@ -1,0 +1,255 @@
+"""The forms of the sampled Gramian: matrix-free sweeps, and G held as (block-diagonal) matrices.
+
+``SweepForm``   every product is a forward and an adjoint sweep (SPEC §3): any N, any
+                propagator, memory of one state per field; no spectrum.
+``BlockForm``   G held as ``nb`` symmetric blocks of size ``bs`` in some orthonormal
+                coordinates ``s = encode(x)`` (permuted into blocks). Three instances:
+
+                - ``dense``: physical coordinates, one N x N block (probed by sweeps, or in
+                  closed form for the spectral propagators);
+                - ``modal``: the propagator's modal coordinates, one block
+                  ``G_hat = (V_S^T V_S) o K`` (closed form, O(N^2 k), SPEC §4);
+                - ``rows`` (:class:`RowsForm`): a grid whose accessible robots are whole rows,
+                  where ``G_hat`` splits into one ``l2 x l2`` block per column frequency
+                  (SPEC §4, modal form): O(l1 l2^3) to factor instead of O(N^3), and blocks
+                  are formed chunk by chunk, so N = 10^6 fits.
+
+Factorisations (Cholesky per lam, one eigendecomposition) are cached on the form and shared
+by :meth:`~torchfield.normal.base.NormalEquations.shift`.
+"""
+
+from __future__ import annotations
+
+import torch
+
+from ..dct import dct, idct
+from ..networks import path_eigenvalues
+from .base import DivergenceError, NormalEquations
+from .kernel import sampled_kernel
+
+__all__ = ["BlockForm", "RowsForm", "SweepForm", "whole_rows"]
+
+#: Elements of blocks formed at once (one chunk): 128 MiB in float64.
+CHUNK_ELEMENTS = 1 << 24
+#: Blocks (and their factors) are kept between calls while they hold at most this many elements.
+CACHE_ELEMENTS = 1 << 28
+
+
+class SweepForm(NormalEquations):
+    """Matrix-free: ``G v`` by one forward and one adjoint sweep (SPEC §3)."""
+
+    form = "sweep"
+
+    def gram(self, v):
+        obs = self.obs
+        return obs.adjoint(obs.weighted(obs.forward(v)))
+
+
+class BlockForm(NormalEquations):
+    """G as ``nb`` blocks ``(G, nb, bs, bs)`` in coordinates ``encode``/``decode``, permuted by ``perm``.
+
+    ``build(lo, hi)`` returns blocks ``lo..hi-1`` as (G, hi - lo, bs, bs); ``cache_blocks``
+    says whether this object should keep them (False where the builder caches them itself).
+    """
+
+    has_matrix = True
+
+    def __init__(self, obs, lam, form: str, build, nb: int, bs: int, encode=None, decode=None,
+                 perm: torch.Tensor | None = None, cache_blocks: bool = True):
+        super().__init__(obs, lam)
+        self.form = form
+        self._build, self.nb, self.bs = build, nb, bs
+        ident = lambda t: t
+        self.encode, self.decode = encode or ident, decode or ident
+        self.perm = perm
+        self.inv_perm = None if perm is None else torch.argsort(perm)
+        self._keep = cache_blocks and self.G * nb * bs * bs <= CACHE_ELEMENTS
+
+    # -------------------------------------------------------------- layout
+    def to_blocks(self, v):
+        """(G, B, N) fields -> (G, B, nb, bs) in block coordinates."""
+        s = self.encode(v)
+        if self.perm is not None:
+            s = s[..., self.perm]
+        return s.reshape(*s.shape[:-1], self.nb, self.bs)
+
+    def from_blocks(self, sb):
+        s = sb.reshape(*sb.shape[:-2], self.n)
+        if self.inv_perm is not None:
+            s = s[..., self.inv_perm]
+        return self.decode(s)
+
+    def _chunks(self):
+        step = max(1, CHUNK_ELEMENTS // max(1, self.G * self.bs * self.bs))
+        for lo in range(0, self.nb, step):
+            yield lo, min(self.nb, lo + step)
+
+    def blocks(self, lo: int = 0, hi: int | None = None) -> torch.Tensor:
+        """Blocks ``lo..hi-1`` of G, (G, hi - lo, bs, bs); shared, do not modify."""
+        hi = self.nb if hi is None else hi
+        if self._keep:
+            if "blocks" not in self._cache:
+                with torch.inference_mode(False), torch.no_grad():
+                    self._cache["blocks"] = self._build(0, self.nb)
+            return self._cache["blocks"][:, lo:hi]
+        with torch.inference_mode(False), torch.no_grad():
+            return self._build(lo, hi)
+
+    @staticmethod
+    def _apply(sb, mats):
+        """Per-block products: sb (G, B, c, bs), mats (G, c, bs, bs) -> (G, B, c, bs)."""
+        return torch.matmul(sb.transpose(1, 2), mats).transpose(1, 2)
+
+    def _blockwise(self, v, op):
+        """``op(lo, hi, sb_chunk)`` over the chunks of ``v``'s block coordinates."""
+        sb = self.to_blocks(v)
+        out = torch.empty_like(sb)
+        for lo, hi in self._chunks():
+            out[:, :, lo:hi] = op(lo, hi, sb[:, :, lo:hi])
+        return out
+
+    # ------------------------------------------------------------ products
+    def gram(self, v):
+        return self.from_blocks(self._blockwise(v, lambda lo, hi, s: self._apply(s, self.blocks(lo, hi))))
+
+    # ------------------------------------------------------- factorisations
+    def _cholesky(self, lo, hi):
+        key = ("chol", self.lam)
+        if key in self._cache:
+            return self._cache[key][:, lo:hi]
+        whole = self._keep and (lo, hi) == (0, self.nb)
+        with torch.inference_mode(False), torch.no_grad():
+            A = self.blocks(lo, hi)
+            eye = torch.eye(self.bs, dtype=A.dtype, device=A.device)
+            chol, info = torch.linalg.cholesky_ex(A + self.lam * eye)
+        if (info != 0).any():
+            raise DivergenceError(
+                f"G + lam I is not positive definite to working precision (lam={self.lam:g}, "
+                f"{self.dtype}): raise lam, or use float64")
+        if self._keep:
+            if whole:
+                self._cache[key] = chol
+            else:  # factor every chunk once, then keep the whole factor
+                self._cache[key] = torch.cat([self._cholesky(a, b) for a, b in self._chunks()], 1)
+                return self._cache[key][:, lo:hi]
+        return chol
+
+    def solve(self, b):
+        def op(lo, hi, s):
+            L = self._cholesky(lo, hi)
+            return torch.cholesky_solve(s.transpose(1, 2).transpose(-1, -2), L).transpose(-1, -2).transpose(1, 2)
+
+        return self.from_blocks(self._blockwise(b, op))
+
+    def eigh(self):
+        if "eigh" not in self._cache:
+            if self.G * self.nb * self.bs * self.bs > CACHE_ELEMENTS:
+                raise ValueError(
+                    f"the eigendecomposition of the {self.form!r} form needs "
+                    f"{self.G * self.nb * self.bs ** 2 * 8 / 2**30:.1f} GiB; use a smaller network "
+                    "or the matrix-free routes")
+            gs, Us = [], []
+            with torch.inference_mode(False), torch.no_grad():
+                for lo, hi in self._chunks():
+                    g, U = torch.linalg.eigh(self.blocks(lo, hi))
+                    gs.append(g)
+                    Us.append(U)
+            self._cache["eigh"] = (torch.cat(gs, 1).reshape(self.G, self.n), torch.cat(Us, 1))
+        return self._cache["eigh"]
+
+    def project(self, v):
+        _, U = self.eigh()
+        return self._apply(self.to_blocks(v), U).reshape(*v.shape)
+
+    def unproject(self, c):
+        _, U = self.eigh()
+        cb = c.reshape(*c.shape[:-1], self.nb, self.bs)
+        return self.from_blocks(self._apply(cb, U.transpose(-1, -2)))
+
+    def _weighted_eigvec_diag(self, f):
+        """``diag(E diag(f) E^T)`` in physical coordinates, E the eigenvectors of G; f (G, N)."""
+        if self.nb != 1 or self.perm is not None:  # pragma: no cover - block forms override
+            raise NotImplementedError(f"{self.form!r}: no physical eigenvectors")
+        _, U = self.eigh()
+        rows = self.decode(U[:, 0].transpose(-1, -2))  # row j: eigenvector j at the robots
+        return torch.einsum("gjn,gj->gn", rows * rows, f)
+
+    def diagonal(self):
+        if self.form == "dense":
+            return torch.diagonal(self.blocks()[:, 0], dim1=-2, dim2=-1).clone()
+        return self._weighted_eigvec_diag(self.eigh()[0])
+
+    def inverse_diagonal(self):
+        g = self.eigh()[0]
+        return self._weighted_eigvec_diag(1.0 / (g.clamp_min(0.0) + self.lam))
+
+    def logdet(self):
+        if self.lam > 0 and ("chol", self.lam) in self._cache or "eigh" not in self._cache:
+            total = torch.zeros(self.G, dtype=torch.float64, device=self.device)
+            for lo, hi in self._chunks():
+                L = self._cholesky(lo, hi)
+                total += 2 * torch.log(torch.diagonal(L, dim1=-2, dim2=-1).double()).sum((-2, -1))
+            return total
+        return super().logdet()
+
+
+def whole_rows(acc: torch.Tensor, l1: int, l2: int) -> list[torch.Tensor] | None:
+    """For a grid(l1, l2) and accessible sets (G, k): the rows of each set when every set is a
+    union of whole rows, else None."""
+    out = []
+    for row in acc.cpu():
+        if row.numel() % l1:
+            return None
+        rows = torch.unique(row // l1)
+        if rows.numel() * l1 != row.numel():
+            return None
+        out.append(rows)
+    return out
+
+
+class RowsForm(BlockForm):
+    """A grid whose accessible robots are whole rows: G_hat splits by column frequency (SPEC §4).
+
+    Mode ``(b, a)`` (row frequency b, column frequency a) sits at modal index ``b l1 + a``.
+    Reading whole rows R makes ``V_S^T V_S`` block diagonal in ``a``, with the same
+    ``P = U_l2[R]^T U_l2[R]`` in every block, so block ``a`` is ``P o K_a``,
+    ``(K_a)_bb' = sum_m w_m exp(-(2 mu_a + nu_b + nu_b') t_m)``.
+    """
+
+    def __init__(self, obs, lam, rows: list[torch.Tensor]):
+        # G depends on the network, the accessible rows and the sampling only, so the 2-D
+        # DCT diagonalises it whichever propagator runs the sweeps.
+        l1, l2 = obs.network.shape
+        h = 1.0 / obs.rate
+        dt, dev = obs.dtype, obs.device
+        self.l1, self.l2 = l1, l2
+        self.U1 = dct(torch.eye(l1, dtype=dt, device=dev), -1)  # U1[c, a]: basis a at column c
+        self.U2 = dct(torch.eye(l2, dtype=dt, device=dev), -1)
+        self.mu = path_eigenvalues(l1, dt, dev)
+        self.nu = path_eigenvalues(l2, dt, dev)
+        self.Prow = torch.stack([self.U2[r.to(dev)].T @ self.U2[r.to(dev)] for r in rows])  # (G, l2, l2)
+        M = obs.M
+        a = torch.arange(l1, device=dev)
+        perm = (torch.arange(l2, device=dev)[None, :] * l1 + a[:, None]).reshape(-1)
+
+        def build(lo, hi):
+            rates = self.mu[lo:hi, None] + self.nu[None, :]  # (c, l2)
+            K = sampled_kernel(rates, rates, M, h)  # (c, l2, l2)
+            return self.Prow[:, None] * K[None]
+
+        def encode(x):  # mode (b, a) at b * l1 + a, as the lattice propagator orders it
+            y = x.reshape(*x.shape[:-1], l2, l1)
+            return dct(dct(y, -1), -2).reshape(x.shape)
+
+        def decode(s):
+            y = s.reshape(*s.shape[:-1], l2, l1)
+            return idct(idct(y, -1), -2).reshape(s.shape)
+
+        super().__init__(obs, lam, "rows", build, nb=l1, bs=l2, encode=encode, decode=decode,
+                         perm=perm)
+
+    def _weighted_eigvec_diag(self, f):
+        _, U = self.eigh()  # (G, l1, l2, l2): block a, eigenvectors in columns
+        W = torch.matmul(self.U2, U)  # (G, l1, l2 rows r, l2 eigvecs j)
+        D = torch.matmul(W * W, f.reshape(self.G, self.l1, self.l2, 1))[..., 0]  # (G, l1 a, l2 r)
+        return torch.einsum("ca,gar->grc", self.U1 * self.U1, D).reshape(self.G, self.n)
