@@ -1,3 +1,5 @@
+import warnings
+
 import numpy as np
 import pytest
 import torch
@@ -194,3 +196,221 @@ def test_growing_objective_is_divergence_and_unknown_options_are_named():
         tf.reconstruct(obs, y, 1e-6, method="adam", lr=1e3, max_iter=50)
     with pytest.raises(TypeError, match="'direct' takes no option"):
         tf.reconstruct(obs, y, 1e-6, method="direct", tol=1e-3)
+
+
+# ------------------------------------------------------------------ honest convergence
+def _numpy_xstar(net, acc, T, rate, y, lam):
+    return _independent_minimiser(net, np.asarray(acc), T, rate, np.asarray(y, dtype=float), lam)
+
+
+def _dist(x, xstar):
+    x = np.asarray(x, dtype=float)
+    return np.linalg.norm(x - xstar, axis=-1) / np.linalg.norm(xstar, axis=-1)
+
+
+@pytest.mark.parametrize("method", ["auto", "direct", "cg"])
+def test_float32_refinement_lands_on_the_float64_minimiser(paper_grid, method):
+    net, obs, x, y = paper_grid
+    xstar = _numpy_xstar(net, obs.accessible, 50.0, 10.0, y.numpy(), 1e-6)
+    o32 = tf.Observer(net, net.first(30), dtype=torch.float32)
+    res = tf.reconstruct(o32, y.float(), 1e-6, method=method)
+    assert res.x0.dtype == torch.float32 and res.info["refine"]
+    d = float(_dist(res.x0.numpy(), xstar))
+    assert d <= 1e-6
+    assert res.converged.item() and d <= float(res.error_bound) <= 1e-3
+    assert float(res.residual) <= 1e-12  # recomputed in float64
+
+
+@pytest.mark.parametrize("method", ["direct", "cg"])
+def test_plain_float32_is_never_certified_when_it_is_wrong(paper_grid, method):
+    """Without refinement float32 lands percent-level away from x* (cond ~1.6e7): it must say so."""
+    net, obs, x, y = paper_grid
+    xstar = _numpy_xstar(net, obs.accessible, 50.0, 10.0, y.numpy(), 1e-6)
+    o32 = tf.Observer(net, net.first(30), dtype=torch.float32)
+    with pytest.warns(tf.AccuracyWarning, match="1/1 field"):
+        res = tf.reconstruct(o32, y.float(), 1e-6, method=method, refine=False)
+    d = float(_dist(res.x0.numpy(), xstar))
+    assert d > 1e-3  # genuinely wrong ...
+    assert not res.converged.item() and float(res.error_bound) >= d  # ... and flagged
+
+
+@pytest.mark.parametrize("lam", [0.0, 1e-12, 1e-8, 1e-4])
+@pytest.mark.parametrize("method", ["direct", "cg", "auto"])
+def test_error_bound_is_never_below_the_true_distance(lam, method):
+    net = tf.chain(12)
+    acc = [0, 1, 2]
+    obs = tf.Observer(net, acc, T=5.0)
+    x = tf.gaussian_field(net.positions)
+    y = obs.observe(x, noise=1e-3, generator=torch.Generator().manual_seed(1))
+    xstar = _numpy_xstar(net, acc, 5.0, 10.0, y.numpy(), lam) if lam else None
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", tf.AccuracyWarning)
+        try:
+            res = tf.reconstruct(obs, y, lam, method=method)
+        except DivergenceError:
+            assert lam == 0.0  # singular to working precision: refused, never a silent answer
+            return
+    if xstar is None:
+        assert not res.converged.item() and float(res.error_bound) == float("inf")
+        return
+    d = float(_dist(res.x0.numpy(), xstar))
+    assert float(res.error_bound) >= d
+    assert res.converged.item() == (float(res.error_bound) <= 1e-3)
+    if d > 1e-3:
+        assert not res.converged.item()
+
+
+def test_a_truncated_cg_run_is_not_converged_and_its_bound_holds(paper_grid):
+    net, obs, x, y = paper_grid
+    xstar = _numpy_xstar(net, obs.accessible, 50.0, 10.0, y.numpy(), 1e-6)
+    with pytest.warns(tf.AccuracyWarning):
+        res = tf.reconstruct(obs, y, 1e-6, method="cg", max_iter=20)
+    d = float(_dist(res.x0.numpy(), xstar))
+    assert not res.converged.item() and float(res.error_bound) >= d
+    # the recomputed residual, not CG's recurrence: it matches an independent one
+    L = net.dense_laplacian().numpy()
+    G = dense_gramian(L, obs.accessible.numpy(), 50.0, 10.0)
+    b = (G + 1e-6 * np.eye(net.n)) @ xstar
+    r = np.linalg.norm(b - (G + 1e-6 * np.eye(net.n)) @ res.x0.numpy()) / np.linalg.norm(b)
+    assert float(res.residual) == pytest.approx(r, rel=1e-6)
+
+
+@pytest.mark.parametrize("method", ["lbfgs", "adam"])
+def test_optimisers_that_stall_are_not_called_converged(paper_grid, method):
+    net, obs, x, y = paper_grid
+    xstar = _numpy_xstar(net, obs.accessible, 50.0, 10.0, y.numpy(), 1e-6)
+    with pytest.warns(tf.AccuracyWarning):
+        res = tf.reconstruct(obs, y, 1e-6, method=method, max_iter=100)
+    d = float(_dist(res.x0.numpy(), xstar))
+    assert d > 1e-3 and not res.converged.item() and float(res.error_bound) >= d
+
+
+def test_results_say_which_route_ran(paper_grid):
+    net, obs, x, y = paper_grid
+    assert tf.reconstruct(obs, y).route == "direct/rows"
+    assert tf.reconstruct(obs, y, method="cg", operator="sweep").route == "cg/sweep"
+    scattered = tf.Observer(net, [0, 13, 27, 44, 58, 71, 99])
+    assert tf.reconstruct(scattered, scattered.observe(x), 1e-3).route == "direct/modal"
+    cheb = tf.Observer(tf.grid(4), [0, 1, 2, 3], T=2.0, propagator="chebyshev")
+    assert tf.reconstruct(cheb, cheb.observe(torch.rand(16, dtype=F64)), 1e-2).route == "cg/sweep"
+
+
+# ------------------------------------------------------------------ unobservable parts
+def test_unobservable_components_are_refused_or_returned_at_the_prior():
+    # two components: a chain 0-1-2-3 (robot 0 read) and a triangle 4-5-6 nobody reads, plus
+    # an isolated robot 7
+    net = tf.from_edges([(0, 1), (1, 2), (2, 3), (4, 5), (5, 6), (4, 6)], 8)
+    obs = tf.Observer(net, [0], T=4.0)
+    x = torch.arange(8, dtype=F64) / 8
+    y = obs.observe(x)
+    with pytest.raises(ValueError, match=r"4 robot\(s\) \(first: \[4, 5, 6, 7\]\)"):
+        tf.reconstruct(obs, y, 1e-4)
+    prior = torch.full((8,), 0.25, dtype=F64)
+    for method in ("direct", "cg"):
+        res = tf.reconstruct(obs, y, 1e-4, method=method, prior=prior, unobservable="prior")
+        assert res.unobservable.tolist() == [False] * 4 + [True] * 4
+        assert torch.equal(res.x0[4:], prior[4:])
+        # the observed component is the minimiser of its own problem (numpy, 4 robots)
+        sub = tf.from_edges([(0, 1), (1, 2), (2, 3)], 4)
+        ref = _independent_minimiser(sub, np.array([0]), 4.0, 10.0, y.numpy(), 1e-4, prior[:4].numpy())
+        np.testing.assert_allclose(res.x0[:4].numpy(), ref, rtol=1e-7)
+        assert res.converged.item()
+    assert tf.unobservable_robots(obs).tolist() == [[False] * 4 + [True] * 4]
+    assert not tf.unobservable_robots(tf.Observer(tf.grid(3), [4], T=1.0)).any()
+
+
+# ------------------------------------------------------------------ option validation
+@pytest.mark.parametrize("method, opts, exc, match", [
+    ("cg", {"tol": float("nan")}, ValueError, "tol must be a finite number > 0"),
+    ("adam", {"tol": float("nan")}, ValueError, "tol must be a finite number > 0"),
+    ("cg", {"tol": 0.0}, ValueError, "tol must be a finite number > 0"),
+    ("cg", {"max_iter": 0}, ValueError, "max_iter must be an integer >= 1"),
+    ("cg", {"max_iter": 2.5}, TypeError, "max_iter must be an integer"),
+    ("lbfgs", {"history_size": 0}, ValueError, "history_size must be an integer >= 1"),
+    ("adam", {"lr": -1.0}, ValueError, "lr .* must be a finite number > 0"),
+    ("adam", {"lr": True}, TypeError, "lr .* must be a real number"),
+    ("cg", {"log_every": -1}, ValueError, "log_every must be an integer >= 0"),
+    ("cg", {"tol": "1e-3"}, TypeError, "tol must be a real number"),
+])
+def test_every_option_is_validated_with_its_name(method, opts, exc, match):
+    net = tf.grid(3)
+    obs = tf.Observer(net, [0, 1, 2], T=1.0)
+    y = obs.observe(torch.ones(9))
+    with pytest.raises(exc, match=match):
+        tf.reconstruct(obs, y, 1e-3, method=method, **opts)
+
+
+def test_lam_refinement_and_threshold_are_validated():
+    net = tf.grid(3)
+    obs = tf.Observer(net, [0, 1, 2], T=1.0)
+    y = obs.observe(torch.ones(9))
+    with pytest.raises(TypeError, match="lam must be a number"):
+        tf.reconstruct(obs, y, True)
+    with pytest.raises(ValueError, match="lam must be a finite number >= 0"):
+        tf.reconstruct(obs, y, float("inf"))
+    with pytest.raises(TypeError, match="refine must be"):
+        tf.reconstruct(obs, y, 1e-3, refine="yes")
+    with pytest.raises(ValueError, match="max_error_bound"):
+        tf.reconstruct(obs, y, 1e-3, max_error_bound=0)
+    with pytest.raises(ValueError, match="unobservable must be"):
+        tf.reconstruct(obs, y, 1e-3, unobservable="zero")
+
+
+# ------------------------------------------------------------------ solver behaviour
+def test_log_every_reports_progress(paper_grid, caplog):
+    _, obs, _, y = paper_grid
+    with caplog.at_level("INFO", logger="torchfield"):
+        res = tf.reconstruct(obs, y, 1e-6, method="cg", log_every=50)
+    lines = [r.message for r in caplog.records if "cg iteration" in r.message]
+    assert len(lines) == int(res.iterations) // 50
+    assert lines[0].startswith("cg iteration 50: 1/1 fields active, max rel. residual")
+
+
+def test_warm_start_from_the_minimiser_needs_no_iteration(paper_grid):
+    _, obs, _, y = paper_grid
+    xstar = tf.reconstruct(obs, y, 1e-6, method="direct").x0
+    res = tf.reconstruct(obs, y, 1e-6, method="cg", x_init=xstar, tol=1e-10)
+    assert int(res.iterations) == 0 and res.converged.item()
+    cold = tf.reconstruct(obs, y, 1e-6, method="cg", tol=1e-10)
+    assert int(cold.iterations) > 50
+
+
+def test_cg_stall_stops_a_field_at_its_floor(paper_grid, caplog):
+    _, obs, _, y = paper_grid
+    with caplog.at_level("WARNING", logger="torchfield"):
+        res = tf.reconstruct(obs, y, 1e-6, method="cg", tol=1e-30, stall=5, max_iter=5000)
+    assert res.info["stalled"] == 1 and int(res.iterations) < 5000
+    assert any("stalled" in r.message for r in caplog.records)
+
+
+def test_lam_zero_with_a_matrix_free_operator_is_never_certified():
+    """At lam = 0 nothing bounds lambda_min(G) from below without the spectrum: no bound, so
+    never 'converged', however small the residual."""
+    net = tf.grid(4)
+    obs = tf.Observer(net, [0, 1], T=2.0)
+    y = obs.observe(tf.gaussian_field(net.positions))
+    with pytest.warns(tf.AccuracyWarning, match="up to inf"):
+        res = tf.reconstruct(obs, y, 0.0, method="cg", operator="sweep")
+    assert not res.converged.item() and float(res.error_bound) == float("inf")
+
+
+@pytest.mark.parametrize("prop, tol", [("rk4", 1e-11), ("chebyshev", 1e-13)])
+def test_polynomial_gradients_against_a_dense_scipy_reference(prop, tol):
+    """grad J = (G + lam I) x - b - lam p with G and b from scipy's expm: independent of the
+    propagator's polynomial."""
+    import scipy.linalg
+
+    net = tf.random_geometric(15, 0.45, seed=4)
+    acc = [0, 3, 8]
+    T, rate, lam = 2.0, 10.0, 1e-2
+    obs = tf.Observer(net, acc, T=T, rate=rate, propagator=prop)
+    x = torch.randn(net.n, dtype=F64)
+    y = torch.randn(round(T * rate) + 1, 3, dtype=F64)
+    p = torch.randn(net.n, dtype=F64)
+    g = obs.gradient(x, y, lam, prior=p)
+    L = net.dense_laplacian().numpy()
+    G = dense_gramian(L, acc, T, rate)
+    w = trapezoid(round(T * rate), rate)
+    b = sum(w[m] * scipy.linalg.expm(-L * m / rate)[acc].T @ y[m].numpy() for m in range(len(w)))
+    ref = G @ x.numpy() - b + lam * (x.numpy() - p.numpy())
+    assert np.linalg.norm(g.numpy() - ref) <= 10 * tol * T * (np.linalg.norm(x) + np.linalg.norm(b)) + 1e-12

@@ -44,6 +44,11 @@ __all__ = ["SOLVERS", "AccuracyWarning", "DivergenceError", "Reconstruction", "r
 log = logging.getLogger("torchfield")
 
 
+#: Where lam alone cannot certify a result, forms holding G compute its spectrum for a
+#: sharper bound up to this N.
+SPECTRUM_FOR_BOUND_MAX_N = 4096
+
+
 class AccuracyWarning(UserWarning):
     """A reconstruction could not certify its accuracy (``error_bound`` above the threshold)."""
 
@@ -557,6 +562,12 @@ def reconstruct(obs: Observer, y, lam=1e-6, method: str = "auto", prior=None, x_
         if x_c.dtype != x.dtype:  # the returned field is the refined one rounded to float32
             extra_rel = ((x.double() - x_c).norm(dim=-1) / x_c.norm(dim=-1).clamp_min(1e-300))
         residual, bound, floor = _certify(obs_c, ne_c, y3c, lam, p3c, x_c, extra_rel)
+        if (bound > max_error_bound).any() and ne_c.has_matrix and "eigh" not in ne_c._cache \
+                and obs_c.n <= SPECTRUM_FOR_BOUND_MAX_N:
+            # lam alone bounds lambda_min(G + lam I) from below; G's own spectrum may do better
+            # (lam = 0 with every mode observed). An eigendecomposition costs what the solve did.
+            ne_c.eigh()
+            residual, bound, floor = _certify(obs_c, ne_c, y3c, lam, p3c, x_c, extra_rel)
         J, g = obs._gradient(x, y3, lam, p3)
     final = int(iters.max()) if iters.numel() else 0
     _check(x, f"{method} result", final)

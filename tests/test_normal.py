@@ -1,0 +1,138 @@
+"""Every form of G + lam I (torchfield.normal) agrees with a dense scipy reference and with the others."""
+
+import numpy as np
+import pytest
+import torch
+from conftest import dense_gramian
+
+import torchfield as tf
+from torchfield.normal import resolve_form
+
+F64 = torch.float64
+
+# (network, accessible set, propagator, forms that apply)
+CASES = {
+    "grid-rows": (lambda: tf.grid(5, 4), [0, 1, 2, 3, 4, 10, 11, 12, 13, 14], "spectral",
+                  ("sweep", "dense", "modal", "rows")),
+    "grid-rows-eigh": (lambda: tf.grid(4, 3), list(range(4)), "eigh", ("sweep", "dense", "modal", "rows")),
+    "grid-rows-expm": (lambda: tf.grid(4, 3), list(range(8)), "expm", ("sweep", "dense", "rows")),
+    "grid-scattered": (lambda: tf.grid(4, 5), [0, 6, 13, 19], "spectral", ("sweep", "dense", "modal")),
+    "chain": (lambda: tf.chain(12), [0, 5, 6], "spectral", ("sweep", "dense", "modal")),
+    "ring": (lambda: tf.ring(10), [0, 3], "spectral", ("sweep", "dense", "modal")),
+    "rgg-eigh": (lambda: tf.random_geometric(14, 0.45, seed=1), [0, 4, 9], "eigh", ("sweep", "dense", "modal")),
+    "rgg-chebyshev": (lambda: tf.random_geometric(14, 0.45, seed=1), [0, 4, 9], "chebyshev", ("sweep", "dense")),
+}
+T, RATE = 3.0, 10.0
+
+
+def _setup(name):
+    make, acc, prop, forms = CASES[name]
+    net = make()
+    obs = tf.Observer(net, acc, T=T, rate=RATE, propagator=prop)
+    G = dense_gramian(net.dense_laplacian().numpy(), np.asarray(acc), T, RATE)
+    return net, obs, G, forms
+
+
+@pytest.mark.parametrize("name", sorted(CASES))
+def test_every_form_agrees_with_a_dense_scipy_gramian(name):
+    net, obs, G, forms = _setup(name)
+    lam = 1e-3
+    A = G + lam * np.eye(net.n)
+    v = torch.randn(1, 3, net.n, dtype=F64)
+    Av = np.einsum("ij,bj->bi", A, v[0].numpy())
+    tol = 1e-9 if obs.propagator.exact else 1e-9  # chebyshev's default tol is 1e-13
+    for form in forms:
+        ne = obs.normal_equations(lam, form)
+        assert ne.form == form
+        np.testing.assert_allclose(ne.matvec(v)[0].numpy(), Av, rtol=tol, atol=tol * np.abs(Av).max())
+        if not ne.has_matrix:
+            with pytest.raises(NotImplementedError, match="matrix-free"):
+                ne.eigh()
+            continue
+        x = ne.solve(v)[0].numpy()
+        np.testing.assert_allclose(x, np.linalg.solve(A, v[0].numpy().T).T, rtol=1e-7, atol=1e-9 * np.abs(x).max())
+        g_ref = np.linalg.eigvalsh(G)
+        np.testing.assert_allclose(ne.eigvalsh()[0].numpy(), g_ref, atol=1e-10 * g_ref.max())
+        np.testing.assert_allclose(ne.diagonal()[0].numpy(), np.diag(G), rtol=1e-9, atol=1e-12)
+        np.testing.assert_allclose(ne.inverse_diagonal()[0].numpy(), np.diag(np.linalg.inv(A)), rtol=1e-8)
+        np.testing.assert_allclose(float(ne.logdet()[0]), np.linalg.slogdet(A)[1], rtol=1e-10)
+        c = ne.project(v)
+        assert torch.allclose(ne.unproject(c), v, atol=1e-12)  # orthonormal eigenbasis
+        # project diagonalises G: U^T G v = g * U^T v
+        g, _ = ne.eigh()
+        assert torch.allclose(ne.project(ne.gram(v)), g[:, None, :] * c, atol=1e-10)
+        # shift shares the eigendecomposition and gives the other lam's solve
+        ne2 = ne.shift(0.5)
+        assert ne2._cache is ne._cache
+        np.testing.assert_allclose(ne2.solve(v)[0].numpy(),
+                                   np.linalg.solve(G + 0.5 * np.eye(net.n), v[0].numpy().T).T, rtol=1e-9)
+
+
+@pytest.mark.parametrize("name", sorted(CASES))
+def test_bounds_hold(name):
+    net, obs, G, forms = _setup(name)
+    g = np.linalg.eigvalsh(G)
+    for form in forms:
+        ne = obs.normal_equations(1e-4, form)
+        assert float(ne.norm_bound()[0]) >= g.max()
+        assert float(ne.lower_bound()[0]) <= g.min() + 1e-4 + 1e-15
+        if ne.has_matrix:
+            ne.eigh()  # with the spectrum known, the bounds tighten and still hold
+            assert g.max() <= float(ne.norm_bound()[0]) <= g.max() * (1 + 1e-10)
+            assert float(ne.lower_bound()[0]) <= g.min() + 1e-4 + 1e-15
+
+
+def test_rhs_is_the_adjoint_of_the_data():
+    net, obs, G, _ = _setup("grid-scattered")
+    x = torch.randn(net.n, dtype=F64)
+    y = obs.observe(x)
+    ne = obs.normal_equations(0.0, "modal")
+    _, y3, *_ = obs._pair(x, y, 0.0, None)
+    # b = sum_m w_m Phi^m C^T y_m = G x for noise-free data
+    np.testing.assert_allclose(ne.rhs(y3)[0, 0].numpy(), G @ x.numpy(), rtol=1e-10)
+
+
+def test_topology_batch_forms_hold_one_matrix_per_topology():
+    nets = [tf.grid(4), tf.grid(4)]
+    acc = torch.tensor([[0, 1, 2, 3], [0, 5, 10, 15]])
+    obs = tf.Observer(nets, acc, T=2.0)
+    ne = obs.normal_equations(1e-2, "modal")
+    v = torch.randn(2, 2, 16, dtype=F64)
+    for g in range(2):
+        G = dense_gramian(nets[g].dense_laplacian().numpy(), acc[g].numpy(), 2.0, 10.0)
+        np.testing.assert_allclose(ne.matvec(v)[g].numpy(), v[g].numpy() @ (G + 1e-2 * np.eye(16)), rtol=1e-9)
+
+
+def test_auto_policy_and_refusals():
+    assert resolve_form(tf.Observer(tf.grid(10), tf.grid(10).first(30)), "auto") == "rows"
+    assert resolve_form(tf.Observer(tf.grid(10), [0, 11, 57]), "auto") == "modal"
+    cheb = tf.Observer(tf.grid(5), tf.grid(5).first(5), T=1.0, propagator="chebyshev")
+    assert resolve_form(cheb, "auto") == "sweep" and resolve_form(cheb, "matrix") == "dense"
+    with pytest.raises(ValueError, match="modal form needs a spectral propagator"):
+        resolve_form(cheb, "modal")
+    with pytest.raises(ValueError, match="whole rows"):
+        resolve_form(tf.Observer(tf.grid(4), [0, 1], T=1.0), "rows")
+    with pytest.raises(ValueError, match="unknown form 'magic'"):
+        resolve_form(cheb, "magic")
+    with pytest.raises(TypeError, match="lam must be a number"):
+        cheb.normal_equations(True)
+    with pytest.raises(ValueError, match="finite number >= 0"):
+        cheb.normal_equations(-1.0)
+
+
+def test_rows_form_works_chunk_by_chunk(monkeypatch):
+    """Blocks formed a chunk at a time (as at N = 10^6) give the same products and solves."""
+    from torchfield.normal import forms
+
+    net = tf.grid(6, 5)
+    obs = tf.Observer(net, net.first(12), T=2.0)
+    v = torch.randn(1, 2, net.n, dtype=F64)
+    whole = obs.normal_equations(1e-3, "rows")
+    ref_mv, ref_x = whole.matvec(v), whole.solve(v)
+    monkeypatch.setattr(forms, "CHUNK_ELEMENTS", 2 * 5 * 5)  # two blocks per chunk
+    monkeypatch.setattr(forms, "CACHE_ELEMENTS", 1)  # nothing kept between calls
+    obs2 = tf.Observer(net, net.first(12), T=2.0)
+    ne = obs2.normal_equations(1e-3, "rows")
+    assert not ne._keep
+    assert torch.allclose(ne.matvec(v), ref_mv, atol=1e-13)
+    assert torch.allclose(ne.solve(v), ref_x, atol=1e-10)
