@@ -142,7 +142,9 @@ def test_accessible_sets():
     assert len(net.ratio(0.3)) == 30 and len(net.ratio(0.001)) == 1
     r = net.random(12, seed=1)
     assert len(r.unique()) == 12 and torch.equal(r, net.random(12, seed=1))
-    assert tf.sensor_count(0.25, 10) == round(2.5)
+    # round half to even (SPEC §1's round, as Python's): 2.5 -> 2, 3.5 -> 4; never below 1
+    assert [tf.sensor_count(r, n) for r, n in [(0.25, 10), (0.35, 10), (0.3, 100), (1e-3, 10), (1.0, 7)]] \
+        == [2, 4, 30, 1, 7]
 
 
 @pytest.mark.parametrize("call,match", [

@@ -349,7 +349,10 @@ def test_w_o_of_the_paper_grid_is_beyond_float64():
     m = observability_metrics(obs, 1e-6)
     assert not m["W_resolved"] and m["W_cond"] > 1e15
     assert m["W_rank"] < 100
-    assert m["G_resolved"] and m["G_cond"] <= m["G_lambda_max"] / 1e-6 * (1 + 1e-12)
+    from conftest import dense_gramian
+
+    eG = np.linalg.eigvalsh(dense_gramian(tf.grid(10).dense_laplacian().numpy(), np.arange(30), 50.0, 10.0))
+    assert m["G_resolved"] and m["G_cond"] == pytest.approx((eG[-1] + 1e-6) / (max(eG[0], 0) + 1e-6), rel=1e-6)
     mb = observability_metrics(tf.Observer([tf.chain(100), tf.grid(10)], tf.grid(10).first(30)), 1e-6)
     assert mb["G_logdet"][1] == pytest.approx(m["G_logdet"], rel=1e-12)
     assert mb["W_trace"][0] > mb["W_trace"][1]

@@ -328,3 +328,41 @@ def test_block_caches_do_not_evict_the_modal_gramian():
         obs.propagator._powers(c)
     assert obs.propagator.modal_gramian(obs.M) is Gh
     assert sum(isinstance(k, int) for k in obs.propagator._ops) <= 8
+
+
+@pytest.mark.parametrize("make, exc, match", [
+    (lambda: tf.Observer(tf.grid(3), [0], T=True), TypeError, "observation horizon T must be a real number"),
+    (lambda: tf.Observer(tf.grid(3), [0], T="50"), TypeError, "observation horizon T must be a real number"),
+    (lambda: tf.Observer(tf.grid(3), [0], rate=True), TypeError, "sampling rate must be a real number"),
+    (lambda: tf.Observer(tf.grid(3), [0], T=1e9, rate=10.0), ValueError, "GiB per field; lower T or rate"),
+])
+def test_numbers_are_numbers(make, exc, match):
+    with pytest.raises(exc, match=match):
+        make()
+
+
+def test_noise_and_fields_must_be_real():
+    obs = tf.Observer(tf.grid(3), [0, 1], T=1.0)
+    with pytest.raises(TypeError, match="noise .* must be a real number"):
+        obs.observe(torch.ones(9), noise=True)
+    with pytest.raises(TypeError, match="x0 must be real"):
+        obs.observe(torch.ones(9, dtype=torch.complex128))
+    y = obs.observe(torch.ones(9))
+    with pytest.raises(TypeError, match="y must be real"):
+        tf.reconstruct(obs, y.to(torch.complex128), 1e-3)
+    with pytest.raises(TypeError, match="x0 must be real numbers"):
+        obs.observe(np.array(["a"] * 9))
+
+
+def test_network_constructors_refuse_what_they_would_silently_change():
+    import networkx as nx
+
+    with pytest.raises(TypeError, match=r"non-integer values such as \[1.7\]"):
+        tf.from_edges([(0, 1.7)], 3)
+    with pytest.raises(ValueError, match="1 robot\\(s\\) with NaN or inf"):
+        tf.from_edges([(0, 1)], 2, positions=[[0.0, float("nan")], [1.0, 1.0]])
+    g = nx.DiGraph([(0, 1), (1, 0), (1, 2)])
+    with pytest.raises(ValueError, match="directed.*symmetrize"):
+        tf.from_networkx(g)
+    net = tf.from_networkx(g, directed="symmetrize")
+    assert net.edges.tolist() == [[0, 1], [1, 2]] and net.weights.tolist() == [2.0, 1.0]

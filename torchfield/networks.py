@@ -18,6 +18,8 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
+from .memory import check_memory, estimate_bytes
+
 __all__ = [
     "Network",
     "chain",
@@ -92,7 +94,7 @@ class Network:
 
     @property
     def edges(self) -> torch.Tensor:
-        return self._lazy("edges", lambda: _LATTICE_EDGES[self.kind](*self.shape))
+        return self._lazy("edges", lambda: _LATTICE_EDGES[self.kind](*_check_lattice(self, "edges")))
 
     @property
     def weights(self) -> torch.Tensor:
@@ -100,7 +102,8 @@ class Network:
 
     @property
     def positions(self) -> torch.Tensor:
-        return self._lazy("positions", lambda: _LATTICE_POSITIONS[self.kind](*self.shape))
+        return self._lazy("positions",
+                          lambda: _LATTICE_POSITIONS[self.kind](*_check_lattice(self, "positions")))
 
     # ------------------------------------------------------------------ matrices
     def laplacian(self, dtype=_F64, device=None, layout: str = "sparse") -> torch.Tensor:
@@ -125,6 +128,9 @@ class Network:
         if layout == "csr":
             return to_csr(L)
         if layout == "dense":
+            check_memory(estimate_bytes(self.n, self.n, itemsize=torch.finfo(dtype).bits // 8),
+                         f"the dense {self.n} x {self.n} Laplacian of {self.name}",
+                         hint="use layout='sparse' or 'csr'")
             return L.to_dense()
         raise ValueError(f"unknown layout {layout!r}; expected 'sparse', 'csr' or 'dense'")
 
@@ -230,7 +236,7 @@ def to_csr(L: torch.Tensor) -> torch.Tensor:
 
 
 def sensor_count(rho: float, n: int) -> int:
-    """``k = round(rho * N)``, at least 1 (SPEC §1)."""
+    """``k = round(rho * N)``, at least 1 (SPEC §1); halves round to even, as Python's ``round``."""
     rho = float(rho)
     if not (0.0 < rho <= 1.0) or math.isnan(rho):
         raise ValueError(f"sensor ratio must satisfy 0 < ratio <= 1, got {rho}")
@@ -250,6 +256,20 @@ def _positive_int(value, what: str, minimum: int = 1) -> int:
     if isinstance(value, bool) or int(value) != value or int(value) < minimum:
         raise ValueError(f"{what} must be an integer >= {minimum}, got {value!r}")
     return int(value)
+
+
+def _check_lattice(net: Network, what: str) -> tuple:
+    """Refuse (MemoryLimitError) a lattice's edge list or positions too large to build; returns
+    the shape. Edges: an int64 pair per edge, with the index grid, the stacked pairs and their
+    sorted copy alive at once; positions: two float64 per robot, meshgrid and stack."""
+    n = net.n
+    if what == "edges":
+        nbytes = estimate_bytes(n) + estimate_bytes(2 * n, 2, copies=3)
+    else:
+        nbytes = estimate_bytes(n, 2, copies=3)
+    check_memory(nbytes, f"the {what} of {net.name} ({n} robots)",
+                 hint="its spectral analysis needs only the shape; build fewer robots for a simulation")
+    return net.shape
 
 
 def _lattice_positions(l1: int, l2: int) -> torch.Tensor:
@@ -352,6 +372,9 @@ def random_geometric(n: int, radius: float, seed: int = 0, connected: bool = Tru
     n = _positive_int(n, "number of robots n", 2)
     if not radius > 0:
         raise ValueError(f"radius must be > 0, got {radius}")
+    # cdist's n x n distances, triu_indices' 2 x n(n-1)/2 indices and their mask
+    check_memory(estimate_bytes(n, n, copies=2.2), f"random_geometric(n={n})'s pairwise distances",
+                 hint="fewer robots")
     g = torch.Generator().manual_seed(int(seed))
     for _ in range(max_tries):
         pos = torch.rand(n, 2, generator=g, dtype=_F64)
@@ -376,7 +399,18 @@ def from_edges(edges, n: int, weights=None, positions=None, name: str = "custom"
     indices and non-positive weights. Without ``positions`` robots sit on a line.
     """
     n = _positive_int(n, "number of robots n", 1)
-    e = torch.as_tensor(np.asarray(edges, dtype=np.int64).reshape(-1, 2))
+    raw = np.asarray(edges)
+    if raw.size:
+        if raw.dtype.kind not in "iuf":
+            raise TypeError(f"edge endpoints must be integer robot labels, got {raw.dtype} values")
+        flat = raw.reshape(-1).astype(float)
+        frac = ~np.isfinite(flat) | (flat != np.round(flat))
+        if frac.any():
+            raise TypeError("edge endpoints must be integer robot labels; got non-integer values "
+                            f"such as {flat[frac][:3].tolist()}")
+        if flat.size % 2:
+            raise ValueError(f"edges must be pairs (i, j); got {flat.size} endpoint values")
+    e = torch.as_tensor(raw.astype(np.int64).reshape(-1, 2))
     if e.numel() == 0:
         raise ValueError("a network needs at least one edge (got an empty edge list)")
     if (e < 0).any() or (e >= n).any():
@@ -400,14 +434,39 @@ def from_edges(edges, n: int, weights=None, positions=None, name: str = "custom"
         pos = torch.as_tensor(np.asarray(positions, dtype=np.float64))
         if pos.shape != (n, 2):
             raise ValueError(f"positions must have shape ({n}, 2), got {tuple(pos.shape)}")
+        if not torch.isfinite(pos).all():
+            raise ValueError(f"positions contain {int((~torch.isfinite(pos)).any(1).sum())} robot(s) "
+                             "with NaN or inf coordinates")
     return Network(n, e, w, pos, name, "general", ())
 
 
-def from_networkx(g, weight: str = "weight", pos: str = "pos", name: str | None = None) -> Network:
+def from_networkx(g, weight: str = "weight", pos: str = "pos", name: str | None = None,
+                  directed: str = "error") -> Network:
     """A network from a ``networkx`` graph; nodes are relabelled ``0..n-1`` in ``g.nodes`` order.
 
-    Edge attribute ``weight`` (default 1) and node attribute ``pos`` (optional) are used.
+    Edge attribute ``weight`` (default 1) and node attribute ``pos`` (optional) are used. The
+    consensus model needs an undirected graph: a directed one is refused unless
+    ``directed="symmetrize"``, which joins i and j when either edge exists (weights of the
+    two directions summed).
     """
+    if directed not in ("error", "symmetrize"):
+        raise ValueError(f"directed must be 'error' or 'symmetrize', got {directed!r}")
+    if g.is_directed():
+        if directed == "error":
+            raise ValueError("the graph is directed, but the consensus Laplacian needs an undirected "
+                             "one; pass directed='symmetrize' to join i and j when either edge exists")
+        sym = {}
+        for u, v, d in g.edges(data=True):
+            key = (u, v) if (u, v) in sym or (v, u) not in sym else (v, u)
+            sym[key] = sym.get(key, 0.0) + float(d.get(weight, 1.0))
+        import networkx as nx
+
+        h = nx.Graph()
+        h.add_nodes_from(g.nodes(data=True))
+        h.add_weighted_edges_from(((u, v, w) for (u, v), w in sym.items()), weight=weight)
+        g = h
+    if g.is_multigraph():
+        raise ValueError("multigraphs are not supported: merge parallel edges into one weighted edge")
     nodes = list(g.nodes)
     index = {v: i for i, v in enumerate(nodes)}
     edges = [(index[u], index[v]) for u, v in g.edges]
