@@ -103,6 +103,7 @@ def main(argv=None):
                                        out / "sweep_ratio_size.log"))
         step("seeds", lambda: multirun(["experiment=noise_seeds"], out / "sweep_noise_seeds", a.jobs,
                                        out / "sweep_noise_seeds.log"))
+    step("placement", lambda: placement_study(out / "placement", a.threads))
     total = time.perf_counter() - t_all
     report_path = write_report(out, R, times, total)
     print(f"[reproduce] wrote {report_path} in {total:.0f} s")
@@ -124,6 +125,50 @@ def _bounds_hold(tb: dict) -> bool:
     return all(lo <= ex * (1 + tol) and ex <= up * (1 + tol)
                for t in ("chain", "grid")
                for lo, ex, up in zip(tb[t]["lower"], tb[t]["exact"], tb[t]["upper"]))
+
+
+def placement_study(outdir: Path, threads: int) -> dict:
+    """Which robots to read (SPEC §8): the chosen sets and the error / criteria vs k, N = 100."""
+    from torchfield.analysis import placement_figure, placement_vs_k_figure
+
+    return {"sets": placement_figure(outdir), "vs_k": placement_vs_k_figure(outdir)}
+
+
+def _placement_section(w, P: dict, out: Path):
+    sets, vk = P["sets"], P["vs_k"]
+    s = sets["sets"]
+    w("## Which robots to read (beyond the paper; SPEC §8)\n")
+    w(f"The paper reads the first k = {sets['k']} robots. Keeping N = {sets['n']}, k = {sets['k']}, "
+      f"T = {sets['T']:g} s, {sets['rate']:g} Hz, lam = {sets['lam']:g} and the noiseless Gaussian field, "
+      "only *which* robots are read changes (exact minimiser x*; greedy + swap for each criterion, "
+      "`torchfield.placement.place_sensors`):\n")
+    w("| set | chain error | grid error | chain tr W_O (s) | grid tr W_O (s) | chain log det(G+λI) | grid log det(G+λI) |")
+    w("|---|---|---|---|---|---|---|")
+    for name in ("first", "spread", "trace", "dopt", "aopt", "eopt"):
+        c, g = s["chain"][name], s["grid"][name]
+        w(f"| {name} | {pct(c['error'])} | {pct(g['error'])} | {c['trace']:.2f} | {g['trace']:.2f} | "
+          f"{c['dopt']:.1f} | {g['dopt']:.1f} |")
+    c, g = s["chain"], s["grid"]
+    best_c = min(v["error"] for v in c.values())
+    best_g = min(v["error"] for v in g.values())
+    w(f"\nWith the paper's first {sets['k']} robots the chain errs {pct(c['first']['error'])} against the grid's "
+      f"{pct(g['first']['error'])}. With D-optimal robots the chain errs {pct(c['dopt']['error'])} and the grid "
+      f"{pct(g['dopt']['error'])}; evenly spread robots give {pct(c['spread']['error'])} and "
+      f"{pct(g['spread']['error'])}. **The paper's conclusion that a grid beats a chain is a statement about "
+      "reading the first k robots, not about the topologies**: read well-chosen robots and the chain "
+      f"reconstructs this field about as well as the grid (best of these sets: chain {pct(best_c)}, grid "
+      f"{pct(best_g)}). Maximising the trace of W_O, the paper's degree of observability, errs "
+      f"{pct(c['trace']['error'])} on the chain and {pct(g['trace']['error'])} on the grid: the trace does not "
+      "measure what the reconstruction needs.\n")
+    sp = vk["spearman"]
+    w(f"Across every set tried (first-k, {vk['seeds']} random, spread, D- and A-optimal; k = "
+      f"{', '.join(map(str, vk['ks']))}; both topologies), the Spearman rank correlation of each metric with "
+      f"the mean error over {vk['n_fields'] + 1} smooth fields (negative = predictive; A's sign flipped since it "
+      f"is minimised): tr W_O {sp['trace']:+.2f}, log det(G+λI) {sp['dopt']:+.2f}, tr (G+λI)^-1 "
+      f"{sp['aopt']:+.2f}, λ_min(G+λI) {sp['eopt']:+.2f}.\n")
+    for key in ("sets", "vs_k"):
+        png = Path(P[key]["files"]["png"])
+        w(f"Figure: [{rel(png, out)}]({rel(png, out)})\n")
 
 
 def write_report(out: Path, R: dict, times: dict, total: float) -> Path:
@@ -228,6 +273,9 @@ def write_report(out: Path, R: dict, times: dict, total: float) -> Path:
               f"[{pct(g['rel_error_ci_low'])}, {pct(g['rel_error_ci_high'])}] |")
         png = Path(res["files"].get("plot", ""))
         w(f"\nFigure: [{rel(png, out)}]({rel(png, out)})\n")
+
+    if "placement" in R:
+        _placement_section(w, R["placement"], out)
 
     w("## Timings\n")
     w("| step | seconds |")

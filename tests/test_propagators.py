@@ -143,3 +143,25 @@ def test_cuda_matches_cpu(prop):
     assert yc.device.type == "cuda"
     y = tf.Observer(net, net.first(10), T=2.0, propagator=prop).observe(x0)
     assert torch.allclose(yc.cpu(), y, atol=1e-11)
+
+
+def test_whole_row_reads_match_a_dense_reference_in_any_order():
+    """Grids read on whole rows take a cheaper read/scatter (an R x l2 product instead of the
+    full inverse transform); the series and the adjoint must not change."""
+    from conftest import dense_series
+
+    net = tf.grid(5, 4)
+    acc = torch.tensor([[12, 10, 11, 13, 14, 4, 0, 1, 2, 3], [15, 16, 17, 18, 19, 5, 6, 7, 8, 9]])
+    obs = tf.Observer([net, net], acc, T=2.0, propagator="spectral")
+    assert obs.propagator._rows is not None
+    x = torch.randn(2, 3, net.n, dtype=torch.float64)
+    y = obs.observe(x)
+    for g in range(2):
+        ref = dense_series(net.dense_laplacian().numpy(), acc[g].numpy(), x[g].numpy(), 2.0, 10.0)
+        np.testing.assert_allclose(y[g].numpy(), ref, atol=1e-13)
+        np.testing.assert_allclose(obs.select(g).observe(x[g]).numpy(), ref, atol=1e-13)
+    r = torch.randn_like(y)
+    x3, r3, *_ = obs._pair(x, r, 0.0, None)
+    lhs, rhs = (obs.forward(x3) * r3).sum(), (x3 * obs.adjoint(r3)).sum()
+    assert abs(float(lhs - rhs)) <= 1e-12 * float(lhs.abs())
+    assert tf.Observer(net, [0, 1, 2], T=1.0, propagator="spectral").propagator._rows is None

@@ -27,9 +27,13 @@ from .observability import (
     observability_metrics,
     trace_bounds,
 )
+from .noise import RULES as LAM_RULES
+from .noise import LamChoice, choose_lam
 from .normal import FORMS, NormalEquations, normal_equations
 from .observer import Observer
 from .ocean import open_netcdf, salinity, salinity_boxes, salinity_study
+from .placement import Placement, place_sensors, placement_criterion
+from .posterior import Posterior, posterior
 from .propagators import PROPAGATORS, make_propagator
 from .solvers import (
     SOLVERS,
@@ -44,14 +48,18 @@ __version__ = "0.1.0"
 
 __all__ = [
     "FORMS",
+    "LAM_RULES",
     "PROPAGATORS",
     "SOLVERS",
     "AccuracyWarning",
     "DivergenceError",
     "GriddedField",
+    "LamChoice",
     "Network",
     "NormalEquations",
     "Observer",
+    "Placement",
+    "Posterior",
     "Reconstruction",
     "chain",
     "dct",
@@ -63,12 +71,16 @@ __all__ = [
     "gramian_trace",
     "grid",
     "idct",
+    "choose_lam",
     "laplacian_energy",
     "make_propagator",
     "modal_weights",
     "normal_equations",
     "observability_metrics",
     "open_netcdf",
+    "place_sensors",
+    "placement_criterion",
+    "posterior",
     "random_geometric",
     "reconstruct",
     "ring",

@@ -268,3 +268,156 @@ def metrics_vs_error_figure(outdir, n: int = 100, ratios=None, T: float = 50.0, 
     rows = [[r[i], ks[i], name] + [per[name][key][i] for key in keys]
             for name in ("chain", "grid") for i in range(len(r))]
     return _finish(result, Path(outdir), f"metrics_vs_error_n{n}", fig, header, rows)
+
+
+# ------------------------------------------------------------------ which robots to read (SPEC §8)
+_SET_COLORS = {"first": "tab:gray", "random": "tab:olive", "spread": "tab:green", "trace": "tab:purple",
+               "dopt": "tab:blue", "aopt": "tab:orange", "eopt": "tab:red"}
+
+
+def _dense_errors(net, acc, X: torch.Tensor, T: float, rate: float, lam: float) -> np.ndarray:
+    """Relative errors of the exact minimisers x* (SPEC §3) for noiseless data of fields X (B, N).
+
+    Dense and modal: ``G = V ((V_S^T V_S) o K) V^T`` and ``b = G x0`` (noiseless data), so
+    ``x* = (G + lam I)^-1 G x0``; float64, one eigendecomposition of G per set.
+    """
+    from .normal.kernel import sampled_kernel
+
+    lam_v, V = torch.linalg.eigh(net.dense_laplacian())
+    M = round(T * rate)
+    K = sampled_kernel(lam_v, lam_v, M, 1.0 / rate)
+    VS = V[torch.as_tensor(acc, dtype=torch.long)]
+    G = V @ ((VS.T @ VS) * K) @ V.T
+    g, U = torch.linalg.eigh(0.5 * (G + G.T))
+    g = g.clamp_min(0.0)
+    c = X @ U
+    x = (c * (g / (g + lam))) @ U.T
+    return ((x - X).norm(dim=-1) / X.norm(dim=-1)).numpy()
+
+
+def _placed_sets(net, k: int, T: float, rate: float, lam: float, criteria, seeds: int) -> dict:
+    from .placement import place_sensors
+
+    sets = {"first": net.first(k), "spread": place_sensors(net, k, method="spread").accessible}
+    for s in range(seeds):
+        sets[f"random{s}"] = net.random(k, seed=s)
+    for crit in criteria:
+        sets[crit] = place_sensors(net, k, criterion=crit, T=T, rate=rate, lam=lam).accessible
+    return sets
+
+
+def placement_figure(outdir, n: int = 100, k: int = 30, T: float = 50.0, rate: float = 10.0,
+                     lam: float = 1e-6) -> dict:
+    """The robots each criterion reads, chain(n) and grid(√n x √n), with their reconstruction error.
+
+    Sets: the paper's first k, the spread baseline, and the greedy + swap choice of each
+    criterion of SPEC §8 (``trace`` is the continuous W_O of SPEC §4; the others the sampled
+    G of SPEC §3). Error: the exact minimiser for the noiseless Gaussian test field (SPEC §6).
+    Writes ``placement_n{n}_k{k}.{png,csv,json}``.
+    """
+    from .placement import placement_criterion
+
+    side = _square_side(n)
+    names = ["first", "spread", "trace", "dopt", "aopt", "eopt"]
+    per = {}
+    with _one_thread():
+        for net in (chain(n), grid(side)):
+            sets = _placed_sets(net, k, T, rate, lam, ["trace", "dopt", "aopt", "eopt"], seeds=0)
+            x = gaussian_field(net.positions)[None]
+            per[net.kind] = {
+                name: {"accessible": sets[name].tolist(),
+                       "error": float(_dense_errors(net, sets[name], x, T, rate, lam)[0]),
+                       **{c: float(placement_criterion(net, sets[name], c, T, rate, lam))
+                          for c in ("trace", "dopt", "aopt", "eopt")}}
+                for name in names}
+    fig, axes = plt.subplots(2, len(names), figsize=(3.0 * len(names), 6.4), constrained_layout=True)
+    for row, net in enumerate((chain(n), grid(side))):
+        P = net.positions.numpy()
+        E = net.edges.numpy()
+        for col, name in enumerate(names):
+            ax = axes[row, col]
+            ax.plot(P[E].transpose(2, 1, 0)[0], P[E].transpose(2, 1, 0)[1], "-", color="0.85", lw=0.8)
+            ax.scatter(P[:, 0], P[:, 1], s=8, color="0.6", zorder=2)
+            acc = np.array(per[net.kind][name]["accessible"])
+            ax.scatter(P[acc, 0], P[acc, 1], s=30, color=_SET_COLORS[name], zorder=3)
+            ax.set_title(f"{net.kind}: {name}\nerror {100 * per[net.kind][name]['error']:.2f} %", fontsize=9)
+            ax.set_xticks([])
+            ax.set_yticks([])
+            ax.set_aspect("equal")
+    fig.suptitle(f"Which {k} of {n} robots to read (T = {T:g} s, {rate:g} Hz, lam = {lam:g}; "
+                 "Gaussian field, noiseless, exact x*)", fontsize=10)
+    result = {"n": n, "k": k, "T": float(T), "rate": float(rate), "lam": float(lam), "sets": per}
+    header = ["topology", "set", "error", "trace", "dopt", "aopt", "eopt", "accessible"]
+    rows = [[t, name, per[t][name]["error"], per[t][name]["trace"], per[t][name]["dopt"],
+             per[t][name]["aopt"], per[t][name]["eopt"], " ".join(map(str, per[t][name]["accessible"]))]
+            for t in per for name in names]
+    return _finish(result, Path(outdir), f"placement_n{n}_k{k}", fig, header, rows)
+
+
+def placement_vs_k_figure(outdir, n: int = 100, ks=(10, 20, 30, 40, 50), T: float = 50.0,
+                          rate: float = 10.0, lam: float = 1e-6, seeds: int = 5,
+                          n_fields: int = 20) -> dict:
+    """Criterion and reconstruction error vs k for first-k / random / spread / placed sets.
+
+    chain(n) and grid(√n x √n); placed = greedy + swap for ``dopt`` and ``aopt`` (SPEC §8);
+    random = the mean over ``seeds`` seeded sets. Error: mean relative error of the exact
+    minimiser over the Gaussian test field and ``n_fields`` random Gaussian bumps (random
+    centres in [0.15, 0.85]^2, widths in [0.08, 0.25]), noiseless. ``spearman``: rank
+    correlation of each metric (tr W_O, log det, tr inverse, lambda_min of G + lam I) with the
+    error over every set, k and topology pooled: which metric predicts the error across *sets*.
+    Writes ``placement_vs_k_n{n}.{png,csv,json}``.
+    """
+    from .placement import placement_criterion
+
+    side = _square_side(n)
+    ks = [int(k) for k in ks]
+    gen = torch.Generator().manual_seed(7)
+    crit_keys = ("trace", "dopt", "aopt", "eopt")
+    rows, per = [], {}
+    with _one_thread():
+        for net in (chain(n), grid(side)):
+            c = 0.15 + 0.7 * torch.rand(n_fields, 2, generator=gen, dtype=torch.float64)
+            w = 0.08 + 0.17 * torch.rand(n_fields, generator=gen, dtype=torch.float64)
+            X = torch.cat([gaussian_field(net.positions)[None],
+                           torch.exp(-((net.positions[None] - c[:, None]) ** 2).sum(-1) / (2 * w[:, None] ** 2))])
+            per[net.kind] = {}
+            for k in ks:
+                sets = _placed_sets(net, k, T, rate, lam, ["dopt", "aopt"], seeds)
+                for name, acc in sets.items():
+                    err = float(_dense_errors(net, acc, X, T, rate, lam).mean())
+                    vals = {ck: float(placement_criterion(net, acc, ck, T, rate, lam)) for ck in crit_keys}
+                    rows.append([net.kind, k, name, err] + [vals[ck] for ck in crit_keys])
+                    group = "random" if name.startswith("random") else name
+                    per[net.kind].setdefault(group, {}).setdefault(k, []).append({"error": err, **vals})
+    spearman = {}
+    err_all = [r[3] for r in rows]
+    for j, ck in enumerate(crit_keys):
+        x = [r[4 + j] for r in rows]
+        rho = _spearman(x, err_all)
+        spearman[ck] = -rho if ck == "aopt" else rho  # aopt is minimised: flip so negative = predictive
+    curves = {t: {g: {"k": ks, **{key: [float(np.mean([d[key] for d in per[t][g][k]])) for k in ks]
+                                  for key in ("error",) + crit_keys}}
+                  for g in per[t]} for t in per}
+    fig, axes = plt.subplots(2, 2, figsize=(11, 8), constrained_layout=True)
+    for row, t in enumerate(("chain", "grid")):
+        for g, cur in curves[t].items():
+            axes[row, 0].plot(ks, cur["error"], "o-", color=_SET_COLORS[g], label=g, ms=4)
+            axes[row, 1].plot(ks, cur["dopt"], "o-", color=_SET_COLORS[g], label=g, ms=4)
+        axes[row, 0].set_yscale("log")
+        axes[row, 0].set_ylabel(f"{t}: mean relative error")
+        axes[row, 1].set_ylabel(f"{t}: log det(G + lam I)")
+        for ax in axes[row]:
+            ax.set_xlabel("k (robots read)")
+            ax.grid(True, which="both", alpha=0.3)
+    axes[0, 0].legend(fontsize=8)
+    sp = ", ".join(f"{key} {v:+.2f}" for key, v in spearman.items())
+    fig.suptitle(f"N = {n}, T = {T:g} s, {rate:g} Hz, lam = {lam:g}, noiseless, {n_fields + 1} fields. "
+                 f"Spearman with the error over all sets (negative = predictive; aopt sign flipped): {sp}",
+                 fontsize=9)
+    result = {"n": n, "ks": ks, "T": float(T), "rate": float(rate), "lam": float(lam), "seeds": seeds,
+              "n_fields": n_fields, "curves": curves, "spearman": spearman}
+    header = ["topology", "k", "set", "mean_error"] + list(crit_keys)
+    return _finish(result, Path(outdir), f"placement_vs_k_n{n}", fig, header, rows)
+
+
+__all__ += ["placement_figure", "placement_vs_k_figure"]

@@ -290,6 +290,18 @@ class Observer:
             end = start
         return p  # in the propagator's state coordinates (modal for spectral propagators)
 
+    def data_rhs(self, y3: torch.Tensor) -> torch.Tensor:
+        """``sum_m w_m exp(-L t_m) C^T y_m`` (G, B, N) for series y (G, B, M+1, k): one adjoint sweep.
+
+        The last series' result is kept (while that tensor is unchanged), as a solve and
+        its certificate need it twice."""
+        memo = self.__dict__.get("_rhs_memo")
+        if memo is not None and memo[0] is y3 and memo[1] == y3._version:
+            return memo[2]
+        b = self.adjoint(self.weighted(y3))
+        self._rhs_memo = (y3, y3._version, b)
+        return b
+
     def weighted(self, r3):
         return r3 * self.weights[:, None]
 
@@ -494,6 +506,7 @@ class Observer:
         new.propagator = self.propagator.select(g)
         new._forms = {}  # forms hold the batch's observer; rebuilt (cheaply) on demand
         new._twins = {}
+        new._rhs_memo = None
         return new
 
     def __repr__(self):

@@ -503,6 +503,20 @@ def _hartley(x: torch.Tensor, dim: int) -> torch.Tensor:
     return X.real - X.imag
 
 
+def whole_rows(acc: torch.Tensor, l1: int, l2: int) -> list[torch.Tensor] | None:
+    """For a grid(l1, l2) and accessible sets (G, k): the rows (sorted) of each set when every
+    set is a union of whole rows, else None."""
+    out = []
+    for row in acc.cpu():
+        if row.numel() % l1:
+            return None
+        rows = torch.unique(row // l1)
+        if rows.numel() * l1 != row.numel():
+            return None
+        out.append(rows)
+    return out
+
+
 class LatticePropagator(_ModalPropagator):
     """Exact O(N log N) propagator for chains and grids (DCT-II) and rings and tori (Hartley).
 
@@ -523,6 +537,21 @@ class LatticePropagator(_ModalPropagator):
         self.kind, self.shape = first.kind, first.shape
         lam = first.analytic_eigenvalues(dtype, device)
         self._set_spectrum(lam.expand(self.G, self.n))
+        self._rows = None
+        if self.kind == "grid":
+            l1, l2 = self.shape
+            rows = whole_rows(self.acc, l1, l2)
+            if rows is not None:
+                # Reading whole rows R: C V s needs the row transform only at R (an R x l2
+                # product), not the full 2-D inverse transform of every state.
+                U2 = dct(torch.eye(l2, dtype=dtype, device=device), -1)  # U2[r, b]
+                self._rows = torch.stack([U2[r.to(device)] for r in rows])  # (G, R, l2)
+                R = rows[0].numel()
+                slot = torch.empty(self.G, l2, dtype=torch.long)
+                for g, r in enumerate(rows):
+                    slot[g, r] = torch.arange(R)
+                a = self.acc.cpu()
+                self._slots = (slot.gather(1, a // l1) * l1 + a % l1).to(device)  # (G, k)
 
     def _transform(self, x, inverse: bool):
         if self.kind in ("ring", "torus"):
@@ -540,6 +569,36 @@ class LatticePropagator(_ModalPropagator):
 
     def decode(self, s):
         return self._transform(s, inverse=True)
+
+    def select(self, g):
+        new = super().select(g)
+        if self._rows is not None:
+            g = range(self.G)[g]
+            new._rows, new._slots = self._rows[g : g + 1], self._slots[g : g + 1]
+        return new
+
+    def _row_ops(self, dim):
+        U = self._rows.reshape(self.G, *([1] * (dim - 2)), *self._rows.shape[1:])  # (G, .., R, l2)
+        return U, self._slots.reshape(self.G, *([1] * (dim - 2)), self.k)
+
+    def read(self, s):
+        if self._rows is None:
+            return super().read(s)
+        l1, l2 = self.shape
+        U, slots = self._row_ops(s.dim())
+        y = idct(torch.matmul(U, s.reshape(*s.shape[:-1], l2, l1)), -1)  # (..., R, l1)
+        y = y.reshape(*s.shape[:-1], -1)
+        return torch.gather(y, -1, slots.expand(*y.shape[:-1], self.k))
+
+    def scatter(self, r):
+        if self._rows is None:
+            return super().scatter(r)
+        l1, l2 = self.shape
+        U, slots = self._row_ops(r.dim())
+        X = torch.zeros(*r.shape[:-1], self.k, dtype=r.dtype, device=r.device)
+        X.scatter_(-1, slots.expand(*r.shape), r)
+        X = dct(X.reshape(*r.shape[:-1], -1, l1), -1)  # (..., R, l1)
+        return torch.matmul(U.transpose(-1, -2), X).reshape(*r.shape[:-1], self.n)
 
 
 PROPAGATORS = {

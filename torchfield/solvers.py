@@ -61,7 +61,7 @@ class Reconstruction:
     ----------
     x0 : (*lead, N)       the reconstructed initial field.
     objective : (*lead,)  final J.
-    grad_norm : (*lead,)  final ``||grad J||``, recomputed.
+    grad_norm : (*lead,)  final ``||grad J|| = ||(G + lam I) x - b||``, recomputed.
     residual : (*lead,)   ``||(G + lam I) x - b|| / ||b||`` of the normal equations, recomputed
         at the end (in float64 where refinement ran), not the solver's own recurrence.
     error_bound : (*lead,) a bound on ``||x0 - x*|| / ||x*||``, ``x*`` the exact minimiser of J
@@ -238,9 +238,10 @@ def _direct(obs: Observer, y3, lam, p3, x3, ne):
         ne = obs.normal_equations(lam, "matrix")
     b = ne.rhs(y3, p3)
     x = ne.solve(b)
-    # One step of iterative refinement in working precision: cheap, and it removes most of
-    # the factorisation's backward error on ill-conditioned problems.
-    x = x + ne.solve(b - ne.matvec(x))
+    if ne.factor_cached():
+        # One step of iterative refinement in working precision: cheap with the factor kept
+        # (O(N^2)), and it removes most of the factorisation's backward error.
+        x = x + ne.solve(b - ne.matvec(x))
     zeros = torch.zeros(x.shape[:2], dtype=torch.long, device=x.device)
     return x, zeros, [], {"form": ne.form}
 
@@ -352,7 +353,7 @@ def unobservable_robots(obs: Observer) -> torch.Tensor:
     acc = obs.propagator.acc.cpu()
     out = torch.zeros(obs.G, obs.n, dtype=torch.bool)
     for g, net in enumerate(obs.networks):
-        if net.is_connected:
+        if net.is_lattice or net.is_connected:  # lattices are connected by construction
             continue
         e = net.edges.numpy()
         A = coo_matrix((torch.ones(len(e)).numpy(), (e[:, 0], e[:, 1])), shape=(net.n, net.n))
@@ -407,7 +408,7 @@ def _certify(obs_c: Observer, ne_c, y3c, lam, p3c, x_c, extra_rel=None):
     if extra_rel is not None:
         bound = bound + extra_rel
     tiny = torch.finfo(torch.float64).tiny
-    return rn / bn.clamp_min(tiny), bound, slack / bn.clamp_min(tiny)
+    return rn / bn.clamp_min(tiny), bound, slack / bn.clamp_min(tiny), rn
 
 
 # ------------------------------------------------------------------- mixed precision
@@ -561,14 +562,16 @@ def reconstruct(obs: Observer, y, lam=1e-6, method: str = "auto", prior=None, x_
         extra_rel = None
         if x_c.dtype != x.dtype:  # the returned field is the refined one rounded to float32
             extra_rel = ((x.double() - x_c).norm(dim=-1) / x_c.norm(dim=-1).clamp_min(1e-300))
-        residual, bound, floor = _certify(obs_c, ne_c, y3c, lam, p3c, x_c, extra_rel)
+        residual, bound, floor, gnorm = _certify(obs_c, ne_c, y3c, lam, p3c, x_c, extra_rel)
         if (bound > max_error_bound).any() and ne_c.has_matrix and "eigh" not in ne_c._cache \
                 and obs_c.n <= SPECTRUM_FOR_BOUND_MAX_N:
             # lam alone bounds lambda_min(G + lam I) from below; G's own spectrum may do better
             # (lam = 0 with every mode observed). An eigendecomposition costs what the solve did.
             ne_c.eigh()
-            residual, bound, floor = _certify(obs_c, ne_c, y3c, lam, p3c, x_c, extra_rel)
-        J, g = obs._gradient(x, y3, lam, p3)
+            residual, bound, floor, gnorm = _certify(obs_c, ne_c, y3c, lam, p3c, x_c, extra_rel)
+        # J in residual form (one forward sweep: no cancellation near the minimum); the
+        # gradient is -(b - A x), whose norm the certificate has just computed.
+        J, _ = obs._objective(x, y3, lam, p3)
     final = int(iters.max()) if iters.numel() else 0
     _check(x, f"{method} result", final)
     _check(J, f"{method} objective", final)
@@ -584,7 +587,7 @@ def reconstruct(obs: Observer, y, lam=1e-6, method: str = "auto", prior=None, x_
         x0=lead.out(x, tail=1),
         method=method,
         objective=lead.out(J, tail=0),
-        grad_norm=lead.out(g.norm(dim=-1), tail=0),
+        grad_norm=lead.out(gnorm.to(x.device, x.dtype), tail=0),
         residual=lead.out(residual.to(x.device), tail=0),
         error_bound=lead.out(bound.to(x.device), tail=0),
         iterations=lead.out(iters, tail=0),
@@ -638,7 +641,7 @@ def _reconstruct_with_rule(obs, y, y3, rule, sigma, p3, lead, mask, method, t0, 
         bound = torch.empty_like(lam_f)
         for lv in lam_f.unique():
             sel = lam_f == lv
-            r_, b_, _ = _certify(obs, ne.shift(float(lv)), y3, float(lv), p3, x)
+            r_, b_, _, _ = _certify(obs, ne.shift(float(lv)), y3, float(lv), p3, x)
             residual[sel], bound[sel] = r_[sel], b_[sel]
         J, gr = obs._gradient(x, y3, 0.0, p3)
         J = J + 0.5 * lam_f.to(J.dtype) * ((x - p3) ** 2).sum(-1)

@@ -22,7 +22,8 @@ import torch
 
 from ..propagators import _ModalPropagator
 from .base import DivergenceError, NormalEquations, check_lam
-from .forms import BlockForm, RowsForm, SweepForm, whole_rows
+from ..propagators import whole_rows
+from .forms import BlockForm, RowsForm, SweepForm
 from .kernel import sampled_kernel
 
 __all__ = ["FORMS", "MATRIX_MAX_N", "DivergenceError", "NormalEquations", "check_lam",

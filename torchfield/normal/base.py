@@ -80,10 +80,14 @@ class NormalEquations:
 
     def rhs(self, y3: torch.Tensor, prior3: torch.Tensor | None = None) -> torch.Tensor:
         """``b = sum_m w_m exp(-L t_m) C^T y_m + lam prior`` for y (G, B, M+1, k): (G, B, N)."""
-        b = self.obs.adjoint(self.obs.weighted(y3))
+        b = self.obs.data_rhs(y3)
         if self.lam and prior3 is not None:
             b = b + self.lam * prior3
         return b
+
+    def factor_cached(self) -> bool:
+        """Whether a factorisation at this lam is kept, so that another solve is O(N^2)."""
+        return ("chol", self.lam) in self._cache
 
     def shift(self, lam: float) -> NormalEquations:
         """The same G at another ``lam``; cached factorisations are shared, not recomputed."""

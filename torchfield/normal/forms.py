@@ -24,6 +24,7 @@ import torch
 
 from ..dct import dct, idct
 from ..networks import path_eigenvalues
+from ..propagators import whole_rows
 from .base import DivergenceError, NormalEquations
 from .kernel import sampled_kernel
 
@@ -191,20 +192,6 @@ class BlockForm(NormalEquations):
                 total += 2 * torch.log(torch.diagonal(L, dim1=-2, dim2=-1).double()).sum((-2, -1))
             return total
         return super().logdet()
-
-
-def whole_rows(acc: torch.Tensor, l1: int, l2: int) -> list[torch.Tensor] | None:
-    """For a grid(l1, l2) and accessible sets (G, k): the rows of each set when every set is a
-    union of whole rows, else None."""
-    out = []
-    for row in acc.cpu():
-        if row.numel() % l1:
-            return None
-        rows = torch.unique(row // l1)
-        if rows.numel() * l1 != row.numel():
-            return None
-        out.append(rows)
-    return out
 
 
 class RowsForm(BlockForm):

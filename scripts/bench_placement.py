@@ -1,0 +1,311 @@
+#!/usr/bin/env python
+"""Sensor placement (SPEC §8): speed, gaps to the exhaustive optimum, and whether it matters.
+
+    python scripts/bench_placement.py                           # every section, prints the tables
+    python scripts/bench_placement.py --sections speed --large  # include k = 250 at N = 2500
+    python scripts/bench_placement.py --sections exhaustive,matter --json out.json
+
+Sections:
+
+``speed``       greedy and swap-refinement times (one intra-op thread), the lazy greedy beside
+                the default (every gain kept current by rank-r updates), and the topology batch
+                (G = 32 random geometric graphs of N = 100) against one call per graph.
+``exhaustive``  grid(4x4), chain(16), rgg(16) at k = 4, 6: greedy, greedy + swap, and greedy +
+                swap + 10 random restarts against the optimum over all subsets, per criterion.
+``matter``      the paper's case (chain(100), grid(10x10), k = 30, lam = 1e-6): reconstruction
+                error of first-k / random / spread / placed sets on the Gaussian bump (noiseless)
+                and, with noise sigma = 1e-3, 1e-2, the mean over 20 random smooth fields (one
+                Gaussian bump each, random centre and width) and noise seeds, at the fixed lam
+                and at the lam chosen by GCV (SPEC §7) when ``torchfield.noise.choose_lam`` is
+                present. Optional: PySensors' SSPOR (QR pivoting on a POD basis of 500 random
+                smooth fields), when ``pysensors`` is installed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import itertools
+import json
+import math
+import platform
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+import torchfield as tf  # noqa: E402
+from torchfield.normal.kernel import sampled_kernel  # noqa: E402
+from torchfield.placement import place_sensors, placement_criterion  # noqa: E402
+
+T, RATE, LAM = 50.0, 10.0, 1e-6
+
+
+def _median_time(fn, repeats):
+    times, out = [], None
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        out = fn()
+        times.append(time.perf_counter() - t0)
+    return statistics.median(times), out
+
+
+# ------------------------------------------------------------------------------ speed
+def speed(large: bool, repeats: int):
+    rows = []
+    cases = [(tf.chain(100), 30), (tf.grid(10), 30), (tf.random_geometric(100, 0.2, seed=0), 30),
+             (tf.chain(400), 40), (tf.grid(20), 40), (tf.random_geometric(400, 0.1, seed=0), 40)]
+    if large:
+        cases.append((tf.grid(50), 250))
+    for net, k in cases:
+        big = net.n > 1000
+        reps = 1 if net.n >= 400 else repeats
+        tg, g = _median_time(lambda: place_sensors(net, k, refine=None), reps)
+        row = {"network": net.name, "N": net.n, "k": k, "rank": g.rank, "greedy_s": tg,
+               "greedy_evaluations": g.evaluations}
+        if not big:
+            tl, lz = _median_time(lambda: place_sensors(net, k, refine=None, lazy=True), reps)
+            row.update(lazy_s=tl, lazy_evaluations=lz.evaluations,
+                       lazy_same=lz.order.tolist() == g.order.tolist())
+            ts, s = _median_time(lambda: place_sensors(net, k), 1)
+            row.update(swap_extra_s=ts - tg, swaps=s.swaps, passes=s.passes,
+                       logdet_greedy=g.value, logdet_swap=s.value)
+        rows.append(row)
+        print(f"  {row}", flush=True)
+    # topology batch
+    nets = [tf.random_geometric(100, 0.2, seed=s) for s in range(32)]
+    tb, batch = _median_time(lambda: place_sensors(nets, 30, refine=None), 1)
+    tl, loop = _median_time(lambda: [place_sensors(n, 30, refine=None) for n in nets], 1)
+    same = all(a.accessible.tolist() == b.accessible.tolist() for a, b in zip(batch, loop))
+    tbs, _ = _median_time(lambda: place_sensors(nets, 30), 1)
+    batch_row = {"G": 32, "N": 100, "k": 30, "batch_greedy_s": tb, "loop_greedy_s": tl,
+                 "batch_greedy_swap_s": tbs, "same_sets": same}
+    print(f"  {batch_row}", flush=True)
+    return {"rows": rows, "batch": batch_row}
+
+
+def speed_table(res) -> str:
+    out = ["| network | N | k | rank r | greedy | evaluations | lazy greedy | lazy evaluations | "
+           "swap extra | swaps (passes) | log det greedy -> swap |",
+           "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|"]
+    for r in res["rows"]:
+        lazy = (f"{r['lazy_s']:.2f} s" + ("" if r["lazy_same"] else " (differs)")) if "lazy_s" in r else "—"
+        swap = f"{r['swap_extra_s']:.2f} s" if "swap_extra_s" in r else "not run"
+        sw = f"{r['swaps']} ({r['passes']})" if "swaps" in r else "—"
+        ld = (f"{r['logdet_greedy']:.2f} -> {r['logdet_swap']:.2f}" if "logdet_swap" in r else "—")
+        out.append(f"| {r['network']} | {r['N']} | {r['k']} | {r['rank']} | {r['greedy_s']:.2f} s | "
+                   f"{r['greedy_evaluations']} | {lazy} | {r.get('lazy_evaluations', '—')} | {swap} | "
+                   f"{sw} | {ld} |")
+    b = res["batch"]
+    out.append("")
+    out.append(f"Topology batch, G = {b['G']} random geometric graphs (N = {b['N']}, radius 0.2), "
+               f"k = {b['k']}: greedy as one call {b['batch_greedy_s']:.2f} s, one call per graph "
+               f"{b['loop_greedy_s']:.2f} s (same sets: {b['same_sets']}); with swap refinement "
+               f"{b['batch_greedy_swap_s']:.2f} s.")
+    return "\n".join(out)
+
+
+# ------------------------------------------------------------------------- exhaustive
+def exhaustive():
+    rows = []
+    nets = [tf.grid(4), tf.chain(16), tf.random_geometric(16, 0.45, seed=1)]
+    for net in nets:
+        for k in (4, 6):
+            sets = torch.tensor(list(itertools.combinations(range(net.n), k)))
+            for crit in ("dopt", "aopt", "eopt", "trace"):
+                v = placement_criterion(net, sets, crit, T, RATE, LAM)
+                best = float(v.min() if crit == "aopt" else v.max())
+                row = {"network": net.name, "k": k, "criterion": crit, "optimum": best}
+                runs = {"greedy": dict(refine=None), "greedy+swap": dict(),
+                        "greedy+swap+10 restarts": dict(restarts=10, seed=0)}
+                for name, kw in runs.items():
+                    p = place_sensors(net, k, criterion=crit, **kw)
+                    row[name] = p.value
+                    row[name + " gap"] = (best - p.value if crit != "aopt" else p.value - best)
+                    row[name + " rel"] = row[name + " gap"] / abs(best)
+                rows.append(row)
+    return rows
+
+
+def exhaustive_table(rows) -> str:
+    out = ["| network | k | criterion | optimum | greedy | greedy + swap | + 10 restarts |",
+           "|---|---:|---|---:|---:|---:|---:|"]
+
+    def cell(r, name):
+        rel, gap = r[name + " rel"], r[name + " gap"]
+        if rel <= 1e-9:
+            return "optimal"
+        if r["criterion"] == "dopt":  # a log det: report the gap in nats and as a det ratio
+            return f"-{gap:.3g} (det x{math.exp(-gap):.3g})"
+        return f"{100 * rel:.3g} % worse"
+
+    for r in rows:
+        out.append(f"| {r['network']} | {r['k']} | {r['criterion']} | {r['optimum']:.6g} | "
+                   f"{cell(r, 'greedy')} | {cell(r, 'greedy+swap')} | {cell(r, 'greedy+swap+10 restarts')} |")
+    return "\n".join(out)
+
+
+# ----------------------------------------------------------------------------- matter
+def _smooth_fields(pos: torch.Tensor, B: int, seed: int) -> torch.Tensor:
+    g = torch.Generator().manual_seed(seed)
+    c = 0.15 + 0.7 * torch.rand(B, 2, generator=g, dtype=torch.float64)
+    w = 0.08 + 0.17 * torch.rand(B, generator=g, dtype=torch.float64)
+    return torch.exp(-((pos[None] - c[:, None]) ** 2).sum(-1) / (2 * w[:, None] ** 2))
+
+
+def _solver(net, acc):
+    """Exact dense solve of (G + lam I) x = b from the modal form (SPEC §3, §4)."""
+    lam_v, V = torch.linalg.eigh(net.dense_laplacian())
+    M, h = round(T * RATE), 1.0 / RATE
+    t = torch.arange(M + 1, dtype=torch.float64) * h
+    w = torch.full((M + 1,), h, dtype=torch.float64)
+    w[0] = w[-1] = h / 2
+    E = torch.exp(-t[:, None] * lam_v[None])  # (M+1, N)
+    VS = V[acc]
+    K = sampled_kernel(lam_v, lam_v, M, h)
+    G = V @ ((VS.T @ VS) * K) @ V.T
+    g, U = torch.linalg.eigh(0.5 * (G + G.T))
+
+    def solve(y, lam):  # y (B, M+1, k); lam float or (B,)
+        b = ((w[:, None] * E)[None] * (y @ VS)).sum(1) @ V.T  # (B, N)
+        lam = torch.as_tensor(lam, dtype=torch.float64).reshape(-1, 1)
+        return ((b @ U) / (g[None] + lam)) @ U.T
+
+    return solve
+
+
+def _pysensors_set(net, k, seed=0):
+    try:
+        import pysensors as ps
+    except ImportError:
+        return None
+    X = _smooth_fields(net.positions, 500, seed=1000 + seed).numpy()
+    model = ps.SSPOR(basis=ps.basis.SVD(n_basis_modes=k), n_sensors=k)
+    model.fit(X)
+    return torch.as_tensor(np.sort(model.get_selected_sensors()[:k]), dtype=torch.long)
+
+
+def matter(n_fields: int = 20, sigmas=(1e-3, 1e-2)):
+    try:
+        from torchfield.noise import choose_lam
+    except ImportError:
+        choose_lam = None
+    out = {"noiseless": [], "noisy": [], "gcv": choose_lam is not None}
+    for net in (tf.chain(100), tf.grid(10)):
+        k = 30
+        sets = {"first": net.first(k)}
+        for s in range(5):
+            sets[f"random{s}"] = net.random(k, seed=s)
+        sets["spread"] = place_sensors(net, k, method="spread").accessible
+        for crit in ("dopt", "aopt", "eopt", "trace"):
+            sets[crit] = place_sensors(net, k, criterion=crit, T=T, rate=RATE, lam=LAM).accessible
+        pys = _pysensors_set(net, k)
+        if pys is not None:
+            sets["pysensors"] = pys
+        x_bump = tf.gaussian_field(net.positions)[None]
+        X = _smooth_fields(net.positions, n_fields, seed=7)
+        for name, acc in sets.items():
+            obs = tf.Observer(net, acc, T=T, rate=RATE)
+            solve = _solver(net, acc)
+            metrics = {c: float(placement_criterion(net, acc, c, T, RATE, LAM))
+                       for c in ("dopt", "aopt", "eopt", "trace")}
+            xb = solve(obs.observe(x_bump), LAM)
+            eb = float((xb - x_bump).norm() / x_bump.norm())
+            ef = ((solve(obs.observe(X), LAM) - X).norm(dim=1) / X.norm(dim=1)).mean().item()
+            out["noiseless"].append({"network": net.name, "set": name, "bump": eb, "fields": ef,
+                                     **metrics})
+            for sigma in sigmas:
+                gen = torch.Generator().manual_seed(11)
+                y = obs.observe(X, noise=sigma, generator=gen)
+                e_fix = ((solve(y, LAM) - X).norm(dim=1) / X.norm(dim=1))
+                row = {"network": net.name, "set": name, "sigma": sigma,
+                       "fixed_mean": e_fix.mean().item(), "fixed_std": e_fix.std().item()}
+                if choose_lam is not None:
+                    lam_g = choose_lam(obs, y, "gcv").lam
+                    e_g = ((solve(y, lam_g) - X).norm(dim=1) / X.norm(dim=1))
+                    row.update(gcv_mean=e_g.mean().item(), gcv_std=e_g.std().item(),
+                               gcv_lam_median=float(lam_g.median()))
+                out["noisy"].append(row)
+            print(f"  {net.name} {name}: bump {100 * eb:.3f} %, fields {100 * ef:.3f} %", flush=True)
+    return out
+
+
+def _collapse_random(rows, keys):
+    """Rows of random0..random4 -> one 'random (mean of 5)' row per network (and sigma)."""
+    out, groups = [], {}
+    for r in rows:
+        if r["set"].startswith("random"):
+            groups.setdefault((r["network"], r.get("sigma")), []).append(r)
+        else:
+            out.append(r)
+    for (net, sigma), rs in groups.items():
+        agg = {"network": net, "set": f"random (mean of {len(rs)})"}
+        if sigma is not None:
+            agg["sigma"] = sigma
+        for key in keys:
+            if key in rs[0]:
+                agg[key] = statistics.fmean(r[key] for r in rs)
+        out.append(agg)
+    order = ["first", "random", "spread", "trace", "dopt", "aopt", "eopt", "pysensors"]
+    return sorted(out, key=lambda r: (r["network"], r.get("sigma", 0),
+                                      [i for i, o in enumerate(order) if r["set"].startswith(o)][0]))
+
+
+def matter_tables(res) -> str:
+    out = ["Noiseless (lam = 1e-6): error on the paper's bump and mean over 20 random bumps; the "
+           "set's criteria.", "",
+           "| network | set | bump error | 20 fields, mean error | tr W_O (s) | log det(G+λI) | "
+           "tr (G+λI)^-1 | λ_min(G+λI) |", "|---|---|---:|---:|---:|---:|---:|---:|"]
+    for r in _collapse_random(res["noiseless"], ["bump", "fields", "dopt", "aopt", "eopt", "trace"]):
+        out.append(f"| {r['network']} | {r['set']} | {100 * r['bump']:.3f} % | {100 * r['fields']:.3f} % | "
+                   f"{r['trace']:.2f} | {r['dopt']:.1f} | {r['aopt']:.3g} | {r['eopt']:.3g} |")
+    out += ["", "Noisy, mean relative error (± std) over 20 random bumps, one noise seed each:", ""]
+    head = "| network | set | sigma | lam = 1e-6 |" + (" lam by GCV | median GCV lam |" if res["gcv"] else "")
+    out += [head, "|---|---|---:|---:|" + ("---:|---:|" if res["gcv"] else "")]
+    for r in _collapse_random(res["noisy"], ["fixed_mean", "fixed_std", "gcv_mean", "gcv_std",
+                                             "gcv_lam_median"]):
+        line = (f"| {r['network']} | {r['set']} | {r['sigma']:g} | {100 * r['fixed_mean']:.2f} % "
+                f"± {100 * r['fixed_std']:.2f} |")
+        if res["gcv"]:
+            line += f" {100 * r['gcv_mean']:.2f} % ± {100 * r['gcv_std']:.2f} | {r['gcv_lam_median']:.2g} |"
+        out.append(line)
+    return "\n".join(out)
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--sections", default="speed,exhaustive,matter")
+    ap.add_argument("--large", action="store_true", help="speed: include k = 250 at N = 2500")
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--json", type=Path, default=None, help="also write the raw numbers here")
+    a = ap.parse_args(argv)
+    torch.set_num_threads(1)
+    print(f"# torch {torch.__version__}, {platform.processor() or platform.machine()}, 1 thread")
+    res = {}
+    for section in a.sections.split(","):
+        t0 = time.perf_counter()
+        print(f"[{section}]", flush=True)
+        if section == "speed":
+            res[section] = speed(a.large, a.repeats)
+            print(speed_table(res[section]))
+        elif section == "exhaustive":
+            res[section] = exhaustive()
+            print(exhaustive_table(res[section]))
+        elif section == "matter":
+            res[section] = matter()
+            print(matter_tables(res[section]))
+        else:
+            raise SystemExit(f"unknown section {section!r}")
+        print(f"[{section}] {time.perf_counter() - t0:.0f} s", flush=True)
+    if a.json:
+        a.json.write_text(json.dumps(res, indent=1, default=float))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

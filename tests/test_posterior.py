@@ -1,0 +1,225 @@
+"""The posterior of SPEC §7: mean, std and covariance against dense numpy, draws, calibration,
+bad input."""
+
+import numpy as np
+import pytest
+import scipy.linalg
+import torch
+from conftest import dense_gramian, trapezoid
+
+import torchfield as tf
+import torchfield.posterior as tp
+from torchfield.noise import choose_lam
+from torchfield.posterior import posterior
+
+F64 = torch.float64
+
+
+def _dense(net, acc, T, rate, y, lam, sigma, prior=None):
+    """Independent reference: mean, std, covariance from scipy expm sums and a dense inverse."""
+    L = net.dense_laplacian().numpy()
+    G = dense_gramian(L, acc, T, rate)
+    M = round(T * rate)
+    w = trapezoid(M, rate)
+    p = np.zeros(net.n) if prior is None else prior
+    b = sum(w[m] * scipy.linalg.expm(-L * m / rate)[acc].T @ y[m] for m in range(M + 1))
+    Ainv = np.linalg.inv(G + lam * np.eye(net.n))
+    cov = sigma ** 2 / rate * Ainv
+    return Ainv @ (b + lam * p), np.sqrt(np.diag(cov)), cov
+
+
+CASES = {
+    "grid_rows": (lambda: tf.grid(4, 5), lambda n: n.first(8)),       # whole rows -> "rows" form
+    "grid_modal": (lambda: tf.grid(4, 3), lambda n: [0, 5, 10]),      # scattered -> "modal"
+    "chain": (lambda: tf.chain(10), lambda n: [0, 1]),
+    "ring_eigh": (lambda: tf.random_geometric(9, 0.6, seed=1), lambda n: [0, 4]),
+}
+
+
+@pytest.mark.parametrize("case", sorted(CASES))
+def test_mean_std_cov_match_a_dense_inverse(case):
+    make, pick = CASES[case]
+    net = make()
+    acc = list(map(int, pick(net)))
+    T, rate, lam, sigma = 3.0, 10.0, 1e-3, 0.02
+    obs = tf.Observer(net, acc, T=T, rate=rate)
+    gen = torch.Generator().manual_seed(5)
+    x = torch.randn(3, net.n, generator=gen, dtype=F64)
+    y = obs.observe(x, noise=sigma, generator=gen)
+    prior = torch.linspace(0, 1, net.n, dtype=F64)
+    post = posterior(obs, y, lam, sigma, prior=prior)
+    assert post.std.shape == (net.n,) and post.mean.shape == (3, net.n) and post.shared
+    for f in range(3):
+        mean, std, cov = _dense(net, acc, T, rate, y[f].numpy(), lam, sigma, prior.numpy())
+        np.testing.assert_allclose(post.mean[f].numpy(), mean, rtol=1e-8, atol=1e-10 * np.abs(mean).max())
+        np.testing.assert_allclose(post.std.numpy(), std, rtol=1e-8)
+        np.testing.assert_allclose(post.cov.numpy(), cov, rtol=1e-7, atol=1e-10 * np.abs(cov).max())
+    lo, hi = post.interval(0.9)
+    z = 1.6448536269514722
+    torch.testing.assert_close(hi - post.mean, z * post.std.expand(3, -1), rtol=1e-12, atol=0)
+    torch.testing.assert_close(post.mean - lo, z * post.std.expand(3, -1), rtol=1e-12, atol=0)
+
+
+def test_mean_equals_reconstruct():
+    net = tf.grid(5)
+    obs = tf.Observer(net, net.first(10), T=5.0, rate=10.0)
+    x = tf.gaussian_field(net.positions)
+    y = obs.observe(x, noise=1e-3, generator=torch.Generator().manual_seed(0))
+    post = posterior(obs, y, 1e-4, 1e-3)
+    r = tf.reconstruct(obs, y, lam=1e-4, method="direct")
+    torch.testing.assert_close(post.mean, r.x0, rtol=1e-9, atol=1e-12)
+
+
+def test_per_field_lam_from_a_rule():
+    net = tf.chain(12)
+    obs = tf.Observer(net, [0, 1, 2], T=4.0, rate=10.0)
+    gen = torch.Generator().manual_seed(2)
+    x = torch.randn(4, 12, generator=gen, dtype=F64) * 0.3
+    y = obs.observe(x, noise=0.01, generator=gen)
+    post = posterior(obs, y, "gcv", 0.01)
+    c = choose_lam(obs, y, rule="gcv")
+    torch.testing.assert_close(post.lam, c.lam, rtol=0, atol=0)
+    assert post.rule == "gcv" and post.std.shape == (4, 12) and not post.shared
+    for f in range(4):
+        one = posterior(obs, y[f], float(c.lam[f]), 0.01)
+        torch.testing.assert_close(post.std[f], one.std, rtol=1e-10, atol=0)
+        # GCV picks lam ~ 2e-10 for some of these fields: cond(G + lam I) ~ 1e9 amplifies the
+        # rounding of a batched vs a single product to ~1e-9 relative in the mean
+        torch.testing.assert_close(post.mean[f], one.mean, rtol=1e-7, atol=0)
+        torch.testing.assert_close(post.cov[f], one.cov, rtol=1e-9, atol=1e-16)
+    # many distinct lam on the modal form: the squared-eigenvector route
+    lam = torch.logspace(-5, -2, 8, dtype=F64)
+    y8 = obs.observe(torch.randn(8, 12, generator=gen, dtype=F64), noise=0.01, generator=gen)
+    post = posterior(obs, y8, lam, 0.01)
+    for f in (0, 7):
+        torch.testing.assert_close(post.std[f], posterior(obs, y8[f], float(lam[f]), 0.01).std,
+                                   rtol=1e-9, atol=0)
+
+
+def test_topology_batch_gives_one_std_per_network():
+    nets = [tf.chain(9), tf.grid(3)]
+    obs = tf.Observer(nets, [0, 1], T=3.0, rate=10.0)
+    y = obs.observe(torch.randn(2, 5, 9, dtype=F64), noise=0.01)
+    post = posterior(obs, y, 1e-3, 0.01)
+    assert post.std.shape == (2, 9) and post.mean.shape == (2, 5, 9)
+    for g, net in enumerate(nets):
+        _, std, _ = _dense(net, [0, 1], 3.0, 10.0, y[g, 0].numpy(), 1e-3, 0.01)
+        np.testing.assert_allclose(post.std[g].numpy(), std, rtol=1e-8)
+    lo, hi = post.interval()
+    assert lo.shape == (2, 5, 9)
+
+
+def test_draws_have_the_posterior_mean_and_covariance():
+    net = tf.grid(3, 2)
+    obs = tf.Observer(net, [0], T=3.0, rate=10.0)
+    y = obs.observe(torch.randn(2, 6, dtype=F64), noise=0.05)
+    post = posterior(obs, y, 1e-2, 0.05)
+    n = 40000
+    s = post.sample(n, generator=torch.Generator().manual_seed(0))
+    assert s.shape == (n, 2, 6)
+    d = s[:, 1] - post.mean[1]
+    emp = d.T @ d / n
+    scale = float(post.cov.diagonal().max())
+    # sampling error of a covariance entry ~ sqrt(2 / n) * scale = 0.007 scale: 6 of them
+    assert float((emp - post.cov).abs().max()) < 0.045 * scale
+    assert float(d.mean(0).abs().max()) < 6 * (scale / n) ** 0.5
+    again = post.sample(n, generator=torch.Generator().manual_seed(0))
+    assert torch.equal(s, again)
+
+
+def _coverage(net, acc, T, rate, sigma, lam, fields, seed):
+    """Fields from the prior x0 ~ N(0, sigma^2 h / lam I), i.i.d. noise sigma on every sample:
+    the share of robot values inside their 95 % intervals, pooled."""
+    obs = tf.Observer(net, acc, T=T, rate=rate)
+    gen = torch.Generator().manual_seed(seed)
+    x0 = torch.randn(fields, net.n, generator=gen, dtype=F64) * (sigma ** 2 / rate / lam) ** 0.5
+    y = obs.observe(x0, noise=sigma, generator=gen)
+    post = posterior(obs, y, lam, sigma)
+    lo, hi = post.interval(0.95)
+    return float(((x0 >= lo) & (x0 <= hi)).double().mean())
+
+
+@pytest.mark.parametrize("net, acc", [(tf.chain(16), [0, 1]), (tf.grid(4), [0, 1, 2, 3])],
+                         ids=["chain16", "grid4"])
+def test_95_percent_intervals_are_calibrated(net, acc):
+    """>= 10^4 robot-draws (1024 fields x 16 robots): coverage within 94-96 %."""
+    cov = _coverage(net, acc, 5.0, 10.0, 0.01, 1e-3, 1024, seed=11)
+    assert 0.94 <= cov <= 0.96, cov
+    pred = _predicted_coverage(net, acc, 5.0, 10.0, 0.01, 1e-3)
+    assert abs(cov - pred) < 0.005, (cov, pred)  # binomial sd of 16384 draws: 0.0017
+
+
+def _predicted_coverage(net, acc, T, rate, sigma, lam, level_z=1.959963984540054):
+    """The coverage the 95 % intervals must have against i.i.d. noise sigma on *every* sample.
+
+    The error x* - x0 has covariance sigma^2 A^-1 [sum_m w_m^2 G_m + lam h I] A^-1 (A = G + lam I,
+    G_m = Phi_m^T C^T C Phi_m), below Sigma = sigma^2 h A^-1 because w_0 = w_M = h/2 (SPEC §7).
+    Returns the mean over robots of P(|error_i| <= z Sigma_ii^(1/2))."""
+    from statistics import NormalDist
+
+    L = net.dense_laplacian().numpy()
+    M = round(T * rate)
+    h = 1.0 / rate
+    w = trapezoid(M, rate)
+    G = np.zeros_like(L)
+    W2 = np.zeros_like(L)
+    for m in range(M + 1):
+        E = scipy.linalg.expm(-L * m * h)[acc]
+        G += w[m] * E.T @ E
+        W2 += w[m] ** 2 * E.T @ E
+    Ainv = np.linalg.inv(G + lam * np.eye(net.n))
+    claimed = sigma ** 2 * h * np.diag(Ainv)
+    true = sigma ** 2 * np.diag(Ainv @ (W2 + lam * h * np.eye(net.n)) @ Ainv)
+    nd = NormalDist()
+    return float(np.mean([2 * nd.cdf(level_z * np.sqrt(c / t)) - 1 for c, t in zip(claimed, true)]))
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("topology", ["grid", "chain"])
+def test_calibration_on_the_papers_case(topology):
+    """N = 100, k = 30, T = 50 s, 10 Hz; 1000 fields = 10^5 robot-draws per lam.
+
+    The empirical coverage equals the coverage predicted from the exact error covariance. At
+    lam = 1e-3 it lies in 94-96 %. At the paper's lam = 1e-6 the grid's intervals cover 96.1 %:
+    the half-weight of the first sample, which reads the accessible robots directly, makes
+    Sigma conservative for them by far more than O(1/M) once the prior no longer dominates."""
+    net = tf.grid(10) if topology == "grid" else tf.chain(100)
+    acc = list(range(30))
+    for lam in (1e-6, 1e-3):
+        cov = _coverage(net, acc, 50.0, 10.0, 0.01, lam, 1000, seed=12)
+        pred = _predicted_coverage(net, acc, 50.0, 10.0, 0.01, lam)
+        assert abs(cov - pred) < 0.003, (lam, cov, pred)
+        assert pred >= 0.95  # conservative, never over-confident
+        if lam == 1e-3:
+            assert 0.94 <= cov <= 0.96, (lam, cov)
+
+
+def test_bad_input_raises_clear_errors(monkeypatch):
+    net = tf.chain(6)
+    obs = tf.Observer(net, [0], T=2.0, rate=10.0)
+    y = obs.observe(torch.randn(6, dtype=F64), noise=0.01)
+    for bad in (0.0, -0.1, float("nan"), float("inf")):
+        with pytest.raises(ValueError, match="sigma"):
+            posterior(obs, y, 1e-3, bad)
+    with pytest.raises(ValueError, match="sigma"):
+        posterior(obs, y, 1e-3, None)
+    for bad in (0.0, -1e-3, float("nan")):
+        with pytest.raises(ValueError, match="lam"):
+            posterior(obs, y, bad, 0.01)
+    with pytest.raises(TypeError, match="lam"):
+        posterior(obs, y, True, 0.01)
+    with pytest.raises(ValueError, match="unknown rule"):
+        posterior(obs, y, "best", 0.01)
+    with pytest.raises(TypeError, match="Observer"):
+        posterior(None, y, 1e-3, 0.01)
+    post = posterior(obs, y, 1e-3, 0.01)
+    for bad in (0.0, 1.0, 1.5):
+        with pytest.raises(ValueError, match="level"):
+            post.interval(bad)
+    for bad in (0, -1, 2.5, True):
+        with pytest.raises(ValueError, match="draws"):
+            post.sample(bad)
+    monkeypatch.setattr(tp, "COV_MAX_N", 4)
+    assert post.cov is None
+    with pytest.raises(ValueError, match="covariance"):
+        post.covariance()

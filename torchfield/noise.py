@@ -1,0 +1,443 @@
+"""Choosing the Tikhonov weight lam from noisy data (SPEC §7).
+
+:func:`choose_lam` evaluates a rule's curve for every field of a batch and returns the lam
+it picks, per field. Every rule needs only the eigenvalues ``g`` of the sampled Gramian ``G``
+and the coordinates ``beta`` of the data in G's eigenbasis, so one eigendecomposition serves
+every lam and every field (the cost per lam is O(N) per field)::
+
+    beta  = U^T (b0 - G p),      b0 = sum_m w_m exp(-L t_m) C^T y_m,   p = the prior
+    x_lam - p = U diag(1 / (g + lam)) beta
+    rho(lam)  = ||y - C Phi p||_w^2 - sum_i beta_i^2 (g_i + 2 lam) / (g_i + lam)^2
+    eta(lam)  = ||x_lam - p|| = (sum_i beta_i^2 / (g_i + lam)^2)^(1/2)
+    t(lam)    = sum_i g_i / (g_i + lam)
+
+``||y - C Phi p||_w^2 = sum_m w_m ||y_m - C exp(-L t_m) p||^2`` is computed directly (a forward
+sweep of the prior, none for the zero prior), never from an expanded quadratic.
+
+Rules (SPEC §7; ``n_d = (M + 1) k``, ``s^2 = sigma^2 h``, ``h = 1 / rate``):
+
+``"gcv"``          minimise ``V = n_d rho / (n_d - t)^2``.
+``"discrepancy"``  the largest lam with ``rho <= tau^2 sigma^2 k sum_m w_m`` (needs sigma).
+``"lcurve"``       the maximum signed curvature of ``(log rho^(1/2), log eta)`` as a curve in
+                   ``log lam``, from closed-form derivatives (no finite differences).
+``"evidence"``     maximise ``log p(y | lam) = -1/2 [(rho + lam eta^2)/s^2 + sum_i log(1 + g_i/lam)]
+                   - (n_d/2) log(2 pi s^2)``; without sigma, ``s^2 = (rho + lam eta^2) / n_d``
+                   is profiled out.
+
+With ``lams=None`` the rule is evaluated on a log grid from ``1e-14`` to ``1e2`` times
+``||G||`` (5 points per decade) and the optimum is then refined between its grid
+neighbours (golden section on ``log lam`` for gcv, lcurve and evidence; bisection of the
+monotone ``rho`` for the discrepancy principle), so the answer is not limited to the grid.
+With ``lams`` given, the answer is exactly the rule's choice on that grid.
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+from dataclasses import dataclass, field
+
+import torch
+
+from .observer import Observer, check_number
+
+__all__ = ["RULES", "LamChoice", "choose_lam", "default_lams", "select_lam", "spectral_data"]
+
+#: The rules :func:`choose_lam` knows (SPEC §7).
+RULES = ("gcv", "discrepancy", "lcurve", "evidence")
+#: Rules that cannot run without the noise level sigma.
+NEEDS_SIGMA = ("discrepancy",)
+
+#: Default candidate grid: from ``LAM_RANGE[0]`` to ``LAM_RANGE[1]`` times ``||G||``.
+LAM_RANGE = (1e-14, 1e2)
+#: Default grid density (points per decade).
+PER_DECADE = 5
+#: Iterations of the refinement (golden section shrinks the bracket by 0.618 per step).
+REFINE_STEPS = 40
+
+_F64 = torch.float64
+#: Elements of the (fields x lam x N) temporaries formed at once.
+_CHUNK = 1 << 22
+
+
+@dataclass
+class LamChoice:
+    """The result of :func:`choose_lam`; ``*batch`` is the batch shape of ``y``.
+
+    Attributes
+    ----------
+    lam : (*batch,) float64, the chosen lam per field (same units as ``G``: s, SPEC §3).
+    lams : (n,) float64, the candidate grid the curves were evaluated on.
+    curve : (*batch, n) float64, the rule's curve on ``lams``: the GCV function ``V`` (gcv),
+        ``rho / (tau^2 sigma^2 k sum_m w_m)`` (discrepancy: <= 1 where satisfied), the
+        curvature ``kappa`` (lcurve), ``log p(y | lam)`` (evidence).
+    index : (*batch,) long, the grid index the rule picked (before refinement).
+    rule : the rule's name.
+    sigma : (*batch,) float64 or None: the given sigma, or for ``"evidence"`` without sigma the
+        profiled ``sigma = (s^2 / h)^(1/2)`` at the chosen lam (field units).
+    refined : whether ``lam`` was refined off the grid (``lams=None``).
+    rho, eta : (*batch, n) float64, residual ``rho(lam)`` (field units^2 s) and solution norm
+        ``eta(lam) = ||x_lam - prior||`` on ``lams`` (SPEC §7).
+    dof : (G, n) float64, ``t(lam) = tr(G (G + lam I)^-1)`` on ``lams`` per topology.
+    info : ``n_d``, ``h``, ``form``, ``tau`` (discrepancy) and ``unsatisfied`` (fields for which
+        no candidate met the discrepancy bound; they get the smallest lam).
+    """
+
+    lam: torch.Tensor
+    lams: torch.Tensor
+    curve: torch.Tensor
+    index: torch.Tensor
+    rule: str
+    sigma: torch.Tensor | None
+    refined: bool
+    rho: torch.Tensor
+    eta: torch.Tensor
+    dof: torch.Tensor
+    info: dict = field(default_factory=dict)
+
+    def __repr__(self):
+        lam = self.lam.reshape(-1)
+        return (f"LamChoice(rule={self.rule}, fields={lam.numel()}, lam in "
+                f"[{float(lam.min()):.3g}, {float(lam.max()):.3g}], grid={self.lams.numel()} "
+                f"points, refined={self.refined})")
+
+
+# ------------------------------------------------------------------------------ the spectrum
+class _Spectral:
+    """``g`` (G, 1, N), ``beta^2`` (G, B, N), ``||y - C Phi p||_w^2`` (G, B): all a rule needs."""
+
+    def __init__(self, g, beta2, r0sq, n_d, h, wsum, k, form):
+        self.g, self.beta2, self.r0sq = g, beta2, r0sq
+        self.n_d, self.h, self.wsum, self.k, self.form = n_d, h, wsum, k, form
+        self.G, self.B, self.N = beta2.shape
+
+    # Sums sum_i beta_i^2 / (g_i + lam)^j (j = 1..4), t(lam) and sum_i log(1 + g_i / lam)
+    # on a grid shared by every field (matrix products), or one lam per field and point.
+    def grid_sums(self, lams: torch.Tensor, powers=(1, 2)) -> dict:
+        """lams (n,) -> {j: (G, B, n)} and 't', 'logdet': (G, 1, n)."""
+        out = {}
+        g = self.g[:, 0, :, None]  # (G, N, 1)
+        u = 1.0 / (g + lams)  # (G, N, n)
+        for j in powers:
+            out[j] = torch.matmul(self.beta2, u ** j)
+        out["t"] = (g * u).sum(1)[:, None]
+        out["logdet"] = torch.log1p(g / lams).sum(1)[:, None]
+        return out
+
+    def field_sums(self, lam: torch.Tensor, powers=(1, 2), extra=("t",)) -> dict:
+        """lam (G, B, J) -> {j: (G, B, J)} (and 't', 'logdet' as asked), chunked over fields."""
+        J = lam.shape[-1]
+        step = max(1, _CHUNK // max(1, self.G * J * self.N))
+        parts = {key: [] for key in (*powers, *extra)}
+        g = self.g[:, :, None, :]  # (G, 1, 1, N)
+        for lo in range(0, self.B, step):
+            sl = slice(lo, lo + step)
+            lm = lam[:, sl, :, None]
+            u = 1.0 / (g + lm)  # (G, b, J, N)
+            b2 = self.beta2[:, sl, None, :]
+            uj = u
+            for j in range(1, max(powers, default=0) + 1):
+                if j in powers:
+                    parts[j].append((b2 * uj).sum(-1))
+                uj = uj * u
+            if "t" in extra:
+                parts["t"].append((g * u).sum(-1))
+            if "logdet" in extra:
+                parts["logdet"].append(torch.log1p(g / lm).sum(-1))
+        return {key: torch.cat(v, 1) for key, v in parts.items()}
+
+    # ---- the quantities of SPEC §7 from the sums
+    def rho(self, lam, S):
+        """Residual ``rho = ||r0||^2 - S1 - lam S2``, floored at its rounding error."""
+        r0 = self.r0sq[..., None]
+        rho = r0 - S[1] - lam * S[2]
+        floor = 64 * torch.finfo(_F64).eps * r0
+        return torch.maximum(rho, floor)
+
+    def gcv(self, lam, S):
+        return self.n_d * self.rho(lam, S) / (self.n_d - S["t"]) ** 2
+
+    def misfit(self, lam, S):
+        """``rho + lam eta^2 = ||r0||^2 - S1`` (twice the minimum of J), floored."""
+        r0 = self.r0sq[..., None]
+        return torch.maximum(r0 - S[1], 64 * torch.finfo(_F64).eps * r0)
+
+    def evidence(self, lam, S, s2):
+        """log p(y | lam); ``s2`` (G, B, 1) or None (profiled)."""
+        q = self.misfit(lam, S)
+        if s2 is None:
+            s2 = q / self.n_d
+        return -0.5 * (q / s2 + S["logdet"]) - 0.5 * self.n_d * torch.log(2 * math.pi * s2)
+
+    def curvature(self, lam, S):
+        """Signed curvature of ``(log rho^(1/2), log eta)`` in ``s = log lam`` (closed form)."""
+        R = self.rho(lam, S)
+        E = S[2]
+        l2 = lam * lam
+        R_s = 2 * l2 * S[3]
+        R_ss = 4 * l2 * S[3] - 6 * l2 * lam * S[4]
+        E_s = -2 * lam * S[3]
+        E_ss = -2 * lam * S[3] + 6 * l2 * S[4]
+        a_s, b_s = R_s / (2 * R), E_s / (2 * E)
+        a_ss = (R_ss * R - R_s * R_s) / (2 * R * R)
+        b_ss = (E_ss * E - E_s * E_s) / (2 * E * E)
+        speed = (a_s * a_s + b_s * b_s)
+        kappa = (a_s * b_ss - a_ss * b_s) / speed ** 1.5
+        return torch.where(torch.isfinite(kappa), kappa, torch.full_like(kappa, -math.inf))
+
+
+_POWERS = {"gcv": (1, 2), "discrepancy": (1, 2), "lcurve": (1, 2, 3, 4), "evidence": (1,)}
+_EXTRA = {"gcv": ("t",), "discrepancy": (), "lcurve": (), "evidence": ("logdet",)}
+
+
+def _score(sp: _Spectral, rule, lam, S, s2, target):
+    """The quantity the rule *minimises* (discrepancy: rho - target, a root)."""
+    if rule == "gcv":
+        return sp.gcv(lam, S)
+    if rule == "lcurve":
+        return -sp.curvature(lam, S)
+    if rule == "evidence":
+        return -sp.evidence(lam, S, s2)
+    return sp.rho(lam, S) - target
+
+
+# ------------------------------------------------------------------------------ validation
+def _check_sigma(sigma, lead_shape, G: int, B: int, what: str = "sigma") -> torch.Tensor:
+    """sigma: a number or a tensor broadcastable to the fields' batch shape; returns (G, B) float64."""
+    if isinstance(sigma, torch.Tensor) and sigma.numel() != 1 or (
+            not isinstance(sigma, (torch.Tensor, str, bytes)) and hasattr(sigma, "__len__")):
+        s = torch.as_tensor(sigma)
+        if s.is_complex() or s.dtype == torch.bool:
+            raise TypeError(f"{what} must be real numbers, got {s.dtype}")
+        s = s.detach().to(_F64).cpu()
+        if s.numel() == 0 or not (torch.isfinite(s).all() and (s > 0).all()):
+            raise ValueError(f"{what} (the noise standard deviation) must be finite and > 0 for "
+                             f"every field, got {s.reshape(-1)[:5].tolist()}")
+        try:
+            s = s.expand(lead_shape).reshape(G, B)
+        except RuntimeError:
+            raise ValueError(f"{what} of shape {tuple(s.shape)} does not match the fields' batch "
+                             f"shape {tuple(lead_shape)}") from None
+        return s.clone()
+    v = check_number(sigma, f"{what} (the noise standard deviation)")
+    return torch.full((G, B), v, dtype=_F64)
+
+
+def _check_lams(lams) -> torch.Tensor:
+    if isinstance(lams, (str, bytes)):
+        raise TypeError(f"lams must be a 1-D sequence of numbers > 0, got {lams!r}")
+    try:
+        t = torch.as_tensor(lams)
+    except (TypeError, ValueError, RuntimeError):
+        raise TypeError(f"lams must be a 1-D sequence of numbers > 0, got {lams!r}") from None
+    if t.is_complex() or t.dtype == torch.bool:
+        raise TypeError(f"lams must be real numbers, got {t.dtype}")
+    t = t.to(_F64).reshape(-1) if t.dim() <= 1 else None
+    if t is None:
+        raise ValueError("lams must be 1-D (a grid of candidate values)")
+    if t.numel() == 0:
+        raise ValueError("lams is empty: give at least one candidate lam > 0")
+    if not (torch.isfinite(t).all() and (t > 0).all()):
+        raise ValueError(f"lams must be finite and > 0, got min {float(t.min())} "
+                         f"({int((~torch.isfinite(t) | (t <= 0)).sum())} bad value(s))")
+    return t
+
+
+def _matrix_form(obs):
+    try:
+        ne = obs.normal_equations(0.0, "matrix")
+        ne.eigh()
+    except (MemoryError, ValueError, NotImplementedError) as e:
+        raise ValueError(f"choosing lam needs the eigendecomposition of the sampled Gramian, which "
+                         f"this observer cannot hold (N = {obs.n}): {e}") from e
+    return ne
+
+
+def spectral_data(obs: Observer, y, prior=None):
+    """The spectral summary of the data every rule and the posterior use (SPEC §7).
+
+    Returns ``(ne, g, beta, r0sq, p3, lead)``: the matrix form of ``G`` (lam = 0), its
+    eigenvalues ``g`` (G, N) clamped at 0 and the data's coordinates ``beta = U^T (b0 - G p)``
+    (G, B, N) in the form's block order (float64), ``||y - C Phi p||_w^2`` (G, B), the prior
+    (G, B, N) and the batch layout ``lead`` of ``y``.
+    """
+    if not isinstance(obs, Observer):
+        raise TypeError(f"obs must be a torchfield Observer, got {type(obs).__name__}")
+    _, y3, _, p3, lead = obs._pair(torch.zeros(obs.n, dtype=obs.dtype), y, 0.0, prior)
+    ne = _matrix_form(obs)
+    with torch.no_grad():
+        g, _ = ne.eigh()
+        b = ne.rhs(y3)
+        has_prior = bool((p3 != 0).any())
+        if has_prior:
+            b = b - ne.gram(p3)
+            r0 = y3 - obs.forward(p3)
+        else:
+            r0 = y3
+        beta = ne.project(b).to(_F64)
+        w = obs.weights.to(_F64)
+        r0sq = (r0.to(_F64) ** 2 * w[:, None]).sum((-2, -1))
+    return ne, g.to(_F64).clamp_min(0.0), beta, r0sq, p3, lead
+
+
+def default_lams(g: torch.Tensor, per_decade: int = PER_DECADE) -> torch.Tensor:
+    """The default candidate grid from G's eigenvalues g (..., N): ``LAM_RANGE`` times ``||G||``."""
+    top = g.reshape(-1, g.shape[-1]).amax(-1)
+    lo = math.log10(LAM_RANGE[0] * float(top.min()))
+    hi = math.log10(LAM_RANGE[1] * float(top.max()))
+    n = int(math.ceil((hi - lo) * per_decade)) + 1
+    return torch.logspace(lo, hi, n, dtype=_F64)
+
+
+# ------------------------------------------------------------------------------ refinement
+def _golden(f, a, b, steps):
+    """Minimise f over [a, b] per element (log lam brackets, (G, B)); f: (G, B) -> (G, B)."""
+    r = (math.sqrt(5) - 1) / 2
+    c, d = b - r * (b - a), a + r * (b - a)
+    fc, fd = f(c), f(d)
+    for _ in range(steps):
+        left = fc <= fd  # minimum in [a, d]
+        a, b = torch.where(left, a, c), torch.where(left, d, b)
+        new = torch.where(left, b - r * (b - a), a + r * (b - a))
+        fn = f(new)
+        c, d, fc, fd = (torch.where(left, new, d), torch.where(left, c, new),
+                        torch.where(left, fn, fd), torch.where(left, fc, fn))
+    left = fc <= fd
+    return torch.where(left, c, d), torch.where(left, fc, fd)
+
+
+def _bisect(f, a, b, steps):
+    """The root of an increasing f in [a, b] (f(a) <= 0 < f(b)) per element; returns the
+    largest point found with f <= 0."""
+    for _ in range(steps):
+        m = 0.5 * (a + b)
+        ok = f(m) <= 0
+        a, b = torch.where(ok, m, a), torch.where(ok, b, m)
+    return a
+
+
+# ------------------------------------------------------------------------------ entry point
+def choose_lam(obs: Observer, y, rule: str = "gcv", sigma=None, lams=None, prior=None,
+               tau: float = 1.0) -> LamChoice:
+    """Choose the Tikhonov weight ``lam`` for every field of ``y`` by a rule of SPEC §7.
+
+    Parameters
+    ----------
+    obs : Observer; its sampled Gramian must fit as a matrix (any form but the sweeps).
+    y : (..., M+1, k) measured series (field units), shapes as in :mod:`torchfield.observer`.
+    rule : ``"gcv"`` (default), ``"discrepancy"`` (needs ``sigma``), ``"lcurve"`` or
+        ``"evidence"`` (``sigma`` known, or profiled out when None).
+    sigma : noise standard deviation per sample (field units, > 0): a number, or a tensor
+        broadcastable to the batch shape of ``y`` (one per field).
+    lams : optional 1-D candidate values (> 0, units of G: s). Given: the rule's exact choice on
+        them. None: the default grid (:func:`default_lams`), then refinement off the grid.
+    prior : None/"zero", "consensus" or a field, as in :func:`torchfield.reconstruct`.
+    tau : the discrepancy principle's safety factor ``tau_d`` (> 0, default 1).
+
+    Returns
+    -------
+    LamChoice with ``lam`` of the batch shape of ``y`` (float64).
+
+    Cost: one eigendecomposition of G (cached on the observer), one adjoint sweep over the data
+    (and a forward sweep of a non-zero prior), then O(N) per field and candidate lam.
+    """
+    if not isinstance(rule, str):
+        raise TypeError(f"rule must be a string, one of {list(RULES)}, got {rule!r}")
+    if rule not in RULES:
+        raise ValueError(f"unknown rule {rule!r} for choosing lam; choose from {list(RULES)}")
+    if not isinstance(obs, Observer):
+        raise TypeError(f"obs must be a torchfield Observer, got {type(obs).__name__}")
+    if sigma is None and rule in NEEDS_SIGMA:
+        raise ValueError(f"the {rule} rule needs the noise level: pass sigma (the noise standard "
+                         "deviation per sample, field units)")
+    tau = check_number(tau, "tau (the discrepancy safety factor)")
+    grid = None if lams is None else _check_lams(lams)
+
+    ne, g, beta, r0sq, _, lead = spectral_data(obs, y, prior)
+    return select_lam(obs, ne.form, g, beta, r0sq, lead, rule, sigma, grid, tau)
+
+
+def select_lam(obs, form, g, beta, r0sq, lead, rule, sigma, grid, tau) -> LamChoice:
+    """The selection stage of :func:`choose_lam`, from :func:`spectral_data`'s output
+    (``grid`` a validated 1-D float64 tensor or None). O(N) per field and candidate lam."""
+    G, B, N = beta.shape
+    sig = None if sigma is None else _check_sigma(sigma, lead.shape, G, B)
+    h = 1.0 / obs.rate
+    n_d = (obs.M + 1) * obs.k
+    wsum = float(obs.weights.to(_F64).sum())
+    sp = _Spectral(g[:, None, :], beta * beta, r0sq, n_d, h, wsum, obs.k, form)
+    s2 = None if sig is None else (sig * sig * h)[..., None]  # (G, B, 1)
+    target = None
+    if rule == "discrepancy":
+        target = (tau * tau * sig * sig * obs.k * wsum)[..., None]
+    if rule in ("lcurve",) or (rule == "evidence" and sig is None):
+        empty = r0sq <= 0
+        if empty.any():
+            raise ValueError(f"the {rule} rule needs data that the prior does not explain exactly: "
+                             f"{int(empty.sum())} field(s) have y equal to the prior's prediction")
+
+    refine = grid is None
+    lams_t = default_lams(g) if grid is None else grid
+    powers, extra = _POWERS[rule], _EXTRA[rule]
+    S = sp.grid_sums(lams_t, tuple(sorted({1, 2, *powers})))
+    lam_g = lams_t.expand(G, B, -1)
+    rho = sp.rho(lam_g, S)
+    eta = S[2].clamp_min(0.0).sqrt()
+    info = {"n_d": n_d, "h": h, "form": form}
+
+    if rule == "discrepancy":
+        curve = rho / target
+        ok = curve <= 1
+        # The largest candidate (by value) that satisfies the bound; the smallest where none does.
+        vals = torch.where(ok, lam_g, torch.full_like(lam_g, -math.inf))
+        best = vals.argmax(-1)
+        none = ~ok.any(-1)
+        best = torch.where(none, lams_t.argmin().expand_as(best), best)
+        info.update(tau=tau, unsatisfied=int(none.sum()))
+        if none.any():
+            warnings.warn(f"discrepancy principle: for {int(none.sum())}/{none.numel()} field(s) no "
+                          f"candidate lam brings the residual down to tau^2 sigma^2 k sum(w) (sigma "
+                          "may be too small); they get the smallest candidate", RuntimeWarning,
+                          stacklevel=2)
+    else:
+        score = _score(sp, rule, lam_g, S, s2, target)
+        best = score.argmin(-1)
+        curve = {"gcv": score, "lcurve": -score, "evidence": -score}[rule]
+    lam = torch.gather(lam_g, -1, best[..., None])[..., 0]
+
+    if refine and lams_t.numel() > 1:
+        ll = lams_t.log()
+        n = ll.numel()
+        if rule == "discrepancy":
+            inside = ~none & (best < n - 1)
+            lo, hi = ll[best], ll[(best + 1).clamp_max(n - 1)]
+
+            def f(s):
+                lm = s.exp()[..., None]
+                return (sp.rho(lm, sp.field_sums(lm, (1, 2), ()) ) - target)[..., 0]
+
+            root = _bisect(f, lo, hi, REFINE_STEPS + 12)
+            lam = torch.where(inside, root.exp(), lam)
+        else:
+            lo, hi = ll[(best - 1).clamp_min(0)], ll[(best + 1).clamp_max(n - 1)]
+
+            def f(s):
+                lm = s.exp()[..., None]
+                return _score(sp, rule, lm, sp.field_sums(lm, powers, extra), s2, target)[..., 0]
+
+            s_best, f_best = _golden(f, lo, hi, REFINE_STEPS)
+            grid_best = torch.gather(score, -1, best[..., None])[..., 0]
+            better = f_best < grid_best
+            lam = torch.where(better, s_best.exp(), lam)
+
+    if rule == "evidence" and sig is None:
+        q = sp.misfit(lam[..., None], sp.field_sums(lam[..., None], (1,), ()))[..., 0]
+        sig_out = (q / n_d / h).sqrt()
+    else:
+        sig_out = sig
+    dof = S["t"][:, 0]
+    return LamChoice(
+        lam=lead.out(lam.contiguous(), tail=0), lams=lams_t, curve=lead.out(curve, tail=1),
+        index=lead.out(best, tail=0), rule=rule,
+        sigma=None if sig_out is None else lead.out(sig_out.contiguous(), tail=0),
+        refined=refine, rho=lead.out(rho, tail=1), eta=lead.out(eta, tail=1), dof=dof, info=info)
