@@ -1,13 +1,13 @@
 # The default job, the README's main one: the paper's grid case -- a Gaussian field on a
-# 10 x 10 grid, the first 30 robots read at 10 Hz for 50 s, reconstructed by CG on the
-# adjoint gradient. `python -m torchfield --cfg job` prints the composed config.
+# 10 x 10 grid, the first 30 robots read at 10 Hz for 50 s, reconstructed by the library's
+# fastest exact route (solver=auto). `python -m torchfield --cfg job` prints the config.
 defaults:
   - config_schema        # the structured config (torchfield/app/config.py): types every key
   - _self_
   - network: grid
   - field: gaussian
   - sensors: first
-  - solver: cg
+  - solver: auto
   - propagator: auto
   - noise: none
   - hydra: default
@@ -16,7 +16,8 @@ defaults:
 mode: reconstruct        # reconstruct | observability (the observability figures)
 T: 50.0                  # observation horizon, s
 rate: 10.0               # sampling rate, Hz (M = round(T * rate) steps)
-lam: 1.0e-6              # Tikhonov weight
+lam: 1.0e-6              # Tikhonov weight, or a rule that chooses it from the data:
+                         # gcv | discrepancy | lcurve | evidence (with solver=direct or auto)
 prior: zero              # zero (the paper) | consensus (the accessible mean at t = T)
 dtype: float64           # float64 | float32
 device: cpu              # cpu | cuda | cuda:<i> | mps
@@ -24,3 +25,5 @@ seed: 0                  # measurement noise, random sensors, random geometric g
 threads: 1               # torch intra-op threads per job; 0 = torch's default
 exact_max_n: 2500        # direct solve for dist_to_exact up to this N
 plot: true               # write field.png
+posterior: false         # posterior std of every robot (needs noise.sigma > 0)
+resume: false            # with the same hydra.sweep.dir: skip jobs finished before

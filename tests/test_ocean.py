@@ -1,4 +1,5 @@
-"""Shipped salinity extracts, the NetCDF reader and the salinity reconstruction (issue 5)."""
+"""Shipped salinity extracts, the NetCDF reader (and the traps it refuses), the salinity
+reconstruction. Only the NetCDF tests need xarray; the others run without it."""
 
 import csv
 import json
@@ -77,25 +78,34 @@ def test_salinity_errors():
 
 # ----------------------------------------------------------------------------- NetCDF
 
-xr = pytest.importorskip("xarray")
 LEVELS = np.array([0.0, 10.0, 20.0, 30.0, 50.0])
 
 
-def write_woa(path, lat, lon360, data, fill=-99.0):
+@pytest.fixture
+def xr():
+    return pytest.importorskip("xarray")
+
+
+def _xarray():
+    return pytest.importorskip("xarray")
+
+
+def write_woa(path, lat, lon360, data, fill=-99.0, attrs=None):
     """A small file in WOA13's layout: s_an(time, depth, lat, lon), 0..360 longitudes."""
+    xr = _xarray()
     ds = xr.Dataset(
         {"s_an": (("time", "depth", "lat", "lon"), data[None].astype(np.float32),
-                  {"units": "1", "long_name": "Objectively analyzed mean fields for salinity"})},
+                  {"units": "1", "long_name": "Objectively analyzed mean fields for salinity", **(attrs or {})})},
         coords={"time": ("time", [6.0], {"units": "months since 1955-01-01 00:00:00", "calendar": "360_day"}),
                 "depth": ("depth", LEVELS, {"units": "meters", "positive": "down"}),
                 "lat": ("lat", lat, {"units": "degrees_north"}),
                 "lon": ("lon", lon360, {"units": "degrees_east"})},
         attrs={"title": "test file in World Ocean Atlas layout"})
-    ds.to_netcdf(path, encoding={"s_an": {"_FillValue": np.float32(fill)}})
+    ds.to_netcdf(path, encoding={"s_an": {"_FillValue": None if fill is None else np.float32(fill)}})
 
 
 @pytest.fixture
-def woa_file(tmp_path):
+def woa_file(tmp_path, xr):
     """natl_subtropical's shipped 20 m / 30 m values at those levels, other levels synthetic,
     inside a wider grid in 0..360 longitudes (its box lies at 300.5..329.5 E)."""
     f20, f30 = salinity("natl_subtropical", 20), salinity("natl_subtropical", 30)
@@ -126,7 +136,7 @@ def test_netcdf_reads_back_the_shipped_field(woa_file):
     assert "interpolation" in open_netcdf(path, depth=25, bbox=bbox).meta
 
 
-def test_netcdf_depth_between_levels_and_fill(woa_file):
+def test_netcdf_depth_between_levels_and_fill(woa_file, xr):
     path, data, lat, lon360 = woa_file
     # No bbox: the whole file, longitudes mapped to -180..180 and sorted.
     got = open_netcdf(path, depth=42.0)
@@ -145,13 +155,13 @@ def test_netcdf_depth_between_levels_and_fill(woa_file):
     assert float(got.at([[0.0, 0.0]], land="nearest")[0]) in (got.values[0, 1].item(), got.values[1, 0].item())
 
 
-def test_netcdf_box_across_greenwich(tmp_path):
+def test_netcdf_box_across_greenwich(tmp_path, xr):
     lat = np.array([0.5, 1.5, 2.5])
     lon360 = np.concatenate([np.arange(0.5, 5.0), np.arange(355.5, 360.0)])  # 0.5..4.5, 355.5..359.5
     data = np.broadcast_to(lon360 % 360, (len(LEVELS), 3, lon360.size)).copy() + np.arange(3)[:, None]
     path = tmp_path / "greenwich.nc"
     write_woa(path, lat, lon360, data)
-    got = open_netcdf(path, depth=0, bbox=(0, 3, -3, 3))
+    got = open_netcdf(path, depth=0, bbox=(0, 3, -3, 3), plausible_range=None)  # values are longitudes
     assert got.lon.tolist() == [-2.5, -1.5, -0.5, 0.5, 1.5, 2.5]
     assert np.array_equal(got.values.numpy()[0], np.float32(got.lon.numpy() % 360))
 
@@ -263,3 +273,107 @@ def test_salinity_study_figures(tmp_path):
     rows = salinity_study(tmp_path, sizes=(100,), noises=(0.0,), figures="clean")
     _check_rows_against_api(rows, tmp_path, figures=True)
     assert len(list(tmp_path.glob("*.png"))) == 4
+
+
+# ------------------------------------------------------------------- NetCDF traps refused
+def _small(path, data, lat=(0.5, 1.5, 2.5), lon=(0.5, 1.5, 2.5), fill=None, attrs=None, encoding=None):
+    """s_an(lat, lon) without a depth axis; ``fill=None`` declares no fill value."""
+    xr = _xarray()
+    ds = xr.Dataset({"s_an": (("lat", "lon"), np.asarray(data, dtype=np.float32), attrs or {})},
+                    coords={"lat": ("lat", np.asarray(lat, float), {"units": "degrees_north"}),
+                            "lon": ("lon", np.asarray(lon, float), {"units": "degrees_east"})})
+    enc = {"_FillValue": None if fill is None else np.float32(fill), **(encoding or {})}
+    ds.to_netcdf(path, encoding={"s_an": enc})
+    return path
+
+
+GOOD = np.full((3, 3), 35.0)
+
+
+def test_undeclared_fill_value_is_refused_with_count_and_place(tmp_path):
+    data = GOOD.copy()
+    data[0, 1] = data[2, 2] = -9999.0
+    path = _small(tmp_path / "f.nc", data)
+    with pytest.raises(ValueError, match=r"2 value\(s\) of 's_an' lie outside the plausible range 0\.\.45 psu "
+                                         r"\(first: -9999 at \(0\.5N, 1\.5E\), -9999 at \(2\.5N, 2\.5E\)\)"):
+        open_netcdf(path, depth=None)
+    # the range is configurable, and can be switched off
+    assert float(open_netcdf(path, depth=None, plausible_range=None).values[0, 1]) == -9999.0
+    data[0, 1] = data[2, 2] = 46.0
+    assert float(open_netcdf(_small(tmp_path / "g.nc", data), depth=None, plausible_range=(0, 50)).values[2, 2]) == 46.0
+
+
+@pytest.mark.parametrize("how", ["fill_value", "missing_value", "valid_range", "valid_min", "valid_max"])
+def test_declared_missing_values_become_land(tmp_path, how):
+    data = GOOD.copy()
+    bad = {"fill_value": -9999.0, "missing_value": -9999.0, "valid_range": -1.0, "valid_min": -1.0,
+           "valid_max": 99.0}[how]
+    data[1, 1] = bad
+    kw = {"fill_value": {"fill": -9999.0}, "missing_value": {"encoding": {"missing_value": np.float32(-9999.0)}},
+          "valid_range": {"attrs": {"valid_range": np.array([0.0, 45.0], np.float32)}},
+          "valid_min": {"attrs": {"valid_min": np.float32(0.0)}},
+          "valid_max": {"attrs": {"valid_max": np.float32(45.0)}}}[how]
+    got = open_netcdf(_small(tmp_path / "f.nc", data, **kw), depth=None)
+    v = got.values.numpy()
+    assert np.isnan(v[1, 1]) and np.isnan(v).sum() == 1 and got.meta["land_cells"] == 1
+    assert (v[~np.isnan(v)] == 35.0).all()
+
+
+def test_curvilinear_grid_is_refused(tmp_path):
+    xr = _xarray()
+    y, x = np.meshgrid(np.arange(3.0), np.arange(4.0), indexing="ij")
+    ds = xr.Dataset({"s_an": (("y", "x"), np.full((3, 4), 35.0, np.float32))},
+                    coords={"nav_lat": (("y", "x"), 10 + y + 0.1 * x, {"units": "degrees_north"}),
+                            "nav_lon": (("y", "x"), -40 + x + 0.1 * y, {"units": "degrees_east"})})
+    ds.to_netcdf(tmp_path / "orca.nc")
+    with pytest.raises(ValueError, match=r"curvilinear grid: coordinate 'nav_lat' is 2-D \('y', 'x'\)"):
+        open_netcdf(tmp_path / "orca.nc", depth=None)
+
+
+def test_index_dimensions_without_coordinates_are_refused(tmp_path):
+    xr = _xarray()
+    xr.Dataset({"s_an": (("y", "x"), np.full((3, 4), 35.0, np.float32))}).to_netcdf(tmp_path / "bare.nc")
+    with pytest.raises(ValueError, match=r"dimension 'y' of 's_an' has no coordinate values \(only indices 0\.\.2\)"):
+        open_netcdf(tmp_path / "bare.nc", depth=None)
+
+
+@pytest.mark.parametrize("lat, lon, words", [
+    ((0.5, 1.5, 2.5), (0.5, 1.5, 1.5), r"coordinate 'lon' repeats 1\.5 at indices 1 and 2"),
+    ((0.5, 2.5, 1.5), (0.5, 1.5, 2.5), r"coordinate 'lat' is not monotonic: it turns at index 1"),
+])
+def test_duplicated_or_unsorted_coordinates_are_refused(tmp_path, lat, lon, words):
+    with pytest.raises(ValueError, match=words):
+        open_netcdf(_small(tmp_path / "f.nc", GOOD, lat=lat, lon=lon), depth=None)
+
+
+def test_longitudes_across_180_are_monotonic(tmp_path):
+    # 179, -180, -179 E increases across the antimeridian: accepted, and a box across 180E
+    # keeps all three columns in one frame
+    path = _small(tmp_path / "f.nc", GOOD, lon=(179.0, -180.0, -179.0))
+    got = open_netcdf(path, depth=None, bbox=(0, 3, 178, -178))
+    assert got.lon.tolist() == [179.0, 180.0, 181.0]
+
+
+def test_a_huge_declared_box_is_refused_before_reading(tmp_path):
+    nc4 = pytest.importorskip("netCDF4")
+    _xarray()
+    import tracemalloc
+
+    path = tmp_path / "huge.nc"
+    with nc4.Dataset(path, "w") as ds:
+        ds.createDimension("lat", 40000)
+        ds.createDimension("lon", 40000)
+        ds.createVariable("lat", "f8", ("lat",))[:] = np.linspace(-89.99, 89.99, 40000)
+        ds.createVariable("lon", "f8", ("lon",))[:] = np.linspace(-179.99, 179.99, 40000)
+        ds["lat"].units, ds["lon"].units = "degrees_north", "degrees_east"
+        ds.createVariable("s_an", "f4", ("lat", "lon"), zlib=True, chunksizes=(1000, 1000))  # never written
+    assert path.stat().st_size < 5_000_000  # a small file declaring 1.6e9 cells
+    tracemalloc.start()
+    try:
+        with pytest.raises(ValueError, match=r"40000 latitudes x 40000 longitudes = 1600000000 cells, "
+                                             r"more than max_cells=16000000"):
+            open_netcdf(path, depth=None)
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert peak < 100 * 1024**2

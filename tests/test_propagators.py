@@ -165,3 +165,26 @@ def test_whole_row_reads_match_a_dense_reference_in_any_order():
     lhs, rhs = (obs.forward(x3) * r3).sum(), (x3 * obs.adjoint(r3)).sum()
     assert abs(float(lhs - rhs)) <= 1e-12 * float(lhs.abs())
     assert tf.Observer(net, [0, 1, 2], T=1.0, propagator="spectral").propagator._rows is None
+
+
+@pytest.mark.parametrize("args", [(8.0, 0.1, 500, 1e-11), (8.0, 0.1, 500, 1e-9), (16.0, 0.1, 200, 1e-6),
+                                  (3.0, 0.5, 100, 1e-8)])
+def test_rk4_substeps_match_a_brute_force_scan_over_every_sample(args):
+    """The closed-form search over m (one extremum of a difference of exponentials) picks
+    the same sub-step count as scanning all (lambda, m) pairs."""
+    import math
+
+    from torchfield.propagators import rk4_substeps
+
+    lam_max, h, M, tol = args
+    lam = torch.linspace(0.0, lam_max, 2049, dtype=torch.float64)
+    m = torch.arange(1, M + 1, dtype=torch.float64)
+    exact = torch.exp(-lam[:, None] * h * m[None, :])
+    s = max(1, math.ceil(lam_max * h / 2.5))
+    while True:
+        z = -lam * h / s
+        R = 1 + z * (1 + z / 2 * (1 + z / 3 * (1 + z / 4)))
+        if (R[:, None] ** (s * m[None, :]) - exact).abs().max() <= tol:
+            break
+        s = math.ceil(s * 1.25)
+    assert rk4_substeps(lam_max, h, M, tol) == s

@@ -33,7 +33,7 @@ import torch
 from .fields import GriddedField
 from .io import json_safe, write_text
 
-__all__ = ["SHIPPED_DEPTHS", "open_netcdf", "salinity", "salinity_boxes", "salinity_study"]
+__all__ = ["DEFAULT_MAX_CELLS", "SALINITY_RANGE", "SHIPPED_DEPTHS", "open_netcdf", "salinity", "salinity_boxes", "salinity_study"]
 
 #: Depths (m) the shipped extracts provide: 0 (WOA13), 20 and 30 (Levitus 1982), 25 (their mean).
 SHIPPED_DEPTHS = (0.0, 20.0, 25.0, 30.0)
@@ -190,8 +190,100 @@ def _lon_frame(lon: np.ndarray, lon_min: float, lon_max: float):
     return np.mod(lon, 360.0), a % 360.0, b % 360.0  # crosses the antimeridian
 
 
+#: Cells (lat x lon x depth levels read) open_netcdf reads at most, unless told otherwise.
+DEFAULT_MAX_CELLS = 16_000_000
+#: Salinity outside this range (psu) is refused as corrupt or as an undeclared fill value.
+SALINITY_RANGE = (0.0, 45.0)
+
+_DEGREE_UNITS = {
+    "lat": ("degrees_north", "degree_north", "degrees_n", "degree_n", "degreesn", "degrees", "degree", "deg"),
+    "lon": ("degrees_east", "degree_east", "degrees_e", "degree_e", "degreese", "degrees", "degree", "deg"),
+}
+
+
+def _check_regular_grid(ds, da, variable, lat_dim, lon_dim, name):
+    """Refuse a curvilinear grid (2-D latitude/longitude) or axes without degree coordinates."""
+    for cname, c in {**ds.coords, **da.coords}.items():
+        attrs = c.attrs
+        looks = (str(cname).lower() in _LAT_NAMES + _LON_NAMES or attrs.get("standard_name") in ("latitude", "longitude")
+                 or str(attrs.get("units", "")).lower() in _DEGREE_UNITS["lat"][:5] + _DEGREE_UNITS["lon"][:5])
+        if looks and c.ndim >= 2:
+            raise ValueError(
+                f"{name}: {variable!r} is on a curvilinear grid: coordinate {cname!r} is {c.ndim}-D "
+                f"{tuple(c.dims)}, so its indices are not degrees. open_netcdf reads regular "
+                "latitude/longitude grids (1-D coordinates); regrid the file first (e.g. `cdo remapbil` "
+                "or xESMF onto a regular grid)")
+    for dim, axis in ((lat_dim, "lat"), (lon_dim, "lon")):
+        if dim not in da.coords:
+            raise ValueError(f"{name}: dimension {dim!r} of {variable!r} has no coordinate values (only "
+                             f"indices 0..{da.sizes[dim] - 1}), so its {axis}itudes are unknown")
+        units = str(da.coords[dim].attrs.get("units", "")).strip().lower()
+        if units and units not in _DEGREE_UNITS[axis]:
+            raise ValueError(f"{name}: coordinate {dim!r} is in {units!r}, not degrees: a projected grid? "
+                             "open_netcdf reads regular latitude/longitude grids")
+
+
+def _check_axis(values: np.ndarray, dim: str, name: str, periodic: bool):
+    """Coordinates must be finite and strictly monotonic (longitudes: modulo 360)."""
+    if not np.isfinite(values).all():
+        raise ValueError(f"{name}: coordinate {dim!r} holds {int((~np.isfinite(values)).sum())} "
+                         "non-finite value(s)")
+    if values.size < 2:
+        return
+    d = np.diff(values)
+    if periodic and not ((d > 0).all() or (d < 0).all()):
+        d = (d + 180.0) % 360.0 - 180.0  # e.g. 170, 175, 180, -175: monotonic across 180E
+    dup = np.nonzero(d == 0)[0]
+    if dup.size:
+        i = int(dup[0])
+        raise ValueError(f"{name}: coordinate {dim!r} repeats {values[i]:g} at indices {i} and {i + 1} "
+                         f"({dup.size} repeat(s)): which cell is meant is ambiguous")
+    if not ((d > 0).all() or (d < 0).all()):
+        i = int(np.nonzero(np.sign(d) != np.sign(d[0]))[0][0])
+        around = ", ".join(f"{x:g}" for x in values[max(i - 1, 0):i + 2])
+        raise ValueError(f"{name}: coordinate {dim!r} is not monotonic: it turns at index {i} "
+                         f"(... {around} ...); sort the file along {dim!r}")
+
+
+def _valid_bounds(attrs: dict, encoding: dict):
+    """``(low, high)`` from CF ``valid_min``/``valid_max``/``valid_range`` in the decoded units."""
+    lo = hi = None
+    if "valid_range" in attrs:
+        r = np.asarray(attrs["valid_range"], dtype=np.float64).ravel()
+        if r.size == 2:
+            lo, hi = float(r[0]), float(r[1])
+    if "valid_min" in attrs:
+        lo = float(np.asarray(attrs["valid_min"], dtype=np.float64).ravel()[0])
+    if "valid_max" in attrs:
+        hi = float(np.asarray(attrs["valid_max"], dtype=np.float64).ravel()[0])
+    # CF: for packed data the valid bounds are in the packed (stored) units
+    scale = float(np.asarray(encoding.get("scale_factor", 1.0)).ravel()[0])
+    offset = float(np.asarray(encoding.get("add_offset", 0.0)).ravel()[0])
+    if "scale_factor" in encoding or "add_offset" in encoding:
+        lo = None if lo is None else lo * scale + offset
+        hi = None if hi is None else hi * scale + offset
+        if lo is not None and hi is not None and lo > hi:
+            lo, hi = hi, lo
+    return lo, hi
+
+
+def _check_plausible(v: np.ndarray, lat, lon, rng, name, variable, units):
+    lo, hi = rng
+    bad = np.isfinite(v) & ((v < lo) | (v > hi))
+    if not bad.any():
+        return
+    ia, io = np.nonzero(bad)
+    first = ", ".join(f"{v[a, o]:g} at ({lat[a]:g}N, {lon[o]:g}E)" for a, o in list(zip(ia, io))[:3])
+    raise ValueError(
+        f"{name}: {int(bad.sum())} value(s) of {variable!r} lie outside the plausible range "
+        f"{lo:g}..{hi:g} {units} (first: {first}). An undeclared fill value (e.g. -9999 without "
+        "_FillValue or missing_value)? Declare it in the file, or pass plausible_range=(low, high) "
+        "(field.plausible_range in the app), or None to accept any value")
+
+
 def open_netcdf(path, variable: str = "s_an", depth: float | None = 25, bbox=None,
-                time_index: int | None = None, units: str = "psu") -> GriddedField:
+                time_index: int | None = None, units: str = "psu", plausible_range="auto",
+                max_cells: int | None = DEFAULT_MAX_CELLS) -> GriddedField:
     """Read one depth of a gridded NetCDF field (World Ocean Atlas layout) as a :class:`GriddedField`.
 
     Parameters
@@ -208,9 +300,19 @@ def open_netcdf(path, variable: str = "s_an", depth: float | None = 25, bbox=Non
     time_index : index along a time axis of length > 1 (monthly/seasonal files); a length-1
         time axis (annual WOA files) is taken as is.
     units : the returned field's units label; the file's own ``units`` is in ``meta``.
+    plausible_range : ``(low, high)``: refuse (ValueError, with the count and the first
+        locations) a box holding finite values outside it, typically a fill value the file does
+        not declare; ``"auto"`` (default): :data:`SALINITY_RANGE` (0..45) when ``units`` is
+        ``"psu"``, else no check; ``None``: no check.
+    max_cells : refuse, before reading any data, a selection of more than this many cells
+        (latitudes x longitudes x depth levels read; default :data:`DEFAULT_MAX_CELLS`);
+        ``None`` for no budget. The memory limit of :mod:`torchfield.memory` applies as well.
 
-    Fill values become NaN (xarray's CF decoding of ``_FillValue``/``missing_value``; values
-    beyond 1e20 in magnitude, netCDF's default fill for files lacking the attribute, too).
+    Fill values become NaN: xarray's CF decoding of ``_FillValue``/``missing_value``, values
+    outside ``valid_min``/``valid_max``/``valid_range``, and values beyond 1e20 in magnitude
+    (netCDF's default fill for files lacking the attribute). Refused, with what to do:
+    curvilinear grids (2-D latitude/longitude), axes without degree coordinates, duplicated
+    or non-monotonic coordinates, a selection over the cell budget.
     """
     xr = _import_xarray()
     path = Path(path)
@@ -225,10 +327,12 @@ def open_netcdf(path, variable: str = "s_an", depth: float | None = 25, bbox=Non
         lon_dim = _find_dim(da, _LON_NAMES, ("degrees_east", "degree_east", "degrees_e"), "longitude")
         if lat_dim is None or lon_dim is None:
             raise ValueError(f"{variable!r} has dims {da.dims}; could not tell which are latitude and longitude")
+        _check_regular_grid(ds, da, variable, lat_dim, lon_dim, path.name)
         depth_dim = _find_dim(da, _DEPTH_NAMES, (), "depth")
         if depth_dim in (lat_dim, lon_dim):
             depth_dim = None
         attrs = dict(da.attrs)
+        encoding = dict(da.encoding)
         title = str(ds.attrs.get("title", ""))
         # Remaining axes (time, ...): length 1 is squeezed, longer ones need time_index.
         sel = {}
@@ -255,6 +359,8 @@ def open_netcdf(path, variable: str = "s_an", depth: float | None = 25, bbox=Non
             weights = _depth_weights(levels, float(depth))
         lat = np.asarray(da[lat_dim].values, dtype=np.float64)
         lon = np.asarray(da[lon_dim].values, dtype=np.float64)
+        _check_axis(lat, lat_dim, path.name, periodic=False)
+        _check_axis(lon, lon_dim, path.name, periodic=True)
         lat_min, lat_max, lon_min, lon_max = (
             (-90.0, 90.0, -180.0, 180.0) if bbox is None else tuple(float(b) for b in bbox))
         if lat_min > lat_max:
@@ -272,6 +378,17 @@ def open_netcdf(path, variable: str = "s_an", depth: float | None = 25, bbox=Non
         # Files holding both 0 and 360 (or -180 and 180) repeat a column: keep the first.
         _, first = np.unique(lon_f[ilo], return_index=True)
         ilo = ilo[np.sort(first)]
+        cells = int(ila.size) * int(ilo.size) * (1 if weights is None else len(weights))
+        levels_note = "" if weights is None else f" x {len(weights)} depth level(s)"
+        if max_cells is not None and cells > max_cells:
+            raise ValueError(
+                f"{path.name}: the box selects {ila.size} latitudes x {ilo.size} longitudes{levels_note} "
+                f"= {cells} cells, more than max_cells={max_cells}; pass a smaller bbox "
+                "(field.bbox in the app), or a larger max_cells if the machine can hold it")
+        from .memory import check_memory
+
+        check_memory(cells * 8 * 2, f"reading {cells} cells of {variable!r} from {path.name}",
+                     hint="pass a smaller bbox")
         da = da.isel({lat_dim: ila, lon_dim: ilo})
         if weights is None:
             v = np.asarray(da.transpose(lat_dim, lon_dim).values, dtype=np.float64)
@@ -281,7 +398,17 @@ def open_netcdf(path, variable: str = "s_an", depth: float | None = 25, bbox=Non
                 layer = np.asarray(da.isel({depth_dim: idx}).transpose(lat_dim, lon_dim).values, dtype=np.float64)
                 v = v + w * layer
         v = np.where(np.abs(v) > 1e20, np.nan, v)
+        vlo, vhi = _valid_bounds(attrs, encoding)
+        if vlo is not None:
+            v = np.where(v < vlo, np.nan, v)
+        if vhi is not None:
+            v = np.where(v > vhi, np.nan, v)
         lat_sel, lon_sel = lat[ila], lon_f[ilo]
+    if plausible_range == "auto":
+        plausible_range = SALINITY_RANGE if units == "psu" else None
+    if plausible_range is not None:
+        _check_plausible(v, lat_sel, lon_sel, tuple(float(x) for x in plausible_range), path.name,
+                         variable, units)
     if np.isnan(v).all():
         raise ValueError(f"bbox {bbox} of {path.name} holds only land / no-data cells at {depth} m")
     meta = {

@@ -252,22 +252,39 @@ class ExpmPropagator(Propagator):
         return acc if p is None else acc + torch.matmul(p, power)
 
 
+#: rk4 warns when one sweep of one field costs more multiply-adds than this.
+RK4_WARN_WORK = 1e9
+
+
 def rk4_substeps(lam_max: float, h: float, M: int, tol: float, max_substeps: int = 100_000) -> int:
     """Fewest RK4 sub-steps per sample interval ``h`` keeping the propagated error below ``tol``.
 
     For symmetric ``L`` the error of ``m`` samples on an eigenmode ``lambda`` is
     ``|R(-lambda h / s)^(s m) - exp(-lambda h m)|`` with ``R`` the RK4 stability polynomial;
     its maximum over ``lambda in [0, lam_max]`` and ``m = 1..M`` bounds the 2-norm error
-    relative to ``||x0||``. ``lambda`` is sampled finely (the error is smooth in it).
+    relative to ``||x0||``. ``lambda`` is sampled finely (the error is smooth in it); ``m`` is
+    scanned in chunks, so memory stays O(2049 * chunk) whatever M is.
     """
     lam = torch.linspace(0.0, float(lam_max), 2049, dtype=torch.float64)
-    m = torch.arange(1, max(M, 1) + 1, dtype=torch.float64)
-    exact = torch.exp(-lam[:, None] * h * m[None, :])
     s = max(1, math.ceil(lam_max * h / 2.5))  # stability: |lambda dt| < 2.78 for RK4
+    M = max(M, 1)
     while s <= max_substeps:
         z = -lam * h / s
         R = 1 + z * (1 + z / 2 * (1 + z / 3 * (1 + z / 4)))
-        err = (R[:, None] ** (s * m[None, :]) - exact).abs().max()
+        if (R <= 0).any():  # never for |z| <= 2.5, where R > 0.27
+            s = math.ceil(s * 1.25)
+            continue
+        # err(m) = |e^(A m) - e^(B m)|, A = s log R, B = -lambda h: a difference of two
+        # exponentials has one extremum, at m* = log(B / A) / (A - B); so the maximum over
+        # m = 1..M is at m = 1, M or an integer next to m* (O(2049) work, any M).
+        A, B = s * torch.log(R), -lam * h
+        with torch.no_grad():
+            ratio = torch.where((A < 0) & (B < 0) & (A != B), B / A, torch.ones_like(A))
+            mstar = torch.where(ratio > 0, torch.log(ratio) / torch.where(A != B, A - B, 1.0), 1.0)
+            mstar = mstar.nan_to_num(1.0).clamp(1, M)
+            cands = torch.stack([torch.ones_like(A), torch.full_like(A, float(M)), mstar.floor(),
+                                 mstar.ceil().clamp(max=M)])
+            err = float((torch.exp(A * cands) - torch.exp(B * cands)).abs().max())
         if err <= tol:
             return s
         s = math.ceil(s * 1.25)
@@ -327,6 +344,15 @@ class RK4Propagator(_SparsePropagator):
         super().__init__(networks, acc, h, dtype, device, T=T, tol=tol, lam_max=lam_max)
         self.substeps = rk4_substeps(self.lam_max, h, self.M, tol)
         self.dt = h / self.substeps
+        work = 4 * self.substeps * self.M * max(1, self.L._nnz())  # one sweep, multiply-adds
+        if work > RK4_WARN_WORK:
+            import logging
+
+            logging.getLogger("torchfield").warning(
+                "rk4 needs %d sub-steps per sample for tol=%g: about %.1e multiply-adds per sweep "
+                "and field (a CG solve takes hundreds of sweeps). 'chebyshev' reaches the same "
+                "tol with a few sparse products per sample; 'spectral' is exact for chains, "
+                "grids, rings and tori", self.substeps, tol, work)
 
     def step(self, s):
         dt = self.dt

@@ -1,5 +1,5 @@
 # @package _global_
-# Paper Figs. "bound 100", "performance" and the metrics-vs-error study (observability issue).
+# Paper Figs. "bound 100", "performance" and the metrics-vs-error study.
 # For the N = 10000 bounds: experiment=paper_observability observability.n=10000
 # observability.figures=[trace_bounds]
 mode: observability

@@ -14,17 +14,23 @@ import torch
 
 import torchfield as tf
 
+from torchfield.memory import check_memory, estimate_bytes
+
 from .config import (
     AppConfig,
     FieldConf,
     FieldKind,
+    Method,
     NetworkConf,
     NetworkKind,
+    Operator,
+    PropagatorName,
     SensorKind,
     SensorsConf,
 )
 
-__all__ = ["Field", "build_accessible", "build_field", "build_network", "build_observer", "optional_module"]
+__all__ = ["Field", "build_accessible", "build_field", "build_network", "build_observer",
+           "check_job_memory", "job_memory", "optional_module", "reference_memory"]
 
 
 def optional_module(name: str, feature: str):
@@ -53,9 +59,18 @@ def build_network(conf: NetworkConf) -> tf.Network:
     raise AssertionError(kind)  # the Enum makes this unreachable
 
 
-def build_accessible(conf: SensorsConf, net: tf.Network) -> torch.Tensor:
+def build_accessible(conf: SensorsConf, net: tf.Network, T: float = 50.0, rate: float = 10.0,
+                     lam=1e-6) -> torch.Tensor:
+    """The accessible robots; ``placed`` chooses them for the observation ``T``, ``rate`` and the
+    Tikhonov weight ``lam`` (1e-6 where lam is a rule chosen later from the data)."""
     k = conf.count if conf.count is not None else tf.sensor_count(conf.ratio, net.n)
-    return net.first(k) if conf.kind is SensorKind.first else net.random(k, seed=conf.seed)
+    if conf.kind is SensorKind.first:
+        return net.first(k)
+    if conf.kind is SensorKind.random:
+        return net.random(k, seed=conf.seed)
+    lam = lam if isinstance(lam, (int, float)) and lam > 0 else 1e-6
+    placed = tf.place_sensors(net, k, criterion=conf.criterion.name, T=T, rate=rate, lam=lam)
+    return torch.as_tensor(placed.accessible)
 
 
 @dataclass
@@ -74,7 +89,8 @@ def build_field(conf: FieldConf, net: tf.Network) -> Field:
                                        amplitude=conf.amplitude))
     ocean = optional_module("ocean", "field=salinity")
     if conf.path:
-        kwargs = {"variable": conf.variable, "depth": conf.depth}
+        kwargs = {"variable": conf.variable, "depth": conf.depth,
+                  "plausible_range": None if conf.plausible_range is None else tuple(conf.plausible_range)}
         if conf.bbox is not None:
             kwargs["bbox"] = tuple(conf.bbox)
         gf = ocean.open_netcdf(conf.path, **kwargs)
@@ -101,3 +117,71 @@ def build_observer(conf: AppConfig, net: tf.Network, accessible) -> tf.Observer:
     opts = {} if conf.propagator.tol is None else {"tol": conf.propagator.tol}
     return tf.Observer(net, accessible, T=conf.T, rate=conf.rate, propagator=conf.propagator.name.name,
                        dtype=conf.torch_dtype, device=resolve_device(conf.device), **opts)
+
+
+# ------------------------------------------------------------------ memory, before building
+def _edge_count(conf: NetworkConf) -> int:
+    n = conf.size()
+    if conf.kind is NetworkKind.chain:
+        return n - 1
+    if conf.kind is NetworkKind.ring:
+        return n
+    if conf.kind in (NetworkKind.grid, NetworkKind.torus):
+        l1, l2 = conf.shape()
+        return 2 * n if conf.kind is NetworkKind.torus else l1 * (l2 - 1) + l2 * (l1 - 1)
+    return 0  # random_geometric: bounded by its N x N distance matrix below
+
+
+def job_memory(conf: AppConfig) -> list[tuple[str, int, str]]:
+    """``[(what, bytes, what to change), ...]``: the largest allocations a reconstruction job
+    makes, estimated from the config alone (nothing is built). Lower bounds on the peak."""
+    n = conf.network.size()
+    k = conf.sensors.count if conf.sensors.count is not None else tf.sensor_count(conf.sensors.ratio, n)
+    M = round(conf.T * conf.rate)
+    item = 4 if conf.dtype.name == "float32" else 8
+    out = []
+    if conf.network.kind is NetworkKind.random_geometric:
+        out.append((f"the random geometric graph's {n} x {n} distance and index matrices",
+                    estimate_bytes(n, n, copies=3), "fewer robots (network.n)"))
+    else:
+        e = _edge_count(conf.network)
+        # edge list (int64 pairs) and weights, with the intermediates that build them; positions
+        out.append((f"the network {conf.network.kind.name} with N={n} robots and {e} edges",
+                    estimate_bytes(e, 3, copies=3) + estimate_bytes(n, 2, copies=3) + estimate_bytes(n),
+                    "fewer robots (network.n, network.l1, network.l2)"))
+    # the observed series y (M+1, k), its noise, and the float64 copy result.npz stores
+    out.append((f"the observations: (M+1) x k = {M + 1} x {k} samples",
+                estimate_bytes(M + 1, k, itemsize=item, copies=2) + estimate_bytes(M + 1, k),
+                "fewer sensors (sensors.ratio or sensors.count), a shorter T or a lower rate"))
+    if conf.solver.method is Method.direct:
+        out.append((f"a direct solve's dense N x N matrix G + lam I and its Cholesky factor (N={n})",
+                    estimate_bytes(n, n, itemsize=item, copies=2),
+                    "solver=cg (matrix-free), or fewer robots"))
+    elif conf.solver.operator is Operator.gramian:
+        out.append((f"the dense N x N Gramian of solver.operator=gramian (N={n})",
+                    estimate_bytes(n, n, itemsize=item), "solver.operator=sweep (matrix-free)"))
+    if conf.sensors.kind is SensorKind.placed:
+        out.append((f"choosing the sensors by {conf.sensors.criterion.name} (N x N modal matrices, N={n})",
+                    estimate_bytes(n, n, copies=2), "sensors=first or sensors=random, or fewer robots"))
+    if conf.posterior:
+        out.append((f"the posterior covariance (G + lam I)^-1, N x N (N={n})",
+                    estimate_bytes(n, n, itemsize=item, copies=2), "posterior=false, or fewer robots"))
+    dense = {PropagatorName.eigh: 3, PropagatorName.expm: 4}.get(conf.propagator.name)
+    if dense:
+        out.append((f"propagator={conf.propagator.name.name}'s dense N x N matrices (N={n})",
+                    estimate_bytes(n, n, itemsize=item, copies=dense),
+                    "propagator=auto (spectral or Chebyshev, no dense matrix)"))
+    return out
+
+
+def check_job_memory(conf: AppConfig, limit: int | None = None) -> None:
+    """Refuse (``torchfield.memory.MemoryLimitError``) a job whose largest allocation exceeds the
+    memory limit, before anything is built."""
+    for what, nbytes, hint in job_memory(conf):
+        check_memory(nbytes, what, hint=hint, limit=limit)
+
+
+def reference_memory(n: int, itemsize: int = 8) -> int:
+    """Bytes of the direct solve behind ``dist_to_exact``: ``G + lam I`` and its factor."""
+    return estimate_bytes(n, n, itemsize=itemsize, copies=2)
+

@@ -1,23 +1,36 @@
 """``torchfield-collect MULTIRUN_DIR``: one table from a sweep's jobs, with intervals over seeds.
 
 Hydra has no aggregation of its own, so this reads the sweep folder directly. Each job
-folder (one with ``.hydra/overrides.yaml``) is
+folder (one with ``.hydra/overrides.yaml``) is one of
 
-- *finished* when it holds ``metrics.json`` (written last, atomically, by the job),
-- *failed* when it holds ``error.json`` (the job's exception), and
-- *unfinished* otherwise (still running, killed, or its node died).
+- *finished*: ``metrics.json`` of the run the folder's ``.hydra/`` describes (same
+  overrides, same config hash), with the files it lists (``result.npz``) present and from
+  the same run;
+- *failed*: ``error.json`` of that run (the job's exception);
+- *unfinished*: neither (still running, killed, or its node died);
+- *stale*: the result belongs to other overrides or another config than the folder's
+  ``.hydra/`` now says (an earlier run into a reused folder), or carries no run identity;
+- *mixed*: files of two runs in one folder, or a job folder that is not the job the sweep's
+  ``multirun.yaml`` asks for under that number (two sweeps into one folder);
+- *corrupt*: a file that cannot be read or is not what it should be (what is wrong is said);
+- *missing*: asked for by ``multirun.yaml`` but without a folder (queued, or never launched).
 
-Jobs the sweep asked for but that never got a folder (still queued on a cluster) are counted
-against the sweep's size, which is recomputed from ``multirun.yaml``.
+Only finished jobs enter the statistics, and of those only jobs whose solver converged
+(``--include-unconverged`` to include the others; they are listed either way). Per group and
+metric, ``<metric>_n`` counts the finite values that enter the mean; ``<metric>_nonfinite``
+those that were NaN or infinite (written as null).
 
-Writes into the sweep folder (or ``--out``):
+Writes into the sweep folder (or ``--out``), whatever it finds:
 
-- ``jobs.csv`` -- one row per job: its overrides, status, every scalar metric, the error;
-  ``jobs.parquet`` too when pyarrow is installed;
+- ``jobs.csv`` -- one row per job: its overrides, status, what is wrong, every scalar metric,
+  the error; ``jobs.parquet`` too when pyarrow is installed;
 - ``groups.csv`` -- finished jobs grouped by every override except ``seed`` (``--over``):
-  count, mean, standard deviation and a Student-t confidence interval of each metric;
+  counts, mean, standard deviation and a Student-t confidence interval of each metric;
 - ``error_vs_ratio.png`` -- relative error vs sensor ratio, one line per topology and N
   (and per value of any other swept key), with the intervals as error bars.
+
+Exit status 1 when any job is not finished (``--allow-incomplete``: 0 whenever the tables
+were written).
 """
 
 from __future__ import annotations
@@ -25,9 +38,10 @@ from __future__ import annotations
 import argparse
 import csv
 import io
-import json
+import logging
 import math
 import sys
+import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -36,86 +50,259 @@ import yaml
 
 from torchfield.io import write_text
 
-__all__ = ["Job", "collect", "expected_jobs", "find_jobs", "group_stats", "main"]
+from .jobs import (
+    IDENTITY_IGNORED,
+    PREVIOUS,
+    config_hash_of_file,
+    normalise_overrides,
+    read_json_object,
+)
 
-METRICS = ("rel_error", "rmse", "max_abs_error", "dist_to_exact", "iterations", "seconds")
+__all__ = ["STATUSES", "Job", "classify", "collect", "expected_job_list", "expected_jobs", "find_jobs",
+           "group_stats", "main", "report"]
+
+log = logging.getLogger("torchfield.collect")
+
+METRICS = ("rel_error", "rmse", "max_abs_error", "dist_to_exact", "iterations", "seconds", "lam_used",
+           "posterior_std_mean", "posterior_coverage_2std")
+STATUSES = ("finished", "failed", "unfinished", "stale", "mixed", "corrupt", "missing")
+#: Statuses a resume (``resume=true``, same sweep folder) reruns.
+RERUN = ("failed", "unfinished", "corrupt", "missing")
 
 
 @dataclass
 class Job:
     path: Path
     overrides: dict
-    status: str  # finished | failed | unfinished
+    status: str  # one of STATUSES
     metrics: dict = field(default_factory=dict)
     error: str = ""
+    problem: str = ""  # what is wrong (stale, mixed, corrupt, unfinished)
 
     def row(self, root: Path) -> dict:
         scalars = {k: v for k, v in self.metrics.items()
                    if isinstance(v, (int, float, str, bool)) or v is None}
-        scalars.pop("status", None)
-        return {"job": str(self.path.relative_to(root)), "status": self.status, **self.overrides,
-                **scalars, "error": self.error}
+        for k in ("status", "run_id", "config_hash", "sweep_token", "job_num"):
+            scalars.pop(k, None)
+        return {"job": _rel(self.path, root), "status": self.status, **self.overrides,
+                **scalars, "problem": self.problem, "error": self.error}
+
+    @property
+    def converged(self) -> bool:
+        return self.metrics.get("converged") is not False
+
+
+def _rel(path: Path, root: Path) -> str:
+    try:
+        return str(path.relative_to(root))
+    except ValueError:
+        return str(path)
 
 
 def _parse_overrides(lines) -> dict:
     out = {}
     for item in lines or []:
         key, _, value = str(item).partition("=")
-        out[key.lstrip("+~")] = value
+        key = key.strip().lstrip("+~")
+        if key not in IDENTITY_IGNORED:
+            out[key] = value
     return out
 
 
-def _read_json(path: Path):
+def _npz_run_id(path: Path) -> tuple[str | None, str]:
+    """``(run id, "")`` from a result.npz, or ``(None, what is wrong)``; reads only that member."""
     try:
-        return json.loads(path.read_text())
-    except (OSError, ValueError):
-        return None  # atomic writes make this rare: a foreign or truncated file
+        with zipfile.ZipFile(path) as z:
+            if "run_id.npy" not in z.namelist():
+                return None, "result.npz has no run_id"
+            with z.open("run_id.npy") as f:
+                return str(np.lib.format.read_array(f, allow_pickle=False)), ""
+    except (OSError, zipfile.BadZipFile, ValueError, EOFError) as e:
+        return None, f"result.npz cannot be read ({type(e).__name__}: {e}): truncated or overwritten?"
+
+
+def _identity_problem(rec: dict, name: str, want: list[str], folder: Path) -> tuple[str, str]:
+    """``(status, problem)`` when ``rec`` is not the run ``.hydra/`` describes, else ``("", "")``."""
+    if not isinstance(rec.get("run_id"), str):
+        return "stale", (f"{name} carries no run identity (written by another version or by hand): "
+                         "cannot tell which run it belongs to")
+    try:
+        got = normalise_overrides(rec.get("overrides"))
+    except TypeError as e:
+        return "corrupt", f"{name}: overrides are malformed ({e})"
+    if got != want:
+        return "stale", (f"{name} is from a run with overrides [{' '.join(got)}], but .hydra/overrides.yaml "
+                         f"says [{' '.join(want)}]")
+    cfg_file = folder / ".hydra" / "config.yaml"
+    if rec.get("config_hash") and cfg_file.is_file():
+        h = config_hash_of_file(cfg_file)
+        if h is not None and h != rec["config_hash"]:
+            return "stale", (f"{name} is from a run of another config (hash {rec['config_hash']}) than "
+                             f".hydra/config.yaml (hash {h})")
+    return "", ""
+
+
+def classify(folder) -> Job:
+    """The status of one job folder (never raises for what is inside the folder)."""
+    folder = Path(folder)
+    try:
+        return _classify(folder)
+    except Exception as e:  # noqa: BLE001 -- no file may crash the aggregation
+        return Job(folder, {}, "corrupt", problem=f"cannot be read: {type(e).__name__}: {e}")
+
+
+def _classify(folder: Path) -> Job:
+    ov_file = folder / ".hydra" / "overrides.yaml"
+    try:
+        raw = yaml.safe_load(ov_file.read_text())
+        want = normalise_overrides(raw)
+    except (OSError, UnicodeDecodeError, yaml.YAMLError, TypeError) as e:
+        msg = str(e).splitlines()[0] if str(e) else type(e).__name__
+        return Job(folder, {}, "corrupt", problem=f".hydra/overrides.yaml is not a list of overrides ({msg})")
+    overrides = _parse_overrides(raw)
+    run, _ = read_json_object(folder / "run.json")
+    if (folder / "metrics.json").exists():
+        m, problem = read_json_object(folder / "metrics.json")
+        if m is None:
+            return Job(folder, overrides, "corrupt", problem=problem)
+        status, problem = _identity_problem(m, "metrics.json", want, folder)
+        if status:
+            return Job(folder, overrides, status, m, problem=problem)
+        for other, rec in (("run.json", run), ("error.json", read_json_object(folder / "error.json")[0])):
+            if rec is not None and rec.get("run_id") != m["run_id"]:
+                return Job(folder, overrides, "mixed", m, problem=(
+                    f"metrics.json is from run {m['run_id']}, {other} from run {rec.get('run_id')}: "
+                    "two runs wrote this folder"))
+        files = m.get("files") if isinstance(m.get("files"), list) else []
+        for name in files:
+            if not isinstance(name, str):
+                continue
+            if not (folder / name).is_file():
+                return Job(folder, overrides, "corrupt", m, problem=f"{name} is missing (metrics.json lists it)")
+            if name.endswith(".npz"):
+                rid, problem = _npz_run_id(folder / name)
+                if rid is None:
+                    return Job(folder, overrides, "corrupt", m, problem=problem)
+                if rid != m["run_id"]:
+                    return Job(folder, overrides, "mixed", m, problem=(
+                        f"{name} is from run {rid}, metrics.json from run {m['run_id']}"))
+        return Job(folder, overrides, "finished", m)
+    if (folder / "error.json").exists():
+        err, problem = read_json_object(folder / "error.json")
+        if err is None:
+            return Job(folder, overrides, "corrupt", problem=problem)
+        message = f"{err.get('type')}: {err.get('message')}"
+        status, problem = _identity_problem(err, "error.json", want, folder)
+        if status:
+            return Job(folder, overrides, status, error=message, problem=problem)
+        return Job(folder, overrides, "failed", error=message)
+    if run is not None:
+        why = (f"started {run.get('started')} (pid {run.get('pid')} on {run.get('host')}); no metrics.json "
+               "or error.json: still running, or killed")
+    else:
+        why = "no metrics.json or error.json: not started, still running, or killed"
+    return Job(folder, overrides, "unfinished", problem=why)
+
+
+def _multirun_spec(root: Path) -> dict | None:
+    spec = root / "multirun.yaml"
+    if not spec.is_file():
+        return None
+    try:
+        cfg = yaml.safe_load(spec.read_text())
+    except (OSError, yaml.YAMLError, UnicodeDecodeError):
+        return None
+    return cfg if isinstance(cfg, dict) else None
+
+
+def expected_job_list(root) -> list[list[str]] | None:
+    """The override lists of the jobs ``root/multirun.yaml`` expands to, in Hydra's job order
+    (None if unknown: no multirun.yaml, another sweeper, or a file this cannot read)."""
+    cfg = _multirun_spec(Path(root))
+    if cfg is None:
+        return None
+    try:
+        from hydra._internal.core_plugins.basic_sweeper import BasicSweeper
+        from hydra.core.override_parser.overrides_parser import OverridesParser
+
+        hydra_cfg = cfg.get("hydra") or {}
+        sweeper = hydra_cfg.get("sweeper") or {}
+        if not str(sweeper.get("_target_", "BasicSweeper")).endswith("BasicSweeper"):
+            return None
+        args = list((hydra_cfg.get("overrides") or {}).get("task") or [])
+        params = sweeper.get("params") or {}
+        given = {str(a).split("=", 1)[0] for a in args}
+        params_conf = [f"{k}={v}" for k, v in params.items() if k not in given]  # the command line wins
+        parsed = OverridesParser.create().parse_overrides(params_conf + [str(a) for a in args])
+        return [job for batch in BasicSweeper.split_arguments(parsed, None) for job in batch]
+    except Exception:  # noqa: BLE001 -- a hand-edited or foreign multirun.yaml: no expectations
+        return None
+
+
+def expected_jobs(root) -> int | None:
+    """The number of jobs ``root/multirun.yaml`` expands to (None if unknown)."""
+    jobs = expected_job_list(root)
+    return None if jobs is None else len(jobs)
+
+
+def _numbered_subdirs(root: Path) -> bool:
+    cfg = _multirun_spec(root) or {}
+    sub = ((cfg.get("hydra") or {}).get("sweep") or {}).get("subdir")
+    return sub in (None, "${hydra.job.num}")
+
+
+def _semantic(overrides: list[str]):
+    """Overrides as (key, parsed value) pairs: ``plot=false`` equals ``plot=False``."""
+    try:
+        from hydra.core.override_parser.overrides_parser import OverridesParser
+
+        parsed = OverridesParser.create().parse_overrides(list(overrides))
+        return sorted((o.get_key_element(), repr(o.value())) for o in parsed)
+    except Exception:  # noqa: BLE001 -- not parseable: compare the text
+        return sorted(overrides)
 
 
 def find_jobs(root) -> list[Job]:
-    """Every job folder under ``root`` (any depth), sorted by Hydra's job number where numeric."""
+    """Every job folder under ``root`` (any depth), classified, plus the jobs ``multirun.yaml``
+    asks for that have no folder (status ``missing``); sorted by job number where numeric."""
     root = Path(root)
     jobs = []
     for ov in root.rglob(".hydra/overrides.yaml"):
         path = ov.parent.parent
-        overrides = _parse_overrides(yaml.safe_load(ov.read_text()))
-        metrics = _read_json(path / "metrics.json") if (path / "metrics.json").exists() else None
-        if metrics is not None:
-            jobs.append(Job(path, overrides, "finished", metrics))
-            continue
-        err = _read_json(path / "error.json") if (path / "error.json").exists() else None
-        if err is not None:
-            jobs.append(Job(path, overrides, "failed", error=f"{err.get('type')}: {err.get('message')}"))
-        else:
-            jobs.append(Job(path, overrides, "unfinished"))
+        if PREVIOUS in path.relative_to(root).parts:
+            continue  # an earlier run's outputs, moved aside by the job
+        jobs.append(classify(path))
+    expected = expected_job_list(root)
+    if expected is not None and _numbered_subdirs(root):
+        seen = set()
+        for j in jobs:
+            rel = j.path.relative_to(root).parts
+            if len(rel) != 1 or not rel[0].isdigit():
+                continue
+            num = int(rel[0])
+            seen.add(num)
+            if j.status not in ("finished", "failed", "unfinished"):
+                continue  # already known not to be this sweep's result
+            if num >= len(expected):
+                j.status, j.problem = "mixed", (f"not a job of this sweep: multirun.yaml asks for "
+                                                f"{len(expected)} jobs (left from another sweep in this folder)")
+                continue
+            want = normalise_overrides(expected[num])
+            have = normalise_overrides([f"{k}={v}" for k, v in j.overrides.items()])
+            if _semantic(have) != _semantic(want):
+                j.status, j.problem = "mixed", (
+                    f"its overrides [{' '.join(have)}] are not job {num} of multirun.yaml "
+                    f"[{' '.join(want)}] (another sweep wrote into this folder)")
+        for num, ovs in enumerate(expected):
+            if num not in seen:
+                jobs.append(Job(root / str(num), _parse_overrides(ovs), "missing",
+                                problem="no folder yet (queued, or never launched)"))
 
     def order(job):
-        rel = job.path.relative_to(root).parts
+        rel = Path(_rel(job.path, root)).parts
         return [(0, int(p)) if p.isdigit() else (1, p) for p in rel]
 
     return sorted(jobs, key=order)
-
-
-def expected_jobs(root) -> int | None:
-    """The number of jobs the sweep in ``root/multirun.yaml`` expands to (None if unknown)."""
-    spec = root / "multirun.yaml"
-    if not spec.exists():
-        return None
-    try:
-        from hydra.core.override_parser.overrides_parser import OverridesParser
-
-        cfg = yaml.safe_load(spec.read_text())
-        hydra_cfg = cfg.get("hydra", {})
-        args = list(hydra_cfg.get("overrides", {}).get("task", []) or [])
-        params = (hydra_cfg.get("sweeper", {}) or {}).get("params") or {}
-        given = {a.split("=", 1)[0] for a in args}
-        args += [f"{k}={v}" for k, v in params.items() if k not in given]  # the command line wins
-        total = 1
-        for o in OverridesParser.create().parse_overrides(args):
-            total *= len(list(o.sweep_string_iterator())) if o.is_sweep_override() else 1
-        return total
-    except Exception:  # noqa: BLE001 -- a hand-edited or foreign multirun.yaml: just don't report a total
-        return None
 
 
 def _t_quantile(q: float, dof: int) -> float:
@@ -124,9 +311,27 @@ def _t_quantile(q: float, dof: int) -> float:
     return float(t.ppf(q, dof))
 
 
-def group_stats(jobs: list[Job], over=("seed",), metrics=METRICS, confidence: float = 0.95) -> list[dict]:
-    """Mean, std and a Student-t interval of each metric, grouping finished jobs by the overrides
-    other than ``over``. A group of one has no interval (NaN)."""
+def _value(v):
+    """A metric value as a float (NaN for null/non-numbers), or None when it is no number at all."""
+    if v is None:
+        return math.nan
+    if isinstance(v, bool):
+        return float(v)
+    if isinstance(v, (int, float)):
+        return float(v)
+    return None
+
+
+def group_stats(jobs: list[Job], over=("seed",), metrics=METRICS, confidence: float = 0.95,
+                include_unconverged: bool = False) -> list[dict]:
+    """Counts, mean, std and a Student-t interval of each metric, grouping finished jobs by the
+    overrides other than ``over``.
+
+    Columns per group: ``jobs`` (finished jobs in the group), ``unconverged`` (of those, whose
+    solver did not converge; left out of the statistics unless ``include_unconverged``),
+    ``used`` (jobs entering the statistics), and per metric ``<m>_n`` (finite values),
+    ``<m>_nonfinite`` (NaN, inf or null), ``<m>_mean``, ``<m>_std``, ``<m>_ci_low``,
+    ``<m>_ci_high``. Fewer than two finite values give no interval (NaN)."""
     finished = [j for j in jobs if j.status == "finished"]
     keys = sorted({k for j in jobs for k in j.overrides if k not in over})
     groups: dict[tuple, list[Job]] = {}
@@ -134,14 +339,18 @@ def group_stats(jobs: list[Job], over=("seed",), metrics=METRICS, confidence: fl
         groups.setdefault(tuple(j.overrides.get(k, "") for k in keys), []).append(j)
     out = []
     for gkey, members in groups.items():
+        used = [j for j in members if include_unconverged or j.converged]
         row = dict(zip(keys, gkey))
-        row["n"] = len(members)
+        row.update(jobs=len(members), unconverged=sum(not j.converged for j in members), used=len(used))
         for m in metrics:
-            vals = np.array([j.metrics[m] for j in members if isinstance(j.metrics.get(m), (int, float))],
-                            dtype=float)
-            if len(vals) == 0:
+            raw = [_value(j.metrics.get(m)) for j in used if m in j.metrics]
+            raw = [v for v in raw if v is not None]
+            if not raw:
                 continue
-            mean = float(vals.mean())
+            vals = np.array([v for v in raw if math.isfinite(v)], dtype=float)
+            row[f"{m}_n"] = len(vals)
+            row[f"{m}_nonfinite"] = len(raw) - len(vals)
+            mean = float(vals.mean()) if len(vals) else math.nan
             std = float(vals.std(ddof=1)) if len(vals) > 1 else math.nan
             half = (_t_quantile(0.5 + confidence / 2, len(vals) - 1) * std / math.sqrt(len(vals))
                     if len(vals) > 1 else math.nan)
@@ -154,14 +363,19 @@ def group_stats(jobs: list[Job], over=("seed",), metrics=METRICS, confidence: fl
     return out
 
 
+def _cell(v):
+    if v is None or (isinstance(v, float) and math.isnan(v)):
+        return ""
+    return v
+
+
 def _write_csv(path: Path, rows: list[dict], first=()):
     cols = list(first) + sorted({k for r in rows for k in r if k not in first and not k.startswith("_")})
     buf = io.StringIO(newline="")
     w = csv.DictWriter(buf, fieldnames=cols, extrasaction="ignore")
     w.writeheader()
     for r in rows:
-        w.writerow({k: ("" if v is None or (isinstance(v, float) and math.isnan(v)) else v)
-                    for k, v in r.items() if k in cols})
+        w.writerow({k: _cell(v) for k, v in r.items() if k in cols})
     return write_text(path, buf.getvalue())
 
 
@@ -172,20 +386,33 @@ def _write_parquet(path: Path, rows: list[dict]):
     except ImportError:
         return None
     cols = sorted({k for r in rows for k in r})
-    table = pa.table({c: [None if r.get(c) is None else str(r.get(c)) if isinstance(r.get(c), str)
-                          else r.get(c) for r in rows] for c in cols})
-    pq.write_table(table, path)
+    # One type per column: numbers stay numbers only where every value is one.
+    data = {}
+    for c in cols:
+        vals = [r.get(c) for r in rows]
+        numeric = all(v is None or (isinstance(v, (int, float)) and not isinstance(v, bool)) for v in vals)
+        data[c] = [None if v is None else (float(v) if numeric else str(v)) for v in vals]
+    pq.write_table(pa.table(data), path)
     return path
+
+
+_COUNTS = ("jobs", "unconverged", "used")
 
 
 def plot_error_vs_ratio(groups: list[dict], path: Path, metric: str = "rel_error"):
     """One line per (topology, N, other swept keys): mean error vs sensor ratio, CI bars."""
     from torchfield.plots import plot_sweep
 
-    return plot_sweep(groups, path, metric=metric)
+    # Only the overrides name a line: drop the counts and every other metric's columns.
+    stats = tuple(f"{m}_" for m in METRICS)
+    rows = [{k: v for k, v in g.items() if k.startswith("_") or k.startswith(f"{metric}_")
+             or (k not in _COUNTS and not k.startswith(stats))} for g in groups]
+    rows = [{k: v for k, v in r.items() if not k.endswith(("_n", "_nonfinite"))} for r in rows]
+    return plot_sweep(rows, path, metric=metric)
 
 
-def collect(root, out=None, over=("seed",), confidence: float = 0.95, plot: bool = True) -> dict:
+def collect(root, out=None, over=("seed",), confidence: float = 0.95, plot: bool = True,
+            include_unconverged: bool = False) -> dict:
     root = Path(root)
     if not root.is_dir():
         raise FileNotFoundError(f"no such sweep folder: {root}")
@@ -196,36 +423,71 @@ def collect(root, out=None, over=("seed",), confidence: float = 0.95, plot: bool
         raise FileNotFoundError(f"no Hydra job folders (.hydra/overrides.yaml) under {root}")
     rows = [j.row(root) for j in jobs]
     override_keys = sorted({k for j in jobs for k in j.overrides})
-    files = {"jobs": _write_csv(out / "jobs.csv", rows, ["job", "status", *override_keys])}
-    pq = _write_parquet(out / "jobs.parquet", rows)
-    if pq:
-        files["parquet"] = pq
-    groups = group_stats(jobs, over=over, confidence=confidence)
+    files = {"jobs": _write_csv(out / "jobs.csv", rows, ["job", "status", *override_keys, "problem"])}
+    warnings = []
+    try:
+        pq = _write_parquet(out / "jobs.parquet", rows)
+        if pq:
+            files["parquet"] = pq
+    except Exception as e:  # noqa: BLE001 -- the CSV is the table; parquet is a convenience
+        warnings.append(f"jobs.parquet not written: {type(e).__name__}: {e}")
+    groups = group_stats(jobs, over=over, confidence=confidence, include_unconverged=include_unconverged)
     files["groups"] = _write_csv(out / "groups.csv", groups,
-                                 [k for k in override_keys if k not in over] + ["n"])
-    if plot and any(g.get("_ratio") is not None and "rel_error_mean" in g for g in groups):
-        files["plot"] = plot_error_vs_ratio(groups, out / "error_vs_ratio.png")
-    counts = {s: sum(j.status == s for j in jobs) for s in ("finished", "failed", "unfinished")}
+                                 [k for k in override_keys if k not in over] + list(_COUNTS))
+    if plot and any(g.get("_ratio") is not None and not math.isnan(g.get("rel_error_mean", math.nan))
+                    for g in groups):
+        try:
+            files["plot"] = plot_error_vs_ratio(
+                [g for g in groups if not math.isnan(g.get("rel_error_mean", math.nan))],
+                out / "error_vs_ratio.png")
+        except Exception as e:  # noqa: BLE001 -- a figure never costs the tables
+            warnings.append(f"error_vs_ratio.png not written: {type(e).__name__}: {e}")
+    counts = {s: sum(j.status == s for j in jobs) for s in STATUSES}
     expected = expected_jobs(root)
     return {"jobs": jobs, "groups": groups, "counts": counts, "expected": expected, "files": files,
-            "over": over, "override_keys": override_keys}
+            "over": over, "override_keys": override_keys, "warnings": warnings,
+            "include_unconverged": include_unconverged}
 
 
 def _fmt(v) -> str:
     return "n/a" if v is None or (isinstance(v, float) and math.isnan(v)) else f"{v:.4g}"
 
 
+def _ov(j: Job) -> str:
+    return " ".join(f"{k}={v}" for k, v in j.overrides.items())
+
+
+REPORT_MAX_LISTED = 50
+
+
 def report(res: dict, root: Path, confidence: float) -> str:
     c, jobs = res["counts"], res["jobs"]
-    lines = [(f"{len(jobs)} job folders in {root}: {c['finished']} finished, {c['failed']} failed, "
-              f"{c['unfinished']} unfinished")]
-    if res["expected"] is not None and res["expected"] != len(jobs):
-        lines.append(f"the sweep asked for {res['expected']} jobs: {res['expected'] - len(jobs)} "
-                     "have no folder yet (queued or never launched)")
-    for j in jobs:
-        if j.status != "finished":
-            ov = " ".join(f"{k}={v}" for k, v in j.overrides.items())
-            lines.append(f"  {j.status:10s} {j.path.relative_to(root)}  [{ov}]  {j.error}")
+    folders = sum(j.status != "missing" for j in jobs)
+    lines = [f"{folders} job folders in {root}: " + ", ".join(f"{c[s]} {s}" for s in STATUSES
+                                                              if s != "missing" and (c[s] or s in ("finished", "failed", "unfinished")))]
+    if c["missing"]:
+        lines.append(f"the sweep asked for {res['expected']} jobs: {c['missing']} have no folder yet "
+                     "(queued or never launched)")
+    listed = [j for j in jobs if j.status != "finished"]
+    for j in listed[:REPORT_MAX_LISTED]:
+        detail = j.error if j.status == "failed" else j.problem
+        lines.append(f"  {j.status:10s} {_rel(j.path, root)}  [{_ov(j)}]  {detail}")
+    if len(listed) > REPORT_MAX_LISTED:
+        lines.append(f"  ... and {len(listed) - REPORT_MAX_LISTED} more (jobs.csv lists every job)")
+    unconv = [j for j in jobs if j.status == "finished" and not j.converged]
+    if unconv:
+        how = ("included in the means (--include-unconverged)" if res.get("include_unconverged")
+               else "left out of the means; --include-unconverged to include them")
+        lines.append(f"{len(unconv)} finished job(s) did not converge, {how}:")
+        lines += [f"  unconverged {_rel(j.path, root)}  [{_ov(j)}]" for j in unconv]
+    rerun = [j for j in jobs if j.status in RERUN]
+    if rerun:
+        nums = ", ".join(_rel(j.path, root) for j in rerun)
+        lines.append(f"a resume (the same command with resume=true) would rerun {len(rerun)} job(s): {nums}")
+    odd = [j for j in jobs if j.status in ("stale", "mixed")]
+    if odd:
+        lines.append(f"{len(odd)} stale or mixed folder(s) hold results of another run; a resume does not "
+                     "overwrite them: move them away, or sweep into a new folder")
     # Keys with one value across the sweep (experiment=..., threads=1) say nothing per group.
     keys = [k for k in res["override_keys"] if k not in res["over"]
             and len({j.overrides.get(k) for j in jobs}) > 1]
@@ -234,8 +496,14 @@ def report(res: dict, root: Path, confidence: float) -> str:
                      f"[{100 * confidence:g} % CI over {', '.join(res['over'])}]")
         for g in res["groups"]:
             label = " ".join(f"{k}={g.get(k, '')}" for k in keys)
-            lines.append(f"  {label:50s} n={g['n']}  {_fmt(g.get('rel_error_mean'))}  "
-                         f"[{_fmt(g.get('rel_error_ci_low'))}, {_fmt(g.get('rel_error_ci_high'))}]")
+            extra = ""
+            if g.get("rel_error_nonfinite"):
+                extra += f"  ({g['rel_error_nonfinite']} non-finite)"
+            if g.get("unconverged"):
+                extra += f"  ({g['unconverged']} unconverged)"
+            lines.append(f"  {label:50s} n={g.get('rel_error_n', 0)}  {_fmt(g.get('rel_error_mean'))}  "
+                         f"[{_fmt(g.get('rel_error_ci_low'))}, {_fmt(g.get('rel_error_ci_high'))}]{extra}")
+    lines += [f"warning: {w}" for w in res.get("warnings", [])]
     lines += [f"wrote {p}" for p in res["files"].values()]
     return "\n".join(lines)
 
@@ -248,19 +516,23 @@ def main(argv=None):
                    help="overrides to average over (default: seed); the others define the groups")
     p.add_argument("--confidence", type=float, default=0.95, help="confidence level (default 0.95)")
     p.add_argument("--no-plot", action="store_true", help="skip error_vs_ratio.png")
-    p.add_argument("--strict", action="store_true", help="exit 1 when a job failed or did not finish")
+    p.add_argument("--include-unconverged", action="store_true",
+                   help="include jobs whose solver did not converge in the means (default: listed, left out)")
+    p.add_argument("--allow-incomplete", action="store_true",
+                   help="exit 0 even when some jobs are not finished (default: exit 1)")
+    # exit 1 on an incomplete sweep: the default behaviour, accepted as a flag too
+    p.add_argument("--strict", action="store_true", help=argparse.SUPPRESS)
     a = p.parse_args(argv)
     if not 0 < a.confidence < 1:
         p.error(f"--confidence={a.confidence}: must lie in (0, 1)")
     try:
-        res = collect(a.sweep, a.out, over=tuple(a.over), confidence=a.confidence, plot=not a.no_plot)
-    except FileNotFoundError as e:
+        res = collect(a.sweep, a.out, over=tuple(a.over), confidence=a.confidence, plot=not a.no_plot,
+                      include_unconverged=a.include_unconverged)
+    except (FileNotFoundError, NotADirectoryError, PermissionError) as e:
         sys.exit(f"torchfield-collect: {e}")
     print(report(res, a.sweep, a.confidence))
-    incomplete = res["counts"]["failed"] + res["counts"]["unfinished"]
-    if res["expected"] is not None:
-        incomplete += max(0, res["expected"] - len(res["jobs"]))
-    return 1 if a.strict and incomplete else 0
+    incomplete = sum(n for s, n in res["counts"].items() if s != "finished")
+    return 1 if incomplete and not a.allow_incomplete else 0
 
 
 if __name__ == "__main__":

@@ -13,15 +13,19 @@ offending key and value, as it would be typed on the command line.
 
 from __future__ import annotations
 
+import copy
+import difflib
 import math
+import os
 import re
-from dataclasses import dataclass
+import secrets
+from dataclasses import dataclass, fields, is_dataclass
 from dataclasses import field as dc_field  # `field` is also a config key
 from enum import Enum
-from typing import List, Optional
+from typing import Any, List, Optional
 
 from hydra.core.config_store import ConfigStore
-from omegaconf import DictConfig, OmegaConf
+from omegaconf import DictConfig, OmegaConf, open_dict, read_write
 
 from torchfield.observer import OPERATORS
 from torchfield.propagators import PROPAGATORS
@@ -37,17 +41,15 @@ __all__ = [
     "PropagatorConf",
     "SensorsConf",
     "SolverConf",
+    "job_config",
     "register",
     "to_config",
+    "unknown_keys",
 ]
 
 
 class ConfigError(ValueError):
     """A configuration value is out of range or inconsistent; the message names the key."""
-
-
-def _choices(enum) -> str:
-    return ", ".join(m.name for m in enum)
 
 
 def _choices(name: str, names) -> type[Enum]:
@@ -57,7 +59,17 @@ def _choices(name: str, names) -> type[Enum]:
 
 
 NetworkKind = _choices("NetworkKind", ("chain", "grid", "ring", "torus", "random_geometric"))
-SensorKind = _choices("SensorKind", ("first", "random"))
+try:  # the library's choices, where this installation has them
+    from torchfield.noise import RULES as LAM_RULES
+except ImportError:  # pragma: no cover
+    LAM_RULES = ()
+try:
+    from torchfield.placement import CRITERIA as _CRITERIA
+except ImportError:  # pragma: no cover
+    _CRITERIA = {"dopt": True}
+
+SensorKind = _choices("SensorKind", ("first", "random", "placed"))
+Criterion = _choices("Criterion", tuple(_CRITERIA))
 FieldKind = _choices("FieldKind", ("gaussian", "salinity"))
 Land = _choices("Land", ("error", "nearest"))
 # One source of truth: these choices are the library's registries.
@@ -140,13 +152,15 @@ class NetworkConf:
 
 @dataclass
 class SensorsConf:
-    """``sensors`` group: the accessible robots, ``first`` k labels or a seeded ``random`` set.
+    """``sensors`` group: the accessible robots, ``first`` k labels, a seeded ``random`` set, or
+    ``placed`` by a design criterion (``criterion``: dopt, aopt, eopt, trace; SPEC §8).
     Exactly one of ``ratio`` (k = round(ratio N), at least 1) and ``count`` (k) is set."""
 
     kind: SensorKind = SensorKind.first
     ratio: Optional[float] = 0.3
     count: Optional[int] = None
     seed: int = 0
+    criterion: Criterion = Criterion[next(iter(_CRITERIA))]
 
     def __post_init__(self):
         if (self.ratio is None) == (self.count is None):
@@ -174,6 +188,9 @@ class FieldConf:
     variable: str = "s_an"
     bbox: Optional[List[float]] = None
     land: Land = Land.error
+    # A NetCDF file's values outside this range (psu) are refused as corrupt or unflagged fill
+    # values; null accepts any value.
+    plausible_range: Optional[List[float]] = dc_field(default_factory=lambda: [0.0, 45.0])
 
     def __post_init__(self):
         if len(self.center) != 2:
@@ -183,6 +200,10 @@ class FieldConf:
         if self.bbox is not None and len(self.bbox) != 4:
             raise ConfigError(f"field.bbox={list(self.bbox)}: must be [lat_min, lat_max, lon_min, lon_max] "
                               "(degrees N, degrees E), as open_netcdf takes it")
+        r = self.plausible_range
+        if r is not None and (len(r) != 2 or not r[0] < r[1]):
+            raise ConfigError(f"field.plausible_range={list(r)}: must be [low, high] with low < high, "
+                              "or null")
 
 
 @dataclass
@@ -297,7 +318,7 @@ class AppConfig:
     mode: Mode = Mode.reconstruct
     T: float = 50.0
     rate: float = 10.0
-    lam: float = 1e-6
+    lam: Any = 1e-6  # a number >= 0, or a rule that chooses it from the data (gcv, discrepancy, ...)
     prior: Prior = Prior.zero
     dtype: DType = DType.float64
     device: str = "cpu"
@@ -305,6 +326,11 @@ class AppConfig:
     threads: int = 1
     exact_max_n: int = 2500
     plot: bool = True
+    # The posterior standard deviation of every robot's value (SPEC §7; needs noise.sigma > 0).
+    posterior: bool = False
+    # With the same hydra.sweep.dir: skip every job whose folder holds a finished run of the same
+    # overrides and config; run the rest.
+    resume: bool = False
 
     def __post_init__(self):
         for key in ("T", "rate"):
@@ -314,8 +340,28 @@ class AppConfig:
                 raise ConfigError(f"{key}={value}: must be a finite number > 0 {unit}")
         if round(self.T * self.rate) < 1:
             raise ConfigError(f"T={self.T}, rate={self.rate}: T * rate < 1 gives fewer than two samples")
-        if not (self.lam >= 0 and math.isfinite(self.lam)):
-            raise ConfigError(f"lam={self.lam}: must be a finite number >= 0")
+        rules = ", ".join(LAM_RULES)
+        if isinstance(self.lam, str):
+            if self.lam not in LAM_RULES:
+                raise ConfigError(f"lam={self.lam}: expected a finite number >= 0 or a rule that "
+                                  f"chooses it ({rules})")
+            if self.lam == "discrepancy" and not self.noise.sigma > 0:
+                raise ConfigError("lam=discrepancy needs the noise level: set noise.sigma > 0 "
+                                  "(e.g. noise=gaussian)")
+            if self.mode is Mode.observability:
+                raise ConfigError(f"lam={self.lam}: mode=observability needs a number")
+            if self.solver.method.name not in ("auto", "direct"):
+                raise ConfigError(f"lam={self.lam} chooses lam from the spectrum of G: use solver=direct "
+                                  f"or solver=auto (not solver={self.solver.method.name})")
+        elif isinstance(self.lam, bool) or not isinstance(self.lam, (int, float)):
+            raise ConfigError(f"lam={self.lam}: expected a finite number >= 0 or one of {rules}")
+        else:
+            self.lam = float(self.lam)
+            if not (self.lam >= 0 and math.isfinite(self.lam)):
+                raise ConfigError(f"lam={self.lam}: must be a finite number >= 0")
+        if self.posterior and not self.noise.sigma > 0:
+            raise ConfigError("posterior=true: the posterior standard deviation needs the noise "
+                              "level: set noise.sigma > 0 (e.g. noise=gaussian)")
         if self.lam == 0 and self.solver.method is Method.direct:
             raise ConfigError("lam=0 with solver=direct: G is singular for k < N; use lam > 0")
         if not _DEVICE.match(self.device):
@@ -338,17 +384,73 @@ def _show(v) -> str:
     return "null" if v is None else str(v)
 
 
+def _uid() -> str:
+    return f"{os.getpid() % 100000:05d}{secrets.token_hex(2)}"
+
+
 def register(cs: ConfigStore | None = None) -> ConfigStore:
     """Store the schema. ``config.yaml`` lists ``config_schema`` first in its defaults, so the
-    group files merge into typed nodes: an unknown key or a wrong type fails at composition."""
+    group files merge into typed nodes: an unknown key or a wrong type fails at composition.
+
+    Also registers the ``tf_uid`` resolver of the default run and sweep folders
+    (``conf/hydra/default.yaml``): they end in ``${now:...%f}-${tf_uid:}``, microseconds plus
+    the process id and random digits, unique even for runs started in the same second. It is
+    cached, so one process (and a sweep's jobs, which copy its cache) resolves it once."""
     cs = cs or ConfigStore.instance()
     cs.store(name="config_schema", node=AppConfig)
+    if not OmegaConf.has_resolver("tf_uid"):
+        OmegaConf.register_new_resolver("tf_uid", _uid, use_cache=True)
     return cs
 
 
+def unknown_keys(cfg, schema=None, prefix: str = "") -> list[tuple[str, str | None]]:
+    """``[(dotted key, closest valid key or None), ...]`` for every key of ``cfg`` the schema
+    does not declare. Hydra's ``+key=value`` adds keys to a structured config without a type
+    check; this is what catches ``+lamda=1`` (for ``lam``)."""
+    schema = schema or AppConfig
+    declared = {f.name: f for f in fields(schema)}
+    out = []
+    for key in cfg:
+        key = str(key)
+        if prefix == "" and key == "hydra":
+            continue
+        if key not in declared:
+            close = difflib.get_close_matches(key, list(declared), n=1, cutoff=0.6)
+            out.append((prefix + key, prefix + close[0] if close else None))
+            continue
+        factory = declared[key].default_factory
+        default = factory() if callable(factory) else None
+        node = cfg._get_node(key) if isinstance(cfg, DictConfig) else None
+        if is_dataclass(default) and isinstance(node, DictConfig) and not node._is_none():
+            out += unknown_keys(node, type(default), f"{prefix}{key}.")
+    return out
+
+
+def _check_keys(cfg):
+    bad = unknown_keys(cfg)
+    if bad:
+        parts = []
+        for key, close in bad:
+            parts.append(f"{key}: no such key" + (f" (did you mean {close}?)" if close else ""))
+        raise ConfigError("; ".join(parts) + ". `python -m torchfield --help` lists the keys, "
+                          "`--cfg job` prints the composed config")
+
+
+def job_config(cfg: DictConfig) -> DictConfig:
+    """The composed config without Hydra's own ``hydra`` node (a copy; the schema type kept)."""
+    if "hydra" not in cfg:
+        return cfg
+    cfg = copy.deepcopy(cfg)
+    with read_write(cfg), open_dict(cfg):
+        del cfg["hydra"]
+    return cfg
+
+
 def to_config(cfg: DictConfig) -> AppConfig:
-    """The composed DictConfig as an :class:`AppConfig`, validated (raises :class:`ConfigError`)."""
-    cfg = OmegaConf.masked_copy(cfg, [k for k in cfg if k != "hydra"]) if "hydra" in cfg else cfg
+    """The composed DictConfig as an :class:`AppConfig`, validated (raises :class:`ConfigError`):
+    every key declared by the schema, every value of its type and in range."""
+    cfg = job_config(cfg)
+    _check_keys(cfg)
     obj = OmegaConf.to_object(cfg)
     if not isinstance(obj, AppConfig):  # composed without the schema (should not happen)
         raise ConfigError("the configuration was not composed against config_schema")

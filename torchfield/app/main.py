@@ -7,30 +7,45 @@
     python -m torchfield mode=observability observability.n=10000
 
 Where the configs come from: ``$TORCHFIELD_CONFIG_DIR`` if set, else the repository's
-``conf/`` (a clone or an editable install, as the README installs it), else a
-``torchfield/conf/`` copy beside the package if someone placed one there. A plain wheel does
-not ship ``conf/``: point ``TORCHFIELD_CONFIG_DIR`` at a checkout's ``conf/``. Add your own
-groups with Hydra's ``--config-dir``.
+``conf/`` (a clone or an editable install), else the copy of it that a wheel ships inside the
+package (``torchfield/conf/``). Add your own groups with Hydra's ``--config-dir``.
+
+Before Hydra creates any folder, the command line is composed and checked here: a bad
+override, an unknown key (``+lamda=1``) or, for a single run, a value out of range or a job
+too large for the memory is reported in one line and nothing is written. A job then locks
+its folder, moves an earlier run's outputs aside, validates, runs, and writes its files
+(:mod:`.run`); in a sweep each failure is one log line and the sweep ends with a summary and
+exit status 1 if any job failed.
 """
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import os
+import secrets
+import signal
 import sys
 from pathlib import Path
 
 import hydra
 from hydra.core.hydra_config import HydraConfig
+from hydra.experimental.callback import Callback
 from hydra.types import RunMode
-from omegaconf import DictConfig
+from omegaconf import DictConfig, OmegaConf
 
-from .config import ConfigError, register, to_config
-from .run import run_job, write_failure
+from torchfield.memory import MemoryLimitError
 
-__all__ = ["config_dir", "main"]
+from .config import ConfigError, _check_keys, job_config, register, to_config
+from .jobs import FolderBusy, JobIdentity, folder_lock, read_json_object, resume_decision
+from .run import config_container, run_job, start_job, write_failure
+
+__all__ = ["SweepSummary", "config_dir", "main"]
 
 log = logging.getLogger("torchfield.app")
+
+#: Exceptions whose message says what is wrong: one line, no traceback (that is in error.json).
+REPORTED = (ValueError, RuntimeError, FloatingPointError, OSError, KeyError, MemoryError, ImportError)
 
 
 def config_dir() -> Path:
@@ -39,14 +54,44 @@ def config_dir() -> Path:
     if env:
         return Path(env).expanduser().resolve()
     here = Path(__file__).resolve()
-    candidates = [here.parents[2] / "conf", here.parents[1] / "conf"]  # repo conf/, packaged copy
-    for c in candidates:
-        if (c / "config.yaml").is_file():
-            return c
-    return candidates[0]
+    repo = here.parents[2]
+    if (repo / "pyproject.toml").is_file() and (repo / "conf" / "config.yaml").is_file():
+        return repo / "conf"  # a clone, or an editable install of one
+    return here.parents[1] / "conf"  # the copy a wheel ships (setup.py copies conf/ there)
 
 
-register()  # the schema must be in the ConfigStore before Hydra composes
+register()  # the schema (and the tf_uid resolver) must be registered before Hydra composes
+
+# One process's sweep: filled by SweepSummary (Hydra callbacks run in the launching process).
+_SWEEP: dict = {}
+
+
+def _message(e: BaseException) -> str:
+    if isinstance(e, KeyError) and e.args:
+        return str(e.args[0])
+    return str(e) or type(e).__name__
+
+
+def _to_log_files(level: int, msg: str):
+    """Write ``msg`` to the job's log file(s) only; the console gets the ``torchfield:`` line."""
+    rec = log.makeRecord(log.name, level, __file__, 0, msg, None, None)
+    for h in logging.getLogger().handlers:
+        if isinstance(h, logging.FileHandler):
+            h.handle(rec)
+
+
+def _restore_hydra_files(outdir: Path, previous: dict):
+    """Put back the ``.hydra/overrides.yaml`` and ``config.yaml`` of the run a resume refused
+    to overwrite (Hydra rewrote them before the job could look)."""
+    run, _ = read_json_object(outdir / "run.json")
+    if not run or run.get("run_id") != previous.get("run_id"):
+        return
+    hyd = outdir / ".hydra"
+    with contextlib.suppress(OSError, ValueError, TypeError):
+        if isinstance(run.get("raw_overrides"), list):
+            OmegaConf.save(OmegaConf.create(run["raw_overrides"]), hyd / "overrides.yaml")
+        if isinstance(run.get("config"), dict):
+            OmegaConf.save(OmegaConf.create(run["config"]), hyd / "config.yaml")
 
 
 @hydra.main(version_base="1.3", config_path=str(config_dir()), config_name="config")
@@ -54,20 +99,202 @@ def _app(cfg: DictConfig):
     hc = HydraConfig.get()
     outdir = Path(hc.runtime.output_dir)
     single = hc.mode == RunMode.RUN
+    num = hc.job.get("num") if not single else None
+    raw = list(hc.overrides.task)
+    label = "" if single else f"job {num} [{' '.join(raw)}]: "
     try:
-        conf = to_config(cfg)
-        return run_job(conf, outdir)
-    except (ValueError, RuntimeError, FloatingPointError) as e:
-        # Config and library messages name the key or the value at fault: a single run shows
-        # just that (the traceback is in error.json; run_job wrote it, or we do for a config
-        # error, raised before run_job). In a sweep, raise so the launcher marks this job
-        # failed and the others go on.
-        if isinstance(e, ConfigError):
-            write_failure(outdir, e)
-        if single:
-            log.error("%s", e)
-            raise SystemExit(f"torchfield: {e}") from None
-        raise
+        container = config_container(cfg)
+    except Exception as e:  # noqa: BLE001 -- an interpolation that does not resolve
+        container, bad = {}, e
+    else:
+        bad = None
+    ident = JobIdentity.create(container, raw, num)
+    resume = str(container.get("resume", False)).lower() == "true"
+    try:
+        with folder_lock(outdir, ident, what="job folder"):
+            if resume:
+                decision, previous, why = resume_decision(outdir, ident)
+                if decision == "skip":
+                    log.info("%s%s: skipped (resume=true)", label, why)
+                    _SWEEP.setdefault("skipped", []).append(num)
+                    return previous
+                if decision == "refuse":
+                    _restore_hydra_files(outdir, previous)
+                    raise FolderBusy(f"{outdir}: not overwritten: {why}; resume=true only reruns "
+                                     "jobs of the same sweep (use a new hydra.sweep.dir)")
+            start_job(outdir, ident, container)
+            try:
+                if bad is not None:
+                    raise ConfigError(f"the config does not resolve: {bad}")
+                conf = to_config(cfg)
+            except Exception as e:
+                write_failure(outdir, e, ident)
+                raise
+            return run_job(conf, outdir, ident, prepared=True)
+    except FolderBusy as e:
+        # Hydra rewrote .hydra/ before this job could look: give the running job its own back.
+        run, _ = read_json_object(outdir / "run.json")
+        if run and "not overwritten" not in str(e):
+            _restore_hydra_files(outdir, run)
+        return _report(e, single, label, num)
+    except Exception as e:
+        return _report(e, single, label, num)
+
+
+def _report(e: BaseException, single: bool, label: str, num):
+    """One line for a failed job: ``torchfield: ...`` and exit 1 for a single run, a log line
+    for a sweep's job (the sweep goes on); a bug in a single run keeps its traceback."""
+    known = isinstance(e, REPORTED)
+    if single and not known:
+        raise e  # a bug: Hydra shows the (trimmed) traceback; error.json has it in full
+    msg = _message(e) if known else f"{type(e).__name__}: {_message(e)}"
+    if single:
+        _to_log_files(logging.ERROR, msg)
+        raise SystemExit(f"torchfield: {msg}") from None
+    log.error("%sfailed: %s", label, msg)
+    _SWEEP.setdefault("failed", []).append(num)
+    return None  # the sweep goes on; SweepSummary reports the failures at the end
+
+
+class SweepSummary(Callback):
+    """Registered in ``conf/hydra/default.yaml``: locks an explicit sweep folder for the sweep's
+    duration and ends a sweep with one line per outcome, from the job folders (so jobs run by
+    joblib or submitit in other processes count too)."""
+
+    def on_multirun_start(self, config: DictConfig, **kwargs) -> None:
+        _SWEEP.clear()
+        _SWEEP["dir"] = str(config.hydra.sweep.dir)
+        _SWEEP["token"] = os.environ.get("TORCHFIELD_SWEEP_TOKEN")
+
+    def on_multirun_end(self, config: DictConfig, **kwargs) -> None:
+        root = Path(_SWEEP.get("dir") or str(config.hydra.sweep.dir))
+        token = _SWEEP.get("token")
+        counts = {"finished": 0, "failed": 0, "skipped": len(_SWEEP.get("skipped", []))}
+        for ov in sorted(root.rglob(".hydra/overrides.yaml")):
+            job = ov.parent.parent
+            for name, status in (("metrics.json", "finished"), ("error.json", "failed")):
+                rec, _ = read_json_object(job / name)
+                if rec and token and rec.get("sweep_token") == token:
+                    counts[status] += 1
+        failed = max(counts["failed"], len(_SWEEP.get("failed", [])))
+        _SWEEP["n_failed"] = failed
+        parts = [f"{counts['finished']} finished"]
+        if counts["skipped"]:
+            parts.append(f"{counts['skipped']} skipped (finished before)")
+        parts.append(f"{failed} failed")
+        log.info("sweep %s: %s; `torchfield-collect %s` for the table", root, ", ".join(parts), root)
+
+
+# ---------------------------------------------------------------- checks before Hydra runs
+def _short(e: BaseException, overrides) -> str:
+    """One line for a composition error (Hydra prints the search path and a hint after it)."""
+    from hydra.errors import MissingConfigException
+
+    if isinstance(e, MissingConfigException) and getattr(e, "options", None):
+        missing = str(getattr(e, "missing_cfg_file", "") or "")
+        group, _, name = missing.rpartition("/")
+        given = next((o for o in overrides if o.lstrip("+~").startswith(f"{group}=")), f"{group}={name}")
+        return (f"{given}: no option {name!r} in config group {group!r}; choose one of: "
+                f"{', '.join(sorted(e.options))}")
+    text = str(e).strip()
+    cause = e.__cause__
+    lines = [ln.strip() for ln in text.splitlines() if ln.strip()]
+    first = lines[0] if lines else type(e).__name__
+    if cause is not None and str(cause).strip():
+        detail = str(cause).strip().splitlines()[0].strip()
+        key = next((ln.split(":", 1)[1].strip() for ln in str(cause).splitlines()
+                    if ln.strip().startswith("full_key:")), "")
+        first = f"{key}: {detail}" if key else f"{first}: {detail}"
+    return first.replace("\t", " ")
+
+
+def _make_hydra(args):
+    from hydra._internal.hydra import Hydra
+    from hydra._internal.utils import create_config_search_path
+    from hydra.core.config_search_path import SearchPathQuery
+
+    sp = create_config_search_path(str(config_dir()))
+    if args.config_dir is not None:
+        d = os.path.abspath(args.config_dir)
+        if not os.path.isdir(d):
+            raise SystemExit(f"torchfield: --config-dir {d}: no such folder")
+        sp.prepend(provider="command-line", path=f"file://{d}", anchor=SearchPathQuery(provider="schema"))
+    return Hydra.create_main_hydra2(task_name="torchfield", config_search_path=sp)
+
+
+def _sweep_jobs(h, config_name, overrides) -> tuple[list[list[str]] | None, DictConfig]:
+    """The job override lists of a ``-m`` sweep as the basic sweeper expands them (None for
+    another sweeper), and the sweep's composed config."""
+    from hydra._internal.core_plugins.basic_sweeper import BasicSweeper
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+
+    cfg = h.compose_config(config_name, list(overrides), run_mode=RunMode.MULTIRUN,
+                           with_log_configuration=False)
+    if not str(cfg.hydra.sweeper.get("_target_", "")).endswith("BasicSweeper"):
+        return None, cfg
+    params = cfg.hydra.sweeper.get("params") or {}
+    args = [f"{k}={v}" for k, v in params.items()] + list(overrides)
+    parsed = OverridesParser.create(config_loader=h.config_loader).parse_overrides(args)
+    return [job for batch in BasicSweeper.split_arguments(parsed, None) for job in batch], cfg
+
+
+PRECHECK_MAX_JOBS = 256
+
+
+def precheck(argv) -> dict:
+    """Compose what the command line asks for and refuse it in one line (SystemExit) before
+    Hydra creates a folder. Returns ``{"multirun", "jobs", "sweep_dir"}`` for the caller."""
+    from hydra._internal.utils import get_args_parser
+    from hydra.core.global_hydra import GlobalHydra
+    from hydra.errors import HydraException
+    from omegaconf.errors import OmegaConfBaseException
+
+    from .build import check_job_memory
+
+    args = get_args_parser().parse_args(argv)
+    info = {"multirun": bool(args.multirun), "jobs": None, "sweep_dir": None}
+    if (args.help or args.hydra_help or args.cfg or args.info or args.shell_completion
+            or getattr(args, "experimental_rerun", None) or args.config_path):
+        return info
+    overrides = list(args.overrides)
+    config_name = args.config_name or "config"
+    job = overrides
+    try:
+        h = _make_hydra(args)
+        try:
+            if args.multirun:
+                jobs, sweep_cfg = _sweep_jobs(h, config_name, overrides)
+                info["jobs"] = jobs
+                raw_dir = OmegaConf.to_container(sweep_cfg.hydra.sweep, resolve=False).get("dir")
+                if isinstance(raw_dir, str) and "${" not in raw_dir:
+                    info["sweep_dir"] = raw_dir
+                for job in (jobs or [])[:PRECHECK_MAX_JOBS]:
+                    cfg = h.compose_config(config_name, job, run_mode=RunMode.RUN,
+                                           with_log_configuration=False)
+                    _check_keys(job_config(cfg))  # range errors: the job's own error.json
+            else:
+                cfg = h.compose_config(config_name, overrides, run_mode=RunMode.RUN,
+                                       with_log_configuration=False)
+                conf = to_config(cfg)
+                if conf.mode.name == "reconstruct":
+                    check_job_memory(conf)
+        finally:
+            GlobalHydra.instance().clear()
+    except (ConfigError, MemoryLimitError) as e:
+        where = "" if not args.multirun else f"[{' '.join(job)}] "
+        raise SystemExit(f"torchfield: {where}{e}") from None
+    except (HydraException, OmegaConfBaseException) as e:
+        raise SystemExit(f"torchfield: {_short(e, job)}") from None
+    return info
+
+
+def _terminate_children(signum, frame):  # pragma: no cover -- exercised by hand
+    """SIGTERM to a sweep: stop joblib's worker processes too, then exit like SIGTERM would."""
+    with contextlib.suppress(Exception):
+        from joblib.externals.loky import get_reusable_executor
+
+        get_reusable_executor().shutdown(wait=False, kill_workers=True)
+    raise SystemExit(128 + signum)
 
 
 def main():
@@ -76,7 +303,24 @@ def main():
     if not (conf / "config.yaml").is_file():
         sys.exit(f"torchfield: no config.yaml in {conf}; set TORCHFIELD_CONFIG_DIR to the conf/ folder "
                  "of a torchfield checkout")
-    _app()
+    info = precheck(sys.argv[1:])
+    if not info["multirun"]:
+        _app()
+        return
+    os.environ.setdefault("TORCHFIELD_SWEEP_TOKEN", secrets.token_hex(8))
+    with contextlib.suppress(ValueError):  # not the main thread
+        signal.signal(signal.SIGTERM, _terminate_children)
+    lock = contextlib.nullcontext()
+    if info["sweep_dir"]:
+        lock = folder_lock(Path(info["sweep_dir"]), what="sweep folder")
+    try:
+        with lock:
+            _app()
+    except FolderBusy as e:
+        sys.exit(f"torchfield: {e}; wait for that sweep to end, or choose another hydra.sweep.dir")
+    if _SWEEP.get("n_failed"):
+        sys.exit(f"torchfield: {_SWEEP['n_failed']} job(s) of the sweep failed (each logged above); "
+                 f"`torchfield-collect {_SWEEP.get('dir')}` gives every job's status")
 
 
 if __name__ == "__main__":

@@ -2,19 +2,28 @@
 
 Files of a reconstruction job (``outdir``):
 
+- ``run.json``: written first: the job's identity (run id, overrides, config hash), its
+  composed config, process id, host and start time;
 - ``result.npz``: x_true, x_hat, x_exact (when computed), positions, accessible, t, y_obs,
-  edges, weights, and the scalars T, rate, lam, sigma -- enough to rebuild the network and
-  the observer and recompute every number in metrics.json;
-- ``field.png``: actual, estimated and |error| contour plots (the paper's figure);
-- ``metrics.json``: written last, so its presence means the job finished.
+  edges, weights, the scalars T, rate, lam, sigma and the run id -- enough to rebuild the
+  network and the observer and recompute every number in metrics.json;
+- ``metrics.json``: written once the numbers are known (before any figure): its presence
+  means the job finished; it carries the identity and lists the files of the run;
+- ``field.png``: actual, estimated and |error| contour plots (the paper's figure). A figure
+  that fails is logged as a warning and recorded in metrics.json (``plot_error``); the job
+  still counts as finished.
 
-A job that fails writes ``error.json`` (type, message, traceback) instead, which is how
-``torchfield-collect`` tells a failed job from one still running or killed.
+A job that fails writes ``error.json`` (identity, type, message, traceback) instead, which is
+how ``torchfield-collect`` tells a failed job from one still running or killed.
 """
 
 from __future__ import annotations
 
+import contextlib
 import logging
+import math
+import os
+import socket
 import time
 import traceback
 from pathlib import Path
@@ -24,11 +33,22 @@ import torch
 
 import torchfield as tf
 from torchfield.io import write_json, write_npz
+from torchfield.memory import MemoryLimitError, check_memory
 
-from .build import build_accessible, build_field, build_network, build_observer, optional_module
+from .build import (
+    build_accessible,
+    build_field,
+    build_network,
+    build_observer,
+    check_job_memory,
+    optional_module,
+    reference_memory,
+)
 from .config import AppConfig, Figure, Method, Mode
+from .jobs import JobIdentity, folder_lock, move_aside
 
-__all__ = ["error_metrics", "observability_job", "reconstruction_job", "run_job"]
+__all__ = ["config_container", "error_metrics", "observability_job", "reconstruction_job", "run_job",
+           "start_job", "write_failure"]
 
 log = logging.getLogger("torchfield.app")
 
@@ -58,44 +78,34 @@ def _set_threads(n: int):
         torch.set_num_threads(n)
 
 
-def reconstruction_job(conf: AppConfig, outdir) -> dict:
-    outdir = Path(outdir)
-    t_start = time.perf_counter()
-    net = build_network(conf.network)
-    acc = build_accessible(conf.sensors, net)
-    truth = build_field(conf.field, net)
-    obs = build_observer(conf, net, acc)
-    log.info("%s, k=%d accessible (%s), %s field, T=%g s at %g Hz (M=%d), propagator %s",
-             net.name, obs.k, conf.sensors.kind.name, conf.field.kind.name, conf.T, conf.rate, obs.M,
-             obs.propagator_name)
+def _reference(conf: AppConfig, obs, y, n: int, rec, method: Method, lam: float):
+    """``(x*, None)``, or ``(None, reason)`` where x* = argmin J is undefined, unaffordable or failed.
 
-    x_true = truth.values.to(dtype=obs.dtype, device=obs.device)
-    gen = torch.Generator(device="cpu").manual_seed(conf.seed)
-    y = obs.observe(x_true, noise=conf.noise.sigma, generator=gen)
-    method = conf.solver.method
-    rec = tf.reconstruct(obs, y, lam=conf.lam, method=method.name, prior=conf.prior.name,
-                         **conf.solver.options())
+    x* is the yardstick of the optimiser (``dist_to_exact``), never a condition of the job:
+    whatever happens here, the job's own result is written."""
+    route = str(getattr(rec, "info", {}).get("route", ""))
+    if method is Method.direct or route.startswith("direct"):
+        return None, ("the solve was the direct solve of x* itself: its distance to x* is "
+                      "bounded by error_bound")
+    if not lam > 0:
+        return None, "lam=0: x* = argmin J is not unique (G is singular for k < N)"
+    if n > conf.exact_max_n:
+        return None, f"N={n} > exact_max_n={conf.exact_max_n}"
+    itemsize = torch.finfo(obs.dtype).bits // 8
+    try:
+        check_memory(reference_memory(n, itemsize), f"the direct solve behind dist_to_exact (N={n})")
+    except MemoryLimitError as e:
+        return None, str(e)
+    try:
+        return tf.reconstruct(obs, y, lam=lam, method="direct", prior=conf.prior.name).x0, None
+    except Exception as e:  # noqa: BLE001 -- a failed yardstick is a warning, not a failed job
+        log.warning("dist_to_exact not computed: the direct solve failed: %s: %s", type(e).__name__, e)
+        return None, f"the direct solve failed: {type(e).__name__}: {e}"
 
-    x_exact = None
-    if method is Method.direct:
-        x_exact = rec.x0
-    elif net.n <= conf.exact_max_n:
-        # The exact minimiser of the same J: how far the optimiser is from where it should end.
-        x_exact = tf.reconstruct(obs, y, lam=conf.lam, method="direct", prior=conf.prior.name).x0
-    np_ = lambda t: t.detach().cpu().double().numpy()
-    x_true_np, x_hat_np = np_(x_true), np_(rec.x0)
-    x_exact_np = None if x_exact is None else np_(x_exact)
 
-    arrays = {"x_true": x_true_np, "x_hat": x_hat_np, "positions": np_(net.positions),
-                  "accessible": obs.accessible.numpy(), "t": np_(obs.t), "y_obs": np_(y),
-                  "edges": net.edges.numpy(), "weights": np_(net.weights),
-                  "T": np.float64(conf.T), "rate": np.float64(conf.rate), "lam": np.float64(conf.lam),
-                  "sigma": np.float64(conf.noise.sigma)}
-    if x_exact_np is not None:
-        arrays["x_exact"] = x_exact_np
-    write_npz(outdir / "result.npz", **arrays)
-
-    if conf.plot:
+def _plot(conf, net, obs, truth, method, x_true_np, x_hat_np, outdir: Path) -> tuple[str | None, str | None]:
+    """Draw field.png; ``(file name, None)`` or ``(None, error)`` -- a figure never fails a job."""
+    try:
         from torchfield.plots import plot_field_comparison
 
         em = error_metrics(x_true_np, x_hat_np)
@@ -106,9 +116,81 @@ def reconstruction_job(conf: AppConfig, outdir) -> dict:
         plot_field_comparison(net.positions, x_true_np, x_hat_np, outdir / "field.png",
                               extent=truth.extent, units=truth.units, title=title,
                               accessible=obs.accessible)
+        return "field.png", None
+    except Exception as e:  # noqa: BLE001
+        log.warning("field.png not written: %s: %s", type(e).__name__, e)
+        return None, f"{type(e).__name__}: {e}"
+
+
+def _float(v):
+    v = float(v)
+    return v if math.isfinite(v) else None
+
+
+def _diagnostics(rec) -> dict:
+    """The solver's own accuracy report, where the library gives one: the recomputed residual of
+    the normal equations, a bound on ||x_hat - x*|| / ||x*||, and the route it took."""
+    out = {}
+    for name in ("residual", "error_bound"):
+        v = getattr(rec, name, None)
+        if v is not None:
+            with contextlib.suppress(TypeError, ValueError, RuntimeError):
+                out[name] = _float(v)
+    info = getattr(rec, "info", None)
+    if isinstance(info, dict) and info.get("route") is not None:
+        out["route"] = str(info["route"])
+    return out
+
+
+def reconstruction_job(conf: AppConfig, outdir, ident: JobIdentity | None = None) -> dict:
+    outdir = Path(outdir)
+    t_start = time.perf_counter()
+    check_job_memory(conf)  # before building anything: refuse what cannot fit
+    net = build_network(conf.network)
+    acc = build_accessible(conf.sensors, net, T=conf.T, rate=conf.rate, lam=conf.lam)
+    truth = build_field(conf.field, net)
+    obs = build_observer(conf, net, acc)
+    log.info("%s, k=%d accessible (%s), %s field, T=%g s at %g Hz (M=%d), propagator %s",
+             net.name, obs.k, conf.sensors.kind.name, conf.field.kind.name, conf.T, conf.rate, obs.M,
+             obs.propagator_name)
+
+    x_true = truth.values.to(dtype=obs.dtype, device=obs.device)
+    gen = torch.Generator(device="cpu").manual_seed(conf.seed)
+    y = obs.observe(x_true, noise=conf.noise.sigma, generator=gen)
+    method = conf.solver.method
+    rule = conf.lam if isinstance(conf.lam, str) else None
+    extra = {"sigma": conf.noise.sigma} if rule and conf.noise.sigma > 0 else {}
+    rec = tf.reconstruct(obs, y, lam=conf.lam, method=method.name, prior=conf.prior.name,
+                         **extra, **conf.solver.options())
+    lam_used = float(getattr(rec, "lam", conf.lam)) if rule else conf.lam
+    if rule:
+        log.info("lam=%s chose lam = %.3g", rule, lam_used)
+
+    x_exact, exact_note = _reference(conf, obs, y, net.n, rec, method, lam_used)
+    np_ = lambda t: t.detach().cpu().double().numpy()
+    x_true_np, x_hat_np = np_(x_true), np_(rec.x0)
+    x_exact_np = None if x_exact is None else np_(x_exact)
+    run_id = ident.run_id if ident else ""
+
+    arrays = {"x_true": x_true_np, "x_hat": x_hat_np, "positions": np_(net.positions),
+              "accessible": obs.accessible.numpy(), "t": np_(obs.t), "y_obs": np_(y),
+              "edges": net.edges.numpy(), "weights": np_(net.weights),
+              "T": np.float64(conf.T), "rate": np.float64(conf.rate), "lam": np.float64(lam_used),
+              "sigma": np.float64(conf.noise.sigma), "run_id": np.array(run_id)}
+    if x_exact_np is not None:
+        arrays["x_exact"] = x_exact_np
+    post = {}
+    if conf.posterior:
+        std = np_(tf.posterior(obs, y, lam_used, conf.noise.sigma, prior=conf.prior.name).std)
+        arrays["std"] = std
+        inside = np.abs(x_hat_np - x_true_np) <= 2 * std
+        post = {"posterior_std_mean": float(std.mean()), "posterior_std_max": float(std.max()),
+                "posterior_coverage_2std": float(inside.mean())}
+    write_npz(outdir / "result.npz", **arrays)
 
     metrics = {
         "status": "finished",
+        **(ident.record() if ident else {}),
         "mode": "reconstruct",
         "network": conf.network.kind.name,
         "network_name": net.name,
@@ -121,15 +203,20 @@ def reconstruction_job(conf: AppConfig, outdir) -> dict:
         "rate": conf.rate,
         "M": obs.M,
         "lam": conf.lam,
+        "lam_used": lam_used,
+        "lam_rule": rule,
         "prior": conf.prior.name,
         "noise": conf.noise.sigma,
         "method": method.name,
         "propagator": obs.propagator_name,
         **error_metrics(x_true_np, x_hat_np, x_exact_np),
+        "dist_to_exact_note": exact_note,
+        **post,
+        **_diagnostics(rec),
         "iterations": int(rec.iterations),
         "converged": bool(rec.converged),
-        "grad_norm": float(rec.grad_norm),
-        "objective": float(rec.objective),
+        "grad_norm": _float(rec.grad_norm),
+        "objective": _float(rec.objective),
         "seconds": rec.seconds,
         "wall_seconds": time.perf_counter() - t_start,
         "device": str(obs.device),
@@ -138,22 +225,35 @@ def reconstruction_job(conf: AppConfig, outdir) -> dict:
         "torchfield": tf.__version__,
         "seed": conf.seed,
         "units": truth.units,
+        "files": ["result.npz"],
+        "figure": None,
+        "plot_error": None,
     }
     if truth.meta:
         metrics["field_meta"] = truth.meta
-    write_json(outdir / "metrics.json", metrics)  # last: its presence marks a finished job
+    # Written before any figure: the numbers and result.npz are the job; a figure is extra.
+    write_json(outdir / "metrics.json", metrics)
+    if conf.plot:
+        figure, plot_error = _plot(conf, net, obs, truth, method, x_true_np, x_hat_np, outdir)
+        metrics.update(figure=figure, plot_error=plot_error)
+        metrics["wall_seconds"] = time.perf_counter() - t_start
+        write_json(outdir / "metrics.json", metrics)
     dist = metrics["dist_to_exact"]
-    log.info("rel_error %.3f %%, rmse %.3g, max |error| %.3g, dist_to_exact %s; %s: %d iterations "
-             "in %.2f s -> %s", 100 * metrics["rel_error"], metrics["rmse"], metrics["max_abs_error"],
-             "n/a" if dist is None else f"{dist:.2e}", method.name, metrics["iterations"],
-             metrics["seconds"], outdir)
+    bound = metrics.get("error_bound")
+    log.info("rel_error %.3f %%, rmse %.3g, max |error| %.3g, dist_to_exact %s; %s (%s): %d iterations "
+             "in %.2f s, error bound %s, converged %s -> %s", 100 * metrics["rel_error"], metrics["rmse"],
+             metrics["max_abs_error"], "n/a" if dist is None else f"{dist:.2e}", method.name,
+             metrics.get("route", method.name), metrics["iterations"], metrics["seconds"],
+             "n/a" if bound is None else f"{bound:.1e}", metrics["converged"], outdir)
     return metrics
 
 
-def observability_job(conf: AppConfig, outdir) -> dict:
+def observability_job(conf: AppConfig, outdir, ident: JobIdentity | None = None) -> dict:
     """The observability figures (trace bounds, Laplacian energy, metrics vs error) into ``outdir``."""
     analysis = optional_module("analysis", "mode=observability")
     o = conf.observability
+    outdir = Path(outdir)
+    before = {p.name for p in outdir.iterdir()}
     t_start = time.perf_counter()
     results = {}
     for fig in o.figures:
@@ -166,30 +266,67 @@ def observability_job(conf: AppConfig, outdir) -> dict:
             results[fig.name] = analysis.metrics_vs_error_figure(outdir, n=o.n, ratios=o.ratios, T=conf.T,
                                                                  rate=conf.rate, lam=conf.lam)
         log.info("%s figure (n=%d) in %.1f s", fig.name, o.n, time.perf_counter() - t0)
-    metrics = {"status": "finished", "mode": "observability", "n": o.n, "T": conf.T, "rate": conf.rate,
-               "lam": conf.lam, "figures": results, "wall_seconds": time.perf_counter() - t_start,
-               "torch": torch.__version__, "torchfield": tf.__version__, "seed": conf.seed}
-    write_json(Path(outdir) / "metrics.json", metrics)
+    written = sorted(p.name for p in outdir.iterdir() if p.is_file() and p.name not in before
+                     and not p.name.startswith("."))
+    metrics = {"status": "finished", **(ident.record() if ident else {}), "mode": "observability",
+               "n": o.n, "T": conf.T, "rate": conf.rate, "lam": conf.lam, "figures": results,
+               "wall_seconds": time.perf_counter() - t_start, "torch": torch.__version__,
+               "torchfield": tf.__version__, "seed": conf.seed, "files": written}
+    write_json(outdir / "metrics.json", metrics)
     return metrics
 
 
-def run_job(conf: AppConfig, outdir) -> dict:
-    """Run the job ``conf.mode`` asks for; on failure write ``error.json`` and re-raise."""
+def config_container(conf) -> dict:
+    """A plain dict of a config (AppConfig or DictConfig), enums as their names."""
+    from omegaconf import DictConfig, OmegaConf
+
+    from .config import job_config
+
+    cfg = job_config(conf) if isinstance(conf, DictConfig) else OmegaConf.structured(conf)
+    return OmegaConf.to_container(cfg, resolve=True, enum_to_str=True)
+
+
+def start_job(outdir, ident: JobIdentity, container: dict | None = None) -> Path | None:
+    """Make ``outdir`` hold this run only: move an earlier run's outputs into ``previous/``
+    and write ``run.json``. Returns where the earlier outputs went (None: there were none)."""
     outdir = Path(outdir)
     outdir.mkdir(parents=True, exist_ok=True)
-    for stale in ("metrics.json", "error.json"):  # a rerun into the same folder starts clean
-        (outdir / stale).unlink(missing_ok=True)
+    moved = move_aside(outdir)
+    if moved is not None:
+        log.info("moved the outputs of an earlier run into %s", moved)
+    write_json(outdir / "run.json", {
+        **ident.record(), "raw_overrides": ident.raw_overrides, "pid": os.getpid(),
+        "host": socket.gethostname(), "started": time.strftime("%Y-%m-%d %H:%M:%S"),
+        "config": container, "files": []})
+    return moved
+
+
+def run_job(conf: AppConfig, outdir, ident: JobIdentity | None = None, *, prepared: bool = False) -> dict:
+    """Run the job ``conf.mode`` asks for; on failure write ``error.json`` and re-raise.
+
+    ``prepared=False`` (a direct call): lock the folder and clear an earlier run's outputs
+    first (what the command line does before validating the config); ``ident`` defaults to
+    a fresh identity with no overrides."""
+    outdir = Path(outdir)
+    if not prepared:
+        container = config_container(conf)
+        ident = ident or JobIdentity.create(container)
+        with folder_lock(outdir, ident):
+            start_job(outdir, ident, container)
+            return run_job(conf, outdir, ident, prepared=True)
     _set_threads(conf.threads)
     try:
         if conf.mode is Mode.observability:
-            return observability_job(conf, outdir)
-        return reconstruction_job(conf, outdir)
+            return observability_job(conf, outdir, ident)
+        return reconstruction_job(conf, outdir, ident)
     except Exception as e:
-        write_failure(outdir, e)
+        write_failure(outdir, e, ident)
         raise
 
 
-def write_failure(outdir, e: BaseException):
+def write_failure(outdir, e: BaseException, ident: JobIdentity | None = None):
+    message = e.args[0] if isinstance(e, KeyError) and e.args else str(e)
     write_json(Path(outdir) / "error.json", {
-        "status": "failed", "type": type(e).__name__, "message": str(e),
-        "traceback": traceback.format_exception(type(e), e, e.__traceback__)})
+        "status": "failed", **(ident.record() if ident else {}), "type": type(e).__name__,
+        "message": str(message), "traceback": traceback.format_exception(type(e), e, e.__traceback__)})
+

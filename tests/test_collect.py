@@ -1,0 +1,276 @@
+"""torchfield-collect: statuses, statistics that count only what they average, and folders
+damaged in every way a sweep folder gets damaged (none may crash it or pass as finished)."""
+
+from __future__ import annotations
+
+import csv
+import json
+import shutil
+import zipfile
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hydra import compose, initialize_config_dir
+from omegaconf import OmegaConf
+
+from torchfield.app import collect as collect_mod
+from torchfield.app.config import job_config, register, to_config
+from torchfield.app.jobs import JobIdentity, move_aside, new_run_id, normalise_overrides, resume_decision
+from torchfield.app.main import config_dir
+from torchfield.app.run import config_container, run_job
+from torchfield.io import write_json, write_npz
+
+register()
+OVERRIDES = [["network.n=16", "noise=gaussian", "plot=false", "seed=0"],
+             ["network.n=16", "noise=gaussian", "plot=false", "seed=1"]]
+
+
+def _hydra_job(folder: Path, num: int, overrides: list[str]):
+    """One job folder as a sweep leaves it: .hydra/ as Hydra writes it, then the app's job."""
+    with initialize_config_dir(config_dir=str(config_dir()), version_base="1.3", job_name="test"):
+        cfg = compose(config_name="config", overrides=overrides)
+    hyd = folder / ".hydra"
+    hyd.mkdir(parents=True)
+    OmegaConf.save(OmegaConf.create(overrides), hyd / "overrides.yaml")
+    OmegaConf.save(job_config(cfg), hyd / "config.yaml")
+    run_job(to_config(cfg), folder, JobIdentity.create(config_container(cfg), overrides, num))
+
+
+@pytest.fixture(scope="module")
+def _sweep_template(tmp_path_factory):
+    root = tmp_path_factory.mktemp("template") / "sweep"
+    for num, ovs in enumerate(OVERRIDES):
+        _hydra_job(root / str(num), num, ovs)
+    (root / "multirun.yaml").write_text(
+        "hydra:\n  sweep:\n    subdir: ${hydra.job.num}\n  overrides:\n    task:\n    - network.n=16\n"
+        "    - noise=gaussian\n    - plot=false\n    - seed=0,1\n")
+    return root
+
+
+@pytest.fixture
+def sweep(_sweep_template, tmp_path):
+    dest = tmp_path / "sweep"
+    shutil.copytree(_sweep_template, dest)
+    return dest
+
+
+def _metrics(job: Path) -> dict:
+    return json.loads((job / "metrics.json").read_text())
+
+
+def test_a_real_sweep_collects_as_finished(sweep):
+    res = collect_mod.collect(sweep, plot=False)
+    assert [j.status for j in res["jobs"]] == ["finished", "finished"]
+    assert res["expected"] == 2 and res["counts"]["missing"] == 0
+    (g,) = res["groups"]
+    vals = [_metrics(sweep / n)["rel_error"] for n in ("0", "1")]
+    assert (g["jobs"], g["used"], g["unconverged"], g["rel_error_n"], g["rel_error_nonfinite"]) == (2, 2, 0, 2, 0)
+    assert g["rel_error_mean"] == pytest.approx(np.mean(vals), rel=1e-12)
+    assert collect_mod.main([str(sweep), "--no-plot"]) == 0
+
+
+def _rewrite(path: Path, **changes):
+    write_json(path, {**json.loads(path.read_text()), **changes})
+
+
+def _truncate(path: Path):
+    data = path.read_bytes()
+    path.write_bytes(data[: len(data) // 2])
+
+
+def _other_npz(job: Path):
+    d = dict(np.load(job / "result.npz"))
+    d["run_id"] = np.array(new_run_id())
+    write_npz(job / "result.npz", **d)
+
+
+# (how the folder of job 1 is damaged, the status collect must give it, words of the reason)
+DAMAGES = {
+    "metrics_is_a_list": (lambda j: (j / "metrics.json").write_text("[1, 2]"), "corrupt",
+                          "metrics.json holds a JSON list, not an object"),
+    "metrics_truncated": (lambda j: _truncate(j / "metrics.json"), "corrupt", "metrics.json is not valid JSON"),
+    "metrics_not_text": (lambda j: (j / "metrics.json").write_bytes(b"\xff\xfe\x00garbage"), "corrupt",
+                         "metrics.json cannot be read"),
+    "overrides_not_yaml": (lambda j: (j / ".hydra" / "overrides.yaml").write_text("{a: ["), "corrupt",
+                           ".hydra/overrides.yaml is not a list of overrides"),
+    "overrides_a_mapping": (lambda j: (j / ".hydra" / "overrides.yaml").write_text("a: 1\n"), "corrupt",
+                            ".hydra/overrides.yaml is not a list of overrides"),
+    "error_not_an_object": (lambda j: ((j / "metrics.json").unlink(), (j / "error.json").write_text('"boom"')),
+                            "corrupt", "error.json holds a JSON str, not an object"),
+    "result_npz_gone": (lambda j: (j / "result.npz").unlink(), "corrupt", "result.npz is missing"),
+    "result_npz_truncated": (lambda j: _truncate(j / "result.npz"), "corrupt", "result.npz cannot be read"),
+    "result_npz_of_another_run": (_other_npz, "mixed", "result.npz is from run"),
+    "run_json_of_another_run": (lambda j: _rewrite(j / "run.json", run_id=new_run_id()), "mixed",
+                                "two runs wrote this folder"),
+    "metrics_of_other_overrides": (
+        lambda j: (j / ".hydra" / "overrides.yaml").write_text("- network.n=400\n- noise=gaussian\n- plot=false\n- seed=1\n"),
+        "stale", "but .hydra/overrides.yaml says [network.n=400"),
+    "metrics_of_another_config": (
+        lambda j: (j / ".hydra" / "config.yaml").write_text((j / ".hydra" / "config.yaml").read_text()
+                                                           .replace("lam: 1.0e-06", "lam: 0.001")),
+        "stale", "another config"),
+    "metrics_without_identity": (lambda j: write_json(j / "metrics.json", {"status": "finished", "rel_error": 0.5}),
+                                 "stale", "carries no run identity"),
+    "killed_before_metrics": (lambda j: (j / "metrics.json").unlink(), "unfinished", "still running, or killed"),
+    "folder_never_made": (lambda j: shutil.rmtree(j), "missing", "no folder yet"),
+}
+
+
+@pytest.mark.parametrize("damage", list(DAMAGES))
+def test_damaged_job_folders_are_named_never_finished(sweep, damage):
+    hurt, status, words = DAMAGES[damage]
+    hurt(sweep / "1")
+    res = collect_mod.collect(sweep, plot=False)
+    by = {j.path.name: j for j in res["jobs"]}
+    assert by["0"].status == "finished"
+    assert by["1"].status == status, (by["1"].status, by["1"].problem)
+    assert words in by["1"].problem
+    assert res["counts"][status] == 1 and res["counts"]["finished"] == 1
+    # the tables are written whatever the folder holds, with the reason in jobs.csv
+    rows = list(csv.DictReader(open(sweep / "jobs.csv", newline="")))
+    assert {r["job"]: r["status"] for r in rows} == {"0": "finished", "1": status}
+    assert words in [r for r in rows if r["job"] == "1"][0]["problem"]
+    (g,) = res["groups"]
+    assert g["rel_error_n"] == 1  # only the good job is averaged
+    text = collect_mod.report(res, sweep, 0.95)
+    assert status in text and words in text
+    if status in ("corrupt", "unfinished", "missing"):
+        assert "would rerun 1 job(s): 1" in text
+    assert collect_mod.main([str(sweep), "--no-plot"]) == 1
+    assert collect_mod.main([str(sweep), "--no-plot", "--allow-incomplete"]) == 0
+
+
+def test_a_metric_written_as_null_is_counted_apart(sweep):
+    _rewrite(sweep / "0" / "metrics.json", rel_error=None)  # NaN on disk is null
+    (g,) = collect_mod.collect(sweep, plot=False)["groups"]
+    assert (g["rel_error_n"], g["rel_error_nonfinite"]) == (1, 1)
+    assert g["rel_error_mean"] == _metrics(sweep / "1")["rel_error"]
+    assert (g["rmse_n"], g["rmse_nonfinite"]) == (2, 0)
+    assert "(1 non-finite)" in collect_mod.report(collect_mod.collect(sweep, plot=False), sweep, 0.95)
+
+
+def test_unconverged_jobs_are_flagged_and_left_out_unless_asked(sweep):
+    _rewrite(sweep / "0" / "metrics.json", converged=False)
+    res = collect_mod.collect(sweep, plot=False)
+    (g,) = res["groups"]
+    assert (g["jobs"], g["unconverged"], g["used"], g["rel_error_n"]) == (2, 1, 1, 1)
+    assert g["rel_error_mean"] == _metrics(sweep / "1")["rel_error"]
+    text = collect_mod.report(res, sweep, 0.95)
+    assert "1 finished job(s) did not converge, left out of the means" in text
+    assert "unconverged 0" in text
+    (g,) = collect_mod.collect(sweep, plot=False, include_unconverged=True)["groups"]
+    assert (g["used"], g["rel_error_n"]) == (2, 2)
+    vals = [_metrics(sweep / n)["rel_error"] for n in ("0", "1")]
+    assert g["rel_error_mean"] == pytest.approx(np.mean(vals), rel=1e-12)
+    assert collect_mod.main([str(sweep), "--no-plot"]) == 0  # unconverged but finished
+
+
+def test_previous_runs_moved_aside_are_not_jobs(sweep):
+    moved = move_aside(sweep / "1")
+    assert moved.parent.name == "previous" and (moved / "metrics.json").is_file()
+    assert not (sweep / "1" / "metrics.json").exists() and (sweep / "1" / ".hydra").is_dir()
+    res = collect_mod.collect(sweep, plot=False)
+    assert [(j.path.name, j.status) for j in res["jobs"]] == [("0", "finished"), ("1", "unfinished")]
+
+
+def test_resume_decision(sweep):
+    run = json.loads((sweep / "0" / "run.json").read_text())
+    same = JobIdentity(new_run_id(), run["overrides"], run["config_hash"])
+    assert resume_decision(sweep / "0", same)[0] == "skip"
+    other = JobIdentity(new_run_id(), normalise_overrides(["network.n=25"]), run["config_hash"])
+    decision, _, why = resume_decision(sweep / "0", other)
+    assert decision == "refuse" and "other overrides [network.n=16" in why
+    edited = JobIdentity(new_run_id(), run["overrides"], "0" * 16)
+    assert resume_decision(sweep / "0", edited)[0] == "refuse"
+    (sweep / "0" / "result.npz").unlink()
+    assert resume_decision(sweep / "0", same)[:1] == ("run",)
+
+
+def test_identity_ignores_resume_and_order():
+    assert normalise_overrides(["seed=1", "network=chain", "resume=true"]) == ["network=chain", "seed=1"]
+    with pytest.raises(TypeError, match="list of 'key=value' strings"):
+        normalise_overrides({"a": 1})
+
+
+# ---------------------------------------------------------- groups over seeds, intervals
+def _fake_job(root: Path, num: int, overrides: list[str], metrics: dict | None = None, error=None):
+    """A job folder with a consistent identity but no result.npz (metrics.json lists no files)."""
+    job = root / str(num)
+    (job / ".hydra").mkdir(parents=True)
+    (job / ".hydra" / "overrides.yaml").write_text("".join(f"- {o}\n" for o in overrides))
+    ident = {"run_id": new_run_id(), "overrides": overrides}
+    if metrics is not None:
+        write_json(job / "metrics.json", {"status": "finished", **ident, **metrics})
+    if error is not None:
+        write_json(job / "error.json", {"status": "failed", **ident, "type": "ValueError", "message": error})
+    return job
+
+
+def test_collect_groups_over_seeds_with_t_intervals(tmp_path):
+    rng = np.random.default_rng(0)
+    errs = {(net, ratio): rng.uniform(0.01, 0.9, size=5) for net in ("chain", "grid") for ratio in (0.1, 0.3)}
+    # job numbers as Hydra's basic sweeper gives them: the product, first key slowest
+    jobs = [(net, ratio, seed) for net in ("chain", "grid") for ratio in (0.1, 0.3, 0.5) for seed in range(5)]
+    for num, (net, ratio, seed) in enumerate(jobs):
+        ovs = [f"network={net}", f"sensors.ratio={ratio}", f"seed={seed}"]
+        if ratio != 0.5:
+            _fake_job(tmp_path, num, ovs, {"network": net, "N": 100, "ratio": ratio, "rmse": 0.1,
+                                           "rel_error": float(errs[net, ratio][seed]), "seconds": 1.0,
+                                           "converged": True})
+        elif net == "grid" and seed == 0:
+            _fake_job(tmp_path, num, ovs, error="bad things")
+        elif net == "grid" and seed == 1:
+            _fake_job(tmp_path, num, ovs)  # killed mid-run
+        # the other ratio-0.5 jobs never got a folder
+    (tmp_path / "multirun.yaml").write_text(
+        "hydra:\n  overrides:\n    task:\n    - network=chain,grid\n    - sensors.ratio=0.1,0.3,0.5\n"
+        "    - seed=range(5)\n")
+
+    res = collect_mod.collect(tmp_path)
+    assert res["counts"] == {"finished": 20, "failed": 1, "unfinished": 1, "stale": 0, "mixed": 0,
+                             "corrupt": 0, "missing": 8}
+    assert res["expected"] == 30
+    rows = list(csv.DictReader(open(tmp_path / "jobs.csv", newline="")))
+    assert len(rows) == 30  # one row per job, the missing ones included
+    assert [r["error"] for r in rows if r["status"] == "failed"] == ["ValueError: bad things"]
+    missing = sorted((r["network"], r["sensors.ratio"], r["seed"]) for r in rows if r["status"] == "missing")
+    assert missing == sorted([("chain", "0.5", str(s)) for s in range(5)] +
+                             [("grid", "0.5", str(s)) for s in range(2, 5)])
+    groups = {(g["network"], g["sensors.ratio"]): g for g in csv.DictReader(open(tmp_path / "groups.csv", newline=""))}
+    assert len(groups) == 4
+    from scipy import stats
+
+    for (net, ratio), e in errs.items():
+        g = groups[net, str(ratio)]
+        assert int(g["rel_error_n"]) == 5 and int(g["jobs"]) == 5
+        assert float(g["rel_error_mean"]) == pytest.approx(e.mean())
+        lo, hi = stats.t.interval(0.95, 4, loc=e.mean(), scale=stats.sem(e))
+        assert (float(g["rel_error_ci_low"]), float(g["rel_error_ci_high"])) == (pytest.approx(lo), pytest.approx(hi))
+    assert (tmp_path / "error_vs_ratio.png").is_file()
+
+    text = collect_mod.report(res, tmp_path, 0.95)
+    assert "22 job folders in" in text and "20 finished, 1 failed, 1 unfinished" in text
+    assert "the sweep asked for 30 jobs: 8 have no folder yet" in text
+    assert collect_mod.main([str(tmp_path), "--no-plot"]) == 1
+
+
+def test_collect_empty_folder_is_a_clear_error(tmp_path):
+    with pytest.raises(SystemExit, match="no Hydra job folders"):
+        collect_mod.main([str(tmp_path)])
+    with pytest.raises(SystemExit, match="no such sweep folder"):
+        collect_mod.main([str(tmp_path / "nope")])
+
+
+def test_a_foreign_multirun_yaml_does_not_crash(tmp_path):
+    _fake_job(tmp_path, 0, ["seed=0"], {"rel_error": 0.1})
+    (tmp_path / "multirun.yaml").write_text("- just\n- a list\n")
+    res = collect_mod.collect(tmp_path, plot=False)
+    assert res["expected"] is None and res["counts"]["finished"] == 1
+
+
+def test_npz_run_id_reads_one_member(tmp_path):
+    write_npz(tmp_path / "r.npz", run_id=np.array("abc"), big=np.zeros(10))
+    assert collect_mod._npz_run_id(tmp_path / "r.npz") == ("abc", "")
+    with zipfile.ZipFile(tmp_path / "r.npz") as z:
+        assert set(z.namelist()) == {"run_id.npy", "big.npy"}
