@@ -59,7 +59,8 @@ def main(argv=None):
         code = ROW.format(threads=a.threads, l=l, ref=l in refs)
         out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
         if out.returncode:
-            print(f"| {l * l} | failed: {out.stderr.strip().splitlines()[-1]} |")
+            last = (out.stderr.strip().splitlines() or [f"exit status {out.returncode}"])[-1]
+            print(f"| {l * l} | failed: {last} |", flush=True)
             continue
         r = json.loads(out.stdout.strip().splitlines()[-1])
         rows.append(r)

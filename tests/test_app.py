@@ -152,10 +152,12 @@ def check_metrics(folder: Path, plot=True):
     d = np.load(folder / "result.npz")
     x_hat, x_star = d["x_hat"], r["x_star"]
     rel = lambda a, b: np.linalg.norm(a - b) / np.linalg.norm(b)
-    if m["method"] == "direct":
-        # The direct solve is x* itself: compare it with the independent one.
-        assert m["dist_to_exact"] == 0.0
+    if str(m.get("route", m["method"])).startswith("direct"):
+        # The direct solve is x* itself: no yardstick of its own (its error_bound says how close
+        # it is); compare it with the independent one, and check the bound holds.
+        assert m["dist_to_exact"] is None and "direct solve of x* itself" in m["dist_to_exact_note"]
         assert rel(x_hat, x_star) < xstar_rtol(r["cond"])
+        assert rel(x_hat, x_star) <= m["error_bound"] + xstar_rtol(r["cond"])
     else:
         assert rel(d["x_exact"], x_star) < xstar_rtol(r["cond"])  # the job's yardstick is the true x*
         # dist_to_exact is the stated formula on the stored arrays, to rounding
@@ -170,7 +172,7 @@ def test_default_config_is_the_papers_grid_case():
     c = _conf()
     assert (c.network.kind, c.network.size(), c.sensors.ratio, c.T, c.rate, c.lam) == \
         (NetworkKind.grid, 100, 0.3, 50.0, 10.0, 1e-6)
-    assert c.solver.method.name == "cg"
+    assert c.solver.method.name == "auto"
 
 
 def _write(tmp_path, overrides):
@@ -267,8 +269,8 @@ def test_lam_rule_and_posterior_std(tmp_path):
     # SPEC §7: Sigma = sigma^2 h (G + lam I)^-1, h = 1 / rate; std_i = sqrt(Sigma_ii)
     std = np.sqrt(0.01**2 / r["rate"] * np.diag(np.linalg.inv(r["H"])))
     np.testing.assert_allclose(d["std"], std, rtol=xstar_rtol(r["cond"]))
-    inside = np.abs(d["x_hat"] - d["x_true"]) <= 2 * std
-    assert m["posterior_coverage_2std"] == inside.mean() and m["posterior_std_mean"] == pytest.approx(std.mean())
+    inside = np.abs(d["x_hat"] - d["x_true"]) <= 1.959963984540054 * std
+    assert m["posterior_coverage_95"] == inside.mean() and m["posterior_std_mean"] == pytest.approx(std.mean())
 
 
 def test_sensors_placed_by_the_trace_criterion(tmp_path):
@@ -298,7 +300,7 @@ def test_lam_zero_with_an_iterative_solver_keeps_the_result(tmp_path):
 
 
 def test_reference_solve_beyond_exact_max_n_is_null_with_reason(tmp_path):
-    m = _metrics(_write(tmp_path, ["exact_max_n=50", "plot=false"]))
+    m = _metrics(_write(tmp_path, ["solver=cg", "exact_max_n=50", "plot=false"]))
     assert m["dist_to_exact"] is None and m["dist_to_exact_note"] == "N=100 > exact_max_n=50"
 
 
@@ -311,7 +313,7 @@ def test_a_failing_reference_solve_is_a_warning_not_a_failure(tmp_path, monkeypa
         return real(obs, y, *a, method=method, **k)
 
     monkeypatch.setattr(tf, "reconstruct", flaky)
-    out = _write(tmp_path, ["network.n=16", "plot=false"])
+    out = _write(tmp_path, ["solver=cg", "network.n=16", "plot=false"])
     m = _metrics(out)
     assert m["status"] == "finished" and m["dist_to_exact"] is None
     assert "DivergenceError: G + lam I is not positive definite" in m["dist_to_exact_note"]
@@ -350,7 +352,7 @@ def test_metrics_are_written_before_the_figure_and_a_failing_figure_is_recorded(
     ("propagator.tol=1e-9", ["propagator.tol", "rk4"]),
     ("field.plausible_range=[45,0]", ["field.plausible_range", "low < high"]),
     ("lam=nosuch", ["lam=nosuch", "gcv, discrepancy, lcurve, evidence"]),
-    ("lam=gcv", ["lam=gcv", "solver=direct or solver=auto", "not solver=cg"]),
+    ("lam=gcv solver=cg", ["lam=gcv", "solver=direct or solver=auto", "not solver=cg"]),
     ("lam=discrepancy solver=direct", ["lam=discrepancy needs the noise level", "noise.sigma > 0"]),
     ("posterior=true", ["posterior=true", "noise.sigma > 0"]),
 ])
@@ -421,7 +423,8 @@ def test_cli_default_run(tmp_path):
     assert p.returncode == 0, p.stderr
     assert "rel_error 2.4" in p.stdout + p.stderr
     m = check_metrics(tmp_path / "run")
-    assert (m["network"], m["N"], m["k"], m["method"]) == ("grid", 100, 30, "cg")
+    assert (m["network"], m["N"], m["k"], m["method"], m["route"]) == ("grid", 100, 30, "auto", "direct/rows")
+    assert m["converged"] and m["error_bound"] <= 1e-6
     assert (tmp_path / "run" / "torchfield.log").is_file()
     assert not (tmp_path / "run" / ".torchfield.lock").exists()  # released at the end
 

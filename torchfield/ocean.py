@@ -18,6 +18,8 @@ extensions (N = 400, 2500; chain beside grid; noise; zero vs consensus prior).
 
 from __future__ import annotations
 
+import logging
+
 import csv
 import io
 import json
@@ -32,6 +34,8 @@ import torch
 
 from .fields import GriddedField
 from .io import json_safe, write_text
+
+log = logging.getLogger("torchfield")
 
 __all__ = ["DEFAULT_MAX_CELLS", "SALINITY_RANGE", "SHIPPED_DEPTHS", "open_netcdf", "salinity", "salinity_boxes", "salinity_study"]
 
@@ -426,7 +430,7 @@ def open_netcdf(path, variable: str = "s_an", depth: float | None = 25, bbox=Non
 # ----------------------------------------------------------------------------- the study
 
 _ROW_FIELDS = (
-    "box", "depth_m", "topology", "network", "N", "k", "T", "rate", "lam", "method", "propagator",
+    "box", "depth_m", "topology", "network", "N", "k", "T", "rate", "lam", "lam_rule", "method", "propagator",
     "noise_psu", "prior", "rel_error", "anomaly_rel_error", "rmse_psu", "max_abs_psu",
     "field_std_psu", "field_mean_psu", "rmse_over_std", "seconds", "seed", "figure",
 )
@@ -446,7 +450,8 @@ def salinity_study(outdir, sizes=(100, 400, 2500), noises=(0.0, 0.01, 0.05),
                    priors=("zero", "consensus"), box: str = "natl_subtropical", depth: float = 25,
                    ratio: float = 0.3, T: float = 50.0, rate: float = 10.0, lam: float = 1e-6,
                    seed: int = 0, method: str = "direct", figures: str = "clean",
-                   field: GriddedField | None = None, land: str = "error") -> list[dict]:
+                   field: GriddedField | None = None, land: str = "error",
+                   noisy_lam="gcv") -> list[dict]:
     """The paper's salinity reconstruction and its extensions; rows of metrics, figures, CSV/JSON.
 
     For each ``N`` in ``sizes`` (perfect squares) a grid ``l x l`` and a chain of ``N`` robots
@@ -458,6 +463,8 @@ def salinity_study(outdir, sizes=(100, 400, 2500), noises=(0.0, 0.01, 0.05),
 
     ``method="direct"`` (default) gives the exact minimiser ``x*`` through the closed-form
     Gramian: on 2 CPUs it takes seconds at N = 2500, where CG needs thousands of sweeps.
+    Noise-free rows use ``lam``; noisy rows use ``noisy_lam`` (default ``"gcv"``: chosen from
+    each row's data, SPEC §7; a number fixes it, and ``"discrepancy"`` gets the row's sigma).
     ``figures``: ``"clean"`` (noise-free rows), ``"all"`` or ``"none"``. ``field`` replaces the
     shipped ``box``/``depth`` by any GriddedField (e.g. from :func:`open_netcdf`).
 
@@ -490,17 +497,31 @@ def salinity_study(outdir, sizes=(100, 400, 2500), noises=(0.0, 0.01, 0.05),
                 ys.append(obs.observe(x, noise=sigma, generator=g))
             y = torch.stack(ys)  # (len(noises), M+1, k): one batched solve per prior
             std = float(x.std(unbiased=False))
+            log.info("salinity study: %s, N=%d (%d of %d networks)", topo, net.n,
+                     len(rows) // max(1, len(noises) * len(priors)) + 1, 2 * len(sizes))
+            noisy = [b for b, sigma in enumerate(noises) if sigma > 0]
+            clean = [b for b, sigma in enumerate(noises) if sigma == 0]
             for prior in priors:
                 t0 = time.perf_counter()
-                rec = reconstruct(obs, y, lam=lam, method=method, prior=prior)
+                xs, lams = [None] * len(noises), [lam] * len(noises)
+                if clean:
+                    rec = reconstruct(obs, y[clean], lam=lam, method=method, prior=prior)
+                    for i, b in enumerate(clean):
+                        xs[b] = rec.x0[i]
+                for b in noisy:
+                    rule = noisy_lam if isinstance(noisy_lam, str) else None
+                    rec = reconstruct(obs, y[b], lam=noisy_lam, method="auto" if rule else method,
+                                      prior=prior, sigma=noises[b] if rule == "discrepancy" else None)
+                    xs[b], lams[b] = rec.x0, float(rec.lam)
                 seconds = time.perf_counter() - t0
                 for b, sigma in enumerate(noises):
-                    xh = rec.x0[b]
+                    xh = xs[b]
                     e = xh - x
                     rmse = float(e.pow(2).mean().sqrt())
                     row = {
                         "box": box_name, "depth_m": depth_m, "topology": topo, "network": net.name,
-                        "N": net.n, "k": int(acc.numel()), "T": T, "rate": rate, "lam": lam,
+                        "N": net.n, "k": int(acc.numel()), "T": T, "rate": rate, "lam": lams[b],
+                        "lam_rule": noisy_lam if sigma > 0 and isinstance(noisy_lam, str) else "",
                         "method": method, "propagator": obs.propagator_name, "noise_psu": sigma,
                         "prior": prior, "rel_error": float(e.norm() / x.norm()),
                         "anomaly_rel_error": float(e.norm() / (x - x.mean()).norm()),
@@ -516,7 +537,7 @@ def salinity_study(outdir, sizes=(100, 400, 2500), noises=(0.0, 0.01, 0.05),
                         title = (f"{box_name} {depth_m:g} m: {net.name}, k={row['k']}, noise {sigma:g} psu, "
                                  f"{prior} prior; RMSE {rmse:.3g} psu (field std {std:.3g})")
                         plot_field_comparison(net.positions, x, xh, outdir / name, extent=fld.extent,
-                                              units="psu", title=title)
+                                              units="psu", title=title, accessible=acc)
                         row["figure"] = name
                     rows.append(row)
     _write_rows(rows, outdir, fld)

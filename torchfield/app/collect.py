@@ -64,7 +64,7 @@ __all__ = ["STATUSES", "Job", "classify", "collect", "expected_job_list", "expec
 log = logging.getLogger("torchfield.collect")
 
 METRICS = ("rel_error", "rmse", "max_abs_error", "dist_to_exact", "iterations", "seconds", "lam_used",
-           "posterior_std_mean", "posterior_coverage_2std")
+           "posterior_std_mean", "posterior_coverage_95")
 STATUSES = ("finished", "failed", "unfinished", "stale", "mixed", "corrupt", "missing")
 #: Statuses a resume (``resume=true``, same sweep folder) reruns.
 RERUN = ("failed", "unfinished", "corrupt", "missing")

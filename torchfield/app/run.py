@@ -103,7 +103,8 @@ def _reference(conf: AppConfig, obs, y, n: int, rec, method: Method, lam: float)
         return None, f"the direct solve failed: {type(e).__name__}: {e}"
 
 
-def _plot(conf, net, obs, truth, method, x_true_np, x_hat_np, outdir: Path) -> tuple[str | None, str | None]:
+def _plot(conf, net, obs, truth, method, x_true_np, x_hat_np, outdir: Path,
+          std=None) -> tuple[str | None, str | None]:
     """Draw field.png; ``(file name, None)`` or ``(None, error)`` -- a figure never fails a job."""
     try:
         from torchfield.plots import plot_field_comparison
@@ -115,7 +116,7 @@ def _plot(conf, net, obs, truth, method, x_true_np, x_hat_np, outdir: Path) -> t
             title += f" ({100 * em['rel_anomaly_error']:.1f} % of the anomaly)"
         plot_field_comparison(net.positions, x_true_np, x_hat_np, outdir / "field.png",
                               extent=truth.extent, units=truth.units, title=title,
-                              accessible=obs.accessible)
+                              accessible=obs.accessible, std=std)
         return "field.png", None
     except Exception as e:  # noqa: BLE001
         log.warning("field.png not written: %s: %s", type(e).__name__, e)
@@ -179,13 +180,22 @@ def reconstruction_job(conf: AppConfig, outdir, ident: JobIdentity | None = None
               "sigma": np.float64(conf.noise.sigma), "run_id": np.array(run_id)}
     if x_exact_np is not None:
         arrays["x_exact"] = x_exact_np
-    post = {}
-    if conf.posterior:
-        std = np_(tf.posterior(obs, y, lam_used, conf.noise.sigma, prior=conf.prior.name).std)
-        arrays["std"] = std
-        inside = np.abs(x_hat_np - x_true_np) <= 2 * std
-        post = {"posterior_std_mean": float(std.mean()), "posterior_std_max": float(std.max()),
-                "posterior_coverage_2std": float(inside.mean())}
+    post, std = {}, None
+    if conf.posterior or conf.noise.sigma > 0:
+        # SPEC §7: with noise, every robot's estimate gets its posterior std (and field.png a
+        # fourth panel). Where G cannot be held as a matrix this is skipped, with the reason.
+        try:
+            std = np_(tf.posterior(obs, y, lam_used, conf.noise.sigma, prior=conf.prior.name).std)
+        except (ValueError, MemoryError) as e:
+            if conf.posterior:
+                raise
+            post = {"posterior_note": f"posterior std not computed: {e}"}
+        if std is not None:
+            std = std.reshape(-1)
+            arrays["std"] = std
+            inside = np.abs(x_hat_np - x_true_np) <= 1.959963984540054 * std
+            post = {"posterior_std_mean": float(std.mean()), "posterior_std_max": float(std.max()),
+                    "posterior_coverage_95": float(inside.mean())}
     write_npz(outdir / "result.npz", **arrays)
 
     metrics = {
@@ -234,7 +244,7 @@ def reconstruction_job(conf: AppConfig, outdir, ident: JobIdentity | None = None
     # Written before any figure: the numbers and result.npz are the job; a figure is extra.
     write_json(outdir / "metrics.json", metrics)
     if conf.plot:
-        figure, plot_error = _plot(conf, net, obs, truth, method, x_true_np, x_hat_np, outdir)
+        figure, plot_error = _plot(conf, net, obs, truth, method, x_true_np, x_hat_np, outdir, std)
         metrics.update(figure=figure, plot_error=plot_error)
         metrics["wall_seconds"] = time.perf_counter() - t_start
         write_json(outdir / "metrics.json", metrics)
