@@ -13,10 +13,8 @@ from __future__ import annotations
 
 import argparse
 import json
-import resource
 import subprocess
 import sys
-import time
 
 ROW = """
 import json, resource, sys, time, torch, torchfield as tf

@@ -75,7 +75,7 @@ def main():
             _, g, beta, r0sq, _, lead = spectral_data(obs, y)
             t_sel, _ = best_of(lambda: select_lam(obs, name, g, beta, r0sq, lead, "gcv", None, None, 1.0),
                                args.repeat)
-            t_all, c = best_of(lambda: choose_lam(obs, y, rule="gcv"), args.repeat)
+            t_all, _c = best_of(lambda: choose_lam(obs, y, rule="gcv"), args.repeat)
             rows += [(name, "data sweep (spectral_data)", B, t_sweep),
                      (name, "selection (gcv, 81 lam + refinement)", B, t_sel),
                      (name, "choose_lam end to end (gcv)", B, t_all)]

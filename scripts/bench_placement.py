@@ -39,9 +39,9 @@ import torch
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-import torchfield as tf  # noqa: E402
-from torchfield.normal.kernel import sampled_kernel  # noqa: E402
-from torchfield.placement import place_sensors, placement_criterion  # noqa: E402
+import torchfield as tf
+from torchfield.normal.kernel import sampled_kernel
+from torchfield.placement import place_sensors, placement_criterion
 
 T, RATE, LAM = 50.0, 10.0, 1e-6
 
@@ -253,7 +253,7 @@ def _collapse_random(rows, keys):
         out.append(agg)
     order = ["first", "random", "spread", "trace", "dopt", "aopt", "eopt", "pysensors"]
     return sorted(out, key=lambda r: (r["network"], r.get("sigma", 0),
-                                      [i for i, o in enumerate(order) if r["set"].startswith(o)][0]))
+                                      next(i for i, o in enumerate(order) if r["set"].startswith(o))))
 
 
 def matter_tables(res) -> str:

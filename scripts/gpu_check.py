@@ -267,7 +267,7 @@ def run_device(device, args, refs: References, budget: float, log) -> tuple[list
         if need > MEMORY_FRACTION * free:
             skip(cfg, "all", f"estimated {need / 2**30:.1f} GiB > {MEMORY_FRACTION:.0%} of "
                  f"{free / 2**30:.1f} GiB free")
-            del obs
+            obs = None
             continue
         base = dict(device=device.type, n=n, side=l, accessible=accname, k=k, B=B, dtype=dname,
                     propagator=prop, propagator_resolved=obs.propagator_name, setup_s=t_setup)
@@ -380,7 +380,7 @@ def run_device(device, args, refs: References, budget: float, log) -> tuple[list
                 f"{fmt_s(row['seconds'])} (first {fmt_s(first)}) eb {fmt_e(row['max_error_bound'])} "
                 f"dist {fmt_e(row['dist_to_exact'])} conv {row['converged']}/{row['fields']}"
                 + (f" [max_iter {opts['max_iter']}]" if bounded else ""))
-        del obs, obs64, y
+        obs = obs64 = y = None  # free the device memory before the next row
         if device.type == "cuda":
             torch.cuda.empty_cache()
     return rows, skipped

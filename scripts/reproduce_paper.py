@@ -76,6 +76,8 @@ def main(argv=None):
     ap.add_argument("--threads", type=int, default=2, help="torch threads of the in-process runs")
     ap.add_argument("--no-sweeps", action="store_true", help="skip the two multiruns (the paper's "
                     "figures only)")
+    ap.add_argument("--no-noise", action="store_true", help="skip the noise study (lam rules, "
+                    "posterior; about 90 s)")
     a = ap.parse_args(argv)
     out = a.out.resolve()
     out.mkdir(parents=True, exist_ok=True)
@@ -104,6 +106,8 @@ def main(argv=None):
         step("seeds", lambda: multirun(["experiment=noise_seeds"], out / "sweep_noise_seeds", a.jobs,
                                        out / "sweep_noise_seeds.log"))
     step("placement", lambda: placement_study(out / "placement", a.threads))
+    if not a.no_noise:
+        step("noise", lambda: noise_study(out / "noise"))
     total = time.perf_counter() - t_all
     report_path = write_report(out, R, times, total)
     print(f"[reproduce] wrote {report_path} in {total:.0f} s")
@@ -125,6 +129,16 @@ def _bounds_hold(tb: dict) -> bool:
     return all(lo <= ex * (1 + tol) and ex <= up * (1 + tol)
                for t in ("chain", "grid")
                for lo, ex, up in zip(tb[t]["lower"], tb[t]["exact"], tb[t]["upper"]))
+
+
+def noise_study(outdir: Path) -> dict:
+    """λ chosen from noisy data and the posterior (SPEC §7): scripts/noise_study.py's section."""
+    md = outdir / "with_noise.md"
+    p = subprocess.run([sys.executable, str(REPO / "scripts" / "noise_study.py"), "--outdir", str(outdir),
+                        "--out", str(md)], capture_output=True, text=True)
+    if p.returncode:
+        raise RuntimeError(f"the noise study failed: {p.stderr.strip().splitlines()[-1:]}")
+    return {"markdown": md.read_text()}
 
 
 def placement_study(outdir: Path, threads: int) -> dict:
@@ -278,6 +292,8 @@ def write_report(out: Path, R: dict, times: dict, total: float) -> Path:
     if "placement" in R:
         _placement_section(w, R["placement"], out)
 
+    if "noise" in R:
+        w(R["noise"]["markdown"].strip() + "\n")
     w("## Timings\n")
     w("| step | seconds |")
     w("|---|---|")

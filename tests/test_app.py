@@ -323,7 +323,7 @@ def test_a_failing_reference_solve_is_a_warning_not_a_failure(tmp_path, monkeypa
 
 # ------------------------------------------------------------------------------ figures
 def test_metrics_are_written_before_the_figure_and_a_failing_figure_is_recorded(tmp_path, monkeypatch, caplog):
-    import torchfield.plots as plots
+    from torchfield import plots
 
     seen = {}
 
@@ -741,7 +741,7 @@ def test_salinity_field(tmp_path):
 def test_reproduce_paper_figures(tmp_path):
     out = tmp_path / "repro"
     p = subprocess.run([sys.executable, str(REPO / "scripts" / "reproduce_paper.py"), "--out", str(out),
-                        "--no-sweeps", "--threads", "1"], check=False, capture_output=True, text=True,
+                        "--no-sweeps", "--no-noise", "--threads", "1"], check=False, capture_output=True, text=True,
                        timeout=600, env=_env())
     assert p.returncode == 0, p.stderr[-3000:]
     report = (out / "REPORT.md").read_text()

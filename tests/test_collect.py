@@ -16,7 +16,13 @@ from omegaconf import OmegaConf
 
 from torchfield.app import collect as collect_mod
 from torchfield.app.config import job_config, register, to_config
-from torchfield.app.jobs import JobIdentity, move_aside, new_run_id, normalise_overrides, resume_decision
+from torchfield.app.jobs import (
+    JobIdentity,
+    move_aside,
+    new_run_id,
+    normalise_overrides,
+    resume_decision,
+)
 from torchfield.app.main import config_dir
 from torchfield.app.run import config_container, run_job
 from torchfield.io import write_json, write_npz
@@ -130,7 +136,7 @@ def test_damaged_job_folders_are_named_never_finished(sweep, damage):
     # the tables are written whatever the folder holds, with the reason in jobs.csv
     rows = list(csv.DictReader(open(sweep / "jobs.csv", newline="")))
     assert {r["job"]: r["status"] for r in rows} == {"0": "finished", "1": status}
-    assert words in [r for r in rows if r["job"] == "1"][0]["problem"]
+    assert words in next(r for r in rows if r["job"] == "1")["problem"]
     (g,) = res["groups"]
     assert g["rel_error_n"] == 1  # only the good job is averaged
     text = collect_mod.report(res, sweep, 0.95)

@@ -136,7 +136,7 @@ def test_jobs_too_large_are_refused_before_anything_is_built(limit_4g, monkeypat
 def test_the_default_job_fits(limit_4g):
     conf = _conf([])
     check_job_memory(conf)
-    est = dict((what.split(":")[0], n) for what, n, _ in job_memory(conf))
+    est = {what.split(":")[0]: n for what, n, _ in job_memory(conf)}
     assert est["the observations"] == 501 * 30 * 8 * 3
 
 
@@ -146,7 +146,7 @@ def test_reference_solve_too_large_is_skipped_not_failed(monkeypatch, tmp_path):
     import torchfield.app.run as run_mod
 
     monkeypatch.setattr(run_mod, "reference_memory", lambda n, itemsize=8: 10**15)  # 1 PB
-    run_job(_conf(["network.n=16", "plot=false"]), tmp_path / "run")
+    run_job(_conf(["network.n=16", "plot=false", "solver=cg"]), tmp_path / "run")
     m = json.loads((tmp_path / "run" / "metrics.json").read_text())
     assert m["status"] == "finished" and m["dist_to_exact"] is None
     assert m["dist_to_exact_note"].startswith("the direct solve behind dist_to_exact (N=16) would need about 909 TiB")

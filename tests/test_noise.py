@@ -11,7 +11,7 @@ import torch
 from conftest import dense_gramian, trapezoid
 
 import torchfield as tf
-from torchfield.noise import RULES, choose_lam, default_lams, spectral_data
+from torchfield.noise import RULES, choose_lam, default_lams
 
 F64 = torch.float64
 
@@ -97,7 +97,7 @@ LAMS = np.logspace(-8, 1, 46)
 
 @pytest.mark.parametrize("rule", RULES)
 def test_each_rule_matches_an_independent_dense_implementation(small, rule):
-    net, obs, x, y, sigma, ref = small
+    _net, obs, _x, y, sigma, ref = small
     c = choose_lam(obs, y, rule=rule, sigma=sigma, lams=LAMS)
     assert c.lam.shape == (3,) and c.curve.shape == (3, len(LAMS)) and not c.refined
     for f in range(3):
@@ -109,7 +109,7 @@ def test_each_rule_matches_an_independent_dense_implementation(small, rule):
 
 
 def test_evidence_without_sigma_profiles_it_out(small):
-    net, obs, x, y, sigma, ref = small
+    _net, obs, _x, y, _sigma, ref = small
     c = choose_lam(obs, y, rule="evidence", lams=LAMS)
     for f in range(3):
         curve, idx = ref.rule("evidence", y[f].numpy(), LAMS)
@@ -122,7 +122,7 @@ def test_evidence_without_sigma_profiles_it_out(small):
 
 def test_curves_equal_direct_residuals_with_a_prior(small):
     """rho, eta, t from the eigenbasis equal a dense solve and a direct residual, prior != 0."""
-    net, obs, x, y, sigma, ref = small
+    net, obs, _x, y, _sigma, ref = small
     prior = torch.linspace(-1, 1, net.n, dtype=F64)
     c = choose_lam(obs, y, rule="gcv", lams=LAMS, prior=prior)
     for f in range(3):
@@ -139,7 +139,7 @@ def test_curves_equal_direct_residuals_with_a_prior(small):
 
 def test_curvature_equals_finite_differences_of_the_lcurve(small):
     """The closed-form curvature equals the curvature of the sampled curve (central differences)."""
-    net, obs, x, y, sigma, ref = small
+    _net, obs, _x, y, _sigma, _ref = small
     fine = np.logspace(-6, 0, 1201)
     c = choose_lam(obs, y, rule="lcurve", lams=fine)
     s = np.log(fine)
@@ -156,7 +156,7 @@ def test_curvature_equals_finite_differences_of_the_lcurve(small):
 def test_refinement_finds_the_continuous_optimum(small, rule):
     """lams=None: the refined lam is the optimum between the grid neighbours (scipy's bounded
     Brent on the dense reference's curve), not a grid point."""
-    net, obs, x, y, sigma, ref = small
+    _net, obs, _x, y, sigma, ref = small
     c = choose_lam(obs, y, rule=rule, sigma=sigma)
     assert c.refined and c.lams.numel() >= 60
     assert float(c.lams[0]) <= 1e-13 * ref.G.max() * 1.01 and float(c.lams[-1]) >= 99 * np.linalg.eigvalsh(ref.G).max()
@@ -184,7 +184,7 @@ def test_choice_is_invariant_to_the_data_scale(small):
     """Scaling y by 1e6 leaves the choice unchanged. A refined minimum is located only to
     ~sqrt(rounding of the curve) in log lam (V has ~1e-13 relative rounding here, so ~3e-7):
     1e-5 is that precision with margin; the discrepancy root is located to 1e-12."""
-    net, obs, x, y, sigma, ref = small
+    _net, obs, _x, y, sigma, _ref = small
     for rule in ("gcv", "lcurve", "evidence"):
         a = choose_lam(obs, y, rule=rule)
         b = choose_lam(obs, y * 1e6, rule=rule)
@@ -227,7 +227,7 @@ def test_batched_topologies_and_per_field_sigma():
 
 
 def test_reconstruct_with_a_rule_uses_choose_lam(small):
-    net, obs, x, y, sigma, ref = small
+    _net, obs, _x, y, sigma, ref = small
     for rule in ("gcv", "discrepancy", "evidence"):
         c = choose_lam(obs, y, rule=rule, sigma=sigma)
         with warnings.catch_warnings():
@@ -295,7 +295,7 @@ def test_gcv_and_discrepancy_are_near_the_oracle(topology, sigma):
 
 # ------------------------------------------------------------------ bad input
 def test_bad_input_raises_clear_errors(small):
-    net, obs, x, y, sigma, ref = small
+    _net, obs, _x, y, _sigma, _ref = small
     with pytest.raises(ValueError, match="unknown rule"):
         choose_lam(obs, y, rule="oracle")
     with pytest.raises(TypeError, match="rule"):
@@ -331,7 +331,7 @@ def test_bad_input_raises_clear_errors(small):
 
 
 def test_discrepancy_unreachable_warns_and_takes_the_smallest(small):
-    net, obs, x, y, sigma, ref = small
+    _net, obs, _x, y, sigma, _ref = small
     with pytest.warns(RuntimeWarning, match="discrepancy"):
         c = choose_lam(obs, y, rule="discrepancy", sigma=sigma * 1e-3, lams=LAMS)
     assert (c.index == 0).all() and c.info["unsatisfied"] == 3

@@ -40,7 +40,7 @@ def test_every_form_agrees_with_a_dense_scipy_gramian(name):
     A = G + lam * np.eye(net.n)
     v = torch.randn(1, 3, net.n, dtype=F64)
     Av = np.einsum("ij,bj->bi", A, v[0].numpy())
-    tol = 1e-9 if obs.propagator.exact else 1e-9  # chebyshev's default tol is 1e-13
+    tol = 1e-9  # chebyshev's default tol is 1e-13: well inside
     for form in forms:
         ne = obs.normal_equations(lam, form)
         assert ne.form == form
@@ -70,7 +70,7 @@ def test_every_form_agrees_with_a_dense_scipy_gramian(name):
 
 @pytest.mark.parametrize("name", sorted(CASES))
 def test_bounds_hold(name):
-    net, obs, G, forms = _setup(name)
+    _net, obs, G, forms = _setup(name)
     g = np.linalg.eigvalsh(G)
     for form in forms:
         ne = obs.normal_equations(1e-4, form)

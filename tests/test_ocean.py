@@ -255,11 +255,17 @@ def test_salinity_study_rows_and_files(tmp_path):
             "field_std_psu"}
     assert keys <= set(rows[0])
     _check_rows_against_api(rows, tmp_path, figures=False)
-    # Noise costs accuracy.
-    clean = {(r["topology"], r["prior"]): r["rmse_psu"] for r in rows if r["noise_psu"] == 0}
+    # Noisy rows choose lam by GCV from their own data (the rule is recorded): on the grid,
+    # where the problem is well posed, that beats the noise-free rows' lam = 1e-6 applied to
+    # the same noisy data, with either prior.
+    fixed = salinity_study(tmp_path / "fixed", sizes=(100,), noises=(0.01,), figures="none", noisy_lam=1e-6)
     for r in rows:
         if r["noise_psu"] > 0:
-            assert r["rmse_psu"] > clean[r["topology"], r["prior"]]
+            assert r["lam_rule"] == "gcv" and r["lam"] != 1e-6
+            if r["topology"] == "grid":
+                (f,) = [q for q in fixed if q["topology"] == "grid" and q["prior"] == r["prior"]]
+                assert f["lam"] == 1e-6 and f["lam_rule"] == ""
+                assert r["rmse_psu"] < f["rmse_psu"]
     with open(tmp_path / "rows.csv", newline="") as f:
         back = list(csv.DictReader(f))
     assert len(back) == len(rows) and float(back[0]["rmse_psu"]) == rows[0]["rmse_psu"]

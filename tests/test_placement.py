@@ -14,11 +14,10 @@ import numpy as np
 import pytest
 import scipy.linalg
 import torch
+from conftest import dense_gramian, trapezoid
 
 import torchfield as tf
 from torchfield.placement import Placement, place_sensors, placement_criterion
-
-from conftest import dense_gramian, trapezoid
 
 T, RATE, LAM = 50.0, 10.0, 1e-6
 EPS = np.finfo(float).eps
@@ -339,30 +338,30 @@ def test_placed_sensors_reconstruct_the_paper_case():
 
 # -------------------------------------------------------------------- bad input
 @pytest.mark.parametrize("kwargs,exc,match", [
-    (dict(k=0), ValueError, "k must satisfy"),
-    (dict(k=17), ValueError, "k must satisfy"),
-    (dict(k=2.5), TypeError, "k must be an integer"),
-    (dict(k=5, candidates=[0, 1, 2]), ValueError, "exceeds the number of candidates"),
-    (dict(k=3, candidates=[0, 1, 1, 4]), ValueError, "candidates has duplicate"),
-    (dict(k=3, candidates=[0, 1, 16]), ValueError, "candidates has out-of-range"),
-    (dict(k=3, candidates=[-1, 1, 2]), ValueError, "candidates has out-of-range"),
-    (dict(k=3, fixed=[2, 2]), ValueError, "fixed has duplicate"),
-    (dict(k=3, fixed=[20]), ValueError, "fixed has out-of-range"),
-    (dict(k=2, fixed=[0, 1, 2]), ValueError, "more than k"),
-    (dict(k=3, candidates=[0, 1, 2, 3], fixed=[5]), ValueError, "not among the candidates"),
-    (dict(k=3, criterion="bopt"), ValueError, "unknown criterion"),
-    (dict(k=3, method="best"), ValueError, "unknown method"),
-    (dict(k=3, refine="2swap"), ValueError, "unknown refine"),
-    (dict(k=3, lam=-1e-6), ValueError, "lam must be a finite number >= 0"),
-    (dict(k=3, lam=float("nan")), ValueError, "lam must be a finite number >= 0"),
-    (dict(k=3, lam=float("inf")), ValueError, "lam must be a finite number >= 0"),
-    (dict(k=3, lam=0.0), ValueError, "needs lam > 0"),
-    (dict(k=3, lam=0.0, criterion="aopt"), ValueError, "needs lam > 0"),
-    (dict(k=3, lam="1e-6"), TypeError, "lam must be a number"),
-    (dict(k=3, T=0.0), ValueError, "horizon T"),
-    (dict(k=3, rate=float("nan")), ValueError, "sample rate"),
-    (dict(k=3, T=0.01, rate=10.0), ValueError, "at least 2 samples"),
-    (dict(k=3, candidates=[True, False, True]), TypeError, "boolean mask"),
+    ({"k": 0}, ValueError, "k must satisfy"),
+    ({"k": 17}, ValueError, "k must satisfy"),
+    ({"k": 2.5}, TypeError, "k must be an integer"),
+    ({"k": 5, "candidates": [0, 1, 2]}, ValueError, "exceeds the number of candidates"),
+    ({"k": 3, "candidates": [0, 1, 1, 4]}, ValueError, "candidates has duplicate"),
+    ({"k": 3, "candidates": [0, 1, 16]}, ValueError, "candidates has out-of-range"),
+    ({"k": 3, "candidates": [-1, 1, 2]}, ValueError, "candidates has out-of-range"),
+    ({"k": 3, "fixed": [2, 2]}, ValueError, "fixed has duplicate"),
+    ({"k": 3, "fixed": [20]}, ValueError, "fixed has out-of-range"),
+    ({"k": 2, "fixed": [0, 1, 2]}, ValueError, "more than k"),
+    ({"k": 3, "candidates": [0, 1, 2, 3], "fixed": [5]}, ValueError, "not among the candidates"),
+    ({"k": 3, "criterion": "bopt"}, ValueError, "unknown criterion"),
+    ({"k": 3, "method": "best"}, ValueError, "unknown method"),
+    ({"k": 3, "refine": "2swap"}, ValueError, "unknown refine"),
+    ({"k": 3, "lam": -1e-6}, ValueError, "lam must be a finite number >= 0"),
+    ({"k": 3, "lam": float("nan")}, ValueError, "lam must be a finite number >= 0"),
+    ({"k": 3, "lam": float("inf")}, ValueError, "lam must be a finite number >= 0"),
+    ({"k": 3, "lam": 0.0}, ValueError, "needs lam > 0"),
+    ({"k": 3, "lam": 0.0, "criterion": "aopt"}, ValueError, "needs lam > 0"),
+    ({"k": 3, "lam": "1e-6"}, TypeError, "lam must be a number"),
+    ({"k": 3, "T": 0.0}, ValueError, "horizon T"),
+    ({"k": 3, "rate": float("nan")}, ValueError, "sample rate"),
+    ({"k": 3, "T": 0.01, "rate": 10.0}, ValueError, "at least 2 samples"),
+    ({"k": 3, "candidates": [True, False, True]}, TypeError, "boolean mask"),
 ])
 def test_bad_input(kwargs, exc, match):
     with pytest.raises(exc, match=match):

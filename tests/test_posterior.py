@@ -1,6 +1,8 @@
 """The posterior of SPEC §7: mean, std and covariance against dense numpy, draws, calibration,
 bad input."""
 
+import importlib
+
 import numpy as np
 import pytest
 import scipy.linalg
@@ -8,9 +10,11 @@ import torch
 from conftest import dense_gramian, trapezoid
 
 import torchfield as tf
-import torchfield.posterior as tp
 from torchfield.noise import choose_lam
 from torchfield.posterior import posterior
+
+# the module, not tf.posterior (the function of the same name)
+tp = importlib.import_module("torchfield.posterior")
 
 F64 = torch.float64
 
@@ -105,7 +109,7 @@ def test_topology_batch_gives_one_std_per_network():
     for g, net in enumerate(nets):
         _, std, _ = _dense(net, [0, 1], 3.0, 10.0, y[g, 0].numpy(), 1e-3, 0.01)
         np.testing.assert_allclose(post.std[g].numpy(), std, rtol=1e-8)
-    lo, hi = post.interval()
+    lo, _hi = post.interval()
     assert lo.shape == (2, 5, 9)
 
 

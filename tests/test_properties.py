@@ -8,7 +8,6 @@ import os
 import warnings
 
 import numpy as np
-import pytest
 import torch
 from conftest import dense_gramian, trapezoid
 from hypothesis import HealthCheck, given, settings
@@ -40,8 +39,8 @@ def problems(draw):
     prop = draw(st.sampled_from(["auto", "expm", "eigh", "chebyshev"]))
     unobs = draw(st.sampled_from(["error", "prior"]))
     seed = draw(st.integers(0, 2**16))
-    return dict(n=n, edges=edges, weights=weights, acc=sorted(acc), T=T, rate=rate, lam=lam,
-                method=method, dtype=dtype, prop=prop, unobs=unobs, seed=seed)
+    return {"n": n, "edges": edges, "weights": weights, "acc": sorted(acc), "T": T, "rate": rate, "lam": lam,
+                "method": method, "dtype": dtype, "prop": prop, "unobs": unobs, "seed": seed}
 
 
 def _reference(net, acc, T, rate, y, lam):

@@ -210,7 +210,7 @@ def _dist(x, xstar):
 
 @pytest.mark.parametrize("method", ["auto", "direct", "cg"])
 def test_float32_refinement_lands_on_the_float64_minimiser(paper_grid, method):
-    net, obs, x, y = paper_grid
+    net, obs, _x, y = paper_grid
     xstar = _numpy_xstar(net, obs.accessible, 50.0, 10.0, y.numpy(), 1e-6)
     o32 = tf.Observer(net, net.first(30), dtype=torch.float32)
     res = tf.reconstruct(o32, y.float(), 1e-6, method=method)
@@ -224,7 +224,7 @@ def test_float32_refinement_lands_on_the_float64_minimiser(paper_grid, method):
 @pytest.mark.parametrize("method", ["direct", "cg"])
 def test_plain_float32_is_never_certified_when_it_is_wrong(paper_grid, method):
     """Without refinement float32 lands percent-level away from x* (cond ~1.6e7): it must say so."""
-    net, obs, x, y = paper_grid
+    net, obs, _x, y = paper_grid
     xstar = _numpy_xstar(net, obs.accessible, 50.0, 10.0, y.numpy(), 1e-6)
     o32 = tf.Observer(net, net.first(30), dtype=torch.float32)
     with pytest.warns(tf.AccuracyWarning, match="1/1 field"):
@@ -261,7 +261,7 @@ def test_error_bound_is_never_below_the_true_distance(lam, method):
 
 
 def test_a_truncated_cg_run_is_not_converged_and_its_bound_holds(paper_grid):
-    net, obs, x, y = paper_grid
+    net, obs, _x, y = paper_grid
     xstar = _numpy_xstar(net, obs.accessible, 50.0, 10.0, y.numpy(), 1e-6)
     with pytest.warns(tf.AccuracyWarning):
         res = tf.reconstruct(obs, y, 1e-6, method="cg", max_iter=20)
@@ -277,7 +277,7 @@ def test_a_truncated_cg_run_is_not_converged_and_its_bound_holds(paper_grid):
 
 @pytest.mark.parametrize("method", ["lbfgs", "adam"])
 def test_optimisers_that_stall_are_not_called_converged(paper_grid, method):
-    net, obs, x, y = paper_grid
+    net, obs, _x, y = paper_grid
     xstar = _numpy_xstar(net, obs.accessible, 50.0, 10.0, y.numpy(), 1e-6)
     with pytest.warns(tf.AccuracyWarning):
         res = tf.reconstruct(obs, y, 1e-6, method=method, max_iter=100)
@@ -414,3 +414,23 @@ def test_polynomial_gradients_against_a_dense_scipy_reference(prop, tol):
     b = sum(w[m] * scipy.linalg.expm(-L * m / rate)[acc].T @ y[m].numpy() for m in range(len(w)))
     ref = G @ x.numpy() - b + lam * (x.numpy() - p.numpy())
     assert np.linalg.norm(g.numpy() - ref) <= 10 * tol * T * (np.linalg.norm(x) + np.linalg.norm(b)) + 1e-12
+
+
+def test_progress_is_off_without_a_terminal_and_on_when_asked(paper_grid, capsys, monkeypatch):
+    from torchfield.progress import progress_enabled
+
+    _, obs, _, y = paper_grid
+    monkeypatch.delenv("TORCHFIELD_PROGRESS", raising=False)
+    assert not progress_enabled()  # pytest's stderr is not a terminal: CI stays quiet
+    tf.reconstruct(obs, y, 1e-6, method="cg")
+    assert capsys.readouterr().err == ""
+    monkeypatch.setenv("TORCHFIELD_PROGRESS", "1")
+    assert progress_enabled() and not progress_enabled(False)
+    tf.reconstruct(obs, y, 1e-6, method="cg")
+    err = capsys.readouterr().err
+    assert "cg" in err and "residual" in err
+    monkeypatch.setenv("TORCHFIELD_PROGRESS", "0")
+    tf.reconstruct(obs, y, 1e-6, method="cg", progress=True)  # the argument wins
+    assert "cg" in capsys.readouterr().err
+    with pytest.raises(TypeError, match="progress must be True, False or None"):
+        tf.reconstruct(obs, y, 1e-6, method="cg", progress="yes")

@@ -18,6 +18,9 @@ from .networks import (
     sensor_count,
     torus,
 )
+from .noise import RULES as LAM_RULES
+from .noise import LamChoice, choose_lam
+from .normal import FORMS, NormalEquations, normal_equations
 from .observability import (
     gramian,
     gramian_diagonal,
@@ -27,9 +30,6 @@ from .observability import (
     observability_metrics,
     trace_bounds,
 )
-from .noise import RULES as LAM_RULES
-from .noise import LamChoice, choose_lam
-from .normal import FORMS, NormalEquations, normal_equations
 from .observer import Observer
 from .ocean import open_netcdf, salinity, salinity_boxes, salinity_study
 from .placement import Placement, place_sensors, placement_criterion
@@ -62,6 +62,7 @@ __all__ = [
     "Posterior",
     "Reconstruction",
     "chain",
+    "choose_lam",
     "dct",
     "from_edges",
     "from_networkx",
@@ -71,7 +72,6 @@ __all__ = [
     "gramian_trace",
     "grid",
     "idct",
-    "choose_lam",
     "laplacian_energy",
     "make_propagator",
     "modal_weights",
@@ -89,6 +89,6 @@ __all__ = [
     "salinity_study",
     "sensor_count",
     "torus",
-    "unobservable_robots",
     "trace_bounds",
+    "unobservable_robots",
 ]

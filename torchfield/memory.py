@@ -28,6 +28,8 @@ import math
 import os
 import re
 
+import torch
+
 __all__ = [
     "DEFAULT_FRACTION",
     "ENV_VAR",
@@ -77,7 +79,7 @@ def estimate_bytes(*shape: int, itemsize: int = 8, copies: float = 1) -> int:
         if s < 0:
             raise ValueError(f"estimate_bytes: negative dimension {s} in shape {shape}")
         total *= s
-    return int(math.ceil(total * int(itemsize) * copies))
+    return math.ceil(total * int(itemsize) * copies)
 
 
 def _meminfo_available() -> int | None:
@@ -116,7 +118,7 @@ def _parse_limit(text: str) -> tuple[int | None, str]:
         if avail is None:
             return None, f"{ENV_VAR}={text}, but the available memory is unknown (check disabled)"
         return int(frac * avail), f"{ENV_VAR}={text} of {format_bytes(avail)} available"
-    m = re.fullmatch(r"(\d+(?:\.\d*)?(?:[eE][+-]?\d+)?|\.\d+)\s*([KMGTP]?)(?:i?B)?", s, flags=re.I)
+    m = re.fullmatch(r"(\d+(?:\.\d*)?(?:[eE][+-]?\d+)?|\.\d+)\s*([KMGTP]?)(?:i?B)?", s, flags=re.IGNORECASE)
     if not m:
         raise ValueError(f"{ENV_VAR}={text!r}: expected bytes (8000000000), a size with a unit "
                          "(8G, 512M), a percentage of the available memory (50%) or 'off'")
@@ -140,7 +142,8 @@ def memory_limit(limit: int | None = None) -> tuple[int | None, str]:
                                            "available now")
 
 
-def check_memory(nbytes: int, what: str, hint: str = "", limit: int | None = None) -> None:
+def check_memory(nbytes: int, what: str, hint: str = "", limit: int | None = None,
+                 device=None) -> None:
     """Raise :class:`MemoryLimitError` if an allocation of about ``nbytes`` exceeds the limit.
 
     Parameters
@@ -150,11 +153,16 @@ def check_memory(nbytes: int, what: str, hint: str = "", limit: int | None = Non
         (M+1) x k = 501 x 3000000").
     hint : what to change to make it fit ("fewer sensors, or a shorter T").
     limit : bytes; ``None`` takes ``$TORCHFIELD_MEMORY_LIMIT`` or 80 % of the available memory.
+    device : where the allocation lives; on a CUDA device (without an explicit ``limit``) the
+        limit is 80 % of that device's free memory (``torch.cuda.mem_get_info``).
 
     Cheap (one read of ``/proc/meminfo``) and allocates nothing.
     """
     nbytes = int(nbytes)
     lim, source = memory_limit(limit)
+    if limit is None and device is not None and torch.device(device).type == "cuda" and lim is not None:
+        free, _ = torch.cuda.mem_get_info(torch.device(device))
+        lim, source = int(0.8 * free), f"80 % of the free memory of {device}"
     if lim is None or nbytes <= lim:
         return
     msg = (f"{what} would need about {format_bytes(nbytes)}, more than the memory limit of "

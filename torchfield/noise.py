@@ -285,7 +285,7 @@ def default_lams(g: torch.Tensor, per_decade: int = PER_DECADE) -> torch.Tensor:
     top = g.reshape(-1, g.shape[-1]).amax(-1)
     lo = math.log10(LAM_RANGE[0] * float(top.min()))
     hi = math.log10(LAM_RANGE[1] * float(top.max()))
-    n = int(math.ceil((hi - lo) * per_decade)) + 1
+    n = math.ceil((hi - lo) * per_decade) + 1
     return torch.logspace(lo, hi, n, dtype=_F64)
 
 
@@ -360,7 +360,7 @@ def choose_lam(obs: Observer, y, rule: str = "gcv", sigma=None, lams=None, prior
 def select_lam(obs, form, g, beta, r0sq, lead, rule, sigma, grid, tau) -> LamChoice:
     """The selection stage of :func:`choose_lam`, from :func:`spectral_data`'s output
     (``grid`` a validated 1-D float64 tensor or None). O(N) per field and candidate lam."""
-    G, B, N = beta.shape
+    G, B, _N = beta.shape
     sig = None if sigma is None else _check_sigma(sigma, lead.shape, G, B)
     h = 1.0 / obs.rate
     n_d = (obs.M + 1) * obs.k

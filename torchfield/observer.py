@@ -31,8 +31,8 @@ from dataclasses import dataclass
 
 import torch
 
-from .normal.base import check_lam
 from .networks import Network
+from .normal.base import check_lam
 from .propagators import Propagator, make_propagator, resolve_propagator, trapezoid_weights
 
 __all__ = ["ANCHOR_EVERY", "OPERATORS", "Observer", "as_accessible", "check_number"]
@@ -79,7 +79,7 @@ def check_number(value, what: str, minimum: float = 0.0, strict: bool = True,
                  unit: str = "") -> float:
     """A finite real number above ``minimum`` (``>=`` when ``strict=False``); booleans,
     strings and complex numbers are refused with a message naming ``what``."""
-    if isinstance(value, bool) or isinstance(value, (str, bytes, complex)) or (
+    if isinstance(value, (bool, str, bytes, complex)) or (
             isinstance(value, torch.Tensor) and (value.numel() != 1 or value.dtype.is_complex
                                                  or value.dtype == torch.bool)):
         raise TypeError(f"{what} must be a real number{unit and ' of ' + unit}, got {value!r}")

@@ -18,11 +18,10 @@ extensions (N = 400, 2500; chain beside grid; noise; zero vs consensus prior).
 
 from __future__ import annotations
 
-import logging
-
 import csv
 import io
 import json
+import logging
 import math
 import time
 from functools import lru_cache

@@ -62,8 +62,8 @@ import numpy as np
 import torch
 
 from .dct import dct_basis
-from .normal.kernel import sampled_kernel
 from .networks import Network
+from .normal.kernel import sampled_kernel
 from .observability import gramian_diagonal
 
 __all__ = ["CRITERIA", "METHODS", "Placement", "place_sensors", "placement_criterion"]
@@ -167,9 +167,9 @@ def _index_list(x, n: int, what: str) -> list[int]:
     t = torch.as_tensor(x) if not isinstance(x, torch.Tensor) else x
     if t.dtype == torch.bool:
         raise TypeError(f"{what} must be a list of robot indices, not a boolean mask")
-    if t.is_floating_point() or t.is_complex():
-        if not (torch.isfinite(t).all() and torch.equal(t, t.round())):
-            raise TypeError(f"{what} must be integer robot indices, got {x!r}")
+    if (t.is_floating_point() or t.is_complex()) and not (
+            torch.isfinite(t).all() and torch.equal(t, t.round())):
+        raise TypeError(f"{what} must be integer robot indices, got {x!r}")
     if t.dim() > 1:
         raise ValueError(f"{what} must be a 1-D list of robot indices, got shape {tuple(t.shape)}")
     vals = [int(v) for v in t.reshape(-1).tolist()]

@@ -314,8 +314,8 @@ def _indices(accessible, n: int, what: str = "accessible") -> np.ndarray:
     return np.unique(idx)
 
 
-_CIRCLE = dict(marker="o", ls="none", mfc="none", mec="w", mew=1.1, clip_on=False, zorder=5,
-               path_effects=[pe.withStroke(linewidth=2.4, foreground="k")])
+_CIRCLE = {"marker": "o", "ls": "none", "mfc": "none", "mec": "w", "mew": 1.1, "clip_on": False, "zorder": 5,
+               "path_effects": [pe.withStroke(linewidth=2.4, foreground="k")]}
 
 
 def _accessible_label(k: int) -> str:
@@ -462,7 +462,7 @@ def _line_figure(a, e, err, s, acc, units, std_units):
     fig, axes = plt.subplots(rows, 1, figsize=(9.5, 2.5 * rows + 0.9), sharex=True,
                              layout="constrained")
     unit = f" ({units})" if units else ""
-    mk = dict(marker="." if n <= 200 else None, ms=3)
+    mk = {"marker": "." if n <= 200 else None, "ms": 3}
     ax = axes[0]
     ax.plot(idx, a, "-", color="C0", lw=1.4, label="actual", **mk)
     ax.plot(idx, e, "--", color="C1", lw=1.4, label="estimated", **mk)
@@ -480,7 +480,7 @@ def _line_figure(a, e, err, s, acc, units, std_units):
         axes[2].set_title("Posterior standard deviation")
         axes[2].set_ylabel("std" + (f" ({std_units})" if std_units else ""))
     if acc is not None and len(acc):
-        circ = dict(marker="o", ls="none", mfc="none", mec="k", mew=0.9, ms=6, clip_on=False, zorder=4)
+        circ = {"marker": "o", "ls": "none", "mfc": "none", "mec": "k", "mew": 0.9, "ms": 6, "clip_on": False, "zorder": 4}
         ax.plot(acc, a[acc], label=_accessible_label(len(acc)), **circ)
         axes[1].plot(acc, err[acc], **circ)
         if s is not None:
@@ -647,7 +647,7 @@ def plot_sensor_sets(positions, sets: dict, path, edges=None, title: str | None 
 # --------------------------------------------------------------------------- lambda curves
 def _fmt_lam(v: float) -> str:
     m, ex = f"{float(v):.1e}".split("e")
-    m = m[:-2] if m.endswith(".0") else m
+    m = m.removesuffix(".0")
     return f"{m}e{int(ex)}"
 
 

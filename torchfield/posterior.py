@@ -14,13 +14,12 @@ conservative by O(1/M).
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 from statistics import NormalDist
 
 import torch
 
-from .noise import LamChoice, RULES, _check_sigma, choose_lam, spectral_data
+from .noise import RULES, LamChoice, _check_sigma, choose_lam, spectral_data
 from .observer import Observer, check_number
 
 __all__ = ["COV_MAX_N", "Posterior", "posterior"]
@@ -142,7 +141,7 @@ class Posterior:
 
 def _check_lam_arg(lam, lead_shape, G, B):
     """A number > 0 or a per-field tensor > 0 -> (G, B) float64."""
-    if isinstance(lam, bool) or isinstance(lam, (bytes, complex)):
+    if isinstance(lam, (bool, bytes, complex)):
         raise TypeError(f"lam must be a number > 0, a per-field tensor or a rule name {list(RULES)}, "
                         f"got {lam!r}")
     if isinstance(lam, torch.Tensor) and lam.numel() != 1:

@@ -619,7 +619,7 @@ class LatticePropagator(_ModalPropagator):
     def scatter(self, r):
         if self._rows is None:
             return super().scatter(r)
-        l1, l2 = self.shape
+        l1, _l2 = self.shape
         U, slots = self._row_ops(r.dim())
         X = torch.zeros(*r.shape[:-1], self.k, dtype=r.dtype, device=r.device)
         X.scatter_(-1, slots.expand(*r.shape), r)

@@ -34,9 +34,11 @@ from dataclasses import dataclass, field
 
 import torch
 
-from .normal import normal_equations, resolve_form
-from .normal.base import DivergenceError
+from .normal import resolve_form
+from .normal.base import DivergenceError, check_lam
 from .observer import Observer, check_number
+from .progress import _Null as _NullBar
+from .progress import progress_bar
 
 __all__ = ["SOLVERS", "AccuracyWarning", "DivergenceError", "Reconstruction", "reconstruct",
            "unobservable_robots"]
@@ -137,6 +139,12 @@ def _int_option(value, what, minimum):
     return int(value)
 
 
+def _bool_option(value, what):
+    if not isinstance(value, bool):
+        raise TypeError(f"{what} must be True, False or None, got {value!r}")
+    return value
+
+
 _OPTION_CHECKS = {
     "tol": lambda v: check_number(v, "tol"),
     "max_iter": lambda v: _int_option(v, "max_iter", 1),
@@ -145,12 +153,13 @@ _OPTION_CHECKS = {
     "log_every": lambda v: _int_option(v, "log_every", 0),
     "stall": lambda v: _int_option(v, "stall", 1),
     "sync_every": lambda v: _int_option(v, "sync_every", 1),
+    "progress": lambda v: _bool_option(v, "progress"),
 }
 
 
 # ------------------------------------------------------------------------ conjugate gradients
 def _pcg(A, b, x, precond=None, tol=1e-14, max_iter=1000, stall=1000, log_every=0,
-         sync_every=8, const=None, what="cg"):
+         sync_every=8, const=None, what="cg", progress=None):
     """Batched (flexible) preconditioned CG on ``A x = b`` for (G, B, N) fields.
 
     Fields stop on their own (relative residual ``tol``) and are frozen; the host reads the
@@ -170,15 +179,20 @@ def _pcg(A, b, x, precond=None, tol=1e-14, max_iter=1000, stall=1000, log_every=
     stalled = torch.zeros_like(active)
     bad = torch.zeros_like(active)
     history = [] if const is None else [const - 0.5 * _dot(x, b + r)]
+    bar = progress_bar(max_iter, what, progress)
     it = 0
     while it < max_iter:
         if it % sync_every == 0:
             if bad.any():
+                bar.close()
                 raise DivergenceError(
                     f"{what} met a direction of non-positive curvature by iteration {it}: G + lam I "
                     "is singular to working precision; use lam > 0")
             if not active.any():
                 break
+            if it and not isinstance(bar, _NullBar):  # a host read, at the sync points only
+                bar.update(sync_every)
+                bar.set_postfix_str(f"{int(active.sum())} active, residual {float((rn / bnorm).max()):.1e}")
         it += 1
         Ad = A(d)
         dAd = _dot(d, Ad)
@@ -207,6 +221,7 @@ def _pcg(A, b, x, precond=None, tol=1e-14, max_iter=1000, stall=1000, log_every=
         if log_every and it % log_every == 0:
             log.info("%s iteration %d: %d/%d fields active, max rel. residual %.3e", what, it,
                      int(active.sum()), active.numel(), float((rn / bnorm).max()))
+    bar.close()
     if not torch.isfinite(x).all():
         raise DivergenceError(f"{what} iterate became NaN/inf; check the data's scale and lam")
     return x, iters, ~active & ~stalled, stalled, history
@@ -218,15 +233,15 @@ def _default_tol(dtype):
 
 
 def _cg(obs: Observer, y3, lam, p3, x3, ne, tol=None, max_iter=None, operator="auto", stall=1000,
-        log_every=0, sync_every=8):
+        log_every=0, sync_every=8, progress=None):
     tol = _default_tol(obs.dtype) if tol is None else tol
     max_iter = max_iter or max(1000, 4 * obs.n)
     b = ne.rhs(y3, p3)
     _check(b, "CG right-hand side", 0)
     const = 0.5 * (obs.weighted(y3) * y3).sum((-2, -1)) + 0.5 * lam * _dot(p3, p3)
-    x, iters, reached, stalled, history = _pcg(ne.matvec, b, x3, tol=tol, max_iter=max_iter,
+    x, iters, _, stalled, history = _pcg(ne.matvec, b, x3, tol=tol, max_iter=max_iter,
                                                stall=stall, log_every=log_every,
-                                               sync_every=sync_every, const=const)
+                                               sync_every=sync_every, const=const, progress=progress)
     if stalled.any():
         log.warning("cg: %d/%d fields stalled at their rounding floor above tol=%.1e",
                     int(stalled.sum()), stalled.numel(), tol)
@@ -296,7 +311,7 @@ def _lbfgs(obs: Observer, y3, lam, p3, x3, ne, tol=1e-10, max_iter=1000, history
 
 
 def _adam(obs: Observer, y3, lam, p3, x3, ne, tol=1e-8, max_iter=5000, lr=None, operator="auto",
-          log_every=0, sync_every=8):
+          log_every=0, sync_every=8, progress=None):
     x = x3.clone().requires_grad_(True)
     value_and_grad, used = obs.quadratic(y3, lam, p3, operator)
     if lr is None:  # a step of ~1 % of the field's scale
@@ -308,6 +323,7 @@ def _adam(obs: Observer, y3, lam, p3, x3, ne, tol=1e-8, max_iter=5000, lr=None, 
     active = g.norm(dim=-1) > tol * g0
     iters = torch.zeros(active.shape, dtype=torch.long, device=x.device)
     history = [J]
+    bar = progress_bar(max_iter, "adam", progress)
     it = 0
     while it < max_iter:
         if it % sync_every == 0:  # host reads once every sync_every steps
@@ -316,6 +332,8 @@ def _adam(obs: Observer, y3, lam, p3, x3, ne, tol=1e-8, max_iter=5000, lr=None, 
             _check_growth(J, history[0], "Adam objective", it)
             if not active.any():
                 break
+            if it:
+                bar.update(sync_every)
         it += 1
         x.grad = g
         before = x.detach().clone()
@@ -328,6 +346,7 @@ def _adam(obs: Observer, y3, lam, p3, x3, ne, tol=1e-8, max_iter=5000, lr=None, 
         active = active & (g.norm(dim=-1) > tol * g0)
         if log_every and it % log_every == 0:
             log.info("adam iteration %d: %d fields active, max J %.6g", it, int(active.sum()), float(J.max()))
+    bar.close()
     _check(J, "Adam objective", it)
     return x.detach(), iters, history, {"lr": lr, "operator": used}
 
@@ -448,7 +467,7 @@ def _refined(method, obs, obs64, y3, lam, p3, x3, ne, options):
         def precond(r):
             s = scale(r)
             z, *_ = _pcg(ne.matvec, (r / s).float(), torch.zeros_like(r, dtype=torch.float32),
-                         tol=1e-3, max_iter=inner_max, sync_every=inner_max + 1)
+                         tol=1e-3, max_iter=inner_max, sync_every=inner_max + 1, progress=False)
             return z.double() * s
 
         route = f"cg/{form}+refine"
@@ -457,7 +476,8 @@ def _refined(method, obs, obs64, y3, lam, p3, x3, ne, options):
     max_iter = options.get("max_iter") or max(200, obs.n)
     x64, iters, _, stalled, _ = _pcg(ne64.matvec, b64, x3.double(), precond=precond, tol=tol,
                                      max_iter=max_iter, stall=options.get("stall", 50),
-                                     log_every=options.get("log_every", 0), what="refinement")
+                                     log_every=options.get("log_every", 0), what="refinement",
+                                     progress=options.get("progress"))
     return x64, iters, {"refine": True, "route": route, "inner_iterations": inner_iters,
                         "stalled": int(stalled.sum()), "form": ne.form}, ne64
 
@@ -486,8 +506,9 @@ def reconstruct(obs: Observer, y, lam=1e-6, method: str = "auto", prior=None, x_
     unobservable : ``"error"`` (default) refuses a network with a component that holds no
         accessible robot; ``"prior"`` returns the prior there and marks it.
     options : solver options: ``tol``, ``max_iter``, ``log_every``; ``cg``: ``operator``,
-        ``stall``, ``sync_every``; ``lbfgs``: ``history_size``, ``operator``; ``adam``:
-        ``lr``, ``operator``, ``sync_every``.
+        ``stall``, ``sync_every``, ``progress``; ``lbfgs``: ``history_size``, ``operator``;
+        ``adam``: ``lr``, ``operator``, ``sync_every``, ``progress``. ``progress``: a bar on
+        stderr (default: only when stderr is a terminal, or ``$TORCHFIELD_PROGRESS=1``).
 
     Returns
     -------
@@ -520,9 +541,6 @@ def reconstruct(obs: Observer, y, lam=1e-6, method: str = "auto", prior=None, x_
     start = x_init if x_init is not None else torch.zeros(obs.n)
     x3, y3, _, p3, lead = obs._pair(start, y, 0.0 if rule else lam, prior)
     if rule is None:
-        lam = float(lam) if not isinstance(lam, torch.Tensor) else float(lam)
-        from .normal import check_lam
-
         lam = check_lam(lam)
     if x_init is None:
         x3 = p3.clone()
@@ -553,8 +571,6 @@ def reconstruct(obs: Observer, y, lam=1e-6, method: str = "auto", prior=None, x_
         else:
             x, iters, history, extra = SOLVERS[method](obs, y3, lam, p3, x3, ne, **options)
             obs_c, ne_c, y3c, p3c, x_c = obs, ne, y3, p3, x
-            if method in ("lbfgs", "adam"):  # certify against the best matrix form where cheap
-                ne_c = ne if not ne.has_matrix else ne
         if mask.any():  # exactly the prior where nothing was observed
             m3 = mask.to(x.device)[:, None, :]
             x = torch.where(m3, p3, x)
@@ -594,7 +610,7 @@ def reconstruct(obs: Observer, y, lam=1e-6, method: str = "auto", prior=None, x_
         converged=lead.out(converged.to(x.device), tail=0),
         history=hist.reshape(hist.shape[0], *lead.shape),
         seconds=seconds,
-        lam=torch.full(lead.shape, lam, dtype=torch.float64),
+        lam=torch.full(lead.shape, lam, dtype=torch.float64, device=x.device),
         unobservable=(mask if obs.batched else mask[0]) if mask.any() else None,
         info={"route": route, "propagator": obs.propagator_name, "options": options,
               "form": ne.form, "operator": _label(extra.pop("operator", ne.form)),

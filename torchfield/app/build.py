@@ -13,7 +13,6 @@ from dataclasses import dataclass
 import torch
 
 import torchfield as tf
-
 from torchfield.memory import check_memory, estimate_bytes
 
 from .config import (

@@ -405,8 +405,7 @@ def plot_error_vs_ratio(groups: list[dict], path: Path, metric: str = "rel_error
 
     # Only the overrides name a line: drop the counts and every other metric's columns.
     stats = tuple(f"{m}_" for m in METRICS)
-    rows = [{k: v for k, v in g.items() if k.startswith("_") or k.startswith(f"{metric}_")
-             or (k not in _COUNTS and not k.startswith(stats))} for g in groups]
+    rows = [{k: v for k, v in g.items() if k.startswith(("_", f"{metric}_")) or k not in _COUNTS and not k.startswith(stats)} for g in groups]
     rows = [{k: v for k, v in r.items() if not k.endswith(("_n", "_nonfinite"))} for r in rows]
     return plot_sweep(rows, path, metric=metric)
 

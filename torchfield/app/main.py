@@ -137,7 +137,7 @@ def _app(cfg: DictConfig):
         if run and "not overwritten" not in str(e):
             _restore_hydra_files(outdir, run)
         return _report(e, single, label, num)
-    except Exception as e:
+    except Exception as e:  # noqa: BLE001 -- every failure of a job is reported in one line
         return _report(e, single, label, num)
 
 
@@ -153,7 +153,7 @@ def _report(e: BaseException, single: bool, label: str, num):
         raise SystemExit(f"torchfield: {msg}") from None
     log.error("%sfailed: %s", label, msg)
     _SWEEP.setdefault("failed", []).append(num)
-    return None  # the sweep goes on; SweepSummary reports the failures at the end
+    # the sweep goes on; SweepSummary reports the failures at the end
 
 
 class SweepSummary(Callback):

@@ -20,9 +20,8 @@ from __future__ import annotations
 
 import torch
 
-from ..propagators import _ModalPropagator
+from ..propagators import _ModalPropagator, whole_rows
 from .base import DivergenceError, NormalEquations, check_lam
-from ..propagators import whole_rows
 from .forms import BlockForm, RowsForm, SweepForm
 from .kernel import sampled_kernel
 
@@ -79,7 +78,7 @@ def _check_matrix(obs, nb: int, bs: int, form: str):
     except ImportError:  # pragma: no cover - the memory module ships with the package
         return
     check_memory(3 * nbytes, f"the {form} form of the sampled Gramian (G = {obs.G}, N = {obs.n})",
-                 hint="use form='sweep' (matrix-free) or a smaller network")
+                 hint="use form='sweep' (matrix-free) or a smaller network", device=obs.device)
 
 
 def _dense_builder(obs):
