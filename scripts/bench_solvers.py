@@ -5,11 +5,14 @@
 the first 30 % of robots read, B = 1 and 64 Gaussian bumps at random centres, methods
 ``auto`` (direct) and ``cg``. Accuracy is the distance to the float64 minimiser.
 
+``--sections float32``: the paper's grid case in float32 with and without refinement: the
+distance to the float64 minimiser, the error bound and ``converged``.
+
 ``--sections sync``: the iterative loops read their stopping masks on the host once every
 ``sync_every`` iterations; ``sync_every=1`` is a read every iteration (the loop's old
 behaviour). Same run, same problems, CPU.
 
-    python scripts/bench_solvers.py --sections precision,sync --out docs/bench_solvers.json
+    python scripts/bench_solvers.py --sections float32,precision,sync --out docs/bench_solvers.json
 """
 
 from __future__ import annotations
@@ -75,6 +78,29 @@ def precision(sizes, batches, repeat):
     return rows
 
 
+def float32_accuracy():
+    """The paper's grid case in float32, with and without refinement, against the float64 x*."""
+    rows = []
+    print("| method | refinement | distance to the float64 x* | error bound | converged |")
+    print("|---|---|---:|---:|---|")
+    net = tf.grid(10)
+    x = tf.gaussian_field(net.positions)
+    o64, o32 = tf.Observer(net, net.first(30)), tf.Observer(net, net.first(30), dtype=torch.float32)
+    y = o64.observe(x)
+    xs = tf.reconstruct(o64, y, 1e-6).x0
+    for method in ("direct", "cg"):
+        for refine in (False, True):
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", tf.AccuracyWarning)
+                r = tf.reconstruct(o32, y.float(), 1e-6, method=method, refine=refine)
+            d = float((r.x0.double() - xs).norm() / xs.norm())
+            rows.append(dict(method=method, refine=refine, dist=d, bound=float(r.error_bound),
+                             converged=bool(r.converged)))
+            print(f"| {method} | {'yes' if refine else 'no'} | {d:.1e} | {float(r.error_bound):.1e} | "
+                  f"{bool(r.converged)} |", flush=True)
+    return rows
+
+
 def sync(repeat):
     rows = []
     print("| loop | problem | sync_every=1 | sync_every=8 | ratio | iterations |")
@@ -101,7 +127,7 @@ def sync(repeat):
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--sections", default="precision,sync")
+    ap.add_argument("--sections", default="float32,precision,sync")
     ap.add_argument("--sizes", default="10,32,64", help="grid sides (N = l^2)")
     ap.add_argument("--batches", default="1,64")
     ap.add_argument("--repeat", type=int, default=3)
@@ -116,8 +142,10 @@ def main(argv=None):
                                          [int(v) for v in a.batches.split(",")], a.repeat)
         elif s == "sync":
             out["sync"] = sync(a.repeat)
+        elif s == "float32":
+            out["float32"] = float32_accuracy()
         else:
-            raise SystemExit(f"unknown section {s!r}; use precision, sync")
+            raise SystemExit(f"unknown section {s!r}; use precision, float32, sync")
     if a.out:
         with open(a.out, "w") as f:
             json.dump(out, f, indent=1)

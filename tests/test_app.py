@@ -372,6 +372,12 @@ def test_unknown_keys_added_with_plus_are_refused(override, closest):
         _conf([override])
 
 
+def test_a_misspelt_key_without_plus_names_the_closest_one(tmp_path):
+    p = _cli(["lamda=1", "solver.tols=1", "hydra.run.dir=run"], cwd=tmp_path, timeout=120)
+    assert p.returncode == 1 and not (tmp_path / "run").exists()
+    assert p.stderr.strip().splitlines()[-1].endswith("(did you mean lam?)")
+
+
 def test_unknown_key_without_a_close_match():
     with pytest.raises(ConfigError, match=r"zzzz: no such key\. "):
         _conf(["+zzzz=1"])

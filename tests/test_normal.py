@@ -133,6 +133,27 @@ def test_rows_form_works_chunk_by_chunk(monkeypatch):
     monkeypatch.setattr(forms, "CACHE_ELEMENTS", 1)  # nothing kept between calls
     obs2 = tf.Observer(net, net.first(12), T=2.0)
     ne = obs2.normal_equations(1e-3, "rows")
-    assert not ne._keep
+    assert not ne._keep and not ne._keep_factors
     assert torch.allclose(ne.matvec(v), ref_mv, atol=1e-13)
     assert torch.allclose(ne.solve(v), ref_x, atol=1e-10)
+
+
+def test_factorisations_are_kept_per_form_and_only_for_the_last_few_lam():
+    net = tf.chain(40)
+    obs = tf.Observer(net, [0, 13, 27], T=2.0)
+    v = torch.randn(1, 1, net.n, dtype=F64)
+    ne = obs.normal_equations(1e-3, "modal")  # the modal blocks live on the propagator ...
+    ne.solve(v)
+    assert ne.factor_cached()  # ... but the factor is kept here, so a second solve is O(N^2)
+    for lam in (1e-2, 1e-1, 1.0, 10.0):
+        ne.shift(lam).solve(v)
+    assert sum(1 for k in ne._cache if isinstance(k, tuple) and k[0] == "chol") == 3
+
+
+def test_reconstruct_runs_under_inference_mode():
+    net = tf.grid(5)
+    obs = tf.Observer(net, net.first(5), T=2.0)
+    with torch.inference_mode():
+        y = obs.observe(tf.gaussian_field(net.positions))
+        res = tf.reconstruct(obs, y, 1e-3)
+    assert res.converged.item()

@@ -168,8 +168,13 @@ def test_unknown_method_and_singular_problem_are_named():
     o2 = tf.Observer(split, [0], T=1.0)
     with pytest.raises(ValueError, match=r"2 robot\(s\) \(first: \[2, 3\]\).*no accessible robot"):
         tf.reconstruct(o2, o2.observe(torch.ones(4)), 1e-3)
-    with pytest.raises(DivergenceError, match="not positive definite"):
+    with pytest.raises(ValueError, match="lam = 0 with unobservable robots"):
         tf.reconstruct(o2, o2.observe(torch.ones(4)), 0.0, method="direct", unobservable="prior")
+    # ... while CG works on the observed robots only and leaves the prior on the others
+    res = tf.reconstruct(o2, o2.observe(torch.ones(4, dtype=F64)), 0.0, method="cg", unobservable="prior")
+    assert torch.equal(res.x0[2:], torch.zeros(2, dtype=F64))
+    with pytest.raises(TypeError, match="takes no solver option"):
+        tf.reconstruct(obs, y, "gcv", tol=0.5)
 
 
 def test_nan_data_is_refused_before_solving(paper_grid):
@@ -434,3 +439,21 @@ def test_progress_is_off_without_a_terminal_and_on_when_asked(paper_grid, capsys
     assert "cg" in capsys.readouterr().err
     with pytest.raises(TypeError, match="progress must be True, False or None"):
         tf.reconstruct(obs, y, 1e-6, method="cg", progress="yes")
+
+
+def test_lam_rules_in_float32_choose_in_float64():
+    """In float32 G's small eigenvalues are rounding noise next to lam: the rule's curves and the
+    solve run on the float64 twin, so float32 picks the float64 lam and the same field."""
+    net = tf.grid(10)
+    x = tf.gaussian_field(net.positions)
+    o64 = tf.Observer(net, net.first(30))
+    y = o64.observe(x, noise=0.01, generator=torch.Generator().manual_seed(0))
+    r64 = tf.reconstruct(o64, y, lam="gcv")
+    r32 = tf.reconstruct(tf.Observer(net, net.first(30), dtype=torch.float32), y.float(), lam="gcv")
+    assert r32.x0.dtype == torch.float32 and r32.converged.item()
+    assert float(r32.lam) == pytest.approx(float(r64.lam), rel=1e-5)
+    # the float32 run's own x*: its data are y rounded to float32
+    xs = tf.reconstruct(o64, y.float().double(), lam=float(r32.lam), method="direct").x0
+    assert float((r32.x0.double() - xs).norm() / xs.norm()) <= float(r32.error_bound)
+    assert float((r32.x0.double() - r64.x0).norm() / r64.x0.norm()) <= 1e-5
+    assert r32.route == r64.route == "direct/rows"

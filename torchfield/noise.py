@@ -286,7 +286,7 @@ def default_lams(g: torch.Tensor, per_decade: int = PER_DECADE) -> torch.Tensor:
     lo = math.log10(LAM_RANGE[0] * float(top.min()))
     hi = math.log10(LAM_RANGE[1] * float(top.max()))
     n = math.ceil((hi - lo) * per_decade) + 1
-    return torch.logspace(lo, hi, n, dtype=_F64)
+    return torch.logspace(lo, hi, n, dtype=_F64, device=g.device)
 
 
 # ------------------------------------------------------------------------------ refinement
@@ -353,6 +353,9 @@ def choose_lam(obs: Observer, y, rule: str = "gcv", sigma=None, lams=None, prior
     tau = check_number(tau, "tau (the discrepancy safety factor)")
     grid = None if lams is None else _check_lams(lams)
 
+    # The curves in float64 whatever the observer's dtype: in float32 the residual's
+    # cancellation and G's rounded small eigenvalues would pick lam near 1e-10.
+    obs = obs.astype(torch.float64)
     ne, g, beta, r0sq, _, lead = spectral_data(obs, y, prior)
     return select_lam(obs, ne.form, g, beta, r0sq, lead, rule, sigma, grid, tau)
 
@@ -361,7 +364,9 @@ def select_lam(obs, form, g, beta, r0sq, lead, rule, sigma, grid, tau) -> LamCho
     """The selection stage of :func:`choose_lam`, from :func:`spectral_data`'s output
     (``grid`` a validated 1-D float64 tensor or None). O(N) per field and candidate lam."""
     G, B, _N = beta.shape
-    sig = None if sigma is None else _check_sigma(sigma, lead.shape, G, B)
+    dev = beta.device  # everything below on the observer's device
+    sig = None if sigma is None else _check_sigma(sigma, lead.shape, G, B).to(dev)
+    grid = None if grid is None else grid.to(dev)
     h = 1.0 / obs.rate
     n_d = (obs.M + 1) * obs.k
     wsum = float(obs.weights.to(_F64).sum())

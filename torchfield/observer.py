@@ -295,6 +295,8 @@ class Observer:
 
         The last series' result is kept (while that tensor is unchanged), as a solve and
         its certificate need it twice."""
+        if y3.is_inference():  # no version counter to tell a changed tensor: no memo
+            return self.adjoint(self.weighted(y3))
         memo = self.__dict__.get("_rhs_memo")
         if memo is not None and memo[0] is y3 and memo[1] == y3._version:
             return memo[2]

@@ -201,6 +201,9 @@ def posterior(obs: Observer, y, lam, sigma, prior=None, lams=None) -> Posterior:
     if sigma is None:
         raise ValueError("the posterior needs the noise level sigma (the noise standard deviation "
                          "per sample, field units, > 0)")
+    # The spectrum and the variances in float64 whatever the observer's dtype: in float32,
+    # G's small eigenvalues are rounding noise next to lam.
+    out_dtype, obs = obs.dtype, obs.astype(torch.float64)
     ne, g, beta, _, p3, lead = spectral_data(obs, y, prior)
     G, B, N = beta.shape
     sig = _check_sigma(sigma, lead.shape, G, B)
@@ -236,6 +239,6 @@ def posterior(obs: Observer, y, lam, sigma, prior=None, lams=None) -> Posterior:
         std = std3[:, 0] if obs.batched else std3[0, 0]
     else:
         std = lead.out(std3, tail=1)
-    return Posterior(mean=lead.out(mean3.to(obs.dtype), tail=1), std=std.to(obs.dtype),
+    return Posterior(mean=lead.out(mean3.to(out_dtype), tail=1), std=std.to(out_dtype),
                      lam=lead.out(lam_f, tail=0), sigma=lead.out(sig, tail=0), rule=rule,
                      choice=choice, _ctx=ctx)

@@ -384,12 +384,8 @@ def unobservable_robots(obs: Observer) -> torch.Tensor:
     return out
 
 
-def _unobservable_message(mask, obs):
+def _unobservable_message(mask):
     rows = mask.nonzero()[:, -1].unique()
-    comps = 0
-    for g, net in enumerate(obs.networks):
-        if mask[g].any():
-            comps = max(comps, net.components() - 1)
     first = rows[:8].tolist()
     return (f"{int(rows.numel())} robot(s) (first: {first}) lie in connected component(s) with no "
             "accessible robot: nothing they hold ever reaches a sensor, so they cannot be "
@@ -401,42 +397,48 @@ def _unobservable_message(mask, obs):
 def _certify(obs_c: Observer, ne_c, y3c, lam, p3c, x_c, extra_rel=None):
     """Residual and error bound of ``x_c`` for ``(G + lam I) x = b`` in ``obs_c``'s precision.
 
-    ``||x - x*|| <= (||r|| + e) / mu`` with ``mu`` a rigorous lower bound on
-    ``lambda_min(G + lam I)`` (lam, raised by the spectrum where known) and ``e`` a bound on
-    the rounding of the computed residual and of G itself, ``(8 + sqrt N) eps (||A|| ||x|| +
-    ||b||)``, plus ``2 tol T (||x|| + ||b||)`` for the polynomial propagators. Relative to
-    ``||x*|| >= ||x|| - ||x - x*||``. Returns (residual, error_bound, floor) per field.
+    ``lam`` is a float, or one per field (G, B) (lam chosen by a rule). ``||x - x*|| <=
+    (||r|| + e) / mu`` with ``mu`` a rigorous lower bound on ``lambda_min(G + lam I)`` (lam,
+    raised by the spectrum where known) and ``e`` a bound on the rounding of the computed
+    residual and of G itself, ``(8 + sqrt N) eps (||A|| ||x|| + ||b||)``, plus, for the
+    polynomial propagators, ``2 tol T ||x|| + tol (T sum_m w_m ||y_m||^2)^(1/2)`` (their
+    products are exact to ``tol``). Relative to ``||x*|| >= ||x|| - ||x - x*||``; zero data
+    with a zero field is exact. Returns (residual, error_bound, floor, ||r||) per field.
     """
-    b = ne_c.rhs(y3c, p3c)
-    r = b - ne_c.matvec(x_c)
+    lam_t = torch.as_tensor(lam, dtype=torch.float64, device=x_c.device)
+    lam_t = lam_t.expand(x_c.shape[:2]) if lam_t.dim() == 0 else lam_t.reshape(x_c.shape[:2])
+    lam_x = lam_t.to(x_c.dtype)[..., None]
+    b = ne_c.rhs(y3c) + lam_x * p3c
+    r = b - (ne_c.gram(x_c) + lam_x * x_c)
     eps = torch.finfo(obs_c.dtype).eps
     bn = b.norm(dim=-1).double()
     xn = x_c.norm(dim=-1).double()
     rn = r.norm(dim=-1).double()
-    Anorm = (ne_c.norm_bound().double() + lam)[:, None]
+    base = ne_c.shift(0.0)
+    Anorm = base.norm_bound().double()[:, None] + lam_t
     slack = (8 + math.sqrt(obs_c.n)) * eps * (Anorm * xn + bn)
     P = obs_c.propagator
     if not P.exact:  # rk4 / chebyshev: products exact to their stated tol over [0, T]
-        slack = slack + 2 * P.tol * obs_c.T * (xn + bn)
-    mu = ne_c.lower_bound()[:, None]
-    dist = torch.where(mu > 0, (rn + slack) / mu.clamp_min(torch.finfo(torch.float64).tiny),
-                       torch.full_like(rn, math.inf))
-    denom = xn - dist
-    bound = torch.where(denom > 0, dist / denom.clamp_min(torch.finfo(torch.float64).tiny),
-                        torch.full_like(rn, math.inf))
-    if extra_rel is not None:
-        bound = bound + extra_rel
+        yw = (obs_c.weighted(y3c) * y3c).sum((-2, -1)).double().sqrt()
+        slack = slack + P.tol * (2 * obs_c.T * xn + math.sqrt(obs_c.T) * yw)
+    mu = base.lower_bound()[:, None] + lam_t
     tiny = torch.finfo(torch.float64).tiny
+    inf = torch.full_like(rn, math.inf)
+    dist = torch.where(mu > 0, (rn + slack) / mu.clamp_min(tiny), inf)
+    denom = xn - dist
+    bound = torch.where(denom > 0, dist / denom.clamp_min(tiny), inf)
+    bound = torch.where((bn == 0) & (xn == 0), torch.zeros_like(bound), bound)  # x* = 0 exactly
+    if extra_rel is not None:
+        bound = bound + extra_rel * (1 + bound)
     return rn / bn.clamp_min(tiny), bound, slack / bn.clamp_min(tiny), rn
 
 
 # ------------------------------------------------------------------- mixed precision
-def _refined(method, obs, obs64, y3, lam, p3, x3, ne, options):
+def _refined(method, obs, obs64, y3, lam, p3, x3, ne, options, y64, p64):
     """float32 solve, float64 residuals: flexible PCG in float64 preconditioned by the
     float32 solver (a Cholesky solve, or a few float32 CG iterations)."""
     form = ne.form
     ne64 = obs64.normal_equations(lam, form)
-    y64, p64 = y3.double(), p3.double()
     b64 = ne64.rhs(y64, p64)
     scale = lambda r: r.norm(dim=-1, keepdim=True).clamp_min(torch.finfo(torch.float64).tiny)
     if method == "direct" or (method == "auto" and ne.has_matrix):
@@ -547,10 +549,18 @@ def reconstruct(obs: Observer, y, lam=1e-6, method: str = "auto", prior=None, x_
 
     mask = unobservable_robots(obs)
     if mask.any() and unobservable == "error":
-        raise ValueError(_unobservable_message(mask, obs))
+        raise ValueError(_unobservable_message(mask))
 
+    if mask.any() and rule is None and lam == 0 and method in ("auto", "direct"):
+        raise ValueError(
+            "lam = 0 with unobservable robots: G + lam I is exactly singular there. Any lam > 0 "
+            "returns exactly the prior on them (unobservable='prior'), or use method='cg', "
+            "which works on the observed robots only")
     t0 = time.perf_counter()
     if rule is not None:
+        if options:
+            raise TypeError(f"lam={rule!r} solves through G's eigendecomposition: it takes no "
+                            f"solver option(s) {sorted(options)}")
         return _reconstruct_with_rule(obs, y, y3, rule, sigma, p3, lead, mask, method, t0,
                                       max_error_bound, prior)
 
@@ -564,10 +574,11 @@ def reconstruct(obs: Observer, y, lam=1e-6, method: str = "auto", prior=None, x_
     with torch.no_grad():
         if refine and obs.dtype != torch.float64:
             obs64 = obs.astype(torch.float64)
-            x64, iters, extra, ne64 = _refined(method, obs, obs64, y3, lam, p3, x3, ne, options)
+            y64, p64 = y3.double(), p3.double()  # once: the float64 data sweep is memoised on them
+            x64, iters, extra, ne64 = _refined(method, obs, obs64, y3, lam, p3, x3, ne, options, y64, p64)
             history = []
             x = x64.to(obs.dtype)
-            obs_c, ne_c, y3c, p3c, x_c = obs64, ne64, y3.double(), p3.double(), x64
+            obs_c, ne_c, y3c, p3c, x_c = obs64, ne64, y64, p64, x64
         else:
             x, iters, history, extra = SOLVERS[method](obs, y3, lam, p3, x3, ne, **options)
             obs_c, ne_c, y3c, p3c, x_c = obs, ne, y3, p3, x
@@ -611,7 +622,7 @@ def reconstruct(obs: Observer, y, lam=1e-6, method: str = "auto", prior=None, x_
         history=hist.reshape(hist.shape[0], *lead.shape),
         seconds=seconds,
         lam=torch.full(lead.shape, lam, dtype=torch.float64, device=x.device),
-        unobservable=(mask if obs.batched else mask[0]) if mask.any() else None,
+        unobservable=(mask if obs.batched else mask[0]).to(x.device) if mask.any() else None,
         info={"route": route, "propagator": obs.propagator_name, "options": options,
               "form": ne.form, "operator": _label(extra.pop("operator", ne.form)),
               **extra, "prior": prior if isinstance(prior, (str, type(None))) else "tensor"},
@@ -644,7 +655,10 @@ def _reconstruct_with_rule(obs, y, y3, rule, sigma, p3, lead, mask, method, t0, 
     if method not in ("auto", "direct"):
         raise ValueError(f"lam={rule!r} chooses lam from G's spectrum: use method 'auto' or 'direct'")
     choice = choose_lam(obs, y, rule=rule, sigma=sigma, prior=prior)
-    lam_f = choice.lam.reshape(obs.G, -1).to(torch.float64)  # (G, B)
+    out_dtype = obs.dtype
+    if obs.dtype != torch.float64:  # one eigendecomposition serves every lam: in float64
+        obs, y3, p3 = obs.astype(torch.float64), y3.double(), p3.double()
+    lam_f = choice.lam.reshape(obs.G, -1).to(torch.float64).to(y3.device)  # (G, B)
     ne = obs.normal_equations(0.0, "matrix")
     b0 = ne.rhs(y3)  # data part; + lam prior per field below
     with torch.no_grad():
@@ -653,14 +667,13 @@ def _reconstruct_with_rule(obs, y, y3, rule, sigma, p3, lead, mask, method, t0, 
         x = ne.unproject(c / (g[:, None, :] + lam_f[..., None].to(g.dtype)))
         if mask.any():
             x = torch.where(mask.to(x.device)[:, None, :], p3, x)
-        residual = torch.empty_like(lam_f)
-        bound = torch.empty_like(lam_f)
-        for lv in lam_f.unique():
-            sel = lam_f == lv
-            r_, b_, _, _ = _certify(obs, ne.shift(float(lv)), y3, float(lv), p3, x)
-            residual[sel], bound[sel] = r_[sel], b_[sel]
+        residual, bound, _, _ = _certify(obs, ne, y3, lam_f, p3, x)
         J, gr = obs._gradient(x, y3, 0.0, p3)
         J = J + 0.5 * lam_f.to(J.dtype) * ((x - p3) ** 2).sum(-1)
+        if out_dtype != x.dtype:  # the float64 solution rounded to the observer's dtype
+            xr = x.to(out_dtype)
+            bound = bound + (xr.double() - x).norm(dim=-1) / x.norm(dim=-1).clamp_min(1e-300)
+            x, J, gr = xr, J.to(out_dtype), gr.to(out_dtype)
     converged = bound <= max_error_bound
     res = Reconstruction(
         x0=lead.out(x, tail=1), method=method, objective=lead.out(J, tail=0),
@@ -669,8 +682,8 @@ def _reconstruct_with_rule(obs, y, y3, rule, sigma, p3, lead, mask, method, t0, 
         iterations=lead.out(torch.zeros_like(lam_f, dtype=torch.long), tail=0),
         converged=lead.out(converged, tail=0), history=lead.out(J, tail=0)[None],
         seconds=time.perf_counter() - t0, lam=lead.out(lam_f, tail=0), lam_rule=rule,
-        unobservable=(mask if obs.batched else mask[0]) if mask.any() else None,
-        info={"route": f"direct/{ne.form}/eigh", "propagator": obs.propagator_name, "form": ne.form,
+        unobservable=(mask if obs.batched else mask[0]).to(x.device) if mask.any() else None,
+        info={"route": f"direct/{ne.form}", "propagator": obs.propagator_name, "form": ne.form,
               "rule": rule, "sigma": None if choice.sigma is None else choice.sigma,
               "prior": prior if isinstance(prior, (str, type(None))) else "tensor"})
     _warn_if_uncertified(res, max_error_bound)

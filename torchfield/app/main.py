@@ -205,7 +205,32 @@ def _short(e: BaseException, overrides) -> str:
         key = next((ln.split(":", 1)[1].strip() for ln in str(cause).splitlines()
                     if ln.strip().startswith("full_key:")), "")
         first = f"{key}: {detail}" if key else f"{first}: {detail}"
+        if key and "not in" in detail:  # a misspelt key without '+': name the closest one
+            from .config import AppConfig
+
+            parent, _, leaf = key.rpartition(".")
+            close = _closest_key(parent, leaf, AppConfig)
+            if close:
+                first += f" (did you mean {close}?)"
     return first.replace("\t", " ")
+
+
+def _closest_key(parent: str, leaf: str, schema) -> str | None:
+    """The declared key nearest to ``leaf`` under the dotted ``parent`` of the schema."""
+    import dataclasses
+    import difflib
+
+    cls = schema
+    for part in [p for p in parent.split(".") if p]:
+        fields = {f.name: f for f in dataclasses.fields(cls)}
+        if part not in fields or not callable(fields[part].default_factory):
+            return None
+        cls = type(fields[part].default_factory())
+        if not dataclasses.is_dataclass(cls):
+            return None
+    names = [f.name for f in dataclasses.fields(cls)]
+    close = difflib.get_close_matches(leaf, names, n=1, cutoff=0.6)
+    return (f"{parent}.{close[0]}" if parent else close[0]) if close else None
 
 
 def _make_hydra(args):

@@ -26,6 +26,7 @@ import os
 import socket
 import time
 import traceback
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -161,8 +162,12 @@ def reconstruction_job(conf: AppConfig, outdir, ident: JobIdentity | None = None
     method = conf.solver.method
     rule = conf.lam if isinstance(conf.lam, str) else None
     extra = {"sigma": conf.noise.sigma} if rule and conf.noise.sigma > 0 else {}
-    rec = tf.reconstruct(obs, y, lam=conf.lam, method=method.name, prior=conf.prior.name,
-                         **extra, **conf.solver.options())
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", tf.AccuracyWarning)
+        rec = tf.reconstruct(obs, y, lam=conf.lam, method=method.name, prior=conf.prior.name,
+                             **extra, **conf.solver.options())
+    for w in caught:  # one log line each, not Python's warning with its source line
+        (log.warning if issubclass(w.category, tf.AccuracyWarning) else log.info)("%s", w.message)
     lam_used = float(getattr(rec, "lam", conf.lam)) if rule else conf.lam
     if rule:
         log.info("lam=%s chose lam = %.3g", rule, lam_used)

@@ -21,6 +21,7 @@ from __future__ import annotations
 import torch
 
 from ..propagators import _ModalPropagator, whole_rows
+from . import forms
 from .base import DivergenceError, NormalEquations, check_lam
 from .forms import BlockForm, RowsForm, SweepForm
 from .kernel import sampled_kernel
@@ -30,8 +31,8 @@ __all__ = ["FORMS", "MATRIX_MAX_N", "DivergenceError", "NormalEquations", "check
 
 FORMS = ("auto", "sweep", "dense", "modal", "rows", "matrix")
 
-#: ``auto`` holds G as one N x N matrix (modal form) up to this many robots: 512 MiB in
-#: float64, a Cholesky of a few seconds on 2 cores. Beyond it, products are sweeps.
+#: ``auto`` holds G as one N x N matrix (modal form) up to this many robots (512 MiB in
+#: float64). Beyond it, products are sweeps.
 MATRIX_MAX_N = 8192
 
 
@@ -71,12 +72,13 @@ def resolve_form(obs, form: str = "auto") -> str:
     return form
 
 
-def _check_matrix(obs, nb: int, bs: int, form: str):
-    nbytes = obs.G * nb * bs * bs * torch.finfo(obs.dtype).bits // 8
-    try:
-        from ..memory import check_memory
-    except ImportError:  # pragma: no cover - the memory module ships with the package
-        return
+def _check_matrix(obs, nb: int, bs: int, form: str, chunked: bool = False):
+    elements = obs.G * nb * bs * bs
+    if chunked and elements > forms.CACHE_ELEMENTS:  # formed and factored a chunk at a time
+        elements = forms.CHUNK_ELEMENTS
+    nbytes = elements * torch.finfo(obs.dtype).bits // 8
+    from ..memory import check_memory
+
     check_memory(3 * nbytes, f"the {form} form of the sampled Gramian (G = {obs.G}, N = {obs.n})",
                  hint="use form='sweep' (matrix-free) or a smaller network", device=obs.device)
 
@@ -113,7 +115,7 @@ def normal_equations(obs, lam: float = 0.0, form: str = "auto") -> NormalEquatio
             ne = SweepForm(obs, 0.0)
         elif concrete == "rows":
             l1, l2 = obs.network.shape
-            _check_matrix(obs, l1, l2, "rows")
+            _check_matrix(obs, l1, l2, "rows", chunked=True)
             ne = RowsForm(obs, 0.0, _rows(obs))
         elif concrete == "modal":
             _check_matrix(obs, 1, obs.n, "modal")

@@ -24,11 +24,10 @@ import torch
 
 from ..dct import dct, idct
 from ..networks import path_eigenvalues
-from ..propagators import whole_rows
 from .base import DivergenceError, NormalEquations
 from .kernel import sampled_kernel
 
-__all__ = ["BlockForm", "RowsForm", "SweepForm", "whole_rows"]
+__all__ = ["BlockForm", "RowsForm", "SweepForm"]
 
 #: Elements of blocks formed at once (one chunk): 128 MiB in float64.
 CHUNK_ELEMENTS = 1 << 24
@@ -64,7 +63,9 @@ class BlockForm(NormalEquations):
         self.encode, self.decode = encode or ident, decode or ident
         self.perm = perm
         self.inv_perm = None if perm is None else torch.argsort(perm)
-        self._keep = cache_blocks and self.G * nb * bs * bs <= CACHE_ELEMENTS
+        fits = self.G * nb * bs * bs <= CACHE_ELEMENTS
+        self._keep = cache_blocks and fits  # the blocks (False where the builder caches them)
+        self._keep_factors = fits  # Cholesky factors and the eigendecomposition
 
     # -------------------------------------------------------------- layout
     def to_blocks(self, v):
@@ -115,24 +116,28 @@ class BlockForm(NormalEquations):
 
     # ------------------------------------------------------- factorisations
     def _cholesky(self, lo, hi):
+        """Cholesky factors of blocks lo..hi-1 of G + lam I; kept (for the last few lam) where
+        they fit, formed chunk by chunk and dropped otherwise (N = 10^6 on whole rows)."""
         key = ("chol", self.lam)
         if key in self._cache:
             return self._cache[key][:, lo:hi]
-        whole = self._keep and (lo, hi) == (0, self.nb)
+        if not self._keep_factors:
+            return self._cholesky_chunk(lo, hi)
+        for old in [k for k in self._cache if isinstance(k, tuple) and k[0] == "chol"][:-2]:
+            del self._cache[old]  # a lam sweep must not pile up factors
+        self._cache[key] = torch.cat([self._cholesky_chunk(a, b) for a, b in self._chunks()], 1)
+        return self._cache[key][:, lo:hi]
+
+    def _cholesky_chunk(self, lo, hi):
         with torch.inference_mode(False), torch.no_grad():
             A = self.blocks(lo, hi)
             eye = torch.eye(self.bs, dtype=A.dtype, device=A.device)
             chol, info = torch.linalg.cholesky_ex(A + self.lam * eye)
         if (info != 0).any():
+            advice = "raise lam" + (", or use float64" if self.dtype != torch.float64 else "")
             raise DivergenceError(
                 f"G + lam I is not positive definite to working precision (lam={self.lam:g}, "
-                f"{self.dtype}): raise lam, or use float64")
-        if self._keep:
-            if whole:
-                self._cache[key] = chol
-            else:  # factor every chunk once, then keep the whole factor
-                self._cache[key] = torch.cat([self._cholesky(a, b) for a, b in self._chunks()], 1)
-                return self._cache[key][:, lo:hi]
+                f"{self.dtype}): {advice}")
         return chol
 
     def solve(self, b):
@@ -144,7 +149,7 @@ class BlockForm(NormalEquations):
 
     def eigh(self):
         if "eigh" not in self._cache:
-            if self.G * self.nb * self.bs * self.bs > CACHE_ELEMENTS:
+            if not self._keep_factors:
                 raise ValueError(
                     f"the eigendecomposition of the {self.form!r} form needs "
                     f"{self.G * self.nb * self.bs ** 2 * 8 / 2**30:.1f} GiB; use a smaller network "
