@@ -45,7 +45,7 @@ def _time(fn, repeat):
 
 def precision(sizes, batches, repeat):
     rows = []
-    print("| N | B | method | float64 | float32 + refinement | ratio | f32 route | max dist. to f64 x* | max error bound | converged |")
+    print("| N | B | method | float64 | float32 + refinement | ratio | f32 route | max dist. to x* | max dist. / error bound | converged |")
     print("|---:|---:|---|---:|---:|---:|---|---:|---:|---:|")
     for l in sizes:
         net = tf.grid(l)
@@ -54,7 +54,8 @@ def precision(sizes, batches, repeat):
             x = _fields(net, B)
             o64 = tf.Observer(net, acc)
             o32 = tf.Observer(net, acc, dtype=torch.float32)
-            y = o64.observe(x)
+            y = o64.observe(x).float().double()  # data exactly representable in float32
+            # x* of these very data (float64), which the float32 run's error_bound certifies
             xstar = tf.reconstruct(o64, y, 1e-6, method="direct").x0
             for method in ("auto", "cg"):
                 if method == "cg" and l * l > 1024 and B > 1:
@@ -66,14 +67,17 @@ def precision(sizes, batches, repeat):
                     tf.reconstruct(o32, y.float(), 1e-6, method=method)
                     t64, r64 = _time(lambda: tf.reconstruct(o64, y, 1e-6, method=method), repeat)
                     t32, r32 = _time(lambda: tf.reconstruct(o32, y.float(), 1e-6, method=method), repeat)
-                d = ((r32.x0.double() - xstar).norm(dim=-1) / xstar.norm(dim=-1)).max()
+                dists = (r32.x0.double() - xstar).norm(dim=-1) / xstar.norm(dim=-1)
+                d = dists.max()
+                worst = float((dists / r32.error_bound.double()).max())  # <= 1: the bound holds
                 row = dict(N=net.n, B=B, method=method, f64_s=t64, f32_s=t32, ratio=t32 / t64,
                            route32=r32.route, dist=float(d), bound=float(r32.error_bound.max()),
+                           dist_over_bound=worst,
                            converged=f"{int(r32.converged.sum())}/{r32.converged.numel()}",
                            f64_converged=f"{int(r64.converged.sum())}/{r64.converged.numel()}")
                 rows.append(row)
                 print(f"| {net.n} | {B} | {method} | {t64:.3g} s | {t32:.3g} s | {t32 / t64:.2f} | "
-                      f"{row['route32']} | {row['dist']:.1e} | {row['bound']:.1e} | {row['converged']} |",
+                      f"{row['route32']} | {row['dist']:.1e} | {worst:.2f} | {row['converged']} |",
                       flush=True)
     return rows
 

@@ -227,3 +227,20 @@ def test_observability_on_cuda_matches_cpu(prop):
         assert mc[key] == pytest.approx(m[key], rel=1e-8), key
     for key in ("G_rank", "G_effective_rank", "G_resolved"):
         assert mc[key] == m[key], key
+
+
+@requires_cuda
+@pytest.mark.parametrize("rule", ["gcv", "discrepancy", "lcurve", "evidence"])
+def test_lam_rules_and_posterior_on_cuda_match_cpu(rule):
+    net = tf.grid(6)
+    x = tf.gaussian_field(net.positions)
+    res = {}
+    for dev in ("cpu", DEV):
+        obs = tf.Observer(net, net.first(12), T=5.0, device=dev)
+        y = obs.observe(x.to(dev), noise=0.01, generator=torch.Generator().manual_seed(1))
+        choice = tf.choose_lam(obs, y, rule=rule, sigma=0.01)
+        post = tf.posterior(obs, y, choice.lam, 0.01)
+        assert post.std.device.type == torch.device(dev).type
+        res[dev] = (float(choice.lam), post.std.cpu(), post.mean.cpu())
+    assert res[DEV][0] == pytest.approx(res["cpu"][0], rel=1e-6)
+    assert _rel(res[DEV][1], res["cpu"][1]) <= 1e-8 and _rel(res[DEV][2], res["cpu"][2]) <= 1e-8

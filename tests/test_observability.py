@@ -425,3 +425,10 @@ def test_blocked_paths_match_dense(net, monkeypatch):
     lower, upper = trace_bounds(net, [1, 7, net.n], 50.0)
     np.testing.assert_allclose(lower.numpy(), np.cumsum(c)[[0, 6, net.n - 1]], rtol=1e-12)
     np.testing.assert_allclose(upper.numpy(), np.cumsum(c[::-1])[[0, 6, net.n - 1]], rtol=1e-12)
+
+
+def test_metrics_count_the_unobservable_robots():
+    net = tf.from_edges([(0, 1), (1, 2), (3, 4)], 5)
+    m = observability_metrics(tf.Observer(net, [0], T=2.0), 1e-3)
+    assert m["unobservable"] == 2 and m["W_lambda_min"] <= 1e-12
+    assert observability_metrics(tf.Observer(tf.grid(3), [0], T=2.0), 1e-3)["unobservable"] == 0

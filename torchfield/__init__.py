@@ -29,6 +29,7 @@ from .observability import (
     modal_weights,
     observability_metrics,
     trace_bounds,
+    unobservable_robots,
 )
 from .observer import Observer
 from .ocean import open_netcdf, salinity, salinity_boxes, salinity_study
@@ -41,7 +42,6 @@ from .solvers import (
     DivergenceError,
     Reconstruction,
     reconstruct,
-    unobservable_robots,
 )
 
 __version__ = "0.1.0"

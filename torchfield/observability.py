@@ -45,6 +45,7 @@ __all__ = [
     "modal_weights",
     "observability_metrics",
     "trace_bounds",
+    "unobservable_robots",
 ]
 
 _F64 = torch.float64
@@ -271,6 +272,30 @@ def trace_bounds(net: Network, k, T: float = 50.0) -> tuple[torch.Tensor, torch.
     return lower, upper
 
 
+def unobservable_robots(obs: Observer) -> torch.Tensor:
+    """Robots in connected components that hold no accessible robot: (G, N) bool.
+
+    Nothing of such a component ever reaches an accessible robot, so G is zero on it and
+    its initial values cannot be reconstructed (only the prior is returned there)."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    acc = obs.propagator.acc.cpu()
+    out = torch.zeros(obs.G, obs.n, dtype=torch.bool)
+    for g, net in enumerate(obs.networks):
+        if net.is_lattice or net.is_connected:  # lattices are connected by construction
+            continue
+        e = net.edges.numpy()
+        A = coo_matrix((torch.ones(len(e)).numpy(), (e[:, 0], e[:, 1])), shape=(net.n, net.n))
+        _, labels = connected_components(A, directed=False)
+        labels = torch.as_tensor(labels)
+        seen = torch.zeros(int(labels.max()) + 1, dtype=torch.bool)
+        seen[labels[acc[g]]] = True
+        out[g] = ~seen[labels]
+    return out
+
+
+
 # --------------------------------------------------------------------------- SPEC §5
 def laplacian_energy(net: Network) -> float:
     """First-order Laplacian energy ``H = sum_{lambda_i > 0} 1 / (2 lambda_i)`` (SPEC §5), seconds.
@@ -354,7 +379,9 @@ def observability_metrics(obs: Observer, lam: float = 1e-6) -> dict:
     Keys ``W_<m>`` and ``G_<m>`` for ``m`` in ``trace, lambda_min, lambda_max, logdet,
     pseudo_logdet, cond, rank, resolution, resolved``, plus ``G_effective_rank`` (eigenvalues
     of G above ``lam``: the modal directions the Tikhonov solve actually recovers), ``lam``,
-    ``n``, ``k``. Values are floats (lists of floats for a topology batch).
+    ``n``, ``k``, and ``unobservable`` (robots in connected components with no accessible
+    robot: with any, W and G are exactly singular). Values are floats (lists for a topology
+    batch).
 
     ``resolution = N * eps * lambda_max`` is the rounding floor of an eigenvalue of the
     assembled matrix: ``lambda_min``, ``logdet`` and ``cond`` are noise when ``resolved`` is
@@ -378,5 +405,8 @@ def observability_metrics(obs: Observer, lam: float = 1e-6) -> dict:
         row["G_effective_rank"] = int((g > lam).sum())
         rows.append(row)
     out = {key: [r[key] for r in rows] for key in rows[0]} if obs.batched else rows[0]
-    out.update(lam=lam, n=obs.n, k=obs.k)
+    # Robots in components without an accessible robot: their modes are exactly unobserved
+    # (W and G are singular whatever T), so lambda_min, logdet and cond say so, not rounding.
+    counts = unobservable_robots(obs).sum(-1).tolist()
+    out.update(lam=lam, n=obs.n, k=obs.k, unobservable=counts if obs.batched else counts[0])
     return out

@@ -36,15 +36,20 @@ import torch
 
 from .normal import resolve_form
 from .normal.base import DivergenceError, check_lam
+from .observability import unobservable_robots
 from .observer import Observer, check_number
 from .progress import _Null as _NullBar
 from .progress import progress_bar
 
-__all__ = ["SOLVERS", "AccuracyWarning", "DivergenceError", "Reconstruction", "reconstruct",
-           "unobservable_robots"]
+__all__ = ["SOLVERS", "AccuracyWarning", "DivergenceError", "Reconstruction", "reconstruct"]
 
 log = logging.getLogger("torchfield")
 
+
+#: float32 CG refinement: each float64 outer step is preconditioned by at most this many
+#: float32 CG iterations, to this relative residual.
+REFINE_INNER_ITER = 200
+REFINE_INNER_TOL = 1e-6
 
 #: Where lam alone cannot certify a result, forms holding G compute its spectrum for a
 #: sharper bound up to this N.
@@ -361,29 +366,6 @@ SOLVERS = {"auto": _auto, "cg": _cg, "direct": _direct, "lbfgs": _lbfgs, "adam":
 
 
 # -------------------------------------------------------------------- unobservable robots
-def unobservable_robots(obs: Observer) -> torch.Tensor:
-    """Robots in connected components that hold no accessible robot: (G, N) bool.
-
-    Nothing of such a component ever reaches an accessible robot, so G is zero on it and
-    its initial values cannot be reconstructed (only the prior is returned there)."""
-    from scipy.sparse import coo_matrix
-    from scipy.sparse.csgraph import connected_components
-
-    acc = obs.propagator.acc.cpu()
-    out = torch.zeros(obs.G, obs.n, dtype=torch.bool)
-    for g, net in enumerate(obs.networks):
-        if net.is_lattice or net.is_connected:  # lattices are connected by construction
-            continue
-        e = net.edges.numpy()
-        A = coo_matrix((torch.ones(len(e)).numpy(), (e[:, 0], e[:, 1])), shape=(net.n, net.n))
-        _, labels = connected_components(A, directed=False)
-        labels = torch.as_tensor(labels)
-        seen = torch.zeros(int(labels.max()) + 1, dtype=torch.bool)
-        seen[labels[acc[g]]] = True
-        out[g] = ~seen[labels]
-    return out
-
-
 def _unobservable_message(mask):
     rows = mask.nonzero()[:, -1].unique()
     first = rows[:8].tolist()
@@ -464,12 +446,13 @@ def _refined(method, obs, obs64, y3, lam, p3, x3, ne, options, y64, p64):
         route = f"direct/{ne.form}+refine"
         inner_iters = 0
     else:
-        inner_max = 50
+        inner_max = REFINE_INNER_ITER
 
         def precond(r):
             s = scale(r)
             z, *_ = _pcg(ne.matvec, (r / s).float(), torch.zeros_like(r, dtype=torch.float32),
-                         tol=1e-3, max_iter=inner_max, sync_every=inner_max + 1, progress=False)
+                         tol=REFINE_INNER_TOL, max_iter=inner_max, sync_every=inner_max + 1,
+                         progress=False)
             return z.double() * s
 
         route = f"cg/{form}+refine"

@@ -164,8 +164,10 @@ def reconstruction_job(conf: AppConfig, outdir, ident: JobIdentity | None = None
     extra = {"sigma": conf.noise.sigma} if rule and conf.noise.sigma > 0 else {}
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always", tf.AccuracyWarning)
+        # A lam rule solves through G's eigendecomposition: no iterative options apply.
+        options = {} if rule else conf.solver.options()
         rec = tf.reconstruct(obs, y, lam=conf.lam, method=method.name, prior=conf.prior.name,
-                             **extra, **conf.solver.options())
+                             **extra, **options)
     for w in caught:  # one log line each, not Python's warning with its source line
         (log.warning if issubclass(w.category, tf.AccuracyWarning) else log.info)("%s", w.message)
     lam_used = float(getattr(rec, "lam", conf.lam)) if rule else conf.lam
