@@ -428,14 +428,20 @@ def _refined(method, obs, obs64, y3, lam, p3, x3, ne, options, y64, p64):
             ne = obs.normal_equations(lam, "matrix")
             ne64 = obs64.normal_equations(lam, ne.form)
             b64 = ne64.rhs(y64, p64)
-        inner_ne, shift = ne, 0.0
-        for _ in range(6):  # float32 Cholesky of an ill-conditioned G + lam I may fail: shift it
+        # The float32 Cholesky of an ill-conditioned G + lam I may fail: shift it by the least
+        # multiple of eps32 ||G|| that factors (remembered per lam: a failed factorisation costs
+        # as much as a good one). Any SPD preconditioner keeps the float64 PCG exact.
+        shifts = ne._cache.setdefault("float32_shift", {})
+        shift = shifts.get(lam, 0.0)
+        unit = torch.finfo(torch.float32).eps * float(ne.norm_bound().max())
+        for _ in range(8):
+            inner_ne = ne.shift(lam + shift)
             try:
                 inner_ne.solve(torch.zeros_like(x3[:, :1]))
+                shifts[lam] = shift
                 break
             except DivergenceError:
-                shift = shift * 10 if shift else 16 * torch.finfo(torch.float32).eps * float(ne.norm_bound().max())
-                inner_ne = ne.shift(lam + shift)
+                shift = 4 * shift if shift else unit
         else:
             raise DivergenceError("float32 Cholesky of G + lam I failed even when shifted; use float64")
 
