@@ -58,8 +58,8 @@ def precision(sizes, batches, repeat):
             # x* of these very data (float64), which the float32 run's error_bound certifies
             xstar = tf.reconstruct(o64, y, 1e-6, method="direct").x0
             for method in ("auto", "cg"):
-                if method == "cg" and l * l > 1024 and B > 1:
-                    continue  # minutes per repeat on 2 cores; the trend is clear below
+                if method == "cg" and (l * l > 1024 or (l * l > 100 and B > 1)):
+                    continue  # CG needs thousands of iterations there: minutes per repeat
                 with warnings.catch_warnings():
                     warnings.simplefilter("ignore", tf.AccuracyWarning)
                     # warm: the forms of G are built once per observer, as in a sweep
