@@ -394,10 +394,12 @@ def observability_metrics(obs: Observer, lam: float = 1e-6) -> dict:
     if not (lam >= 0 and math.isfinite(lam)):
         raise ValueError(f"regularisation lam must be a finite number >= 0, got {lam}")
     W = gramian(obs).reshape(-1, obs.n, obs.n)
-    G = obs.gramian().reshape(-1, obs.n, obs.n)
     eps = float(torch.finfo(obs.dtype).eps)
     evW = torch.linalg.eigvalsh(W).cpu().to(_F64)
-    evG = torch.linalg.eigvalsh(G).cpu().to(_F64)
+    # G's spectrum from the cheapest form that holds it (rows, modal or dense): the same
+    # eigenvalues in any orthonormal coordinates, and the decomposition is shared with the
+    # solvers and the lam rules.
+    evG = obs.normal_equations(0.0, "matrix").eigvalsh().cpu().to(_F64)
     rows = []
     for w, g in zip(evW, evG):
         row = {f"W_{k}": v for k, v in _spectrum_metrics(w, obs.n, eps).items()}
