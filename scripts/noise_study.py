@@ -11,7 +11,8 @@ noise draws (one batch of 16 fields). Prints and writes:
    (``curves_<topology>_<sigma>.png``), the estimate beside its posterior std at the GCV lam
    (``std_<case>.png``);
 3. the empirical coverage of the 95 % intervals at the GCV lam for fixed fields (the bump,
-   and salinity with the consensus prior), pooled over robots and 200 noise draws;
+   and salinity with the consensus prior), pooled over robots and 200 noise draws, for the
+   default posterior (noise="weighted") and for noise="iid";
 4. the markdown section "With noise" to ``--out``.
 
     python scripts/noise_study.py --outdir outputs/noise --out outputs/noise/with_noise.md
@@ -79,7 +80,9 @@ def error_table(sigmas, seeds, outdir, plots):
             if plots:
                 from torchfield.plots import plot_lambda_curves
 
-                on = {r: choose_lam(obs, y[:1], rule=r, sigma=sigma, lams=FINE) for r in RULES}
+                with warnings.catch_warnings():  # unmet discrepancy draws are counted above
+                    warnings.simplefilter("ignore", RuntimeWarning)
+                    on = {r: choose_lam(obs, y[:1], rule=r, sigma=sigma, lams=FINE) for r in RULES}
                 curves = {"GCV V(λ)": on["gcv"].curve[0],
                           "L-curve": torch.stack([on["gcv"].rho[0].sqrt(), on["gcv"].eta[0]], -1),
                           "discrepancy ρ / (σ² k Σw)": on["discrepancy"].curve[0],
@@ -101,6 +104,8 @@ def coverage(field_name, net, x, sigma, draws, prior, outdir, plots, extent=None
     post = posterior(obs, y, "gcv", sigma, prior=prior)
     lo, hi = post.interval(0.95)
     inside = ((x >= lo) & (x <= hi)).double()
+    iid_lo, iid_hi = posterior(obs, y, post.choice, sigma, prior=prior, noise="iid").interval(0.95)
+    inside_iid = ((x >= iid_lo) & (x <= iid_hi)).double()
     err = (post.mean - x).norm(dim=-1) / x.norm()
     z = ((post.mean - x) / post.std).pow(2).mean().sqrt()  # rms standardised error (1 if calibrated)
     if plots:
@@ -112,6 +117,7 @@ def coverage(field_name, net, x, sigma, draws, prior, outdir, plots, extent=None
     return {"field": field_name, "topology": net.name, "sigma": sigma, "prior": prior or "zero",
             "coverage": float(inside.mean()), "coverage_accessible": float(inside[:, :30].mean()),
             "coverage_rest": float(inside[:, 30:].mean()), "rms_z": float(z),
+            "coverage_iid": float(inside_iid.mean()),
             "median_lam": float(post.lam.median()), "median_error": float(err.median()), "draws": draws}
 
 
@@ -155,15 +161,16 @@ def main():
                   + " | ".join(f"{r[k]:.3g} ({r[k + '_ratio']:.2f}×)" for k in RULES)
                   + f" | {r['unsatisfied']}/{args.seeds} |")
     md += ["", "(×: median over draws of error(rule) / error(oracle).) \"discrepancy unmet\": draws for "
-           "which no λ brings ρ down to σ² k Σ w_m; they get the smallest λ of the grid.", "",
+           "which no λ brings ρ down to σ² k Σ w_m; they get the GCV choice (`unmet=\"gcv\"`, the default).", "",
            f"Coverage of the 95 % posterior intervals at the λ GCV picks, for fixed fields (not drawn "
-           f"from the prior), {args.draws} noise draws, pooled over robots:", "",
-           "| field | topology | σ | prior | coverage | accessible robots | the rest | rms (x̂−x)/std | median λ | median error |",
-           "| --- | --- | ---: | --- | ---: | ---: | ---: | ---: | ---: | ---: |"]
+           f"from the prior), {args.draws} noise draws, pooled over robots (the last column: the "
+           f"intervals of `noise=\"iid\"`):", "",
+           "| field | topology | σ | prior | coverage | accessible robots | the rest | rms (x̂−x)/std | median λ | median error | coverage, iid |",
+           "| --- | --- | ---: | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"]
     for c in cov:
         md.append(f"| {c['field']} | {c['topology']} | {c['sigma']:g} | {c['prior']} | {c['coverage']:.3f} | "
                   f"{c['coverage_accessible']:.3f} | {c['coverage_rest']:.3f} | {c['rms_z']:.2f} | "
-                  f"{c['median_lam']:.2g} | {c['median_error']:.3g} |")
+                  f"{c['median_lam']:.2g} | {c['median_error']:.3g} | {c['coverage_iid']:.3f} |")
     md += ["", f"Made by `python scripts/noise_study.py --outdir {args.outdir}` in {seconds:.0f} s "
            f"(torch {torch.__version__}, {platform.machine()}, 1 thread)."]
     text = "\n".join(md) + "\n"

@@ -1,6 +1,7 @@
 """choose_lam (SPEC §7): every rule against an independent dense numpy implementation, the
 closed-form curves against direct residuals, the chosen lam against the oracle, bad input."""
 
+import functools
 import warnings
 
 import numpy as np
@@ -262,35 +263,33 @@ def _oracle_case(net, sigma, seeds=16):
     return obs, y, errs.min(0).values, err_at
 
 
-#: Bounds on the median (over 32 noise seeds) of error(chosen) / error(oracle). GCV meets
-#: 1.3 everywhere. The discrepancy principle (tau = 1) meets 1.8 except on the grid at
-#: sigma = 1e-2, where 64 seeds measured a median of 1.83 (blocks of 16: 1.68-1.83): there
-#: its bound is the measured value, not the 1.8 aimed at (docs/noise.md).
-BOUNDS = {("grid", 1e-3): 1.8, ("grid", 1e-2): 1.9, ("chain", 1e-3): 1.8, ("chain", 1e-2): 1.8}
-
-
 @pytest.mark.parametrize("topology", ["grid", "chain"])
 @pytest.mark.parametrize("sigma", [1e-3, 1e-2])
 def test_gcv_and_discrepancy_are_near_the_oracle(topology, sigma):
     """The paper's case (N = 100, k = 30, T = 50 s, 10 Hz, Gaussian field), 32 noise seeds: the
-    median of error(chosen lam) / error(oracle lam on a fine grid) is <= 1.3 for GCV and
-    within BOUNDS for the discrepancy principle. That rule's median hides a heavy tail: with
-    n_d = 15030 samples and N = 100 unknowns, rho fluctuates by ~sqrt(2 n_d) = 173 (units
-    sigma^2 h) while the least-squares residual sits only ~N = 100 below the target, so for a
-    sizeable share of draws no lam meets the bound and the smallest lam is taken."""
+    median of error(chosen lam) / error(oracle lam on a fine grid) is <= 1.3 for GCV and <= 1.8
+    for the discrepancy principle (tau = 1). With n_d = 15030 samples and N = 100 unknowns, rho
+    fluctuates by ~sqrt(2 n_d) = 173 (units sigma^2 h) while the least-squares residual sits
+    only ~N = 100 below the target, so for a sizeable share of draws no lam meets the bound:
+    those fields get the GCV choice (unmet="gcv"); the smallest lam (unmet="smallest") would
+    give them a catastrophic error."""
     net = tf.grid(10) if topology == "grid" else tf.chain(100)
     obs, y, best, err_at = _oracle_case(net, sigma, seeds=32)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)
         choices = {rule: choose_lam(obs, y, rule=rule, sigma=sigma) for rule in ("gcv", "discrepancy")}
+        smallest = choose_lam(obs, y, rule="discrepancy", sigma=sigma, unmet="smallest")
     ratios = {rule: err_at(c.lam) / best for rule, c in choices.items()}
     # the oracle is the minimum over a 20-per-decade grid: a refined lam may beat it, barely
     assert (ratios["gcv"] >= 0.99).all() and (ratios["discrepancy"] >= 0.99).all()
     assert float(ratios["gcv"].median()) <= 1.3, ratios["gcv"]
-    assert float(ratios["discrepancy"].median()) <= BOUNDS[topology, sigma], ratios["discrepancy"]
-    unsat = choices["discrepancy"].info["unsatisfied"]
-    assert 0 < unsat < 16  # the tail is real, but not the majority
-    assert float(ratios["discrepancy"].max()) > 100  # ... and where it happens it is catastrophic
+    assert float(ratios["discrepancy"].median()) <= 1.8, ratios["discrepancy"]
+    info = choices["discrepancy"].info
+    unmet = info["unmet"]
+    assert 0 < info["unsatisfied"] == int(unmet.sum()) < 16  # the tail is real, not the majority
+    assert torch.equal(choices["discrepancy"].lam[unmet], choices["gcv"].lam[unmet])
+    assert torch.equal(smallest.lam[~unmet], choices["discrepancy"].lam[~unmet])
+    assert float((err_at(smallest.lam) / best)[unmet].max()) > 100  # what the fallback avoids
 
 
 # ------------------------------------------------------------------ bad input
@@ -330,11 +329,61 @@ def test_bad_input_raises_clear_errors(small):
         choose_lam(obs, torch.zeros_like(y), rule="lcurve")
 
 
-def test_discrepancy_unreachable_warns_and_takes_the_smallest(small):
+def test_discrepancy_unreachable_warns_and_falls_back_to_gcv(small):
+    """No candidate meets the bound (sigma 1000x too small): every field gets exactly the GCV
+    choice (default), the smallest candidate (unmet="smallest"), or a ValueError ("error")."""
     _net, obs, _x, y, sigma, _ref = small
-    with pytest.warns(RuntimeWarning, match="discrepancy"):
-        c = choose_lam(obs, y, rule="discrepancy", sigma=sigma * 1e-3, lams=LAMS)
-    assert (c.index == 0).all() and c.info["unsatisfied"] == 3
+    for lams in (LAMS, None):  # on the grid and refined
+        gcv = choose_lam(obs, y, rule="gcv", lams=lams)
+        with pytest.warns(RuntimeWarning, match="discrepancy.*GCV choice"):
+            c = choose_lam(obs, y, rule="discrepancy", sigma=sigma * 1e-3, lams=lams)
+        assert c.info["unsatisfied"] == 3 and c.info["fallback"] == "gcv"
+        assert c.info["unmet"].dtype == torch.bool and c.info["unmet"].shape == (3,)
+        assert c.info["unmet"].all()
+        assert torch.equal(c.lam, gcv.lam) and torch.equal(c.index, gcv.index)
+        with pytest.warns(RuntimeWarning, match="smallest candidate"):
+            s = choose_lam(obs, y, rule="discrepancy", sigma=sigma * 1e-3, lams=lams, unmet="smallest")
+        assert (s.index == 0).all() and s.info["unsatisfied"] == 3
+        assert torch.equal(s.lam, s.lams[0].expand(3))
+        with pytest.raises(ValueError, match="3/3 field"):
+            choose_lam(obs, y, rule="discrepancy", sigma=sigma * 1e-3, lams=lams, unmet="error")
+
+
+def test_discrepancy_fallback_only_touches_unmet_fields(small):
+    """Per-field sigma: the fields that meet the bound keep their discrepancy lam whatever
+    ``unmet`` says; the others get the GCV lam of the same batch."""
+    _net, obs, _x, y, sigma, _ref = small
+    sig = torch.tensor([sigma, sigma * 1e-3, sigma], dtype=F64)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", RuntimeWarning)
+        met = choose_lam(obs, y[[0, 2]], rule="discrepancy", sigma=sigma)
+    assert met.info["unsatisfied"] == 0 and not met.info["unmet"].any()
+    with pytest.warns(RuntimeWarning, match="1/3 field"):
+        c = choose_lam(obs, y, rule="discrepancy", sigma=sig)
+    with pytest.warns(RuntimeWarning, match="1/3 field"):
+        s = choose_lam(obs, y, rule="discrepancy", sigma=sig, unmet="smallest")
+    assert c.info["unmet"].tolist() == [False, True, False]
+    assert float(c.lam[1]) == float(choose_lam(obs, y, rule="gcv").lam[1])
+    assert float(s.lam[1]) == float(s.lams.min())
+    torch.testing.assert_close(c.lam[[0, 2]], s.lam[[0, 2]], rtol=0, atol=0)
+    torch.testing.assert_close(c.lam[[0, 2]], met.lam, rtol=1e-12, atol=0)
+    with pytest.raises(ValueError, match="1/3 field"):
+        choose_lam(obs, y, rule="discrepancy", sigma=sig, unmet="error")
+    # "error" is silent where every field meets the bound
+    assert torch.equal(choose_lam(obs, y[[0, 2]], rule="discrepancy", sigma=sigma, unmet="error").lam,
+                       met.lam)
+
+
+def test_bad_unmet_raises_a_clear_error(small):
+    _net, obs, _x, y, sigma, _ref = small
+    for bad in ("oracle", "GCV", ""):
+        with pytest.raises(ValueError, match="unmet.*gcv.*smallest.*error"):
+            choose_lam(obs, y, rule="discrepancy", sigma=sigma, unmet=bad)
+    for bad in (None, 0, True):
+        with pytest.raises(TypeError, match="unmet"):
+            choose_lam(obs, y, rule="discrepancy", sigma=sigma, unmet=bad)
+    with pytest.raises(ValueError, match="unmet"):  # validated whatever the rule
+        choose_lam(obs, y, rule="gcv", unmet="largest")
 
 
 def test_default_grid_spans_the_spectrum():
@@ -342,3 +391,102 @@ def test_default_grid_spans_the_spectrum():
     lams = default_lams(g)
     assert 60 <= lams.numel() <= 100
     np.testing.assert_allclose([float(lams[0]), float(lams[-1])], [2e-14, 2e2], rtol=1e-12)
+
+
+# ------------------------------------------------------------------ the low-rank route
+LOWRANK_CASES = {
+    "grid-kernel": (lambda: tf.grid(10), list(range(0, 100, 9)), "spectral"),
+    "chain-kernel": (lambda: tf.chain(200), [0, 100], "spectral"),
+    "rgg-sweep": (lambda: tf.random_geometric(120, 0.18, seed=4), [0, 9, 21, 33], "chebyshev"),
+}
+
+
+@functools.lru_cache(maxsize=None)  # one observer per case: its forms are built once
+def _lowrank_case(name, fields=4, sigma=0.01):
+    make, acc, prop = LOWRANK_CASES[name]
+    net = make()
+    obs = tf.Observer(net, acc, T=30.0, rate=10.0, propagator=prop)
+    x = tf.gaussian_field(net.positions) if net.positions is not None else torch.ones(net.n, dtype=F64)
+    y = obs.observe(x.expand(fields, -1), noise=sigma, generator=torch.Generator().manual_seed(7))
+    return net, obs, y, sigma
+
+
+@pytest.mark.parametrize("name", sorted(LOWRANK_CASES))
+@pytest.mark.parametrize("rule", RULES)
+def test_lowrank_route_makes_the_exact_routes_choice(name, rule):
+    _net, obs, y, sigma = _lowrank_case(name)
+    sig = sigma if rule == "discrepancy" else None
+    lams = np.logspace(-6, 0, 31)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # discrepancy unmet: the same fallback
+        exact = choose_lam(obs, y, rule=rule, sigma=sig, lams=lams, route="exact")
+        low = choose_lam(obs, y, rule=rule, sigma=sig, lams=lams, route="lowrank")
+        # refined off the grid: the same optimum to the flatness of the curve
+        ex_r = choose_lam(obs, y, rule=rule, sigma=sig, route="exact")
+        lo_r = choose_lam(obs, y, rule=rule, sigma=sig, route="lowrank")
+    assert low.info["route"] == "lowrank" and low.info["rank"] <= obs.n
+    floor = low.info["lam_floor"]
+    assert torch.equal(low.index, exact.index)
+    trusted = torch.as_tensor(lams) >= float(floor.max())
+    # the curves on the trusted candidates, where G_r is within lowrank_tol lam of G
+    np.testing.assert_allclose(low.curve[:, trusted].numpy(), exact.curve[:, trusted].numpy(), rtol=2e-2,
+                               atol=1e-6 * float(exact.curve[:, trusted].abs().max()))
+    assert torch.isnan(low.curve[:, ~trusted]).all()
+    np.testing.assert_allclose(lo_r.lam.numpy(), ex_r.lam.numpy(), rtol=2e-2)
+    assert (lo_r.lam >= lo_r.info["lam_floor"].max()).all()
+
+
+def test_lowrank_route_grows_until_the_choice_leaves_the_floor():
+    _net, obs, y, _ = _lowrank_case("grid-kernel", sigma=1e-4)  # small noise: a small lam
+    from torchfield.noise import lowrank_gram
+
+    c = choose_lam(obs, y, rule="gcv", route="lowrank")
+    lr = lowrank_gram(obs.astype(F64))
+    assert not c.info["at_floor"].any()
+    assert (c.lam > c.info["lam_floor"].max()).all()
+    assert float(lr.gap.max()) <= 1e-2 * float(c.lam.min())  # the tolerance at the chosen lam
+
+
+def test_lowrank_route_warns_when_the_basis_cap_stops_it(monkeypatch):
+    from torchfield.normal import lowrank
+
+    net = tf.grid(10)
+    obs = tf.Observer(net, list(range(0, 100, 9)), T=30.0, rate=10.0)
+    y = obs.observe(tf.gaussian_field(net.positions))  # noiseless: GCV wants lam -> 0
+    monkeypatch.setattr(lowrank, "BASIS_BYTES", 2 * 8 * net.n * 24)  # 24 vectors
+    with pytest.warns(tf.AccuracyWarning, match="smallest lam the rank-24 Gramian resolves"):
+        c = choose_lam(obs, y, rule="gcv", route="lowrank")
+    assert c.info["at_floor"].all() and c.info["rank"] == 24
+
+
+def test_routes_auto_policy_and_refusals(monkeypatch):
+    import torchfield.noise as noise
+
+    grid_rows = tf.Observer(tf.grid(6), tf.grid(6).first(12), T=2.0)
+    scattered = tf.Observer(tf.grid(6), [0, 7, 20], T=2.0)
+    assert noise.resolve_route(scattered) == "exact"
+    monkeypatch.setattr(noise, "MATRIX_MAX_N", 16)
+    assert noise.resolve_route(scattered) == "lowrank"
+    assert noise.resolve_route(grid_rows) == "exact"  # the rows form holds any N
+    with pytest.raises(ValueError, match="unknown route 'fast'"):
+        choose_lam(scattered, scattered.observe(torch.ones(36, dtype=F64)), route="fast")
+    y = scattered.observe(torch.ones(36, dtype=F64), noise=0.01, generator=torch.Generator().manual_seed(0))
+    with pytest.raises(ValueError, match="lowrank_tol"):
+        choose_lam(scattered, y, lowrank_tol=0.0)
+    with pytest.raises(ValueError, match="no candidate lam is resolved"):
+        choose_lam(scattered, y, lams=[1e-30, 1e-29], route="lowrank")
+
+
+def test_reconstruct_with_a_rule_beyond_the_matrix_limit(monkeypatch):
+    import torchfield.noise as noise
+
+    _net, obs, y, _ = _lowrank_case("grid-kernel")
+    ref = tf.reconstruct(obs, y, lam="gcv")
+    monkeypatch.setattr(noise, "MATRIX_MAX_N", 16)
+    obs2 = tf.Observer(obs.network, obs.accessible, T=30.0, rate=10.0)
+    res = tf.reconstruct(obs2, y, lam="gcv")
+    assert res.info["route"] == "cg+lowrank/kernel" and res.converged.all()
+    x_ref = tf.reconstruct(obs, y, lam=float(res.lam[0]), method="direct").x0[0]
+    dist = ((res.x0[0] - x_ref).norm() / x_ref.norm()).item()
+    assert dist <= float(res.error_bound[0]) + 1e-14 and float(res.error_bound[0]) < 1e-6
+    np.testing.assert_allclose(res.lam.numpy(), ref.lam.numpy(), rtol=2e-2)

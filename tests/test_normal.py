@@ -13,13 +13,16 @@ F64 = torch.float64
 # (network, accessible set, propagator, forms that apply)
 CASES = {
     "grid-rows": (lambda: tf.grid(5, 4), [0, 1, 2, 3, 4, 10, 11, 12, 13, 14], "spectral",
-                  ("sweep", "dense", "modal", "rows")),
-    "grid-rows-eigh": (lambda: tf.grid(4, 3), list(range(4)), "eigh", ("sweep", "dense", "modal", "rows")),
+                  ("sweep", "kernel", "dense", "modal", "rows")),
+    "grid-rows-eigh": (lambda: tf.grid(4, 3), list(range(4)), "eigh",
+                       ("sweep", "kernel", "dense", "modal", "rows")),
     "grid-rows-expm": (lambda: tf.grid(4, 3), list(range(8)), "expm", ("sweep", "dense", "rows")),
-    "grid-scattered": (lambda: tf.grid(4, 5), [0, 6, 13, 19], "spectral", ("sweep", "dense", "modal")),
-    "chain": (lambda: tf.chain(12), [0, 5, 6], "spectral", ("sweep", "dense", "modal")),
-    "ring": (lambda: tf.ring(10), [0, 3], "spectral", ("sweep", "dense", "modal")),
-    "rgg-eigh": (lambda: tf.random_geometric(14, 0.45, seed=1), [0, 4, 9], "eigh", ("sweep", "dense", "modal")),
+    "grid-scattered": (lambda: tf.grid(4, 5), [0, 6, 13, 19], "spectral",
+                       ("sweep", "kernel", "dense", "modal")),
+    "chain": (lambda: tf.chain(12), [0, 5, 6], "spectral", ("sweep", "kernel", "dense", "modal")),
+    "ring": (lambda: tf.ring(10), [0, 3], "spectral", ("sweep", "kernel", "dense", "modal")),
+    "rgg-eigh": (lambda: tf.random_geometric(14, 0.45, seed=1), [0, 4, 9], "eigh",
+                 ("sweep", "kernel", "dense", "modal")),
     "rgg-chebyshev": (lambda: tf.random_geometric(14, 0.45, seed=1), [0, 4, 9], "chebyshev", ("sweep", "dense")),
 }
 T, RATE = 3.0, 10.0
@@ -45,6 +48,11 @@ def test_every_form_agrees_with_a_dense_scipy_gramian(name):
         ne = obs.normal_equations(lam, form)
         assert ne.form == form
         np.testing.assert_allclose(ne.matvec(v)[0].numpy(), Av, rtol=tol, atol=tol * np.abs(Av).max())
+        np.testing.assert_allclose(float(ne.trace()[0]), np.trace(G), rtol=1e-11)
+        if form == "kernel":  # products of a Gramian within product_error of G, and it is small
+            assert 0 < ne.product_error <= 1e-9 * np.linalg.norm(G, 2)
+            E = ne.gram(v)[0].numpy() - v[0].numpy() @ G
+            assert np.linalg.norm(E, axis=1).max() <= ne.product_error * np.linalg.norm(v[0].numpy(), axis=1).max()
         if not ne.has_matrix:
             with pytest.raises(NotImplementedError, match="matrix-free"):
                 ne.eigh()
@@ -110,6 +118,8 @@ def test_auto_policy_and_refusals():
     assert resolve_form(cheb, "auto") == "sweep" and resolve_form(cheb, "matrix") == "dense"
     with pytest.raises(ValueError, match="modal form needs a spectral propagator"):
         resolve_form(cheb, "modal")
+    with pytest.raises(ValueError, match="kernel form needs a spectral propagator"):
+        resolve_form(cheb, "kernel")
     with pytest.raises(ValueError, match="whole rows"):
         resolve_form(tf.Observer(tf.grid(4), [0, 1], T=1.0), "rows")
     with pytest.raises(ValueError, match="unknown form 'magic'"):
@@ -157,3 +167,25 @@ def test_reconstruct_runs_under_inference_mode():
         y = obs.observe(tf.gaussian_field(net.positions))
         res = tf.reconstruct(obs, y, 1e-3)
     assert res.converged.item()
+
+
+def test_auto_uses_the_kernel_form_beyond_the_matrix_limit(monkeypatch):
+    import torchfield.normal as normal
+
+    obs = tf.Observer(tf.grid(6), [0, 7, 20], T=2.0)
+    monkeypatch.setattr(normal, "MATRIX_MAX_N", 16)
+    assert resolve_form(obs, "auto") == "kernel"
+    assert resolve_form(tf.Observer(tf.grid(6), [0, 7, 20], T=2.0, propagator="chebyshev"), "auto") == "sweep"
+
+
+def test_time_factor_bounds_the_kernel_error():
+    from torchfield.normal.kernel import sampled_kernel, time_factor
+
+    rates = torch.cat([torch.zeros(1, dtype=F64), torch.rand(300, dtype=F64, generator=torch.Generator().manual_seed(0)) * 8])
+    for tol in (None, 1e-8):
+        A, err = time_factor(rates, 500, 0.1, tol=tol)
+        K = sampled_kernel(rates, rates, 500, 0.1)
+        true = float(torch.linalg.matrix_norm(K - A @ A.T, 2))
+        assert true <= err
+        assert err <= (1e-7 if tol else 1e-10) * float(torch.linalg.matrix_norm(K, 2))
+        assert A.shape[-1] < 60  # low rank whatever N and M

@@ -64,6 +64,72 @@ def test_mean_std_cov_match_a_dense_inverse(case):
     torch.testing.assert_close(post.mean - lo, z * post.std.expand(3, -1), rtol=1e-12, atol=0)
 
 
+def _dense_iid(net, acc, T, rate, lam, sigma):
+    """Independent reference for noise="iid": Cov(x* - x0) = sigma^2 A^-1 [sum_m w_m^2 Phi_m^T
+    Phi_m + lam h I] A^-1 from scipy expm sums (no downdate formula), and its diagonal's root."""
+    L = net.dense_laplacian().numpy()
+    M = round(T * rate)
+    h = 1.0 / rate
+    w = trapezoid(M, rate)
+    G = np.zeros_like(L)
+    W2 = np.zeros_like(L)
+    for m in range(M + 1):
+        Phi = scipy.linalg.expm(-L * m * h)[acc]
+        G += w[m] * Phi.T @ Phi
+        W2 += w[m] ** 2 * Phi.T @ Phi
+    Ainv = np.linalg.inv(G + lam * np.eye(net.n))
+    cov = sigma ** 2 * Ainv @ (W2 + lam * h * np.eye(net.n)) @ Ainv
+    return np.sqrt(np.diag(cov)), cov
+
+
+@pytest.mark.parametrize("propagator", ["auto", "spectral", "expm", "chebyshev"])
+@pytest.mark.parametrize("case", sorted(CASES))
+def test_iid_std_and_cov_match_a_dense_computation(case, propagator):
+    """noise="iid": std and cov equal sigma^2 A^-1 [sum_m w_m^2 Phi_m^T Phi_m + lam h I] A^-1
+    built from scipy expm, on every form (rows, modal, dense) and propagator; the mean is x*."""
+    make, pick = CASES[case]
+    net = make()
+    acc = list(map(int, pick(net)))
+    T, rate, sigma = 3.0, 10.0, 0.02
+    obs = tf.Observer(net, acc, T=T, rate=rate, propagator=propagator)
+    gen = torch.Generator().manual_seed(5)
+    y = obs.observe(torch.randn(3, net.n, generator=gen, dtype=F64), noise=sigma, generator=gen)
+    for lam in (1e-3, 1e-6):
+        weighted = posterior(obs, y, lam, sigma)
+        post = posterior(obs, y, lam, sigma, noise="iid")
+        assert post.noise == "iid" and weighted.noise == "weighted" and post.shared
+        std, cov = _dense_iid(net, acc, T, rate, lam, sigma)
+        # lam = 1e-6: cond(A) ~ 1e6 costs the dense reference ~6 digits of its own
+        rtol = 1e-8 if lam == 1e-3 else 1e-6
+        np.testing.assert_allclose(post.std.numpy(), std, rtol=rtol)
+        np.testing.assert_allclose(post.cov.numpy(), cov, rtol=rtol, atol=rtol * np.abs(cov).max())
+        torch.testing.assert_close(post.mean, weighted.mean, rtol=0, atol=0)
+        assert (post.std < weighted.std).all()  # Sigma is conservative for every robot
+        _lo, hi = post.interval(0.9)
+        torch.testing.assert_close(hi - post.mean, 1.6448536269514722 * post.std.expand(3, -1),
+                                   rtol=1e-12, atol=0)
+
+
+def test_iid_per_field_lam_and_topology_batch():
+    """Per-field lam (not shared) and a topology batch: each field's iid std equals its own
+    single-network, single-lam posterior, and the dense reference."""
+    nets = [tf.chain(9), tf.grid(3)]
+    obs = tf.Observer(nets, [0, 1], T=3.0, rate=10.0)
+    gen = torch.Generator().manual_seed(4)
+    y = obs.observe(torch.randn(2, 7, 9, generator=gen, dtype=F64), noise=0.01, generator=gen)
+    lam = torch.logspace(-6, -2, 7, dtype=F64)  # > _FEW distinct values: the eigenvector route
+    post = posterior(obs, y, lam, 0.01, noise="iid")
+    assert post.std.shape == (2, 7, 9) and not post.shared and post.cov.shape == (2, 7, 9, 9)
+    for g, net in enumerate(nets):
+        one = tf.Observer(net, [0, 1], T=3.0, rate=10.0)
+        for f in (0, 3, 6):
+            single = posterior(one, y[g, f], float(lam[f]), 0.01, noise="iid")
+            torch.testing.assert_close(post.std[g, f], single.std, rtol=1e-9, atol=0)
+            torch.testing.assert_close(post.cov[g, f], single.cov, rtol=1e-9, atol=1e-18)
+            std, _ = _dense_iid(net, [0, 1], 3.0, 10.0, float(lam[f]), 0.01)
+            np.testing.assert_allclose(post.std[g, f].numpy(), std, rtol=1e-6)
+
+
 def test_mean_equals_reconstruct():
     net = tf.grid(5)
     obs = tf.Observer(net, net.first(10), T=5.0, rate=10.0)
@@ -131,16 +197,51 @@ def test_draws_have_the_posterior_mean_and_covariance():
     assert torch.equal(s, again)
 
 
-def _coverage(net, acc, T, rate, sigma, lam, fields, seed):
+def test_iid_draws_have_the_iid_covariance():
+    """sample() with noise="iid" draws from N(mean, Cov) exactly. M = 3 samples make the end
+    samples' downdate large (Sigma exceeds Cov by 0.04 of the largest variance), well above the
+    sampling error of 2 * 10^5 draws (sqrt(2 / n) = 0.003 of it)."""
+    net = tf.grid(3, 2)
+    obs = tf.Observer(net, [0], T=0.6, rate=5.0)
+    y = obs.observe(torch.randn(2, 6, dtype=F64), noise=0.05)
+    post = posterior(obs, y, 1e-2, 0.05, noise="iid")
+    weighted = posterior(obs, y, 1e-2, 0.05)
+    n = 200000
+    s = post.sample(n, generator=torch.Generator().manual_seed(0))
+    assert s.shape == (n, 2, 6)
+    d = s[:, 1] - post.mean[1]
+    emp = d.T @ d / n
+    scale = float(post.cov.diagonal().max())
+    assert float((emp - post.cov).abs().max()) < 0.015 * scale
+    assert float((emp - weighted.cov).abs().max()) > 0.03 * scale  # the test tells them apart
+    assert float(d.mean(0).abs().max()) < 6 * (scale / n) ** 0.5
+    assert torch.equal(s, post.sample(n, generator=torch.Generator().manual_seed(0)))
+    # per-field lam: draws of field f have field f's covariance
+    lam = torch.tensor([1e-2, 1e-4], dtype=F64)
+    per = posterior(obs, y, lam, 0.05, noise="iid")
+    n = 100000
+    s = per.sample(n, generator=torch.Generator().manual_seed(1))
+    for f in range(2):
+        d = s[:, f] - per.mean[f]
+        scale = float(per.cov[f].diagonal().max())
+        assert float((d.T @ d / n - per.cov[f]).abs().max()) < 0.02 * scale
+
+
+def _coverage(net, acc, T, rate, sigma, lam, fields, seed, noise="weighted", se=False):
     """Fields from the prior x0 ~ N(0, sigma^2 h / lam I), i.i.d. noise sigma on every sample:
-    the share of robot values inside their 95 % intervals, pooled."""
+    the share of robot values inside their 95 % intervals, pooled. With ``se``, also its
+    Monte Carlo standard error from the spread of the per-field shares (the fields are
+    independent; the robots of one field are not)."""
     obs = tf.Observer(net, acc, T=T, rate=rate)
     gen = torch.Generator().manual_seed(seed)
     x0 = torch.randn(fields, net.n, generator=gen, dtype=F64) * (sigma ** 2 / rate / lam) ** 0.5
     y = obs.observe(x0, noise=sigma, generator=gen)
-    post = posterior(obs, y, lam, sigma)
+    post = posterior(obs, y, lam, sigma, noise=noise)
     lo, hi = post.interval(0.95)
-    return float(((x0 >= lo) & (x0 <= hi)).double().mean())
+    inside = ((x0 >= lo) & (x0 <= hi)).double()
+    if se:
+        return float(inside.mean()), float(inside.mean(1).std() / fields ** 0.5)
+    return float(inside.mean())
 
 
 @pytest.mark.parametrize("net, acc", [(tf.chain(16), [0, 1]), (tf.grid(4), [0, 1, 2, 3])],
@@ -151,6 +252,17 @@ def test_95_percent_intervals_are_calibrated(net, acc):
     assert 0.94 <= cov <= 0.96, cov
     pred = _predicted_coverage(net, acc, 5.0, 10.0, 0.01, 1e-3)
     assert abs(cov - pred) < 0.005, (cov, pred)  # binomial sd of 16384 draws: 0.0017
+
+
+@pytest.mark.parametrize("net, acc", [(tf.chain(16), [0, 1]), (tf.grid(4), [0, 1, 2, 3])],
+                         ids=["chain16", "grid4"])
+def test_95_percent_iid_intervals_are_calibrated(net, acc):
+    """noise="iid", >= 10^4 robot-draws (1024 fields x 16 robots) from the prior with i.i.d.
+    noise on every sample: coverage within 94-96 % and within 3 Monte Carlo standard errors
+    (~0.002 each) of 0.95, where the default intervals over-cover on the grid (96.0 %)."""
+    cov, se = _coverage(net, acc, 5.0, 10.0, 0.01, 1e-3, 1024, seed=11, noise="iid", se=True)
+    assert 0.94 <= cov <= 0.96, cov
+    assert abs(cov - 0.95) < 3 * se, (cov, se)
 
 
 def _predicted_coverage(net, acc, T, rate, sigma, lam, level_z=1.959963984540054):
@@ -183,10 +295,12 @@ def _predicted_coverage(net, acc, T, rate, sigma, lam, level_z=1.959963984540054
 def test_calibration_on_the_papers_case(topology):
     """N = 100, k = 30, T = 50 s, 10 Hz; 1000 fields = 10^5 robot-draws per lam.
 
-    The empirical coverage equals the coverage predicted from the exact error covariance. At
-    lam = 1e-3 it lies in 94-96 %. At the paper's lam = 1e-6 the grid's intervals cover 96.1 %:
-    the half-weight of the first sample, which reads the accessible robots directly, makes
-    Sigma conservative for them by far more than O(1/M) once the prior no longer dominates."""
+    Default (noise="weighted"): the empirical coverage equals the coverage predicted from the
+    exact error covariance. At lam = 1e-3 it lies in 94-96 %. At the paper's lam = 1e-6 the
+    grid's intervals cover 96.1 %: the half-weight of the first sample, which reads the
+    accessible robots directly, makes Sigma conservative for them by far more than O(1/M) once
+    the prior no longer dominates. noise="iid" lands on 95.0 % at both lam (within 3 Monte
+    Carlo standard errors, ~0.0008 each)."""
     net = tf.grid(10) if topology == "grid" else tf.chain(100)
     acc = list(range(30))
     for lam in (1e-6, 1e-3):
@@ -196,6 +310,10 @@ def test_calibration_on_the_papers_case(topology):
         assert pred >= 0.95  # conservative, never over-confident
         if lam == 1e-3:
             assert 0.94 <= cov <= 0.96, (lam, cov)
+        iid, se = _coverage(net, acc, 50.0, 10.0, 0.01, lam, 1000, seed=12, noise="iid", se=True)
+        assert abs(iid - 0.95) < 3 * se, (lam, iid, se)
+        if topology == "grid" and lam == 1e-6:
+            assert cov - iid > 0.008, (cov, iid)  # 96.1 % -> 95.0 %
 
 
 def test_bad_input_raises_clear_errors(monkeypatch):
@@ -216,6 +334,17 @@ def test_bad_input_raises_clear_errors(monkeypatch):
         posterior(obs, y, "best", 0.01)
     with pytest.raises(TypeError, match="Observer"):
         posterior(None, y, 1e-3, 0.01)
+    for bad in ("gaussian", "IID", ""):
+        with pytest.raises(ValueError, match="noise model.*weighted.*iid"):
+            posterior(obs, y, 1e-3, 0.01, noise=bad)
+    for bad in (None, 1, True):
+        with pytest.raises(TypeError, match="noise"):
+            posterior(obs, y, 1e-3, 0.01, noise=bad)
+    with pytest.raises(ValueError, match="unmet"):
+        posterior(obs, y, 1e-3, 0.01, unmet="largest")
+    # unmet reaches choose_lam: sigma 10^4 below the data's noise meets no discrepancy bound
+    with pytest.raises(ValueError, match="discrepancy.*1/1 field"):
+        posterior(obs, y, "discrepancy", 1e-6, unmet="error")
     post = posterior(obs, y, 1e-3, 0.01)
     for bad in (0.0, 1.0, 1.5):
         with pytest.raises(ValueError, match="level"):
@@ -227,3 +356,53 @@ def test_bad_input_raises_clear_errors(monkeypatch):
     assert post.cov is None
     with pytest.raises(ValueError, match="covariance"):
         post.covariance()
+    iid = posterior(obs, y, 1e-3, 0.01, noise="iid")
+    assert iid.cov is None and "noise=iid" in repr(iid)
+    with pytest.raises(ValueError, match="covariance"):
+        iid.covariance()
+
+
+# ------------------------------------------------------------------ the low-rank route
+@pytest.mark.parametrize("noise", ["weighted", "iid"])
+@pytest.mark.parametrize("case", ["grid", "rgg"])
+def test_lowrank_route_is_within_its_stated_error(case, noise):
+    if case == "grid":
+        net, acc, prop = tf.grid(10), list(range(0, 100, 9)), "spectral"
+    else:
+        net, acc, prop = tf.random_geometric(120, 0.18, seed=4), [0, 9, 21, 33], "chebyshev"
+    obs = tf.Observer(net, acc, T=20.0, rate=10.0, propagator=prop)
+    gen = torch.Generator().manual_seed(2)
+    y = obs.observe(torch.randn(3, net.n, generator=gen, dtype=F64), noise=0.01, generator=gen)
+    lam = torch.tensor([1e-3, 1e-2, 3e-4], dtype=F64)
+    exact = posterior(obs, y, lam, 0.01, noise=noise, route="exact")
+    low = posterior(obs, y, lam, 0.01, noise=noise, route="lowrank")
+    assert low.info["route"] == "lowrank" and low.info["rank"] < net.n
+    assert low.std_error.shape == (3,) and (low.std_error > 0).all() and (low.std_error < 0.05).all()
+    rel = ((low.std - exact.std).abs() / exact.std).amax(-1)
+    assert (rel <= low.std_error).all()  # the bound holds, field by field
+    # the mean is CG on G itself: certified, and within its bound of the exact one
+    dist = (low.mean - exact.mean).norm(dim=-1) / exact.mean.norm(dim=-1)
+    assert (dist <= low.info["mean_error_bound"] + 1e-13).all() and (low.info["mean_error_bound"] < 1e-6).all()
+    assert (exact.std_error == 0).all() and exact.info["route"] == "exact"
+    # covariance and draws come from the same rank-r Gramian
+    C = low.covariance()
+    np.testing.assert_allclose(torch.diagonal(C, dim1=-2, dim2=-1).sqrt().numpy(), low.std.numpy(), rtol=1e-10)
+    rel_c = (C - exact.covariance()).abs().max() / exact.covariance().abs().max()
+    assert float(rel_c) <= 2 * float(low.std_error.max())
+    draws = low.sample(3000, generator=torch.Generator().manual_seed(4))
+    emp = draws[:, 1].std(0)
+    assert float(((emp - low.std[1]) / low.std[1]).abs().median()) < 0.03  # ~1/sqrt(2 n) Monte Carlo
+
+
+def test_lowrank_route_with_a_rule_and_a_shared_lam():
+    net = tf.grid(10)
+    obs = tf.Observer(net, list(range(0, 100, 9)), T=20.0, rate=10.0)
+    y = obs.observe(tf.gaussian_field(net.positions).expand(2, -1), noise=0.01,
+                    generator=torch.Generator().manual_seed(1))
+    low = posterior(obs, y, "gcv", 0.01, route="lowrank")
+    assert low.choice.info["route"] == "lowrank" and low.rule == "gcv"
+    exact = posterior(obs, y, low.lam, 0.01, route="exact")
+    rel = ((low.std - exact.std).abs() / exact.std).amax(-1)
+    assert (rel <= low.std_error).all()
+    one = posterior(obs, y, 1e-3, 0.01, route="lowrank")
+    assert one.shared and one.std.shape == (net.n,) and one.std_error.shape == (2,)

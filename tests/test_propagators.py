@@ -188,3 +188,130 @@ def test_rk4_substeps_match_a_brute_force_scan_over_every_sample(args):
             break
         s = math.ceil(s * 1.25)
     assert rk4_substeps(lam_max, h, M, tol) == s
+
+
+# ------------------------------------------------ the data term b0 by weighted_time_sum
+# Observer.data_rhs (b0 = sum_m w_m exp(-L t_m) C^T y_m, SPEC §3) takes the propagator's
+# weighted_time_sum where it has one; the adjoint sweep is the reference.
+def _sweep_rhs(obs, y3):
+    return obs.adjoint(obs.weighted(y3))
+
+
+def _rel(a, b):
+    return float(((a - b).abs().max() / b.abs().max()).detach())
+
+
+RHS_CASES = [  # (network, accessible, propagator, the lattice layout expected: None = general)
+    (tf.chain(30), [0, 1, 2, 7, 20], "spectral", None),
+    (tf.grid(7, 5), list(range(14)), "spectral", "rows"),  # 2 whole rows, in order
+    (tf.grid(7, 5), [3, 1, 0, 2, 6, 5, 4, 13, 12, 11, 10, 9, 8, 7], "spectral", "rows"),  # out of order
+    (tf.grid(10), list(range(0, 100, 5)), "spectral", "cols"),  # every 5th robot: 2 columns
+    (tf.grid(8, 6), [1, 3, 6, 17, 20, 22, 40, 45], "spectral", "rows"),  # scattered in 3 rows
+    (tf.grid(8, 6), [0, 9, 14, 20, 27, 33, 41, 46], "spectral", None),  # 6 rows: general is cheaper
+    (tf.grid(6, 6), [0, 7, 14, 21, 28, 35], "spectral", None),  # the diagonal: general is cheaper
+    (tf.ring(20), [1, 5, 7], "spectral", None),
+    (tf.torus(5, 4), [0, 1, 2, 3, 4, 7], "spectral", "rows"),
+    (tf.torus(4, 6), list(range(0, 24, 4)), "spectral", "cols"),
+    (tf.random_geometric(30, 0.35, seed=2), [0, 4, 9, 17], "eigh", None),
+    (tf.grid(6, 5), [2, 11, 23], "eigh", None),
+]
+
+
+@pytest.mark.parametrize("B", [1, 3])
+@pytest.mark.parametrize("case", RHS_CASES, ids=lambda c: f"{c[0].name}-{c[2]}-{c[3]}")
+@pytest.mark.parametrize("small_chunks", [False, True])
+def test_weighted_time_sum_equals_the_adjoint_sweep(case, B, small_chunks, monkeypatch):
+    """b0 from the GEMM routes equals the sweep to rounding, with chunks over fields and
+    samples that do not divide B or M + 1 (M = 37) when ``small_chunks``."""
+    import torchfield.propagators as tp
+
+    net, acc, prop, layout = case
+    if small_chunks:
+        monkeypatch.setattr(tp, "RHS_ELEMENTS", 700)
+        monkeypatch.setattr(tp, "RHS_CACHE_ELEMENTS", 700)
+    obs = tf.Observer(net, torch.tensor(acc), T=3.7, rate=10.0, propagator=prop)
+    lines = getattr(obs.propagator, "_lines", None)
+    assert (lines.axis if lines is not None else None) == layout
+    y3 = torch.randn(1, B, obs.M + 1, obs.k, dtype=torch.float64)
+    s = obs.propagator.weighted_time_sum(y3, obs.weights)
+    assert s is not None and s.shape == (1, B, net.n)
+    ref = _sweep_rhs(obs, y3)
+    assert _rel(obs.data_rhs(y3), ref) <= 1e-12
+    assert _rel(obs.propagator.decode(s), ref) <= 1e-12
+
+
+@pytest.mark.parametrize("small_chunks", [False, True])
+def test_weighted_time_sum_for_topology_batches_with_different_accessible_sets(small_chunks,
+                                                                               monkeypatch):
+    import torchfield.propagators as tp
+
+    if small_chunks:
+        monkeypatch.setattr(tp, "RHS_ELEMENTS", 500)
+        monkeypatch.setattr(tp, "RHS_CACHE_ELEMENTS", 500)
+    net = tf.grid(6, 5)
+    acc = torch.stack([torch.arange(12),                                   # 2 whole rows
+                       torch.tensor([0, 6, 12, 18, 24, 1, 7, 13, 19, 25, 2, 3]),  # 3 columns + 2
+                       torch.randperm(30, generator=torch.Generator().manual_seed(3))[:12]])
+    obs = tf.Observer([net] * 3, acc, T=2.3, rate=10.0, propagator="spectral")
+    assert obs.propagator._lines is not None
+    graphs = [tf.random_geometric(25, 0.4, seed=s) for s in range(3)]
+    acc_e = torch.stack([torch.arange(5), torch.arange(10, 15), torch.tensor([0, 3, 9, 16, 24])])
+    obs_e = tf.Observer(graphs, acc_e, T=2.3, rate=10.0, propagator="eigh")
+    for o in (obs, obs_e):
+        y3 = torch.randn(3, 4, o.M + 1, o.k, dtype=torch.float64)
+        ref = _sweep_rhs(o, y3)
+        assert _rel(o.data_rhs(y3), ref) <= 1e-12
+        for g in range(3):  # and each topology alone, through select()
+            assert _rel(o.select(g).data_rhs(y3[g : g + 1]), ref[g : g + 1]) <= 1e-12
+
+
+@pytest.mark.parametrize("net,acc", [(tf.grid(4, 3), [4, 5, 6, 7]), (tf.grid(4, 3), [1, 6, 11]),
+                                     (tf.torus(3, 4), [0, 3, 6, 9])], ids=str)
+def test_weighted_time_sum_matches_dense_scipy_expm(net, acc):
+    """Independent reference: b0 = sum_m w_m expm(-L t_m) C^T y_m with scipy, in float64."""
+    import scipy.linalg
+    from conftest import trapezoid
+
+    T, rate = 1.7, 10.0
+    obs = tf.Observer(net, torch.tensor(acc), T=T, rate=rate, propagator="spectral")
+    y = np.random.default_rng(0).standard_normal((2, obs.M + 1, len(acc)))
+    L = net.dense_laplacian().numpy()
+    w = trapezoid(obs.M, rate)
+    ref = sum(w[m] * y[:, m] @ scipy.linalg.expm(-L * m / rate)[acc] for m in range(obs.M + 1))
+    b = obs.data_rhs(torch.tensor(y)[None])[0].numpy()
+    np.testing.assert_allclose(b, ref, rtol=0, atol=1e-13 * np.abs(ref).max())
+
+
+@pytest.mark.parametrize("prop,acc,layout", [("spectral", list(range(16)), "rows"),  # in order
+                                             ("spectral", [1, 3, 6, 17, 20, 22], "rows"),  # scattered
+                                             ("spectral", [0, 9, 19, 33, 50], None),
+                                             ("eigh", [0, 9, 19, 33, 50], None)])
+def test_weighted_time_sum_float32_and_autograd(prop, acc, layout):
+    net = tf.grid(8)
+    obs = tf.Observer(net, torch.tensor(acc), T=5.0, propagator=prop)
+    lines = getattr(obs.propagator, "_lines", None)
+    assert (lines.axis if lines is not None else None) == layout
+    obs32 = obs.astype(torch.float32)
+    y3 = torch.randn(1, 3, obs.M + 1, obs.k, dtype=torch.float64)
+    b64 = obs.data_rhs(y3)
+    b32 = obs32.data_rhs(y3.float())
+    assert b32.dtype == torch.float32 and _rel(b32.double(), b64) <= 1e-5
+    # Differentiable in y like the sweep (plain torch ops), and usable under inference_mode.
+    v = torch.randn_like(b64)
+    ya, yb = y3.clone().requires_grad_(True), y3.clone().requires_grad_(True)
+    (ga,) = torch.autograd.grad((obs.data_rhs(ya) * v).sum(), ya)
+    (gb,) = torch.autograd.grad((_sweep_rhs(obs, yb) * v).sum(), yb)
+    assert _rel(ga, gb) <= 1e-12
+    fresh = tf.Observer(net, torch.tensor(acc), T=5.0, propagator=prop)
+    with torch.inference_mode():
+        yi = y3.clone()
+        assert _rel(fresh.data_rhs(yi), b64) <= 1e-12
+    assert _rel(fresh.data_rhs(ya), b64) <= 1e-12  # caches built under inference mode still serve
+
+
+@pytest.mark.parametrize("prop", ["expm", "chebyshev"])
+def test_non_modal_propagators_keep_the_sweep(prop):
+    obs = tf.Observer(tf.grid(5), [0, 1, 2], T=2.0, propagator=prop)
+    y3 = torch.randn(1, 2, obs.M + 1, obs.k, dtype=torch.float64)
+    assert obs.propagator.weighted_time_sum(y3, obs.weights) is None
+    assert torch.equal(obs.data_rhs(y3), _sweep_rhs(obs, y3))

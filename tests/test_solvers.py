@@ -367,7 +367,10 @@ def test_log_every_reports_progress(paper_grid, caplog):
     with caplog.at_level("INFO", logger="torchfield"):
         res = tf.reconstruct(obs, y, 1e-6, method="cg", log_every=50)
     lines = [r.message for r in caplog.records if "cg iteration" in r.message]
-    assert len(lines) == int(res.iterations) // 50
+    # The loop reads the masks every sync_every = 8 iterations, so it may run up to 7 past the
+    # field's last iteration (logging them) before it notices.
+    it = int(res.iterations)
+    assert it // 50 <= len(lines) <= (it + 7) // 50
     assert lines[0].startswith("cg iteration 50: 1/1 fields active, max rel. residual")
 
 

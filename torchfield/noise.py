@@ -17,7 +17,9 @@ sweep of the prior, none for the zero prior), never from an expanded quadratic.
 Rules (SPEC §7; ``n_d = (M + 1) k``, ``s^2 = sigma^2 h``, ``h = 1 / rate``):
 
 ``"gcv"``          minimise ``V = n_d rho / (n_d - t)^2``.
-``"discrepancy"``  the largest lam with ``rho <= tau^2 sigma^2 k sum_m w_m`` (needs sigma).
+``"discrepancy"``  the largest lam with ``rho <= tau^2 sigma^2 k sum_m w_m`` (needs sigma);
+                   a field for which no candidate meets the bound gets, by default, the GCV
+                   choice (``unmet=``, see :func:`choose_lam`).
 ``"lcurve"``       the maximum signed curvature of ``(log rho^(1/2), log eta)`` as a curve in
                    ``log lam``, from closed-form derivatives (no finite differences).
 ``"evidence"``     maximise ``log p(y | lam) = -1/2 [(rho + lam eta^2)/s^2 + sum_i log(1 + g_i/lam)]
@@ -39,14 +41,26 @@ from dataclasses import dataclass, field
 
 import torch
 
+from .normal import MATRIX_MAX_N, resolve_form
+from .normal.lowrank import LowRankBasis, LowRankGram
 from .observer import Observer, check_number
+from .propagators import _ModalPropagator
 
-__all__ = ["RULES", "LamChoice", "choose_lam", "default_lams", "select_lam", "spectral_data"]
+__all__ = ["ROUTES", "RULES", "LamChoice", "choose_lam", "default_lams", "lowrank_gram", "resolve_route",
+           "select_lam", "spectral_data"]
 
 #: The rules :func:`choose_lam` knows (SPEC §7).
 RULES = ("gcv", "discrepancy", "lcurve", "evidence")
 #: Rules that cannot run without the noise level sigma.
 NEEDS_SIGMA = ("discrepancy",)
+#: What the discrepancy principle does for a field that no candidate lam satisfies.
+UNMET = ("gcv", "smallest", "error")
+
+#: How the spectrum is had: exactly, or from a rank-r Gramian (see :func:`resolve_route`).
+ROUTES = ("auto", "exact", "lowrank")
+#: Low-rank route: curves and variances are used only where ``gap <= LOWRANK_TOL * lam``
+#: (std within ~LOWRANK_TOL / 2 relative; torchfield.normal.lowrank).
+LOWRANK_TOL = 1e-2
 
 #: Default candidate grid: from ``LAM_RANGE[0]`` to ``LAM_RANGE[1]`` times ``||G||``.
 LAM_RANGE = (1e-14, 1e2)
@@ -71,7 +85,8 @@ class LamChoice:
     curve : (*batch, n) float64, the rule's curve on ``lams``: the GCV function ``V`` (gcv),
         ``rho / (tau^2 sigma^2 k sum_m w_m)`` (discrepancy: <= 1 where satisfied), the
         curvature ``kappa`` (lcurve), ``log p(y | lam)`` (evidence).
-    index : (*batch,) long, the grid index the rule picked (before refinement).
+    index : (*batch,) long, the grid index the rule picked (before refinement; for a field
+        the discrepancy principle leaves unmet, the fallback's index).
     rule : the rule's name.
     sigma : (*batch,) float64 or None: the given sigma, or for ``"evidence"`` without sigma the
         profiled ``sigma = (s^2 / h)^(1/2)`` at the chosen lam (field units).
@@ -79,8 +94,9 @@ class LamChoice:
     rho, eta : (*batch, n) float64, residual ``rho(lam)`` (field units^2 s) and solution norm
         ``eta(lam) = ||x_lam - prior||`` on ``lams`` (SPEC §7).
     dof : (G, n) float64, ``t(lam) = tr(G (G + lam I)^-1)`` on ``lams`` per topology.
-    info : ``n_d``, ``h``, ``form``, ``tau`` (discrepancy) and ``unsatisfied`` (fields for which
-        no candidate met the discrepancy bound; they get the smallest lam).
+    info : ``n_d``, ``h``, ``form``; for the discrepancy principle also ``tau``, ``unsatisfied``
+        (int, how many fields no candidate lam brought down to the bound), ``unmet`` ((*batch,)
+        bool, which ones) and ``fallback`` (the ``unmet`` option that chose their lam).
     """
 
     lam: torch.Tensor
@@ -223,6 +239,16 @@ def _check_sigma(sigma, lead_shape, G: int, B: int, what: str = "sigma") -> torc
     return torch.full((G, B), v, dtype=_F64)
 
 
+def _check_unmet(unmet) -> str:
+    if not isinstance(unmet, str):
+        raise TypeError(f"unmet (what the discrepancy principle does where no lam meets its bound) "
+                        f"must be one of {list(UNMET)}, got {unmet!r}")
+    if unmet not in UNMET:
+        raise ValueError(f"unknown unmet={unmet!r} (what the discrepancy principle does where no lam "
+                         f"meets its bound); choose from {list(UNMET)}")
+    return unmet
+
+
 def _check_lams(lams) -> torch.Tensor:
     if isinstance(lams, (str, bytes)):
         raise TypeError(f"lams must be a 1-D sequence of numbers > 0, got {lams!r}")
@@ -253,31 +279,70 @@ def _matrix_form(obs):
     return ne
 
 
-def spectral_data(obs: Observer, y, prior=None):
-    """The spectral summary of the data every rule and the posterior use (SPEC §7).
+def resolve_route(obs: Observer, route: str = "auto") -> str:
+    """``"exact"`` (G's eigendecomposition, the matrix forms) or ``"lowrank"`` (a rank-r
+    Gramian within a stated distance of G, :mod:`torchfield.normal.lowrank`). ``"auto"``:
+    exact where G fits as a matrix (a grid read on whole rows at any N, else up to
+    :data:`~torchfield.normal.MATRIX_MAX_N` robots), low rank beyond."""
+    if not isinstance(route, str) or route not in ROUTES:
+        raise ValueError(f"unknown route {route!r}; choose from {list(ROUTES)}")
+    if route != "auto":
+        return route
+    if resolve_form(obs, "auto") == "rows" or obs.n <= MATRIX_MAX_N:
+        return "exact"
+    return "lowrank"
 
-    Returns ``(ne, g, beta, r0sq, p3, lead)``: the matrix form of ``G`` (lam = 0), its
-    eigenvalues ``g`` (G, N) clamped at 0 and the data's coordinates ``beta = U^T (b0 - G p)``
-    (G, B, N) in the form's block order (float64), ``||y - C Phi p||_w^2`` (G, B), the prior
-    (G, B, N) and the batch layout ``lead`` of ``y``.
-    """
-    if not isinstance(obs, Observer):
-        raise TypeError(f"obs must be a torchfield Observer, got {type(obs).__name__}")
+
+def lowrank_gram(obs: Observer) -> LowRankGram:
+    """The observer's rank-r Gramian (float64 observers), cached on it and grown on demand:
+    products from the kernel form for the spectral propagators, sweeps otherwise."""
+    cache = obs.__dict__.setdefault("_lowrank", {})
+    if "gram" not in cache:
+        form = "kernel" if isinstance(obs.propagator, _ModalPropagator) else "sweep"
+        lr = LowRankGram(obs.normal_equations(0.0, form))
+        cache["gram"] = lr.grow(rank=min(lr.cap, 8 * lr.block))
+    return cache["gram"]
+
+
+def _data(obs: Observer, y, prior, ne):
+    """``b = b0 - G p`` (G, B, N), ``||y - C Phi p||_w^2`` (G, B), the prior (G, B, N), ``lead``."""
     _, y3, _, p3, lead = obs._pair(torch.zeros(obs.n, dtype=obs.dtype), y, 0.0, prior)
-    ne = _matrix_form(obs)
     with torch.no_grad():
-        g, _ = ne.eigh()
         b = ne.rhs(y3)
-        has_prior = bool((p3 != 0).any())
-        if has_prior:
+        if bool((p3 != 0).any()):
             b = b - ne.gram(p3)
             r0 = y3 - obs.forward(p3)
         else:
             r0 = y3
-        beta = ne.project(b).to(_F64)
         w = obs.weights.to(_F64)
         r0sq = (r0.to(_F64) ** 2 * w[:, None]).sum((-2, -1))
-    return ne, g.to(_F64).clamp_min(0.0), beta, r0sq, p3, lead
+    return b, r0sq, p3, lead
+
+
+def spectral_data(obs: Observer, y, prior=None, route: str = "auto"):
+    """The spectral summary of the data every rule and the posterior use (SPEC §7).
+
+    Returns ``(ne, g, beta, r0sq, p3, lead)``: the spectral form of ``G`` (lam = 0; the matrix
+    form, or for ``route="lowrank"`` a :class:`~torchfield.normal.lowrank.LowRankBasis`), its
+    eigenvalues ``g`` (G, n) clamped at 0 and the data's coordinates ``beta = U^T (b0 - G p)``
+    (G, B, n) in the form's order (float64; n = N, or r + N for the low-rank basis),
+    ``||y - C Phi p||_w^2`` (G, B), the prior (G, B, N) and the batch layout ``lead`` of ``y``.
+    """
+    if not isinstance(obs, Observer):
+        raise TypeError(f"obs must be a torchfield Observer, got {type(obs).__name__}")
+    if resolve_route(obs, route) == "exact":
+        ne = _matrix_form(obs)
+    else:
+        ne = LowRankBasis(lowrank_gram(obs))
+    b, r0sq, p3, lead = _data(obs, y, prior, ne)
+    g, beta = _project(ne, b)
+    return ne, g, beta, r0sq, p3, lead
+
+
+def _project(ne, b):
+    with torch.no_grad():
+        g, _ = ne.eigh()
+        return g.to(_F64).clamp_min(0.0), ne.project(b).to(_F64)
 
 
 def default_lams(g: torch.Tensor, per_decade: int = PER_DECADE) -> torch.Tensor:
@@ -318,7 +383,8 @@ def _bisect(f, a, b, steps):
 
 # ------------------------------------------------------------------------------ entry point
 def choose_lam(obs: Observer, y, rule: str = "gcv", sigma=None, lams=None, prior=None,
-               tau: float = 1.0) -> LamChoice:
+               tau: float = 1.0, unmet: str = "gcv", route: str = "auto",
+               lowrank_tol: float = LOWRANK_TOL) -> LamChoice:
     """Choose the Tikhonov weight ``lam`` for every field of ``y`` by a rule of SPEC §7.
 
     Parameters
@@ -333,13 +399,37 @@ def choose_lam(obs: Observer, y, rule: str = "gcv", sigma=None, lams=None, prior
         them. None: the default grid (:func:`default_lams`), then refinement off the grid.
     prior : None/"zero", "consensus" or a field, as in :func:`torchfield.reconstruct`.
     tau : the discrepancy principle's safety factor ``tau_d`` (> 0, default 1).
+    unmet : what the discrepancy principle does for a field whose residual stays above
+        ``tau^2 sigma^2 k sum_m w_m`` at every candidate (even the least-squares residual can:
+        it sits only ~N, in units of sigma^2 h, below that target while rho fluctuates by
+        ~(2 n_d)^(1/2) across noise draws):
+
+        - ``"gcv"`` (default): such a field gets the GCV rule's lam, computed from the same
+          spectral data and refined the same way (equal to ``choose_lam(..., rule="gcv")``);
+        - ``"smallest"``: the smallest candidate, the least-squares end of the grid (the
+          estimate is then dominated by noise);
+        - ``"error"``: raise ValueError.
+
+        A RuntimeWarning names the fields and the fallback; ``info["unmet"]`` marks them.
+        Ignored by the other rules (validated all the same).
+    route : ``"auto"`` (default), ``"exact"`` or ``"lowrank"`` (:func:`resolve_route`). The
+        low-rank route evaluates every curve on a rank-r Gramian ``G_r`` with a rigorous bound
+        ``||G - G_r||_2 <= gap`` (:mod:`torchfield.normal.lowrank`) and trusts only candidates
+        ``lam >= gap / lowrank_tol``, where every curve is that of a Gramian within a relative
+        ``lowrank_tol`` of G at that lam (``t(lam)`` low by at most ``lowrank_tol``). The rank
+        grows until no field's choice sits at that floor, or the basis cap is reached (an
+        AccuracyWarning then). ``info`` gains ``route``, ``rank``, ``gap``, ``lam_floor``,
+        ``at_floor``.
+    lowrank_tol : the low-rank route's tolerance (> 0, default :data:`LOWRANK_TOL`).
 
     Returns
     -------
     LamChoice with ``lam`` of the batch shape of ``y`` (float64).
 
     Cost: one eigendecomposition of G (cached on the observer), one adjoint sweep over the data
-    (and a forward sweep of a non-zero prior), then O(N) per field and candidate lam.
+    (and a forward sweep of a non-zero prior), then O(N) per field and candidate lam; the
+    discrepancy principle with unmet fields and ``unmet="gcv"`` runs the GCV selection on the
+    same spectral data once more (no further sweep).
     """
     if not isinstance(rule, str):
         raise TypeError(f"rule must be a string, one of {list(RULES)}, got {rule!r}")
@@ -351,18 +441,71 @@ def choose_lam(obs: Observer, y, rule: str = "gcv", sigma=None, lams=None, prior
         raise ValueError(f"the {rule} rule needs the noise level: pass sigma (the noise standard "
                          "deviation per sample, field units)")
     tau = check_number(tau, "tau (the discrepancy safety factor)")
+    _check_unmet(unmet)
     grid = None if lams is None else _check_lams(lams)
 
     # The curves in float64 whatever the observer's dtype: in float32 the residual's
     # cancellation and G's rounded small eigenvalues would pick lam near 1e-10.
     obs = obs.astype(torch.float64)
-    ne, g, beta, r0sq, _, lead = spectral_data(obs, y, prior)
-    return select_lam(obs, ne.form, g, beta, r0sq, lead, rule, sigma, grid, tau)
+    lowrank_tol = check_number(lowrank_tol, "lowrank_tol (the low-rank route's tolerance)")
+    if resolve_route(obs, route) == "exact":
+        ne, g, beta, r0sq, _, lead = spectral_data(obs, y, prior, "exact")
+        return select_lam(obs, ne.form, g, beta, r0sq, lead, rule, sigma, grid, tau, unmet=unmet)
+    return _choose_lowrank(obs, y, prior, rule, sigma, grid, tau, unmet, lowrank_tol)
 
 
-def select_lam(obs, form, g, beta, r0sq, lead, rule, sigma, grid, tau) -> LamChoice:
+def _choose_lowrank(obs, y, prior, rule, sigma, grid, tau, unmet, tol) -> LamChoice:
+    """choose_lam on the rank-r Gramian: the curves are trusted where ``gap <= tol lam``; the
+    rank grows (the gap shrinks tenfold per round) while a field's choice sits at that floor."""
+    lr = lowrank_gram(obs)
+    ne = LowRankBasis(lr)
+    b, r0sq, _, lead = _data(obs, y, prior, ne)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # warned once, after the last round
+        while True:
+            g, beta = _project(ne, b)
+            floor = lr.gap / tol
+            cand = default_lams(g) if grid is None else grid
+            if not bool((cand.max() >= floor).all()):  # nothing resolved yet
+                choice = None
+            else:
+                choice = select_lam(obs, "lowrank", g, beta, r0sq, lead, rule, sigma, grid, tau,
+                                    unmet=unmet, lam_floor=floor)
+                if not bool(choice.info["at_floor"].any()):
+                    break
+            if lr.rank >= lr.cap:
+                break
+            lr.grow(target_gap=lr.gap / 10)
+    if choice is None:
+        raise ValueError(f"no candidate lam is resolved by the rank-{lr.rank} Gramian (it resolves "
+                         f"lam >= {float(floor.max()):.3g} at lowrank_tol = {tol:g}): give larger "
+                         "lams, or raise lowrank_tol")
+    # The last round's selection again, now with its warnings (discrepancy unmet).
+    choice = select_lam(obs, "lowrank", g, beta, r0sq, lead, rule, sigma, grid, tau,
+                        unmet=unmet, lam_floor=floor)
+    at = choice.info["at_floor"]
+    if bool(at.any()):
+        from .solvers import AccuracyWarning
+
+        warnings.warn(f"choose_lam: for {int(at.sum())}/{at.numel()} field(s) the {rule} choice "
+                      f"sits at the smallest lam the rank-{lr.rank} Gramian resolves "
+                      f"({float(floor.min()):.3g}; basis cap {lr.cap}): the rule's optimum may be "
+                      "smaller. Raise lowrank_tol, or use the exact route on a smaller network",
+                      AccuracyWarning, stacklevel=3)
+    choice.info.update(route="lowrank", rank=lr.rank, gap=lr.gap.clone(), lowrank_tol=tol,
+                       products=lr.products)
+    return choice
+
+
+def select_lam(obs, form, g, beta, r0sq, lead, rule, sigma, grid, tau, unmet="gcv",
+               lam_floor=None) -> LamChoice:
     """The selection stage of :func:`choose_lam`, from :func:`spectral_data`'s output
-    (``grid`` a validated 1-D float64 tensor or None). O(N) per field and candidate lam."""
+    (``grid`` a validated 1-D float64 tensor or None, ``unmet`` as in :func:`choose_lam`).
+    ``lam_floor`` (G,) or None: candidates below it are not trusted (the low-rank route) and
+    never chosen; their curve values are NaN. ``info["at_floor"]`` marks the fields whose
+    choice is the smallest trusted candidate while smaller ones exist (the optimum may lie
+    below). O(N) per field and candidate lam."""
+    _check_unmet(unmet)
     G, B, _N = beta.shape
     dev = beta.device  # everything below on the observer's device
     sig = None if sigma is None else _check_sigma(sigma, lead.shape, G, B).to(dev)
@@ -389,23 +532,53 @@ def select_lam(obs, form, g, beta, r0sq, lead, rule, sigma, grid, tau) -> LamCho
     rho = sp.rho(lam_g, S)
     eta = S[2].clamp_min(0.0).sqrt()
     info = {"n_d": n_d, "h": h, "form": form}
+    trusted = None
+    if lam_floor is not None:
+        floor = lam_floor.to(dev, _F64)[:, None, None]
+        trusted = (lam_g >= floor).expand(G, B, -1)
+        if not trusted.any(-1).all():
+            raise ValueError(f"no candidate lam is resolved by the low-rank Gramian (the smallest "
+                             f"it resolves is {float(lam_floor.max()):.3g}): give larger lams")
+    fallback = None  # the GCV choice for the fields the discrepancy principle leaves unmet
 
     if rule == "discrepancy":
         curve = rho / target
         ok = curve <= 1
-        # The largest candidate (by value) that satisfies the bound; the smallest where none does.
+        if trusted is not None:
+            ok = ok & trusted
+        # The largest candidate (by value) that satisfies the bound; the smallest where none does
+        # (for unmet="gcv" replaced below by the GCV choice).
         vals = torch.where(ok, lam_g, torch.full_like(lam_g, -math.inf))
         best = vals.argmax(-1)
         none = ~ok.any(-1)
-        best = torch.where(none, lams_t.argmin().expand_as(best), best)
-        info.update(tau=tau, unsatisfied=int(none.sum()))
-        if none.any():
-            warnings.warn(f"discrepancy principle: for {int(none.sum())}/{none.numel()} field(s) no "
+        low = lams_t.argmin().expand_as(best) if trusted is None else torch.where(
+            trusted, lam_g, torch.full_like(lam_g, math.inf)).argmin(-1)  # smallest trusted
+        best = torch.where(none, low, best)
+        n_unmet = int(none.sum())
+        info.update(tau=tau, unsatisfied=n_unmet, unmet=lead.out(none.clone(), tail=0),
+                    fallback=unmet)
+        if n_unmet and unmet == "error":
+            raise ValueError(f"discrepancy principle: for {n_unmet}/{none.numel()} field(s) no "
+                             "candidate lam brings the residual down to tau^2 sigma^2 k sum(w) "
+                             "(sigma may be too small for these data); pass unmet='gcv' or "
+                             "'smallest' to give them a lam anyway")
+        if n_unmet and unmet == "gcv":
+            # The whole batch through the GCV branch, so that a fallback field gets exactly the
+            # lam choose_lam(rule="gcv") gives it (same sums, same refinement).
+            fallback = select_lam(obs, form, g, beta, r0sq, lead, "gcv", None, grid, tau,
+                                  lam_floor=lam_floor)
+            best = torch.where(none, fallback.index.reshape(G, B), best)
+        if n_unmet:
+            what = ("the GCV choice" if unmet == "gcv" else
+                    "the smallest candidate (a least-squares, noise-dominated estimate)")
+            warnings.warn(f"discrepancy principle: for {n_unmet}/{none.numel()} field(s) no "
                           f"candidate lam brings the residual down to tau^2 sigma^2 k sum(w) (sigma "
-                          "may be too small); they get the smallest candidate", RuntimeWarning,
+                          f"may be too small); they get {what} (unmet={unmet!r})", RuntimeWarning,
                           stacklevel=2)
     else:
         score = _score(sp, rule, lam_g, S, s2, target)
+        if trusted is not None:
+            score = torch.where(trusted, score, torch.full_like(score, math.inf))
         best = score.argmin(-1)
         curve = {"gcv": score, "lcurve": -score, "evidence": -score}[rule]
     lam = torch.gather(lam_g, -1, best[..., None])[..., 0]
@@ -425,6 +598,8 @@ def select_lam(obs, form, g, beta, r0sq, lead, rule, sigma, grid, tau) -> LamCho
             lam = torch.where(inside, root.exp(), lam)
         else:
             lo, hi = ll[(best - 1).clamp_min(0)], ll[(best + 1).clamp_max(n - 1)]
+            if trusted is not None:  # refine only where the low-rank curves are trusted
+                lo = torch.maximum(lo, lam_floor.to(dev, _F64).log()[:, None])
 
             def f(s):
                 lm = s.exp()[..., None]
@@ -434,6 +609,18 @@ def select_lam(obs, form, g, beta, r0sq, lead, rule, sigma, grid, tau) -> LamCho
             grid_best = torch.gather(score, -1, best[..., None])[..., 0]
             better = f_best < grid_best
             lam = torch.where(better, s_best.exp(), lam)
+
+    if fallback is not None:
+        lam = torch.where(none, fallback.lam.reshape(G, B).to(lam), lam)
+    if trusted is not None:
+        smallest = torch.where(trusted, lam_g, torch.full_like(lam_g, math.inf)).amin(-1)
+        chosen = torch.gather(lam_g, -1, best[..., None])[..., 0]
+        cut = (~trusted).any(-1)  # some candidates lie below the floor
+        # A discrepancy field unmet among the trusted candidates keeps its fallback: only a
+        # choice at the floor asks for more rank.
+        at = cut & (chosen <= smallest)
+        info.update(lam_floor=lam_floor, at_floor=lead.out(at, tail=0))
+        curve = torch.where(trusted, curve, torch.full_like(curve, math.nan))
 
     if rule == "evidence" and sig is None:
         q = sp.misfit(lam[..., None], sp.field_sums(lam[..., None], (1,), ()))[..., 0]

@@ -291,18 +291,27 @@ class Observer:
         return p  # in the propagator's state coordinates (modal for spectral propagators)
 
     def data_rhs(self, y3: torch.Tensor) -> torch.Tensor:
-        """``sum_m w_m exp(-L t_m) C^T y_m`` (G, B, N) for series y (G, B, M+1, k): one adjoint sweep.
+        """``sum_m w_m exp(-L t_m) C^T y_m`` (G, B, N) for series y (G, B, M+1, k) (SPEC §3).
 
-        The last series' result is kept (while that tensor is unchanged), as a solve and
-        its certificate need it twice."""
+        By the propagator's :meth:`~torchfield.propagators.Propagator.weighted_time_sum` where
+        it has one (the exact spectral propagators: a few GEMMs, 10-100x faster than stepping
+        for many fields), else one adjoint sweep; the two agree to rounding. The last series'
+        result is kept (while that tensor is unchanged), as a solve and its certificate need
+        it twice."""
         if y3.is_inference():  # no version counter to tell a changed tensor: no memo
-            return self.adjoint(self.weighted(y3))
+            return self._data_rhs(y3)
         memo = self.__dict__.get("_rhs_memo")
         if memo is not None and memo[0] is y3 and memo[1] == y3._version:
             return memo[2]
-        b = self.adjoint(self.weighted(y3))
+        b = self._data_rhs(y3)
         self._rhs_memo = (y3, y3._version, b)
         return b
+
+    def _data_rhs(self, y3):
+        """:meth:`data_rhs` without the memo: the propagator's route, else the adjoint sweep."""
+        P = self.propagator
+        s = P.weighted_time_sum(y3, self.weights)
+        return self.adjoint(self.weighted(y3)) if s is None else P.decode(s)
 
     def weighted(self, r3):
         return r3 * self.weights[:, None]

@@ -6,23 +6,45 @@ variances ``sigma^2 h / w_m`` and the prior ``x0 ~ N(prior, (sigma^2 h / lam) I)
     mean  = x* = prior + U diag(1 / (g + lam)) U^T (b0 - G prior)
     Sigma = sigma^2 h (G + lam I)^-1,       std_i = (sigma^2 h diag((G + lam I)^-1)_i)^(1/2)
 
-:func:`posterior` computes both exactly from the eigendecomposition of the sampled Gramian
-that :func:`torchfield.noise.choose_lam` uses (cached on the observer). Against noise of the
-same variance on every sample (rather than ``2 sigma^2`` at the two end samples), ``Sigma`` is
-conservative by O(1/M).
+(``noise="weighted"``, the default). :func:`posterior` computes both exactly from the
+eigendecomposition ``G = U diag(g) U^T`` of the sampled Gramian that
+:func:`torchfield.noise.choose_lam` uses (cached on the observer).
+
+The measurements of SPEC §2 have the *same* variance ``sigma^2`` on every sample, not
+``2 sigma^2`` at the two end samples (trapezoid weights ``w_0 = w_M = h/2``), so ``Sigma``
+over-states the spread of the error ``x* - x0``: conservative, by O(1/M) for most robots but
+by more for the accessible ones (the first sample reads them directly) once lam is small.
+``noise="iid"`` keeps the mean ``x*`` and reports the exact covariance of that error for
+``x0`` drawn from the prior and i.i.d. noise ``sigma^2`` on all M + 1 samples (A = G + lam I,
+``Phi_m = C exp(-L t_m)``, k x N)::
+
+    Cov = sigma^2 A^-1 [sum_m w_m^2 Phi_m^T Phi_m + lam h I] A^-1
+        = Sigma - (sigma^2 h^2 / 4) A^-1 E E^T A^-1,        E = [Phi_0^T, Phi_M^T]  (N, 2k)
+
+since ``w_m^2 = h w_m`` inside and ``h w_m - h^2/4`` at the ends. ``Phi_0^T = C^T``, and
+``Phi_M^T = exp(-L T) C^T`` is k states of the forward sweep, so the downdate costs one
+projection of 2k vectors onto G's eigenbasis: its credible intervals are calibrated (95 % of
+95 % intervals contain x0 on average over the prior and the noise) where ``Sigma``'s
+over-cover.
 """
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass, field
 from statistics import NormalDist
 
 import torch
 
-from .noise import RULES, LamChoice, _check_sigma, choose_lam, spectral_data
+from .noise import (LOWRANK_TOL, RULES, LamChoice, _check_sigma, _check_unmet, _data, _project,
+                    choose_lam, lowrank_gram, resolve_route, spectral_data)
+from .normal.lowrank import LowRankBasis, std_factor
 from .observer import Observer, check_number
 
-__all__ = ["COV_MAX_N", "Posterior", "posterior"]
+__all__ = ["COV_MAX_N", "NOISE", "Posterior", "posterior"]
+
+#: The noise models :func:`posterior` can describe (SPEC §7; see the module docstring).
+NOISE = ("weighted", "iid")
 
 #: :meth:`Posterior.covariance` forms dense (N, N) matrices up to this many robots.
 COV_MAX_N = 4096
@@ -31,6 +53,8 @@ COV_MAX_N = 4096
 _FEW = 4
 
 _F64 = torch.float64
+#: Elements of the (G, fields, 2k, N) temporaries of the iid downdate formed at once.
+_CHUNK = 1 << 24
 
 
 @dataclass
@@ -42,12 +66,21 @@ class Posterior:
     mean : (*batch, N) the posterior mean ``x*`` (field units).
     std : posterior standard deviation per robot (field units): (N,) for one network, (G, N) for
         a topology batch, when one lam and one sigma serve every field; (*batch, N) otherwise.
+        ``diag(Sigma)^(1/2)`` for ``noise="weighted"``, ``diag(Cov)^(1/2)`` for ``"iid"``.
     lam : (*batch,) float64, the Tikhonov weight per field (given, or chosen by ``rule``).
     sigma : (*batch,) float64, the noise standard deviation per field.
     rule : the rule that chose lam, or None.
     cov : the covariance (N, N) (or (G, N, N), or (*batch, N, N) as for ``std``) when
         N <= :data:`COV_MAX_N`, else None (see :meth:`covariance`).
     choice : the :class:`~torchfield.noise.LamChoice` when a rule chose lam.
+    noise : ``"weighted"`` (``Sigma = sigma^2 h (G + lam I)^-1``, SPEC §7) or ``"iid"`` (the
+        covariance of ``x* - x0`` under the same noise on every sample; module docstring).
+    std_error : a rigorous bound on the relative error of ``std``, shaped like ``lam`` (per
+        field; 0 on the exact route, where ``std`` is exact to rounding; on the low-rank route
+        from the bound ``||G - G_r||_2 <= gap``, :mod:`torchfield.normal.lowrank`).
+    info : ``route`` (``"exact"``/``"lowrank"``), ``form``; on the low-rank route also
+        ``rank``, ``gap`` (G,), ``mean_error_bound`` (*batch,) (the mean is CG-refined on G
+        and certified like :func:`torchfield.reconstruct`) and ``mean_iterations``.
     """
 
     mean: torch.Tensor
@@ -56,6 +89,9 @@ class Posterior:
     sigma: torch.Tensor
     rule: str | None = None
     choice: LamChoice | None = None
+    noise: str = "weighted"
+    std_error: torch.Tensor | None = None
+    info: dict = field(default_factory=dict)
     _ctx: dict = field(default_factory=dict, repr=False)
 
     @property
@@ -73,9 +109,11 @@ class Posterior:
         return c["s2"], c["lam"]
 
     def covariance(self) -> torch.Tensor:
-        """``sigma^2 h (G + lam I)^-1`` as a dense matrix: (N, N), (G, N, N) or (*batch, N, N).
+        """The covariance as a dense matrix (field units^2): (N, N), (G, N, N) or (*batch, N, N).
 
-        Refused (ValueError) above :data:`COV_MAX_N` robots: use :attr:`std`, :meth:`sample`."""
+        ``sigma^2 h (G + lam I)^-1`` for ``noise="weighted"``; for ``"iid"`` minus the downdate
+        ``(sigma^2 h^2 / 4) A^-1 E E^T A^-1`` (module docstring). Refused (ValueError) above
+        :data:`COV_MAX_N` robots: use :attr:`std`, :meth:`sample`."""
         c = self._ctx
         n = c["n"]
         if n > COV_MAX_N:
@@ -91,7 +129,11 @@ class Posterior:
             out = []
             for j in range(b):
                 Z = P / (g[:, None, :] + lam[:, j, :][:, None, :])
-                out.append(ne.unproject(Z.to(ne.dtype)).to(_F64) * s2[:, j, :][..., None])
+                Cj = ne.unproject(Z.to(ne.dtype)).to(_F64)
+                if c["noise"] == "iid":
+                    W = _solve_end_rows(ne, g, c["Ec"], lam[:, j:j + 1, 0])[:, 0]  # (G, 2k, N)
+                    Cj = Cj - (c["h"] / 4) * (W.transpose(-1, -2) @ W)
+                out.append(Cj * s2[:, j, :][..., None])
             C = torch.stack(out, 1)  # (G, b, N, N)
             C = 0.5 * (C + C.transpose(-1, -2))
             c["cov"] = C[:, 0] if c["shared"] else C
@@ -102,17 +144,38 @@ class Posterior:
 
     def sample(self, n: int, generator: torch.Generator | None = None) -> torch.Tensor:
         """``n`` independent draws from the posterior, (n, *batch, N), exactly:
-        ``mean + (sigma^2 h)^(1/2) U diag((g + lam)^(-1/2)) z``, z standard normal."""
+        ``mean + (sigma^2 h)^(1/2) U diag((g + lam)^(-1/2)) z``, z standard normal
+        (``noise="weighted"``).
+
+        ``noise="iid"``: ``Cov = S^(1/2) (I - F F^T) S^(1/2)`` with ``S = Sigma`` and
+        ``F = S^(-1/2) D``, ``D = (sigma h / 2) A^-1 E``; in G's eigenbasis
+        ``F = (h^(1/2) / 2) diag((g + lam)^(-1/2)) U^T [Phi_0^T, Phi_M^T]`` (N, 2k) whatever
+        sigma, and with its thin SVD ``F = Uf sf Vf^T`` (sf < 1, as Cov is positive definite)
+        ``(I - F F^T)^(1/2) = I - Uf (1 - (1 - sf^2)^(1/2)) Uf^T``, so z is replaced by
+        ``(I - F F^T)^(1/2) z``: exact draws at O(N k) per draw beyond the weighted ones."""
         if isinstance(n, bool) or not isinstance(n, int) or n < 1:
             raise ValueError(f"n (the number of draws) must be an integer >= 1, got {n!r}")
         c = self._ctx
         ne, g, lead = c["ne"], c["g"], c["lead"]
         G, B = c["G"], c["B"]
         s2, lam = self._scale()
-        z = torch.randn((n, G, B, c["n"]), generator=generator, dtype=_F64,
+        nc = g.shape[-1]  # coordinates: N, or r + N on the low-rank route
+        z = torch.randn((n, G, B, nc), generator=generator, dtype=_F64,
                         device=generator.device if generator is not None else ne.device)
-        z = z.to(ne.device) * (s2.sqrt() / (g[:, None, :] + lam).sqrt())  # (n, G, B, N)
-        d = ne.unproject(z.transpose(0, 1).reshape(G, n * B, c["n"]).to(ne.dtype))
+        z = z.to(ne.device)
+        if c["noise"] == "iid":
+            if "sqrt_downdate" not in c:
+                F = (0.5 * c["h"] ** 0.5) * c["Ec"][:, None].transpose(-1, -2) / (
+                    g[:, None, :, None] + lam[..., None]).sqrt()  # (G, b, N, 2k)
+                Uf, sf, _ = torch.linalg.svd(F, full_matrices=False)
+                shrink = 1.0 - (1.0 - (sf * sf).clamp_max(1.0)).sqrt()  # (G, b, r)
+                c["sqrt_downdate"] = (Uf, shrink)
+            Uf, shrink = c["sqrt_downdate"]
+            zt = z.permute(1, 2, 0, 3)  # (G, B, n, N): one product per field, not per draw
+            proj = (zt @ Uf) * shrink[:, :, None, :]  # (G, B, n, r)
+            z = (zt - proj @ Uf.transpose(-1, -2)).permute(2, 0, 1, 3)
+        z = z * (s2.sqrt() / (g[:, None, :] + lam).sqrt())  # (n, G, B, N)
+        d = ne.unproject(z.transpose(0, 1).reshape(G, n * B, nc).to(ne.dtype))
         d = d.reshape(G, n, B, c["n"]).transpose(0, 1)
         m = c["mean3"][None]
         out = (m + d.to(m.dtype)).reshape(n, G, B, c["n"])
@@ -136,7 +199,7 @@ class Posterior:
         return (f"Posterior(mean={tuple(self.mean.shape)}, std={tuple(self.std.shape)}, "
                 f"lam in [{float(self.lam.min()):.3g}, {float(self.lam.max()):.3g}], "
                 f"sigma in [{float(self.sigma.min()):.3g}, {float(self.sigma.max()):.3g}], "
-                f"rule={self.rule})")
+                f"rule={self.rule}, noise={self.noise})")
 
 
 def _check_lam_arg(lam, lead_shape, G, B):
@@ -161,7 +224,7 @@ def _check_lam_arg(lam, lead_shape, G, B):
 def _variances(ne, g, lam_u, G):
     """diag((G + lam I)^-1) for lam_u (G, U) distinct values: (G, U, N)."""
     U = lam_u.shape[1]
-    if U <= _FEW or ne.form == "rows":
+    if U <= _FEW or ne.form in ("rows", "lowrank"):
         out = torch.empty(G, U, ne.n, dtype=_F64, device=ne.device)
         for j in range(U):
             col = lam_u[:, j]
@@ -177,7 +240,53 @@ def _variances(ne, g, lam_u, G):
     return torch.matmul(1.0 / (g[:, None, :] + lam_u[..., None]), Q)
 
 
-def posterior(obs: Observer, y, lam, sigma, prior=None, lams=None) -> Posterior:
+def _check_noise(noise) -> str:
+    if not isinstance(noise, str):
+        raise TypeError(f"noise (the noise model of the posterior) must be one of {list(NOISE)}, "
+                        f"got {noise!r}")
+    if noise not in NOISE:
+        raise ValueError(f"unknown noise model {noise!r} for the posterior; choose from "
+                         f"{list(NOISE)} ('weighted': variances sigma^2 h / w_m, SPEC §7; 'iid': "
+                         "the same sigma^2 on every sample)")
+    return noise
+
+
+def _end_sample_rows(obs: Observer) -> torch.Tensor:
+    """``E^T = [Phi_0; Phi_M]`` (G, 2k, N) at the robots: rows ``C^T e_j`` and ``exp(-L T) C^T e_j``.
+
+    ``exp(-L T) C^T`` is the state of ``C^T`` after M steps of the forward sweep (L symmetric),
+    advanced a block at a time by the propagator: k states, no reads kept."""
+    P = obs.propagator
+    eye = torch.eye(obs.k, dtype=obs.dtype, device=obs.device).expand(obs.G, -1, -1).clone()
+    s0 = s = P.scatter(eye)  # (G, k, N) in the propagator's state coordinates
+    c, m = P.block_size(obs.k), 0
+    while m < obs.M:
+        step = min(c, obs.M - m)
+        _, s = P.forward_block(s, step)
+        m += step
+    return torch.cat([P.decode(s0), P.decode(s)], 1).to(_F64)
+
+
+def _solve_end_rows(ne, g, Ec, lam_s) -> torch.Tensor:
+    """Rows of ``A^-1 E`` at the robots, (G, b, 2k, N), for lam_s (G, b); Ec = (U^T E)^T, the end
+    samples' rows in G's eigenbasis (G, 2k, N)."""
+    Z = Ec[:, None] / (g[:, None, None, :] + lam_s[..., None, None])  # (G, b, 2k, N)
+    G, b, r, n = Z.shape
+    return ne.unproject(Z.reshape(G, b * r, n).to(ne.dtype)).to(_F64).reshape(G, b, r, -1)
+
+
+def _downdate_diagonal(ne, g, Ec, lam_s) -> torch.Tensor:
+    """``diag(A^-1 E E^T A^-1)`` (G, b, N) for lam_s (G, b), a chunk of fields at a time."""
+    G, b = lam_s.shape
+    r, n = Ec.shape[1:]
+    step = max(1, _CHUNK // max(1, G * r * n))
+    parts = [(_solve_end_rows(ne, g, Ec, lam_s[:, lo:lo + step]) ** 2).sum(-2)
+             for lo in range(0, b, step)]
+    return torch.cat(parts, 1)
+
+
+def posterior(obs: Observer, y, lam, sigma, prior=None, lams=None, noise: str = "weighted",
+              unmet: str = "gcv", route: str = "auto", lowrank_tol: float = LOWRANK_TOL) -> Posterior:
     """The posterior of the initial field given the series ``y`` (SPEC §7).
 
     Parameters
@@ -191,28 +300,60 @@ def posterior(obs: Observer, y, lam, sigma, prior=None, lams=None) -> Posterior:
     sigma : the noise standard deviation per sample (> 0, field units): a number or one per field.
     prior : None/"zero", "consensus" or a field, as in :func:`torchfield.reconstruct`.
     lams : candidate grid passed to :func:`~torchfield.noise.choose_lam` when ``lam`` is a rule.
+    noise : the noise model the covariance describes (the mean is ``x*`` either way):
+        ``"weighted"`` (default): ``Sigma = sigma^2 h (G + lam I)^-1``, the exact posterior for
+        sample variances ``sigma^2 h / w_m`` (``2 sigma^2`` at the two end samples, SPEC §7),
+        conservative against the same noise on every sample;
+        ``"iid"``: the exact covariance of ``x* - x0`` for ``x0`` from the prior and
+        ``e_m ~ N(0, sigma^2 I)`` on every sample, ``Sigma`` minus a rank-2k downdate (module
+        docstring); its intervals are calibrated for the noise of SPEC §2.
+    unmet : passed to :func:`~torchfield.noise.choose_lam` when ``lam`` is a rule (what the
+        discrepancy principle does where no lam meets its bound; default ``"gcv"``).
+    route : ``"auto"`` (default: exact where G fits as a matrix, low rank beyond),
+        ``"exact"`` or ``"lowrank"`` (:func:`torchfield.noise.resolve_route`). The low-rank
+        route grows a rank-r Gramian until ``||G - G_r||_2 <= lowrank_tol * lam``: variances,
+        draws and the covariance are those of ``G_r`` (``std_error`` bounds the relative error
+        of ``std``, about ``lowrank_tol / 2``), the mean is CG on G itself, certified.
+    lowrank_tol : the low-rank route's tolerance (> 0).
 
     Returns
     -------
     Posterior: exact mean, per-robot std, covariance (small N), draws and credible intervals.
+
+    Cost: that of :func:`~torchfield.noise.choose_lam` (one eigendecomposition, one data sweep);
+    ``"iid"`` adds k states swept over [0, T], their projection onto G's eigenbasis, and one
+    unprojection of 2k vectors per network (one lam and sigma for every field) or per field
+    (O(k N^2) each in the dense forms).
     """
     if not isinstance(obs, Observer):
         raise TypeError(f"obs must be a torchfield Observer, got {type(obs).__name__}")
     if sigma is None:
         raise ValueError("the posterior needs the noise level sigma (the noise standard deviation "
                          "per sample, field units, > 0)")
+    noise = _check_noise(noise)
+    _check_unmet(unmet)
     # The spectrum and the variances in float64 whatever the observer's dtype: in float32,
     # G's small eigenvalues are rounding noise next to lam.
     out_dtype, obs = obs.dtype, obs.astype(torch.float64)
-    ne, g, beta, _, p3, lead = spectral_data(obs, y, prior)
-    G, B, N = beta.shape
+    tol = check_number(lowrank_tol, "lowrank_tol (the low-rank route's tolerance)")
+    route = resolve_route(obs, route)
+    if route == "exact":
+        ne, g, beta, _, p3, lead = spectral_data(obs, y, prior, "exact")
+        b = None
+    else:  # lam first (it sets the rank the variances need), then the spectral data
+        lr = lowrank_gram(obs)
+        ne = LowRankBasis(lr)
+        b, _, p3, lead = _data(obs, y, prior, ne)
+    G, B = p3.shape[:2]
+    N = obs.n
     sig = _check_sigma(sigma, lead.shape, G, B)
     choice, rule = None, None
     if isinstance(lam, str):
         if lam not in RULES:
             raise ValueError(f"unknown rule {lam!r} for choosing lam; choose from {list(RULES)} "
                              "or give a number > 0")
-        choice = choose_lam(obs, y, rule=lam, sigma=sigma, lams=lams, prior=prior)
+        choice = choose_lam(obs, y, rule=lam, sigma=sigma, lams=lams, prior=prior, unmet=unmet,
+                            route=route, lowrank_tol=tol)
     elif isinstance(lam, LamChoice):
         choice = lam
         if choice.lam.numel() != G * B:
@@ -223,22 +364,79 @@ def posterior(obs: Observer, y, lam, sigma, prior=None, lams=None) -> Posterior:
     else:
         lam_f = _check_lam_arg(lam, lead.shape, G, B)
     h = 1.0 / obs.rate
-    dev = beta.device
+    dev = p3.device
     lam_f, sig = lam_f.to(dev), sig.to(dev)
+    info = {"route": route, "form": ne.form}
+    if route == "lowrank":
+        lr.grow(target_gap=tol * lam_f.amin(-1))
+        g, beta = _project(ne, b)
+        info.update(rank=lr.rank, gap=lr.gap.clone(), lowrank_tol=tol)
+        if lr.rank >= lr.cap and bool((lr.gap > tol * lam_f.amin(-1)).any()):
+            from .solvers import AccuracyWarning
+
+            warnings.warn(f"posterior: the rank-{lr.rank} Gramian (basis cap) is within "
+                          f"{float(lr.gap.max()):.3g} of G, more than lowrank_tol = {tol:g} times "
+                          f"the smallest lam ({float(lam_f.min()):.3g}): std_error says how far "
+                          "the std can be trusted", AccuracyWarning, stacklevel=2)
     with torch.no_grad():
         mean3 = p3.to(_F64) + ne.unproject((beta / (g[:, None, :] + lam_f[..., None])).to(ne.dtype)).to(_F64)
+        if route == "lowrank":
+            mean3 = _refine_mean(obs, lr, y, prior, lam_f, p3, mean3, info, lead)
         # One std per network when every field of it has the same lam and sigma.
         shared = bool((lam_f == lam_f[:, :1]).all() and (sig == sig[:, :1]).all())
         lam_s, s2 = (lam_f[:, :1], sig[:, :1] ** 2 * h) if shared else (lam_f, sig ** 2 * h)
         var = _variances(ne, g, lam_s, G)  # (G, 1 or B, N)
+        Ec = None
+        if noise == "iid":
+            Ec = ne.project(_end_sample_rows(obs).to(ne.dtype)).to(_F64)  # (G, 2k, r)
+            down = _downdate_diagonal(ne, g, Ec, lam_s)
+            if route == "lowrank":
+                err = _iid_std_error(lr, var, down, lam_s, h)
+            var = var - (h / 4) * down
+        elif route == "lowrank":
+            err = std_factor(lr.gap[:, None], lam_s) - 1.0  # (G, b)
         std3 = (s2[..., None] * var.clamp_min(0.0)).sqrt()  # (G, b, N)
+        if route == "exact":
+            err = torch.zeros_like(lam_s)
     ctx = {"ne": ne, "g": g, "lead": lead, "G": G, "B": B, "n": N, "shared": shared,
            "batched": obs.batched, "s2": s2[..., None], "lam": lam_s[..., None],
-           "mean3": mean3, "std3": std3}
+           "mean3": mean3, "std3": std3, "noise": noise, "Ec": Ec, "h": h}
     if shared:
         std = std3[:, 0] if obs.batched else std3[0, 0]
     else:
         std = lead.out(std3, tail=1)
+    std_error = lead.out(err.expand(G, B).contiguous(), tail=0)
     return Posterior(mean=lead.out(mean3.to(out_dtype), tail=1), std=std.to(out_dtype),
                      lam=lead.out(lam_f, tail=0), sigma=lead.out(sig, tail=0), rule=rule,
-                     choice=choice, _ctx=ctx)
+                     choice=choice, noise=noise, std_error=std_error, info=info, _ctx=ctx)
+
+
+def _refine_mean(obs, lr, y, prior, lam_f, p3, x3, info, lead):
+    """The low-rank route's mean: CG on ``(G + lam I) x = b`` itself (per-field lam), started at
+    the rank-r solution and preconditioned by ``(G_r + lam I)^-1`` (eigenvalues of the
+    preconditioned matrix within ``1 -+ gap / lam``: a few iterations), then certified."""
+    from .solvers import _pcg_certified
+
+    _, y3, _, _, _ = obs._pair(torch.zeros(obs.n, dtype=obs.dtype), y, 0.0, prior)
+    x, iters, _, bound = _pcg_certified(obs, lr.ne, y3, lam_f, p3, x3,
+                                        lambda r: lr.apply_inverse(r, lam_f))
+    info.update(mean_error_bound=lead.out(bound, tail=0), mean_iterations=lead.out(iters, tail=0))
+    return x
+
+
+def _iid_std_error(lr, var_r, down_r, lam_s, h):
+    """A rigorous relative bound on the iid std from G_r (G, b): ``d_i = diag(A^-1)`` within a
+    factor s^2 of ``d_r`` (:func:`~torchfield.normal.lowrank.std_factor`) and
+    ``||E^T (A^-1 - A_r^-1) e_i|| <= ||E|| (gap / lam) ||A_r^-1 e_i||`` with ``||E|| <= 2^(1/2)``,
+    ``||A_r^-1 e_i||^2 <= d_r / lam``."""
+    s = std_factor(lr.gap[:, None], lam_s)[..., None]  # (G, b, 1)
+    rho = (lr.gap[:, None] / lam_s)[..., None]
+    root = down_r.clamp_min(0.0).sqrt()
+    slack = (2.0 ** 0.5) * rho * (var_r / lam_s[..., None]).sqrt()
+    cov = h * var_r - (h * h / 4) * down_r
+    hi = h * var_r * s * s - (h * h / 4) * (root - slack).clamp_min(0.0) ** 2
+    lo = h * var_r / (s * s) - (h * h / 4) * (root + slack) ** 2
+    cov = cov.clamp_min(torch.finfo(_F64).tiny)
+    up = (hi.clamp_min(0.0) / cov).sqrt() - 1.0
+    dn = 1.0 - (lo.clamp_min(0.0) / cov).sqrt()
+    return torch.maximum(up, dn).amax(-1)

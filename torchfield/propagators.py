@@ -12,6 +12,9 @@ robots and ``B`` fields per topology, and offers:
 - ``gramian(M)``: the sampled Gramian of SPEC §3 in closed form where the propagator
   knows the spectrum, else ``None`` (the Observer then probes it column by column);
   ``modal_gramian(M)`` the same in the state's (modal) coordinates, cheaper to form.
+- ``weighted_time_sum(y, w)``: the state of ``sum_m w_m exp(-L t_m) C^T y_m`` (the data
+  part of the normal equations, SPEC §3) by a few large matrix products where the propagator
+  knows the spectrum, else ``None`` (the Observer then runs the adjoint sweep).
 
 The registry (:data:`PROPAGATORS`, :func:`make_propagator`):
 
@@ -41,11 +44,12 @@ the repeated eigenvalues that grids have): the spectrum is a constant of the mod
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass, replace
 
 import torch
 
 from .dct import dct, idct
-from .networks import Network, to_csr
+from .networks import Network, cycle_eigenvalues, path_eigenvalues, to_csr
 
 __all__ = [
     "EIGH_MAX_N",
@@ -104,6 +108,14 @@ BLOCK_ELEMENTS = 1 << 22
 
 #: Cached operators (block powers, read columns, the modal Gramian) kept per propagator.
 _CACHE_ENTRIES = 8
+
+#: Elements of the largest temporary that :meth:`Propagator.weighted_time_sum` may hold at once
+#: (per chunk of fields and samples; 2^22 is 32 MiB in float64).
+RHS_ELEMENTS = 1 << 22
+
+#: On CPU the lattice route of :meth:`LatticePropagator.weighted_time_sum` works on chunks of
+#: series of about this many elements, which stay in cache (its passes are memory-bound).
+RHS_CACHE_ELEMENTS = 1 << 18
 
 
 class Propagator:
@@ -167,6 +179,15 @@ class Propagator:
         for j in range(q.shape[2] - 1, -1, -1):
             p = self.step(p) + self.scatter(q[:, :, j]) if p is not None else self.scatter(q[:, :, j])
         return p
+
+    def weighted_time_sum(self, y3: torch.Tensor, weights: torch.Tensor) -> torch.Tensor | None:
+        """``sum_m w_m exp(-L t_m) C^T y_m`` in state coordinates (G, B, N), or None.
+
+        ``y3`` (G, B, M+1, k) are series on ``t_m = m h`` and ``weights`` (M+1,) the quadrature
+        weights (SPEC §3). Propagators that know their spectrum contract time and sensors with
+        matrix products instead of stepping one sample at a time; None means "no such route":
+        the caller runs the adjoint sweep, which gives the same sum."""
+        return None
 
     def _cached(self, key, build):
         """``build()`` once per key: operators that depend only on the propagator, not on data.
@@ -458,6 +479,35 @@ class _ModalPropagator(Propagator):
         acc = (self.scatter(q) * P[:, :, :c]).sum(2)
         return acc if p is None else acc + p * P[:, :, c]
 
+    def weighted_time_sum(self, y3, weights):
+        """``V^T sum_m w_m exp(-L t_m) C^T y_m`` in modal coordinates (G, B, N) (SPEC §3).
+
+        Per mode n, ``s[n] = sum_j V[acc_j, n] P[j, n]`` with the time contracted first,
+        ``P[j, n] = sum_m y_m[j] w_m exp(-lambda_n t_m)``: one (B k x c) @ (c x N) product per
+        topology and chunk of c samples, then an elementwise product with ``C V`` summed over
+        the k sensors. The same ~k (M+1) N multiply-adds per field as the sweep's scatters, in
+        large GEMMs instead of M+1 small transforms; exact (no low-rank shortcut in time).
+        Temporaries are chunked over fields and samples to at most :data:`RHS_ELEMENTS`.
+        Plain torch ops: differentiable in ``y3``, any device and dtype.
+        """
+        G, B, T1, k = y3.shape
+        Vc = self._cached("modes", self.accessible_modes)[:, None]  # (G, 1, k, N)
+        lam = self.lam[:1] if self.lam.stride(0) == 0 else self.lam  # a lattice batch: one spectrum
+        n = self.n
+        cb = max(1, min(B, RHS_ELEMENTS // (G * k * n)))  # P is (G, cb, k, N)
+        ct = max(1, min(T1, RHS_ELEMENTS // max(lam.shape[0] * n, G * cb * k)))  # E, y chunk
+        starts = range(0, B, cb)
+        out = [None] * len(starts)
+        for m0 in range(0, T1, ct):
+            m1 = min(T1, m0 + ct)
+            t = torch.arange(m0, m1, dtype=self.dtype, device=self.device) * self.h
+            E = torch.exp(-t[:, None] * lam[:, None, :]) * weights[m0:m1, None]  # (G|1, c, N)
+            for i, b0 in enumerate(starts):
+                P = torch.matmul(y3[:, b0:b0 + cb, m0:m1].transpose(-1, -2), E[:, None])
+                term = P.mul_(Vc).sum(-2)  # (G, cb, N); in place: the product keeps no output
+                out[i] = term if out[i] is None else out[i] + term
+        return out[0] if len(out) == 1 else torch.cat(out, 1)
+
     def accessible_modes(self) -> torch.Tensor:
         """Rows of V at the accessible robots in modal coordinates, ``C V`` of shape (G, k, N)."""
         eye = torch.zeros(self.G, self.k, self.n, dtype=self.dtype, device=self.device)
@@ -543,6 +593,64 @@ def whole_rows(acc: torch.Tensor, l1: int, l2: int) -> list[torch.Tensor] | None
     return out
 
 
+@dataclass(frozen=True)
+class _Lines:
+    """The lattice lines (rows or columns) that hold a batch's accessible robots (G, k).
+
+    ``axis`` "rows": line = row ``i // l1``, position along it the column ``i % l1``; "cols" the
+    other way round. ``slots`` (G, k): robot j's place ``line_slot * l_line + position`` in the
+    (L, l_line) array of the occupied lines (L the most any topology has; a topology with
+    fewer has zero rows in ``U_other``). ``U_line`` (l_line, l_line) is the 1-D transform along
+    a line, ``U_other`` (G, L, l_other) the rows of the transform across lines at the occupied
+    lines; ``lam_line`` and ``lam_other`` their 1-D spectra (SPEC §4)."""
+
+    axis: str
+    slots: torch.Tensor
+    U_line: torch.Tensor
+    U_other: torch.Tensor
+    lam_line: torch.Tensor
+    lam_other: torch.Tensor
+    in_order: bool  # slots == 0..k-1 in every topology: the reads are already the lines' array
+
+    def select(self, g: int) -> _Lines:
+        return replace(self, slots=self.slots[g : g + 1], U_other=self.U_other[g : g + 1])
+
+
+def _line_layout(kind: str, shape: tuple, acc: torch.Tensor, dtype, device) -> _Lines | None:
+    """The cheaper of the row and column layouts for :meth:`LatticePropagator.weighted_time_sum`,
+    or None where the general modal route costs fewer multiply-adds.
+
+    Per field and sample the line route costs ``L (l_line^2 + N)`` (the transform along L
+    lines, then the time product into N modes per line) and the general one ``k N``; L <= k
+    always, and L << k when the sensors fill a few rows (the paper's first rows) or a few
+    columns (every 10th robot of a 50-wide grid lies in 5 columns)."""
+    l1, l2 = shape
+    N, (G, k) = l1 * l2, acc.shape
+    a = acc.cpu()
+    f = _hartley if kind == "torus" else dct
+    spectrum = cycle_eigenvalues if kind == "torus" else path_eigenvalues
+    best, best_cost = None, k * N
+    for axis, line, pos, l_line, l_other in (("rows", a // l1, a % l1, l1, l2),
+                                             ("cols", a % l1, a // l1, l2, l1)):
+        occupied = [torch.unique(row, return_inverse=True) for row in line]  # sorted lines, slot
+        L = max(u.numel() for u, _ in occupied)
+        cost = L * (l_line * l_line + N)
+        if cost < best_cost:
+            best, best_cost = (axis, line, pos, l_line, l_other, occupied, L), cost
+    if best is None:
+        return None
+    axis, line, pos, l_line, l_other, occupied, L = best
+    slots = torch.stack([inv for _, inv in occupied]) * l_line + pos  # (G, k)
+    U = f(torch.eye(l_other, dtype=dtype, device=device), -1)  # U[i, freq]
+    U_other = torch.zeros(G, L, l_other, dtype=dtype, device=device)
+    for g, (u, _) in enumerate(occupied):
+        U_other[g, : u.numel()] = U[u.to(device)]
+    in_order = L * l_line == k and bool((slots == torch.arange(k)).all())
+    return _Lines(axis, slots.to(device), f(torch.eye(l_line, dtype=dtype, device=device), -1),
+                  U_other, spectrum(l_line, dtype, device), spectrum(l_other, dtype, device),
+                  in_order)
+
+
 class LatticePropagator(_ModalPropagator):
     """Exact O(N log N) propagator for chains and grids (DCT-II) and rings and tori (Hartley).
 
@@ -578,6 +686,8 @@ class LatticePropagator(_ModalPropagator):
                     slot[g, r] = torch.arange(R)
                 a = self.acc.cpu()
                 self._slots = (slot.gather(1, a // l1) * l1 + a % l1).to(device)  # (G, k)
+        self._lines = (_line_layout(self.kind, self.shape, self.acc, dtype, device)
+                       if len(self.shape) == 2 else None)
 
     def _transform(self, x, inverse: bool):
         if self.kind in ("ring", "torus"):
@@ -601,6 +711,8 @@ class LatticePropagator(_ModalPropagator):
         if self._rows is not None:
             g = range(self.G)[g]
             new._rows, new._slots = self._rows[g : g + 1], self._slots[g : g + 1]
+        if self._lines is not None:
+            new._lines = self._lines.select(range(self.G)[g])
         return new
 
     def _row_ops(self, dim):
@@ -625,6 +737,61 @@ class LatticePropagator(_ModalPropagator):
         X.scatter_(-1, slots.expand(*r.shape), r)
         X = dct(X.reshape(*r.shape[:-1], -1, l1), -1)  # (..., R, l1)
         return torch.matmul(U.transpose(-1, -2), X).reshape(*r.shape[:-1], self.n)
+
+    def weighted_time_sum(self, y3, weights):
+        """``V^T sum_m w_m exp(-L t_m) C^T y_m`` (G, B, N) through the lattice's separability.
+
+        Mode (b, a) (row frequency b, column frequency a) has eigenvalue ``nu_b + mu_a`` and
+        eigenvector ``U2[:, b] (x) U1[:, a]``. With the L lines (say rows r) that hold sensors
+        and ``Yhat_m[r, a]`` the transform along each line of its zero-filled reads,
+
+            s[b, a] = sum_(m, r) F[b, (m, r)] (exp(-mu_a t_m) Yhat_m[r, a]),
+            F[b, (m, r)] = w_m exp(-nu_b t_m) U2[r, b],
+
+        one (l2 x c L) @ (c L x l1) product per field and chunk of c samples after the line
+        transform (an (L l1) x l1 product per sample): L (l1^2 + N) (M+1) multiply-adds per
+        field instead of the general route's k N (M+1) (L = 5, k = 250 for the paper's first 5
+        rows of a 50 x 50 grid, or for every 10th robot: 5 columns, the roles of the axes
+        swapped). Falls back to the general route where that is cheaper (:func:`_line_layout`).
+        Plain torch ops (the in-place products act on fresh outputs that autograd does not
+        keep): differentiable in ``y3``, any device and dtype.
+        """
+        lines = self._lines
+        if lines is None:
+            return super().weighted_time_sum(y3, weights)
+        G, B, T1, k = y3.shape
+        L, l_other = lines.U_other.shape[1:]
+        l_line = lines.U_line.shape[0]
+        width = L * l_line  # the occupied lines, zero-filled where no sensor sits
+        # Each chunk of series goes through two GEMMs and a scaling; on CPU chunks that stay
+        # in cache (~2^18 elements) ran up to 2x faster than 2^22-2^24 ones (grid(50), B = 256).
+        budget = RHS_CACHE_ELEMENTS if y3.device.type == "cpu" else RHS_ELEMENTS
+        ct = max(1, min(T1, budget // width))
+        cb = max(1, min(B, budget // (ct * width))) if ct == T1 else 1
+        out = []
+        for g in range(G):
+            Uo = lines.U_other[g].T[:, None, :]  # (l_other, 1, L)
+            parts = [None] * len(range(0, B, cb))
+            for m0 in range(0, T1, ct):
+                m1 = min(T1, m0 + ct)
+                t = torch.arange(m0, m1, dtype=self.dtype, device=self.device) * self.h
+                W = torch.exp(-t[:, None] * lines.lam_line)[:, None, :]  # (c, 1, l_line)
+                E = weights[m0:m1] * torch.exp(-lines.lam_other[:, None] * t)  # (l_other, c)
+                F = (E[:, :, None] * Uo).reshape(l_other, -1)  # (l_other, c L)
+                for i, b0 in enumerate(range(0, B, cb)):
+                    D = y3[g, b0:b0 + cb, m0:m1]  # (bb, c, k)
+                    bb, c = D.shape[:2]
+                    if not lines.in_order:
+                        Z = torch.zeros(bb, c, width, dtype=y3.dtype, device=y3.device)
+                        D = Z.scatter_(-1, lines.slots[g].expand(bb, c, k), D)
+                    Q = torch.matmul(D.reshape(bb * c * L, l_line), lines.U_line)
+                    Q = Q.reshape(bb, c, L, l_line).mul_(W)  # exp(-mu_a t_m) Yhat_m[r, a]
+                    term = torch.matmul(F, Q.reshape(bb, c * L, l_line))  # (bb, l_other, l_line)
+                    parts[i] = term if parts[i] is None else parts[i] + term
+            out.append(torch.cat(parts, 0) if len(parts) > 1 else parts[0])
+        s = torch.stack(out)  # (G, B, l_other, l_line)
+        # State order is (row frequency b, column frequency a), b * l1 + a.
+        return (s if lines.axis == "rows" else s.transpose(-1, -2)).reshape(G, B, self.n)
 
 
 PROPAGATORS = {

@@ -232,6 +232,17 @@ def _pcg(A, b, x, precond=None, tol=1e-14, max_iter=1000, stall=1000, log_every=
     return x, iters, ~active & ~stalled, stalled, history
 
 
+def _pcg_certified(obs: Observer, ne, y3, lam_f, p3, x3, precond, max_iter: int = 200):
+    """PCG on ``(G + lam I) x = b`` with one lam per field (G, B), then :func:`_certify`.
+    Returns (x, iterations, residual, error_bound)."""
+    lam_x = lam_f[..., None].to(obs.dtype)
+    rhs = ne.rhs(y3) + lam_x * p3
+    x, iters, _, _, _ = _pcg(lambda v: ne.gram(v) + lam_x * v, rhs, x3, precond=precond,
+                             tol=_default_tol(obs.dtype), max_iter=max_iter, stall=20)
+    residual, bound, _, _ = _certify(obs, ne, y3, lam_f, p3, x)
+    return x, iters, residual, bound
+
+
 def _default_tol(dtype):
     # 50 eps: 1e-14 in float64 reaches x* to ~1e-9 on the paper's case (cond ~1.6e7).
     return 50 * torch.finfo(dtype).eps
@@ -399,6 +410,8 @@ def _certify(obs_c: Observer, ne_c, y3c, lam, p3c, x_c, extra_rel=None):
     base = ne_c.shift(0.0)
     Anorm = base.norm_bound().double()[:, None] + lam_t
     slack = (8 + math.sqrt(obs_c.n)) * eps * (Anorm * xn + bn)
+    if ne_c.product_error:  # the kernel form: products of a Gramian within this of G
+        slack = slack + ne_c.product_error * xn
     P = obs_c.propagator
     if not P.exact:  # rk4 / chebyshev: products exact to their stated tol over [0, T]
         yw = (obs_c.weighted(y3c) * y3c).sum((-2, -1)).double().sqrt()
@@ -648,12 +661,22 @@ def _reconstruct_with_rule(obs, y, y3, rule, sigma, p3, lead, mask, method, t0, 
     if obs.dtype != torch.float64:  # one eigendecomposition serves every lam: in float64
         obs, y3, p3 = obs.astype(torch.float64), y3.double(), p3.double()
     lam_f = choice.lam.reshape(obs.G, -1).to(torch.float64).to(y3.device)  # (G, B)
-    ne = obs.normal_equations(0.0, "matrix")
-    b0 = ne.rhs(y3)  # data part; + lam prior per field below
+    lowrank = choice.info.get("route") == "lowrank"
+    iters = torch.zeros_like(lam_f, dtype=torch.long)
     with torch.no_grad():
-        g, _ = ne.eigh()
-        c = ne.project(b0 + lam_f[..., None].to(b0.dtype) * p3)
-        x = ne.unproject(c / (g[:, None, :] + lam_f[..., None].to(g.dtype)))
+        if lowrank:  # CG on G, preconditioned by the rank-r Gramian the rule used
+            from .noise import lowrank_gram
+
+            lr = lowrank_gram(obs)
+            ne = lr.ne
+            x, iters, residual, bound = _pcg_certified(
+                obs, ne, y3, lam_f, p3, p3, lambda r: lr.apply_inverse(r, lam_f))
+        else:
+            ne = obs.normal_equations(0.0, "matrix")
+            b0 = ne.rhs(y3)  # data part; + lam prior per field below
+            g, _ = ne.eigh()
+            c = ne.project(b0 + lam_f[..., None].to(b0.dtype) * p3)
+            x = ne.unproject(c / (g[:, None, :] + lam_f[..., None].to(g.dtype)))
         if mask.any():
             x = torch.where(mask.to(x.device)[:, None, :], p3, x)
         residual, bound, _, _ = _certify(obs, ne, y3, lam_f, p3, x)
@@ -668,11 +691,12 @@ def _reconstruct_with_rule(obs, y, y3, rule, sigma, p3, lead, mask, method, t0, 
         x0=lead.out(x, tail=1), method=method, objective=lead.out(J, tail=0),
         grad_norm=lead.out((gr + lam_f[..., None].to(gr.dtype) * (x - p3)).norm(dim=-1), tail=0),
         residual=lead.out(residual, tail=0), error_bound=lead.out(bound, tail=0),
-        iterations=lead.out(torch.zeros_like(lam_f, dtype=torch.long), tail=0),
+        iterations=lead.out(iters, tail=0),
         converged=lead.out(converged, tail=0), history=lead.out(J, tail=0)[None],
         seconds=time.perf_counter() - t0, lam=lead.out(lam_f, tail=0), lam_rule=rule,
         unobservable=(mask if obs.batched else mask[0]).to(x.device) if mask.any() else None,
-        info={"route": f"direct/{ne.form}", "propagator": obs.propagator_name, "form": ne.form,
+        info={"route": f"cg+lowrank/{ne.form}" if lowrank else f"direct/{ne.form}",
+              "propagator": obs.propagator_name, "form": ne.form,
               "rule": rule, "sigma": None if choice.sigma is None else choice.sigma,
               "prior": prior if isinstance(prior, (str, type(None))) else "tensor"})
     _warn_if_uncertified(res, max_error_bound)

@@ -7,13 +7,15 @@ another lam, spectrum, solve, diagonals). The forms (:data:`FORMS`):
 ``sweep``   matrix-free: a forward and an adjoint sweep per product; any N, any propagator.
 ``dense``   G as an N x N matrix in robot coordinates (closed form for spectral
             propagators, probed by N sweeps otherwise).
+``kernel``  matrix-free for the spectral propagators: the time kernel in low rank, so a
+            product costs ~2 x 25 transforms instead of the sweeps' 2 (M + 1).
 ``modal``   G in the spectral propagator's modal coordinates, ``(V_S^T V_S) o K``: closed
             form in O(N^2 k), no O(N^3) change of basis.
 ``rows``    a grid read on whole rows (any exact propagator): one ``l2 x l2`` block per column
             frequency, formed chunk by chunk (O(l1 l2^3) to factor; N = 10^6 fits in memory).
 ``matrix``  the cheapest of rows / modal / dense that applies (``"gramian"`` is an alias).
 ``auto``    rows where it applies; modal for spectral propagators up to
-            :data:`MATRIX_MAX_N` robots; sweeps otherwise.
+            :data:`MATRIX_MAX_N` robots and kernel above; sweeps otherwise.
 """
 
 from __future__ import annotations
@@ -23,13 +25,13 @@ import torch
 from ..propagators import _ModalPropagator, whole_rows
 from . import forms
 from .base import DivergenceError, NormalEquations, check_lam
-from .forms import BlockForm, RowsForm, SweepForm
+from .forms import BlockForm, KernelForm, RowsForm, SweepForm
 from .kernel import sampled_kernel
 
 __all__ = ["FORMS", "MATRIX_MAX_N", "DivergenceError", "NormalEquations", "check_lam",
            "normal_equations", "resolve_form", "sampled_kernel"]
 
-FORMS = ("auto", "sweep", "dense", "modal", "rows", "matrix")
+FORMS = ("auto", "sweep", "kernel", "dense", "modal", "rows", "matrix")
 
 #: ``auto`` holds G as one N x N matrix (modal form) up to this many robots (512 MiB in
 #: float64). Beyond it, products are sweeps.
@@ -62,9 +64,11 @@ def resolve_form(obs, form: str = "auto") -> str:
             return "rows"
         if modal and (form == "matrix" or obs.n <= MATRIX_MAX_N):
             return "modal"
-        return "dense" if form == "matrix" else "sweep"
-    if form == "modal" and not modal:
-        raise ValueError(f"the modal form needs a spectral propagator (eigh or spectral), not "
+        if form == "matrix":
+            return "dense"
+        return "kernel" if modal else "sweep"
+    if form in ("modal", "kernel") and not modal:
+        raise ValueError(f"the {form} form needs a spectral propagator (eigh or spectral), not "
                          f"{obs.propagator_name!r}")
     if form == "rows" and _rows(obs) is None:
         raise ValueError("the rows form needs a grid with the spectral propagator whose accessible "
@@ -113,6 +117,8 @@ def normal_equations(obs, lam: float = 0.0, form: str = "auto") -> NormalEquatio
     if concrete not in forms:
         if concrete == "sweep":
             ne = SweepForm(obs, 0.0)
+        elif concrete == "kernel":
+            ne = KernelForm(obs, 0.0)
         elif concrete == "rows":
             l1, l2 = obs.network.shape
             _check_matrix(obs, l1, l2, "rows", chunked=True)

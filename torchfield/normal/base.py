@@ -60,6 +60,9 @@ class NormalEquations:
     form = "base"
     #: The form holds G as a matrix (so ``solve``/``eigh``/``diagonal`` are available).
     has_matrix = False
+    #: A bound on ``||G_form - G||_2`` (seconds) beyond rounding: nonzero where the products
+    #: are those of an approximation of G (the ``kernel`` form's low-rank time kernel).
+    product_error = 0.0
 
     def __init__(self, obs, lam: float = 0.0):
         self.obs = obs

@@ -25,9 +25,9 @@ import torch
 from ..dct import dct, idct
 from ..networks import path_eigenvalues
 from .base import DivergenceError, NormalEquations
-from .kernel import sampled_kernel
+from .kernel import sampled_kernel, time_factor
 
-__all__ = ["BlockForm", "RowsForm", "SweepForm"]
+__all__ = ["BlockForm", "KernelForm", "RowsForm", "SweepForm"]
 
 #: Elements of blocks formed at once (one chunk): 128 MiB in float64.
 CHUNK_ELEMENTS = 1 << 24
@@ -43,6 +43,77 @@ class SweepForm(NormalEquations):
     def gram(self, v):
         obs = self.obs
         return obs.adjoint(obs.weighted(obs.forward(v)))
+
+    def trace(self) -> torch.Tensor:
+        """``tr G`` per topology (G,), float64, exactly: in closed form for the spectral
+        propagators (``sum_n K_nn ||V_S e_n||^2``), else ``sum_{i in S} sum_m w_m
+        ||exp(-L t_m) e_i||^2`` by stepping the accessible robots' unit vectors (chunked)."""
+        if "trace" in self._cache:
+            return self._cache["trace"]
+        obs, P = self.obs, self.obs.propagator
+        G, n, k = obs.G, obs.n, obs.k
+        acc = P.acc
+        step = max(1, CHUNK_ELEMENTS // max(1, G * n))
+        total = torch.zeros(G, dtype=torch.float64, device=self.device)
+        modal = P.exact and hasattr(P, "accessible_modes")
+        with torch.inference_mode(False), torch.no_grad():
+            Kdiag = self._kernel_diagonal() if modal else None  # (G|1, N)
+            w = obs.weights.double()
+            for lo in range(0, k, step):
+                idx = acc[:, lo:lo + step]
+                eye = torch.zeros(G, idx.shape[1], n, dtype=self.dtype, device=self.device)
+                eye.scatter_(2, idx[:, :, None], 1.0)
+                s = P.encode(eye)
+                if modal:
+                    total += ((s.double() ** 2).sum(1) * Kdiag).sum(-1)
+                    continue
+                for m in range(obs.M + 1):  # the propagator's own steps: tr of *its* G
+                    if m:
+                        s = P.step(s)
+                    total += w[m] * (P.decode(s).double() ** 2).sum((-2, -1))
+        self._cache["trace"] = total
+        return total
+
+    def _kernel_diagonal(self) -> torch.Tensor:
+        """``K_nn = sum_m w_m exp(-2 lambda_n t_m)`` (G, N), float64 (spectral propagators)."""
+        r = self.obs.propagator.lam.double()[..., None]
+        return sampled_kernel(r, r, self.obs.M, 1.0 / self.obs.rate)[..., 0, 0]
+
+
+class KernelForm(SweepForm):
+    """Matrix-free for the spectral propagators: the time kernel in low rank (SPEC §4).
+
+    ``G_hat = (V_S^T V_S) o K`` with ``K ~ A A^T`` (:func:`~torchfield.normal.kernel.time_factor`,
+    rank r ~ 20-40), so ``G_hat s = sum_j a_j o V_S^T V_S (a_j o s)``: 2 r transforms per
+    product instead of the sweeps' 2 (M + 1), the same memory per field. By the Schur product
+    theorem (``(V_S^T V_S)_nn <= 1``) the products are those of a Gramian within
+    :attr:`product_error` of G in the 2-norm.
+    """
+
+    form = "kernel"
+
+    def __init__(self, obs, lam: float = 0.0):
+        super().__init__(obs, lam)
+        P = obs.propagator
+        rates = P.lam[:1] if P.lam.stride(0) == 0 else P.lam  # a lattice batch: one spectrum
+        A, err = time_factor(rates.double(), obs.M, 1.0 / obs.rate)
+        self._a = A.transpose(-1, -2).to(obs.dtype)[:, None]  # (G|1, 1, r, N)
+        self.product_error = err
+        self.rank = A.shape[-1]
+
+    def _kernel_diagonal(self):  # the trace of *this* form's Gramian: diag(A A^T)
+        return (self._a[:, 0].double() ** 2).sum(-2)
+
+    def gram(self, v):
+        P = self.obs.propagator
+        s = P.encode(v)
+        G, B, n = s.shape
+        out = torch.zeros_like(s)
+        step = max(1, CHUNK_ELEMENTS // max(1, G * B * n))  # kernel terms per chunk
+        for lo in range(0, self.rank, step):
+            a = self._a[:, :, lo:lo + step]
+            out = out + (P.scatter(P.read(s[:, :, None, :] * a)) * a).sum(2)
+        return P.decode(out)
 
 
 class BlockForm(NormalEquations):

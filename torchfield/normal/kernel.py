@@ -10,9 +10,11 @@ relative precision. With ``L = V diag(lambda) V^T`` the sampled Gramian of an ac
 
 from __future__ import annotations
 
+import math
+
 import torch
 
-__all__ = ["sampled_kernel"]
+__all__ = ["sampled_kernel", "time_factor"]
 
 
 def sampled_kernel(a: torch.Tensor, b: torch.Tensor, M: int, h: float) -> torch.Tensor:
@@ -33,3 +35,83 @@ def sampled_kernel(a: torch.Tensor, b: torch.Tensor, M: int, h: float) -> torch.
     geo = torch.where(pos, torch.expm1(-(M + 1) * s) / torch.expm1(-s).where(pos, -1.0),
                       torch.full_like(s, M + 1.0))
     return h * (geo - 0.5 * (1.0 + torch.exp(-M * s)))
+
+
+#: Rates sampled (at most) to find the time basis of :func:`time_factor`.
+_BASIS_RATES = 4096
+#: Elements of the (rates x samples) temporaries formed at once.
+_TIME_CHUNK = 1 << 23
+
+
+def _exp_rows(rates: torch.Tensor, M: int, h: float) -> torch.Tensor:
+    """``F[n, m] = w_m^(1/2) exp(-rates_n t_m)``: (n, M + 1), rates 1-D."""
+    from ..propagators import trapezoid_weights
+
+    t = torch.arange(M + 1, dtype=rates.dtype, device=rates.device) * h
+    w = trapezoid_weights(M, h, rates.dtype, rates.device)
+    return torch.exp(-rates[:, None] * t[None, :]) * w.sqrt()
+
+
+def time_factor(rates: torch.Tensor, M: int, h: float, tol: float | None = None):
+    """A low-rank factor of the sampled kernel: ``K(rates, rates) ~ A A^T`` (SPEC §4).
+
+    ``K = F F^T`` with ``F[n, m] = w_m^(1/2) exp(-rates_n t_m)`` has numerical rank ~20-40
+    whatever N and M are (the exponentials ``exp(-r t)`` on a bounded range of ``r t`` are
+    nearly dependent), so ``A = F Z`` with ``Z`` the leading right singular vectors of ``F``
+    turns ``(V_S^T V_S) o K`` into a sum of ``r`` rank-``k`` terms:
+    ``G_hat s = sum_j a_j o V_S^T V_S (a_j o s)`` -- ``2 r`` transforms per product instead of
+    the sweeps' ``2 (M + 1)``.
+
+    Parameters
+    ----------
+    rates : (..., N) eigenvalues of L (1/s, >= 0), float64 recommended.
+    M, h : samples ``t_m = m h``, m = 0..M (SPEC §2).
+    tol : truncation, relative: ``||K - A A^T||_2 <= tol ||K||_2`` (default: the dtype's eps,
+        i.e. the rounding of K itself).
+
+    Returns
+    -------
+    (A, err): A (..., N, r); ``err`` a float bounding ``||K - A A^T||_2`` (seconds):
+    ``||R||_F^2`` with ``R = F (I - Z Z^T)`` evaluated at every rate (rigorous), plus the
+    rounding of ``A A^T``, ``8 (M + 1 + r)^(1/2) eps ||K||``.
+
+    Z comes from the SVD of F at (at most :data:`_BASIS_RATES`) rates spread over the sorted
+    distinct values; the bound ``err`` is then checked on all of them, and the basis grows
+    until it holds.
+    """
+    eps = torch.finfo(rates.dtype).eps
+    tol = eps if tol is None else float(tol)
+    flat = rates.reshape(-1).clamp_min(0.0)
+    uniq, counts = torch.unique(flat, return_counts=True)
+    if uniq.numel() > _BASIS_RATES:  # the basis from spread-out rates; checked on all below
+        pick = torch.linspace(0, uniq.numel() - 1, _BASIS_RATES, device=uniq.device).round().long()
+        sample = uniq[pick.unique()]
+    else:
+        sample = uniq
+    _, s, Vh = torch.linalg.svd(_exp_rows(sample, M, h), full_matrices=False)
+    top = float(s[0]) ** 2  # <= ||K||_2
+    # Truncate where the discarded part of K (s_j^2 summed, times the rates) is below tol ||K||.
+    tail = torch.flip(torch.cumsum(torch.flip(s * s, [0]), 0), [0])  # tail[j] = sum_{i>=j} s_i^2
+    need = (tail * max(1.0, uniq.numel() / sample.numel()) > tol * top).sum()
+    r = int(min(s.numel(), max(1, int(need))))
+    while True:
+        Z = Vh[:r].T  # (M + 1, r)
+        err = 0.0  # ||R||_F^2 over every rate, repeats counted
+        step = max(1, _TIME_CHUNK // (M + 1))
+        for lo in range(0, uniq.numel(), step):
+            F = _exp_rows(uniq[lo:lo + step], M, h)
+            R = F - (F @ Z) @ Z.T
+            c = counts[lo:lo + step].to(F.dtype)
+            err += float(((R * R).sum(-1) * c).sum())
+        if err <= tol * top or r == s.numel():
+            break
+        r = min(s.numel(), r + max(2, r // 4))
+    # A for every rate (repeats included), in chunks over the rates.
+    out = torch.empty(flat.numel(), r, dtype=rates.dtype, device=rates.device)
+    step = max(1, _TIME_CHUNK // (M + 1))
+    for lo in range(0, flat.numel(), step):
+        out[lo:lo + step] = _exp_rows(flat[lo:lo + step], M, h) @ Z
+    # ||K|| <= ||A||^2 + ||R||^2; plus the rounding of A A^T (inner products of length M + 1,
+    # the same model as the solvers' certificates).
+    knorm = float(torch.linalg.matrix_norm(out.T @ out, 2)) + err
+    return out.reshape(*rates.shape, r), err + 8 * math.sqrt(M + 1 + r) * eps * knorm
