@@ -401,7 +401,7 @@ LOWRANK_CASES = {
 }
 
 
-@functools.lru_cache(maxsize=None)  # one observer per case: its forms are built once
+@functools.cache  # one observer per case: its forms are built once
 def _lowrank_case(name, fields=4, sigma=0.01):
     make, acc, prop = LOWRANK_CASES[name]
     net = make()
@@ -460,7 +460,7 @@ def test_lowrank_route_warns_when_the_basis_cap_stops_it(monkeypatch):
 
 
 def test_routes_auto_policy_and_refusals(monkeypatch):
-    import torchfield.noise as noise
+    from torchfield import noise
 
     grid_rows = tf.Observer(tf.grid(6), tf.grid(6).first(12), T=2.0)
     scattered = tf.Observer(tf.grid(6), [0, 7, 20], T=2.0)
@@ -478,7 +478,7 @@ def test_routes_auto_policy_and_refusals(monkeypatch):
 
 
 def test_reconstruct_with_a_rule_beyond_the_matrix_limit(monkeypatch):
-    import torchfield.noise as noise
+    from torchfield import noise
 
     _net, obs, y, _ = _lowrank_case("grid-kernel")
     ref = tf.reconstruct(obs, y, lam="gcv")

@@ -170,7 +170,7 @@ def test_reconstruct_runs_under_inference_mode():
 
 
 def test_auto_uses_the_kernel_form_beyond_the_matrix_limit(monkeypatch):
-    import torchfield.normal as normal
+    from torchfield import normal
 
     obs = tf.Observer(tf.grid(6), [0, 7, 20], T=2.0)
     monkeypatch.setattr(normal, "MATRIX_MAX_N", 16)

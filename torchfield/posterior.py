@@ -36,8 +36,19 @@ from statistics import NormalDist
 
 import torch
 
-from .noise import (LOWRANK_TOL, RULES, LamChoice, _check_sigma, _check_unmet, _data, _project,
-                    choose_lam, lowrank_gram, resolve_route, spectral_data)
+from .noise import (
+    LOWRANK_TOL,
+    RULES,
+    LamChoice,
+    _check_sigma,
+    _check_unmet,
+    _data,
+    _project,
+    choose_lam,
+    lowrank_gram,
+    resolve_route,
+    spectral_data,
+)
 from .normal.lowrank import LowRankBasis, std_factor
 from .observer import Observer, check_number
 
