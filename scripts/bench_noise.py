@@ -3,15 +3,18 @@
 Two accessible sets: the first 250 robots (5 whole rows -> the "rows" form of G) and every
 10th robot (250 robots, not whole rows -> the "modal" form). For B fields it times
 
-* the data sweep: ``b0 = sum_m w_m exp(-L t_m) C^T y_m`` for every field (one adjoint sweep
-  per field, shared by any solver: a direct solve needs it too);
+* the data part (``spectral_data``): ``b0 = sum_m w_m exp(-L t_m) C^T y_m`` for every field
+  (the propagator's closed-form time sums), its projection on G's eigenbasis and the weighted
+  data norm, shared by any solver (a direct solve needs ``b0`` too);
 * the selection: curves on the default grid (81 lam) and the refinement, from the spectrum;
-* choose_lam end to end (= data sweep + selection, eigendecomposition cached);
+* choose_lam end to end (= data part + selection, eigendecomposition cached);
+* ``tf.reconstruct`` of the same B fields at a fixed lam (direct, certified) and with
+  ``lam="gcv"`` (choose, then solve each field at its lam);
 
 beside one direct solve of one field (``tf.reconstruct(..., method="direct")``, G's factor
-cached) and the exact posterior std (checked against a dense inverse). B = 4096: the
-selection stage only, on the 256 fields' spectral data tiled 16 times (the data sweep is
-linear in B; its per-field cost is the B = 256 row's).
+cached) and the exact posterior std (checked against a dense inverse). The last column
+divides by the fixed-lam reconstruct of the same B fields: what choosing lam costs over
+solving. B = 4096: the selection stage only, on the 256 fields' spectral data tiled 16 times.
 
     python scripts/bench_noise.py [--repeat 3] [--out docs/bench_noise.txt]
 """
@@ -53,8 +56,10 @@ def main():
     sets = {"rows": net.first(N // 10), "modal": torch.arange(0, N, 10)}
     lines = [f"# bench_noise: grid({args.l}) N = {N}, k = {N // 10}, T = 50 s, 10 Hz, float64, "
              f"1 thread, best of {args.repeat}; torch {torch.__version__}, {platform.machine()}",
-             "| form | what | B | seconds | per field (ms) | / direct solve of 1 field |",
-             "| --- | --- | ---: | ---: | ---: | ---: |"]
+             "| form | what | B | seconds | per field (ms) | / direct solve of 1 field | "
+             "/ fixed-lam reconstruct of the same B fields |",
+             "| --- | --- | ---: | ---: | ---: | ---: | ---: |"]
+    same = {}
     for name, acc in sets.items():
         obs = tf.Observer(net, acc, T=50.0, rate=10.0)
         gen = torch.Generator().manual_seed(0)
@@ -76,9 +81,14 @@ def main():
             t_sel, _ = best_of(lambda: select_lam(obs, name, g, beta, r0sq, lead, "gcv", None, None, 1.0),
                                args.repeat)
             t_all, _c = best_of(lambda: choose_lam(obs, y, rule="gcv"), args.repeat)
+            t_fixed, _ = best_of(lambda: tf.reconstruct(obs, y, lam=1e-3, method="direct"), args.repeat)
+            t_rule, _ = best_of(lambda: tf.reconstruct(obs, y, lam="gcv"), args.repeat)
             rows += [(name, "data sweep (spectral_data)", B, t_sweep),
                      (name, "selection (gcv, 81 lam + refinement)", B, t_sel),
-                     (name, "choose_lam end to end (gcv)", B, t_all)]
+                     (name, "choose_lam end to end (gcv)", B, t_all),
+                     (name, "reconstruct, fixed lam (direct)", B, t_fixed),
+                     (name, "reconstruct, lam='gcv'", B, t_rule)]
+            same[(name, B)] = t_fixed
         _, g, beta, r0sq, _, lead = spectral_data(obs, y256)
         beta4k, r4k = beta.repeat(1, 16, 1), r0sq.repeat(1, 16)
         from torchfield.observer import _Lead
@@ -97,8 +107,10 @@ def main():
         err = float(((post.std - ref).abs() / ref).max())
         for form, what, B, t in rows:
             per = "" if B in ("-",) else f"{1e3 * t / B:.3g}"
-            lines.append(f"| {form} | {what} | {B} | {t:.4g} | {per} | {t / t_direct:.3g} |")
-        lines.append(f"| {name} | posterior std vs dense inverse: max rel. error {err:.1e} | | | | |")
+            fixed = same.get((form, B))
+            rel = "" if fixed is None else f"{t / fixed:.3g}"
+            lines.append(f"| {form} | {what} | {B} | {t:.4g} | {per} | {t / t_direct:.3g} | {rel} |")
+        lines.append(f"| {name} | posterior std vs dense inverse: max rel. error {err:.1e} | | | | | |")
     text = "\n".join(lines)
     print(text)
     if args.out:

@@ -315,3 +315,177 @@ def test_non_modal_propagators_keep_the_sweep(prop):
     y3 = torch.randn(1, 2, obs.M + 1, obs.k, dtype=torch.float64)
     assert obs.propagator.weighted_time_sum(y3, obs.weights) is None
     assert torch.equal(obs.data_rhs(y3), _sweep_rhs(obs, y3))
+
+
+# ------------------------------------------- the reads y_m = C exp(-L t_m) x0 by time_reads
+# Observer.forward takes the propagator's time_reads (the transpose of weighted_time_sum: the
+# same routes and chunks) where it has one; the block sweep (forward_block) is the reference.
+def _sweep_reads(obs, x3):
+    P = obs.propagator
+    c, s, out, m = P.block_size(x3.shape[1]), P.encode(x3), [], 0
+    while m <= obs.M:
+        reads, s = P.forward_block(s, min(c, obs.M + 1 - m))
+        out.append(reads)
+        m += reads.shape[2]
+    return torch.cat(out, 2)
+
+
+def _budget(monkeypatch, elements):
+    import torchfield.propagators as tp
+
+    if elements is not None:
+        monkeypatch.setattr(tp, "RHS_ELEMENTS", elements)
+        monkeypatch.setattr(tp, "RHS_CACHE_ELEMENTS", elements)
+
+
+@pytest.mark.parametrize("B", [1, 5])
+@pytest.mark.parametrize("case", RHS_CASES, ids=lambda c: f"{c[0].name}-{c[2]}-{c[3]}")
+@pytest.mark.parametrize("budget", [None, 200, 700, 1100])
+def test_time_reads_equal_the_forward_sweep(case, B, budget, monkeypatch):
+    """The reads of every sample from the GEMM routes equal the block sweep to rounding, with
+    chunks over fields and samples that do not divide B or M + 1 = 38 at the small budgets."""
+    net, acc, prop, layout = case
+    _budget(monkeypatch, budget)
+    obs = tf.Observer(net, torch.tensor(acc), T=3.7, rate=10.0, propagator=prop)
+    lines = getattr(obs.propagator, "_lines", None)
+    assert (lines.axis if lines is not None else None) == layout
+    x3 = torch.randn(1, B, net.n, dtype=torch.float64)
+    ref = _sweep_reads(obs, x3)
+    y = obs.propagator.time_reads(obs.propagator.encode(x3), obs.M)
+    assert y is not None and y.shape == (1, B, obs.M + 1, obs.k)
+    assert _rel(y, ref) <= 1e-12
+    assert _rel(obs.forward(x3), ref) <= 1e-12
+    # the transpose of weighted_time_sum: <y(x), r> = <x, b(r)> with unit weights
+    r = torch.randn_like(ref)
+    b = obs.propagator.decode(obs.propagator.weighted_time_sum(r, torch.ones(obs.M + 1, dtype=r.dtype)))
+    lhs, rhs = float((y * r).sum()), float((x3 * b).sum())
+    assert abs(lhs - rhs) <= 1e-12 * (y.abs() * r.abs()).sum()
+
+
+def test_small_budgets_give_chunks_that_divide_neither_the_fields_nor_the_samples(monkeypatch):
+    """The budgets of test_time_reads_equal_the_forward_sweep do cut ragged chunks."""
+    _budget(monkeypatch, 200)
+    P = tf.Observer(tf.grid(6, 5), torch.tensor([2, 11, 23]), T=3.7, propagator="eigh").propagator
+    chunks = {(b0, b1, m0, m1) for b0, b1, m0, m1, _ in P._modal_plan(5, 38)}
+    assert {(b0, b1) for b0, b1, _, _ in chunks} == {(0, 2), (2, 4), (4, 5)}
+    assert {(m0, m1) for *_, m0, m1 in chunks} == {(m, min(38, m + 6)) for m in range(0, 38, 6)}
+    _budget(monkeypatch, 1100)  # lines of width 14: all 38 samples, 2 fields a chunk
+    P = tf.Observer(tf.grid(7, 5), torch.arange(14), T=3.7, propagator="spectral").propagator
+    assert {(b0, b1) for _, b0, b1, *_ in P._line_plan(5, 38, "cpu")} == {(0, 2), (2, 4), (4, 5)}
+    _budget(monkeypatch, 300)  # 21 samples a chunk, one field
+    assert {(m0, m1) for _, _, _, m0, m1, *_ in P._line_plan(5, 38, "cpu")} == {(0, 21), (21, 38)}
+
+
+@pytest.mark.parametrize("budget", [None, 500])
+def test_time_reads_for_topology_batches_with_different_accessible_sets(budget, monkeypatch):
+    _budget(monkeypatch, budget)
+    net = tf.grid(6, 5)
+    acc = torch.stack([torch.arange(12),                                   # 2 whole rows
+                       torch.tensor([0, 6, 12, 18, 24, 1, 7, 13, 19, 25, 2, 3]),  # 3 columns + 2
+                       torch.randperm(30, generator=torch.Generator().manual_seed(3))[:12]])
+    obs = tf.Observer([net] * 3, acc, T=2.3, rate=10.0, propagator="spectral")
+    assert obs.propagator._lines is not None
+    chains = tf.Observer([tf.chain(30)] * 3, torch.stack([torch.arange(4), torch.arange(10, 14),
+                                                          torch.tensor([0, 9, 17, 29])]),
+                         T=2.3, propagator="spectral")  # one spectrum, broadcast over G
+    assert chains.propagator._lines is None and chains.propagator.lam.stride(0) == 0
+    graphs = [tf.random_geometric(25, 0.4, seed=s) for s in range(3)]
+    acc_e = torch.stack([torch.arange(5), torch.arange(10, 15), torch.tensor([0, 3, 9, 16, 24])])
+    obs_e = tf.Observer(graphs, acc_e, T=2.3, rate=10.0, propagator="eigh")
+    for o in (obs, chains, obs_e):
+        x3 = torch.randn(3, 7, o.n, dtype=torch.float64)
+        ref = _sweep_reads(o, x3)
+        assert o.propagator.time_reads(o.propagator.encode(x3), o.M) is not None
+        assert _rel(o.forward(x3), ref) <= 1e-12
+        for g in range(3):  # and each topology alone, through select()
+            assert _rel(o.select(g).forward(x3[g : g + 1]), ref[g : g + 1]) <= 1e-12
+
+
+@pytest.mark.parametrize("net,acc,prop", [(tf.grid(4, 3), [4, 5, 6, 7], "spectral"),    # a row
+                                          (tf.grid(4, 3), [1, 6, 11, 5], "spectral"),   # scattered
+                                          (tf.grid(5, 3), [0, 5, 10, 2, 12], "spectral"),  # columns
+                                          (tf.torus(3, 4), [0, 3, 6, 9], "spectral"),
+                                          (tf.chain(9), [8, 0, 4], "spectral"),
+                                          (tf.random_geometric(12, 0.5, seed=1), [3, 7], "eigh")],
+                         ids=str)
+def test_time_reads_match_dense_scipy_expm(net, acc, prop):
+    """Independent reference: y_m = C expm(-L t_m) x0 with scipy, in float64."""
+    T, rate = 1.7, 10.0
+    obs = tf.Observer(net, torch.tensor(acc), T=T, rate=rate, propagator=prop)
+    assert obs.propagator.time_reads(obs.propagator.encode(torch.zeros(1, 1, net.n,
+                                                                       dtype=torch.float64)), obs.M) is not None
+    x0 = np.random.default_rng(0).standard_normal((2, net.n))
+    ref = dense_series(net.dense_laplacian().numpy(), np.array(acc), x0, T, rate)
+    y = obs.observe(torch.tensor(x0)).numpy()
+    np.testing.assert_allclose(y, ref, rtol=0, atol=1e-13 * np.abs(ref).max())
+
+
+@pytest.mark.parametrize("prop,acc,layout", [("spectral", list(range(16)), "rows"),  # in order
+                                             ("spectral", [1, 3, 6, 17, 20, 22], "rows"),  # scattered
+                                             ("spectral", list(range(0, 64, 8)), "cols"),
+                                             ("spectral", [0, 9, 19, 33, 50], None),
+                                             ("eigh", [0, 9, 19, 33, 50], None)])
+@pytest.mark.parametrize("budget", [None, 300])
+def test_time_reads_float32_autograd_and_inference(prop, acc, layout, budget, monkeypatch):
+    _budget(monkeypatch, budget)
+    net = tf.grid(8)
+    obs = tf.Observer(net, torch.tensor(acc), T=5.0, propagator=prop)
+    lines = getattr(obs.propagator, "_lines", None)
+    assert (lines.axis if lines is not None else None) == layout
+    x3 = torch.randn(1, 3, net.n, dtype=torch.float64)
+    y64 = obs.forward(x3)
+    assert _rel(y64, _sweep_reads(obs, x3)) <= 1e-12
+    y32 = obs.astype(torch.float32).forward(x3.float())
+    assert y32.dtype == torch.float32 and _rel(y32.double(), y64) <= 1e-5
+    # The gradient through forward is the adjoint: autograd's equals obs.adjoint, and the
+    # taped and untaped routes agree.
+    r = torch.randn_like(y64)
+    x = x3.clone().requires_grad_(True)
+    y = obs.forward(x)
+    assert y.requires_grad and _rel(y, y64) <= 1e-15
+    (g,) = torch.autograd.grad((y * r).sum(), x)
+    adj = obs.adjoint(r)
+    assert _rel(g, adj) <= 1e-12
+    assert abs(float((y64 * r).sum() - (x3 * adj).sum())) <= 1e-12 * float((y64 * r).abs().sum())
+    # observe(adjoint=False) (autograd through forward) and observe(adjoint=True) agree
+    grads = []
+    for adjoint in (False, True):
+        xo = x3[0].clone().requires_grad_(True)
+        (gx,) = torch.autograd.grad((obs.observe(xo, adjoint=adjoint) * r[0]).sum(), xo)
+        grads.append(gx)
+    assert _rel(grads[0], grads[1]) <= 1e-12
+    # J through forward: autograd's gradient equals the hand adjoint's
+    yd = obs.observe(torch.randn(net.n, dtype=torch.float64))
+    xj = torch.randn(net.n, dtype=torch.float64)
+    gj = []
+    for adjoint in (False, True):
+        xo = xj.clone().requires_grad_(True)
+        (gx,) = torch.autograd.grad(obs.objective(xo, yd, 1e-3, adjoint=adjoint), xo)
+        gj.append(gx)
+    assert _rel(gj[0], gj[1]) <= 1e-12 and _rel(gj[1], obs.gradient(xj, yd, 1e-3)) <= 1e-12
+    # Under inference_mode / no_grad, with caches first built there, then used on a tape.
+    fresh = tf.Observer(net, torch.tensor(acc), T=5.0, propagator=prop)
+    with torch.inference_mode():
+        assert _rel(fresh.forward(x3.clone()), y64) <= 1e-15
+    with torch.no_grad():
+        assert _rel(fresh.forward(x), y64) <= 1e-15
+    (g2,) = torch.autograd.grad((fresh.forward(x) * r).sum(), x)
+    assert _rel(g2, adj) <= 1e-12
+
+
+def test_time_reads_many_fields():
+    """A large batch (many field chunks at the default budgets) on the lines and modal routes."""
+    net = tf.grid(10)
+    for acc in (torch.arange(0, 100, 10), torch.tensor([3, 17, 42, 58, 71, 99])):
+        obs = tf.Observer(net, acc, T=4.1, propagator="spectral")
+        x3 = torch.randn(1, 300, net.n, dtype=torch.float64)
+        assert _rel(obs.forward(x3), _sweep_reads(obs, x3)) <= 1e-12
+
+
+@pytest.mark.parametrize("prop", ["expm", "chebyshev", "rk4"])
+def test_non_modal_propagators_keep_the_forward_sweep(prop):
+    kw = {"tol": 1e-6} if prop == "rk4" else {}
+    obs = tf.Observer(tf.grid(5), [0, 1, 2], T=2.0, propagator=prop, **kw)
+    x3 = torch.randn(1, 2, obs.n, dtype=torch.float64)
+    assert obs.propagator.time_reads(obs.propagator.encode(x3), obs.M) is None
+    assert torch.equal(obs.forward(x3), _sweep_reads(obs, x3))

@@ -66,8 +66,9 @@ LOWRANK_TOL = 1e-2
 LAM_RANGE = (1e-14, 1e2)
 #: Default grid density (points per decade).
 PER_DECADE = 5
-#: Iterations of the refinement (golden section shrinks the bracket by 0.618 per step).
-REFINE_STEPS = 40
+#: Iterations of the refinement: golden section shrinks the bracket (0.8 decades) by 0.618 per
+#: step, to ~1e-5 in log lam after 26, well below the flatness of any curve at its optimum.
+REFINE_STEPS = 26
 
 _F64 = torch.float64
 #: Elements of the (fields x lam x N) temporaries formed at once.
@@ -314,8 +315,8 @@ def _data(obs: Observer, y, prior, ne):
             r0 = y3 - obs.forward(p3)
         else:
             r0 = y3
-        w = obs.weights.to(_F64)
-        r0sq = (r0.to(_F64) ** 2 * w[:, None]).sum((-2, -1))
+        r0 = r0.to(_F64)
+        r0sq = ((r0 * r0).sum(-1) * obs.weights.to(_F64)).sum(-1)  # sensors first: half the passes
     return b, r0sq, p3, lead
 
 
@@ -475,7 +476,12 @@ def _choose_lowrank(obs, y, prior, rule, sigma, grid, tau, unmet, tol) -> LamCho
                     break
             if lr.rank >= lr.cap:
                 break
-            lr.grow(target_gap=lr.gap / 10)
+            # Aim at the rule's choice on every candidate (G_r's curves below the floor are a
+            # good guide, not a certificate), so that one more round usually suffices; at
+            # least a tenfold smaller gap per round.
+            guess = select_lam(obs, "lowrank", g, beta, r0sq, lead, rule, sigma, grid, tau,
+                               unmet=unmet).lam.reshape(lr.G, -1).amin(-1).to(lr.gap)
+            lr.grow(target_gap=torch.minimum(lr.gap / 10, 0.5 * tol * guess))
     if choice is None:
         raise ValueError(f"no candidate lam is resolved by the rank-{lr.rank} Gramian (it resolves "
                          f"lam >= {float(floor.max()):.3g} at lowrank_tol = {tol:g}): give larger "
@@ -594,7 +600,7 @@ def select_lam(obs, form, g, beta, r0sq, lead, rule, sigma, grid, tau, unmet="gc
                 lm = s.exp()[..., None]
                 return (sp.rho(lm, sp.field_sums(lm, (1, 2), ()) ) - target)[..., 0]
 
-            root = _bisect(f, lo, hi, REFINE_STEPS + 12)
+            root = _bisect(f, lo, hi, REFINE_STEPS + 14)  # halving: 2^-40 of 0.2 decades
             lam = torch.where(inside, root.exp(), lam)
         else:
             lo, hi = ll[(best - 1).clamp_min(0)], ll[(best + 1).clamp_max(n - 1)]

@@ -119,6 +119,10 @@ def _as_real(t, what: str, dtype, device) -> torch.Tensor:
 
 
 def _check_finite(t: torch.Tensor, what: str):
+    # A finite sum proves every entry finite (a NaN or an inf would propagate) and costs a tenth
+    # of isfinite's pass over a large series; only a non-finite sum (or overflow) is examined.
+    if t.numel() and bool(torch.isfinite(t.sum())):
+        return
     if not torch.isfinite(t).all():
         bad = (~torch.isfinite(t)).sum().item()
         raise ValueError(f"{what} contains {bad} NaN or inf value(s)")
@@ -261,10 +265,19 @@ class Observer:
 
     # --------------------------------------------------------------- core sweeps
     def forward(self, x3: torch.Tensor) -> torch.Tensor:
-        """(G, B, N) -> (G, B, M+1, k): the accessible time series, in blocks of samples."""
+        """(G, B, N) -> (G, B, M+1, k): the accessible time series ``C exp(-L t_m) x0``.
+
+        By the propagator's :meth:`~torchfield.propagators.Propagator.time_reads` where it has
+        one (the exact spectral propagators: every sample at once in a few GEMMs, the transpose
+        of the route :meth:`data_rhs` takes), else the forward sweep in blocks of samples; the
+        two agree to rounding. Plain torch ops either way: autograd differentiates through it."""
         P = self.propagator
+        s = P.encode(x3)
+        y = P.time_reads(s, self.M)
+        if y is not None:
+            return y
         c = P.block_size(x3.shape[1])
-        s, out, m = P.encode(x3), [], 0
+        out, m = [], 0
         while m <= self.M:
             reads, s = P.forward_block(s, min(c, self.M + 1 - m))
             out.append(reads)

@@ -14,7 +14,9 @@ robots and ``B`` fields per topology, and offers:
   ``modal_gramian(M)`` the same in the state's (modal) coordinates, cheaper to form.
 - ``weighted_time_sum(y, w)``: the state of ``sum_m w_m exp(-L t_m) C^T y_m`` (the data
   part of the normal equations, SPEC §3) by a few large matrix products where the propagator
-  knows the spectrum, else ``None`` (the Observer then runs the adjoint sweep).
+  knows the spectrum, else ``None`` (the Observer then runs the adjoint sweep);
+  ``time_reads(s, M)`` its transpose, the reads ``C exp(-L t_m) x`` of every sample
+  ``m = 0..M`` at once (else ``None``: the Observer steps the forward sweep).
 
 The registry (:data:`PROPAGATORS`, :func:`make_propagator`):
 
@@ -109,13 +111,56 @@ BLOCK_ELEMENTS = 1 << 22
 #: Cached operators (block powers, read columns, the modal Gramian) kept per propagator.
 _CACHE_ENTRIES = 8
 
-#: Elements of the largest temporary that :meth:`Propagator.weighted_time_sum` may hold at once
-#: (per chunk of fields and samples; 2^22 is 32 MiB in float64).
+#: Elements of the largest temporary that :meth:`Propagator.weighted_time_sum` and
+#: :meth:`Propagator.time_reads` may hold at once (per chunk of fields and samples; 2^22 is
+#: 32 MiB in float64).
 RHS_ELEMENTS = 1 << 22
 
-#: On CPU the lattice route of :meth:`LatticePropagator.weighted_time_sum` works on chunks of
-#: series of about this many elements, which stay in cache (its passes are memory-bound).
+#: On CPU the lattice routes of :meth:`LatticePropagator.weighted_time_sum` and
+#: :meth:`LatticePropagator.time_reads` work on chunks of series of about this many elements,
+#: which stay in cache (their passes are memory-bound).
 RHS_CACHE_ELEMENTS = 1 << 18
+
+
+# Shared by the two directions of the time products (weighted_time_sum and its transpose
+# time_reads): the chunks, the decay factors and the assembly of the (G, B, M+1, k) reads.
+def _spans(n: int, c: int) -> list[tuple[int, int]]:
+    """``range(n)`` in consecutive ``(start, stop)`` chunks of at most ``c``."""
+    return [(a, min(n, a + c)) for a in range(0, n, c)]
+
+
+def _decay(lam: torch.Tensor, m0: int, m1: int, h: float, weights=None) -> torch.Tensor:
+    """``[w_m] exp(-lam_n t_m)`` for ``t_m = m h``, ``m0 <= m < m1``: (..., c, N) for lam (..., N)."""
+    t = torch.arange(m0, m1, dtype=lam.dtype, device=lam.device) * h
+    E = torch.exp(-t[:, None] * lam[..., None, :])
+    return E if weights is None else E * weights[m0:m1, None]
+
+
+class _Tiles:
+    """The reads (G, B, M+1, k) of :meth:`Propagator.time_reads`, put together from tiles
+    (g, b, c, k) at offsets (g0, b0, m0). Where autograd records nothing they are written into
+    one preallocated tensor; on a tape they are concatenated instead (each in-place slice copy
+    would clone the whole gradient once per tile in the backward pass)."""
+
+    def __init__(self, shape, like: torch.Tensor):
+        self.taped = torch.is_grad_enabled() and like.requires_grad
+        self.out = None if self.taped else torch.empty(shape, dtype=like.dtype, device=like.device)
+        self.tiles: dict = {}
+
+    def put(self, g0: int, b0: int, m0: int, tile: torch.Tensor):
+        if self.taped:
+            self.tiles.setdefault(g0, {}).setdefault(b0, {})[m0] = tile
+        else:
+            g, b, c, _ = tile.shape
+            self.out[g0:g0 + g, b0:b0 + b, m0:m0 + c] = tile
+
+    def result(self) -> torch.Tensor:
+        if not self.taped:
+            return self.out
+        cat = lambda parts, dim: parts[0] if len(parts) == 1 else torch.cat(parts, dim)
+        return cat([cat([cat([t for _, t in sorted(by_m.items())], 2)
+                         for _, by_m in sorted(by_b.items())], 1)
+                    for _, by_b in sorted(self.tiles.items())], 0)
 
 
 class Propagator:
@@ -187,6 +232,14 @@ class Propagator:
         weights (SPEC §3). Propagators that know their spectrum contract time and sensors with
         matrix products instead of stepping one sample at a time; None means "no such route":
         the caller runs the adjoint sweep, which gives the same sum."""
+        return None
+
+    def time_reads(self, s: torch.Tensor, M: int) -> torch.Tensor | None:
+        """The reads ``y_m = C exp(-L t_m) x`` (G, B, M+1, k) of the state ``s = encode(x)``, or None.
+
+        The transpose of :meth:`weighted_time_sum` (with unit weights): the same routes and
+        chunks, run the other way. None means "no such route": the caller runs the forward
+        sweep (:meth:`forward_block`), which gives the same reads."""
         return None
 
     def _cached(self, key, build):
@@ -479,6 +532,21 @@ class _ModalPropagator(Propagator):
         acc = (self.scatter(q) * P[:, :, :c]).sum(2)
         return acc if p is None else acc + p * P[:, :, c]
 
+    def _modal_plan(self, B: int, T1: int, weights=None):
+        """The chunks of the general modal route, shared by both directions: yields
+        ``(b0, b1, m0, m1, E)`` over chunks of fields and samples (samples outer), with
+        ``E = [w_m] exp(-lambda_n t_m)`` of shape (G|1, c, N) (one spectrum for a lattice batch).
+
+        A chunk's temporaries, (G, cb, k, N) and (G, cb, k, c), stay within :data:`RHS_ELEMENTS`."""
+        lam = self.lam[:1] if self.lam.stride(0) == 0 else self.lam  # a lattice batch: one spectrum
+        G, k, n = self.G, self.k, self.n
+        cb = max(1, min(B, RHS_ELEMENTS // (G * k * n)))
+        ct = max(1, min(T1, RHS_ELEMENTS // max(lam.shape[0] * n, G * cb * k)))
+        for m0, m1 in _spans(T1, ct):
+            E = _decay(lam, m0, m1, self.h, weights)
+            for b0, b1 in _spans(B, cb):
+                yield b0, b1, m0, m1, E
+
     def weighted_time_sum(self, y3, weights):
         """``V^T sum_m w_m exp(-L t_m) C^T y_m`` in modal coordinates (G, B, N) (SPEC §3).
 
@@ -487,26 +555,37 @@ class _ModalPropagator(Propagator):
         topology and chunk of c samples, then an elementwise product with ``C V`` summed over
         the k sensors. The same ~k (M+1) N multiply-adds per field as the sweep's scatters, in
         large GEMMs instead of M+1 small transforms; exact (no low-rank shortcut in time).
-        Temporaries are chunked over fields and samples to at most :data:`RHS_ELEMENTS`.
-        Plain torch ops: differentiable in ``y3``, any device and dtype.
+        Temporaries are chunked over fields and samples to at most :data:`RHS_ELEMENTS`
+        (:meth:`_modal_plan`). Plain torch ops: differentiable in ``y3``, any device and dtype.
         """
-        G, B, T1, k = y3.shape
         Vc = self._cached("modes", self.accessible_modes)[:, None]  # (G, 1, k, N)
-        lam = self.lam[:1] if self.lam.stride(0) == 0 else self.lam  # a lattice batch: one spectrum
-        n = self.n
-        cb = max(1, min(B, RHS_ELEMENTS // (G * k * n)))  # P is (G, cb, k, N)
-        ct = max(1, min(T1, RHS_ELEMENTS // max(lam.shape[0] * n, G * cb * k)))  # E, y chunk
-        starts = range(0, B, cb)
-        out = [None] * len(starts)
-        for m0 in range(0, T1, ct):
-            m1 = min(T1, m0 + ct)
-            t = torch.arange(m0, m1, dtype=self.dtype, device=self.device) * self.h
-            E = torch.exp(-t[:, None] * lam[:, None, :]) * weights[m0:m1, None]  # (G|1, c, N)
-            for i, b0 in enumerate(starts):
-                P = torch.matmul(y3[:, b0:b0 + cb, m0:m1].transpose(-1, -2), E[:, None])
-                term = P.mul_(Vc).sum(-2)  # (G, cb, N); in place: the product keeps no output
-                out[i] = term if out[i] is None else out[i] + term
-        return out[0] if len(out) == 1 else torch.cat(out, 1)
+        sums = {}
+        for b0, b1, m0, m1, E in self._modal_plan(y3.shape[1], y3.shape[2], weights):
+            P = torch.matmul(y3[:, b0:b1, m0:m1].transpose(-1, -2), E[:, None])
+            term = P.mul_(Vc).sum(-2)  # (G, cb, N); in place: the product keeps no output
+            sums[b0] = term if b0 not in sums else sums[b0] + term
+        parts = [sums[b0] for b0 in sorted(sums)]
+        return parts[0] if len(parts) == 1 else torch.cat(parts, 1)
+
+    def time_reads(self, s, M):
+        """The reads ``y_m = C V diag(exp(-lambda t_m)) s`` (G, B, M+1, k), the transpose of
+        :meth:`weighted_time_sum`: ``y_m[i] = sum_n V[acc_i, n] exp(-lambda_n t_m) s_n``.
+
+        Per chunk of fields and samples, ``Q = s o (C V)`` (G, cb, k, N) and one
+        (cb k x N) @ (N x c) product with ``exp(-lambda_n t_m)``: the ~k (M+1) N multiply-adds
+        per field of the sweep's reads, in large GEMMs; exact. Same chunks as
+        :meth:`weighted_time_sum` (:meth:`_modal_plan`). Plain torch ops: differentiable in
+        ``s``, any device and dtype.
+        """
+        G, B, n = s.shape
+        k = self.k
+        Vc = self._cached("modes", self.accessible_modes)[:, None]  # (G, 1, k, N)
+        out = _Tiles((G, B, M + 1, k), s)
+        for b0, b1, m0, m1, E in self._modal_plan(B, M + 1):
+            Q = s[:, b0:b1, None, :] * Vc  # (G, cb, k, N)
+            Y = torch.matmul(Q.reshape(G, -1, n), E.transpose(-1, -2))  # (G, cb k, c)
+            out.put(0, b0, m0, Y.reshape(G, b1 - b0, k, m1 - m0).transpose(-1, -2))
+        return out.result()
 
     def accessible_modes(self) -> torch.Tensor:
         """Rows of V at the accessible robots in modal coordinates, ``C V`` of shape (G, k, N)."""
@@ -615,12 +694,41 @@ class _Lines:
     def select(self, g: int) -> _Lines:
         return replace(self, slots=self.slots[g : g + 1], U_other=self.U_other[g : g + 1])
 
+    @property
+    def width(self) -> int:
+        """Length of the occupied lines' array, ``L l_line``."""
+        return self.U_other.shape[1] * self.U_line.shape[0]
+
+    def fill(self, g: int, D: torch.Tensor) -> torch.Tensor:
+        """Reads (..., k) of topology g into the occupied lines' array (..., L l_line), zero-filled."""
+        if self.in_order:
+            return D
+        Z = torch.zeros(*D.shape[:-1], self.width, dtype=D.dtype, device=D.device)
+        return Z.scatter_(-1, self.slots[g].expand(D.shape), D)
+
+    def pick(self, g: int, Y: torch.Tensor) -> torch.Tensor:
+        """The transpose of :meth:`fill`: the sensors' entries (..., k) of a lines' array (..., L l_line)."""
+        if self.in_order:
+            return Y
+        return torch.gather(Y, -1, self.slots[g].expand(*Y.shape[:-1], self.slots.shape[1]))
+
+    def factors(self, g: int, m0: int, m1: int, h: float, weights=None):
+        """The separable decay of samples ``m0 <= m < m1`` for topology g:
+        ``W[m, 0, a] = exp(-mu_a t_m)`` (c, 1, l_line) along the lines and
+        ``F[b, (m, r)] = [w_m] exp(-nu_b t_m) U_other[r, b]`` (l_other, c L) across them."""
+        W = _decay(self.lam_line, m0, m1, h)[:, None, :]
+        E = _decay(self.lam_other, m0, m1, h, weights).T  # (l_other, c)
+        F = (E[:, :, None] * self.U_other[g].T[:, None, :]).reshape(E.shape[0], -1)
+        return W, F
+
 
 def _line_layout(kind: str, shape: tuple, acc: torch.Tensor, dtype, device) -> _Lines | None:
-    """The cheaper of the row and column layouts for :meth:`LatticePropagator.weighted_time_sum`,
-    or None where the general modal route costs fewer multiply-adds.
+    """The cheaper of the row and column layouts for the lines routes of
+    :meth:`LatticePropagator.weighted_time_sum` and its transpose
+    :meth:`LatticePropagator.time_reads`, or None where the general modal route costs fewer
+    multiply-adds.
 
-    Per field and sample the line route costs ``L (l_line^2 + N)`` (the transform along L
+    Per field and sample the line route costs (in either direction) ``L (l_line^2 + N)`` (the transform along L
     lines, then the time product into N modes per line) and the general one ``k N``; L <= k
     always, and L << k when the sensors fill a few rows (the paper's first rows) or a few
     columns (every 10th robot of a 50-wide grid lies in 5 columns)."""
@@ -738,6 +846,35 @@ class LatticePropagator(_ModalPropagator):
         X = dct(X.reshape(*r.shape[:-1], -1, l1), -1)  # (..., R, l1)
         return torch.matmul(U.transpose(-1, -2), X).reshape(*r.shape[:-1], self.n)
 
+    def _line_plan(self, B: int, T1: int, device, weights=None):
+        """The chunks of the lines route, shared by both directions: yields
+        ``(g, b0, b1, m0, m1, W, F)`` per topology, chunk of samples and chunk of fields, with the
+        decay factors of :meth:`_Lines.factors`. Each chunk of series, (bb, c, L l_line), goes
+        through two GEMMs and a scaling; on CPU chunks that stay in cache (~2^18 elements,
+        :data:`RHS_CACHE_ELEMENTS`) ran up to 2x faster than 2^22-2^24 ones (grid(50), B = 256)."""
+        lines = self._lines
+        width = lines.width
+        budget = RHS_CACHE_ELEMENTS if torch.device(device).type == "cpu" else RHS_ELEMENTS
+        ct = max(1, min(T1, budget // width))
+        cb = max(1, min(B, budget // (ct * width))) if ct == T1 else 1
+        for g in range(self.G):
+            for m0, m1 in _spans(T1, ct):
+                W, F = lines.factors(g, m0, m1, self.h, weights)
+                for b0, b1 in _spans(B, cb):
+                    yield g, b0, b1, m0, m1, W, F
+
+    def _line_state(self, s: torch.Tensor) -> torch.Tensor:
+        """Modal states (..., N), order (row frequency b, column frequency a) ``b * l1 + a``, as
+        (..., l_other, l_line) for the lines' axis (a view); :meth:`_line_modes` the inverse."""
+        l1, l2 = self.shape
+        S = s.reshape(*s.shape[:-1], l2, l1)
+        return S if self._lines.axis == "rows" else S.transpose(-1, -2)
+
+    def _line_modes(self, S: torch.Tensor) -> torch.Tensor:
+        """(..., l_other, l_line) back to modal states (..., N); the inverse of :meth:`_line_state`."""
+        S = S if self._lines.axis == "rows" else S.transpose(-1, -2)
+        return S.reshape(*S.shape[:-2], self.n)
+
     def weighted_time_sum(self, y3, weights):
         """``V^T sum_m w_m exp(-L t_m) C^T y_m`` (G, B, N) through the lattice's separability.
 
@@ -759,39 +896,47 @@ class LatticePropagator(_ModalPropagator):
         lines = self._lines
         if lines is None:
             return super().weighted_time_sum(y3, weights)
-        G, B, T1, k = y3.shape
-        L, l_other = lines.U_other.shape[1:]
-        l_line = lines.U_line.shape[0]
-        width = L * l_line  # the occupied lines, zero-filled where no sensor sits
-        # Each chunk of series goes through two GEMMs and a scaling; on CPU chunks that stay
-        # in cache (~2^18 elements) ran up to 2x faster than 2^22-2^24 ones (grid(50), B = 256).
-        budget = RHS_CACHE_ELEMENTS if y3.device.type == "cpu" else RHS_ELEMENTS
-        ct = max(1, min(T1, budget // width))
-        cb = max(1, min(B, budget // (ct * width))) if ct == T1 else 1
-        out = []
-        for g in range(G):
-            Uo = lines.U_other[g].T[:, None, :]  # (l_other, 1, L)
-            parts = [None] * len(range(0, B, cb))
-            for m0 in range(0, T1, ct):
-                m1 = min(T1, m0 + ct)
-                t = torch.arange(m0, m1, dtype=self.dtype, device=self.device) * self.h
-                W = torch.exp(-t[:, None] * lines.lam_line)[:, None, :]  # (c, 1, l_line)
-                E = weights[m0:m1] * torch.exp(-lines.lam_other[:, None] * t)  # (l_other, c)
-                F = (E[:, :, None] * Uo).reshape(l_other, -1)  # (l_other, c L)
-                for i, b0 in enumerate(range(0, B, cb)):
-                    D = y3[g, b0:b0 + cb, m0:m1]  # (bb, c, k)
-                    bb, c = D.shape[:2]
-                    if not lines.in_order:
-                        Z = torch.zeros(bb, c, width, dtype=y3.dtype, device=y3.device)
-                        D = Z.scatter_(-1, lines.slots[g].expand(bb, c, k), D)
-                    Q = torch.matmul(D.reshape(bb * c * L, l_line), lines.U_line)
-                    Q = Q.reshape(bb, c, L, l_line).mul_(W)  # exp(-mu_a t_m) Yhat_m[r, a]
-                    term = torch.matmul(F, Q.reshape(bb, c * L, l_line))  # (bb, l_other, l_line)
-                    parts[i] = term if parts[i] is None else parts[i] + term
-            out.append(torch.cat(parts, 0) if len(parts) > 1 else parts[0])
-        s = torch.stack(out)  # (G, B, l_other, l_line)
-        # State order is (row frequency b, column frequency a), b * l1 + a.
-        return (s if lines.axis == "rows" else s.transpose(-1, -2)).reshape(G, B, self.n)
+        G, B, T1, _ = y3.shape
+        L, l_line = lines.U_other.shape[1], lines.U_line.shape[0]
+        sums = {}
+        for g, b0, b1, m0, m1, W, F in self._line_plan(B, T1, y3.device, weights):
+            bb, c = b1 - b0, m1 - m0
+            D = lines.fill(g, y3[g, b0:b1, m0:m1])  # (bb, c, L l_line)
+            Q = torch.matmul(D.reshape(bb * c * L, l_line), lines.U_line)
+            Q = Q.reshape(bb, c, L, l_line).mul_(W)  # exp(-mu_a t_m) Yhat_m[r, a]
+            term = torch.matmul(F, Q.reshape(bb, c * L, l_line))  # (bb, l_other, l_line)
+            sums[g, b0] = term if (g, b0) not in sums else sums[g, b0] + term
+        cat = lambda parts, dim: parts[0] if len(parts) == 1 else torch.cat(parts, dim)
+        s = torch.stack([cat([sums[key] for key in sorted(sums) if key[0] == g], 0)
+                         for g in range(G)])  # (G, B, l_other, l_line)
+        return self._line_modes(s)
+
+    def time_reads(self, s, M):
+        """The reads (G, B, M+1, k) of modal states ``s`` through the lattice's separability, the
+        transpose of :meth:`weighted_time_sum` (same layout, decay factors and chunks):
+
+            y_m[r, p] = sum_a U_line[p, a] exp(-mu_a t_m) sum_b F[b, (m, r)] s[b, a]
+
+        (unit weights in F): per field and chunk of c samples one (c L x l_other) @
+        (l_other x l_line) product, the scaling, and the transform along the L occupied lines
+        (a (c L) x l_line by l_line x l_line product), then the sensors picked from the lines:
+        L (N + l_line^2) (M+1) multiply-adds per field. Falls back to the general route where
+        that is cheaper. Plain torch ops: differentiable in ``s``, any device and dtype.
+        """
+        lines = self._lines
+        if lines is None:
+            return super().time_reads(s, M)
+        G, B, _ = s.shape
+        L, l_line = lines.U_other.shape[1], lines.U_line.shape[0]
+        S = self._line_state(s)  # (G, B, l_other, l_line)
+        out = _Tiles((G, B, M + 1, self.k), s)
+        for g, b0, b1, m0, m1, W, F in self._line_plan(B, M + 1, s.device):
+            bb, c = b1 - b0, m1 - m0
+            Z = torch.matmul(F.T, S[g, b0:b1])  # (bb, c L, l_line)
+            Z = Z.reshape(bb, c, L, l_line).mul_(W)
+            Y = torch.matmul(Z.reshape(bb * c * L, l_line), lines.U_line.T)  # along the lines
+            out.put(g, b0, m0, lines.pick(g, Y.reshape(bb, c, -1))[None])
+        return out.result()
 
 
 PROPAGATORS = {
