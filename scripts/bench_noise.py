@@ -27,6 +27,7 @@ import time
 import warnings
 
 import torch
+from benchutil import emit
 
 import torchfield as tf
 from torchfield.noise import choose_lam, select_lam, spectral_data
@@ -111,11 +112,7 @@ def main():
             rel = "" if fixed is None else f"{t / fixed:.3g}"
             lines.append(f"| {form} | {what} | {B} | {t:.4g} | {per} | {t / t_direct:.3g} | {rel} |")
         lines.append(f"| {name} | posterior std vs dense inverse: max rel. error {err:.1e} | | | | | |")
-    text = "\n".join(lines)
-    print(text)
-    if args.out:
-        with open(args.out, "w") as f:
-            f.write(text + "\n")
+    emit("\n".join(lines), args.out)
 
 
 if __name__ == "__main__":

@@ -144,7 +144,7 @@ def test_float32_refinement_on_cuda_paper_case():
 
 # -------------------------------------------------------------------------- forms of G
 @requires_cuda
-@pytest.mark.parametrize("form", ["sweep", "dense", "modal", "rows"])
+@pytest.mark.parametrize("form", ["sweep", "kernel", "dense", "modal", "rows"])
 def test_normal_equation_forms_on_cuda_match_cpu(form):
     oc = _problem("spectral", T=10.0)
     o = _problem("spectral", T=10.0, device="cpu")
@@ -160,7 +160,7 @@ def test_normal_equation_forms_on_cuda_match_cpu(form):
     # the right-hand side from data
     y = o.observe(_fields(o.n, B=2))[None]
     assert torch.allclose(nec.rhs(y.to(DEV)).cpu(), ne.rhs(y), rtol=1e-10, atol=1e-12)
-    if form == "sweep":
+    if form in ("sweep", "kernel"):
         with pytest.raises(NotImplementedError):
             nec.solve(v.to(DEV))
         return
@@ -244,3 +244,20 @@ def test_lam_rules_and_posterior_on_cuda_match_cpu(rule):
         res[dev] = (float(choice.lam), post.std.cpu(), post.mean.cpu())
     assert res[DEV][0] == pytest.approx(res["cpu"][0], rel=1e-6)
     assert _rel(res[DEV][1], res["cpu"][1]) <= 1e-8 and _rel(res[DEV][2], res["cpu"][2]) <= 1e-8
+
+
+@requires_cuda
+def test_lowrank_route_on_cuda_matches_cpu():
+    net = tf.grid(8)
+    x = tf.gaussian_field(net.positions)
+    res = {}
+    for dev in ("cpu", DEV):
+        obs = tf.Observer(net, [0, 9, 21, 38, 50, 63], T=10.0, device=dev)
+        y = obs.observe(x.to(dev), noise=0.01, generator=torch.Generator().manual_seed(2))
+        choice = tf.choose_lam(obs, y, rule="gcv", route="lowrank")
+        post = tf.posterior(obs, y, 1e-3, 0.01, route="lowrank")
+        assert post.std.device.type == torch.device(dev).type and choice.info["route"] == "lowrank"
+        res[dev] = (float(choice.lam), post.std.cpu(), post.mean.cpu(), float(post.std_error.max()))
+    assert res[DEV][0] == pytest.approx(res["cpu"][0], rel=1e-4)
+    assert _rel(res[DEV][1], res["cpu"][1]) <= 2 * max(res["cpu"][3], res[DEV][3])
+    assert _rel(res[DEV][2], res["cpu"][2]) <= 1e-8

@@ -88,3 +88,24 @@ def test_refusals():
         LowRankGram(obs.astype(torch.float32).normal_equations(0.0, "kernel"))
     with pytest.raises(ValueError, match="max_rank"):
         LowRankGram(obs.normal_equations(0.0, "kernel"), max_rank=0)
+
+
+@pytest.mark.parametrize("cap", [17, 26])
+def test_the_bound_holds_when_the_cap_cuts_a_block(cap):
+    net = tf.chain(40)
+    obs = tf.Observer(net, [0, 21], T=20.0)
+    G = dense_gramian(net.dense_laplacian().numpy(), np.asarray([0, 21]), 20.0, 10.0)
+    lr = LowRankGram(obs.normal_equations(0.0, "sweep"), block=8, max_rank=cap).grow(1e-30)
+    assert lr.rank == cap
+    V, th = lr.V[0].numpy(), lr.theta[0].numpy()
+    assert np.linalg.norm(G - V.T @ np.diag(th) @ V, 2) <= float(lr.gap[0])
+
+
+def test_the_bound_covers_a_polynomial_propagators_tolerance():
+    net = tf.random_geometric(30, 0.35, seed=2)
+    acc = [0, 7, 19]
+    obs = tf.Observer(net, acc, T=20.0, propagator="chebyshev", tol=1e-3)
+    G = dense_gramian(net.dense_laplacian().numpy(), np.asarray(acc), 20.0, 10.0)  # the true G
+    lr = LowRankGram(obs.normal_equations(0.0, "sweep"), block=4).grow(1e-8)
+    V, th = lr.V[0].numpy(), lr.theta[0].numpy()
+    assert np.linalg.norm(G - V.T @ np.diag(th) @ V, 2) <= float(lr.gap[0])

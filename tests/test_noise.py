@@ -454,7 +454,7 @@ def test_lowrank_route_warns_when_the_basis_cap_stops_it(monkeypatch):
     obs = tf.Observer(net, list(range(0, 100, 9)), T=30.0, rate=10.0)
     y = obs.observe(tf.gaussian_field(net.positions))  # noiseless: GCV wants lam -> 0
     monkeypatch.setattr(lowrank, "BASIS_BYTES", 2 * 8 * net.n * 24)  # 24 vectors
-    with pytest.warns(tf.AccuracyWarning, match="smallest lam the rank-24 Gramian resolves"):
+    with pytest.warns(tf.AccuracyWarning, match="below the smallest lam the rank-24 Gramian resolves"):
         c = choose_lam(obs, y, rule="gcv", route="lowrank")
     assert c.info["at_floor"].all() and c.info["rank"] == 24
 
@@ -490,3 +490,41 @@ def test_reconstruct_with_a_rule_beyond_the_matrix_limit(monkeypatch):
     dist = ((res.x0[0] - x_ref).norm() / x_ref.norm()).item()
     assert dist <= float(res.error_bound[0]) + 1e-14 and float(res.error_bound[0]) < 1e-6
     np.testing.assert_allclose(res.lam.numpy(), ref.lam.numpy(), rtol=2e-2)
+
+
+def _grid16(sigma, fields=4):
+    net = tf.grid(16)
+    obs = tf.Observer(net, list(range(0, 256, 23)), T=20.0)
+    gen = torch.Generator().manual_seed(1)
+    y0 = obs.observe(torch.randn(fields, net.n, generator=gen, dtype=F64))
+    return obs, y0 + sigma * torch.randn(y0.shape, generator=gen, dtype=F64)
+
+
+def test_lowrank_lcurve_finds_the_global_maximum_below_the_floor():
+    """The L-curve's curvature has several maxima; the largest may lie below the first floor."""
+    obs, y = _grid16(1e-3)
+    exact = choose_lam(obs, y, "lcurve", route="exact")
+    low = choose_lam(obs, y, "lcurve", route="lowrank")
+    np.testing.assert_allclose(low.lam.numpy(), exact.lam.numpy(), rtol=1e-3)
+
+
+def test_lowrank_discrepancy_grows_where_the_bound_is_met_below_the_floor():
+    obs, y = _grid16(0.3)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        exact = choose_lam(obs, y, "discrepancy", sigma=0.297, route="exact")
+        low = choose_lam(obs, y, "discrepancy", sigma=0.297, route="lowrank")
+        low_err = choose_lam(obs, y, "discrepancy", sigma=0.297, route="lowrank", unmet="error")
+    assert not exact.info["unmet"].any() and float(exact.lam.min()) < 1e-6  # one field needs a tiny lam
+    assert not low.info["unmet"].any()
+    np.testing.assert_allclose(low.lam.numpy(), exact.lam.numpy(), rtol=1e-3)
+    assert torch.equal(low_err.lam, low.lam)  # "error" only judges the final answer
+
+
+def test_lowrank_on_one_topology_of_a_batch():
+    obs = tf.Observer([tf.grid(6)] * 2, torch.tensor([[0, 7, 20], [3, 14, 30]]), T=10.0)
+    y = obs.observe(torch.randn(2, 36, dtype=F64, generator=torch.Generator().manual_seed(0)),
+                    noise=0.01, generator=torch.Generator().manual_seed(1))
+    both = choose_lam(obs, y, "gcv", route="lowrank")
+    one = choose_lam(obs.select(1), y[1], "gcv", route="lowrank")  # not the batch's basis
+    np.testing.assert_allclose(float(one.lam), float(both.lam[1]), rtol=1e-3)

@@ -64,19 +64,25 @@ def test_mean_std_cov_match_a_dense_inverse(case):
     torch.testing.assert_close(post.mean - lo, z * post.std.expand(3, -1), rtol=1e-12, atol=0)
 
 
-def _dense_iid(net, acc, T, rate, lam, sigma):
-    """Independent reference for noise="iid": Cov(x* - x0) = sigma^2 A^-1 [sum_m w_m^2 Phi_m^T
-    Phi_m + lam h I] A^-1 from scipy expm sums (no downdate formula), and its diagonal's root."""
+def _dense_moments(net, acc, T, rate):
+    """G = sum_m w_m Phi_m^T Phi_m and W2 = sum_m w_m^2 Phi_m^T Phi_m from scipy expm."""
     L = net.dense_laplacian().numpy()
     M = round(T * rate)
-    h = 1.0 / rate
     w = trapezoid(M, rate)
     G = np.zeros_like(L)
     W2 = np.zeros_like(L)
     for m in range(M + 1):
-        Phi = scipy.linalg.expm(-L * m * h)[acc]
+        Phi = scipy.linalg.expm(-L * m / rate)[acc]
         G += w[m] * Phi.T @ Phi
         W2 += w[m] ** 2 * Phi.T @ Phi
+    return G, W2
+
+
+def _dense_iid(net, acc, T, rate, lam, sigma):
+    """Independent reference for noise="iid": Cov(x* - x0) = sigma^2 A^-1 [sum_m w_m^2 Phi_m^T
+    Phi_m + lam h I] A^-1 from scipy expm sums (no downdate formula), and its diagonal's root."""
+    h = 1.0 / rate
+    G, W2 = _dense_moments(net, acc, T, rate)
     Ainv = np.linalg.inv(G + lam * np.eye(net.n))
     cov = sigma ** 2 * Ainv @ (W2 + lam * h * np.eye(net.n)) @ Ainv
     return np.sqrt(np.diag(cov)), cov
@@ -273,16 +279,8 @@ def _predicted_coverage(net, acc, T, rate, sigma, lam, level_z=1.959963984540054
     Returns the mean over robots of P(|error_i| <= z Sigma_ii^(1/2))."""
     from statistics import NormalDist
 
-    L = net.dense_laplacian().numpy()
-    M = round(T * rate)
     h = 1.0 / rate
-    w = trapezoid(M, rate)
-    G = np.zeros_like(L)
-    W2 = np.zeros_like(L)
-    for m in range(M + 1):
-        E = scipy.linalg.expm(-L * m * h)[acc]
-        G += w[m] * E.T @ E
-        W2 += w[m] ** 2 * E.T @ E
+    G, W2 = _dense_moments(net, acc, T, rate)
     Ainv = np.linalg.inv(G + lam * np.eye(net.n))
     claimed = sigma ** 2 * h * np.diag(Ainv)
     true = sigma ** 2 * np.diag(Ainv @ (W2 + lam * h * np.eye(net.n)) @ Ainv)
@@ -406,3 +404,15 @@ def test_lowrank_route_with_a_rule_and_a_shared_lam():
     assert (rel <= low.std_error).all()
     one = posterior(obs, y, 1e-3, 0.01, route="lowrank")
     assert one.shared and one.std.shape == (net.n,) and one.std_error.shape == (2,)
+
+
+def test_exact_route_std_error_covers_a_polynomial_propagators_tolerance():
+    net = tf.random_geometric(30, 0.35, seed=2)
+    acc = [0, 7, 19]
+    T, rate, lam, sigma = 20.0, 10.0, 1e-2, 0.01
+    obs = tf.Observer(net, acc, T=T, rate=rate, propagator="chebyshev", tol=1e-3)
+    y = obs.observe(torch.ones(net.n, dtype=F64), noise=sigma, generator=torch.Generator().manual_seed(0))
+    post = posterior(obs, y, lam, sigma, route="exact")
+    _, std, _ = _dense(net, acc, T, rate, y.numpy(), lam, sigma)  # the true G
+    rel = np.abs(post.std.numpy() - std).max() / std.min()
+    assert 0 < rel <= float(post.std_error)

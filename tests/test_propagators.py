@@ -240,6 +240,17 @@ def test_weighted_time_sum_equals_the_adjoint_sweep(case, B, small_chunks, monke
     assert _rel(obs.propagator.decode(s), ref) <= 1e-12
 
 
+def _grid_batch():
+    """Three topologies of one grid read on 2 whole rows, 3 columns + 2, and 12 scattered robots."""
+    net = tf.grid(6, 5)
+    acc = torch.stack([torch.arange(12),                                   # 2 whole rows
+                       torch.tensor([0, 6, 12, 18, 24, 1, 7, 13, 19, 25, 2, 3]),  # 3 columns + 2
+                       torch.randperm(30, generator=torch.Generator().manual_seed(3))[:12]])
+    obs = tf.Observer([net] * 3, acc, T=2.3, rate=10.0, propagator="spectral")
+    assert obs.propagator._lines is not None
+    return net, acc, obs
+
+
 @pytest.mark.parametrize("small_chunks", [False, True])
 def test_weighted_time_sum_for_topology_batches_with_different_accessible_sets(small_chunks,
                                                                                monkeypatch):
@@ -248,12 +259,7 @@ def test_weighted_time_sum_for_topology_batches_with_different_accessible_sets(s
     if small_chunks:
         monkeypatch.setattr(tp, "RHS_ELEMENTS", 500)
         monkeypatch.setattr(tp, "RHS_CACHE_ELEMENTS", 500)
-    net = tf.grid(6, 5)
-    acc = torch.stack([torch.arange(12),                                   # 2 whole rows
-                       torch.tensor([0, 6, 12, 18, 24, 1, 7, 13, 19, 25, 2, 3]),  # 3 columns + 2
-                       torch.randperm(30, generator=torch.Generator().manual_seed(3))[:12]])
-    obs = tf.Observer([net] * 3, acc, T=2.3, rate=10.0, propagator="spectral")
-    assert obs.propagator._lines is not None
+    _, _, obs = _grid_batch()
     graphs = [tf.random_geometric(25, 0.4, seed=s) for s in range(3)]
     acc_e = torch.stack([torch.arange(5), torch.arange(10, 15), torch.tensor([0, 3, 9, 16, 24])])
     obs_e = tf.Observer(graphs, acc_e, T=2.3, rate=10.0, propagator="eigh")
@@ -379,12 +385,7 @@ def test_small_budgets_give_chunks_that_divide_neither_the_fields_nor_the_sample
 @pytest.mark.parametrize("budget", [None, 500])
 def test_time_reads_for_topology_batches_with_different_accessible_sets(budget, monkeypatch):
     _budget(monkeypatch, budget)
-    net = tf.grid(6, 5)
-    acc = torch.stack([torch.arange(12),                                   # 2 whole rows
-                       torch.tensor([0, 6, 12, 18, 24, 1, 7, 13, 19, 25, 2, 3]),  # 3 columns + 2
-                       torch.randperm(30, generator=torch.Generator().manual_seed(3))[:12]])
-    obs = tf.Observer([net] * 3, acc, T=2.3, rate=10.0, propagator="spectral")
-    assert obs.propagator._lines is not None
+    _, _, obs = _grid_batch()
     chains = tf.Observer([tf.chain(30)] * 3, torch.stack([torch.arange(4), torch.arange(10, 14),
                                                           torch.tensor([0, 9, 17, 29])]),
                          T=2.3, propagator="spectral")  # one spectrum, broadcast over G

@@ -43,7 +43,7 @@ import torch
 
 from .normal import MATRIX_MAX_N, resolve_form
 from .normal.lowrank import LowRankBasis, LowRankGram
-from .observer import Observer, check_number
+from .observer import Observer, check_choice, check_number
 from .propagators import _ModalPropagator
 
 __all__ = ["ROUTES", "RULES", "LamChoice", "choose_lam", "default_lams", "lowrank_gram", "resolve_route",
@@ -241,13 +241,8 @@ def _check_sigma(sigma, lead_shape, G: int, B: int, what: str = "sigma") -> torc
 
 
 def _check_unmet(unmet) -> str:
-    if not isinstance(unmet, str):
-        raise TypeError(f"unmet (what the discrepancy principle does where no lam meets its bound) "
-                        f"must be one of {list(UNMET)}, got {unmet!r}")
-    if unmet not in UNMET:
-        raise ValueError(f"unknown unmet={unmet!r} (what the discrepancy principle does where no lam "
-                         f"meets its bound); choose from {list(UNMET)}")
-    return unmet
+    return check_choice(unmet, UNMET, "unmet (what the discrepancy principle does where no lam "
+                        "meets its bound)")
 
 
 def _check_lams(lams) -> torch.Tensor:
@@ -285,9 +280,7 @@ def resolve_route(obs: Observer, route: str = "auto") -> str:
     Gramian within a stated distance of G, :mod:`torchfield.normal.lowrank`). ``"auto"``:
     exact where G fits as a matrix (a grid read on whole rows at any N, else up to
     :data:`~torchfield.normal.MATRIX_MAX_N` robots), low rank beyond."""
-    if not isinstance(route, str) or route not in ROUTES:
-        raise ValueError(f"unknown route {route!r}; choose from {list(ROUTES)}")
-    if route != "auto":
+    if check_choice(route, ROUTES, "route") != "auto":
         return route
     if resolve_form(obs, "auto") == "rows" or obs.n <= MATRIX_MAX_N:
         return "exact"
@@ -459,29 +452,35 @@ def _choose_lowrank(obs, y, prior, rule, sigma, grid, tau, unmet, tol) -> LamCho
     """choose_lam on the rank-r Gramian: the curves are trusted where ``gap <= tol lam``; the
     rank grows (the gap shrinks tenfold per round) while a field's choice sits at that floor."""
     lr = lowrank_gram(obs)
-    ne = LowRankBasis(lr)
-    b, r0sq, _, lead = _data(obs, y, prior, ne)
+    b, r0sq, _, lead = _data(obs, y, prior, LowRankBasis(lr))
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)  # warned once, after the last round
         while True:
-            g, beta = _project(ne, b)
+            # The complement lumped into one coordinate (G_r is 0 there): r + 1 per field.
+            g, beta = lr.eigenvalues(), lr.coordinates(b)
             floor = lr.gap / tol
             cand = default_lams(g) if grid is None else grid
             if not bool((cand.max() >= floor).all()):  # nothing resolved yet
                 choice = None
             else:
+                # unmet="gcv" in the rounds: "error" is for the final answer only.
                 choice = select_lam(obs, "lowrank", g, beta, r0sq, lead, rule, sigma, grid, tau,
-                                    unmet=unmet, lam_floor=floor)
-                if not bool(choice.info["at_floor"].any()):
+                                    unmet="gcv", lam_floor=floor)
+                # The rule's choice on every candidate (G_r's curves below the floor are a
+                # guide, not a certificate: far below it they are meaningless).
+                guess = select_lam(obs, "lowrank", g, beta, r0sq, lead, rule, sigma, grid, tau,
+                                   unmet="gcv").lam.reshape(lr.G, -1).amin(-1).to(lr.gap)
+                more = bool(choice.info["at_floor"].any())
+                if rule == "lcurve":  # curvature has several maxima: the global one may lie below
+                    more = more or bool((guess < floor).any())
+                if not more:
                     break
             if lr.rank >= lr.cap:
                 break
-            # Aim at the rule's choice on every candidate (G_r's curves below the floor are a
-            # good guide, not a certificate), so that one more round usually suffices; at
-            # least a tenfold smaller gap per round.
-            guess = select_lam(obs, "lowrank", g, beta, r0sq, lead, rule, sigma, grid, tau,
-                               unmet=unmet).lam.reshape(lr.G, -1).amin(-1).to(lr.gap)
-            lr.grow(target_gap=torch.minimum(lr.gap / 10, 0.5 * tol * guess))
+            # Aim below the guess so that one more round usually suffices: a gap 10 to 1000
+            # times smaller per round.
+            lr.grow(target_gap=(0.5 * tol * guess).clamp(lr.gap / 1000, lr.gap / 10)
+                    if choice is not None else lr.gap / 10)
     if choice is None:
         raise ValueError(f"no candidate lam is resolved by the rank-{lr.rank} Gramian (it resolves "
                          f"lam >= {float(floor.max()):.3g} at lowrank_tol = {tol:g}): give larger "
@@ -490,11 +489,18 @@ def _choose_lowrank(obs, y, prior, rule, sigma, grid, tau, unmet, tol) -> LamCho
     choice = select_lam(obs, "lowrank", g, beta, r0sq, lead, rule, sigma, grid, tau,
                         unmet=unmet, lam_floor=floor)
     at = choice.info["at_floor"]
+    if rule == "lcurve" and bool((guess < floor).any()):
+        from .solvers import AccuracyWarning
+
+        warnings.warn(f"choose_lam: the L-curve of the rank-{lr.rank} Gramian (basis cap {lr.cap}) "
+                      f"has its largest curvature below the smallest lam it resolves "
+                      f"({float(floor.min()):.3g}); the choice is the best resolved candidate, and "
+                      "the exact route may choose a smaller lam", AccuracyWarning, stacklevel=3)
     if bool(at.any()):
         from .solvers import AccuracyWarning
 
         warnings.warn(f"choose_lam: for {int(at.sum())}/{at.numel()} field(s) the {rule} choice "
-                      f"sits at the smallest lam the rank-{lr.rank} Gramian resolves "
+                      f"may lie below the smallest lam the rank-{lr.rank} Gramian resolves "
                       f"({float(floor.min()):.3g}; basis cap {lr.cap}): the rule's optimum may be "
                       "smaller. Raise lowrank_tol, or use the exact route on a smaller network",
                       AccuracyWarning, stacklevel=3)
@@ -622,9 +628,12 @@ def select_lam(obs, form, g, beta, r0sq, lead, rule, sigma, grid, tau, unmet="gc
         smallest = torch.where(trusted, lam_g, torch.full_like(lam_g, math.inf)).amin(-1)
         chosen = torch.gather(lam_g, -1, best[..., None])[..., 0]
         cut = (~trusted).any(-1)  # some candidates lie below the floor
-        # A discrepancy field unmet among the trusted candidates keeps its fallback: only a
-        # choice at the floor asks for more rank.
-        at = cut & (chosen <= smallest)
+        if rule == "discrepancy":
+            # Met: the root lies above the largest satisfying candidate, inside the trusted
+            # range. Unmet with candidates below the floor: the bound may be met there.
+            at = cut & none
+        else:
+            at = cut & (chosen <= smallest)
         info.update(lam_floor=lam_floor, at_floor=lead.out(at, tail=0))
         curve = torch.where(trusted, curve, torch.full_like(curve, math.nan))
 

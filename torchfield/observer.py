@@ -98,6 +98,16 @@ def check_number(value, what: str, minimum: float = 0.0, strict: bool = True,
 MAX_SERIES_ELEMENTS = 1 << 31
 
 
+def check_choice(value, choices, what: str, hint: str = "") -> str:
+    """One of the strings ``choices``: a TypeError for a non-string, a ValueError naming them.
+    ``what`` names the argument in the user's words; ``hint`` follows the list."""
+    if not isinstance(value, str):
+        raise TypeError(f"{what} must be one of {list(choices)}, got {value!r}")
+    if value not in choices:
+        raise ValueError(f"unknown {what} {value!r}; choose from {list(choices)}{hint}")
+    return value
+
+
 def _as_real(t, what: str, dtype, device) -> torch.Tensor:
     """A real tensor in ``dtype``; complex or boolean input is refused, not cast."""
     if isinstance(t, torch.Tensor):
@@ -288,13 +298,18 @@ class Observer:
         return self.propagator.decode(self.adjoint_state(r3))
 
     def adjoint_state(self, r3: torch.Tensor) -> torch.Tensor:
-        """(G, B, M+1, k) -> (G, B, N): ``sum_m exp(-L t_m) C^T r_m`` by the backward recursion.
+        """(G, B, M+1, k) -> (G, B, N): ``sum_m exp(-L t_m) C^T r_m`` (SPEC §3).
 
-        ``p_m = exp(-L h) p_{m+1} + C^T r_m`` from m = M down to 0, a block of samples at a
-        time (``p_start = Phi^c p_end + sum_j Phi^j C^T r_{start+j}``), holding one state per
-        field plus at most one block. Pass weighted residuals ``w_m r_m`` for the gradient of J.
+        By the propagator's closed-form time sums where it has them (the exact spectral
+        propagators, as :meth:`data_rhs`), else the backward recursion ``p_m = exp(-L h) p_{m+1}
+        + C^T r_m`` from m = M down to 0, a block of samples at a time (``p_start = Phi^c p_end +
+        sum_j Phi^j C^T r_{start+j}``), holding one state per field plus at most one block. Pass
+        weighted residuals ``w_m r_m`` for the gradient of J.
         """
         P = self.propagator
+        s = P.weighted_time_sum(r3, self._unit_weights())
+        if s is not None:
+            return s
         c = P.block_size(r3.shape[1])
         p, end = None, self.M + 1
         while end > 0:
@@ -302,6 +317,12 @@ class Observer:
             p = P.adjoint_block(p, r3[:, :, start:end])
             end = start
         return p  # in the propagator's state coordinates (modal for spectral propagators)
+
+    def _unit_weights(self) -> torch.Tensor:
+        w = self.__dict__.get("_ones")
+        if w is None:
+            w = self._ones = torch.ones_like(self.weights)
+        return w
 
     def data_rhs(self, y3: torch.Tensor) -> torch.Tensor:
         """``sum_m w_m exp(-L t_m) C^T y_m`` (G, B, N) for series y (G, B, M+1, k) (SPEC §3).
@@ -531,6 +552,7 @@ class Observer:
         new._forms = {}  # forms hold the batch's observer; rebuilt (cheaply) on demand
         new._twins = {}
         new._rhs_memo = None
+        new.__dict__.pop("_lowrank", None)  # the batch's rank-r Gramian (torchfield.noise)
         return new
 
     def __repr__(self):

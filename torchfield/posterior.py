@@ -50,7 +50,7 @@ from .noise import (
     spectral_data,
 )
 from .normal.lowrank import LowRankBasis, std_factor
-from .observer import Observer, check_number
+from .observer import Observer, check_choice, check_number
 
 __all__ = ["COV_MAX_N", "NOISE", "Posterior", "posterior"]
 
@@ -87,8 +87,10 @@ class Posterior:
     noise : ``"weighted"`` (``Sigma = sigma^2 h (G + lam I)^-1``, SPEC §7) or ``"iid"`` (the
         covariance of ``x* - x0`` under the same noise on every sample; module docstring).
     std_error : a rigorous bound on the relative error of ``std``, shaped like ``lam`` (per
-        field; 0 on the exact route, where ``std`` is exact to rounding; on the low-rank route
-        from the bound ``||G - G_r||_2 <= gap``, :mod:`torchfield.normal.lowrank`).
+        field): on the exact route 0 (exact to rounding) for the exact propagators and from
+        their ``2 tol T`` for the polynomial ones (rk4, chebyshev); on the low-rank route from
+        the bound ``||G - G_r||_2 <= gap`` (:mod:`torchfield.normal.lowrank`). The iid model's
+        bound (weighted part and downdate) is looser than the weighted model's.
     info : ``route`` (``"exact"``/``"lowrank"``), ``form``; on the low-rank route also
         ``rank``, ``gap`` (G,), ``mean_error_bound`` (*batch,) (the mean is CG-refined on G
         and certified like :func:`torchfield.reconstruct`) and ``mean_iterations``.
@@ -252,14 +254,9 @@ def _variances(ne, g, lam_u, G):
 
 
 def _check_noise(noise) -> str:
-    if not isinstance(noise, str):
-        raise TypeError(f"noise (the noise model of the posterior) must be one of {list(NOISE)}, "
-                        f"got {noise!r}")
-    if noise not in NOISE:
-        raise ValueError(f"unknown noise model {noise!r} for the posterior; choose from "
-                         f"{list(NOISE)} ('weighted': variances sigma^2 h / w_m, SPEC §7; 'iid': "
-                         "the same sigma^2 on every sample)")
-    return noise
+    return check_choice(noise, NOISE, "noise model (of the posterior)",
+                        " ('weighted': variances sigma^2 h / w_m, SPEC §7; 'iid': the same "
+                        "sigma^2 on every sample)")
 
 
 def _end_sample_rows(obs: Observer) -> torch.Tensor:
@@ -302,7 +299,7 @@ def posterior(obs: Observer, y, lam, sigma, prior=None, lams=None, noise: str = 
 
     Parameters
     ----------
-    obs : Observer whose sampled Gramian fits as a matrix (rows, modal or dense form).
+    obs : Observer (any N: the exact route where G fits as a matrix, the low-rank one beyond).
     y : (..., M+1, k) measured series (field units).
     lam : the Tikhonov weight (> 0, a number or one per field, units of G: s), or a rule of
         :func:`torchfield.noise.choose_lam` (``"gcv"``, ``"discrepancy"``, ``"lcurve"``,
@@ -324,7 +321,8 @@ def posterior(obs: Observer, y, lam, sigma, prior=None, lams=None, noise: str = 
         ``"exact"`` or ``"lowrank"`` (:func:`torchfield.noise.resolve_route`). The low-rank
         route grows a rank-r Gramian until ``||G - G_r||_2 <= lowrank_tol * lam``: variances,
         draws and the covariance are those of ``G_r`` (``std_error`` bounds the relative error
-        of ``std``, about ``lowrank_tol / 2``), the mean is CG on G itself, certified.
+        of ``std``: about ``lowrank_tol / 2`` for ``noise="weighted"``, looser for ``"iid"``),
+        the mean is CG on G itself, certified (``info["mean_error_bound"]``).
     lowrank_tol : the low-rank route's tolerance (> 0).
 
     Returns
@@ -393,6 +391,16 @@ def posterior(obs: Observer, y, lam, sigma, prior=None, lams=None, noise: str = 
         mean3 = p3.to(_F64) + ne.unproject((beta / (g[:, None, :] + lam_f[..., None])).to(ne.dtype)).to(_F64)
         if route == "lowrank":
             mean3 = _refine_mean(obs, lr, y, prior, lam_f, p3, mean3, info, lead)
+            bound = info["mean_error_bound"]
+            if out_dtype != _F64:  # the float64 mean rounded to the observer's dtype
+                r = (mean3.to(out_dtype).to(_F64) - mean3).norm(dim=-1) / mean3.norm(dim=-1).clamp_min(1e-300)
+                bound = info["mean_error_bound"] = bound + lead.out(r, tail=0)
+            if bool((bound > 1e-3).any()):
+                from .solvers import AccuracyWarning
+
+                warnings.warn(f"posterior: the mean of {int((bound > 1e-3).sum())} field(s) is not "
+                              f"certified (error bound up to {float(bound.max()):.2g}); raise lam",
+                              AccuracyWarning, stacklevel=2)
         # One std per network when every field of it has the same lam and sigma.
         shared = bool((lam_f == lam_f[:, :1]).all() and (sig == sig[:, :1]).all())
         lam_s, s2 = (lam_f[:, :1], sig[:, :1] ** 2 * h) if shared else (lam_f, sig ** 2 * h)
@@ -407,8 +415,10 @@ def posterior(obs: Observer, y, lam, sigma, prior=None, lams=None, noise: str = 
         elif route == "lowrank":
             err = std_factor(lr.gap[:, None], lam_s) - 1.0  # (G, b)
         std3 = (s2[..., None] * var.clamp_min(0.0)).sqrt()  # (G, b, N)
-        if route == "exact":
-            err = torch.zeros_like(lam_s)
+        if route == "exact":  # exact to rounding for G of the propagator's own products
+            P = obs.propagator
+            err = torch.zeros_like(lam_s) if P.exact else std_factor(
+                torch.full_like(lam_s, 2 * P.tol * obs.T), lam_s) - 1.0
     ctx = {"ne": ne, "g": g, "lead": lead, "G": G, "B": B, "n": N, "shared": shared,
            "batched": obs.batched, "s2": s2[..., None], "lam": lam_s[..., None],
            "mean3": mean3, "std3": std3, "noise": noise, "Ec": Ec, "h": h}
@@ -437,13 +447,14 @@ def _refine_mean(obs, lr, y, prior, lam_f, p3, x3, info, lead):
 
 def _iid_std_error(lr, var_r, down_r, lam_s, h):
     """A rigorous relative bound on the iid std from G_r (G, b): ``d_i = diag(A^-1)`` within a
-    factor s^2 of ``d_r`` (:func:`~torchfield.normal.lowrank.std_factor`) and
-    ``||E^T (A^-1 - A_r^-1) e_i|| <= ||E|| (gap / lam) ||A_r^-1 e_i||`` with ``||E|| <= 2^(1/2)``,
-    ``||A_r^-1 e_i||^2 <= d_r / lam``."""
+    factor s^2 of ``d_r`` (:func:`~torchfield.normal.lowrank.std_factor`), and the downdate's
+    root within ``(2 / h^(1/2)) (gap / lam) d_r^(1/2)`` of G_r's."""
     s = std_factor(lr.gap[:, None], lam_s)[..., None]  # (G, b, 1)
     rho = (lr.gap[:, None] / lam_s)[..., None]
     root = down_r.clamp_min(0.0).sqrt()
-    slack = (2.0 ** 0.5) * rho * (var_r / lam_s[..., None]).sqrt()
+    # ||E^T (A^-1 - A_r^-1) e_i|| <= ||E^T A^-1/2|| ||A^-1/2|| gap ||A_r^-1 e_i||, with
+    # E E^T <= (4/h) A (the iid covariance is positive semidefinite) and ||A_r^-1 e_i||^2 <= d_r / lam.
+    slack = (2.0 / h ** 0.5) * rho * var_r.sqrt()
     cov = h * var_r - (h * h / 4) * down_r
     hi = h * var_r * s * s - (h * h / 4) * (root - slack).clamp_min(0.0) ** 2
     lo = h * var_r / (s * s) - (h * h / 4) * (root + slack) ** 2

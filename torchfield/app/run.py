@@ -190,9 +190,11 @@ def reconstruction_job(conf: AppConfig, outdir, ident: JobIdentity | None = None
     post, std = {}, None
     if conf.posterior or conf.noise.sigma > 0:
         # SPEC §7: with noise, every robot's estimate gets its posterior std (and field.png a
-        # fourth panel). Where G cannot be held as a matrix this is skipped, with the reason.
+        # fourth panel); beyond the matrix forms from the low-rank route, with its stated
+        # relative error. Where even that cannot run this is skipped, with the reason.
         try:
-            std = np_(tf.posterior(obs, y, lam_used, conf.noise.sigma, prior=conf.prior.name).std)
+            p_out = tf.posterior(obs, y, lam_used, conf.noise.sigma, prior=conf.prior.name)
+            std, std_err = np_(p_out.std), float(p_out.std_error.max())
         except (ValueError, MemoryError) as e:
             if conf.posterior:
                 raise
@@ -202,7 +204,7 @@ def reconstruction_job(conf: AppConfig, outdir, ident: JobIdentity | None = None
             arrays["std"] = std
             inside = np.abs(x_hat_np - x_true_np) <= 1.959963984540054 * std
             post = {"posterior_std_mean": float(std.mean()), "posterior_std_max": float(std.max()),
-                    "posterior_coverage_95": float(inside.mean())}
+                    "posterior_std_error": std_err, "posterior_coverage_95": float(inside.mean())}
     write_npz(outdir / "result.npz", **arrays)
 
     metrics = {

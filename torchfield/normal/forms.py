@@ -31,6 +31,8 @@ __all__ = ["BlockForm", "KernelForm", "RowsForm", "SweepForm"]
 
 #: Elements of blocks formed at once (one chunk): 128 MiB in float64.
 CHUNK_ELEMENTS = 1 << 24
+#: Elements of the (G, B, terms, N) states the kernel form transforms at once.
+KERNEL_CHUNK_ELEMENTS = 1 << 16
 #: Blocks (and their factors) are kept between calls while they hold at most this many elements.
 CACHE_ELEMENTS = 1 << 28
 
@@ -109,7 +111,9 @@ class KernelForm(SweepForm):
         s = P.encode(v)
         G, B, n = s.shape
         out = torch.zeros_like(s)
-        step = max(1, CHUNK_ELEMENTS // max(1, G * B * n))  # kernel terms per chunk
+        # Few terms at a time: the transforms are memory-bound, and chunks that stay in cache
+        # are 2-3x faster per term than one large batch (measured, N = 10^4, B = 8).
+        step = max(1, KERNEL_CHUNK_ELEMENTS // max(1, G * B * n))
         for lo in range(0, self.rank, step):
             a = self._a[:, :, lo:lo + step]
             out = out + (P.scatter(P.read(s[:, :, None, :] * a)) * a).sum(2)

@@ -6,8 +6,13 @@ Where G cannot be held as a matrix, the lam rules and the posterior work with
 ``Q`` (r x N) and ``H = Q G Q^T`` (r x r). Then
 
     ||G - G_r||_2 <= gap = deficit + leak + product_error,
-    deficit = tr G - tr H          (= tr(P G P) >= ||P G P||_2, P = I - Q^T Q; tr G is exact)
-    leak    = ||P G Q^T||_2        (a Krylov space leaks only through its last block)
+    deficit = tr G - tr H          (= tr(P G P) >= ||P G P||_2, P = I - Q^T Q)
+    leak    = ||P G Q^T||_2        (a Krylov space leaks through its last block only, and
+                                    through the rows the basis cap cut from a block)
+
+``tr G`` is exact for the G the products are of (closed form for the spectral propagators,
+stepped unit vectors otherwise); ``product_error`` bounds how far that G is from the true one
+(the kernel form's low-rank time kernel; ``2 tol T`` for the polynomial propagators).
 
 so every quantity at ``lam`` is that of a Gramian within ``gap`` of G, and:
 
@@ -70,7 +75,9 @@ class LowRankGram:
         cap = BASIS_BYTES // (2 * 8 * self.G * self.n)
         self.cap = int(min(self.n, cap if max_rank is None else max_rank))
         if self.cap < 1:
-            raise ValueError(f"max_rank must be >= 1, got {max_rank}")
+            raise ValueError(f"max_rank must be >= 1, got {max_rank}" if max_rank is not None else
+                             f"no basis vector fits in BASIS_BYTES = {BASIS_BYTES} for G = {self.G} "
+                             f"topologies of N = {self.n} robots")
         self.block = int(max(1, min(block, self.cap)))
         self.trace = ne.trace().to(_F64)
         self._Q = torch.empty(self.G, self.cap, self.n, dtype=_F64, device=self.device)
@@ -78,6 +85,7 @@ class LowRankGram:
         self._stored = 0  # rows of Q held (the last block's products may be pending)
         self.rank = 0  # rows whose products are in H
         self.leak = torch.full((self.G,), math.inf, dtype=_F64, device=self.device)
+        self._dropped = torch.zeros(self.G, dtype=_F64, device=self.device)
         self.products = 0
         gen = generator or torch.Generator(device="cpu").manual_seed(0)
         start = torch.randn(self.G, self.block, self.n, generator=gen, dtype=_F64).to(self.device)
@@ -115,9 +123,10 @@ class LowRankGram:
         H = self._H
         H[:, :r1, r0:r1] = C
         H[:, r0:r1, :r1] = C.mT
-        # The residual block: what G X has outside the basis (its norm is the leak).
+        # The residual block: what G X has outside the basis (its norm is the leak), plus what
+        # the previous block left outside when the cap cut its successor short.
         q, R = torch.linalg.qr(Z.mT)
-        self.leak = torch.linalg.matrix_norm(R, 2)
+        self.leak = torch.linalg.matrix_norm(R, 2) + self._dropped
         self.rank = r1
         if r1 < self.cap:
             nxt = self._orth(q.mT)
@@ -125,6 +134,8 @@ class LowRankGram:
             coupling = torch.matmul(nxt[:, :b], Z.mT)  # (G, b, b): the Lanczos coupling
             H[:, r1:r1 + b, r0:r1] = coupling
             H[:, r0:r1, r1:r1 + b] = coupling.mT
+            if b < nxt.shape[1]:  # rows not kept: this block's residual along them leaks
+                self._dropped = torch.linalg.matrix_norm(torch.matmul(nxt[:, b:], Z.mT), 2)
             self._store(nxt)
         self._ritz = None
 
@@ -160,7 +171,16 @@ class LowRankGram:
         return self._basis_gap() + neg
 
     def _basis_gap(self) -> torch.Tensor:
-        return self.deficit + self.leak + self.ne.product_error
+        return self.deficit + self.leak + self.product_error
+
+    @property
+    def product_error(self) -> float:
+        """How far the products' G may be from the true G (seconds): the kernel form's stated
+        error, and for the polynomial propagators (rk4, chebyshev; exact to ``tol`` per unit
+        time) ``2 tol T`` (``tr G`` and H are both of *their* G)."""
+        P = self.ne.obs.propagator
+        poly = 0.0 if P.exact else 2 * P.tol * self.ne.obs.T
+        return self.ne.product_error + poly
 
     # ------------------------------------------------------------------ Ritz pairs
     def _spectrum(self):

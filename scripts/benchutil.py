@@ -1,0 +1,25 @@
+"""Shared by the benchmark scripts: timing and writing a table."""
+
+from __future__ import annotations
+
+import statistics
+import time
+
+
+def median_time(fn, repeats: int):
+    """(median seconds over ``repeats`` calls after one warm-up, the last result)."""
+    out = fn()  # warm-up (allocator, FFT plans, cached operators)
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        out = fn()
+        times.append(time.perf_counter() - t0)
+    return statistics.median(times), out
+
+
+def emit(text: str, out: str | None = None):
+    """Print a table and, with ``out``, also write it there."""
+    print(text)
+    if out:
+        with open(out, "w") as fh:
+            fh.write(text + "\n")
