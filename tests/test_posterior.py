@@ -381,7 +381,11 @@ def test_lowrank_route_is_within_its_stated_error(case, noise):
     # the mean is CG on G itself: certified, and within its bound of the exact one
     dist = (low.mean - exact.mean).norm(dim=-1) / exact.mean.norm(dim=-1)
     assert (dist <= low.info["mean_error_bound"] + 1e-13).all() and (low.info["mean_error_bound"] < 1e-6).all()
-    assert (exact.std_error == 0).all() and exact.info["route"] == "exact"
+    assert exact.info["route"] == "exact"
+    if obs.propagator.exact:
+        assert (exact.std_error == 0).all()
+    else:  # chebyshev: its products are G's to tol per unit time
+        assert (exact.std_error > 0).all() and (exact.std_error < 1e-6).all()
     # covariance and draws come from the same rank-r Gramian
     C = low.covariance()
     np.testing.assert_allclose(torch.diagonal(C, dim1=-2, dim2=-1).sqrt().numpy(), low.std.numpy(), rtol=1e-10)
