@@ -9,8 +9,9 @@ grids whose sensors fill a few rows or columns, the separable route of
 right-hand side and diagnostics (J, the gradient norm) take both, old against new.
 
 The paper's horizon (T = 50 s at 10 Hz, M = 500) on grid(50) (N = 2500, ``auto`` -> the DCT
-propagator) with k = 250 accessible robots, either the first 250 (5 whole rows) or every 10th
-(``arange(0, 2500, 10)``: 5 whole columns), B = 1, 16 and 256 fields, float64, one thread.
+propagator) with k = 250 accessible robots: the first 250 (5 whole rows), every 10th
+(``arange(0, 2500, 10)``: 5 whole columns) or 250 at random (the general route), B = 1, 16
+and 256 fields, float64, one thread.
 Times are medians of ``--repeats`` runs after one warm-up; the relative difference is
 ``max |new - old| / max |old|``.
 
@@ -70,7 +71,8 @@ def main():
 
     net = tf.grid(args.side)
     n, k = net.n, net.n // 10
-    sets = {f"first {k} (rows)": torch.arange(k), f"every 10th ({k})": torch.arange(0, n, 10)}
+    sets = {f"first {k} (rows)": torch.arange(k), f"every 10th ({k})": torch.arange(0, n, 10),
+            f"{k} at random": net.random(k, seed=0)}
     print(f"grid({args.side}), N = {n}, T = 50 s, rate = 10 Hz, float64, 1 thread, "
           f"median of {args.repeats}")
     observers = {name: tf.Observer(net, acc) for name, acc in sets.items()}  # the DCT propagator
