@@ -453,9 +453,10 @@ def _choose_lowrank(obs, y, prior, rule, sigma, grid, tau, unmet, tol) -> LamCho
     rank grows (the gap shrinks tenfold per round) while a field's choice sits at that floor."""
     lr = lowrank_gram(obs)
     b, r0sq, _, lead = _data(obs, y, prior, LowRankBasis(lr))
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)  # warned once, after the last round
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", RuntimeWarning)  # the last round's are re-emitted below
         while True:
+            caught[:] = [w for w in caught if not issubclass(w.category, RuntimeWarning)]
             # The complement lumped into one coordinate (G_r is 0 there): r + 1 per field.
             g, beta = lr.eigenvalues(), lr.coordinates(b)
             floor = lr.gap / tol
@@ -466,11 +467,12 @@ def _choose_lowrank(obs, y, prior, rule, sigma, grid, tau, unmet, tol) -> LamCho
                 # unmet="gcv" in the rounds: "error" is for the final answer only.
                 choice = select_lam(obs, "lowrank", g, beta, r0sq, lead, rule, sigma, grid, tau,
                                     unmet="gcv", lam_floor=floor)
-                # The rule's choice on every candidate (G_r's curves below the floor are a
-                # guide, not a certificate: far below it they are meaningless).
-                guess = select_lam(obs, "lowrank", g, beta, r0sq, lead, rule, sigma, grid, tau,
-                                   unmet="gcv").lam.reshape(lr.G, -1).amin(-1).to(lr.gap)
                 more = bool(choice.info["at_floor"].any())
+                if more or rule == "lcurve":
+                    # The rule's choice on every candidate (G_r's curves below the floor are a
+                    # guide, not a certificate: far below it they are meaningless).
+                    guess = select_lam(obs, "lowrank", g, beta, r0sq, lead, rule, sigma, grid,
+                                       tau, unmet="gcv").lam.reshape(lr.G, -1).amin(-1).to(lr.gap)
                 if rule == "lcurve":  # curvature has several maxima: the global one may lie below
                     more = more or bool((guess < floor).any())
                 if not more:
@@ -485,9 +487,13 @@ def _choose_lowrank(obs, y, prior, rule, sigma, grid, tau, unmet, tol) -> LamCho
         raise ValueError(f"no candidate lam is resolved by the rank-{lr.rank} Gramian (it resolves "
                          f"lam >= {float(floor.max()):.3g} at lowrank_tol = {tol:g}): give larger "
                          "lams, or raise lowrank_tol")
-    # The last round's selection again, now with its warnings (discrepancy unmet).
-    choice = select_lam(obs, "lowrank", g, beta, r0sq, lead, rule, sigma, grid, tau,
-                        unmet=unmet, lam_floor=floor)
+    for w in caught:  # the last round's discrepancy warnings (and any other warning) once
+        if unmet == "gcv" or not issubclass(w.category, RuntimeWarning):
+            warnings.warn(w.message, w.category, stacklevel=3)
+    if unmet != "gcv":  # the user's fallback for unmet fields ("error" raises here); the last
+        # round's selection (with "gcv") is the answer otherwise
+        choice = select_lam(obs, "lowrank", g, beta, r0sq, lead, rule, sigma, grid, tau,
+                            unmet=unmet, lam_floor=floor)
     at = choice.info["at_floor"]
     if rule == "lcurve" and bool((guess < floor).any()):
         from .solvers import AccuracyWarning

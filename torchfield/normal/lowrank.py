@@ -206,28 +206,22 @@ class LowRankGram:
     def coordinates(self, b: torch.Tensor) -> torch.Tensor:
         """``[V b, ||b - V^T V b||]``: (G, B, r + 1) for b (G, B, N); the last entry lumps the
         complement, where G_r is 0 (see :meth:`eigenvalues`)."""
-        V = self.V
-        b = b.to(_F64)
-        c = torch.matmul(b, V.mT)
-        perp = b - torch.matmul(c, V)
-        c2 = torch.matmul(perp, V.mT)
-        perp = perp - torch.matmul(c2, V)
-        return torch.cat([c + c2, perp.norm(dim=-1, keepdim=True)], -1)
+        c, perp = self._split(b.to(_F64))
+        return torch.cat([c, perp.norm(dim=-1, keepdim=True)], -1)
 
-    def eigenvalues(self) -> torch.Tensor:
-        """``[theta, 0]``: (G, r + 1), the Ritz values and the complement's eigenvalue."""
+    def eigenvalues(self, zeros: int = 1) -> torch.Tensor:
+        """``[theta, 0 x zeros]``: (G, r + zeros), the Ritz values and the complement's
+        eigenvalue, once for :meth:`coordinates` or N times for :class:`LowRankBasis`."""
         th = self.theta
-        return torch.cat([th, th.new_zeros(self.G, 1)], -1)
-
-    def eigenvalues_full(self) -> torch.Tensor:
-        """``[theta, 0 x N]``: (G, r + N), the eigenvalues of :class:`LowRankBasis` coordinates."""
-        th = self.theta
-        return torch.cat([th, th.new_zeros(self.G, self.n)], -1)
+        return torch.cat([th, th.new_zeros(self.G, zeros)], -1)
 
     def _split(self, v):
+        """``(V v, v - V^T V v)``, the complement orthogonalised twice (CGS2)."""
         V = self.V
         c = torch.matmul(v, V.mT)
-        return c, v - torch.matmul(c, V)
+        perp = v - torch.matmul(c, V)
+        c2 = torch.matmul(perp, V.mT)
+        return c + c2, perp - torch.matmul(c2, V)
 
     def apply_inverse(self, v: torch.Tensor, lam: torch.Tensor, power: float = 1.0) -> torch.Tensor:
         """``(G_r + lam I)^-power v`` for v (G, B, N) and lam (G, B) (or broadcastable)."""
@@ -279,7 +273,7 @@ class LowRankBasis:
         return LowRankBasis(self.lr, lam)
 
     def eigh(self):
-        return self.lr.eigenvalues_full(), None
+        return self.lr.eigenvalues(self.n), None
 
     def project(self, v):
         c, perp = self.lr._split(v.to(_F64))
