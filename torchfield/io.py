@@ -13,9 +13,23 @@ import os
 import secrets
 from pathlib import Path
 
+import stat
+
 import numpy as np
 
-__all__ = ["atomic_write", "json_safe", "write_json", "write_npz", "write_text"]
+__all__ = [
+    "atomic_write",
+    "json_safe",
+    "read_bytes",
+    "read_text",
+    "regular_file",
+    "write_json",
+    "write_npz",
+    "write_text",
+]
+
+#: The largest metadata file (JSON/YAML) the app reads; anything larger is not ours.
+MAX_METADATA_BYTES = 16 * 2**20
 
 
 def json_safe(v):
@@ -96,3 +110,52 @@ def write_npz(path, **arrays) -> Path:
 
 def write_text(path, text: str) -> Path:
     return atomic_write(path, lambda f: f.write(text.encode()))
+
+
+def regular_file(path, what: str = "file", max_bytes: int | None = None) -> os.stat_result:
+    """Check that ``path`` is a regular file (not a FIFO, device, folder or link loop) no
+    larger than ``max_bytes``, *without opening it* (opening a FIFO blocks forever).
+
+    Returns its ``os.stat_result``. Raises ``FileNotFoundError`` where nothing is there and
+    ``ValueError`` naming ``what`` and the problem otherwise (``OSError`` from ``stat`` itself,
+    e.g. a symlink loop, is turned into a ``ValueError`` too)."""
+    path = Path(path)
+    try:
+        st = path.stat()  # follows links: a link to a regular file is fine
+    except FileNotFoundError:
+        if path.is_symlink():
+            raise ValueError(f"{what} {path} is a dangling symbolic link") from None
+        raise
+    except OSError as e:  # ELOOP, EACCES on a parent, ...
+        raise ValueError(f"{what} {path} cannot be examined: {e.strerror or e}") from None
+    if stat.S_ISDIR(st.st_mode):
+        raise ValueError(f"{what} {path} is a folder, not a file")
+    if not stat.S_ISREG(st.st_mode):
+        kind = "a FIFO" if stat.S_ISFIFO(st.st_mode) else "a device or socket"
+        raise ValueError(f"{what} {path} is {kind}, not a regular file")
+    if max_bytes is not None and st.st_size > max_bytes:
+        raise ValueError(
+            f"{what} {path} is {st.st_size} bytes, more than the {max_bytes} bytes such a file can be"
+        )
+    return st
+
+
+def read_bytes(path, what: str = "file", max_bytes: int = MAX_METADATA_BYTES) -> bytes:
+    """The bytes of a regular file of at most ``max_bytes`` (see ``regular_file``); reads at
+    most ``max_bytes + 1`` bytes even if the file grows meanwhile."""
+    regular_file(path, what, max_bytes)
+    fd = os.open(path, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0) | getattr(os, "O_BINARY", 0))
+    with os.fdopen(fd, "rb") as f:
+        data = f.read(max_bytes + 1)
+    if len(data) > max_bytes:
+        raise ValueError(f"{what} {path} grew beyond {max_bytes} bytes while being read")
+    return data
+
+
+def read_text(path, what: str = "file", max_bytes: int = MAX_METADATA_BYTES) -> str:
+    """``read_bytes`` decoded as UTF-8; a file that is not text raises ``ValueError``."""
+    data = read_bytes(path, what, max_bytes)
+    try:
+        return data.decode("utf-8")
+    except UnicodeDecodeError:
+        raise ValueError(f"{what} {path} is not UTF-8 text") from None
