@@ -3,6 +3,7 @@ lattice builders. Every refusal here is instant and allocates nothing large."""
 
 from __future__ import annotations
 
+import re
 import tracemalloc
 
 import pytest
@@ -178,3 +179,76 @@ def test_dense_laplacian_refused_by_its_own_size(monkeypatch):
     with pytest.raises(MemoryLimitError, match=r"the dense 1000 x 1000 Laplacian of chain\(1000\)"):
         net.laplacian(layout="dense")
     assert net.laplacian(layout="sparse").shape == (1000, 1000)
+
+
+# ------------------------------------------------- the library's own routes, refused at once
+BYTES = r"\d+(\.\d+)?(e\+\d+)? (B|KiB|MiB|GiB|TiB|PiB)"
+N_BIG = 100000 * 100000  # tf.grid(100000) is a 100000 x 100000 lattice: 1e10 robots
+
+
+@pytest.mark.parametrize("call, nbytes, words", [
+    # spectral propagator: eigenvalues (N float64) and exp(-h lam) with its temporary
+    (lambda: tf.Observer(tf.grid(100000), list(range(30))), 3 * 8 * N_BIG,
+     "the spectral propagator's eigenvalues and decay factors (N=10000000000, G=1)"),
+    # M = 1e9: times, weights and one series of k = 1 robot, float64
+    (lambda: tf.Observer(tf.grid(5), [0], T=1e6, rate=1e3), 8 * (10**9 + 1) * 3,
+     "the sample times, trapezoid weights and one observed series"),
+    # grid spectrum (N) and its reciprocals (N)
+    (lambda: tf.laplacian_energy(tf.grid(100000)), 2 * 8 * N_BIG, "the Laplacian spectrum of grid(100000x100000)"),
+    (lambda: tf.gramian_trace(tf.grid(100000), [0, 1]), 8 * N_BIG, "the Gramian diagonal of grid(100000x100000)"),
+    # V, the kernel K, one temporary (N x N each) and K's eigenvectors: 4 N^2 float64
+    (lambda: tf.place_sensors(tf.grid(100000), 10), 4 * 8 * N_BIG**2, "sensor placement by dopt"),
+    (lambda: tf.place_sensors(tf.chain(50000), 10), 4 * 8 * 50000**2, "sensor placement by dopt"),
+])
+def test_library_routes_refuse_what_cannot_fit(limit_4g, call, nbytes, words):
+    import time
+
+    tracemalloc.start()
+    t0 = time.perf_counter()
+    try:
+        with pytest.raises(MemoryLimitError) as e:
+            call()
+        seconds = time.perf_counter() - t0
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    msg = str(e.value)
+    assert e.value.nbytes == nbytes and e.value.limit == 4 * GiB
+    assert msg.startswith(words) and "more than the memory limit of 4 GiB" in msg
+    assert re.search(rf"would need about {BYTES}", msg), msg
+    assert seconds < 1.0 and peak < 10 * 1024**2
+
+
+def test_observer_estimate_follows_the_propagator(monkeypatch):
+    monkeypatch.setenv(ENV_VAR, "100M")
+    net = tf.chain(3000)
+    with pytest.raises(MemoryLimitError, match=r"propagator=eigh's dense N x N matrices \(N=3000, G=1\)") as e:
+        tf.Observer(net, [0], T=1.0, rate=10.0, propagator="eigh")
+    assert e.value.nbytes == 3 * 3000 * 3000 * 8  # Laplacian, eigenvectors, workspace
+    obs = tf.Observer(net, [0], T=1.0, rate=10.0, propagator="spectral")  # O(N): fits
+    assert obs.n == 3000
+
+
+def test_small_library_jobs_are_not_refused(limit_4g):
+    net = tf.grid(10)
+    assert tf.Observer(net, net.first(30)).M == 500
+    assert tf.place_sensors(tf.chain(30), 3, refine=None).k == 3
+    assert tf.laplacian_energy(net) > 0 and float(tf.gramian_trace(net, net.first(3))) > 0
+
+
+@pytest.mark.parametrize("make, form, want", [
+    # dense and modal: G x N x N, three copies (matrix, factor, workspace); grid(4x3): N = 12
+    (lambda: tf.Observer(tf.grid(4, 3), [0, 5], T=1.0, propagator="spectral"), "dense", 3 * 12 * 12 * 8),
+    (lambda: tf.Observer(tf.grid(4, 3), [0, 5], T=1.0, propagator="spectral"), "modal", 3 * 12 * 12 * 8),
+    (lambda: tf.Observer([tf.chain(6), tf.chain(6)], [0], T=1.0, propagator="eigh"), "dense", 3 * 2 * 6 * 6 * 8),
+    (lambda: tf.Observer(tf.grid(4, 3), [0, 5], T=1.0, propagator="spectral", dtype=__import__("torch").float32),
+     "modal", 3 * 12 * 12 * 4),
+    # rows: one l2 x l2 block per column frequency, l1 of them: 4 blocks of 3 x 3
+    (lambda: tf.Observer(tf.grid(4, 3), list(range(8)), T=1.0, propagator="spectral"), "rows", 3 * 4 * 3 * 3 * 8),
+])
+def test_normal_equation_forms_estimate_their_gramian_exactly(monkeypatch, make, form, want):
+    obs = make()
+    monkeypatch.setenv(ENV_VAR, "1")  # every estimate is refused: the error carries it
+    with pytest.raises(MemoryLimitError, match=f"the {form} form of the sampled Gramian") as e:
+        obs.normal_equations(form=form)
+    assert e.value.nbytes == want

@@ -164,3 +164,41 @@ def test_bad_sizes():
         with pytest.raises(ValueError):
             f(arg)
     assert math.isclose(float(tf.chain(2).eigenvalues()[1]), 2.0)
+
+
+# ------------------------------------------------------------------ weights must be > 0
+def test_symmetrize_refuses_a_negative_direction_before_summing():
+    g = nx.DiGraph()
+    g.add_edge(0, 1, weight=2.0)
+    g.add_edge(1, 0, weight=-1.5)  # summed, the pair would pass as 0.5
+    g.add_edge(1, 2, weight=1.0)
+    with pytest.raises(ValueError, match=r"edge \(1, 0\) has weight -1\.5: edge weights must be finite and > 0"):
+        tf.from_networkx(g, directed="symmetrize")
+    # positive directions are still summed: the Laplacian of the undirected sum
+    g[1][0]["weight"] = 1.5
+    L = tf.from_networkx(g, directed="symmetrize").dense_laplacian().numpy()
+    np.testing.assert_array_equal(L, [[3.5, -3.5, 0], [-3.5, 4.5, -1], [0, -1, 1]])
+    g[1][0]["weight"] = 0.0  # one direction may be 0: the pair keeps the other's weight
+    L = tf.from_networkx(g, directed="symmetrize").dense_laplacian().numpy()
+    np.testing.assert_array_equal(L, [[2, -2, 0], [-2, 3, -1], [0, -1, 1]])
+    g[1][0]["weight"] = float("inf")
+    with pytest.raises(ValueError, match=r"edge \(1, 0\) has weight inf: edge weights must be finite and > 0$"):
+        tf.from_networkx(g, directed="symmetrize")
+
+
+@pytest.mark.parametrize("w, words", [(-1.0, r"weight -1: .*Laplacian needs weights >= 0"),
+                                      (0.0, r"weight 0: .*zero-weight edge is no edge"),
+                                      (float("nan"), r"weight nan: edge weights must be finite"),
+                                      ("heavy", r"'weight' attribute 'heavy' that is not a number")])
+def test_from_networkx_names_the_bad_edge(w, words):
+    g = nx.Graph()
+    g.add_edge("a", "b", weight=1.0)
+    g.add_edge("b", "c", weight=w)
+    with pytest.raises(ValueError, match=r"^edge \('b', 'c'\) has .*" + words):
+        tf.from_networkx(g)
+
+
+def test_from_edges_names_the_first_bad_edge_as_given():
+    with pytest.raises(ValueError, match=r"edge \(3, 1\) has weight -2 \(2 edges in all\): edge weights must "
+                                         r"be finite and > 0"):
+        tf.from_edges([(0, 1), (3, 1), (2, 3)], 4, weights=[1.0, -2.0, -0.5])

@@ -219,12 +219,36 @@ def test_batched_topologies_and_per_field_sigma():
                     s = choose_lam(one, y[gi, b], rule=rule, sigma=float(sig[b]), lams=grid)
                 assert float(c.lam[gi, b]) == float(s.lam)
                 torch.testing.assert_close(c.curve[gi, b], s.curve, rtol=1e-10, atol=0)
-    # the refined GCV choice per field equals the single-network one (the grids differ: the
-    # default grid spans every topology's ||G||)
-    c = choose_lam(obs, y, rule="gcv")
-    for gi, net in enumerate(nets):
-        one = tf.Observer(net, [0, 1], T=3.0, rate=10.0)
-        torch.testing.assert_close(c.lam[gi], choose_lam(one, y[gi], rule="gcv").lam, rtol=1e-5, atol=0)
+    # The refined choice per field equals the single-network one: the batch offers each
+    # topology the candidates of its own default grid and refines inside it, so both pick the
+    # same grid point and refine to the same optimum. Where the curve is flat the optimum is
+    # located only to ~sqrt(rounding / curvature) in log lam (~5e-7 here), so the check is on
+    # the independent dense curve: equal values to rounding, and the bounded-Brent optimum.
+    ref = {gi: DenseReference(net, [0, 1], T=3.0, rate=10.0) for gi, net in enumerate(nets)}
+    for rule in ("gcv", "evidence", "discrepancy"):
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            c = choose_lam(obs, y, rule=rule, sigma=sig)
+        for gi, net in enumerate(nets):
+            one = tf.Observer(net, [0, 1], T=3.0, rate=10.0)
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", RuntimeWarning)
+                s = choose_lam(one, y[gi], rule=rule, sigma=sig)
+            assert torch.equal(c.lams[c.index[gi]], s.lams[s.index])  # the same grid point
+            if rule == "discrepancy":  # a root of a monotone function: located to 2^-40
+                torch.testing.assert_close(c.lam[gi], s.lam, rtol=1e-9, atol=0)
+                continue
+            for b in range(4):
+                yb, sb = y[gi, b].numpy(), float(sig[b])
+                curve = lambda t: ref[gi].rule(rule, yb, np.atleast_1d(np.exp(t)), sigma=sb)[0]
+                vc, vs = curve(np.log([float(c.lam[gi, b]), float(s.lam[b])]))
+                assert abs(vc - vs) <= 1e-12 * abs(vs)
+                i, sign = int(s.index[b]), (1 if rule == "gcv" else -1)
+                opt = scipy.optimize.minimize_scalar(
+                    lambda t: sign * curve(t)[0], method="bounded", options={"xatol": 1e-10},
+                    bounds=(np.log(float(s.lams[max(i - 1, 0)])),
+                            np.log(float(s.lams[min(i + 1, s.lams.numel() - 1)]))))
+                assert abs(np.log(float(c.lam[gi, b])) - opt.x) < 1e-4
 
 
 def test_reconstruct_with_a_rule_uses_choose_lam(small):
@@ -390,7 +414,19 @@ def test_default_grid_spans_the_spectrum():
     g = torch.tensor([[0.0, 1e-9, 2.0]], dtype=F64)
     lams = default_lams(g)
     assert 60 <= lams.numel() <= 100
-    np.testing.assert_allclose([float(lams[0]), float(lams[-1])], [2e-14, 2e2], rtol=1e-12)
+    step = 10 ** (1 / 5)
+    # the smallest lattice range 10^(j/5) that covers [1e-14, 1e2] * ||G|| = [2e-14, 2e2]
+    assert float(lams[0]) <= 2e-14 < float(lams[0]) * step
+    assert float(lams[-1]) / step < 2e2 <= float(lams[-1])
+    j = np.log10(lams.numpy()) * 5
+    np.testing.assert_allclose(j, np.round(j), rtol=0, atol=1e-9)
+    np.testing.assert_allclose(np.diff(np.round(j)), 1)
+    # a batch's grid holds each topology's own grid, point for point
+    both = default_lams(torch.tensor([[0.0, 2.0], [0.0, 3e4]], dtype=F64))
+    for top in (2.0, 3e4):
+        own = default_lams(torch.tensor([[0.0, top]], dtype=F64))
+        i = int(torch.searchsorted(both, own[0]))
+        assert torch.equal(both[i:i + own.numel()], own)
 
 
 # ------------------------------------------------------------------ the low-rank route
@@ -528,3 +564,23 @@ def test_lowrank_on_one_topology_of_a_batch():
     both = choose_lam(obs, y, "gcv", route="lowrank")
     one = choose_lam(obs.select(1), y[1], "gcv", route="lowrank")  # not the batch's basis
     np.testing.assert_allclose(float(one.lam), float(both.lam[1]), rtol=1e-3)
+
+
+@pytest.mark.parametrize("tau", [1.2, 1.5])
+def test_discrepancy_safety_factor_matches_the_dense_reference(small, tau):
+    """tau enters squared (rho <= tau^2 sigma^2 k sum w): the choice on a grid and the refined
+    root both equal the dense reference's, for tau != 1 (where tau and tau^2 differ)."""
+    _net, obs, _x, y, sigma, ref = small
+    grid = np.logspace(-8, 1, 46)
+    yf = y[0].numpy()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        c = choose_lam(obs, y, rule="discrepancy", sigma=sigma, tau=tau, lams=grid)
+        r = choose_lam(obs, y, rule="discrepancy", sigma=sigma, tau=tau)
+    _, i = ref.rule("discrepancy", yf, grid, sigma=sigma, tau=tau)
+    assert int(c.index[0]) == i
+    target = tau ** 2 * sigma ** 2 * ref.k * ref.w.sum()
+    j = int(r.index[0])
+    root = scipy.optimize.brentq(lambda s: ref.curves(yf, [np.exp(s)])["rho"][0] - target,
+                                 np.log(r.lams[j].item()), np.log(r.lams[j + 1].item()), xtol=1e-12)
+    np.testing.assert_allclose(float(r.lam[0]), np.exp(root), rtol=1e-7)

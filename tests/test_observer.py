@@ -175,6 +175,12 @@ def test_objective_matches_an_independent_dense_computation():
         J, g = obs.objective_and_gradient(torch.as_tensor(x0), torch.as_tensor(y), lam, prior=torch.as_tensor(prior))
         assert abs(float(J) - J_ref) <= 1e-12 * J_ref
         np.testing.assert_allclose(g.numpy(), g_ref, rtol=1e-10, atol=1e-12)
+        # the backward pass of objective() (the hand-written adjoint) in x0, y and the prior
+        xt, yt, pt = (torch.tensor(v, requires_grad=True) for v in (x0, y, prior))
+        obs.objective(xt, yt, lam, prior=pt).backward()
+        np.testing.assert_allclose(xt.grad.numpy(), g_ref, rtol=1e-10, atol=1e-12)
+        np.testing.assert_allclose(yt.grad.numpy(), -w[:, None] * r, rtol=1e-10, atol=1e-12)
+        np.testing.assert_allclose(pt.grad.numpy(), -lam * (x0 - prior), rtol=1e-10, atol=1e-12)
 
 
 def test_objective_composes_with_other_losses_through_the_adjoint_function():

@@ -383,3 +383,163 @@ def test_a_huge_declared_box_is_refused_before_reading(tmp_path):
     finally:
         tracemalloc.stop()
     assert peak < 100 * 1024**2
+
+
+# ------------------------------------------------------------- loader dead ends, one line each
+def test_a_fifo_is_refused_without_blocking(tmp_path):
+    import os
+    import threading
+
+    fifo = tmp_path / "pipe.nc"
+    os.mkfifo(fifo)
+    out = {}
+
+    def read():
+        try:
+            open_netcdf(fifo, depth=None)
+        except Exception as e:  # noqa: BLE001 -- reported below
+            out["error"] = e
+
+    t = threading.Thread(target=read, daemon=True)
+    t.start()
+    t.join(10)
+    if t.is_alive():  # the old code blocks in open(): give it a writer so that the thread ends
+        os.close(os.open(fifo, os.O_WRONLY | os.O_NONBLOCK))
+        t.join(10)
+        pytest.fail("open_netcdf blocked on a FIFO")
+    e = out["error"]
+    assert isinstance(e, ValueError) and str(e) == f"NetCDF file {fifo} is a FIFO, not a regular file"
+
+
+def _truncated(path, fmt):
+    xr = _xarray()
+    ds = xr.Dataset({"s_an": (("lat", "lon"), np.full((60, 60), 35.0, np.float32))},
+                    coords={"lat": ("lat", np.arange(60) + 0.5, {"units": "degrees_north"}),
+                            "lon": ("lon", np.arange(60) + 0.5, {"units": "degrees_east"})})
+    # the data variable written last, so that a NetCDF-3 file loses only data, not coordinates
+    ds = ds[["lat", "lon", "s_an"]]
+    full = path.with_suffix(".full")
+    ds.to_netcdf(full, format=fmt)
+    raw = full.read_bytes()
+    path.write_bytes(raw[: len(raw) * 3 // 4])
+    return path
+
+
+@pytest.mark.parametrize("make, words", [
+    (lambda p: p.write_text("lat,lon,salinity\n10.5,-59.5,36.1\n") and p,
+     r"{p} is not a NetCDF file: it starts with b'lat,lon,', neither 'CDF' \(NetCDF-3\) nor the HDF5 signature"),
+    (lambda p: p.write_bytes(b"") or p, r"NetCDF file {p} is empty \(0 bytes\)"),
+    (lambda p: p.mkdir() or p, r"NetCDF file {p} is a folder, not a file"),
+    (lambda p: _truncated(p, "NETCDF4"),
+     r"NetCDF file {p} could not be read \(NetCDF: HDF error\): truncated or corrupt\? Download or copy it again"),
+    (lambda p: _truncated(p, "NETCDF3_64BIT"),
+     r"NetCDF file {p} is shorter than its header declares, or corrupt \(\d+ bytes\): truncated\?"),
+], ids=["text", "empty", "folder", "truncated-nc4", "truncated-nc3"])
+def test_loader_dead_ends_are_one_clear_line(tmp_path, xr, make, words):
+    import re
+
+    p = make(tmp_path / "woa.nc")
+    with pytest.raises(ValueError) as e:
+        open_netcdf(p, depth=None)
+    msg = str(e.value)
+    assert "\n" not in msg and str(p) in msg
+    assert re.fullmatch(words.format(p=re.escape(str(p))) + ".*", msg), msg
+
+
+def test_depth_and_time_parameters_are_named(tmp_path, xr):
+    lat, lon = np.array([0.5, 1.5]), np.array([0.5, 1.5])
+    months = 35.0 + np.arange(12)[:, None, None] * 0.1 + np.zeros((12, 2, 2))
+    ds = xr.Dataset({"s_an": (("time", "lat", "lon"), months.astype(np.float32))},
+                    coords={"time": ("time", np.arange(12.0), {"units": "months since 1955-01-01"}),
+                            "lat": ("lat", lat, {"units": "degrees_north"}),
+                            "lon": ("lon", lon, {"units": "degrees_east"})})
+    monthly = tmp_path / "monthly.nc"
+    ds.to_netcdf(monthly)
+    with pytest.raises(ValueError, match=r"monthly\.nc: 's_an' has a time axis 'time' of length 12 .*"
+                                         r"choose one with time_index=0\.\.11 \(field\.time_index in the app\)"):
+        open_netcdf(monthly, depth=None)
+    with pytest.raises(ValueError, match=r"'s_an' has no depth axis .*pass depth=None \(field\.depth=null in the app\)"):
+        open_netcdf(monthly, depth=25, time_index=0)
+    for i in (3, -1):
+        got = open_netcdf(monthly, depth=None, time_index=i).values.numpy()
+        assert np.array_equal(got, np.full((2, 2), np.float32(35.0 + (i % 12) * 0.1)))
+    with pytest.raises(IndexError, match=r"time_index 12 is out of range for the time axis 'time' of length 12"):
+        open_netcdf(monthly, depth=None, time_index=12)
+    with pytest.raises(TypeError, match="time_index must be an integer"):
+        open_netcdf(monthly, depth=None, time_index=1.5)
+    ds.isel(time=slice(0, 0)).to_netcdf(tmp_path / "none.nc")
+    with pytest.raises(ValueError, match=r"none\.nc: 's_an' holds no data: its axis 'time' has length 0"):
+        open_netcdf(tmp_path / "none.nc", depth=None)
+    flat = _small(tmp_path / "flat.nc", GOOD)
+    with pytest.raises(ValueError, match=r"'s_an' has no time axis .*time_index=2 was given; pass time_index=None"):
+        open_netcdf(flat, depth=None, time_index=2)
+
+
+def test_depth_none_on_a_file_with_levels_names_them(woa_file):
+    path, *_ = woa_file
+    with pytest.raises(ValueError, match=r"'s_an' has a depth axis 'depth' with 5 levels \(0\.\.50 m\); "
+                                         r"pass depth= in metres \(field\.depth in the app\)"):
+        open_netcdf(path, depth=None)
+    with pytest.raises(ValueError, match="depth must be a finite number"):
+        open_netcdf(path, depth=float("nan"))
+
+
+# --------------------------------------------------------------------- NetCDF validity
+def test_valid_min_applies_per_level_before_interpolating(tmp_path, xr):
+    lat, lon = np.array([0.5, 1.5, 2.5]), np.array([0.5, 1.5, 2.5])
+    data = np.full((len(LEVELS), 3, 3), 35.0)
+    data[3] = 36.0            # 30 m
+    data[2, 1, 1] = -1.0      # 20 m: invalid by valid_min = 0
+    path = tmp_path / "f.nc"
+    write_woa(path, lat, lon, data, fill=None, attrs={"valid_min": np.float32(0.0)})
+    got = open_netcdf(path, depth=25).values.numpy()
+    # linearly interpolated (-1 + 36) / 2 = 17.5 would be plausible salinity: it must be NaN
+    assert np.isnan(got[1, 1]) and np.isnan(got).sum() == 1
+    assert (got[~np.isnan(got)] == 35.5).all()
+
+
+def test_netcdf_default_fill_without_attribute_is_land(tmp_path, xr):
+    data = GOOD.copy()
+    data[2, 0] = 9.969209968386869e36  # netCDF's default float fill, no _FillValue declared
+    got = open_netcdf(_small(tmp_path / "f.nc", data), depth=None)
+    v = got.values.numpy()
+    assert np.isnan(v[2, 0]) and got.meta["land_cells"] == 1 and (v[~np.isnan(v)] == 35.0).all()
+
+
+@pytest.mark.filterwarnings("ignore:saving variable s_an with floating point data as an integer")
+def test_valid_bounds_of_packed_data_are_in_packed_units(tmp_path, xr):
+    # stored = (psu - 30) / 0.01 as int16: valid_min 300 (packed) means 33 psu
+    data = GOOD.copy()
+    data[0, 2] = 32.0
+    attrs = {"valid_min": np.int16(300), "valid_max": np.int16(1400)}  # 33..44 psu
+    enc = {"dtype": "int16", "scale_factor": 0.01, "add_offset": 30.0}
+    path = _small(tmp_path / "f.nc", data, attrs=attrs, encoding=enc)
+    with xr.open_dataset(path, mask_and_scale=False) as raw:  # really packed on disk
+        assert raw["s_an"].dtype == np.int16 and int(raw["s_an"][0, 2]) == 200
+    v = open_netcdf(path, depth=None).values.numpy()
+    assert np.isnan(v[0, 2]) and np.isnan(v).sum() == 1
+    np.testing.assert_allclose(v[~np.isnan(v)], 35.0, atol=1e-6)
+
+
+def test_nemo_curvilinear_grid_with_index_axes_is_refused(tmp_path, xr):
+    y, x = np.meshgrid(np.arange(10.0), np.arange(10.0), indexing="ij")
+    ds = xr.Dataset({"s_an": (("y", "x"), np.full((10, 10), 35.0, np.float32)),
+                     "nav_lat": (("y", "x"), 10 + y + 0.1 * x, {"units": "degrees_north"}),
+                     "nav_lon": (("y", "x"), -40 + x + 0.1 * y, {"units": "degrees_east"})},
+                    coords={"y": ("y", np.arange(10)), "x": ("x", np.arange(10))})
+    ds.to_netcdf(tmp_path / "orca.nc")
+    with xr.open_dataset(tmp_path / "orca.nc") as back:  # nav_lat stays a data variable
+        assert "nav_lat" in back.data_vars and "coordinates" not in back["s_an"].attrs
+    with pytest.raises(ValueError, match=r"curvilinear grid: variable 'nav_lat' holds 2-D latitudes \('y', 'x'\)"):
+        open_netcdf(tmp_path / "orca.nc", depth=None)
+    # without nav_lat/nav_lon the y/x indices 0..9 are still not degrees
+    ds.drop_vars(["nav_lat", "nav_lon"]).to_netcdf(tmp_path / "bare_xy.nc")
+    with pytest.raises(ValueError, match=r"coordinate 'y' of 's_an' has no units and holds the indices 0\.\.9"):
+        open_netcdf(tmp_path / "bare_xy.nc", depth=None)
+
+
+def test_latitudes_beyond_90_are_refused(tmp_path):
+    path = _small(tmp_path / "f.nc", GOOD, lat=(85.5, 89.5, 93.5))
+    with pytest.raises(ValueError, match=r"coordinate 'lat' holds 1 latitude\(s\) beyond -90\.\.90 degrees "
+                                         r"\(e\.g\. 93\.5\)"):
+        open_netcdf(path, depth=None)

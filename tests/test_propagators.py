@@ -490,3 +490,23 @@ def test_non_modal_propagators_keep_the_forward_sweep(prop):
     x3 = torch.randn(1, 2, obs.n, dtype=torch.float64)
     assert obs.propagator.time_reads(obs.propagator.encode(x3), obs.M) is None
     assert torch.equal(obs.forward(x3), _sweep_reads(obs, x3))
+
+
+def test_matrix_exp_of_a_lone_matrix_is_accurate():
+    """torch's matrix_exp errs by ~1e-11 on a single matrix of norm ~0.04 (a wrong Taylor
+    coefficient on its batch-of-one path); torchfield's wrapper and the expm propagator do not."""
+    import scipy.linalg
+
+    from torchfield.propagators import matrix_exp
+
+    gen = torch.Generator().manual_seed(0)
+    for theta in (0.01, 0.04, 0.3, 2.0):
+        A = torch.randn(5, 5, generator=gen, dtype=torch.float64)
+        A = (A + A.T) / 2
+        A = A / torch.linalg.matrix_norm(A, 1) * theta
+        ref = scipy.linalg.expm(A.numpy())
+        assert np.abs(matrix_exp(A[None])[0].numpy() - ref).max() < 4e-16 * max(1.0, np.abs(ref).max())
+    net = tf.from_edges([(1, 0), (2, 1)], 3, weights=[1.0317504317986874, 1.2691865967027955])
+    P = tf.Observer(net, [1, 2], T=0.01, rate=100.0, propagator="expm").propagator
+    ref = scipy.linalg.expm(-net.dense_laplacian().numpy() / 100.0)
+    assert np.abs(P.phi[0].numpy() - ref).max() < 1e-15

@@ -8,6 +8,7 @@ import os
 import warnings
 
 import numpy as np
+import pytest
 import torch
 from conftest import dense_gramian, trapezoid
 from hypothesis import HealthCheck, given, settings
@@ -90,3 +91,55 @@ def test_a_reconstruction_is_refused_or_tells_the_truth(p):
         if res.converged.item():
             assert dist <= 1e-3 + 2 * ref_err
     assert res.converged.item() == (bound <= 1e-3 and res.converged.item())
+
+
+def _extreme_case(rng):
+    """A random small problem at the extremes: data 1e-200..1e200, link weights spanning
+    1e0..1e14, T * rate from 1 to 2000 samples, lam from 1e-10 to 1."""
+    n = int(rng.integers(3, 7))
+    edges = [(i, int(rng.integers(0, i))) for i in range(1, n)]  # a random tree: connected
+    spread = 10.0 ** rng.uniform(0, 14)
+    weights = (10.0 ** rng.uniform(0, np.log10(spread), len(edges))).tolist()
+    k = int(rng.integers(1, n))
+    acc = sorted(rng.permutation(n)[:k].tolist())
+    rate = float(rng.choice([1.0, 10.0, 100.0]))
+    T = float(rng.choice([1.0, 5.0, 20.0])) if rate < 100 else float(rng.choice([0.01, 0.1, 20.0]))
+    return {"edges": edges, "n": n, "weights": weights, "acc": acc, "T": T, "rate": rate,
+            "scale": 10.0 ** rng.uniform(-200, 200), "lam": 10.0 ** rng.uniform(-10, 0),
+            "method": str(rng.choice(["auto", "cg", "direct"])),
+            "prop": str(rng.choice(["auto", "expm"])), "seed": int(rng.integers(2**16))}
+
+
+@pytest.mark.slow
+def test_extremes_never_certify_a_wrong_answer():
+    """120 problems at the extremes of scale, stiffness and sampling: a result is refused with a
+    message, or its error_bound holds against the exact minimiser (mpmath, 60 digits), and
+    converged=True only within max_error_bound."""
+    from conftest import mp_minimiser
+
+    rng = np.random.default_rng(20261217)
+    certified = 0
+    for case in range(120):
+        p = _extreme_case(rng)
+        gen = torch.Generator().manual_seed(p["seed"])
+        x = (torch.rand(p["n"], generator=gen, dtype=torch.float64) - 0.3) * p["scale"]
+        try:
+            net = tf.from_edges(p["edges"], p["n"], weights=p["weights"])
+            obs = tf.Observer(net, p["acc"], T=p["T"], rate=p["rate"], propagator=p["prop"])
+            y = obs.observe(x)
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", tf.AccuracyWarning)
+                res = tf.reconstruct(obs, y, p["lam"], method=p["method"])
+        except (ValueError, TypeError, tf.DivergenceError) as e:
+            assert str(e), p  # a message, never a bare exception from inside torch
+            continue
+        xstar = mp_minimiser(net.dense_laplacian().numpy(), p["acc"], p["T"], p["rate"],
+                             y.numpy(), p["lam"])
+        s = np.abs(xstar).max()  # norms of 1e200-sized vectors overflow: compare scaled
+        dist = np.linalg.norm((res.x0.numpy() - xstar) / s) / np.linalg.norm(xstar / s)
+        bound = float(res.error_bound)
+        assert dist <= bound, (case, p, dist, bound)
+        if res.converged.item():
+            certified += 1
+            assert bound <= 1e-3, (case, p, bound)
+    assert certified >= 30  # the test also sees certified answers, not only refusals

@@ -460,3 +460,88 @@ def test_lam_rules_in_float32_choose_in_float64():
     assert float((r32.x0.double() - xs).norm() / xs.norm()) <= float(r32.error_bound)
     assert float((r32.x0.double() - r64.x0).norm() / r64.x0.norm()) <= 1e-5
     assert r32.route == r64.route == "direct/rows"
+
+
+# ------------------------------------------------------------- the certificate at the extremes
+def _scale_case():
+    net = tf.grid(5)
+    obs = tf.Observer(net, net.first(8), T=5.0)
+    x0 = tf.gaussian_field(net.positions)
+    return obs, obs.observe(x0)
+
+
+@pytest.mark.parametrize("scale", [1e-300, 1e-160, 1e-155, 1e160, 1e200])
+@pytest.mark.parametrize("method", ["auto", "cg", "direct", "lbfgs"])
+def test_the_solve_is_invariant_to_the_data_scale(scale, method):
+    """x* is linear in the data: a result for y * s is s times the one for y, certified alike.
+    (Before, 1e-160 was 'converged' 38 % away, 1e-300 'converged' with bound 0, 1e160
+    raised from inside torch and 1e-155 said G + lam I was singular.)"""
+    from conftest import mp_minimiser
+
+    obs, y = _scale_case()
+    xstar = mp_minimiser(obs.network.dense_laplacian().numpy(), obs.accessible.tolist(), 5.0, 10.0,
+                         y.numpy(), 1e-6)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", tf.AccuracyWarning)
+        one = tf.reconstruct(obs, y, method=method)
+        res = tf.reconstruct(obs, y * scale, method=method)
+    assert torch.isfinite(res.x0).all()
+    dist = np.linalg.norm(res.x0.numpy() / scale - xstar) / np.linalg.norm(xstar)
+    assert dist <= float(res.error_bound)
+    assert bool(res.converged) == bool(one.converged)
+    if method != "lbfgs":  # L-BFGS stops on its own test and is honest about it (not converged)
+        assert bool(res.converged) and float(res.error_bound) < 1e-4
+        np.testing.assert_allclose(float(res.error_bound), float(one.error_bound), rtol=0.5)
+    if 1e-150 < scale < 1e150:  # J and its gradient scale as s^2 and s
+        np.testing.assert_allclose(float(res.objective), scale ** 2 * float(one.objective), rtol=1e-6)
+
+
+def test_a_lam_rule_is_invariant_to_the_data_scale():
+    obs, y = _scale_case()
+    gen = torch.Generator().manual_seed(3)
+    y = y + 0.01 * torch.randn(y.shape, generator=gen, dtype=y.dtype)
+    one = tf.reconstruct(obs, y, lam="gcv")
+    for scale in (2.0 ** -1000, 2.0 ** 600):  # powers of two: the same problem, bit for bit
+        res = tf.reconstruct(obs, y * scale, lam="gcv")
+        assert float(res.lam) == float(one.lam)
+        torch.testing.assert_close(res.x0 / scale, one.x0, rtol=1e-12, atol=0)
+        assert bool(res.converged)
+    res = tf.reconstruct(obs, y * 1e-250, lam="discrepancy", sigma=0.01 * 1e-250)
+    ref = tf.reconstruct(obs, y, lam="discrepancy", sigma=0.01)
+    np.testing.assert_allclose(float(res.lam), float(ref.lam), rtol=1e-8)
+
+
+@pytest.mark.parametrize("stiff", [1e10, 1e12])
+@pytest.mark.parametrize("method", ["auto", "cg", "direct"])
+def test_stiff_links_are_not_certified_beyond_the_spectrum_accuracy(stiff, method):
+    """A path with weights [1, stiff, 1] read at robot 0: the eigendecomposition is exact only
+    to eps ||L|| ~ 1e-4..1e-3 absolute, which moves x* by 1e-5..1e-2 (mpmath at 60 digits).
+    The bound must cover that (it did not: 'converged' with bound 1.4e-8, 8e-3 away)."""
+    from conftest import mp_minimiser
+
+    net = tf.from_edges([(0, 1), (1, 2), (2, 3)], 4, weights=[1.0, stiff, 1.0])
+    obs = tf.Observer(net, [0], T=5.0)
+    y = obs.observe(torch.tensor([1.0, -0.5, 0.25, 2.0], dtype=torch.float64))
+    xstar = mp_minimiser(net.dense_laplacian().numpy(), [0], 5.0, 10.0, y.numpy(), 1e-6)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", tf.AccuracyWarning)
+        res = tf.reconstruct(obs, y, method=method)
+    dist = np.linalg.norm(res.x0.numpy() - xstar) / np.linalg.norm(xstar)
+    assert dist > 1e-6  # the case is hard: float64 cannot resolve x*
+    assert dist <= float(res.error_bound)
+    assert not bool(res.converged)
+
+
+def test_unit_links_stay_certified_with_the_spectrum_term():
+    """The same path with unit weights: the spectrum term is small and the result certified,
+    within its bound of the 60-digit minimiser."""
+    from conftest import mp_minimiser
+
+    net = tf.from_edges([(0, 1), (1, 2), (2, 3)], 4)
+    for prop in ("eigh", "expm", "chebyshev"):
+        obs = tf.Observer(net, [0], T=5.0, propagator=prop)
+        y = obs.observe(torch.tensor([1.0, -0.5, 0.25, 2.0], dtype=torch.float64))
+        res = tf.reconstruct(obs, y, method="direct")
+        xstar = mp_minimiser(net.dense_laplacian().numpy(), [0], 5.0, 10.0, y.numpy(), 1e-6)
+        dist = np.linalg.norm(res.x0.numpy() - xstar) / np.linalg.norm(xstar)
+        assert bool(res.converged) and dist <= float(res.error_bound) < 1e-5, prop

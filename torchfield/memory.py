@@ -20,6 +20,11 @@ limit. The limit is, in this order of precedence:
 
 Estimates are lower bounds on the peak (the arrays a step must hold at once), so a job that
 passes may still run short; one that is refused would certainly have.
+
+The library's large entry points estimate their own allocations from their arguments before
+building anything: :class:`~torchfield.observer.Observer` (:func:`check_observer_memory`),
+:func:`~torchfield.observability.laplacian_energy`, :func:`~torchfield.observability.gramian_trace`
+and :func:`~torchfield.placement.place_sensors` (the ``check_*`` functions at the end).
 """
 
 from __future__ import annotations
@@ -35,10 +40,18 @@ __all__ = [
     "ENV_VAR",
     "MemoryLimitError",
     "available_bytes",
+    "check_gramian_trace_memory",
+    "check_laplacian_energy_memory",
     "check_memory",
+    "check_observer_memory",
+    "check_placement_memory",
     "estimate_bytes",
     "format_bytes",
+    "gramian_diagonal_memory",
+    "laplacian_energy_memory",
     "memory_limit",
+    "observer_memory",
+    "placement_memory",
 ]
 
 #: Environment variable that sets the limit (see the module docstring for its forms).
@@ -171,3 +184,131 @@ def check_memory(nbytes: int, what: str, hint: str = "", limit: int | None = Non
         msg += f"; {hint}"
     msg += f". To change the limit set {ENV_VAR} (e.g. {ENV_VAR}=64G, or 'off')."
     raise MemoryLimitError(msg, nbytes=nbytes, limit=lim, what=what)
+
+
+# --------------------------------------------------------------- the library's large routes
+# What the public entry points below would allocate, from their arguments alone (nothing is
+# built): each returns ``[(what, bytes, what to change), ...]``, lower bounds on the peak, and
+# a ``check_*`` that refuses the largest item over the limit at once, with its byte estimate.
+
+def _itemsize(dtype) -> int:
+    return 4 if dtype == torch.float32 else 8
+
+
+def _check_all(items, limit=None) -> None:
+    for what, nbytes, hint in sorted(items, key=lambda t: -t[1]):
+        check_memory(nbytes, what, hint=hint, limit=limit)
+
+
+def _edge_count(net) -> int:
+    return int(net.num_edges)  # lattices count their edges without building them
+
+
+def observer_memory(networks, k: int, M: int, propagator: str = "auto", dtype=torch.float64) -> list:
+    """What ``Observer(networks, accessible, T, rate, propagator, dtype)`` allocates for G
+    topologies of N robots, k of them read, M + 1 samples: the sample times and trapezoid
+    weights with one observed series ``(M+1) x k`` (any use of the observer holds them), and
+    the propagator's tables (spectral: eigenvalues and decay factors, O(N); eigh / expm: dense
+    N x N matrices; rk4 / chebyshev: the sparse Laplacian)."""
+    nets = list(networks)
+    G, n, s = len(nets), int(nets[0].n), _itemsize(dtype)
+    out = [((f"the sample times, trapezoid weights and one observed series ((M+1) x (2 + k) = "
+             f"{M + 1} x {2 + G * k} values)"), estimate_bytes(M + 1, 2 + G * k, itemsize=s),
+            "a shorter T or a lower rate (M + 1 = round(T * rate) + 1 samples), or fewer read robots")]
+    try:
+        from .propagators import resolve_propagator
+
+        name = resolve_propagator(propagator, nets)
+    except (ValueError, TypeError):  # an unknown name: the constructor says so in its own words
+        return out
+    if name == "lattice":
+        # eigenvalues (N), and exp(-h lam) formed over the (G, N) batch with its temporary
+        out.append((f"the spectral propagator's eigenvalues and decay factors (N={n}, G={G})",
+                    estimate_bytes(n, itemsize=s, copies=1 + 2 * G),
+                    ("fewer robots (its spectral analysis needs only the shape: see "
+                     "torchfield.observability)")))
+    elif name in ("eigh", "expm"):
+        copies = 3 if name == "eigh" else 4  # the Laplacians, V (or exp(-L h)) and workspace
+        out.append((f"propagator={name}'s dense N x N matrices (N={n}, G={G})",
+                    estimate_bytes(G, n, n, itemsize=s, copies=copies),
+                    "propagator='auto' or 'spectral' (no dense matrix), or fewer robots"))
+    else:  # rk4, chebyshev: COO indices (int64) and values of 2E + N entries, and their coalesced copy
+        nnz = sum(2 * _edge_count(net) + n for net in nets)
+        out.append((f"propagator={name}'s sparse Laplacian ({nnz} entries, N={n}, G={G})",
+                    estimate_bytes(nnz, itemsize=16 + s, copies=2), "fewer robots"))
+    return out
+
+
+def check_observer_memory(networks, k: int, M: int, propagator: str = "auto", dtype=torch.float64,
+                          limit: int | None = None) -> None:
+    """Refuse (:class:`MemoryLimitError`) an :class:`~torchfield.observer.Observer` whose
+    tables (see :func:`observer_memory`) cannot fit, before anything is allocated."""
+    _check_all(observer_memory(networks, k, M, propagator, dtype), limit)
+
+
+def gramian_diagonal_memory(net) -> list:
+    """What ``gramian_diagonal`` / ``gramian_trace`` allocate: chains c (N float64) with, above a
+    million robots, the complex FFT input and output (40 B/robot); grids c (8 B/robot, the
+    transforms run blockwise); rings and tori the spectrum and its weights (24 B/robot);
+    other graphs the dense Laplacian's eigenvectors and their squares (2 N^2 float64)."""
+    n = int(net.n)
+    if net.kind == "chain":
+        nbytes = estimate_bytes(n, itemsize=40 if n > 1 << 20 else 8)
+    elif net.kind == "grid":
+        nbytes = estimate_bytes(n)
+    elif net.kind in ("ring", "torus"):
+        nbytes = estimate_bytes(n, copies=3)
+    else:
+        nbytes = estimate_bytes(n, n, copies=2)
+    return [(f"the Gramian diagonal of {net.name} (N={n})", nbytes, "fewer robots")]
+
+
+def check_gramian_trace_memory(net, limit: int | None = None) -> None:
+    """Refuse a :func:`~torchfield.observability.gramian_trace` that cannot fit."""
+    _check_all(gramian_diagonal_memory(net), limit)
+
+
+def laplacian_energy_memory(net) -> list:
+    """What ``laplacian_energy`` allocates: nothing for chains and rings (closed forms); the
+    analytic spectrum and its reciprocals for grids and tori (2 N float64); the dense
+    Laplacian and eigvalsh's copy of it for other graphs (2 N^2 float64)."""
+    n = int(net.n)
+    if net.kind in ("chain", "ring"):
+        return []
+    if net.kind in ("grid", "torus"):
+        return [(f"the Laplacian spectrum of {net.name} and its reciprocals (N={n})",
+                 estimate_bytes(n, copies=2), "fewer robots")]
+    return [(f"the dense {n} x {n} Laplacian of {net.name} and its eigenvalue solve",
+             estimate_bytes(n, n, copies=2), "fewer robots")]
+
+
+def check_laplacian_energy_memory(net, limit: int | None = None) -> None:
+    """Refuse a :func:`~torchfield.observability.laplacian_energy` that cannot fit."""
+    _check_all(laplacian_energy_memory(net), limit)
+
+
+def placement_memory(networks, criterion: str, candidates=None) -> list:
+    """What ``place_sensors`` allocates: the Python list of candidate robots and its sorted copy
+    (44 B/robot: two 8-byte pointers and an int object each) where ``candidates`` is not
+    given; ``trace``: the Gramian diagonal; the other criteria the modal model, the basis V
+    and the sampled time kernel K (G x N x N each) with a temporary of the kernel's size, and
+    the eigenvectors of K (N x N), all float64."""
+    nets = list(networks)
+    G, n = len(nets), int(nets[0].n)
+    out = []
+    if candidates is None:
+        out.append((f"the list of all {n} candidate robots", estimate_bytes(n, itemsize=44),
+                    "fewer robots, or candidates= a short list"))
+    if criterion == "trace":
+        out.extend(gramian_diagonal_memory(nets[0]))
+    else:
+        out.append(((f"sensor placement by {criterion}: the modal basis V and the sampled time kernel K, "
+                     f"G x N x N each, with a temporary and K's eigenvectors (N={n}, G={G})"),
+                    estimate_bytes(n, n, copies=3 * G + 1),
+                    "criterion='trace' (O(N) memory), or fewer robots"))
+    return out
+
+
+def check_placement_memory(networks, criterion: str, candidates=None, limit: int | None = None) -> None:
+    """Refuse a :func:`~torchfield.placement.place_sensors` call that cannot fit."""
+    _check_all(placement_memory(networks, criterion, candidates), limit)

@@ -392,6 +392,13 @@ def random_geometric(n: int, radius: float, seed: int = 0, connected: bool = Tru
     )
 
 
+def _weight_message(edge: str, w: float, count: int = 1) -> str:
+    more = f" ({count} edges in all)" if count > 1 else ""
+    why = (" (a graph Laplacian needs weights >= 0, and a zero-weight edge is no edge: leave it out)"
+           if math.isfinite(w) else "")
+    return f"edge {edge} has weight {w:g}{more}: edge weights must be finite and > 0{why}"
+
+
 def from_edges(edges, n: int, weights=None, positions=None, name: str = "custom") -> Network:
     """A network from an edge list ``[(i, j), ...]`` on robots ``0..n-1``, optionally weighted.
 
@@ -426,8 +433,11 @@ def from_edges(edges, n: int, weights=None, positions=None, name: str = "custom"
         w = torch.as_tensor(np.asarray(weights, dtype=np.float64))
         if w.shape != (len(e),):
             raise ValueError(f"weights must have shape ({len(e)},), got {tuple(w.shape)}")
-        if not (torch.isfinite(w).all() and (w > 0).all()):
-            raise ValueError("edge weights must be finite and > 0")
+        bad = ~(torch.isfinite(w) & (w > 0))
+        if bad.any():
+            first = int(bad.nonzero()[0, 0])
+            i, j = (int(x) for x in raw.astype(np.int64).reshape(-1, 2)[first])
+            raise ValueError(_weight_message(f"({i}, {j})", float(w[first]), int(bad.sum())))
     if positions is None:
         pos = torch.stack([(torch.arange(n, dtype=_F64) + 0.5) / n, torch.full((n,), 0.5, dtype=_F64)], 1)
     else:
@@ -447,7 +457,9 @@ def from_networkx(g, weight: str = "weight", pos: str = "pos", name: str | None 
     Edge attribute ``weight`` (default 1) and node attribute ``pos`` (optional) are used. The
     consensus model needs an undirected graph: a directed one is refused unless
     ``directed="symmetrize"``, which joins i and j when either edge exists (weights of the
-    two directions summed).
+    two directions summed). Every weight must be finite and > 0 (a Laplacian needs
+    ``w >= 0``; one direction of a symmetrised pair may be 0); a bad one is refused naming its
+    edge, before any two directions are summed.
     """
     if directed not in ("error", "symmetrize"):
         raise ValueError(f"directed must be 'error' or 'symmetrize', got {directed!r}")
@@ -457,8 +469,10 @@ def from_networkx(g, weight: str = "weight", pos: str = "pos", name: str | None 
                              "one; pass directed='symmetrize' to join i and j when either edge exists")
         sym = {}
         for u, v, d in g.edges(data=True):
+            # Check each direction before the two are summed: 2.0 and -1.5 must not pass as 0.5.
+            w = _edge_weight(u, v, d, weight, allow_zero=True)  # 0 one way, > 0 the other: fine
             key = (u, v) if (u, v) in sym or (v, u) not in sym else (v, u)
-            sym[key] = sym.get(key, 0.0) + float(d.get(weight, 1.0))
+            sym[key] = sym.get(key, 0.0) + w
         import networkx as nx
 
         h = nx.Graph()
@@ -470,7 +484,20 @@ def from_networkx(g, weight: str = "weight", pos: str = "pos", name: str | None 
     nodes = list(g.nodes)
     index = {v: i for i, v in enumerate(nodes)}
     edges = [(index[u], index[v]) for u, v in g.edges]
-    weights = [float(d.get(weight, 1.0)) for _, _, d in g.edges(data=True)]
+    weights = [_edge_weight(u, v, d, weight) for u, v, d in g.edges(data=True)]
     have_pos = all(pos in g.nodes[v] for v in nodes)
     positions = [g.nodes[v][pos] for v in nodes] if have_pos else None
     return from_edges(edges, len(nodes), weights, positions, name or f"networkx({len(nodes)})")
+
+
+def _edge_weight(u, v, data: dict, key: str, allow_zero: bool = False) -> float:
+    """The weight of networkx edge (u, v): a finite number > 0 (>= 0 with ``allow_zero``), or a
+    ValueError naming the edge."""
+    raw = data.get(key, 1.0)
+    try:
+        w = float(raw)
+    except (TypeError, ValueError):
+        raise ValueError(f"edge ({u!r}, {v!r}) has a {key!r} attribute {raw!r} that is not a number") from None
+    if not (math.isfinite(w) and (w > 0 or (allow_zero and w == 0))):
+        raise ValueError(_weight_message(f"({u!r}, {v!r})", w))
+    return w

@@ -26,8 +26,8 @@ Rules (SPEC §7; ``n_d = (M + 1) k``, ``s^2 = sigma^2 h``, ``h = 1 / rate``):
                    - (n_d/2) log(2 pi s^2)``; without sigma, ``s^2 = (rho + lam eta^2) / n_d``
                    is profiled out.
 
-With ``lams=None`` the rule is evaluated on a log grid from ``1e-14`` to ``1e2`` times
-``||G||`` (5 points per decade) and the optimum is then refined between its grid
+With ``lams=None`` the rule is evaluated on the points ``10^(j/5)`` (integer j: 5 per decade,
+one fixed lattice) that cover ``1e-14`` to ``1e2`` times ``||G||``, and the optimum is then refined between its grid
 neighbours (golden section on ``log lam`` for gcv, lcurve and evidence; bisection of the
 monotone ``rho`` for the discrepancy principle), so the answer is not limited to the grid.
 With ``lams`` given, the answer is exactly the rule's choice on that grid.
@@ -66,9 +66,11 @@ LOWRANK_TOL = 1e-2
 LAM_RANGE = (1e-14, 1e2)
 #: Default grid density (points per decade).
 PER_DECADE = 5
-#: Iterations of the refinement: golden section shrinks the bracket (0.8 decades) by 0.618 per
-#: step, to ~1e-5 in log lam after 26, well below the flatness of any curve at its optimum.
-REFINE_STEPS = 26
+#: Iterations of the refinement: golden section shrinks the bracket (0.4 decades) by 0.618 per
+#: step, to ~4e-9 in log lam after 40, below what the rounding of any curve resolves at its
+#: flat optimum (~sqrt(1e-13) relative), so the answer is fixed by the curve, not by the step
+#: count.
+REFINE_STEPS = 40
 
 _F64 = torch.float64
 #: Elements of the (fields x lam x N) temporaries formed at once.
@@ -339,13 +341,36 @@ def _project(ne, b):
         return g.to(_F64).clamp_min(0.0), ne.project(b).to(_F64)
 
 
+def _lattice(top, per_decade: int = PER_DECADE):
+    """The integer lattice indices ``j`` (lam = 10^(j / per_decade)) of the default grid of a
+    topology whose ``||G||`` is ``top``: the smallest range of lattice points that covers
+    ``LAM_RANGE`` times ``||G||``."""
+    lo = math.floor(math.log10(LAM_RANGE[0] * top) * per_decade + 1e-9)
+    hi = math.ceil(math.log10(LAM_RANGE[1] * top) * per_decade - 1e-9)
+    return lo, hi
+
+
 def default_lams(g: torch.Tensor, per_decade: int = PER_DECADE) -> torch.Tensor:
-    """The default candidate grid from G's eigenvalues g (..., N): ``LAM_RANGE`` times ``||G||``."""
+    """The default candidate grid from G's eigenvalues g (..., N): the points
+    ``10^(j / per_decade)`` (integer j) that cover ``LAM_RANGE`` times ``||G||`` of every
+    topology. The points lie on one fixed lattice, so a topology gets the same candidates
+    alone as in a batch (where it is offered only those of its own range, see
+    :func:`select_lam`)."""
     top = g.reshape(-1, g.shape[-1]).amax(-1)
-    lo = math.log10(LAM_RANGE[0] * float(top.min()))
-    hi = math.log10(LAM_RANGE[1] * float(top.max()))
-    n = math.ceil((hi - lo) * per_decade) + 1
-    return torch.logspace(lo, hi, n, dtype=_F64, device=g.device)
+    lo, _ = _lattice(float(top.min()), per_decade)
+    _, hi = _lattice(float(top.max()), per_decade)
+    j = torch.arange(lo, hi + 1, dtype=_F64, device=g.device)
+    return torch.pow(10.0, j / per_decade)
+
+
+def _own_range(g: torch.Tensor, lams: torch.Tensor):
+    """Per topology (G,), the first and last index into the default grid ``lams`` of its own
+    range (:func:`_lattice`), so that a batch offers each topology what a single call would."""
+    j0 = round(math.log10(float(lams[0])) * PER_DECADE)
+    bounds = [_lattice(float(t)) for t in g.reshape(g.shape[0], -1).amax(-1)]
+    first = torch.tensor([lo - j0 for lo, _ in bounds], device=lams.device)
+    last = torch.tensor([hi - j0 for _, hi in bounds], device=lams.device)
+    return first, last
 
 
 # ------------------------------------------------------------------------------ refinement
@@ -550,6 +575,13 @@ def select_lam(obs, form, g, beta, r0sq, lead, rule, sigma, grid, tau, unmet="gc
     rho = sp.rho(lam_g, S)
     eta = S[2].clamp_min(0.0).sqrt()
     info = {"n_d": n_d, "h": h, "form": form}
+    n = lams_t.numel()
+    first = last = None  # per topology, the first and last candidate it is offered
+    own = None
+    if refine and G > 1:
+        first, last = _own_range(g, lams_t)
+        idx = torch.arange(n, device=dev)
+        own = ((idx >= first[:, None]) & (idx <= last[:, None]))[:, None, :].expand(G, B, -1)
     trusted = None
     if lam_floor is not None:
         floor = lam_floor.to(dev, _F64)[:, None, None]
@@ -559,18 +591,20 @@ def select_lam(obs, form, g, beta, r0sq, lead, rule, sigma, grid, tau, unmet="gc
                              f"it resolves is {float(lam_floor.max()):.3g}): give larger lams")
     fallback = None  # the GCV choice for the fields the discrepancy principle leaves unmet
 
+    # Candidates a field may take: its topology's own range, and (low rank) the trusted ones.
+    allowed = own if trusted is None else (trusted if own is None else own & trusted)
     if rule == "discrepancy":
         curve = rho / target
         ok = curve <= 1
-        if trusted is not None:
-            ok = ok & trusted
+        if allowed is not None:
+            ok = ok & allowed
         # The largest candidate (by value) that satisfies the bound; the smallest where none does
         # (for unmet="gcv" replaced below by the GCV choice).
         vals = torch.where(ok, lam_g, torch.full_like(lam_g, -math.inf))
         best = vals.argmax(-1)
         none = ~ok.any(-1)
-        low = lams_t.argmin().expand_as(best) if trusted is None else torch.where(
-            trusted, lam_g, torch.full_like(lam_g, math.inf)).argmin(-1)  # smallest trusted
+        low = lams_t.argmin().expand_as(best) if allowed is None else torch.where(
+            allowed, lam_g, torch.full_like(lam_g, math.inf)).argmin(-1)  # smallest allowed
         best = torch.where(none, low, best)
         n_unmet = int(none.sum())
         info.update(tau=tau, unsatisfied=n_unmet, unmet=lead.out(none.clone(), tail=0),
@@ -595,27 +629,29 @@ def select_lam(obs, form, g, beta, r0sq, lead, rule, sigma, grid, tau, unmet="gc
                           stacklevel=2)
     else:
         score = _score(sp, rule, lam_g, S, s2, target)
-        if trusted is not None:
-            score = torch.where(trusted, score, torch.full_like(score, math.inf))
+        if allowed is not None:
+            score = torch.where(allowed, score, torch.full_like(score, math.inf))
         best = score.argmin(-1)
         curve = {"gcv": score, "lcurve": -score, "evidence": -score}[rule]
     lam = torch.gather(lam_g, -1, best[..., None])[..., 0]
 
-    if refine and lams_t.numel() > 1:
+    if refine and n > 1:
         ll = lams_t.log()
-        n = ll.numel()
+        # The refinement bracket stays inside the topology's own range, as in a single call.
+        lo_i = torch.zeros_like(best) if first is None else first[:, None].expand_as(best)
+        hi_i = torch.full_like(best, n - 1) if last is None else last[:, None].expand_as(best)
         if rule == "discrepancy":
-            inside = ~none & (best < n - 1)
-            lo, hi = ll[best], ll[(best + 1).clamp_max(n - 1)]
+            inside = ~none & (best < hi_i)
+            lo, hi = ll[best], ll[torch.minimum(best + 1, hi_i)]
 
             def f(s):
                 lm = s.exp()[..., None]
                 return (sp.rho(lm, sp.field_sums(lm, (1, 2), ()) ) - target)[..., 0]
 
-            root = _bisect(f, lo, hi, REFINE_STEPS + 14)  # halving: 2^-40 of 0.2 decades
+            root = _bisect(f, lo, hi, 40)  # halving: 2^-40 of 0.2 decades
             lam = torch.where(inside, root.exp(), lam)
         else:
-            lo, hi = ll[(best - 1).clamp_min(0)], ll[(best + 1).clamp_max(n - 1)]
+            lo, hi = ll[torch.maximum(best - 1, lo_i)], ll[torch.minimum(best + 1, hi_i)]
             if trusted is not None:  # refine only where the low-rank curves are trusted
                 lo = torch.maximum(lo, lam_floor.to(dev, _F64).log()[:, None])
 
@@ -642,6 +678,8 @@ def select_lam(obs, form, g, beta, r0sq, lead, rule, sigma, grid, tau, unmet="gc
             at = cut & (chosen <= smallest)
         info.update(lam_floor=lam_floor, at_floor=lead.out(at, tail=0))
         curve = torch.where(trusted, curve, torch.full_like(curve, math.nan))
+    if own is not None:  # outside a topology's own range: not a candidate, no curve value
+        curve = torch.where(own, curve, torch.full_like(curve, math.nan))
 
     if rule == "evidence" and sig is None:
         q = sp.misfit(lam[..., None], sp.field_sums(lam[..., None], (1,), ()))[..., 0]

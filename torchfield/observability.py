@@ -214,6 +214,9 @@ def gramian_trace(net: Network, accessible, T: float = 50.0) -> torch.Tensor:
     :func:`gramian_diagonal` for the other families.
     """
     net = _check_net(net)
+    from .memory import check_gramian_trace_memory
+
+    check_gramian_trace_memory(net)  # before the O(N) (or dense) diagonal is built
     acc = as_accessible(accessible, net.n)
     return gramian_diagonal(net, T)[acc].sum(-1)
 
@@ -309,6 +312,9 @@ def laplacian_energy(net: Network) -> float:
     no finite energy to return, and a silent ``inf`` would vanish from log plots unnoticed.
     """
     net = _check_net(net)
+    from .memory import check_laplacian_energy_memory
+
+    check_laplacian_energy_memory(net)  # before the spectrum (or the dense Laplacian) is built
     n = net.n
     if net.kind == "chain":
         return (n * n - 1) / 12.0

@@ -192,6 +192,9 @@ class Observer:
             nbytes = (M + 1) * acc_k * len(networks) * (4 if dtype == torch.float32 else 8)
             raise ValueError(f"T * rate = {M} samples of k = {acc_k} robots make a series of "
                              f"{nbytes / 2**30:.1f} GiB per field; lower T or rate")
+        from .memory import check_observer_memory
+
+        check_observer_memory(networks, acc_k, M, propagator, dtype)  # before any table is built
         if dtype not in (torch.float32, torch.float64):
             raise TypeError(f"dtype must be torch.float32 or torch.float64, got {dtype}")
         acc = as_accessible(accessible, n)

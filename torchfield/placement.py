@@ -725,6 +725,9 @@ def place_sensors(net, k: int, criterion: str = "dopt", T: float = 50.0, rate: f
     T, rate = _check_positive(T, "horizon T (s)"), _check_positive(rate, "sample rate (Hz)")
     lam = _check_lam(lam, criterion)
     k = _check_k(k, n)
+    from .memory import check_placement_memory
+
+    check_placement_memory(nets, criterion, candidates)  # before the candidate list and V, K
     cand = list(range(n)) if candidates is None else _index_list(candidates, n, "candidates")
     if not cand:
         raise ValueError("candidates is empty: give at least k robots")

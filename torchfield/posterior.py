@@ -417,8 +417,9 @@ def posterior(obs: Observer, y, lam, sigma, prior=None, lams=None, noise: str = 
         std3 = (s2[..., None] * var.clamp_min(0.0)).sqrt()  # (G, b, N)
         if route == "exact":  # exact to rounding for G of the propagator's own products
             P = obs.propagator
-            err = torch.zeros_like(lam_s) if P.exact else std_factor(
-                torch.full_like(lam_s, 2 * P.tol * obs.T), lam_s) - 1.0
+            eps_P = P.product_error(obs.T)
+            err = torch.zeros_like(lam_s) if not eps_P else std_factor(
+                torch.full_like(lam_s, 2 * eps_P * obs.T), lam_s) - 1.0
     ctx = {"ne": ne, "g": g, "lead": lead, "G": G, "B": B, "n": N, "shared": shared,
            "batched": obs.batched, "s2": s2[..., None], "lam": lam_s[..., None],
            "mean3": mean3, "std3": std3, "noise": noise, "Ec": Ec, "h": h}

@@ -198,6 +198,25 @@ class Propagator:
 
     def gramian(self, M: int) -> torch.Tensor | None:
         """The sampled Gramian in closed form, (G, N, N), or None when there is none."""
+
+    def _norm_L(self) -> float:
+        """An upper bound on ``||L||_2`` over the batch (Gershgorin: twice the largest
+        weighted degree)."""
+        return 2.0 * max(float(net.degrees.max()) for net in self.networks)
+
+    def product_error(self, T: float) -> float:
+        """An absolute bound on ``||Phi(t) - exp(-L t)||_2`` over ``0 <= t <= T`` for the
+        propagator as computed (docs/accuracy.md, "What the bound covers"), beyond the relative
+        rounding of G that the certificate counts anyway.
+
+        A spectrum computed in working precision (``eigh``, ``expm``'s Pade step, the
+        polynomial steps) is exact only to about ``eps ||L||`` *absolute*, and over time ``t``
+        that moves ``exp(-lam t)`` by up to ``t eps ||L||`` for the slowest modes: for stiff
+        links (weights spanning many decades) this dominates every other error. The bound is
+        ``(8 + sqrt N) eps ||L|| T`` (the backward error of a symmetric eigensolver, carried
+        through the contractive flow). Exact closed-form spectra override it."""
+        eps = torch.finfo(self.dtype).eps
+        return (8 + math.sqrt(self.n)) * eps * self._norm_L() * float(T)
         return None
 
     def modal_gramian(self, M: int) -> torch.Tensor | None:
@@ -275,6 +294,18 @@ class Propagator:
         return f"{type(self).__name__}(G={self.G}, N={self.n}, k={self.k}, h={self.h:g})"
 
 
+def matrix_exp(A: torch.Tensor) -> torch.Tensor:
+    """``torch.linalg.matrix_exp`` of a batch (G, N, N), accurate to rounding for any G.
+
+    torch's kernel evaluates a single matrix (G = 1) by Taylor polynomials of degree 4 and 8
+    with a wrong coefficient (pytorch/pytorch#196592): for norms around 0.01 to 0.05 the
+    result errs by up to ~1e-11 in float64 (measured in tests/test_propagators.py), while a
+    batch of two takes the correct path. A lone matrix is therefore evaluated beside a copy."""
+    if A.dim() == 3 and A.shape[0] == 1:
+        return torch.linalg.matrix_exp(A.expand(2, -1, -1))[:1].clone()
+    return torch.linalg.matrix_exp(A)
+
+
 def _dense_laplacians(networks, dtype, device) -> torch.Tensor:
     return torch.stack([net.dense_laplacian(dtype, device) for net in networks])
 
@@ -287,7 +318,7 @@ class ExpmPropagator(Propagator):
 
     def __init__(self, networks, acc, h, dtype, device):
         super().__init__(networks, acc, h, dtype, device)
-        self.phi = torch.linalg.matrix_exp(-self.h * _dense_laplacians(networks, dtype, device))
+        self.phi = matrix_exp(-self.h * _dense_laplacians(networks, dtype, device))
 
     def step(self, s):
         return torch.matmul(s, self.phi)  # Phi symmetric: (Phi x^T)^T = x Phi
@@ -398,6 +429,13 @@ class _SparsePropagator(Propagator):
     def decode(self, s):
         B = s.shape[1]
         return s.reshape(self.G, self.n, B).permute(0, 2, 1)
+
+    def _norm_L(self) -> float:
+        return self.lam_max
+
+    def product_error(self, T: float) -> float:
+        """The stated ``tol`` of the polynomial, plus the rounding of its steps."""
+        return self.tol + super().product_error(T)
 
     def select(self, g):
         # Rebuild: the block-diagonal matrix cannot be sliced cheaply. The same polynomial
@@ -796,6 +834,13 @@ class LatticePropagator(_ModalPropagator):
                 self._slots = (slot.gather(1, a // l1) * l1 + a % l1).to(device)  # (G, k)
         self._lines = (_line_layout(self.kind, self.shape, self.acc, dtype, device)
                        if len(self.shape) == 2 else None)
+
+    def product_error(self, T: float) -> float:
+        """0: the eigenvalues ``4 sin^2(.)`` are accurate to a few eps *relative* (and 0 is
+        exact), so a mode's ``exp(-lam t)`` errs by at most ``eps lam t exp(-lam t) <= eps / e``
+        at any t, and the orthonormal transforms by ``O(eps log N)``: both within the relative
+        rounding of G that the certificate already counts."""
+        return 0.0
 
     def _transform(self, x, inverse: bool):
         if self.kind in ("ring", "torus"):

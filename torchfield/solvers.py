@@ -393,9 +393,10 @@ def _certify(obs_c: Observer, ne_c, y3c, lam, p3c, x_c, extra_rel=None):
     ``lam`` is a float, or one per field (G, B) (lam chosen by a rule). ``||x - x*|| <=
     (||r|| + e) / mu`` with ``mu`` a rigorous lower bound on ``lambda_min(G + lam I)`` (lam,
     raised by the spectrum where known) and ``e`` a bound on the rounding of the computed
-    residual and of G itself, ``(8 + sqrt N) eps (||A|| ||x|| + ||b||)``, plus, for the
-    polynomial propagators, ``2 tol T ||x|| + tol (T sum_m w_m ||y_m||^2)^(1/2)`` (their
-    products are exact to ``tol``). Relative to ``||x*|| >= ||x|| - ||x - x*||``; zero data
+    residual and of G itself, ``(8 + sqrt N) eps (||A|| ||x|| + ||b||)``, plus
+    ``2 e_P T ||x|| + e_P (T sum_m w_m ||y_m||^2)^(1/2)`` where the propagator is exact only to
+    ``e_P = propagator.product_error(T)`` (a spectrum computed to ``eps ||L||``; rk4/chebyshev's
+    ``tol``). Relative to ``||x*|| >= ||x|| - ||x - x*||``; zero data
     with a zero field is exact. Returns (residual, error_bound, floor, ||r||) per field.
     """
     lam_t = torch.as_tensor(lam, dtype=torch.float64, device=x_c.device)
@@ -412,10 +413,12 @@ def _certify(obs_c: Observer, ne_c, y3c, lam, p3c, x_c, extra_rel=None):
     slack = (8 + math.sqrt(obs_c.n)) * eps * (Anorm * xn + bn)
     if ne_c.product_error:  # the kernel form: products of a Gramian within this of G
         slack = slack + ne_c.product_error * xn
-    P = obs_c.propagator
-    if not P.exact:  # rk4 / chebyshev: products exact to their stated tol over [0, T]
+    # Propagators exact only to an absolute error eps_P over [0, T] (a computed spectrum,
+    # rk4/chebyshev's tol): G is then off by 2 eps_P T and b by eps_P (T sum_m w_m ||y_m||^2)^(1/2).
+    eps_P = obs_c.propagator.product_error(obs_c.T)
+    if eps_P:
         yw = (obs_c.weighted(y3c) * y3c).sum((-2, -1)).double().sqrt()
-        slack = slack + P.tol * (2 * obs_c.T * xn + math.sqrt(obs_c.T) * yw)
+        slack = slack + eps_P * (2 * obs_c.T * xn + math.sqrt(obs_c.T) * yw)
     mu = base.lower_bound()[:, None] + lam_t
     tiny = torch.finfo(torch.float64).tiny
     inf = torch.full_like(rn, math.inf)
@@ -549,6 +552,12 @@ def reconstruct(obs: Observer, y, lam=1e-6, method: str = "auto", prior=None, x_
     if x_init is None:
         x3 = p3.clone()
 
+    # The minimiser is linear in (y, prior): solve for data of unit size and scale back, so
+    # that neither the solvers nor the certificate meet under- or overflow (1e-300 or 1e200).
+    scale = _data_scale(y3, p3, x3)
+    if scale is not None:
+        y3, p3, x3 = y3 / scale[..., None, None], p3 / scale[..., None], x3 / scale[..., None]
+
     mask = unobservable_robots(obs)
     if mask.any() and unobservable == "error":
         raise ValueError(_unobservable_message(mask))
@@ -563,8 +572,12 @@ def reconstruct(obs: Observer, y, lam=1e-6, method: str = "auto", prior=None, x_
         if options:
             raise TypeError(f"lam={rule!r} solves through G's eigendecomposition: it takes no "
                             f"solver option(s) {sorted(options)}")
-        return _reconstruct_with_rule(obs, y, y3, rule, sigma, p3, lead, mask, method, t0,
-                                      max_error_bound, prior)
+        if scale is not None:  # the rule sees the scaled data (its choice is scale-invariant)
+            y, prior = lead.out(y3, tail=2), lead.out(p3, tail=1)
+            if sigma is not None:
+                sigma = torch.as_tensor(sigma, dtype=torch.float64) / lead.out(scale, tail=0).cpu()
+        return _unscaled(_reconstruct_with_rule(obs, y, y3, rule, sigma, p3, lead, mask, method,
+                                                t0, max_error_bound, prior), scale, lead)
 
     refine = (obs.dtype == torch.float32 and method in ("auto", "cg", "direct")) if refine is None else refine
     if refine and method in ("lbfgs", "adam"):
@@ -630,6 +643,36 @@ def reconstruct(obs: Observer, y, lam=1e-6, method: str = "auto", prior=None, x_
               **extra, "prior": prior if isinstance(prior, (str, type(None))) else "tensor"},
     )
     _warn_if_uncertified(res, max_error_bound)
+    return _unscaled(res, scale, lead)
+
+
+def _data_scale(y3, p3, x3):
+    """None where the data are of moderate size; else a power of two per field (G, B), in the
+    data's dtype, that brings ``max(|y|, |prior|, |x_init|)`` to [0.5, 1). Powers of two
+    scale exactly, so a scaled solve is the unscaled one, without its under- and overflow."""
+    a = torch.maximum(y3.abs().amax((-2, -1)), torch.maximum(p3.abs().amax(-1), x3.abs().amax(-1)))
+    lim = 2.0 ** (16 if y3.dtype != torch.float64 else 60)
+    if bool(((a == 0) | ((a >= 1 / lim) & (a <= lim))).all()):
+        return None
+    e = torch.frexp(a.double()).exponent.to(torch.float64)  # a = m 2^e, m in [0.5, 1) (0: e = 0)
+    top = 1023 if y3.dtype == torch.float64 else 127  # the largest finite power of two
+    e = e.clamp(-top + 1, top)
+    return torch.pow(2.0, e).to(y3.dtype)
+
+
+def _unscaled(res: Reconstruction, scale, lead) -> Reconstruction:
+    """A reconstruction of scaled data (:func:`_data_scale`) in the data's own units; relative
+    quantities (residual, error_bound, converged) are scale-free."""
+    if scale is None:
+        return res
+    s = lead.out(scale, tail=0).to(res.x0.device)
+    res.x0 = res.x0 * s[..., None].to(res.x0.dtype)
+    res.objective = res.objective * (s * s).to(res.objective.dtype)
+    res.grad_norm = res.grad_norm * s.to(res.grad_norm.dtype)
+    res.history = res.history * (s * s).to(res.history.dtype)
+    if res.info.get("sigma") is not None:
+        res.info["sigma"] = res.info["sigma"] * s.to(res.info["sigma"].dtype)
+    res.info["data_scale"] = s
     return res
 
 

@@ -176,10 +176,11 @@ class LowRankGram:
     @property
     def product_error(self) -> float:
         """How far the products' G may be from the true G (seconds): the kernel form's stated
-        error, and for the polynomial propagators (rk4, chebyshev; exact to ``tol`` per unit
-        time) ``2 tol T`` (``tr G`` and H are both of *their* G)."""
+        error, and for propagators exact only to ``e_P = propagator.product_error(T)`` (rk4,
+        chebyshev's ``tol``; a spectrum computed to ``eps ||L||``) ``2 e_P T`` (``tr G`` and H
+        are both of *their* G)."""
         P = self.ne.obs.propagator
-        poly = 0.0 if P.exact else 2 * P.tol * self.ne.obs.T
+        poly = 2 * P.product_error(self.ne.obs.T) * self.ne.obs.T
         return self.ne.product_error + poly
 
     # ------------------------------------------------------------------ Ritz pairs
