@@ -584,3 +584,24 @@ def test_discrepancy_safety_factor_matches_the_dense_reference(small, tau):
     root = scipy.optimize.brentq(lambda s: ref.curves(yf, [np.exp(s)])["rho"][0] - target,
                                  np.log(r.lams[j].item()), np.log(r.lams[j + 1].item()), xtol=1e-12)
     np.testing.assert_allclose(float(r.lam[0]), np.exp(root), rtol=1e-7)
+
+
+def test_a_prior_far_from_the_data_and_a_choice_at_the_grid_end_are_named():
+    """Salinity-like data (35 +- 0.3) with the zero prior: GCV returns a poor estimate, and
+    says why; with the consensus prior it does not warn and the estimate is far better."""
+    net = tf.grid(6)
+    obs = tf.Observer(net, net.first(10), T=10.0)
+    x = 35.0 + 0.3 * tf.gaussian_field(net.positions)
+    y = obs.observe(x, noise=0.01, generator=torch.Generator().manual_seed(0))
+    with pytest.warns(tf.ModelWarning, match="prior is far from the data"):
+        zero = tf.reconstruct(obs, y, lam="gcv")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", tf.ModelWarning)
+        cons = tf.reconstruct(obs, y, lam="gcv", prior="consensus")
+        choose_lam(obs, y - 35.0, rule="gcv")  # centred data: no warning either
+    rmse = lambda r: float((r.x0 - x).pow(2).mean().sqrt())
+    assert rmse(cons) < 0.5 * rmse(zero)
+    # a candidate grid whose smallest value is the rule's choice
+    with pytest.warns(tf.ModelWarning, match="smallest candidate"):
+        c = choose_lam(obs, y - 35.0, rule="gcv", lams=[1e2, 1e3, 1e4])
+    assert float(c.lam) == 1e2

@@ -372,3 +372,34 @@ def test_network_constructors_refuse_what_they_would_silently_change():
         tf.from_networkx(g)
     net = tf.from_networkx(g, directed="symmetrize")
     assert net.edges.tolist() == [[0, 1], [1, 2]] and net.weights.tolist() == [2.0, 1.0]
+
+
+def test_empty_batches_and_string_accessible_sets_are_refused_clearly():
+    net = tf.grid(5)
+    obs = tf.Observer(net, net.first(8), T=5.0)
+    empty = torch.zeros(0, obs.M + 1, 8, dtype=F64)
+    for call in (lambda: tf.reconstruct(obs, empty), lambda: tf.choose_lam(obs, empty),
+                 lambda: tf.posterior(obs, empty, 1e-3, 0.01)):
+        with pytest.raises(ValueError, match="y holds no series"):
+            call()
+    for bad in ("0,1", b"01"):
+        with pytest.raises(TypeError, match="index list such as"):
+            tf.Observer(net, bad, T=5.0)
+    with pytest.raises(TypeError, match="integer robot indices"):
+        tf.Observer(net, [[0, 1], [2]], T=5.0)
+
+
+def test_a_long_rk4_sweep_shows_its_progress(monkeypatch, capsys):
+    import torchfield.observer as observer_module
+
+    net = tf.chain(6)
+    obs = tf.Observer(net, [0], T=2.0, propagator="rk4")
+    monkeypatch.setenv("TORCHFIELD_PROGRESS", "1")
+    monkeypatch.setattr(observer_module, "RK4_WARN_WORK", 0.0)  # as if the sweep were long
+    y = obs.observe(torch.ones(6, dtype=F64))
+    obs.gradient(torch.zeros(6, dtype=F64), y)
+    err = capsys.readouterr().err
+    assert "rk4 forward sweep" in err and "rk4 adjoint sweep" in err
+    monkeypatch.setattr(observer_module, "RK4_WARN_WORK", 1e9)  # short sweeps stay quiet
+    obs.observe(torch.ones(6, dtype=F64))
+    assert "sweep" not in capsys.readouterr().err

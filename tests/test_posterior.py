@@ -163,6 +163,10 @@ def test_per_field_lam_from_a_rule():
         # rounding of a batched vs a single product to ~1e-9 relative in the mean
         torch.testing.assert_close(post.mean[f], one.mean, rtol=1e-7, atol=0)
         torch.testing.assert_close(post.cov[f], one.cov, rtol=1e-9, atol=1e-16)
+        mean, std, _ = _dense(net, [0, 1, 2], 4.0, 10.0, y[f].numpy(), float(c.lam[f]), 0.01)
+        np.testing.assert_allclose(post.std[f].numpy(), std, rtol=1e-6)
+        np.testing.assert_allclose(post.mean[f].numpy(), mean, rtol=1e-4,
+                                   atol=1e-6 * np.abs(mean).max())
     # many distinct lam on the modal form: the squared-eigenvector route
     lam = torch.logspace(-5, -2, 8, dtype=F64)
     y8 = obs.observe(torch.randn(8, 12, generator=gen, dtype=F64), noise=0.01, generator=gen)
@@ -170,6 +174,8 @@ def test_per_field_lam_from_a_rule():
     for f in (0, 7):
         torch.testing.assert_close(post.std[f], posterior(obs, y8[f], float(lam[f]), 0.01).std,
                                    rtol=1e-9, atol=0)
+        _, std, _ = _dense(net, [0, 1, 2], 4.0, 10.0, y8[f].numpy(), float(lam[f]), 0.01)
+        np.testing.assert_allclose(post.std[f].numpy(), std, rtol=1e-6)
 
 
 def test_topology_batch_gives_one_std_per_network():
@@ -420,3 +426,33 @@ def test_exact_route_std_error_covers_a_polynomial_propagators_tolerance():
     _, std, _ = _dense(net, acc, T, rate, y.numpy(), lam, sigma)  # the true G
     rel = np.abs(post.std.numpy() - std).max() / std.min()
     assert 0 < rel <= float(post.std_error)
+
+
+def test_the_iid_downdate_slack_holds_and_is_tight():
+    """The bound on the downdate's root (low-rank iid std_error) against dense numbers: it holds
+    for random A, A_r = A - D (0 <= D <= gap) and E with E E^T <= (4/h) A, and for one robot
+    with E at its largest it is attained to sqrt(lam / (lam + gap)) (so no smaller constant holds)."""
+    from torchfield.posterior import downdate_slack
+
+    h, lam = 0.1, 1.0
+    for gap in (1e-4, 1e-2):
+        A, Ar = lam + gap, lam  # G = gap, G_r = 0
+        E = 2.0 * (A / h) ** 0.5  # E E^T = (4/h) A
+        actual = abs(E / A - E / Ar)
+        slack = float(downdate_slack(torch.tensor(gap), torch.tensor(lam), torch.tensor(1 / Ar), h))
+        assert actual <= slack <= actual * 1.001 / (lam / (lam + gap)) ** 0.5
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        n, gap = 6, 10.0 ** rng.uniform(-4, -1)
+        Q = rng.standard_normal((n, n))
+        G = Q @ Q.T / n
+        Dq = rng.standard_normal((n, n))
+        D = Dq @ Dq.T
+        D *= gap / np.linalg.eigvalsh(D).max()
+        A, Ar = G + lam * np.eye(n), G - D + lam * np.eye(n)
+        # E with E E^T = (4/h) A scaled by a random factor <= 1
+        E = np.linalg.cholesky(A) * 2 / h ** 0.5 * rng.uniform(0.1, 1.0)
+        Ai, Ari = np.linalg.inv(A), np.linalg.inv(Ar)
+        actual = np.linalg.norm(E.T @ (Ai - Ari), axis=0)
+        slack = downdate_slack(torch.tensor(gap), torch.tensor(lam), torch.tensor(np.diag(Ari)), h).numpy()
+        assert (actual <= slack * (1 + 1e-12)).all()

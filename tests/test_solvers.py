@@ -75,12 +75,22 @@ def test_lbfgs_and_adam_lower_J_and_report_how_far_they_got(paper_grid):
     xstar = tf.reconstruct(obs, y, 1e-6, method="direct").x0
     J0 = float(obs.objective(torch.zeros(net.n, dtype=F64), y, 1e-6))
     Jstar = float(obs.objective(xstar, y, 1e-6))
+    import scipy.linalg
+
+    L, acc = net.dense_laplacian().numpy(), obs.accessible.numpy()
+    G = dense_gramian(L, acc, obs.T, obs.rate)
+    w = trapezoid(obs.M, obs.rate)
+    b = sum(w[m] * scipy.linalg.expm(-L * m / obs.rate)[acc].T @ y.numpy()[m] for m in range(obs.M + 1))
     for method, opts in [("lbfgs", {"max_iter": 200}), ("adam", {"max_iter": 300})]:
         res = tf.reconstruct(obs, y, 1e-6, method=method, **opts)
         assert float(res.objective) < 0.1 * J0, method
         assert float(res.objective) >= Jstar - 1e-12  # no optimiser beats the exact minimiser
         assert res.history.shape[0] >= 2 and 0 < int(res.iterations) <= opts["max_iter"]
-        assert float(res.grad_norm) > 0 and res.seconds > 0
+        assert float(res.history[-1]) == float(res.objective)
+        # grad_norm is ||(G + lam I) x - b||, recomputed: check it against a dense scipy G and b
+        x = res.x0.numpy()
+        np.testing.assert_allclose(float(res.grad_norm),
+                                   np.linalg.norm(G @ x + 1e-6 * x - b), rtol=1e-6)
 
 
 def test_lbfgs_and_adam_take_the_same_steps_with_either_operator():
@@ -118,12 +128,17 @@ def test_batched_fields_converge_independently():
     X = torch.randn(5, net.n, dtype=F64)
     X[0] *= 1e-3  # very different scales must not share a step size
     y = obs.observe(X)
+    refs = [_independent_minimiser(net, net.first(8).numpy(), 10.0, 10.0, y[b].numpy(), 1e-4)
+            for b in range(5)]
     for method, opts in [("cg", {"operator": "sweep"}), ("cg", {}), ("direct", {})]:
         res = tf.reconstruct(obs, y, 1e-4, method=method, **opts)
         assert res.x0.shape == (5, net.n)
         for b in range(5):
             single = tf.reconstruct(obs, y[b], 1e-4, method="direct").x0
             assert float((res.x0[b] - single).norm() / single.norm()) <= 1e-8, (method, b)
+            ref = refs[b]  # and both are the dense scipy minimiser's, within the bound
+            dist = np.linalg.norm(res.x0[b].numpy() - ref) / np.linalg.norm(ref)
+            assert dist <= float(res.error_bound[b]) + 1e-12, (method, b)
     lb = tf.reconstruct(obs, y[:2], 1e-4, method="lbfgs", max_iter=50)
     assert lb.iterations.shape == (2,) and lb.info["per_problem"]
 
@@ -140,6 +155,8 @@ def test_batch_of_topologies_reconstructed_in_one_call():
         single = tf.Observer(net, torch.arange(30))
         ref = tf.reconstruct(single, single.observe(x[g]), 1e-6, method="direct").x0
         assert float((res.x0[g] - ref).norm() / ref.norm()) <= 1e-6
+        dense = _independent_minimiser(net, np.arange(30), 50.0, 10.0, y[g].numpy(), 1e-6)
+        assert np.linalg.norm(res.x0[g].numpy() - dense) / np.linalg.norm(dense) <= 1e-5
     assert err[0] > 10 * err[1]  # chain vs grid
 
 
@@ -188,9 +205,13 @@ def test_nan_data_is_refused_before_solving(paper_grid):
 def test_adam_divergence_raises():
     net = tf.grid(4)
     obs = tf.Observer(net, net.first(4), T=1.0)
-    y = obs.observe(torch.ones(16)) * 1e300  # J overflows to inf on the first step
-    with pytest.raises(DivergenceError, match="NaN/inf"):
-        tf.reconstruct(obs, y, 1e-6, method="adam", max_iter=5)
+    y = obs.observe(torch.ones(16))
+    with pytest.raises(DivergenceError, match="NaN/inf"):  # a step of 1e300 overflows J
+        tf.reconstruct(obs, y, 1e-6, method="adam", max_iter=5, lr=1e300)
+    # data of 1e300 are solved at unit scale: no overflow, an honest (uncertified) result
+    with pytest.warns(tf.AccuracyWarning):
+        res = tf.reconstruct(obs, y * 1e300, 1e-6, method="adam", max_iter=5)
+    assert torch.isfinite(res.x0).all() and not bool(res.converged)
 
 
 def test_growing_objective_is_divergence_and_unknown_options_are_named():

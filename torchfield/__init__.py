@@ -36,13 +36,8 @@ from .ocean import open_netcdf, salinity, salinity_boxes, salinity_study
 from .placement import Placement, place_sensors, placement_criterion
 from .posterior import Posterior, posterior
 from .propagators import PROPAGATORS, make_propagator
-from .solvers import (
-    SOLVERS,
-    AccuracyWarning,
-    DivergenceError,
-    Reconstruction,
-    reconstruct,
-)
+from .errors import AccuracyWarning, DivergenceError, ModelWarning
+from .solvers import SOLVERS, Reconstruction, reconstruct
 
 __version__ = "0.1.0"
 
@@ -55,6 +50,7 @@ __all__ = [
     "DivergenceError",
     "GriddedField",
     "LamChoice",
+    "ModelWarning",
     "Network",
     "NormalEquations",
     "Observer",

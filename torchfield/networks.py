@@ -160,14 +160,24 @@ class Network:
     # -------------------------------------------------------------- structure
     def components(self) -> int:
         """Number of connected components."""
-        if "components" not in self._cache:
-            from scipy.sparse import coo_matrix
-            from scipy.sparse.csgraph import connected_components
+        if self.is_lattice:  # connected by construction (and N may be too large for labels)
+            return 1
+        return int(self.component_labels().max()) + 1
 
-            e = self.edges.numpy()
-            A = coo_matrix((np.ones(len(e)), (e[:, 0], e[:, 1])), shape=(self.n, self.n))
-            self._cache["components"] = int(connected_components(A, directed=False)[0])
-        return self._cache["components"]
+    def component_labels(self) -> torch.Tensor:
+        """(N,) long: each robot's connected component, numbered 0, 1, ... (cached)."""
+        if "labels" not in self._cache:
+            if self.is_lattice:  # connected by construction
+                labels = np.zeros(self.n, dtype=np.int64)
+            else:
+                from scipy.sparse import coo_matrix
+                from scipy.sparse.csgraph import connected_components
+
+                e = self.edges.numpy()
+                A = coo_matrix((np.ones(len(e)), (e[:, 0], e[:, 1])), shape=(self.n, self.n))
+                labels = connected_components(A, directed=False)[1]
+            self._cache["labels"] = torch.as_tensor(labels, dtype=torch.long)
+        return self._cache["labels"]
 
     @property
     def is_connected(self) -> bool:

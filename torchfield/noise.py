@@ -41,6 +41,7 @@ from dataclasses import dataclass, field
 
 import torch
 
+from .errors import AccuracyWarning, ModelWarning
 from .normal import MATRIX_MAX_N, resolve_form
 from .normal.lowrank import LowRankBasis, LowRankGram
 from .observer import Observer, check_choice, check_number
@@ -312,7 +313,33 @@ def _data(obs: Observer, y, prior, ne):
             r0 = y3
         r0 = r0.to(_F64)
         r0sq = ((r0 * r0).sum(-1) * obs.weights.to(_F64)).sum(-1)  # sensors first: half the passes
+        _warn_if_prior_far(obs, y3, r0sq)
     return b, r0sq, p3, lead
+
+
+#: A prior whose predicted series misses the data by more than this many times the data's own
+#: spread (RMS about their mean) is "far": Tikhonov's pull toward it then dominates the estimate.
+PRIOR_FAR = 10.0
+
+
+def _warn_if_prior_far(obs: Observer, y3, r0sq):
+    w = obs.weights.to(_F64)
+    y = y3.to(_F64)
+    n = obs.k * float(w.sum())
+    if n <= 0:
+        return
+    mean = (y.sum(-1) * w).sum(-1) / n  # (G, B)
+    spread = ((((y - mean[..., None, None]) ** 2).sum(-1) * w).sum(-1) / n).sqrt()
+    miss = (r0sq / n).sqrt()
+    far = miss > PRIOR_FAR * spread
+    if bool(far.any()):
+        i = int(far.reshape(-1).nonzero()[0])
+        warnings.warn(f"the prior is far from the data for {int(far.sum())}/{far.numel()} field(s): "
+                      f"its predicted series misses y by {float(miss.reshape(-1)[i]):.3g} (RMS) while y "
+                      f"varies by {float(spread.reshape(-1)[i]):.3g} about its mean "
+                      f"{float(mean.reshape(-1)[i]):.3g}, so lam pulls every robot toward the prior. "
+                      "Pass prior='consensus' (the accessible robots' mean at t = T) or a prior "
+                      "near the data", ModelWarning, stacklevel=4)
 
 
 def spectral_data(obs: Observer, y, prior=None, route: str = "auto"):
@@ -521,15 +548,11 @@ def _choose_lowrank(obs, y, prior, rule, sigma, grid, tau, unmet, tol) -> LamCho
                             unmet=unmet, lam_floor=floor)
     at = choice.info["at_floor"]
     if rule == "lcurve" and bool((guess < floor).any()):
-        from .solvers import AccuracyWarning
-
         warnings.warn(f"choose_lam: the L-curve of the rank-{lr.rank} Gramian (basis cap {lr.cap}) "
                       f"has its largest curvature below the smallest lam it resolves "
                       f"({float(floor.min()):.3g}); the choice is the best resolved candidate, and "
                       "the exact route may choose a smaller lam", AccuracyWarning, stacklevel=3)
     if bool(at.any()):
-        from .solvers import AccuracyWarning
-
         warnings.warn(f"choose_lam: for {int(at.sum())}/{at.numel()} field(s) the {rule} choice "
                       f"may lie below the smallest lam the rank-{lr.rank} Gramian resolves "
                       f"({float(floor.min()):.3g}; basis cap {lr.cap}): the rule's optimum may be "
@@ -666,6 +689,18 @@ def select_lam(obs, form, g, beta, r0sq, lead, rule, sigma, grid, tau, unmet="gc
 
     if fallback is not None:
         lam = torch.where(none, fallback.lam.reshape(G, B).to(lam), lam)
+    if rule != "discrepancy" and trusted is None and n > 1:
+        first_i = torch.zeros_like(best) if first is None else first[:, None].expand_as(best)
+        if grid is not None:
+            first_i = lams_t.argmin().expand_as(best)
+        low_end = best == first_i
+        if bool(low_end.any()):
+            warnings.warn(f"choose_lam: for {int(low_end.sum())}/{low_end.numel()} field(s) the {rule} "
+                          f"choice is the smallest candidate lam ({float(lams_t[first_i[low_end][0]]):.3g}):"
+                          " the rule found no optimum inside its grid, and the estimate is likely "
+                          "noise-dominated. Typical causes: a prior far from the data (try "
+                          "prior='consensus'), nearly noiseless data (give a fixed lam), or a grid "
+                          "that does not reach low enough (pass lams)", ModelWarning, stacklevel=3)
     if trusted is not None:
         smallest = torch.where(trusted, lam_g, torch.full_like(lam_g, math.inf)).amin(-1)
         chosen = torch.gather(lam_g, -1, best[..., None])[..., 0]

@@ -81,8 +81,15 @@ def _phi(s: torch.Tensor, T: float) -> torch.Tensor:
     return out
 
 
-def modal_weights(eigenvalues, T: float) -> torch.Tensor:
-    """``c_j = int_0^T exp(-2 lambda_j t) dt`` (SPEC §4) for eigenvalues (...,) in 1/s; seconds."""
+def modal_weights(eigenvalues: torch.Tensor, T: float) -> torch.Tensor:
+    """``c_j = int_0^T exp(-2 lambda_j t) dt`` (SPEC §4) for eigenvalues (...,) in 1/s; seconds.
+
+    Examples
+    --------
+    >>> import torch, torchfield as tf
+    >>> tf.modal_weights(torch.tensor([0.0, 1.0]), T=50.0)
+    tensor([50.0000,  0.5000], dtype=torch.float64)
+    """
     T = _check_T(T)
     lam = torch.as_tensor(eigenvalues, dtype=_F64)
     return _phi(2.0 * lam, T)
@@ -178,6 +185,12 @@ def gramian_diagonal(net: Network, T: float) -> torch.Tensor:
     ``tr W_O = gramian_diagonal(net, T)[accessible].sum()``. Chains and grids: the squared-DCT
     transform, ``O(N log N)`` time and ``O(N)`` memory at any N; rings and tori: ``tr M / N``
     (M is circulant); other graphs: dense ``eigh``, ``O(N^3)``.
+
+    Examples
+    --------
+    >>> import torchfield as tf
+    >>> tf.gramian_diagonal(tf.chain(4), T=1.0)
+    tensor([0.5735, 0.4169, 0.4169, 0.5735], dtype=torch.float64)
     """
     net, T = _check_net(net), _check_T(T)
     if net.kind == "chain":
@@ -198,7 +211,7 @@ def gramian_diagonal(net: Network, T: float) -> torch.Tensor:
     return (V * V) @ modal_weights(lam, T)
 
 
-def gramian_trace(net: Network, accessible, T: float = 50.0) -> torch.Tensor:
+def gramian_trace(net: Network, accessible: torch.Tensor | list[int], T: float = 50.0) -> torch.Tensor:
     """Exact ``tr W_O(0, T)`` for the robots in ``accessible`` (SPEC §4 [trace_gram]).
 
     Parameters
@@ -212,6 +225,13 @@ def gramian_trace(net: Network, accessible, T: float = 50.0) -> torch.Tensor:
     0-d float64 tensor (seconds), or (B,) for a batch of sets. Chains and grids in
     ``O(N log N)`` time / ``O(N)`` memory at any N (tested to N = 1e8); see
     :func:`gramian_diagonal` for the other families.
+
+    Examples
+    --------
+    >>> import torchfield as tf
+    >>> net = tf.grid(10)
+    >>> round(float(tf.gramian_trace(net, net.first(30), T=50.0)), 2)
+    26.36
     """
     net = _check_net(net)
     from .memory import check_gramian_trace_memory
@@ -245,7 +265,8 @@ def _check_ks(k, n: int) -> torch.Tensor:
     return kt
 
 
-def trace_bounds(net: Network, k, T: float = 50.0) -> tuple[torch.Tensor, torch.Tensor]:
+def trace_bounds(net: Network, k: int | list[int] | torch.Tensor,
+                 T: float = 50.0) -> tuple[torch.Tensor, torch.Tensor]:
     """Theorem 1: ``sum of the k smallest c_j <= tr W_O <= sum of the k largest c_j`` (SPEC §4).
 
     Parameters
@@ -258,6 +279,13 @@ def trace_bounds(net: Network, k, T: float = 50.0) -> tuple[torch.Tensor, torch.
     -------
     ``(lower, upper)``: float64 tensors of k's shape (0-d for an int), seconds. They hold for
     *every* set of k accessible robots, not only the first k. ``O(N log N)`` (one sort).
+
+    Examples
+    --------
+    >>> import torchfield as tf
+    >>> lower, upper = tf.trace_bounds(tf.grid(10), 30, T=50.0)
+    >>> round(float(lower), 2), round(float(upper), 2)
+    (2.57, 75.37)
     """
     net, T = _check_net(net), _check_T(T)
     ks = _check_ks(k, net.n)
@@ -279,19 +307,22 @@ def unobservable_robots(obs: Observer) -> torch.Tensor:
     """Robots in connected components that hold no accessible robot: (G, N) bool.
 
     Nothing of such a component ever reaches an accessible robot, so G is zero on it and
-    its initial values cannot be reconstructed (only the prior is returned there)."""
-    from scipy.sparse import coo_matrix
-    from scipy.sparse.csgraph import connected_components
+    its initial values cannot be reconstructed (only the prior is returned there).
 
+    Examples
+    --------
+    >>> import torchfield as tf
+    >>> two = tf.from_edges([(0, 1), (2, 3)], 4)  # two components
+    >>> obs = tf.Observer(two, [0], T=5.0, rate=10.0)
+    >>> tf.unobservable_robots(obs)
+    tensor([[False, False,  True,  True]])
+    """
     acc = obs.propagator.acc.cpu()
     out = torch.zeros(obs.G, obs.n, dtype=torch.bool)
     for g, net in enumerate(obs.networks):
         if net.is_lattice or net.is_connected:  # lattices are connected by construction
             continue
-        e = net.edges.numpy()
-        A = coo_matrix((torch.ones(len(e)).numpy(), (e[:, 0], e[:, 1])), shape=(net.n, net.n))
-        _, labels = connected_components(A, directed=False)
-        labels = torch.as_tensor(labels)
+        labels = net.component_labels()
         seen = torch.zeros(int(labels.max()) + 1, dtype=torch.bool)
         seen[labels[acc[g]]] = True
         out[g] = ~seen[labels]
@@ -310,6 +341,12 @@ def laplacian_energy(net: Network) -> float:
     Disconnected networks raise ``ValueError``: every zero mode beyond the consensus one is
     seen by ``C_hat`` and is not damped, so the output variance grows without bound — there is
     no finite energy to return, and a silent ``inf`` would vanish from log plots unnoticed.
+
+    Examples
+    --------
+    >>> import torchfield as tf
+    >>> tf.laplacian_energy(tf.chain(100)), round(tf.laplacian_energy(tf.grid(10)), 3)
+    (833.25, 33.656)
     """
     net = _check_net(net)
     from .memory import check_laplacian_energy_memory
@@ -395,6 +432,14 @@ def observability_metrics(obs: Observer, lam: float = 1e-6) -> dict:
     lie far below 1e-16 lambda_max). ``rank`` counts eigenvalues above the floor and
     ``pseudo_logdet`` sums their logs; both are stable. G + lam I is resolved whenever
     ``lam`` exceeds its floor (``lam = 1e-6`` does on the paper's networks).
+
+    Examples
+    --------
+    >>> import torchfield as tf
+    >>> obs = tf.Observer(tf.grid(4), [0, 1], T=5.0, rate=10.0)
+    >>> m = tf.observability_metrics(obs)
+    >>> m["n"], m["k"], m["G_rank"]
+    (16, 2, 16)
     """
     lam = float(lam)
     if not (lam >= 0 and math.isfinite(lam)):

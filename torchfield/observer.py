@@ -33,7 +33,9 @@ import torch
 
 from .networks import Network
 from .normal.base import check_lam
-from .propagators import Propagator, make_propagator, resolve_propagator, trapezoid_weights
+from .progress import progress_bar
+from .propagators import RK4_WARN_WORK, Propagator, make_propagator, resolve_propagator
+from .sampling import trapezoid_weights
 
 __all__ = ["ANCHOR_EVERY", "OPERATORS", "Observer", "as_accessible", "check_number"]
 
@@ -52,7 +54,13 @@ def as_accessible(accessible, n: int) -> torch.Tensor:
     """
     if isinstance(accessible, (int, float)) and not isinstance(accessible, bool):
         raise TypeError("accessible must be an index list (use net.first(k) or net.ratio(rho))")
-    acc = torch.as_tensor(accessible)
+    if isinstance(accessible, (str, bytes)):
+        raise TypeError(f"accessible must be an index list such as [0, 1], not the string "
+                        f"{accessible!r} (use net.first(k) or net.ratio(rho))")
+    try:
+        acc = torch.as_tensor(accessible)
+    except (TypeError, ValueError, RuntimeError):
+        raise TypeError(f"accessible must be a list of integer robot indices, got {accessible!r:.80}") from None
     if acc.dtype == torch.bool:
         if acc.shape[-1] != n:
             raise ValueError(f"a boolean accessible mask needs length N={n}, got {acc.shape[-1]}")
@@ -249,6 +257,9 @@ class Observer:
                              f"k={self.k}), got shape {tuple(y.shape)}")
         _check_finite(y, "y")
         lead = tuple(y.shape[:-2])
+        if y.numel() == 0:
+            raise ValueError(f"y holds no series: its batch shape {lead} is empty (give at least one "
+                             "field's (M+1, k) series)")
         if not self.batched:
             if len(lead) > 1:
                 raise ValueError(f"y must be (M+1, k) or (B, M+1, k) for one network, got {tuple(y.shape)}")
@@ -291,11 +302,21 @@ class Observer:
             return y
         c = P.block_size(x3.shape[1])
         out, m = [], 0
+        bar = self._sweep_bar("forward")
         while m <= self.M:
             reads, s = P.forward_block(s, min(c, self.M + 1 - m))
             out.append(reads)
             m += reads.shape[2]
+            bar.update(reads.shape[2])
+        bar.close()
         return torch.cat(out, dim=2)
+
+    def _sweep_bar(self, what: str):
+        """A progress bar over the samples of a sweep long enough to watch (rk4 with many
+        sub-steps); shown as torchfield's other bars are (a terminal, or $TORCHFIELD_PROGRESS)."""
+        if self.propagator.sweep_work <= RK4_WARN_WORK:
+            return progress_bar(0, what, False)
+        return progress_bar(self.M + 1, f"{self.propagator.name} {what} sweep")
 
     def adjoint(self, r3: torch.Tensor) -> torch.Tensor:
         return self.propagator.decode(self.adjoint_state(r3))
@@ -315,10 +336,13 @@ class Observer:
             return s
         c = P.block_size(r3.shape[1])
         p, end = None, self.M + 1
+        bar = self._sweep_bar("adjoint")
         while end > 0:
             start = max(0, end - c)
             p = P.adjoint_block(p, r3[:, :, start:end])
+            bar.update(end - start)
             end = start
+        bar.close()
         return p  # in the propagator's state coordinates (modal for spectral propagators)
 
     def _unit_weights(self) -> torch.Tensor:
@@ -518,6 +542,13 @@ class Observer:
             else:
                 J, g = self._gramian_form(x3, y3, lam, p3, self.normal_equations(lam, form))
         return lead.out(J, tail=0), lead.out(g, tail=1)
+
+    def weight_gradient(self, x0, y, lam: float = 0.0):
+        """``dJ/dw`` for every edge of ``net.edges`` in that order: (E,), (B, E), or with a
+        leading G for a topology batch (docs/structure.md; :func:`torchfield.structure.weight_gradient`)."""
+        from .structure import weight_gradient
+
+        return weight_gradient(self, x0, y, lam)
 
     def gramian(self) -> torch.Tensor:
         """The sampled Gramian ``G = sum_m w_m exp(-L t_m) C^T C exp(-L t_m)`` (SPEC §3), a copy.

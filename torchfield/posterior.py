@@ -36,6 +36,7 @@ from statistics import NormalDist
 
 import torch
 
+from .errors import AccuracyWarning
 from .noise import (
     LOWRANK_TOL,
     RULES,
@@ -381,8 +382,6 @@ def posterior(obs: Observer, y, lam, sigma, prior=None, lams=None, noise: str = 
         g, beta = _project(ne, b)
         info.update(rank=lr.rank, gap=lr.gap.clone(), lowrank_tol=tol)
         if lr.rank >= lr.cap and bool((lr.gap > tol * lam_f.amin(-1)).any()):
-            from .solvers import AccuracyWarning
-
             warnings.warn(f"posterior: the rank-{lr.rank} Gramian (basis cap) is within "
                           f"{float(lr.gap.max()):.3g} of G, more than lowrank_tol = {tol:g} times "
                           f"the smallest lam ({float(lam_f.min()):.3g}): std_error says how far "
@@ -396,8 +395,6 @@ def posterior(obs: Observer, y, lam, sigma, prior=None, lams=None, noise: str = 
                 r = (mean3.to(out_dtype).to(_F64) - mean3).norm(dim=-1) / mean3.norm(dim=-1).clamp_min(1e-300)
                 bound = info["mean_error_bound"] = bound + lead.out(r, tail=0)
             if bool((bound > 1e-3).any()):
-                from .solvers import AccuracyWarning
-
                 warnings.warn(f"posterior: the mean of {int((bound > 1e-3).sum())} field(s) is not "
                               f"certified (error bound up to {float(bound.max()):.2g}); raise lam",
                               AccuracyWarning, stacklevel=2)
@@ -446,16 +443,24 @@ def _refine_mean(obs, lr, y, prior, lam_f, p3, x3, info, lead):
     return x
 
 
+def downdate_slack(gap, lam, var_r, h):
+    """How far the iid downdate's root ``||E^T A^-1 e_i||`` may lie from G_r's
+    ``||E^T A_r^-1 e_i||`` (broadcasting tensors): ``(2 / h^(1/2)) (gap / lam) d_r^(1/2)``.
+
+    ``||E^T (A^-1 - A_r^-1) e_i|| <= ||E^T A^-1/2|| ||A^-1/2|| gap ||A_r^-1 e_i||`` with
+    ``E E^T <= (4/h) A`` (the iid covariance is positive semidefinite), ``||A^-1/2|| <=
+    lam^-1/2`` and ``||A_r^-1 e_i||^2 <= d_r / lam``; tight for one robot read at both ends
+    with ``gap << lam`` (tests/test_posterior.py)."""
+    return (2.0 / h ** 0.5) * (gap / lam) * var_r.sqrt()
+
+
 def _iid_std_error(lr, var_r, down_r, lam_s, h):
     """A rigorous relative bound on the iid std from G_r (G, b): ``d_i = diag(A^-1)`` within a
     factor s^2 of ``d_r`` (:func:`~torchfield.normal.lowrank.std_factor`), and the downdate's
     root within ``(2 / h^(1/2)) (gap / lam) d_r^(1/2)`` of G_r's."""
     s = std_factor(lr.gap[:, None], lam_s)[..., None]  # (G, b, 1)
-    rho = (lr.gap[:, None] / lam_s)[..., None]
     root = down_r.clamp_min(0.0).sqrt()
-    # ||E^T (A^-1 - A_r^-1) e_i|| <= ||E^T A^-1/2|| ||A^-1/2|| gap ||A_r^-1 e_i||, with
-    # E E^T <= (4/h) A (the iid covariance is positive semidefinite) and ||A_r^-1 e_i||^2 <= d_r / lam.
-    slack = (2.0 / h ** 0.5) * rho * var_r.sqrt()
+    slack = downdate_slack(lr.gap[:, None, None], lam_s[..., None], var_r, h)
     cov = h * var_r - (h * h / 4) * down_r
     hi = h * var_r * s * s - (h * h / 4) * (root - slack).clamp_min(0.0) ** 2
     lo = h * var_r / (s * s) - (h * h / 4) * (root + slack) ** 2

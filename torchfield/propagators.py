@@ -52,6 +52,8 @@ import torch
 
 from .dct import dct, idct
 from .networks import Network, cycle_eigenvalues, path_eigenvalues, to_csr
+from .normal.kernel import sampled_kernel
+from .sampling import trapezoid_weights
 
 __all__ = [
     "EIGH_MAX_N",
@@ -77,15 +79,6 @@ EIGH_MAX_N = 1024
 #: For graphs without a fast transform (general graphs, mixed topology batches) ``auto``
 #: still prefers ``eigh`` up to this many robots.
 EIGH_GENERAL_MAX_N = 4096
-
-
-def trapezoid_weights(M: int, h: float, dtype=torch.float64, device=None) -> torch.Tensor:
-    """Trapezoid weights on ``t_m = m h``, m = 0..M: ``h/2`` at both ends, ``h`` inside (SPEC §3)."""
-    w = torch.full((M + 1,), h, dtype=dtype, device=device)
-    if M == 0:
-        return w * 0.0  # a single sample spans no time
-    w[0] = w[-1] = h / 2
-    return w
 
 
 def _acc_index(acc: torch.Tensor, shape) -> torch.Tensor:
@@ -168,6 +161,8 @@ class Propagator:
 
     name = "base"
     exact = True
+    #: multiply-adds of one sweep per field, where a sweep is long enough to show its progress
+    sweep_work = 0.0
     _batched: tuple = ("acc",)  # tensors with a leading topology dimension, sliced by select()
 
     def __init__(self, networks: list[Network], acc: torch.Tensor, h: float, dtype, device):
@@ -457,6 +452,7 @@ class RK4Propagator(_SparsePropagator):
         self.substeps = rk4_substeps(self.lam_max, h, self.M, tol)
         self.dt = h / self.substeps
         work = 4 * self.substeps * self.M * max(1, self.L._nnz())  # one sweep, multiply-adds
+        self.sweep_work = work
         if work > RK4_WARN_WORK:
             import logging
 
@@ -642,7 +638,6 @@ class _ModalPropagator(Propagator):
         return self._cached(("gramian", M), lambda: self._build_modal_gramian(M))
 
     def _build_modal_gramian(self, M: int) -> torch.Tensor:
-        from .normal.kernel import sampled_kernel
 
         with torch.inference_mode(False), torch.no_grad():
             Vc = self.accessible_modes()
@@ -667,9 +662,41 @@ class EighPropagator(_ModalPropagator):
         super().__init__(networks, acc, h, dtype, device)
         with torch.no_grad():
             lam, V = torch.linalg.eigh(_dense_laplacians(networks, dtype, device))
+            # The kernel of a Laplacian is known exactly (a constant per component): put it in
+            # exactly, so that the slowest modes, which never decay, carry no eigensolver error
+            # (product_error then needs no factor T for them).
+            self.kernel_dim = []
+            for g, net in enumerate(networks):
+                labels = net.component_labels().to(device)
+                c = int(labels.max()) + 1
+                K = torch.nn.functional.one_hot(labels, c).to(dtype)
+                K = K / K.sum(0).sqrt()
+                rest = V[g, :, c:]
+                for _ in range(2):  # twice: orthogonal to K to rounding
+                    rest = rest - K @ (K.T @ rest)
+                V[g, :, :c] = K
+                V[g, :, c:] = rest / rest.norm(dim=0).clamp_min(torch.finfo(dtype).tiny)
+                lam[g, :c] = 0.0
+                self.kernel_dim.append(c)
         self.V = V
         self._set_spectrum(lam)
         self.Vc = torch.gather(V, 1, self.acc[:, :, None].expand(self.G, self.k, self.n))
+
+    def product_error(self, T: float) -> float:
+        """The eigensolver's backward error ``delta = (8 + sqrt N) eps ||L||`` (twice: the
+        exact kernel put in moves the rest by at most as much), carried through the flow on
+        the complement of the kernel, where both the computed and the true propagator decay
+        at least like ``exp(-mu t)``, ``mu = lam_c - 2 delta`` (``lam_c`` the smallest computed
+        non-zero eigenvalue): ``2 delta max_{t <= T} t exp(-mu t)``."""
+        eps = torch.finfo(self.dtype).eps
+        delta = 2 * (8 + math.sqrt(self.n)) * eps * float(self.lam.abs().amax())
+        worst = 0.0
+        for g, c in enumerate(self.kernel_dim):
+            if c >= self.n:
+                continue
+            mu = max(0.0, float(self.lam[g, c]) - delta)
+            worst = max(worst, T * math.exp(-mu * T) if mu * T <= 1 else 1.0 / (math.e * mu))
+        return delta * worst
 
     def encode(self, x):
         return torch.matmul(x, self.V)

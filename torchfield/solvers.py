@@ -34,8 +34,9 @@ from dataclasses import dataclass, field
 
 import torch
 
+from .errors import AccuracyWarning, DivergenceError
 from .normal import resolve_form
-from .normal.base import DivergenceError, check_lam
+from .normal.base import check_lam
 from .observability import unobservable_robots
 from .observer import Observer, check_number
 from .progress import _Null as _NullBar
@@ -54,10 +55,6 @@ REFINE_INNER_TOL = 1e-6
 #: Where lam alone cannot certify a result, forms holding G compute its spectrum for a
 #: sharper bound up to this N.
 SPECTRUM_FOR_BOUND_MAX_N = 4096
-
-
-class AccuracyWarning(UserWarning):
-    """A reconstruction could not certify its accuracy (``error_bound`` above the threshold)."""
 
 
 @dataclass

@@ -31,12 +31,9 @@ import math
 
 import torch
 
+from ..errors import DivergenceError
+
 __all__ = ["DivergenceError", "NormalEquations", "check_lam"]
-
-
-class DivergenceError(FloatingPointError):
-    """An optimiser produced NaN/inf or a growing objective, or G + lam I is not positive
-    definite to working precision."""
 
 
 def check_lam(lam) -> float:

@@ -14,6 +14,8 @@ import math
 
 import torch
 
+from ..sampling import trapezoid_weights
+
 __all__ = ["sampled_kernel", "time_factor"]
 
 
@@ -45,7 +47,6 @@ _TIME_CHUNK = 1 << 23
 
 def _exp_rows(rates: torch.Tensor, M: int, h: float) -> torch.Tensor:
     """``F[n, m] = w_m^(1/2) exp(-rates_n t_m)``: (n, M + 1), rates 1-D."""
-    from ..propagators import trapezoid_weights
 
     t = torch.arange(M + 1, dtype=rates.dtype, device=rates.device) * h
     w = trapezoid_weights(M, h, rates.dtype, rates.device)
