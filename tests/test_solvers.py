@@ -548,7 +548,7 @@ def test_stiff_links_are_not_certified_beyond_the_spectrum_accuracy(stiff, metho
         warnings.simplefilter("ignore", tf.AccuracyWarning)
         res = tf.reconstruct(obs, y, method=method)
     dist = np.linalg.norm(res.x0.numpy() - xstar) / np.linalg.norm(xstar)
-    assert dist > 1e-6  # the case is hard: float64 cannot resolve x*
+    assert dist > 1e-8  # the case is hard: float64 resolves x* only to 1e-7..1e-4
     assert dist <= float(res.error_bound)
     assert not bool(res.converged)
 

@@ -656,7 +656,7 @@ class EighPropagator(_ModalPropagator):
     """Exact through ``torch.linalg.eigh`` of the dense Laplacian (no gradient flows through it)."""
 
     name = "eigh"
-    _batched = ("acc", "lam", "decay", "V", "Vc")
+    _batched = ("acc", "lam", "decay", "V", "Vc", "kernel_dim")
 
     def __init__(self, networks, acc, h, dtype, device):
         super().__init__(networks, acc, h, dtype, device)
@@ -678,6 +678,7 @@ class EighPropagator(_ModalPropagator):
                 V[g, :, c:] = rest / rest.norm(dim=0).clamp_min(torch.finfo(dtype).tiny)
                 lam[g, :c] = 0.0
                 self.kernel_dim.append(c)
+        self.kernel_dim = torch.tensor(self.kernel_dim)  # (G,) components per topology
         self.V = V
         self._set_spectrum(lam)
         self.Vc = torch.gather(V, 1, self.acc[:, :, None].expand(self.G, self.k, self.n))
@@ -691,7 +692,7 @@ class EighPropagator(_ModalPropagator):
         eps = torch.finfo(self.dtype).eps
         delta = 2 * (8 + math.sqrt(self.n)) * eps * float(self.lam.abs().amax())
         worst = 0.0
-        for g, c in enumerate(self.kernel_dim):
+        for g, c in enumerate(self.kernel_dim.tolist()):
             if c >= self.n:
                 continue
             mu = max(0.0, float(self.lam[g, c]) - delta)
