@@ -390,16 +390,16 @@ def test_empty_batches_and_string_accessible_sets_are_refused_clearly():
 
 
 def test_a_long_rk4_sweep_shows_its_progress(monkeypatch, capsys):
-    import torchfield.observer as observer_module
+    import torchfield.propagators as propagators_module
 
     net = tf.chain(6)
     obs = tf.Observer(net, [0], T=2.0, propagator="rk4")
     monkeypatch.setenv("TORCHFIELD_PROGRESS", "1")
-    monkeypatch.setattr(observer_module, "RK4_WARN_WORK", 0.0)  # as if the sweep were long
+    monkeypatch.setattr(propagators_module, "RK4_WARN_WORK", 0.0)  # as if the sweep were long
     y = obs.observe(torch.ones(6, dtype=F64))
     obs.gradient(torch.zeros(6, dtype=F64), y)
     err = capsys.readouterr().err
     assert "rk4 forward sweep" in err and "rk4 adjoint sweep" in err
-    monkeypatch.setattr(observer_module, "RK4_WARN_WORK", 1e9)  # short sweeps stay quiet
+    monkeypatch.setattr(propagators_module, "RK4_WARN_WORK", 1e9)  # short sweeps stay quiet
     obs.observe(torch.ones(6, dtype=F64))
     assert "sweep" not in capsys.readouterr().err

@@ -33,8 +33,7 @@ import torch
 
 from .networks import Network
 from .normal.base import check_lam
-from .progress import progress_bar
-from .propagators import RK4_WARN_WORK, Propagator, make_propagator, resolve_propagator
+from .propagators import Propagator, make_propagator, resolve_propagator
 from .sampling import trapezoid_weights
 
 __all__ = ["ANCHOR_EVERY", "OPERATORS", "Observer", "as_accessible", "check_number"]
@@ -302,7 +301,7 @@ class Observer:
             return y
         c = P.block_size(x3.shape[1])
         out, m = [], 0
-        bar = self._sweep_bar("forward")
+        bar = P.sweep_bar(self.M + 1, "forward")
         while m <= self.M:
             reads, s = P.forward_block(s, min(c, self.M + 1 - m))
             out.append(reads)
@@ -310,13 +309,6 @@ class Observer:
             bar.update(reads.shape[2])
         bar.close()
         return torch.cat(out, dim=2)
-
-    def _sweep_bar(self, what: str):
-        """A progress bar over the samples of a sweep long enough to watch (rk4 with many
-        sub-steps); shown as torchfield's other bars are (a terminal, or $TORCHFIELD_PROGRESS)."""
-        if self.propagator.sweep_work <= RK4_WARN_WORK:
-            return progress_bar(0, what, False)
-        return progress_bar(self.M + 1, f"{self.propagator.name} {what} sweep")
 
     def adjoint(self, r3: torch.Tensor) -> torch.Tensor:
         return self.propagator.decode(self.adjoint_state(r3))
@@ -336,7 +328,7 @@ class Observer:
             return s
         c = P.block_size(r3.shape[1])
         p, end = None, self.M + 1
-        bar = self._sweep_bar("adjoint")
+        bar = P.sweep_bar(self.M + 1, "adjoint")
         while end > 0:
             start = max(0, end - c)
             p = P.adjoint_block(p, r3[:, :, start:end])

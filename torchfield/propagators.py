@@ -53,6 +53,7 @@ import torch
 from .dct import dct, idct
 from .networks import Network, cycle_eigenvalues, path_eigenvalues, to_csr
 from .normal.kernel import sampled_kernel
+from .progress import progress_bar
 from .sampling import trapezoid_weights
 
 __all__ = [
@@ -193,6 +194,14 @@ class Propagator:
 
     def gramian(self, M: int) -> torch.Tensor | None:
         """The sampled Gramian in closed form, (G, N, N), or None when there is none."""
+
+    def sweep_bar(self, samples: int, what: str):
+        """A progress bar over the samples of a sweep long enough to watch (``sweep_work``
+        above ``RK4_WARN_WORK``: rk4 with many sub-steps); shown as torchfield's other bars
+        are (on a terminal, or with ``$TORCHFIELD_PROGRESS=1``), else a no-op."""
+        if self.sweep_work <= RK4_WARN_WORK:
+            return progress_bar(0, what, False)
+        return progress_bar(samples, f"{self.name} {what} sweep")
 
     def _norm_L(self) -> float:
         """An upper bound on ``||L||_2`` over the batch (Gershgorin: twice the largest
