@@ -8,10 +8,17 @@
 Sections:
 
 ``speed``       greedy and swap-refinement times (one intra-op thread), the lazy greedy beside
-                the default (every gain kept current by rank-r updates), and the topology batch
-                (G = 32 random geometric graphs of N = 100) against one call per graph.
-``exhaustive``  grid(4x4), chain(16), rgg(16) at k = 4, 6: greedy, greedy + swap, and greedy +
-                swap + 10 random restarts against the optimum over all subsets, per criterion.
+                the default (every gain kept current by rank-r updates), the relaxation bound
+                (time, gap) of every row, and the topology batch (G = 32 random geometric
+                graphs of N = 100) against one call per graph.
+``exhaustive``  grid(4x4), chain(16), rgg(16) at k = 4, 6: greedy, greedy + swap, the default
+                (greedy + swap + restarts="auto") and the rounded relaxation against the optimum
+                over all subsets, per criterion, with the default's bound and gap.
+``large``       grid(50x50), k = 250 alone: the greedy's wall and CPU time with the load average,
+                and the relaxation bound of its set.
+``noise``       rgg(N=400, r=0.1, seed 0), k = 20, sigma = 0.01: first-k, random and placed sets
+                (lam = 1e-6, and the Bayesian criteria with prior_std 1 and 0.3), reconstructed by
+                the posterior mean at lam = sigma^2 h / prior_std^2, mean error over 5 noise draws.
 ``matter``      the paper's case (chain(100), grid(10x10), k = 30, lam = 1e-6): reconstruction
                 error of first-k / random / spread / placed sets on the Gaussian bump (noiseless)
                 and, with noise sigma = 1e-3, 1e-2, the mean over 20 random smooth fields (one
@@ -41,7 +48,7 @@ sys.path.insert(0, str(REPO))
 
 import torchfield as tf
 from torchfield.normal.kernel import sampled_kernel
-from torchfield.placement import place_sensors, placement_criterion
+from torchfield.placement import place_sensors, placement_criterion, relaxation_bound
 
 T, RATE, LAM = 50.0, 10.0, 1e-6
 
@@ -55,6 +62,39 @@ def _median_time(fn, repeats):
     return statistics.median(times), out
 
 
+def _load():
+    try:
+        return float(open("/proc/loadavg").read().split()[0])
+    except (OSError, ValueError, IndexError):
+        return float("nan")
+
+
+def large():
+    """grid(50x50), k = 250: the greedy alone (wall and CPU time of this process, one thread;
+    the machine's load average beside it) and the relaxation bound of its set."""
+    net, k = tf.grid(50), 250
+    load0, c0, t0 = _load(), time.process_time(), time.perf_counter()
+    g = place_sensors(net, k, refine=None, bound=False)
+    wall, cpu, load1 = time.perf_counter() - t0, time.process_time() - c0, _load()
+    c0, t0 = time.process_time(), time.perf_counter()
+    b = relaxation_bound(net, k, "dopt", T, RATE, LAM)
+    row = {"network": net.name, "N": net.n, "k": k, "rank": g.rank, "greedy_wall_s": wall,
+           "greedy_cpu_s": cpu, "load_before": load0, "load_after": load1, "logdet": g.value,
+           "bound": b.bound, "gap": b.bound - g.value, "bound_wall_s": time.perf_counter() - t0,
+           "bound_cpu_s": time.process_time() - c0, "bound_iterations": b.iterations}
+    print(f"  {row}", flush=True)
+    return row
+
+
+def large_table(r) -> str:
+    return ("| network | N | k | rank r | greedy wall | greedy CPU | load average (before, after) | "
+            "log det | bound (wall, CPU, iterations) | gap |\n|---|---:|---:|---:|---:|---:|---|---:|---|---:|\n"
+            f"| {r['network']} | {r['N']} | {r['k']} | {r['rank']} | {r['greedy_wall_s']:.1f} s | "
+            f"{r['greedy_cpu_s']:.1f} s | {r['load_before']:.1f}, {r['load_after']:.1f} | "
+            f"{r['logdet']:.2f} | {r['bound']:.2f} ({r['bound_wall_s']:.0f} s, {r['bound_cpu_s']:.0f} s, "
+            f"{r['bound_iterations']}) | {r['gap']:.1f} |")
+
+
 # ------------------------------------------------------------------------------ speed
 def speed(large: bool, repeats: int):
     rows = []
@@ -65,48 +105,61 @@ def speed(large: bool, repeats: int):
     for net, k in cases:
         big = net.n > 1000
         reps = 1 if net.n >= 400 else repeats
-        tg, g = _median_time(lambda: place_sensors(net, k, refine=None), reps)
+        tg, g = _median_time(lambda: place_sensors(net, k, refine=None, bound=False), reps)
         row = {"network": net.name, "N": net.n, "k": k, "rank": g.rank, "greedy_s": tg,
-               "greedy_evaluations": g.evaluations}
+               "greedy_evaluations": g.evaluations, "logdet_greedy": g.value}
+        # the certificate of the greedy's set: the relaxation bound, timed alone
+        tb0 = time.perf_counter()
+        b = relaxation_bound(net, k, "dopt", T, RATE, LAM)
+        row.update(bound_s=time.perf_counter() - tb0, bound=b.bound, gap=b.bound - g.value,
+                   bound_iterations=b.iterations, bound_converged=b.converged)
         if not big:
-            tl, lz = _median_time(lambda: place_sensors(net, k, refine=None, lazy=True), reps)
+            tl, lz = _median_time(lambda: place_sensors(net, k, refine=None, lazy=True,
+                                                        bound=False), reps)
             row.update(lazy_s=tl, lazy_evaluations=lz.evaluations,
                        lazy_same=lz.order.tolist() == g.order.tolist())
-            ts, s = _median_time(lambda: place_sensors(net, k), 1)
-            row.update(swap_extra_s=ts - tg, swaps=s.swaps, passes=s.passes,
-                       logdet_greedy=g.value, logdet_swap=s.value)
+        if net.n <= 100:
+            ts, s = _median_time(lambda: place_sensors(net, k, bound=False), 1)
+            row.update(swap_extra_s=ts - tg, swaps=s.swaps, passes=s.passes, logdet_swap=s.value,
+                       gap_swap=b.bound - s.value)
         rows.append(row)
         print(f"  {row}", flush=True)
     # topology batch
     nets = [tf.random_geometric(100, 0.2, seed=s) for s in range(32)]
-    tb, batch = _median_time(lambda: place_sensors(nets, 30, refine=None), 1)
-    tl, loop = _median_time(lambda: [place_sensors(n, 30, refine=None) for n in nets], 1)
+    tb, batch = _median_time(lambda: place_sensors(nets, 30, refine=None, bound=False), 1)
+    tl, loop = _median_time(lambda: [place_sensors(n, 30, refine=None, bound=False) for n in nets], 1)
     same = all(a.accessible.tolist() == b.accessible.tolist() for a, b in zip(batch, loop))
-    tbs, _ = _median_time(lambda: place_sensors(nets, 30), 1)
+    tbs, bs = _median_time(lambda: place_sensors(nets, 30), 1)
     batch_row = {"G": 32, "N": 100, "k": 30, "batch_greedy_s": tb, "loop_greedy_s": tl,
-                 "batch_greedy_swap_s": tbs, "same_sets": same}
+                 "batch_greedy_swap_bound_s": tbs, "same_sets": same,
+                 "gap_min": min(b.gap for b in bs), "gap_max": max(b.gap for b in bs)}
     print(f"  {batch_row}", flush=True)
     return {"rows": rows, "batch": batch_row}
 
 
 def speed_table(res) -> str:
-    out = ["| network | N | k | rank r | greedy | evaluations | lazy greedy | lazy evaluations | "
-           "swap extra | swaps (passes) | log det greedy -> swap |",
-           "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|"]
+    out = ["| network | N | k | rank r | greedy | evaluations | lazy greedy | swap extra | "
+           "swaps (passes) | log det greedy -> swap | bound (time, iterations) | gap greedy | gap swap |",
+           "|---|---:|---:|---:|---:|---:|---:|---:|---:|---|---:|---:|---:|"]
     for r in res["rows"]:
         lazy = (f"{r['lazy_s']:.2f} s" + ("" if r["lazy_same"] else " (differs)")) if "lazy_s" in r else "—"
         swap = f"{r['swap_extra_s']:.2f} s" if "swap_extra_s" in r else "not run"
         sw = f"{r['swaps']} ({r['passes']})" if "swaps" in r else "—"
-        ld = (f"{r['logdet_greedy']:.2f} -> {r['logdet_swap']:.2f}" if "logdet_swap" in r else "—")
+        ld = (f"{r['logdet_greedy']:.2f} -> {r['logdet_swap']:.2f}" if "logdet_swap" in r
+              else f"{r['logdet_greedy']:.2f}")
+        bd = (f"{r['bound']:.2f} ({r['bound_s']:.1f} s, {r['bound_iterations']}"
+              + ("" if r["bound_converged"] else ", stopped") + ")")
+        gs = f"{r['gap_swap']:.1f}" if "gap_swap" in r else "—"
         out.append(f"| {r['network']} | {r['N']} | {r['k']} | {r['rank']} | {r['greedy_s']:.2f} s | "
-                   f"{r['greedy_evaluations']} | {lazy} | {r.get('lazy_evaluations', '—')} | {swap} | "
-                   f"{sw} | {ld} |")
+                   f"{r['greedy_evaluations']} | {lazy} | {swap} | {sw} | {ld} | {bd} | "
+                   f"{r['gap']:.1f} | {gs} |")
     b = res["batch"]
     out.append("")
     out.append(f"Topology batch, G = {b['G']} random geometric graphs (N = {b['N']}, radius 0.2), "
                f"k = {b['k']}: greedy as one call {b['batch_greedy_s']:.2f} s, one call per graph "
-               f"{b['loop_greedy_s']:.2f} s (same sets: {b['same_sets']}); with swap refinement "
-               f"{b['batch_greedy_swap_s']:.2f} s.")
+               f"{b['loop_greedy_s']:.2f} s (same sets: {b['same_sets']}); with swap refinement and "
+               f"the bound {b['batch_greedy_swap_bound_s']:.2f} s, gaps {b['gap_min']:.1f}–"
+               f"{b['gap_max']:.1f} nats.")
     return "\n".join(out)
 
 
@@ -121,22 +174,32 @@ def exhaustive():
                 v = placement_criterion(net, sets, crit, T, RATE, LAM)
                 best = float(v.min() if crit == "aopt" else v.max())
                 row = {"network": net.name, "k": k, "criterion": crit, "optimum": best}
-                runs = {"greedy": dict(refine=None), "greedy+swap": dict(),
-                        "greedy+swap+10 restarts": dict(restarts=10, seed=0)}
+                runs = {"greedy": dict(refine=None, restarts=0), "greedy+swap": dict(restarts=0),
+                        "default": dict()}
+                if crit != "trace":
+                    runs["relaxation"] = dict(method="relaxation", refine=None, restarts=0)
                 for name, kw in runs.items():
-                    p = place_sensors(net, k, criterion=crit, **kw)
+                    t0 = time.perf_counter()
+                    p = place_sensors(net, k, criterion=crit, T=T, rate=RATE, lam=LAM, **kw)
+                    row[name + " s"] = time.perf_counter() - t0
                     row[name] = p.value
                     row[name + " gap"] = (best - p.value if crit != "aopt" else p.value - best)
                     row[name + " rel"] = row[name + " gap"] / abs(best)
+                    if name == "default":
+                        row["bound"], row["cert_gap"] = p.bound, p.gap
+                        row["restarts"] = len(p.info.get("starts", [])) - 1
                 rows.append(row)
     return rows
 
 
 def exhaustive_table(rows) -> str:
-    out = ["| network | k | criterion | optimum | greedy | greedy + swap | + 10 restarts |",
-           "|---|---:|---|---:|---:|---:|---:|"]
+    out = ["| network | k | criterion | optimum | greedy | greedy + swap | default | "
+           "relaxation (rounded) | bound | gap = abs(bound - value) (default) |",
+           "|---|---:|---|---:|---:|---:|---:|---:|---:|---:|"]
 
     def cell(r, name):
+        if name not in r:
+            return "—"
         rel, gap = r[name + " rel"], r[name + " gap"]
         if rel <= 1e-9:
             return "optimal"
@@ -144,9 +207,15 @@ def exhaustive_table(rows) -> str:
             return f"-{gap:.3g} (det x{math.exp(-gap):.3g})"
         return f"{100 * rel:.3g} % worse"
 
+    def gap(r):
+        if r["criterion"] == "dopt":
+            return f"{r['cert_gap']:.3g} nats"
+        return f"{r['cert_gap']:.3g} ({100 * r['cert_gap'] / abs(r['default']):.3g} %)"
+
     for r in rows:
         out.append(f"| {r['network']} | {r['k']} | {r['criterion']} | {r['optimum']:.6g} | "
-                   f"{cell(r, 'greedy')} | {cell(r, 'greedy+swap')} | {cell(r, 'greedy+swap+10 restarts')} |")
+                   f"{cell(r, 'greedy')} | {cell(r, 'greedy+swap')} | {cell(r, 'default')} | "
+                   f"{cell(r, 'relaxation')} | {r['bound']:.6g} | {gap(r)} |")
     return "\n".join(out)
 
 
@@ -209,6 +278,7 @@ def matter(n_fields: int = 20, sigmas=(1e-3, 1e-2)):
             sets["pysensors"] = pys
         x_bump = tf.gaussian_field(net.positions)[None]
         X = _smooth_fields(net.positions, n_fields, seed=7)
+        dbound = relaxation_bound(net, k, "dopt", T, RATE, LAM).bound  # certificate of every row
         for name, acc in sets.items():
             obs = tf.Observer(net, acc, T=T, rate=RATE)
             solve = _solver(net, acc)
@@ -218,7 +288,7 @@ def matter(n_fields: int = 20, sigmas=(1e-3, 1e-2)):
             eb = float((xb - x_bump).norm() / x_bump.norm())
             ef = ((solve(obs.observe(X), LAM) - X).norm(dim=1) / X.norm(dim=1)).mean().item()
             out["noiseless"].append({"network": net.name, "set": name, "bump": eb, "fields": ef,
-                                     **metrics})
+                                     "gap": dbound - metrics["dopt"], **metrics})
             for sigma in sigmas:
                 gen = torch.Generator().manual_seed(11)
                 y = obs.observe(X, noise=sigma, generator=gen)
@@ -260,10 +330,13 @@ def matter_tables(res) -> str:
     out = ["Noiseless (lam = 1e-6): error on the paper's bump and mean over 20 random bumps; the "
            "set's criteria.", "",
            "| network | set | bump error | 20 fields, mean error | tr W_O (s) | log det(G+λI) | "
-           "tr (G+λI)^-1 | λ_min(G+λI) |", "|---|---|---:|---:|---:|---:|---:|---:|"]
-    for r in _collapse_random(res["noiseless"], ["bump", "fields", "dopt", "aopt", "eopt", "trace"]):
+           "tr (G+λI)^-1 | λ_min(G+λI) | gap to the D bound (nats) |",
+           "|---|---|---:|---:|---:|---:|---:|---:|---:|"]
+    for r in _collapse_random(res["noiseless"], ["bump", "fields", "dopt", "aopt", "eopt", "trace",
+                                                 "gap"]):
         out.append(f"| {r['network']} | {r['set']} | {100 * r['bump']:.3f} % | {100 * r['fields']:.3f} % | "
-                   f"{r['trace']:.2f} | {r['dopt']:.1f} | {r['aopt']:.3g} | {r['eopt']:.3g} |")
+                   f"{r['trace']:.2f} | {r['dopt']:.1f} | {r['aopt']:.3g} | {r['eopt']:.3g} | "
+                   f"{r['gap']:.1f} |")
     out += ["", "Noisy, mean relative error (± std) over 20 random bumps, one noise seed each:", ""]
     head = "| network | set | sigma | lam = 1e-6 |" + (" lam by GCV | median GCV lam |" if res["gcv"] else "")
     out += [head, "|---|---|---:|---:|" + ("---:|---:|" if res["gcv"] else "")]
@@ -277,9 +350,66 @@ def matter_tables(res) -> str:
     return "\n".join(out)
 
 
+# ------------------------------------------------------------------------------ noise
+def noise(sigma: float = 0.01, k: int = 20, draws: int = 5, taus=(1.0, 0.3)):
+    """rgg(N=400, r=0.1, seed=0): first-k, random, and placed sets, reconstructed from noisy
+    samples (sigma per sample) by the posterior mean at lam = sigma^2 h / tau^2 (SPEC §7)."""
+    net = tf.random_geometric(400, 0.1, seed=0)
+    h = 1.0 / RATE
+    x = tf.gaussian_field(net.positions)[None]
+    sets = {"first": (net.first(k), None)}
+    for s in range(5):
+        sets[f"random{s}"] = (net.random(k, seed=s), None)
+    t0 = time.perf_counter()
+    p = place_sensors(net, k, criterion="dopt", lam=LAM, refine=None)
+    sets["dopt, lam = 1e-6 (noise ignored)"] = (p.accessible, p)
+    for tau in taus:
+        for crit in ("dopt", "aopt"):
+            p = place_sensors(net, k, criterion=crit, sigma=sigma, prior_std=tau, refine=None)
+            sets[f"{crit}, sigma = {sigma:g}, prior_std = {tau:g}"] = (p.accessible, p)
+    print(f"  placements {time.perf_counter() - t0:.0f} s", flush=True)
+    rows = []
+    for name, (acc, p) in sets.items():
+        obs = tf.Observer(net, acc, T=T, rate=RATE)
+        solve = _solver(net, acc)
+        row = {"set": name, "network": net.name, "k": k, "sigma": sigma,
+               "gap": None if p is None else p.gap, "bound": None if p is None else p.bound,
+               "value": None if p is None else p.value,
+               "criterion": None if p is None else p.criterion}
+        for tau in taus:
+            lam = sigma**2 * h / tau**2
+            errs = []
+            for d in range(draws):
+                gen = torch.Generator().manual_seed(100 + d)
+                y = obs.observe(x, noise=sigma, generator=gen)
+                errs.append(float((solve(y, lam) - x).norm() / x.norm()))
+            row[f"err_tau{tau:g}"] = statistics.fmean(errs)
+            row[f"std_tau{tau:g}"] = statistics.stdev(errs)
+        rows.append(row)
+        print(f"  {name}: " + ", ".join(f"{row[f'err_tau{t:g}']:.3f}" for t in taus), flush=True)
+    return {"rows": rows, "taus": list(taus), "draws": draws}
+
+
+def noise_table(res) -> str:
+    taus = res["taus"]
+    out = ["| set | " + " | ".join(f"mean error, lam = σ²h/{t:g}²" for t in taus)
+           + " | criterion value | bound | gap |",
+           "|---|" + "---:|" * (len(taus) + 3)]
+    rows = _collapse_random(res["rows"], [f"err_tau{t:g}" for t in taus]
+                            + [f"std_tau{t:g}" for t in taus])
+    for r in rows:
+        errs = " | ".join(f"{100 * r[f'err_tau{t:g}']:.2f} %" for t in taus)
+        if r.get("gap") is None:
+            tail = "— | — | —"
+        else:
+            tail = f"{r['value']:.6g} | {r['bound']:.6g} | {r['gap']:.3g}"
+        out.append(f"| {r['set']} | {errs} | {tail} |")
+    return "\n".join(out)
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--sections", default="speed,exhaustive,matter")
+    ap.add_argument("--sections", default="speed,exhaustive,noise,matter")
     ap.add_argument("--large", action="store_true", help="speed: include k = 250 at N = 2500")
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--json", type=Path, default=None, help="also write the raw numbers here")
@@ -296,6 +426,12 @@ def main(argv=None):
         elif section == "exhaustive":
             res[section] = exhaustive()
             print(exhaustive_table(res[section]))
+        elif section == "large":
+            res[section] = large()
+            print(large_table(res[section]))
+        elif section == "noise":
+            res[section] = noise()
+            print(noise_table(res[section]))
         elif section == "matter":
             res[section] = matter()
             print(matter_tables(res[section]))

@@ -22,6 +22,7 @@ gets ``max_iter`` bounded to what its allowance buys instead; such rows are mark
     python scripts/gpu_check.py                          # on a CUDA machine: tests + cuda,cpu table
     python scripts/gpu_check.py --device cpu --quick     # the same code path, tiny sizes (< 1 min)
     python scripts/gpu_check.py --sizes 100,1024 --batches 1,64 --out results/
+    python scripts/gpu_check.py --device cpu --quick --no-budget   # every row, whatever the clock says
 
 Writes ``DIR/gpu_check.json`` and ``DIR/gpu_check.md`` (``--out DIR``, default ``gpu_check/``).
 Exit status 1 when a CUDA test failed or a row raised.
@@ -211,9 +212,14 @@ class Planner:
         self.seen[family] = (n, B, seconds, extra)
 
 
+def fits(allowance: float, per_call: float) -> float:
+    """How many calls of ``per_call`` seconds ``allowance`` buys (inf without a budget)."""
+    return math.inf if math.isinf(allowance) else allowance / max(per_call, 1e-9)
+
+
 def median_repeats(fn, device, first_s, repeats, allowance):
     """Median of up to ``repeats`` further calls, as many as ``allowance`` seconds allow."""
-    r = repeats if first_s <= 0 else min(repeats, int(allowance / max(first_s, 1e-9)))
+    r = repeats if first_s <= 0 else int(min(repeats, fits(allowance, first_s)))
     times, out = [], None
     for _ in range(max(0, r)):
         s, out = timed(fn, device)
@@ -321,14 +327,14 @@ def run_device(device, args, refs: References, budget: float, log) -> tuple[list
                     continue
                 # max_iter is always set to what the allowance buys (when below the default).
                 per_iter = t_grad * ((1 + INNER_CG) if refine else 1)
-                cap = int(allowance / per_iter) - 2
+                cap = fits(allowance, per_iter) - 2
                 if cap < 5:
                     skip(cfg, what, f"a CG iteration takes ~{fmt_s(per_iter)}: fewer than 5 fit "
                          f"in the allowance {fmt_s(allowance)}")
                     continue
                 default_max = max(200, n) if refine else max(1000, 4 * n)
                 if cap < default_max:
-                    opts["max_iter"] = cap
+                    opts["max_iter"] = int(cap)
             else:
                 power = {"rows": 2.0, "modal": 2.5, "dense": 2.5}[form]
                 pred = planner.predict(fam, n, B, power_n=power)
@@ -462,6 +468,8 @@ def parse_args(argv=None):
                    help="seconds for everything (default 270; quick 40)")
     p.add_argument("--row-budget", type=float, default=None,
                    help="most seconds one row may take (default 20; quick 4)")
+    p.add_argument("--no-budget", action="store_true",
+                   help="no time budget: every row runs in full (deterministic rows, e.g. for tests)")
     p.add_argument("--no-tests", action="store_true", help="skip the pytest -m gpu step")
     p.add_argument("--no-reference", action="store_true", help="skip the CPU float64 minimisers")
     p.add_argument("--threads", type=int, default=None,
@@ -478,6 +486,8 @@ def parse_args(argv=None):
     a.repeats = a.repeats if a.repeats is not None else (1 if a.quick else 3)
     a.budget = a.budget if a.budget is not None else (40.0 if a.quick else 270.0)
     a.row_budget = a.row_budget if a.row_budget is not None else (4.0 if a.quick else 20.0)
+    if a.no_budget:
+        a.budget = a.row_budget = math.inf
     if a.device is None:
         a.device = "cuda,cpu" if torch.cuda.is_available() else "cpu"
     a.devices = words(a.device)
@@ -511,7 +521,7 @@ def main(argv=None) -> int:
     tests = None
     if not args.no_tests:
         log("running the CUDA-marked tests (pytest -m gpu) ...")
-        tests = run_cuda_tests(timeout=max(30.0, 0.4 * args.budget))
+        tests = run_cuda_tests(timeout=None if math.isinf(args.budget) else max(30.0, 0.4 * args.budget))
         log(f"  {tests['passed']} passed, {tests['failures']} failed, {tests['errors']} errors, "
             f"{tests['skipped']} skipped ({tests['seconds']:.1f} s)")
         if tests["failures"] or tests["errors"] or tests["rc"] not in (0, 5):
@@ -529,7 +539,8 @@ def main(argv=None) -> int:
         rows += r
         skipped += s
     report = dict(machine=machine, devices=args.devices,
-                  args={k: v for k, v in vars(args).items() if k != "devices"},
+                  args={k: (None if isinstance(v, float) and math.isinf(v) else v)
+                        for k, v in vars(args).items() if k != "devices"},
                   problem=dict(T=T, rate=RATE, M=M, lam=LAM, network="grid(l)",
                                fields="Gaussian bumps, width 0.15",
                                accessible="rows: first round(l/10) whole rows; scattered: "

@@ -24,12 +24,17 @@ from hydra import compose, initialize_config_dir
 from hydra.errors import ConfigCompositionException, MissingConfigException
 
 import torchfield as tf
+from torchfield.app import build as build_mod
 from torchfield.app import collect as collect_mod
+from torchfield.app import jobs as jobs_mod
+from torchfield.app import main as main_mod
+from torchfield.app import run as run_mod
 from torchfield.app.config import ConfigError, NetworkConf, NetworkKind, register, to_config
 from torchfield.app.jobs import FolderBusy, folder_lock
 from torchfield.app.main import config_dir
 from torchfield.app.run import run_job
 from torchfield.io import write_json
+from torchfield.memory import MemoryLimitError
 
 REPO = Path(__file__).resolve().parents[1]
 CONF = config_dir()
@@ -598,7 +603,8 @@ def test_resume_skips_finished_jobs_and_reruns_the_rest(tmp_path):
     # a resume whose job 2 changed is refused for that job; its finished result stays
     p = _cli(["-m", "network.n=16,25,49", "plot=false", f"hydra.sweep.dir={sweep}", "resume=true"], cwd=tmp_path)
     assert p.returncode == 1
-    assert "not overwritten: it holds a finished run of other overrides [network.n=36 plot=False]" in p.stdout + p.stderr
+    assert ("not overwritten: stale: metrics.json is from a run with overrides [network.n=36 plot=False]"
+            in p.stdout + p.stderr)
     assert _metrics(sweep / "2")["run_id"] == after["2"] and _metrics(sweep / "2")["N"] == 36
     assert "network.n=36" in (sweep / "2" / ".hydra" / "overrides.yaml").read_text()  # restored
 
@@ -739,8 +745,20 @@ def test_observability_mode(tmp_path):
 def test_salinity_field(tmp_path):
     m = check_metrics(_write(tmp_path, ["experiment=paper_salinity", "solver=direct"]))
     assert m["field"] == "salinity" and m["units"] == "psu"
-    x = np.load(tmp_path / "run" / "result.npz")["x_true"]
+    res = np.load(tmp_path / "run" / "result.npz")
+    x = res["x_true"]
     assert 30 < x.mean() < 40  # psu
+    # the CF-1.8 NetCDF beside result.npz holds the same numbers, with units and the identity
+    import xarray as xr
+
+    assert "estimate.nc" in m["files"]
+    with xr.open_dataset(tmp_path / "run" / "estimate.nc") as ds:
+        assert ds.attrs["Conventions"].startswith("CF-1.8")
+        assert ds["lat"].attrs["units"] == "degrees_north" and ds["lon"].attrs["units"] == "degrees_east"
+        names = {v: ds[v].attrs.get("long_name", "") for v in ds.data_vars}
+        est = next(v for v, ln in names.items() if "estimat" in ln.lower())
+        np.testing.assert_allclose(ds[est].values.reshape(-1), res["x_hat"].reshape(-1), rtol=1e-12)
+        assert m["run_id"] in str(ds.attrs)
 
 
 @pytest.mark.slow
@@ -787,7 +805,8 @@ def test_precheck_expands_a_sweep_like_the_basic_sweeper():
         precheck(["-m", "network=grid,nosuch"])
     with pytest.raises(SystemExit, match=r"^torchfield: \[network.n=25 \+lamda=1\] lamda: no such key"):
         precheck(["-m", "network.n=25", "+lamda=1"])
-    assert precheck(["--help"]) == {"multirun": False, "jobs": None, "sweep_dir": None}  # left to Hydra
+    assert precheck(["--help"]) == {"multirun": False, "jobs": None, "sweep_dir": None,
+                                    "hashes": None}  # left to Hydra
 
 
 def test_precheck_refuses_a_single_run_too_large(monkeypatch):
@@ -796,3 +815,402 @@ def test_precheck_refuses_a_single_run_too_large(monkeypatch):
     monkeypatch.setenv("TORCHFIELD_MEMORY_LIMIT", "1G")
     with pytest.raises(SystemExit, match=r"^torchfield: a direct solve's dense N x N matrix .* more than the memory limit of 1 GiB"):
         precheck(["solver=direct", "network.n=40000"])
+
+
+# ============================================================ hardening: the app's dead ends
+
+
+def test_stray_temporaries_of_a_killed_writer_are_cleaned_on_the_next_run(tmp_path):
+    out = tmp_path / "run"
+    out.mkdir()
+    stray = [".metrics.json.0123456789ab.tmp", ".result.npz.a1b2c3d4e5f6.tmp"]
+    for name in stray:
+        (out / name).write_bytes(b"half")
+    keep = [".keep", ".metrics.json.xyz.tmp", "notes.tmp"]  # not atomic_write's names
+    for name in keep:
+        (out / name).write_text("mine")
+    run_job(_conf(["network.n=16", "plot=false"]), out)
+    names = {p.name for p in out.iterdir()}
+    assert not names & set(stray) and set(keep) <= names
+    assert not [n for n in names if n.endswith(".tmp") and n not in keep]
+
+
+def test_a_job_stopped_while_drawing_its_figure_is_not_finished_and_is_rerun(tmp_path, monkeypatch):
+    from torchfield import plots
+
+    real = plots.plot_field_comparison
+
+    def killed(*a, **k):
+        raise KeyboardInterrupt  # the process dies while drawing: nothing after this runs
+
+    monkeypatch.setattr(plots, "plot_field_comparison", killed)
+    out = tmp_path / "run"
+    with pytest.raises(KeyboardInterrupt):
+        run_job(_conf(["network.n=16"]), out)
+    m = _metrics(out)
+    assert (m["plot"], m["figure"], m["plot_error"]) == (True, None, None)
+    st = jobs_mod.job_status(out, m["overrides"], m["config_hash"])
+    ident = jobs_mod.JobIdentity(jobs_mod.new_run_id(), m["overrides"], m["config_hash"])
+    assert st.status != "finished" and "field.png was never drawn" in st.reason
+    assert jobs_mod.resume_decision(out, ident)[0] == "run"
+    monkeypatch.setattr(plots, "plot_field_comparison", real)
+    run_job(_conf(["network.n=16"]), out, ident)
+    m = _metrics(out)
+    assert m["figure"] == "field.png" and "field.png" in m["files"] and (out / "field.png").is_file()
+    assert jobs_mod.resume_decision(out, ident)[0] == "skip"
+
+
+def test_sigterm_logs_interrupted_and_the_job_records_it(tmp_path, monkeypatch, caplog):
+    import signal
+
+    def terminated(*a, **k):
+        os.kill(os.getpid(), signal.SIGTERM)  # delivered here, in the middle of the solve
+        raise AssertionError("SIGTERM did not stop the job")
+
+    monkeypatch.setattr(tf, "reconstruct", terminated)
+    old = signal.signal(signal.SIGTERM, main_mod._interrupted)
+    try:
+        with pytest.raises(SystemExit) as e:
+            run_job(_conf(["network.n=16", "plot=false"]), tmp_path / "run")
+    finally:
+        signal.signal(signal.SIGTERM, old)
+    assert e.value.code == 128 + signal.SIGTERM
+    assert f"interrupted by SIGTERM (pid {os.getpid()})" in caplog.text
+    err = json.loads((tmp_path / "run" / "error.json").read_text())
+    assert (err["type"], err["message"]) == ("Interrupted", "interrupted by SIGTERM")
+    st = jobs_mod.job_status(tmp_path / "run", err["overrides"], err["config_hash"])
+    assert (st.status, st.action) == ("failed", "run")
+
+
+def test_error_json_on_a_full_disk_is_a_log_line_not_a_new_error(tmp_path, monkeypatch, caplog):
+    import errno
+
+    def full(path, obj):
+        raise OSError(errno.ENOSPC, "No space left on device", str(path))
+
+    monkeypatch.setattr(run_mod, "write_json", full)
+    assert run_mod.write_failure(tmp_path, RuntimeError("boom")) is False
+    assert "error.json not written" in caplog.text and "No space left on device" in caplog.text
+
+
+# ------------------------------------------------------------------------- memory
+def _bytes(conf, words):
+    return [b for what, b, _ in build_mod.job_memory(conf) if words in what]
+
+
+def test_job_memory_covers_the_accessible_modes_of_a_long_chain(monkeypatch):
+    """python -m torchfield network=chain network.n=200000: the spectral reads build C V, a
+    k x N matrix (96 GB in float64), before any solve."""
+    conf = _conf(["network=chain", "network.n=200000"])
+    (modes,) = _bytes(conf, "accessible modes")
+    assert modes >= 60000 * 200000 * 8  # k = 0.3 N, float64
+    monkeypatch.setenv("TORCHFIELD_MEMORY_LIMIT", "16G")
+    with pytest.raises(MemoryLimitError, match="accessible modes C V, k x N = 60000 x 200000"):
+        build_mod.check_job_memory(conf)
+    with pytest.raises(SystemExit, match=r"^torchfield: the lattice propagator's accessible modes"):
+        main_mod.precheck(["network=chain", "network.n=200000"])
+
+
+@pytest.mark.parametrize("overrides", [["network=chain", "network.n=50"],
+                                       ["network=random_geometric", "network.n=60", "sensors=random"]])
+def test_accessible_modes_estimate_covers_the_librarys_allocation(overrides):
+    conf = _conf(overrides)
+    net = build_mod.build_network(conf.network)
+    obs = build_mod.build_observer(conf, net, build_mod.build_accessible(conf.sensors, net))
+    modes = obs.propagator.accessible_modes()
+    assert modes.shape[-2:] == (obs.k, net.n)
+    (est,) = _bytes(conf, "accessible modes")
+    assert est >= 2 * modes.numel() * modes.element_size()  # the identity it is built from, and it
+
+
+def test_job_memory_counts_the_posterior_covariance_as_n_by_n():
+    n = 2500
+    conf = _conf(["network.n=2500", "noise=gaussian", "posterior=true"])
+    (post,) = _bytes(conf, "posterior covariance")
+    assert post == 2 * n * n * 8  # (G + lam I) and its inverse, float64
+    limit = 2 * n * n * 8 - 1
+    with pytest.raises(MemoryLimitError, match="posterior covariance"):
+        build_mod.check_job_memory(conf, limit=limit)
+    build_mod.check_job_memory(_conf(["network.n=2500", "noise=gaussian"]), limit=limit)
+
+
+def test_cli_refuses_a_chain_too_large_before_making_a_folder(tmp_path):
+    p = _cli(["network=chain", "network.n=200000", "hydra.run.dir=run"], cwd=tmp_path, timeout=120,
+             env_extra={"TORCHFIELD_MEMORY_LIMIT": "16G"})
+    lines = (p.stdout + p.stderr).strip().splitlines()
+    assert p.returncode == 1 and len(lines) == 1, lines
+    assert "accessible modes" in lines[0] and "more than the memory limit of 16 GiB" in lines[0]
+    assert not (tmp_path / "run").exists()
+
+
+# ------------------------------------------------------------------ fields through the app
+def test_field_depth_null_and_time_index_reach_the_netcdf_loader(monkeypatch):
+    seen = {}
+
+    class Stop(Exception):
+        pass
+
+    def fake(path, **kw):
+        seen.update(kw, path=path)
+        raise Stop
+
+    from torchfield import ocean
+
+    monkeypatch.setattr(ocean, "open_netcdf", fake)
+    conf = _conf(["field=salinity", "field.path=/data/sss.nc", "field.depth=null", "field.time_index=3"])
+    with pytest.raises(Stop):
+        build_mod.build_field(conf.field, tf.grid(4))
+    assert (seen["path"], seen["depth"], seen["time_index"]) == ("/data/sss.nc", None, 3)
+    with pytest.raises(ConfigError, match="field.depth=null: only a NetCDF file"):
+        _conf(["field=salinity", "field.depth=null"])
+    with pytest.raises(ConfigError, match="field.time_index=-1"):
+        _conf(["field=salinity", "field.path=x.nc", "field.time_index=-1"])
+
+
+def test_salinity_defaults_to_the_consensus_prior_and_gcv_stays_near_the_field(tmp_path):
+    assert _conf(["field=salinity"]).prior.name == "consensus"
+    assert _conf(["field=salinity", "prior=zero"]).prior.name == "zero"  # the command line wins
+    out = _write(tmp_path, ["field=salinity", "network=chain", "noise=gaussian", "lam=gcv", "plot=false"])
+    m = _metrics(out)
+    x = np.load(out / "result.npz")["x_true"]
+    assert m["prior"] == "consensus"
+    assert m["rmse"] < x.std()  # the zero prior's GCV estimate is ~45 s.d. off here
+
+
+# ------------------------------------------- what stops a run or a sweep: one line, a summary
+def _main(monkeypatch, capsys, args):
+    """``torchfield ARGS`` in this process (so the test can make Hydra's writes fail);
+    returns (SystemExit code or message, stdout + stderr)."""
+    import signal
+
+    monkeypatch.setattr(sys, "argv", ["torchfield", *args])
+    monkeypatch.setenv("HYDRA_FULL_ERROR", "1")
+    monkeypatch.setenv("TORCHFIELD_SWEEP_TOKEN", jobs_mod.secrets.token_hex(8))
+    old = signal.getsignal(signal.SIGTERM)
+    try:
+        main_mod.main()
+        code = 0
+    except SystemExit as e:
+        code = e.code
+    finally:
+        signal.signal(signal.SIGTERM, old)
+    out = capsys.readouterr()
+    return code, out.out + out.err
+
+
+def _enospc(*a, **k):
+    import errno
+
+    raise OSError(errno.ENOSPC, "No space left on device")
+
+
+def test_a_full_disk_while_hydra_saves_a_jobs_config_stops_the_sweep_in_one_line(tmp_path, monkeypatch, capsys):
+    import errno
+
+    import hydra.core.utils as hydra_utils
+
+    real = hydra_utils._save_config
+
+    def save(cfg, filename, output_dir):
+        if Path(output_dir).parent.name == "1":
+            raise OSError(errno.ENOSPC, "No space left on device", str(Path(output_dir) / filename))
+        return real(cfg, filename, output_dir)
+
+    monkeypatch.setattr(hydra_utils, "_save_config", save)
+    sweep = tmp_path / "sweep"
+    code, text = _main(monkeypatch, capsys, ["-m", "network.n=16,25", "plot=false",
+                                             f"hydra.sweep.dir={sweep}"])
+    assert isinstance(code, str) and code.startswith("torchfield: the disk is full: ")
+    assert str(sweep / "1" / ".hydra" / "config.yaml") in code and "\n" not in code
+    assert f"sweep {sweep}: 1 finished, 0 failed" in text and "Traceback" not in text
+    assert collect_mod.classify(sweep / "0").status == "finished"
+
+
+def test_a_read_only_run_folder_is_one_line(tmp_path, monkeypatch, capsys):
+    import errno
+
+    import hydra.core.utils as hydra_utils
+
+    def save(cfg, filename, output_dir):
+        raise PermissionError(errno.EACCES, "Permission denied", str(Path(output_dir) / filename))
+
+    monkeypatch.setattr(hydra_utils, "_save_config", save)
+    code, text = _main(monkeypatch, capsys, ["network.n=16", f"hydra.run.dir={tmp_path / 'run'}"])
+    assert code == f"torchfield: permission denied: {tmp_path / 'run' / '.hydra' / 'config.yaml'} " \
+                   "(PermissionError: Permission denied)"
+    assert "Traceback" not in text
+
+
+def test_a_full_disk_mid_sweep_fails_each_job_in_one_line_and_ends_with_the_summary(tmp_path, monkeypatch, capsys):
+    monkeypatch.setattr(run_mod, "write_npz", _enospc)  # result.npz: the disk is full
+
+    real = run_mod.write_json
+
+    def write_json_full(path, obj):
+        if Path(path).name == "error.json":
+            _enospc()
+        return real(path, obj)
+
+    monkeypatch.setattr(run_mod, "write_json", write_json_full)
+    sweep = tmp_path / "sweep"
+    code, text = _main(monkeypatch, capsys, ["-m", "network.n=16,25", "plot=false", f"hydra.sweep.dir={sweep}"])
+    assert code.startswith("torchfield: 2 job(s) of the sweep failed")
+    assert "Traceback" not in text
+    assert f"sweep {sweep}: 0 finished, 2 failed" in text
+    for n in ("0", "1"):
+        job = collect_mod.classify(sweep / n)
+        assert job.status == "unfinished" and "stopped without writing error.json (a full disk?)" in job.problem
+
+
+def test_a_sweep_folder_that_cannot_be_locked_is_one_line(tmp_path, monkeypatch, capsys):
+    import errno
+
+    sweep = tmp_path / "sweep"
+    sweep.mkdir()
+    real = os.open
+
+    def read_only(path, flags, *a, **k):
+        if str(path) == str(sweep / jobs_mod.LOCK_NAME):
+            raise PermissionError(errno.EACCES, "Permission denied", str(path))
+        return real(path, flags, *a, **k)
+
+    monkeypatch.setattr(os, "open", read_only)
+    code, text = _main(monkeypatch, capsys, ["-m", "network.n=16", "plot=false", f"hydra.sweep.dir={sweep}",
+                                             "resume=true"])
+    assert code.startswith(f"torchfield: the sweep folder {sweep} cannot be used: permission denied: "
+                           f"{sweep / jobs_mod.LOCK_NAME}")
+    assert f"sweep {sweep}: 0 finished, 0 failed" in text and "Traceback" not in text
+
+
+@pytest.mark.skipif(hasattr(os, "geteuid") and os.geteuid() == 0, reason="root ignores file permissions")
+def test_cli_resume_into_a_read_only_sweep_folder(tmp_path):
+    sweep = tmp_path / "sweep"
+    sweep.mkdir()
+    sweep.chmod(0o555)
+    try:
+        p = _cli(["-m", "network.n=16", "plot=false", f"hydra.sweep.dir={sweep}", "resume=true"], cwd=tmp_path)
+    finally:
+        sweep.chmod(0o755)
+    assert p.returncode == 1 and "Traceback" not in p.stderr
+    assert p.stderr.strip().splitlines()[-1].startswith(f"torchfield: the sweep folder {sweep} cannot be used")
+
+
+def test_a_dead_launcher_worker_is_one_line_after_the_summary(tmp_path, monkeypatch, capsys):
+    from joblib.externals.loky.process_executor import TerminatedWorkerError
+
+    sweep = tmp_path / "sweep"
+
+    def app():
+        main_mod._SWEEP["dir"] = str(sweep)
+        raise TerminatedWorkerError("A worker process managed by the executor was unexpectedly "
+                                    "terminated (SIGKILL)\nmore")
+
+    monkeypatch.setattr(main_mod, "_app", app)
+    code, text = _main(monkeypatch, capsys, ["-m", "network.n=16,25", f"hydra.sweep.dir={sweep}"])
+    assert code.startswith("torchfield: a worker process of the launcher died (TerminatedWorkerError: "
+                           "A worker process managed by the executor was unexpectedly terminated")
+    assert f"sweep {sweep}: 0 finished, 0 failed" in text and "Traceback" not in text
+
+
+@pytest.mark.slow
+def test_a_job_left_by_a_launch_with_other_config_files_is_not_taken_for_this_ones(tmp_path):
+    """A sweep at T = 50, rerun with TORCHFIELD_CONFIG_DIR at a copy of conf/ with T = 45 and
+    stopped after job 0: collect must not report one finished job at each T."""
+    sweep = tmp_path / "sweep"
+    args = ["-m", "network.n=16,25", "plot=false", f"hydra.sweep.dir={sweep}"]
+    assert _cli(args, cwd=tmp_path).returncode == 0
+    old_job1 = tmp_path / "old1"
+    shutil.copytree(sweep / "1", old_job1, symlinks=True)
+    conf45 = tmp_path / "conf45"
+    shutil.copytree(CONF, conf45)
+    text = (conf45 / "config.yaml").read_text()
+    assert "\nT: 50.0" in text
+    (conf45 / "config.yaml").write_text(text.replace("\nT: 50.0", "\nT: 45.0"))
+    env = {"TORCHFIELD_CONFIG_DIR": str(conf45)}
+    assert _cli(args, cwd=tmp_path, env_extra=env).returncode == 0
+    shutil.rmtree(sweep / "1")
+    shutil.copytree(old_job1, sweep / "1", symlinks=True)  # as if stopped before job 1 began
+    record = json.loads((sweep / "torchfield_sweep.json").read_text())
+    assert record["config_hashes"][0] == json.loads((sweep / "0" / "run.json").read_text())["config_hash"]
+    res = collect_mod.collect(sweep, plot=False)
+    by = {j.path.name: j for j in res["jobs"]}
+    assert by["0"].status == "finished" and by["0"].metrics["T"] == 45.0
+    assert (by["1"].status, by["1"].action) == ("stale", "keep")
+    assert "the latest launch of this sweep asks for" in by["1"].problem
+    # the resume of the T = 45 sweep decides as collect said: job 0 skipped, job 1 left alone
+    p = _cli([*args, "resume=true"], cwd=tmp_path, env_extra=env)
+    assert p.returncode == 1
+    out = p.stdout + p.stderr
+    assert "job 0 [" in out and "finished before" in out and "not overwritten: stale" in out
+    assert _metrics(sweep / "1")["T"] == 50.0
+
+
+@pytest.mark.slow
+def test_cli_sigterm_logs_interrupted_and_leaves_a_record(tmp_path):
+    import signal
+    import time
+
+    run = tmp_path / "run"
+    proc = subprocess.Popen([sys.executable, "-m", "torchfield", "network.n=900", "solver=cg",
+                             "solver.operator=sweep", "propagator=rk4", "solver.max_iter=100000",
+                             "solver.tol=1e-300", "exact_max_n=0", "plot=false", f"hydra.run.dir={run}"],
+                            cwd=tmp_path, env=_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 120
+        while not (run / "run.json").exists() and time.monotonic() < deadline and proc.poll() is None:
+            time.sleep(0.1)
+        time.sleep(1.0)
+        assert proc.poll() is None, proc.communicate()
+        proc.send_signal(signal.SIGTERM)
+        out, err = proc.communicate(timeout=120)
+    finally:
+        proc.kill()
+    assert proc.returncode == 128 + signal.SIGTERM, err[-2000:]
+    assert "Traceback" not in out + err
+    assert "interrupted by SIGTERM" in (run / "torchfield.log").read_text()
+    rec = json.loads((run / "error.json").read_text())
+    assert (rec["type"], rec["message"]) == ("Interrupted", "interrupted by SIGTERM")
+    assert collect_mod.classify(run).status == "failed"
+
+
+_KILLER = '''
+import os
+if os.environ.get("TF_TEST_KILL_N"):
+    import signal
+    import torchfield.app.run as run
+
+    real = run.reconstruction_job
+
+    def job(conf, outdir, ident=None):
+        if conf.network.size() == int(os.environ["TF_TEST_KILL_N"]):
+            os.kill(os.getpid(), signal.SIGKILL)  # the worker dies (the OOM killer, kill -9)
+        return real(conf, outdir, ident)
+
+    run.reconstruction_job = job
+'''
+
+
+@pytest.mark.slow
+def test_a_killed_joblib_worker_ends_the_sweep_with_its_summary_and_one_line(tmp_path):
+    site = tmp_path / "site"
+    site.mkdir()
+    (site / "sitecustomize.py").write_text(_KILLER)  # imported by every worker process too
+    sweep = tmp_path / "sweep"
+    p = _cli(["-m", "network.n=16,25,36", "plot=false", "hydra/launcher=joblib", "hydra.launcher.n_jobs=2",
+              f"hydra.sweep.dir={sweep}"], cwd=tmp_path, timeout=600,
+             env_extra={"PYTHONPATH": str(site), "TF_TEST_KILL_N": "25"})
+    assert p.returncode == 1 and "Traceback" not in p.stdout + p.stderr
+    last = p.stderr.strip().splitlines()[-2:]
+    assert last[0].startswith(f"torchfield: sweep {sweep}: ") and "finished" in last[0]
+    assert last[1].startswith("torchfield: a worker process of the launcher died (TerminatedWorkerError")
+    res = collect_mod.collect(sweep, plot=False)
+    assert res["counts"]["finished"] + res["counts"]["unfinished"] + res["counts"]["missing"] == 3
+    assert {j.action for j in res["jobs"] if j.status != "finished"} == {"run"}
+
+
+def test_what_hydra_itself_refuses_stays_one_line(tmp_path, monkeypatch, capsys):
+    """--cfg skips the app's own checks: Hydra's refusal reaches main() (which lets errors
+    outside a job through to report them) and is still one line, not a traceback."""
+    code, text = _main(monkeypatch, capsys, ["--cfg", "job", "network=nosuch"])
+    assert isinstance(code, str) and code.startswith("torchfield: network=nosuch: no option 'nosuch'")
+    assert "Traceback" not in text

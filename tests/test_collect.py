@@ -3,9 +3,14 @@ damaged in every way a sweep folder gets damaged (none may crash it or pass as f
 
 from __future__ import annotations
 
+import contextlib
 import csv
+import errno
 import json
+import os
 import shutil
+import signal
+import socket
 import zipfile
 from pathlib import Path
 
@@ -17,7 +22,11 @@ from omegaconf import OmegaConf
 from torchfield.app import collect as collect_mod
 from torchfield.app.config import job_config, register, to_config
 from torchfield.app.jobs import (
+    LOCK_NAME,
+    SWEEP_RECORD,
     JobIdentity,
+    config_hash,
+    folder_status,
     move_aside,
     new_run_id,
     normalise_overrides,
@@ -28,8 +37,8 @@ from torchfield.app.run import config_container, run_job
 from torchfield.io import write_json, write_npz
 
 register()
-OVERRIDES = [["network.n=16", "noise=gaussian", "plot=false", "seed=0"],
-             ["network.n=16", "noise=gaussian", "plot=false", "seed=1"]]
+OVERRIDES = [["network.n=16", "noise=gaussian", "plot=False", "seed=0"],  # as the sweeper writes them
+             ["network.n=16", "noise=gaussian", "plot=False", "seed=1"]]
 
 
 def _hydra_job(folder: Path, num: int, overrides: list[str]):
@@ -91,60 +100,214 @@ def _other_npz(job: Path):
     write_npz(job / "result.npz", **d)
 
 
-# (how the folder of job 1 is damaged, the status collect must give it, words of the reason)
+def _fifo(path: Path):
+    path.unlink()
+    os.mkfifo(path)
+
+
+def _link(path: Path, target):
+    path.unlink()
+    path.symlink_to(target)
+
+
+def _loop(path: Path):
+    path.unlink()
+    path.symlink_to(path.name)  # a link to itself: ELOOP
+
+
+def _folder_a_link(job: Path):
+    real = job.parent.parent / "elsewhere"
+    job.rename(real)
+    job.symlink_to(real)
+
+
+def _hydra_write_stopped(job: Path):
+    """Hydra's write of .hydra/ hit a full disk: config.yaml there, nothing after it, no job."""
+    for p in job.iterdir():
+        if p.name != ".hydra":
+            p.unlink()
+    for p in (job / ".hydra").iterdir():
+        if p.name != "config.yaml":
+            p.unlink()
+
+
+def _killed(job: Path):
+    """Killed mid-run (kill -9): no metrics.json, and the lock file of a process that is gone."""
+    (job / "metrics.json").unlink()
+    (job / LOCK_NAME).write_text(json.dumps({"pid": 2**22 + 12345, "host": socket.gethostname(),
+                                             "started": "then"}))
+
+
+def _running(job: Path):
+    (job / "metrics.json").unlink()
+    (job / LOCK_NAME).write_text(json.dumps({"pid": os.getpid(), "host": socket.gethostname(),
+                                             "started": "now"}))
+
+
+def _figure_never_drawn(job: Path):
+    _rewrite(job / "metrics.json", plot=True, figure=None, plot_error=None)
+
+
+# (how the folder of job 1 is damaged, the status collect must give it, words of the reason,
+#  what a resume does with it)
 DAMAGES = {
     "metrics_is_a_list": (lambda j: (j / "metrics.json").write_text("[1, 2]"), "corrupt",
-                          "metrics.json holds a JSON list, not an object"),
-    "metrics_truncated": (lambda j: _truncate(j / "metrics.json"), "corrupt", "metrics.json is not valid JSON"),
+                          "metrics.json holds a JSON list, not an object", "run"),
+    "metrics_truncated": (lambda j: _truncate(j / "metrics.json"), "corrupt", "metrics.json is not valid JSON",
+                          "run"),
     "metrics_not_text": (lambda j: (j / "metrics.json").write_bytes(b"\xff\xfe\x00garbage"), "corrupt",
-                         "metrics.json cannot be read"),
-    "overrides_not_yaml": (lambda j: (j / ".hydra" / "overrides.yaml").write_text("{a: ["), "corrupt",
-                           ".hydra/overrides.yaml is not a list of overrides"),
-    "overrides_a_mapping": (lambda j: (j / ".hydra" / "overrides.yaml").write_text("a: 1\n"), "corrupt",
-                            ".hydra/overrides.yaml is not a list of overrides"),
+                         "metrics.json is not UTF-8 text (not read)", "run"),
+    "metrics_is_a_fifo": (lambda j: _fifo(j / "metrics.json"), "corrupt", "is a FIFO, not a regular file", "run"),
+    "metrics_links_to_dev_zero": (lambda j: _link(j / "metrics.json", "/dev/zero"), "corrupt",
+                                  "is a device or socket, not a regular file", "run"),
+    "metrics_a_link_loop": (lambda j: _loop(j / "metrics.json"), "corrupt",
+                            "metrics.json cannot be examined: Too many levels of symbolic links", "run"),
+    "overrides_is_a_fifo": (lambda j: _fifo(j / ".hydra" / "overrides.yaml"), "finished",
+                            ".hydra/overrides.yaml is a FIFO, not a regular file (not read) (the job is identified by multirun.yaml)",
+                            "skip"),
+    "overrides_not_yaml": (lambda j: (j / ".hydra" / "overrides.yaml").write_text("{a: ["), "finished",
+                           ".hydra/overrides.yaml is not valid YAML", "skip"),
+    "overrides_a_mapping": (lambda j: (j / ".hydra" / "overrides.yaml").write_text("a: 1\n"), "finished",
+                            ".hydra/overrides.yaml is not a list of overrides", "skip"),
+    "overrides_deleted": (lambda j: (j / ".hydra" / "overrides.yaml").unlink(), "finished",
+                          ".hydra/overrides.yaml is missing", "skip"),
+    "hydra_deleted": (lambda j: shutil.rmtree(j / ".hydra"), "finished", "no .hydra/", "skip"),
+    "hydra_write_hit_a_full_disk": (_hydra_write_stopped, "unfinished",
+                                    "Hydra's write of .hydra/ stopped after config.yaml (a full disk?)", "run"),
+    "job_folder_a_symlink": (_folder_a_link, "corrupt", "the job folder is a symbolic link", "keep"),
+    "job_folder_a_file": (lambda j: (shutil.rmtree(j), j.write_text("")), "corrupt",
+                          "the job folder is not a folder", "keep"),
     "error_not_an_object": (lambda j: ((j / "metrics.json").unlink(), (j / "error.json").write_text('"boom"')),
-                            "corrupt", "error.json holds a JSON str, not an object"),
-    "result_npz_gone": (lambda j: (j / "result.npz").unlink(), "corrupt", "result.npz is missing"),
-    "result_npz_truncated": (lambda j: _truncate(j / "result.npz"), "corrupt", "result.npz cannot be read"),
-    "result_npz_of_another_run": (_other_npz, "mixed", "result.npz is from run"),
+                            "corrupt", "error.json holds a JSON str, not an object", "run"),
+    "result_npz_gone": (lambda j: (j / "result.npz").unlink(), "corrupt", "result.npz is missing", "run"),
+    "result_npz_truncated": (lambda j: _truncate(j / "result.npz"), "corrupt", "result.npz cannot be read", "run"),
+    "result_npz_is_a_fifo": (lambda j: _fifo(j / "result.npz"), "corrupt", "is a FIFO", "run"),
+    "result_npz_of_another_run": (_other_npz, "mixed", "result.npz is from run", "run"),
     "run_json_of_another_run": (lambda j: _rewrite(j / "run.json", run_id=new_run_id()), "mixed",
-                                "two runs wrote this folder"),
+                                "two runs wrote this folder", "run"),
     "metrics_of_other_overrides": (
         lambda j: (j / ".hydra" / "overrides.yaml").write_text("- network.n=400\n- noise=gaussian\n- plot=false\n- seed=1\n"),
-        "stale", "but .hydra/overrides.yaml says [network.n=400"),
+        "stale", "but .hydra/overrides.yaml says [network.n=400", "keep"),
     "metrics_of_another_config": (
         lambda j: (j / ".hydra" / "config.yaml").write_text((j / ".hydra" / "config.yaml").read_text()
                                                            .replace("lam: 1.0e-06", "lam: 0.001")),
-        "stale", "another config"),
+        "stale", "another config", "keep"),
     "metrics_without_identity": (lambda j: write_json(j / "metrics.json", {"status": "finished", "rel_error": 0.5}),
-                                 "stale", "carries no run identity"),
-    "killed_before_metrics": (lambda j: (j / "metrics.json").unlink(), "unfinished", "still running, or killed"),
-    "folder_never_made": (lambda j: shutil.rmtree(j), "missing", "no folder yet"),
+                                 "stale", "carries no run identity", "run"),
+    "figure_never_drawn": (_figure_never_drawn, "unfinished", "field.png was never drawn", "run"),
+    "killed_before_metrics": (_killed, "unfinished", "no process holds its lock: it was killed", "run"),
+    "running_now": (_running, "unfinished", f"running now: pid {os.getpid()} on this machine", "keep"),
+    "folder_never_made": (lambda j: shutil.rmtree(j), "missing", "no folder yet", "run"),
 }
+
+
+@contextlib.contextmanager
+def _no_hang(seconds=20):
+    """Fail instead of hanging (a FIFO opened for reading blocks until a writer comes)."""
+    def alarm(signum, frame):
+        raise TimeoutError(f"blocked for {seconds} s")
+
+    old = signal.signal(signal.SIGALRM, alarm)
+    signal.alarm(seconds)
+    try:
+        yield
+    finally:
+        signal.alarm(0)
+        signal.signal(signal.SIGALRM, old)
 
 
 @pytest.mark.parametrize("damage", list(DAMAGES))
 def test_damaged_job_folders_are_named_never_finished(sweep, damage):
-    hurt, status, words = DAMAGES[damage]
+    hurt, status, words, action = DAMAGES[damage]
     hurt(sweep / "1")
-    res = collect_mod.collect(sweep, plot=False)
+    with _no_hang():
+        res = collect_mod.collect(sweep, plot=False)
     by = {j.path.name: j for j in res["jobs"]}
     assert by["0"].status == "finished"
-    assert by["1"].status == status, (by["1"].status, by["1"].problem)
+    assert (by["1"].status, by["1"].action) == (status, action), (by["1"].status, by["1"].problem)
     assert words in by["1"].problem
-    assert res["counts"][status] == 1 and res["counts"]["finished"] == 1
+    finished = 2 if status == "finished" else 1
+    assert res["counts"][status] == (finished if status == "finished" else 1)
+    assert res["counts"]["finished"] == finished
     # the tables are written whatever the folder holds, with the reason in jobs.csv
     rows = list(csv.DictReader(open(sweep / "jobs.csv", newline="")))
     assert {r["job"]: r["status"] for r in rows} == {"0": "finished", "1": status}
-    assert words in next(r for r in rows if r["job"] == "1")["problem"]
+    one = next(r for r in rows if r["job"] == "1")
+    assert words in one["problem"] and one["resume"] == action
     (g,) = res["groups"]
-    assert g["rel_error_n"] == 1  # only the good job is averaged
+    assert g["rel_error_n"] == finished  # only the good jobs are averaged
     text = collect_mod.report(res, sweep, 0.95)
     assert status in text and words in text
-    if status in ("corrupt", "unfinished", "missing"):
-        assert "would rerun 1 job(s): 1" in text
-    assert collect_mod.main([str(sweep), "--no-plot"]) == 1
+    assert ("would rerun 1 job(s): 1" in text) == (action == "run")
+    assert ("a resume leaves 1 folder(s) as they are (1)" in text) == (action == "keep")
+    incomplete = 0 if status == "finished" else 1
+    assert collect_mod.main([str(sweep), "--no-plot"]) == incomplete
     assert collect_mod.main([str(sweep), "--no-plot", "--allow-incomplete"]) == 0
+
+
+def _resume_ident(job: Path) -> JobIdentity:
+    """The identity a resume of the same sweep gives this job (as Hydra composes it again)."""
+    run = json.loads((job / "run.json").read_text()) if (job / "run.json").is_file() else \
+        json.loads(next((job / "previous").rglob("run.json")).read_text())
+    return JobIdentity(new_run_id(), run["overrides"], run["config_hash"])
+
+
+# Damages a resume meets as collect does (a resume's Hydra rewrites .hydra/ before it looks).
+RESUME_SEES = [d for d in DAMAGES if not d.startswith(("overrides", "hydra", "metrics_of", "job_folder",
+                                                       "folder_never", "running"))]
+
+
+@pytest.mark.parametrize("damage", RESUME_SEES)
+def test_resume_and_collect_decide_alike(sweep, damage):
+    """One function decides: what collect says a resume does is what the resume does."""
+    ident = _resume_ident(sweep / "1")
+    DAMAGES[damage][0](sweep / "1")
+    with _no_hang():
+        job = collect_mod.classify(sweep / "1")
+        decision, _, why = resume_decision(sweep / "1", ident)
+    assert {"skip": "skip", "run": "run", "keep": "refuse"}[job.action] == decision, (job.problem, why)
+    assert decision == {"skip": "skip", "run": "run", "keep": "refuse"}[DAMAGES[damage][3]]
+
+
+def test_a_job_left_by_a_launch_with_other_config_files_is_stale(sweep):
+    """A sweep rerun with other config files (T = 45 instead of 50) and stopped after job 0: the
+    old job 1 agrees with its own .hydra/, but not with what the latest launch asked for."""
+    h = [json.loads((sweep / n / "run.json").read_text())["config_hash"] for n in ("0", "1")]
+    write_json(sweep / SWEEP_RECORD, {"jobs": OVERRIDES, "config_hashes": [h[0], "0123456789abcdef"]})
+    res = collect_mod.collect(sweep, plot=False)
+    by = {j.path.name: j for j in res["jobs"]}
+    assert by["0"].status == "finished"
+    assert (by["1"].status, by["1"].action) == ("stale", "keep")
+    assert f"another config (hash {h[1]}) than the latest launch of this sweep asks for" in by["1"].problem
+    assert res["groups"][0]["rel_error_n"] == 1
+    # the resume of that launch (its job 1 has the new config's hash) decides the same
+    run = json.loads((sweep / "1" / "run.json").read_text())
+    ident = JobIdentity(new_run_id(), run["overrides"], "0123456789abcdef")
+    assert resume_decision(sweep / "1", ident)[0] == "refuse"
+
+
+def test_config_hash_is_of_the_resolved_config():
+    base = {"T": 50.0, "network": {"kind": "grid", "n": 100}, "resume": False}
+    assert config_hash(base) == config_hash({**base, "resume": True, "hydra": {"x": 1}})  # ignored keys
+    assert config_hash(base) == config_hash(dict(reversed(list(base.items()))))  # order
+    assert config_hash(base) != config_hash({**base, "T": 45.0})
+    assert config_hash(base) != config_hash({**base, "network": {"kind": "grid", "n": 400}})
+
+
+def test_a_job_stopped_without_a_record_on_a_full_disk_says_so(sweep, monkeypatch):
+    _killed(sweep / "1")
+    real = shutil.disk_usage
+    monkeypatch.setattr(shutil, "disk_usage", lambda p: real(p)._replace(free=0))
+    job = collect_mod.classify(sweep / "1")
+    assert job.status == "unfinished" and "the disk is full now (0 bytes free)" in job.problem
+
+
+def test_status_of_a_folder_with_nothing_yet(tmp_path):
+    st = folder_status(tmp_path / "nope")
+    assert (st.status, st.action) == ("missing", "run")
+    (tmp_path / "job").mkdir()
+    st = folder_status(tmp_path / "job")
+    assert st.status == "corrupt" and "no .hydra/" in st.reason and st.action == "run"
 
 
 def test_a_metric_written_as_null_is_counted_apart(sweep):
@@ -186,7 +349,7 @@ def test_resume_decision(sweep):
     assert resume_decision(sweep / "0", same)[0] == "skip"
     other = JobIdentity(new_run_id(), normalise_overrides(["network.n=25"]), run["config_hash"])
     decision, _, why = resume_decision(sweep / "0", other)
-    assert decision == "refuse" and "other overrides [network.n=16" in why
+    assert decision == "refuse" and "overrides [network.n=16" in why and "says [network.n=25]" in why
     edited = JobIdentity(new_run_id(), run["overrides"], "0" * 16)
     assert resume_decision(sweep / "0", edited)[0] == "refuse"
     (sweep / "0" / "result.npz").unlink()
@@ -280,3 +443,36 @@ def test_npz_run_id_reads_one_member(tmp_path):
     assert collect_mod._npz_run_id(tmp_path / "r.npz") == ("abc", "")
     with zipfile.ZipFile(tmp_path / "r.npz") as z:
         assert set(z.namelist()) == {"run_id.npy", "big.npy"}
+
+
+# ------------------------------------------- a full disk, a read-only folder, a closed pipe
+@pytest.mark.parametrize("error, words", [
+    (OSError(errno.ENOSPC, "No space left on device"), "No space left on device (OSError, errno 28)"),
+    (PermissionError(errno.EACCES, "Permission denied"), "Permission denied (PermissionError, errno 13)"),
+])
+def test_collect_on_a_full_disk_or_a_read_only_folder_reports_and_says_what_was_not_written(
+        sweep, monkeypatch, capsys, error, words):
+    def fail(path, text):
+        raise error
+
+    monkeypatch.setattr(collect_mod, "write_text", fail)
+    assert collect_mod.main([str(sweep), "--no-plot", "--allow-incomplete"]) == 1
+    out = capsys.readouterr()
+    lines = out.out.splitlines()
+    assert lines[0].endswith("2 finished, 0 failed, 0 unfinished")  # the summary comes first
+    assert f"error: jobs.csv not written: {words}" in lines and f"error: groups.csv not written: {words}" in lines
+    assert not any(ln.startswith("wrote ") for ln in lines) and "Traceback" not in out.err
+
+
+def test_collect_into_a_pipe_closed_early_exits_quietly(sweep, monkeypatch):
+    r, w = os.pipe()
+    os.close(r)  # `| head` has read what it wanted and gone
+    saved = os.dup(1)
+    try:
+        with open(w, "w", closefd=True) as pipe:
+            os.dup2(pipe.fileno(), 1)
+            monkeypatch.setattr("sys.stdout", open(1, "w", closefd=False))
+            assert collect_mod.main([str(sweep), "--no-plot"]) == 0
+    finally:
+        os.dup2(saved, 1)
+        os.close(saved)

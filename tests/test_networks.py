@@ -202,3 +202,39 @@ def test_from_edges_names_the_first_bad_edge_as_given():
     with pytest.raises(ValueError, match=r"edge \(3, 1\) has weight -2 \(2 edges in all\): edge weights must "
                                          r"be finite and > 0"):
         tf.from_edges([(0, 1), (3, 1), (2, 3)], 4, weights=[1.0, -2.0, -0.5])
+
+
+# --------------------------------------------------------- degree-matched random graphs
+def test_configuration_model_keeps_each_robots_degree_and_is_seeded():
+    from torchfield.networks import configuration_model
+
+    g = tf.grid(6)
+    a = configuration_model(g.degrees, seed=3, positions=g.positions)
+    b = configuration_model(g.degrees, seed=3, positions=g.positions)
+    assert torch.equal(a.degrees, g.degrees) and a.is_connected
+    assert torch.equal(a.edges, b.edges) and torch.equal(a.positions, g.positions)
+    assert not torch.equal(a.edges, configuration_model(g.degrees, seed=4).edges)
+    e = a.edges
+    assert (e[:, 0] != e[:, 1]).all() and len(torch.unique(e, dim=0)) == len(e)
+    with pytest.raises(ValueError, match="odd number"):
+        configuration_model([1, 1, 1])
+    with pytest.raises(ValueError, match="degree of 3 needs more than the 3 robots"):
+        configuration_model([3, 1, 2])
+
+
+def test_random_regular_and_watts_strogatz():
+    from torchfield.networks import random_regular, watts_strogatz
+
+    r = random_regular(30, 4, seed=1)
+    assert r.is_connected and bool((r.degrees == 4).all()) and r.num_edges == 60
+    with pytest.raises(ValueError, match="odd number"):
+        random_regular(5, 3)
+    base = tf.torus(5)
+    assert torch.equal(watts_strogatz(base, 0.0).edges, base.edges)
+    w = watts_strogatz(base, 0.3, seed=2)
+    assert w.num_edges == base.num_edges and w.is_connected
+    assert float(w.degrees.mean()) == pytest.approx(float(base.degrees.mean()))
+    assert not torch.equal(w.edges, base.edges)
+    assert torch.equal(w.edges, watts_strogatz(base, 0.3, seed=2).edges)
+    with pytest.raises(ValueError, match="0 <= p <= 1"):
+        watts_strogatz(base, 1.5)

@@ -47,6 +47,17 @@ def _shares(name):
     return _CACHE[name]
 
 
+def _shares_eigh(L):
+    """Per-robot sampled Gramians (N, N, N) from numpy's eigh of L: ``E_m = U e^{-t_m Lambda} U^T``
+    (independent of torchfield's bases and closed-form kernel; faster than 501 expm calls)."""
+    lam_, U = np.linalg.eigh(L)
+    M = round(T * RATE)
+    w = trapezoid(M, RATE)
+    t = np.arange(M + 1) / RATE
+    E = np.einsum("ia,ma,ja->mij", U, np.exp(-np.outer(t, lam_)), U)  # (M+1, N, N)
+    return np.einsum("m,mia,mib->iab", w, E, E)
+
+
 def _crit(ev, criterion):
     return {"dopt": np.log(ev).sum(-1), "aopt": (1.0 / ev).sum(-1), "eopt": ev[..., 0]}[criterion]
 
@@ -153,16 +164,20 @@ def test_dopt_greedy_bound_and_swap_local_optimum(name, k):
     assert g.value - empty >= (1 - 1 / math.e) * (best - empty)
     assert torch.all(g.history[1:] > g.history[:-1])  # monotone
     assert abs(float(g.history[-1]) - g.value) <= _tol(Gi, "dopt", g.accessible.numpy())
-    s = place_sensors(net, k, criterion="dopt")
+    s = place_sensors(net, k, criterion="dopt", restarts=0)
     assert s.value >= g.value - tol
     S = s.accessible.tolist()
     neighbours = [sorted(set(S) - {i} | {j}) for i in S for j in range(n) if j not in S]
     v, _ = _set_values(Gi, np.array(neighbours), "dopt")
     assert v.max() <= s.value + tol
-    # measured (docs/placement.md): greedy+swap alone misses the optimum on grid(4x4) k=6
-    # and chain(16) k=4, and reaches it on the other four cases.
-    reached = s.value >= best - tol
-    assert reached == ((name, k) not in {("grid4", 6), ("chain16", 4)})
+    # what holds for any correct search: never above the optimum, never below the greedy's
+    # 1 - 1/e guarantee, and the certificate brackets the optimum
+    d = place_sensors(net, k, criterion="dopt")
+    for p in (g, s, d):
+        assert p.value <= best + tol
+        assert p.value - empty >= (1 - 1 / math.e) * (best - empty) - tol
+        assert p.bound >= best - tol and p.gap >= 0
+        assert p.gap == pytest.approx(abs(p.bound - p.value), rel=1e-12, abs=1e-12)
 
 
 @pytest.mark.parametrize("criterion", ["aopt", "eopt"])
@@ -179,9 +194,28 @@ def test_aopt_eopt_local_optimum_and_gap(name, k, criterion):
     nb = v.max() if criterion == "eopt" else v.min()
     assert _better_or_equal(s.value, nb, criterion, tol)  # single-swap local optimum
     r = place_sensors(net, k, criterion=criterion, restarts=10, seed=0)
-    reached = _better_or_equal(r.value, best, criterion, tol)
-    # measured: with 10 restarts every case reaches the optimum except E-opt on chain(16), k=6
-    assert reached == ((name, k, criterion) != ("chain16", 6, "eopt"))
+    # any correct search: no better than the optimum, no worse than its own first start, and
+    # the certificate on the far side of the optimum (upper for E, lower for A)
+    assert _better_or_equal(best, r.value, criterion, tol)
+    assert _better_or_equal(r.value, r.info["starts"][0], criterion, tol)
+    for p in (s, r):
+        assert _better_or_equal(p.bound, best, criterion, tol) and p.gap >= 0
+
+
+# small cases: the default (greedy + swap + restarts where cheap) is exact
+EXACT = [("grid4", 4, "dopt"), ("grid4", 6, "dopt"), ("grid4", 4, "aopt"),
+         ("chain16", 4, "dopt"), ("chain16", 6, "dopt"), ("chain16", 4, "aopt")]
+
+
+@pytest.mark.parametrize("name,k,criterion", EXACT)
+def test_default_reaches_exhaustive_optimum(name, k, criterion):
+    net, _, Gi = _shares(name)
+    best, bset = _exhaustive(Gi, k, criterion)
+    p = place_sensors(net, k, criterion=criterion)  # all defaults
+    tol = max(_tol(Gi, criterion, bset), _tol(Gi, criterion, p.accessible.numpy()))
+    assert _better_or_equal(p.value, best, criterion, tol)
+    ref, _ = _set_values(Gi, p.accessible.numpy(), criterion)  # the value is the set's value
+    assert abs(p.value - ref[0]) <= tol
 
 
 @pytest.mark.parametrize("name,k", CASES)
@@ -219,21 +253,62 @@ def test_lowrank_greedy_picks_what_dense_greedy_picks(criterion, seed):
     g = tf.random_geometric(16, 0.45, seed=seed)
     wts = torch.from_numpy(np.random.default_rng(seed).uniform(0.5, 1.5, g.num_edges))
     net = tf.from_edges(g.edges.tolist(), 16, weights=wts, positions=g.positions)
-    L = net.dense_laplacian().numpy()
-    M = round(T * RATE)
-    w = trapezoid(M, RATE)
-    Gi = np.zeros((16, 16, 16))
-    for m in range(M + 1):
-        E = scipy.linalg.expm(-L * m / RATE)
-        Gi += w[m] * E[:, :, None] * E[:, None, :]
+    Gi = _shares_eigh(net.dense_laplacian().numpy())
     ref, margin = _naive_greedy(Gi, 7, criterion)
     assert margin > 1e-9  # a decision, not a tie broken by rounding
-    for lazy in (True, False):
-        p = place_sensors(net, 7, criterion=criterion, refine=None, lazy=lazy)
-        assert p.order.tolist() == ref
     hist = [_set_values(Gi, np.array(ref[: j + 1]), criterion)[0][0] for j in range(7)]
-    assert np.all(np.abs(p.history.numpy() - hist) <= [_tol(Gi, criterion, ref[: j + 1])
-                                                       for j in range(7)])
+    tols = [_tol(Gi, criterion, ref[: j + 1]) for j in range(7)]
+    # refresh = 1, 2, 3 recompute (G_S + lam I)^-1 from the set *including* the robot just
+    # added; recomputing it without that robot changes the next choices and the history
+    for lazy, refresh in ((True, 0), (False, 0), (False, 1), (False, 2), (False, 3), (True, 1)):
+        p = place_sensors(net, 7, criterion=criterion, refine=None, lazy=lazy, refresh=refresh)
+        assert p.order.tolist() == ref, (lazy, refresh)
+        assert np.all(np.abs(p.history.numpy() - hist) <= tols), (lazy, refresh)
+
+
+def _naive_eopt_greedy(Gi, k, lam=LAM):
+    """E-optimal greedy by exhaustive enumeration of every one-robot extension (numpy eigvalsh):
+    the largest lambda_min, and among candidates tied with it (every small set has
+    lambda_min = lam) the largest log det. Returns (order, smallest separation seen)."""
+    S, seps = [], []
+    n = Gi.shape[0]
+    for _ in range(k):
+        cands = [j for j in range(n) if j not in S]
+        lmin, GS = _set_values(Gi, np.array([S + [j] for j in cands]), "eopt", lam)
+        tol = 16 * n * EPS * np.linalg.eigvalsh(GS).max()  # rounding of lambda_min
+        tie = lmin >= lmin.max() - tol
+        rest = lmin[~tie]
+        seps.append((lmin.max() - rest.max()) / (10 * tol) if rest.size else np.inf)
+        ld = np.where(tie, np.linalg.slogdet(GS)[1], -np.inf)
+        if tie.sum() > 1:
+            top2 = np.sort(ld[tie])[-2:]
+            seps.append((top2[1] - top2[0]) / abs(top2[1]))
+        S.append(cands[int(np.argmax(ld))])
+    return S, min(seps)
+
+
+@pytest.mark.parametrize("seed", [1, 2])
+def test_eopt_greedy_choice_by_enumeration_with_dopt_tie_break(seed):
+    """E-opt greedy (refine=None): each choice is the enumerated best one-robot extension, with
+    ties in lambda_min (every set of fewer than ~N/r robots has lambda_min = lam) broken by the
+    D-optimal gain; the lowest-label choice among the ties would differ."""
+    g = tf.random_geometric(16, 0.45, seed=seed)
+    wts = torch.from_numpy(np.random.default_rng(seed).uniform(0.5, 1.5, g.num_edges))
+    net = tf.from_edges(g.edges.tolist(), 16, weights=wts, positions=g.positions)
+    Gi = _shares_eigh(net.dense_laplacian().numpy())
+    # k = 1: every single robot has lambda_min = lam (G_i has rank r < N), so the choice is the
+    # tie-break alone: the D-optimal robot, enumerated here; lowest label would give robot 0
+    ld = np.array([np.linalg.slogdet(Gi[i] + LAM * np.eye(16))[1] for i in range(16)])
+    top2 = np.sort(ld)[-2:]
+    assert (top2[1] - top2[0]) / abs(top2[1]) > 1e-9 and int(np.argmax(ld)) != 0
+    one = place_sensors(net, 1, criterion="eopt", refine=None)
+    assert one.accessible.tolist() == [int(np.argmax(ld))]
+    # k = 6: every choice is the enumerated best one-robot extension under the same rule
+    ref, _ = _naive_eopt_greedy(Gi, 6)
+    p = place_sensors(net, 6, criterion="eopt", refine=None)
+    assert p.order.tolist() == ref
+    v, _ = _set_values(Gi, np.array(ref), "eopt")
+    assert abs(p.value - v[0]) <= _tol(Gi, "eopt", ref)
 
 
 def test_lazy_saves_evaluations_and_truncation_is_tiny():
@@ -362,10 +437,32 @@ def test_placed_sensors_reconstruct_the_paper_case():
     ({"k": 3, "rate": float("nan")}, ValueError, "sample rate"),
     ({"k": 3, "T": 0.01, "rate": 10.0}, ValueError, "at least 2 samples"),
     ({"k": 3, "candidates": [True, False, True]}, TypeError, "boolean mask"),
+    ({"k": 3, "restarts": -1}, ValueError, "restarts must be"),
+    ({"k": 3, "bound": "yes"}, ValueError, "bound must be"),
+    ({"k": 3, "bound_options": {"iters": 3}}, ValueError, "unknown bound_options"),
+    ({"k": 3, "method": "relaxation", "criterion": "trace"}, ValueError, "needs a sampled"),
+    ({"k": 3, "sigma": 0.01, "lam": 1e-6}, ValueError, "either lam or sigma"),
+    ({"k": 3, "sigma": -0.01}, ValueError, "noise level sigma"),
+    ({"k": 3, "sigma": 0.01, "prior_std": 0.0}, ValueError, "prior_std"),
+    ({"k": 3, "sigma": 0.01, "criterion": "trace"}, ValueError, "no noise model"),
 ])
 def test_bad_input(kwargs, exc, match):
     with pytest.raises(exc, match=match):
         place_sensors(tf.grid(4), **kwargs)
+
+
+def test_placement_criterion_refuses_too_big_at_once():
+    """The dense model's byte estimate is checked before V and K are built."""
+    import time
+
+    from torchfield.memory import MemoryLimitError
+
+    t0 = time.perf_counter()
+    with pytest.raises(MemoryLimitError, match="would need about"):
+        placement_criterion(tf.grid(100000), [0, 1, 2], "dopt")
+    with pytest.raises(MemoryLimitError, match="would need about"):
+        placement_criterion(tf.chain(200000), torch.tensor([[0, 1], [2, 3]]), "aopt")
+    assert time.perf_counter() - t0 < 1.0
 
 
 def test_bad_networks():

@@ -1,7 +1,7 @@
 """The CPU run of scripts/gpu_check.py: the same code path a CUDA machine runs, at tiny sizes."""
 
+import itertools
 import json
-import math
 import subprocess
 import sys
 from pathlib import Path
@@ -11,34 +11,49 @@ import pytest
 ROOT = Path(__file__).resolve().parent.parent
 
 
-@pytest.mark.slow  # ~40 s on 2 shared cores (its own budget is 40 s)
+@pytest.mark.slow  # ~40-80 s on 2 shared cores
 def test_gpu_check_quick_cpu(tmp_path):
+    # --no-budget: every row runs in full whatever the load on the machine, so the rows (and
+    # the assertions on them) do not depend on the wall clock. The spectral propagator covers
+    # every route the CPU run has (rows, modal, refinement); chebyshev adds the matrix-free CG,
+    # whose unbounded solves would take minutes here.
     proc = subprocess.run(
-        [sys.executable, "scripts/gpu_check.py", "--device", "cpu", "--quick", "--out", str(tmp_path)],
-        cwd=ROOT, capture_output=True, text=True, timeout=120)
+        [sys.executable, "scripts/gpu_check.py", "--device", "cpu", "--quick", "--no-budget",
+         "--props", "spectral", "--batches", "1", "--out", str(tmp_path)],
+        cwd=ROOT, capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
     report = json.loads((tmp_path / "gpu_check.json").read_text())
-    assert (tmp_path / "gpu_check.md").read_text().count("\n| ") > 5
     assert report["tests"]["failures"] == 0 and report["tests"]["errors"] == 0
+    assert report["args"]["budget"] is None and report["args"]["row_budget"] is None  # no budget
     rows = report["rows"]
     assert not [r for r in rows if "error" in r]
-    grads = [r for r in rows if r["what"] == "gradient"]
-    recs = [r for r in rows if r["what"].startswith("reconstruct/")]
-    assert grads and recs
+    # nothing skipped: exactly one row per configuration and measurement
+    assert report["skipped"] == []
+    want = {(n, acc, "spectral", dt, 1, what) for n, acc, dt, what in itertools.product(
+        (36, 100), ("rows", "scattered"), ("float32", "float64"),
+        ("gradient", "reconstruct/auto", "reconstruct/cg"))}
+    got = [(r["n"], r["accessible"], r["propagator"], r["dtype"], r["B"], r["what"]) for r in rows]
+    assert sorted(got) == sorted(want)
     for r in rows:
-        assert math.isfinite(r["seconds"]) and r["seconds"] > 0
         assert r["device"] == "cpu"
+        assert r["repeats"] == 1  # the one timed call after the first, never cut by a clock
+        assert r["k"] == r["side"] * max(1, round(r["side"] / 10))  # k ~ 0.1 N, whole rows
+    # one table line per row, with its time
+    table = (tmp_path / "gpu_check.md").read_text()
+    lines = [ln for ln in table.splitlines() if ln.startswith("| ") and not ln.startswith("| N ")]
+    assert len(lines) == len(rows) and all(" ms |" in ln or " s |" in ln for ln in lines)
+    recs = [r for r in rows if r["what"].startswith("reconstruct/")]
     routes = {r["route"] for r in recs}
     # whole rows -> the rows form; float32 -> refinement; scattered -> the modal form
     assert {"direct/rows", "direct/rows+refine", "direct/modal", "cg/rows"} <= routes
-    with_ref = [r for r in recs if r["dist_to_exact"] is not None]
-    assert len(with_ref) == len(recs)  # N <= 4096: every row has the CPU float64 reference
-    for r in with_ref:
+    assert {r["route"] for r in recs if r["accessible"] == "scattered"} <= {
+        "direct/modal", "direct/modal+refine", "cg/modal", "cg/modal+refine"}
+    assert all(r["route"].endswith("+refine") == (r["dtype"] == "float32") for r in recs)
+    for r in recs:
+        assert r["dist_to_exact"] is not None  # N <= 4096: every row has the CPU float64 reference
         assert r["dist_to_exact"] <= r["max_error_bound"], r
         assert r["dist_within_bound"], r
+        assert r["converged"] == r["fields"] == 1 and not r["bounded"], r
         assert r["device_checks"]["iterations"] == r["device_checks"]["converged"] == "cpu"
     # the certified rows really are near the exact minimiser
-    certified = [r for r in with_ref if r["converged"] == r["fields"]]
-    assert certified and max(r["dist_to_exact"] for r in certified) < 1e-6
-    # skipped rows say why
-    assert all(s["reason"] for s in report["skipped"])
+    assert max(r["dist_to_exact"] for r in recs) < 1e-6

@@ -6,6 +6,8 @@ communication topology matters. Conventions: ``SPEC.md`` (shipped as ``docs/SPEC
 """
 
 from .dct import dct, idct
+from .errors import AccuracyWarning, DivergenceError, ModelWarning
+from .export import to_xarray, write_netcdf
 from .fields import GriddedField, gaussian_field
 from .networks import (
     Network,
@@ -33,10 +35,16 @@ from .observability import (
 )
 from .observer import Observer
 from .ocean import open_netcdf, salinity, salinity_boxes, salinity_study
-from .placement import Placement, place_sensors, placement_criterion
+from .placement import (
+    InfeasibleConstraintError,
+    Placement,
+    Relaxation,
+    place_sensors,
+    placement_criterion,
+    relaxation_bound,
+)
 from .posterior import Posterior, posterior
 from .propagators import PROPAGATORS, make_propagator
-from .errors import AccuracyWarning, DivergenceError, ModelWarning
 from .solvers import SOLVERS, Reconstruction, reconstruct
 
 __version__ = "0.1.0"
@@ -49,6 +57,7 @@ __all__ = [
     "AccuracyWarning",
     "DivergenceError",
     "GriddedField",
+    "InfeasibleConstraintError",
     "LamChoice",
     "ModelWarning",
     "Network",
@@ -57,6 +66,7 @@ __all__ = [
     "Placement",
     "Posterior",
     "Reconstruction",
+    "Relaxation",
     "chain",
     "choose_lam",
     "dct",
@@ -79,12 +89,15 @@ __all__ = [
     "posterior",
     "random_geometric",
     "reconstruct",
+    "relaxation_bound",
     "ring",
     "salinity",
     "salinity_boxes",
     "salinity_study",
     "sensor_count",
+    "to_xarray",
     "torus",
     "trace_bounds",
     "unobservable_robots",
+    "write_netcdf",
 ]

@@ -32,7 +32,14 @@ def _ortho_scale(n: int, dtype, device) -> torch.Tensor:
 
 
 def dct(x: torch.Tensor, dim: int = -1) -> torch.Tensor:
-    """Orthonormal DCT-II of a real tensor along ``dim`` (same shape and dtype)."""
+    """Orthonormal DCT-II of a real tensor along ``dim`` (same shape and dtype).
+
+    Examples
+    --------
+    >>> import torch, torchfield as tf
+    >>> tf.dct(torch.arange(4, dtype=torch.float64))
+    tensor([ 3.0000, -2.2304,  0.0000, -0.1585], dtype=torch.float64)
+    """
     x = x.movedim(dim, -1)
     n = x.shape[-1]
     v = torch.cat([x[..., ::2], x[..., 1::2].flip(-1)], dim=-1)
@@ -42,7 +49,15 @@ def dct(x: torch.Tensor, dim: int = -1) -> torch.Tensor:
 
 
 def idct(X: torch.Tensor, dim: int = -1) -> torch.Tensor:
-    """Inverse of :func:`dct` (the orthonormal DCT-III) along ``dim``."""
+    """Inverse of :func:`dct` (the orthonormal DCT-III) along ``dim``.
+
+    Examples
+    --------
+    >>> import torch, torchfield as tf
+    >>> x = torch.arange(4, dtype=torch.float64)
+    >>> torch.allclose(tf.idct(tf.dct(x)), x)
+    True
+    """
     X = X.movedim(dim, -1)
     n = X.shape[-1]
     Xu = X / _ortho_scale(n, X.dtype, X.device)
@@ -57,7 +72,8 @@ def idct(X: torch.Tensor, dim: int = -1) -> torch.Tensor:
     return x.movedim(-1, dim)
 
 
-def dct_basis(n: int, dtype=torch.float64, device=None) -> torch.Tensor:
+def dct_basis(n: int, dtype: torch.dtype = torch.float64,
+              device: torch.device | str | None = None) -> torch.Tensor:
     """The orthonormal DCT-II basis as an (n, n) matrix ``V[i, j] = s_j cos(pi j (i + 1/2) / n)``.
 
     ``dct(x) == x @ V`` and ``idct(z) == z @ V.T``.

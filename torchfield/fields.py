@@ -8,11 +8,18 @@ import torch
 __all__ = ["GriddedField", "gaussian_field"]
 
 
-def gaussian_field(positions, center=(0.5, 0.5), width: float = 0.15, amplitude: float = 1.0,
-                   dtype=torch.float64) -> torch.Tensor:
+def gaussian_field(positions: torch.Tensor | np.ndarray, center: tuple[float, float] = (0.5, 0.5),
+                   width: float = 0.15, amplitude: float = 1.0,
+                   dtype: torch.dtype = torch.float64) -> torch.Tensor:
     """``f(p) = amplitude * exp(-|p - center|^2 / (2 width^2))`` at ``positions`` (..., 2) -> (...).
 
     Positions are on the unit square (SPEC §1); the default is the paper's test bump.
+
+    Examples
+    --------
+    >>> import torch, torchfield as tf
+    >>> tf.gaussian_field(torch.tensor([[0.5, 0.5], [0.65, 0.5]]))
+    tensor([1.0000, 0.6065], dtype=torch.float64)
     """
     p = torch.as_tensor(positions, dtype=dtype)
     if p.shape[-1:] != (2,):
@@ -61,9 +68,19 @@ class GriddedField:
     The unit square of the robot positions maps linearly onto the box spanned by the first
     and last cell centres: ``lon = lon[0] + x (lon[-1] - lon[0])``,
     ``lat = lat[0] + y (lat[-1] - lat[0])`` (x west to east, y south to north).
+
+    Examples
+    --------
+    >>> import torchfield as tf
+    >>> f = tf.GriddedField([10.0, 11.0], [-50.0, -49.0], [[35.0, 36.0], [37.0, 38.0]])
+    >>> f.extent
+    (-50.0, -49.0, 10.0, 11.0)
+    >>> f.at([[0.5, 0.5], [0.0, 1.0]])
+    tensor([36.5000, 37.0000], dtype=torch.float64)
     """
 
-    def __init__(self, lat, lon, values, units: str = "psu", meta: dict | None = None):
+    def __init__(self, lat: torch.Tensor | np.ndarray, lon: torch.Tensor | np.ndarray,
+                 values: torch.Tensor | np.ndarray, units: str = "psu", meta: dict | None = None) -> None:
         self.lat = _axis(lat, "lat")
         self.lon = _axis(lon, "lon")
         v = torch.as_tensor(np.asarray(values, dtype=np.float64))
@@ -80,12 +97,12 @@ class GriddedField:
 
     # ------------------------------------------------------------------ description
     @property
-    def shape(self) -> tuple:
+    def shape(self) -> tuple[int, ...]:
         """``(ny, nx)``."""
         return tuple(self.values.shape)
 
     @property
-    def extent(self) -> tuple:
+    def extent(self) -> tuple[float, float, float, float]:
         """``(lon_min, lon_max, lat_min, lat_max)`` of the cell centres: the box the unit square maps to
         (the ``extent`` argument of :func:`torchfield.plots.plot_field_comparison`)."""
         return (float(self.lon[0]), float(self.lon[-1]), float(self.lat[0]), float(self.lat[-1]))
@@ -95,7 +112,7 @@ class GriddedField:
         """(ny, nx) bool, True on land / no-data (NaN) cells."""
         return torch.isnan(self.values)
 
-    def __repr__(self):
+    def __repr__(self) -> str:
         ny, nx = self.shape
         lon0, lon1, lat0, lat1 = self.extent
         return (f"GriddedField({ny}x{nx}, lat {lat0:g}..{lat1:g}, lon {lon0:g}..{lon1:g}, "
@@ -130,7 +147,7 @@ class GriddedField:
         i = u.floor().long().clamp(0, n - 2)
         return i, u - i
 
-    def at(self, positions, land: str = "error") -> torch.Tensor:
+    def at(self, positions: torch.Tensor | np.ndarray, land: str = "error") -> torch.Tensor:
         """Bilinear values at robot ``positions`` (..., 2) on the unit square -> (...) float64.
 
         ``land="error"`` (default) raises ``ValueError`` naming the lat/lon of the NaN cells a

@@ -11,9 +11,8 @@ import json
 import math
 import os
 import secrets
-from pathlib import Path
-
 import stat
+from pathlib import Path
 
 import numpy as np
 
@@ -32,7 +31,7 @@ __all__ = [
 MAX_METADATA_BYTES = 16 * 2**20
 
 
-def json_safe(v):
+def json_safe(v: object) -> object:
     """Tensors/arrays to lists, numpy scalars to Python, non-finite floats to None, paths to str."""
     if hasattr(v, "detach"):
         v = v.detach().cpu().numpy()
@@ -98,21 +97,21 @@ def atomic_write(path, write) -> Path:
     return path
 
 
-def write_json(path, obj) -> Path:
+def write_json(path: str | os.PathLike[str], obj: object) -> Path:
     text = json.dumps(json_safe(obj), indent=2, sort_keys=False, allow_nan=False) + "\n"
     return write_text(path, text)
 
 
-def write_npz(path, **arrays) -> Path:
+def write_npz(path: str | os.PathLike[str], **arrays) -> Path:
     # A file object, not a name: np.savez would append ".npz" to the temporary name.
     return atomic_write(path, lambda f: np.savez(f, **arrays))
 
 
-def write_text(path, text: str) -> Path:
+def write_text(path: str | os.PathLike[str], text: str) -> Path:
     return atomic_write(path, lambda f: f.write(text.encode()))
 
 
-def regular_file(path, what: str = "file", max_bytes: int | None = None) -> os.stat_result:
+def regular_file(path: str | os.PathLike[str], what: str = "file", max_bytes: int | None = None) -> os.stat_result:
     """Check that ``path`` is a regular file (not a FIFO, device, folder or link loop) no
     larger than ``max_bytes``, *without opening it* (opening a FIFO blocks forever).
 
@@ -140,7 +139,7 @@ def regular_file(path, what: str = "file", max_bytes: int | None = None) -> os.s
     return st
 
 
-def read_bytes(path, what: str = "file", max_bytes: int = MAX_METADATA_BYTES) -> bytes:
+def read_bytes(path: str | os.PathLike[str], what: str = "file", max_bytes: int = MAX_METADATA_BYTES) -> bytes:
     """The bytes of a regular file of at most ``max_bytes`` (see ``regular_file``); reads at
     most ``max_bytes + 1`` bytes even if the file grows meanwhile."""
     regular_file(path, what, max_bytes)
@@ -152,7 +151,7 @@ def read_bytes(path, what: str = "file", max_bytes: int = MAX_METADATA_BYTES) ->
     return data
 
 
-def read_text(path, what: str = "file", max_bytes: int = MAX_METADATA_BYTES) -> str:
+def read_text(path: str | os.PathLike[str], what: str = "file", max_bytes: int = MAX_METADATA_BYTES) -> str:
     """``read_bytes`` decoded as UTF-8; a file that is not text raises ``ValueError``."""
     data = read_bytes(path, what, max_bytes)
     try:

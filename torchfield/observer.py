@@ -26,13 +26,19 @@ everything is (G, B, ...), the layout the propagators batch over.
 
 from __future__ import annotations
 
-import math
-from dataclasses import dataclass
-
 import torch
 
+from . import layout
+from .layout import (  # noqa: F401  (re-exported: the observer's validators, used across the library)
+    MAX_SERIES_ELEMENTS,
+    _as_real,
+    _check_finite,
+    _Lead,
+    as_accessible,
+    check_choice,
+    check_number,
+)
 from .networks import Network
-from .normal.base import check_lam
 from .propagators import Propagator, make_propagator, resolve_propagator
 from .sampling import trapezoid_weights
 
@@ -44,115 +50,6 @@ OPERATORS = ("auto", "sweep", "gramian")
 #: Optimisers evaluating J through the Gramian re-anchor on an exact sweep evaluation this
 #: often (see :meth:`Observer._quadratic`).
 ANCHOR_EVERY = 25
-
-
-def as_accessible(accessible, n: int) -> torch.Tensor:
-    """Validate an accessible set: a 1-D integer index list of distinct robots in ``0..n-1``.
-
-    Returns a LongTensor (k,). A 2-D (G, k) tensor gives one set per topology.
-    """
-    if isinstance(accessible, (int, float)) and not isinstance(accessible, bool):
-        raise TypeError("accessible must be an index list (use net.first(k) or net.ratio(rho))")
-    if isinstance(accessible, (str, bytes)):
-        raise TypeError(f"accessible must be an index list such as [0, 1], not the string "
-                        f"{accessible!r} (use net.first(k) or net.ratio(rho))")
-    try:
-        acc = torch.as_tensor(accessible)
-    except (TypeError, ValueError, RuntimeError):
-        raise TypeError(f"accessible must be a list of integer robot indices, got {accessible!r:.80}") from None
-    if acc.dtype == torch.bool:
-        if acc.shape[-1] != n:
-            raise ValueError(f"a boolean accessible mask needs length N={n}, got {acc.shape[-1]}")
-        acc = acc.nonzero()[:, -1].reshape(*acc.shape[:-1], -1)
-    if (acc.is_floating_point() or acc.is_complex()) and not torch.equal(acc, acc.round()):
-        raise TypeError("accessible indices must be integers")
-    acc = acc.long().cpu()
-    if acc.dim() not in (1, 2):
-        raise ValueError(f"accessible must be 1-D (k,) or 2-D (G, k), got shape {tuple(acc.shape)}")
-    if acc.shape[-1] == 0:
-        raise ValueError("the accessible set is empty: at least one robot must be read (k >= 1)")
-    if acc.shape[-1] > n:
-        raise ValueError(f"k = {acc.shape[-1]} accessible robots exceeds N = {n}")
-    if (acc < 0).any() or (acc >= n).any():
-        bad = acc[(acc < 0) | (acc >= n)].unique().tolist()
-        raise ValueError(f"accessible indices out of range 0..{n - 1}: {bad[:10]}")
-    for row in acc.reshape(-1, acc.shape[-1]):
-        if len(row.unique()) != len(row):
-            raise ValueError(f"duplicate accessible indices: {sorted(set(row[row.bincount(minlength=n)[row] > 1].tolist()))}")
-    return acc
-
-
-def check_number(value, what: str, minimum: float = 0.0, strict: bool = True,
-                 unit: str = "") -> float:
-    """A finite real number above ``minimum`` (``>=`` when ``strict=False``); booleans,
-    strings and complex numbers are refused with a message naming ``what``."""
-    if isinstance(value, (bool, str, bytes, complex)) or (
-            isinstance(value, torch.Tensor) and (value.numel() != 1 or value.dtype.is_complex
-                                                 or value.dtype == torch.bool)):
-        raise TypeError(f"{what} must be a real number{unit and ' of ' + unit}, got {value!r}")
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        raise TypeError(f"{what} must be a real number, got {value!r}") from None
-    ok = v > minimum if strict else v >= minimum
-    if not (ok and math.isfinite(v)):
-        rel = ">" if strict else ">="
-        raise ValueError(f"{what} must be a finite number {rel} {minimum:g}{unit and ' ' + unit}, got {v}")
-    return v
-
-
-#: Series longer than this many elements ((M+1) * k * fields) are refused up front.
-MAX_SERIES_ELEMENTS = 1 << 31
-
-
-def check_choice(value, choices, what: str, hint: str = "") -> str:
-    """One of the strings ``choices``: a TypeError for a non-string, a ValueError naming them.
-    ``what`` names the argument in the user's words; ``hint`` follows the list."""
-    if not isinstance(value, str):
-        raise TypeError(f"{what} must be one of {list(choices)}, got {value!r}")
-    if value not in choices:
-        raise ValueError(f"unknown {what} {value!r}; choose from {list(choices)}{hint}")
-    return value
-
-
-def _as_real(t, what: str, dtype, device) -> torch.Tensor:
-    """A real tensor in ``dtype``; complex or boolean input is refused, not cast."""
-    if isinstance(t, torch.Tensor):
-        if t.is_complex():
-            raise TypeError(f"{what} must be real, got a complex tensor")
-        if t.dtype == torch.bool:
-            raise TypeError(f"{what} must be real numbers, got a boolean tensor")
-    else:
-        import numpy as np
-
-        a = np.asarray(t)
-        if np.iscomplexobj(a):
-            raise TypeError(f"{what} must be real, got complex values")
-        if a.dtype.kind not in "biuf":
-            raise TypeError(f"{what} must be real numbers, got {a.dtype}")
-        if a.dtype.kind == "b":
-            raise TypeError(f"{what} must be real numbers, got booleans")
-    return torch.as_tensor(t, dtype=dtype, device=device)
-
-
-def _check_finite(t: torch.Tensor, what: str):
-    # A finite sum proves every entry finite (a NaN or an inf would propagate) and costs a tenth
-    # of isfinite's pass over a large series; only a non-finite sum (or overflow) is examined.
-    if t.numel() and bool(torch.isfinite(t.sum())):
-        return
-    if not torch.isfinite(t).all():
-        bad = (~torch.isfinite(t)).sum().item()
-        raise ValueError(f"{what} contains {bad} NaN or inf value(s)")
-
-
-@dataclass(frozen=True)
-class _Lead:
-    """How a user tensor's leading dimensions map to the internal (G, B) layout."""
-
-    shape: tuple  # the user's leading shape, restored on outputs
-
-    def out(self, t: torch.Tensor, tail: int) -> torch.Tensor:
-        return t.reshape(*self.shape, *t.shape[2:]) if tail else t.reshape(self.shape)
 
 
 class Observer:
@@ -233,58 +130,11 @@ class Observer:
     def network(self) -> Network:
         return self.networks[0]
 
-    def _fields(self, x, what="x0") -> tuple[torch.Tensor, _Lead]:
-        x = _as_real(x, what, self.dtype, self.device)
-        if x.shape[-1:] != (self.n,):
-            raise ValueError(f"{what} must end in N={self.n}, got shape {tuple(x.shape)}")
-        _check_finite(x, what)
-        if not self.batched:
-            if x.dim() > 2:
-                raise ValueError(f"{what} must be (N,) or (B, N) for one network, got {tuple(x.shape)}")
-            return x.reshape(1, -1, self.n), _Lead(tuple(x.shape[:-1]))
-        if x.dim() == 1:
-            x = x.expand(self.G, self.n)
-        if x.dim() > 3 or x.shape[0] != self.G:
-            raise ValueError(f"{what} must be (N,), (G, N) or (G, B, N) with G={self.G}, got {tuple(x.shape)}")
-        return x.reshape(self.G, -1, self.n), _Lead(tuple(x.shape[:-1]))
-
-    def _series(self, y) -> tuple[torch.Tensor, _Lead]:
-        y = _as_real(y, "y", self.dtype, self.device)
-        tail = (self.M + 1, self.k)
-        if y.shape[-2:] != tail:
-            raise ValueError(f"y must end in (M+1, k) = {tail} (T={self.T:g} s at {self.rate:g} Hz, "
-                             f"k={self.k}), got shape {tuple(y.shape)}")
-        _check_finite(y, "y")
-        lead = tuple(y.shape[:-2])
-        if y.numel() == 0:
-            raise ValueError(f"y holds no series: its batch shape {lead} is empty (give at least one "
-                             "field's (M+1, k) series)")
-        if not self.batched:
-            if len(lead) > 1:
-                raise ValueError(f"y must be (M+1, k) or (B, M+1, k) for one network, got {tuple(y.shape)}")
-            return y.reshape(1, -1, *tail), _Lead(lead)
-        if len(lead) not in (1, 2) or lead[0] != self.G:
-            raise ValueError(f"y must be (G, M+1, k) or (G, B, M+1, k) with G={self.G}, got {tuple(y.shape)}")
-        return y.reshape(self.G, -1, *tail), _Lead(lead)
-
-    def _prior(self, prior, y3: torch.Tensor, like: torch.Tensor) -> torch.Tensor:
-        """The prior as a (G, B, N) tensor: 0, a given field, or the consensus of the last sample."""
-        if prior is None or (isinstance(prior, str) and prior == "zero"):
-            return torch.zeros_like(like)
-        if isinstance(prior, str):
-            if prior != "consensus":
-                raise ValueError(f"unknown prior {prior!r}; use None/'zero', 'consensus' or a tensor")
-            # At t = T the swarm is near consensus: the accessible mean estimates the field's mean.
-            return y3[:, :, -1, :].mean(-1, keepdim=True).expand_as(like).clone()
-        p = _as_real(prior, "prior", self.dtype, self.device)
-        _check_finite(p, "prior")
-        if p.shape[-1:] != (self.n,):
-            raise ValueError(f"prior must end in N={self.n}, got shape {tuple(p.shape)}")
-        if p.dim() == 1:
-            return p.expand_as(like).clone()
-        if p.numel() != like.numel():
-            raise ValueError(f"prior of shape {tuple(p.shape)} does not match the fields' batch")
-        return p.reshape(like.shape).clone()
+    # Validation and layout of inputs (torchfield.layout): user shapes <-> (G, B, ...).
+    _fields = layout.fields
+    _series = layout.series
+    _prior = layout.prior_fields
+    _pair = layout.pair
 
     # --------------------------------------------------------------- core sweeps
     def forward(self, x3: torch.Tensor) -> torch.Tensor:
@@ -470,28 +320,6 @@ class Observer:
                             device=generator.device if generator is not None else self.device)
             y = y + noise * e.to(self.device)
         return lead.out(y, tail=2)
-
-    def _pair(self, x0, y, lam, prior):
-        """Validate and broadcast ``x0`` (..., N) against ``y`` (..., M+1, k) to (G, B, ...)."""
-        lam = check_lam(lam)
-        y = _as_real(y, "y", self.dtype, self.device)
-        x0 = _as_real(x0, "x0", self.dtype, self.device)
-        if x0.dim() == 0 or y.dim() < 2:
-            raise ValueError(f"x0 must be (..., N) and y (..., M+1, k); got {tuple(x0.shape)}, {tuple(y.shape)}")
-        xl, yl = x0.shape[:-1], y.shape[:-2]
-        if self.batched and (len(xl) == 2 or len(yl) == 2):
-            # The topology is the *first* batch dimension: align it, not the last one.
-            xl = (1, 1) if len(xl) == 0 else (xl[0], 1) if len(xl) == 1 else xl
-            yl = (yl[0], 1) if len(yl) == 1 else yl
-            x0, y = x0.reshape(*xl, x0.shape[-1]), y.reshape(*yl, *y.shape[-2:])
-        try:
-            lead = torch.broadcast_shapes(xl, yl)
-        except RuntimeError:
-            raise ValueError(f"x0 batch shape {tuple(x0.shape[:-1])} does not match y batch shape "
-                             f"{tuple(y.shape[:-2])}") from None
-        x3, _ = self._fields(x0.expand(*lead, x0.shape[-1]))
-        y3, ylead = self._series(y.expand(*lead, *y.shape[-2:]))
-        return x3, y3, lam, self._prior(prior, y3, x3), ylead
 
     def objective(self, x0, y, lam: float = 0.0, prior=None, adjoint: bool = True) -> torch.Tensor:
         """``J(x0)`` of SPEC §3, one value per field (batch shape of ``y``).

@@ -72,6 +72,12 @@ def salinity_boxes() -> dict:
     (first and last cell centres, degrees N / E), ``shape`` (ny, nx) and ``depths`` (m).
 
     Iterating gives the names (``natl_subtropical``, ``natl_front``, ``satl_gyre``).
+
+    Examples
+    --------
+    >>> import torchfield as tf
+    >>> sorted(tf.salinity_boxes())
+    ['natl_front', 'natl_subtropical', 'satl_gyre']
     """
     boxes: dict = {}
     for entry in _manifest()["shared"]:
@@ -112,6 +118,15 @@ def salinity(box: str = "natl_subtropical", depth: float = 25) -> GriddedField:
         25 m level ships; ``meta["interpolation"]`` says so).
 
     The product, citation, source file and this interpolation note are in ``field.meta``.
+
+    Examples
+    --------
+    >>> import torch, torchfield as tf
+    >>> field = tf.salinity("natl_subtropical", depth=25)
+    >>> field
+    GriddedField(30x30, lat 10.5..39.5, lon -59.5..-30.5, units='psu', land cells=0)
+    >>> field.at(torch.tensor([[0.0, 0.0], [1.0, 1.0]]))  # the box's corners, psu
+    tensor([35.3875, 36.0885], dtype=torch.float64)
     """
     boxes = salinity_boxes()
     if box not in boxes:
@@ -379,8 +394,10 @@ def _check_plausible(v: np.ndarray, lat, lon, rng, name, variable, units):
         "(field.plausible_range in the app), or None to accept any value")
 
 
-def open_netcdf(path, variable: str = "s_an", depth: float | None = 25, bbox=None,
-                time_index: int | None = None, units: str = "psu", plausible_range="auto",
+def open_netcdf(path: str | os.PathLike[str], variable: str = "s_an", depth: float | None = 25,
+                bbox: tuple[float, float, float, float] | None = None,
+                time_index: int | None = None, units: str = "psu",
+                plausible_range: tuple[float, float] | str | None = "auto",
                 max_cells: int | None = DEFAULT_MAX_CELLS) -> GriddedField:
     """Read one depth of a gridded NetCDF field (World Ocean Atlas layout) as a :class:`GriddedField`.
 
@@ -585,12 +602,14 @@ def _networks(N: int):
     return [("grid", grid(side)), ("chain", chain(N))]
 
 
-def salinity_study(outdir, sizes=(100, 400, 2500), noises=(0.0, 0.01, 0.05),
-                   priors=("zero", "consensus"), box: str = "natl_subtropical", depth: float = 25,
+def salinity_study(outdir: str | os.PathLike[str],
+                   sizes: tuple[int, ...] | list[int] = (100, 400, 2500),
+                   noises: tuple[float, ...] | list[float] = (0.0, 0.01, 0.05),
+                   priors: tuple[str, ...] | list[str] = ("zero", "consensus"), box: str = "natl_subtropical", depth: float = 25,
                    ratio: float = 0.3, T: float = 50.0, rate: float = 10.0, lam: float = 1e-6,
                    seed: int = 0, method: str = "direct", figures: str = "clean",
                    field: GriddedField | None = None, land: str = "error",
-                   noisy_lam="gcv") -> list[dict]:
+                   noisy_lam: str | float = "gcv") -> list[dict]:
     """The paper's salinity reconstruction and its extensions; rows of metrics, figures, CSV/JSON.
 
     For each ``N`` in ``sizes`` (perfect squares) a grid ``l x l`` and a chain of ``N`` robots

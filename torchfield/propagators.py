@@ -662,7 +662,9 @@ class _ModalPropagator(Propagator):
 
 
 class EighPropagator(_ModalPropagator):
-    """Exact through ``torch.linalg.eigh`` of the dense Laplacian (no gradient flows through it)."""
+    """Exact through ``torch.linalg.eigh`` of the dense Laplacian (no gradient flows through
+    it), with the Laplacian's kernel put in exactly; for unweighted lattices, the analytic
+    spectrum and the orthonormal DCT/Hartley basis as a dense matrix instead."""
 
     name = "eigh"
     _batched = ("acc", "lam", "decay", "V", "Vc", "kernel_dim")
@@ -673,9 +675,16 @@ class EighPropagator(_ModalPropagator):
             lam, V = torch.linalg.eigh(_dense_laplacians(networks, dtype, device))
             # The kernel of a Laplacian is known exactly (a constant per component): put it in
             # exactly, so that the slowest modes, which never decay, carry no eigensolver error
-            # (product_error then needs no factor T for them).
+            # (product_error then needs no factor T for them). A lattice's whole spectrum is
+            # known: its analytic eigenvalues (relative-accurate) and orthonormal basis.
             self.kernel_dim = []
             for g, net in enumerate(networks):
+                if net.is_lattice and not net.is_weighted:
+                    eye = torch.eye(self.n, dtype=dtype, device=device)
+                    V[g] = lattice_transform(eye, net.kind, net.shape)  # rows: encode(e_i)
+                    lam[g] = net.analytic_eigenvalues(dtype, device)
+                    self.kernel_dim.append(0)  # 0: the whole spectrum is exact
+                    continue
                 labels = net.component_labels().to(device)
                 c = int(labels.max()) + 1
                 K = torch.nn.functional.one_hot(labels, c).to(dtype)
@@ -687,7 +696,7 @@ class EighPropagator(_ModalPropagator):
                 V[g, :, c:] = rest / rest.norm(dim=0).clamp_min(torch.finfo(dtype).tiny)
                 lam[g, :c] = 0.0
                 self.kernel_dim.append(c)
-        self.kernel_dim = torch.tensor(self.kernel_dim)  # (G,) components per topology
+        self.kernel_dim = torch.tensor(self.kernel_dim)  # (G,) components per topology (0: exact)
         self.V = V
         self._set_spectrum(lam)
         self.Vc = torch.gather(V, 1, self.acc[:, :, None].expand(self.G, self.k, self.n))
@@ -702,7 +711,7 @@ class EighPropagator(_ModalPropagator):
         delta = 2 * (8 + math.sqrt(self.n)) * eps * float(self.lam.abs().amax())
         worst = 0.0
         for g, c in enumerate(self.kernel_dim.tolist()):
-            if c >= self.n:
+            if c == 0 or c >= self.n:  # an exact (lattice) spectrum, or nothing but the kernel
                 continue
             mu = max(0.0, float(self.lam[g, c]) - delta)
             worst = max(worst, T * math.exp(-mu * T) if mu * T <= 1 else 1.0 / (math.e * mu))
@@ -834,6 +843,20 @@ def _line_layout(kind: str, shape: tuple, acc: torch.Tensor, dtype, device) -> _
                   in_order)
 
 
+def lattice_transform(x: torch.Tensor, kind: str, shape: tuple, inverse: bool = False) -> torch.Tensor:
+    """The orthonormal modal transform of a lattice along the last dim (N): DCT-II for chains
+    and grids, the Hartley transform for rings and tori, in ``analytic_eigenvalues`` order."""
+    if kind in ("ring", "torus"):
+        f = lambda t, d: _hartley(t, d)
+    else:
+        f = idct if inverse else dct
+    if len(shape) == 1:
+        return f(x, -1)
+    l1, l2 = shape
+    y = x.reshape(*x.shape[:-1], l2, l1)
+    return f(f(y, -1), -2).reshape(x.shape)
+
+
 class LatticePropagator(_ModalPropagator):
     """Exact O(N log N) propagator for chains and grids (DCT-II) and rings and tori (Hartley).
 
@@ -880,15 +903,7 @@ class LatticePropagator(_ModalPropagator):
         return 0.0
 
     def _transform(self, x, inverse: bool):
-        if self.kind in ("ring", "torus"):
-            f = lambda t, d: _hartley(t, d)
-        else:
-            f = idct if inverse else dct
-        if len(self.shape) == 1:
-            return f(x, -1)
-        l1, l2 = self.shape
-        y = x.reshape(*x.shape[:-1], l2, l1)
-        return f(f(y, -1), -2).reshape(x.shape)
+        return lattice_transform(x, self.kind, self.shape, inverse)
 
     def encode(self, x):
         return self._transform(x, inverse=False)

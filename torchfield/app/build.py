@@ -14,6 +14,8 @@ import torch
 
 import torchfield as tf
 from torchfield.memory import check_memory, estimate_bytes
+from torchfield.normal import MATRIX_MAX_N
+from torchfield.propagators import EIGH_GENERAL_MAX_N, EIGH_MAX_N
 
 from .config import (
     AppConfig,
@@ -23,7 +25,6 @@ from .config import (
     NetworkConf,
     NetworkKind,
     Operator,
-    PropagatorName,
     SensorKind,
     SensorsConf,
 )
@@ -92,6 +93,8 @@ def build_field(conf: FieldConf, net: tf.Network) -> Field:
                   "plausible_range": None if conf.plausible_range is None else tuple(conf.plausible_range)}
         if conf.bbox is not None:
             kwargs["bbox"] = tuple(conf.bbox)
+        if conf.time_index is not None:
+            kwargs["time_index"] = conf.time_index
         gf = ocean.open_netcdf(conf.path, **kwargs)
     else:
         gf = ocean.salinity(box=conf.box, depth=conf.depth)
@@ -131,11 +134,70 @@ def _edge_count(conf: NetworkConf) -> int:
     return 0  # random_geometric: bounded by its N x N distance matrix below
 
 
+def _sensor_count(conf: AppConfig) -> int:
+    n = conf.network.size()
+    return conf.sensors.count if conf.sensors.count is not None else tf.sensor_count(conf.sensors.ratio, n)
+
+
+def propagator_kind(conf: AppConfig) -> str:
+    """The propagator the library will run (``torchfield.propagators.resolve_propagator``, from
+    the config alone): ``lattice`` (the spectral transforms of chains, rings, grids, tori),
+    ``eigh``, ``expm``, ``rk4`` or ``chebyshev``."""
+    name = conf.propagator.name.name
+    lattice = conf.network.kind is not NetworkKind.random_geometric
+    if name == "spectral":
+        return "lattice" if lattice else "eigh"
+    if name == "auto":
+        n = conf.network.size()
+        if n <= EIGH_MAX_N:
+            return "eigh"
+        if lattice:
+            return "lattice"
+        return "eigh" if n <= EIGH_GENERAL_MAX_N else "chebyshev"
+    return name
+
+
+def gramian_form(conf: AppConfig, form: str) -> str:
+    """The form of G that ``form`` (``auto`` or ``matrix``) means for this job, as
+    ``torchfield.normal.resolve_form`` decides it: ``rows`` (a grid read on whole rows by an
+    exact propagator), ``modal``, ``dense``, ``kernel`` or ``sweep``."""
+    prop = propagator_kind(conf)
+    exact = prop in ("lattice", "eigh", "expm")
+    modal = prop in ("lattice", "eigh")
+    if conf.network.kind is NetworkKind.grid and exact and conf.sensors.kind is SensorKind.first:
+        l1, _ = conf.network.shape()
+        if _sensor_count(conf) % l1 == 0:
+            return "rows"
+    if modal and (form == "matrix" or conf.network.size() <= MATRIX_MAX_N):
+        return "modal"
+    if form == "matrix":
+        return "dense"
+    return "kernel" if modal else "sweep"
+
+
+def _solve_form(conf: AppConfig) -> str:
+    """The form of G the job's solve holds: a lam rule and ``solver=direct`` need G as a
+    matrix; ``auto`` (solver or operator) takes the matrix where it is cheap."""
+    if isinstance(conf.lam, str) or conf.solver.method is Method.direct:
+        return gramian_form(conf, "matrix")
+    if conf.solver.method is Method.auto or conf.solver.operator is Operator.auto:
+        return gramian_form(conf, "auto")
+    if conf.solver.operator is Operator.gramian:
+        return gramian_form(conf, "matrix")
+    return "sweep"
+
+
 def job_memory(conf: AppConfig) -> list[tuple[str, int, str]]:
     """``[(what, bytes, what to change), ...]``: the largest allocations a reconstruction job
-    makes, estimated from the config alone (nothing is built). Lower bounds on the peak."""
+    makes, estimated from the config alone (nothing is built). Lower bounds on the peak.
+
+    Every route is covered: the network, the observed series, the propagator's matrices (the
+    dense eigenvectors of ``eigh``, the accessible modes ``C V`` (k x N) that the spectral
+    propagators read through on a chain, a ring or with scattered sensors), the form of G
+    the solve holds (the sizes ``torchfield.normal`` checks), the sensor placement and the
+    posterior covariance."""
     n = conf.network.size()
-    k = conf.sensors.count if conf.sensors.count is not None else tf.sensor_count(conf.sensors.ratio, n)
+    k = _sensor_count(conf)
     M = round(conf.T * conf.rate)
     item = 4 if conf.dtype.name == "float32" else 8
     out = []
@@ -152,24 +214,35 @@ def job_memory(conf: AppConfig) -> list[tuple[str, int, str]]:
     out.append((f"the observations: (M+1) x k = {M + 1} x {k} samples",
                 estimate_bytes(M + 1, k, itemsize=item, copies=2) + estimate_bytes(M + 1, k),
                 "fewer sensors (sensors.ratio or sensors.count), a shorter T or a lower rate"))
+    prop = propagator_kind(conf)
+    dense = {"eigh": 3, "expm": 4}.get(prop)
+    if dense:
+        out.append((f"propagator={prop}'s dense N x N matrices (N={n})",
+                    estimate_bytes(n, n, itemsize=item, copies=dense),
+                    "propagator=spectral on a lattice, or chebyshev (no dense matrix)"))
+    few_lines = prop == "lattice" and conf.network.kind in (NetworkKind.grid, NetworkKind.torus)
+    if prop in ("lattice", "eigh") and not few_lines:
+        # C V at the accessible robots, built from a k x N identity (propagators.accessible_modes)
+        out.append((f"the {prop} propagator's accessible modes C V, k x N = {k} x {n}",
+                    estimate_bytes(k, n, itemsize=item, copies=2),
+                    "fewer sensors (sensors.ratio or sensors.count) or fewer robots"))
     if conf.solver.method is Method.direct:
+        # whatever form it takes: G + lam I and its factor as dense N x N matrices at most
         out.append((f"a direct solve's dense N x N matrix G + lam I and its Cholesky factor (N={n})",
                     estimate_bytes(n, n, itemsize=item, copies=2),
                     "solver=cg (matrix-free), or fewer robots"))
-    elif conf.solver.operator is Operator.gramian:
-        out.append((f"the dense N x N Gramian of solver.operator=gramian (N={n})",
-                    estimate_bytes(n, n, itemsize=item), "solver.operator=sweep (matrix-free)"))
+    elif _solve_form(conf) in ("modal", "dense"):
+        # the form, its factor and a work copy: torchfield.normal checks 3 x N^2 before forming it
+        how = f"lam={conf.lam}'s" if isinstance(conf.lam, str) else f"solver={conf.solver.method.name}'s"
+        out.append((f"{how} {_solve_form(conf)} N x N Gramian G + lam I and its factor (N={n})",
+                    estimate_bytes(n, n, itemsize=item, copies=3),
+                    "solver=cg solver.operator=sweep (matrix-free), or fewer robots"))
     if conf.sensors.kind is SensorKind.placed:
         out.append((f"choosing the sensors by {conf.sensors.criterion.name} (N x N modal matrices, N={n})",
                     estimate_bytes(n, n, copies=2), "sensors=first or sensors=random, or fewer robots"))
     if conf.posterior:
         out.append((f"the posterior covariance (G + lam I)^-1, N x N (N={n})",
                     estimate_bytes(n, n, itemsize=item, copies=2), "posterior=false, or fewer robots"))
-    dense = {PropagatorName.eigh: 3, PropagatorName.expm: 4}.get(conf.propagator.name)
-    if dense:
-        out.append((f"propagator={conf.propagator.name.name}'s dense N x N matrices (N={n})",
-                    estimate_bytes(n, n, itemsize=item, copies=dense),
-                    "propagator=auto (spectral or Chebyshev, no dense matrix)"))
     return out
 
 

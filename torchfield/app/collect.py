@@ -1,18 +1,23 @@
 """``torchfield-collect MULTIRUN_DIR``: one table from a sweep's jobs, with intervals over seeds.
 
 Hydra has no aggregation of its own, so this reads the sweep folder directly. Each job
-folder (one with ``.hydra/overrides.yaml``) is one of
+folder (one with ``.hydra/overrides.yaml``, or any entry named by a job number of the
+sweep) gets its status from :func:`torchfield.app.jobs.folder_status`, the function a
+resume (``resume=true``) asks too, together with what a resume does with it (skip, run,
+keep):
 
 - *finished*: ``metrics.json`` of the run the folder's ``.hydra/`` describes (same
-  overrides, same config hash), with the files it lists (``result.npz``) present and from
-  the same run;
+  overrides, same config hash, the hash the sweep's latest launch asked for), with the files
+  it lists (``result.npz``, the figure) present and from the same run;
 - *failed*: ``error.json`` of that run (the job's exception);
-- *unfinished*: neither (still running, killed, or its node died);
-- *stale*: the result belongs to other overrides or another config than the folder's
-  ``.hydra/`` now says (an earlier run into a reused folder), or carries no run identity;
+- *unfinished*: neither (running now, killed, stopped without a record, stopped while
+  drawing its figure);
+- *stale*: the result belongs to other overrides or another config, or carries no run
+  identity;
 - *mixed*: files of two runs in one folder, or a job folder that is not the job the sweep's
   ``multirun.yaml`` asks for under that number (two sweeps into one folder);
-- *corrupt*: a file that cannot be read or is not what it should be (what is wrong is said);
+- *corrupt*: a file that cannot be read or is not what it should be, or a job folder that
+  is not a folder (what is wrong is said);
 - *missing*: asked for by ``multirun.yaml`` but without a folder (queued, or never launched).
 
 Only finished jobs enter the statistics, and of those only jobs whose solver converged
@@ -30,7 +35,8 @@ Writes into the sweep folder (or ``--out``), whatever it finds:
   (and per value of any other swept key), with the intervals as error bars.
 
 Exit status 1 when any job is not finished (``--allow-incomplete``: 0 whenever the tables
-were written).
+were written), or when a table could not be written (a full disk, a read-only folder: one
+line each, after the summary).
 """
 
 from __future__ import annotations
@@ -40,22 +46,27 @@ import csv
 import io
 import logging
 import math
+import os
 import sys
-import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-import yaml
 
 from torchfield.io import write_text
 
 from .jobs import (
     IDENTITY_IGNORED,
     PREVIOUS,
-    config_hash_of_file,
+    STATUSES,
+    SWEEP_RECORD,
+    Status,
+    _npz_run_id,  # noqa: F401 -- kept importable here
+    folder_status,
     normalise_overrides,
     read_json_object,
+    read_yaml,
+    same_overrides,
 )
 
 __all__ = ["STATUSES", "Job", "classify", "collect", "expected_job_list", "expected_jobs", "find_jobs",
@@ -65,9 +76,6 @@ log = logging.getLogger("torchfield.collect")
 
 METRICS = ("rel_error", "rmse", "max_abs_error", "dist_to_exact", "iterations", "seconds", "lam_used",
            "posterior_std_mean", "posterior_coverage_95")
-STATUSES = ("finished", "failed", "unfinished", "stale", "mixed", "corrupt", "missing")
-#: Statuses a resume (``resume=true``, same sweep folder) reruns.
-RERUN = ("failed", "unfinished", "corrupt", "missing")
 
 
 @dataclass
@@ -78,6 +86,7 @@ class Job:
     metrics: dict = field(default_factory=dict)
     error: str = ""
     problem: str = ""  # what is wrong (stale, mixed, corrupt, unfinished)
+    action: str = "run"  # what resume=true does with it: skip, run, keep (jobs.folder_status)
 
     def row(self, root: Path) -> dict:
         scalars = {k: v for k, v in self.metrics.items()
@@ -85,7 +94,7 @@ class Job:
         for k in ("status", "run_id", "config_hash", "sweep_token", "job_num"):
             scalars.pop(k, None)
         return {"job": _rel(self.path, root), "status": self.status, **self.overrides,
-                **scalars, "problem": self.problem, "error": self.error}
+                **scalars, "problem": self.problem, "error": self.error, "resume": self.action}
 
     @property
     def converged(self) -> bool:
@@ -109,110 +118,36 @@ def _parse_overrides(lines) -> dict:
     return out
 
 
-def _npz_run_id(path: Path) -> tuple[str | None, str]:
-    """``(run id, "")`` from a result.npz, or ``(None, what is wrong)``; reads only that member."""
-    try:
-        with zipfile.ZipFile(path) as z:
-            if "run_id.npy" not in z.namelist():
-                return None, "result.npz has no run_id"
-            with z.open("run_id.npy") as f:
-                return str(np.lib.format.read_array(f, allow_pickle=False)), ""
-    except (OSError, zipfile.BadZipFile, ValueError, EOFError) as e:
-        return None, f"result.npz cannot be read ({type(e).__name__}: {e}): truncated or overwritten?"
+def _job(folder: Path, st: Status, overrides=None) -> Job:
+    raw = st.overrides if st.overrides is not None else overrides
+    return Job(folder, _parse_overrides(raw), st.status, st.metrics or {}, error=st.error,
+               problem=st.note if st.status in ("finished", "failed") else st.reason,
+               action=st.action)
 
 
-def _identity_problem(rec: dict, name: str, want: list[str], folder: Path) -> tuple[str, str]:
-    """``(status, problem)`` when ``rec`` is not the run ``.hydra/`` describes, else ``("", "")``."""
-    if not isinstance(rec.get("run_id"), str):
-        return "stale", (f"{name} carries no run identity (written by another version or by hand): "
-                         "cannot tell which run it belongs to")
-    try:
-        got = normalise_overrides(rec.get("overrides"))
-    except TypeError as e:
-        return "corrupt", f"{name}: overrides are malformed ({e})"
-    if got != want:
-        return "stale", (f"{name} is from a run with overrides [{' '.join(got)}], but .hydra/overrides.yaml "
-                         f"says [{' '.join(want)}]")
-    cfg_file = folder / ".hydra" / "config.yaml"
-    if rec.get("config_hash") and cfg_file.is_file():
-        h = config_hash_of_file(cfg_file)
-        if h is not None and h != rec["config_hash"]:
-            return "stale", (f"{name} is from a run of another config (hash {rec['config_hash']}) than "
-                             f".hydra/config.yaml (hash {h})")
-    return "", ""
-
-
-def classify(folder) -> Job:
-    """The status of one job folder (never raises for what is inside the folder)."""
+def classify(folder, expected: list | None = None, expected_hash: str | None = None) -> Job:
+    """The status of one job folder (never raises for what is inside the folder), decided by
+    :func:`torchfield.app.jobs.folder_status`, the function a resume asks too."""
     folder = Path(folder)
     try:
-        return _classify(folder)
+        return _job(folder, folder_status(folder, expected=expected, expected_hash=expected_hash),
+                    expected)
     except Exception as e:  # noqa: BLE001 -- no file may crash the aggregation
-        return Job(folder, {}, "corrupt", problem=f"cannot be read: {type(e).__name__}: {e}")
-
-
-def _classify(folder: Path) -> Job:
-    ov_file = folder / ".hydra" / "overrides.yaml"
-    try:
-        raw = yaml.safe_load(ov_file.read_text())
-        want = normalise_overrides(raw)
-    except (OSError, UnicodeDecodeError, yaml.YAMLError, TypeError) as e:
-        msg = str(e).splitlines()[0] if str(e) else type(e).__name__
-        return Job(folder, {}, "corrupt", problem=f".hydra/overrides.yaml is not a list of overrides ({msg})")
-    overrides = _parse_overrides(raw)
-    run, _ = read_json_object(folder / "run.json")
-    if (folder / "metrics.json").exists():
-        m, problem = read_json_object(folder / "metrics.json")
-        if m is None:
-            return Job(folder, overrides, "corrupt", problem=problem)
-        status, problem = _identity_problem(m, "metrics.json", want, folder)
-        if status:
-            return Job(folder, overrides, status, m, problem=problem)
-        for other, rec in (("run.json", run), ("error.json", read_json_object(folder / "error.json")[0])):
-            if rec is not None and rec.get("run_id") != m["run_id"]:
-                return Job(folder, overrides, "mixed", m, problem=(
-                    f"metrics.json is from run {m['run_id']}, {other} from run {rec.get('run_id')}: "
-                    "two runs wrote this folder"))
-        files = m.get("files") if isinstance(m.get("files"), list) else []
-        for name in files:
-            if not isinstance(name, str):
-                continue
-            if not (folder / name).is_file():
-                return Job(folder, overrides, "corrupt", m, problem=f"{name} is missing (metrics.json lists it)")
-            if name.endswith(".npz"):
-                rid, problem = _npz_run_id(folder / name)
-                if rid is None:
-                    return Job(folder, overrides, "corrupt", m, problem=problem)
-                if rid != m["run_id"]:
-                    return Job(folder, overrides, "mixed", m, problem=(
-                        f"{name} is from run {rid}, metrics.json from run {m['run_id']}"))
-        return Job(folder, overrides, "finished", m)
-    if (folder / "error.json").exists():
-        err, problem = read_json_object(folder / "error.json")
-        if err is None:
-            return Job(folder, overrides, "corrupt", problem=problem)
-        message = f"{err.get('type')}: {err.get('message')}"
-        status, problem = _identity_problem(err, "error.json", want, folder)
-        if status:
-            return Job(folder, overrides, status, error=message, problem=problem)
-        return Job(folder, overrides, "failed", error=message)
-    if run is not None:
-        why = (f"started {run.get('started')} (pid {run.get('pid')} on {run.get('host')}); no metrics.json "
-               "or error.json: still running, or killed")
-    else:
-        why = "no metrics.json or error.json: not started, still running, or killed"
-    return Job(folder, overrides, "unfinished", problem=why)
+        return Job(folder, _parse_overrides(expected), "corrupt",
+                   problem=f"cannot be read: {type(e).__name__}: {e}")
 
 
 def _multirun_spec(root: Path) -> dict | None:
-    spec = root / "multirun.yaml"
-    if not spec.is_file():
-        return None
-    try:
-        cfg = yaml.safe_load(spec.read_text())
-    except (OSError, yaml.YAMLError, UnicodeDecodeError):
-        return None
+    cfg, _ = read_yaml(root / "multirun.yaml")
     return cfg if isinstance(cfg, dict) else None
+
+
+def expected_hashes(root) -> list | None:
+    """The config hash of each job (by number) that the sweep's latest launch asked for
+    (``torchfield_sweep.json``, written by ``python -m torchfield -m``), or None."""
+    rec, _ = read_json_object(Path(root) / SWEEP_RECORD)
+    hashes = (rec or {}).get("config_hashes")
+    return hashes if isinstance(hashes, list) else None
 
 
 def expected_job_list(root) -> list[list[str]] | None:
@@ -251,29 +186,38 @@ def _numbered_subdirs(root: Path) -> bool:
     return sub in (None, "${hydra.job.num}")
 
 
-def _semantic(overrides: list[str]):
-    """Overrides as (key, parsed value) pairs: ``plot=false`` equals ``plot=False``."""
-    try:
-        from hydra.core.override_parser.overrides_parser import OverridesParser
-
-        parsed = OverridesParser.create().parse_overrides(list(overrides))
-        return sorted((o.get_key_element(), repr(o.value())) for o in parsed)
-    except Exception:  # noqa: BLE001 -- not parseable: compare the text
-        return sorted(overrides)
-
-
 def find_jobs(root) -> list[Job]:
     """Every job folder under ``root`` (any depth), classified, plus the jobs ``multirun.yaml``
-    asks for that have no folder (status ``missing``); sorted by job number where numeric."""
+    asks for that have no folder (status ``missing``); sorted by job number where numeric.
+
+    A job folder is one holding ``.hydra/overrides.yaml`` or, in a sweep with numbered job
+    folders, any entry named by a job number (a folder whose ``.hydra/`` is missing or
+    unreadable, a symbolic link, a file): each is named as it is, never "no folder yet"."""
     root = Path(root)
-    jobs = []
+    expected = expected_job_list(root)
+    numbered = _numbered_subdirs(root)
+    hashes = expected_hashes(root) if expected is not None and numbered else None
+    found: dict[Path, None] = {}
     for ov in root.rglob(".hydra/overrides.yaml"):
         path = ov.parent.parent
         if PREVIOUS in path.relative_to(root).parts:
             continue  # an earlier run's outputs, moved aside by the job
-        jobs.append(classify(path))
-    expected = expected_job_list(root)
-    if expected is not None and _numbered_subdirs(root):
+        found[path] = None
+    if numbered:
+        with os.scandir(root) as entries:
+            for entry in entries:
+                if entry.name.isdigit() and (expected is not None or entry.is_dir()
+                                             or entry.is_symlink()):
+                    found[root / entry.name] = None
+    jobs = []
+    for path in found:
+        rel = path.relative_to(root).parts
+        num = int(rel[0]) if numbered and len(rel) == 1 and rel[0].isdigit() else None
+        want = expected[num] if expected is not None and num is not None and num < len(expected) \
+            else None
+        h = hashes[num] if hashes is not None and num is not None and num < len(hashes) else None
+        jobs.append(classify(path, want, h if isinstance(h, str) else None))
+    if expected is not None and numbered:
         seen = set()
         for j in jobs:
             rel = j.path.relative_to(root).parts
@@ -281,15 +225,19 @@ def find_jobs(root) -> list[Job]:
                 continue
             num = int(rel[0])
             seen.add(num)
-            if j.status not in ("finished", "failed", "unfinished"):
+            if j.status not in ("finished", "failed", "unfinished") or not j.overrides:
                 continue  # already known not to be this sweep's result
             if num >= len(expected):
-                j.status, j.problem = "mixed", (f"not a job of this sweep: multirun.yaml asks for "
-                                                f"{len(expected)} jobs (left from another sweep in this folder)")
+                j.status, j.action, j.problem = "mixed", "keep", (
+                    f"not a job of this sweep: multirun.yaml asks for {len(expected)} jobs (left "
+                    "from another sweep in this folder)")
                 continue
             want = normalise_overrides(expected[num])
             have = normalise_overrides([f"{k}={v}" for k, v in j.overrides.items()])
-            if _semantic(have) != _semantic(want):
+            if not same_overrides(have, want):
+                # a resume of this sweep judges the files by its own job's overrides: a finished
+                # result of other overrides it keeps, anything else it runs again
+                j.action = "keep" if j.status == "finished" else "run"
                 j.status, j.problem = "mixed", (
                     f"its overrides [{' '.join(have)}] are not job {num} of multirun.yaml "
                     f"[{' '.join(want)}] (another sweep wrote into this folder)")
@@ -410,29 +358,39 @@ def plot_error_vs_ratio(groups: list[dict], path: Path, metric: str = "rel_error
     return plot_sweep(rows, path, metric=metric)
 
 
-def collect(root, out=None, over=("seed",), confidence: float = 0.95, plot: bool = True,
-            include_unconverged: bool = False) -> dict:
-    root = Path(root)
-    if not root.is_dir():
-        raise FileNotFoundError(f"no such sweep folder: {root}")
-    out = Path(out) if out else root
-    out.mkdir(parents=True, exist_ok=True)
-    jobs = find_jobs(root)
-    if not jobs:
-        raise FileNotFoundError(f"no Hydra job folders (.hydra/overrides.yaml) under {root}")
+def _write_outputs(jobs, groups, out: Path, over, plot, root):
+    """Write jobs.csv, jobs.parquet, groups.csv and the figure; ``(files, warnings, errors)``:
+    a file that cannot be written (a full disk, a read-only folder) is one entry of
+    ``errors`` and never stops the others or the report."""
+    files, warnings, errors = {}, [], []
+
+    def attempt(name, fn):
+        try:
+            return fn()
+        except OSError as e:
+            errors.append(f"{name} not written: {e.strerror or e} ({type(e).__name__}, errno "
+                          f"{e.errno})" if e.errno else f"{name} not written: {e}")
+            return None
+
+    attempt(f"{out}/", lambda: out.mkdir(parents=True, exist_ok=True))
+    if not out.is_dir():
+        return files, warnings, errors
     rows = [j.row(root) for j in jobs]
     override_keys = sorted({k for j in jobs for k in j.overrides})
-    files = {"jobs": _write_csv(out / "jobs.csv", rows, ["job", "status", *override_keys, "problem"])}
-    warnings = []
+    p = attempt("jobs.csv", lambda: _write_csv(out / "jobs.csv", rows,
+                                               ["job", "status", *override_keys, "problem"]))
+    if p:
+        files["jobs"] = p
     try:
         pq = _write_parquet(out / "jobs.parquet", rows)
         if pq:
             files["parquet"] = pq
     except Exception as e:  # noqa: BLE001 -- the CSV is the table; parquet is a convenience
         warnings.append(f"jobs.parquet not written: {type(e).__name__}: {e}")
-    groups = group_stats(jobs, over=over, confidence=confidence, include_unconverged=include_unconverged)
-    files["groups"] = _write_csv(out / "groups.csv", groups,
-                                 [k for k in override_keys if k not in over] + list(_COUNTS))
+    p = attempt("groups.csv", lambda: _write_csv(out / "groups.csv", groups,
+                                                 [k for k in override_keys if k not in over] + list(_COUNTS)))
+    if p:
+        files["groups"] = p
     if plot and any(g.get("_ratio") is not None and not math.isnan(g.get("rel_error_mean", math.nan))
                     for g in groups):
         try:
@@ -441,11 +399,29 @@ def collect(root, out=None, over=("seed",), confidence: float = 0.95, plot: bool
                 out / "error_vs_ratio.png")
         except Exception as e:  # noqa: BLE001 -- a figure never costs the tables
             warnings.append(f"error_vs_ratio.png not written: {type(e).__name__}: {e}")
+    return files, warnings, errors
+
+
+def collect(root, out=None, over=("seed",), confidence: float = 0.95, plot: bool = True,
+            include_unconverged: bool = False) -> dict:
+    """Classify every job of the sweep folder ``root`` and write the tables into ``out``
+    (default ``root``). Raises only when ``root`` is no sweep folder; files that cannot be
+    written are listed in ``res["write_errors"]``."""
+    root = Path(root)
+    if not root.is_dir():
+        raise FileNotFoundError(f"no such sweep folder: {root}")
+    out = Path(out) if out else root
+    jobs = find_jobs(root)
+    if not jobs:
+        raise FileNotFoundError(f"no Hydra job folders (.hydra/overrides.yaml) under {root}")
+    override_keys = sorted({k for j in jobs for k in j.overrides})
+    groups = group_stats(jobs, over=over, confidence=confidence, include_unconverged=include_unconverged)
+    files, warnings, errors = _write_outputs(jobs, groups, out, over, plot, root)
     counts = {s: sum(j.status == s for j in jobs) for s in STATUSES}
     expected = expected_jobs(root)
     return {"jobs": jobs, "groups": groups, "counts": counts, "expected": expected, "files": files,
             "over": over, "override_keys": override_keys, "warnings": warnings,
-            "include_unconverged": include_unconverged}
+            "write_errors": errors, "include_unconverged": include_unconverged}
 
 
 def _fmt(v) -> str:
@@ -467,7 +443,7 @@ def report(res: dict, root: Path, confidence: float) -> str:
     if c["missing"]:
         lines.append(f"the sweep asked for {res['expected']} jobs: {c['missing']} have no folder yet "
                      "(queued or never launched)")
-    listed = [j for j in jobs if j.status != "finished"]
+    listed = [j for j in jobs if j.status != "finished" or j.problem]
     for j in listed[:REPORT_MAX_LISTED]:
         detail = j.error if j.status == "failed" else j.problem
         lines.append(f"  {j.status:10s} {_rel(j.path, root)}  [{_ov(j)}]  {detail}")
@@ -479,14 +455,16 @@ def report(res: dict, root: Path, confidence: float) -> str:
                else "left out of the means; --include-unconverged to include them")
         lines.append(f"{len(unconv)} finished job(s) did not converge, {how}:")
         lines += [f"  unconverged {_rel(j.path, root)}  [{_ov(j)}]" for j in unconv]
-    rerun = [j for j in jobs if j.status in RERUN]
+    # What a resume does is what folder_status says, the decision the resume itself takes.
+    rerun = [j for j in jobs if j.action == "run"]
     if rerun:
         nums = ", ".join(_rel(j.path, root) for j in rerun)
         lines.append(f"a resume (the same command with resume=true) would rerun {len(rerun)} job(s): {nums}")
-    odd = [j for j in jobs if j.status in ("stale", "mixed")]
-    if odd:
-        lines.append(f"{len(odd)} stale or mixed folder(s) hold results of another run; a resume does not "
-                     "overwrite them: move them away, or sweep into a new folder")
+    kept = [j for j in jobs if j.action == "keep"]
+    if kept:
+        nums = ", ".join(_rel(j.path, root) for j in kept)
+        lines.append(f"a resume leaves {len(kept)} folder(s) as they are ({nums}): running now, or holding "
+                     "what is not this sweep's result; move them away, or sweep into a new folder")
     # Keys with one value across the sweep (experiment=..., threads=1) say nothing per group.
     keys = [k for k in res["override_keys"] if k not in res["over"]
             and len({j.overrides.get(k) for j in jobs}) > 1]
@@ -503,6 +481,7 @@ def report(res: dict, root: Path, confidence: float) -> str:
             lines.append(f"  {label:50s} n={g.get('rel_error_n', 0)}  {_fmt(g.get('rel_error_mean'))}  "
                          f"[{_fmt(g.get('rel_error_ci_low'))}, {_fmt(g.get('rel_error_ci_high'))}]{extra}")
     lines += [f"warning: {w}" for w in res.get("warnings", [])]
+    lines += [f"error: {e}" for e in res.get("write_errors", [])]
     lines += [f"wrote {p}" for p in res["files"].values()]
     return "\n".join(lines)
 
@@ -527,11 +506,16 @@ def main(argv=None):
     try:
         res = collect(a.sweep, a.out, over=tuple(a.over), confidence=a.confidence, plot=not a.no_plot,
                       include_unconverged=a.include_unconverged)
-    except (FileNotFoundError, NotADirectoryError, PermissionError) as e:
+    except OSError as e:
         sys.exit(f"torchfield-collect: {e}")
-    print(report(res, a.sweep, a.confidence))
     incomplete = sum(n for s, n in res["counts"].items() if s != "finished")
-    return 1 if incomplete and not a.allow_incomplete else 0
+    status = 1 if res["write_errors"] or (incomplete and not a.allow_incomplete) else 0
+    try:
+        print(report(res, a.sweep, a.confidence), flush=True)
+    except BrokenPipeError:  # `torchfield-collect ... | head`: the reader has what it wanted
+        with open(os.devnull, "w") as null:
+            os.dup2(null.fileno(), sys.stdout.fileno())
+    return status
 
 
 if __name__ == "__main__":

@@ -176,15 +176,18 @@ class SensorsConf:
 class FieldConf:
     """``field`` group. gaussian: ``center``, ``width``, ``amplitude`` on the unit square.
     salinity: a shipped ``box`` at ``depth`` m, or a NetCDF ``path`` (``variable``, ``bbox``
-    = [lat_min, lat_max, lon_min, lon_max]); ``land`` says what a robot on land reads."""
+    = [lat_min, lat_max, lon_min, lon_max]; ``depth=null`` for a variable without a depth
+    axis, ``time_index`` the time step of a file with a time axis); ``land`` says what a
+    robot on land reads."""
 
     kind: FieldKind = FieldKind.gaussian
     center: List[float] = dc_field(default_factory=lambda: [0.5, 0.5])
     width: float = 0.15
     amplitude: float = 1.0
     box: str = "natl_subtropical"
-    depth: float = 25.0
+    depth: Optional[float] = 25.0
     path: Optional[str] = None
+    time_index: Optional[int] = None
     variable: str = "s_an"
     bbox: Optional[List[float]] = None
     land: Land = Land.error
@@ -197,6 +200,15 @@ class FieldConf:
             raise ConfigError(f"field.center={list(self.center)}: must be [x, y]")
         if not self.width > 0:
             raise ConfigError(f"field.width={self.width}: must be > 0")
+        if self.kind is FieldKind.salinity and self.path is None:
+            if self.depth is None:
+                raise ConfigError("field.depth=null: only a NetCDF file without a depth axis takes "
+                                  "it (set field.path); the shipped boxes need a depth in metres")
+            if self.time_index is not None:
+                raise ConfigError(f"field.time_index={self.time_index}: only a NetCDF file with a "
+                                  "time axis takes it (set field.path)")
+        if self.time_index is not None and self.time_index < 0:
+            raise ConfigError(f"field.time_index={self.time_index}: must be an integer >= 0")
         if self.bbox is not None and len(self.bbox) != 4:
             raise ConfigError(f"field.bbox={list(self.bbox)}: must be [lat_min, lat_max, lon_min, lon_max] "
                               "(degrees N, degrees E), as open_netcdf takes it")

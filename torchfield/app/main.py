@@ -15,30 +15,46 @@ override, an unknown key (``+lamda=1``) or, for a single run, a value out of ran
 too large for the memory is reported in one line and nothing is written. A job then locks
 its folder, moves an earlier run's outputs aside, validates, runs, and writes its files
 (:mod:`.run`); in a sweep each failure is one log line and the sweep ends with a summary and
-exit status 1 if any job failed.
+exit status 1 if any job failed. What stops a whole run or sweep from outside a job (a full
+disk or a read-only folder while Hydra writes its files, a sweep folder that cannot be
+locked, a launcher's worker process that died, SIGTERM) is one ``torchfield:`` line too,
+after the summary of what finished, never a traceback.
 """
 
 from __future__ import annotations
 
 import contextlib
+import errno
 import logging
 import os
 import secrets
 import signal
 import sys
+import time
 from pathlib import Path
 
 import hydra
 from hydra.core.hydra_config import HydraConfig
+from hydra.errors import HydraException
 from hydra.experimental.callback import Callback
 from hydra.types import RunMode
 from omegaconf import DictConfig, OmegaConf
+from omegaconf.errors import OmegaConfBaseException
 
+from torchfield.io import write_json
 from torchfield.memory import MemoryLimitError
 
 from .config import ConfigError, _check_keys, job_config, register, to_config
-from .jobs import FolderBusy, JobIdentity, folder_lock, read_json_object, resume_decision
-from .run import config_container, run_job, start_job, write_failure
+from .jobs import (
+    SWEEP_RECORD,
+    FolderBusy,
+    JobIdentity,
+    config_hash,
+    folder_lock,
+    read_json_object,
+    resume_decision,
+)
+from .run import Interrupted, config_container, run_job, start_job, write_failure
 
 __all__ = ["SweepSummary", "config_dir", "main"]
 
@@ -84,7 +100,7 @@ def _restore_hydra_files(outdir: Path, previous: dict):
     """Put back the ``.hydra/overrides.yaml`` and ``config.yaml`` of the run a resume refused
     to overwrite (Hydra rewrote them before the job could look)."""
     run, _ = read_json_object(outdir / "run.json")
-    if not run or run.get("run_id") != previous.get("run_id"):
+    if not run or not previous or run.get("run_id") != previous.get("run_id"):
         return
     hyd = outdir / ".hydra"
     with contextlib.suppress(OSError, ValueError, TypeError):
@@ -156,33 +172,62 @@ def _report(e: BaseException, single: bool, label: str, num):
     # the sweep goes on; SweepSummary reports the failures at the end
 
 
-class SweepSummary(Callback):
-    """Registered in ``conf/hydra/default.yaml``: locks an explicit sweep folder for the sweep's
-    duration and ends a sweep with one line per outcome, from the job folders (so jobs run by
-    joblib or submitit in other processes count too)."""
-
-    def on_multirun_start(self, config: DictConfig, **kwargs) -> None:
-        _SWEEP.clear()
-        _SWEEP["dir"] = str(config.hydra.sweep.dir)
-        _SWEEP["token"] = os.environ.get("TORCHFIELD_SWEEP_TOKEN")
-
-    def on_multirun_end(self, config: DictConfig, **kwargs) -> None:
-        root = Path(_SWEEP.get("dir") or str(config.hydra.sweep.dir))
-        token = _SWEEP.get("token")
-        counts = {"finished": 0, "failed": 0, "skipped": len(_SWEEP.get("skipped", []))}
+def sweep_summary(root, token: str | None = None) -> tuple[str, int]:
+    """``(line, failed)``: what this launch of the sweep in ``root`` finished, skipped and
+    failed, counted from the job folders (so jobs run by joblib or submitit in other processes
+    count too; ``token``: this launch's ``TORCHFIELD_SWEEP_TOKEN``)."""
+    root = Path(root)
+    counts = {"finished": 0, "failed": 0, "skipped": len(set(_SWEEP.get("skipped", [])))}
+    with contextlib.suppress(OSError):
         for ov in sorted(root.rglob(".hydra/overrides.yaml")):
             job = ov.parent.parent
             for name, status in (("metrics.json", "finished"), ("error.json", "failed")):
                 rec, _ = read_json_object(job / name)
                 if rec and token and rec.get("sweep_token") == token:
                     counts[status] += 1
-        failed = max(counts["failed"], len(_SWEEP.get("failed", [])))
+    failed = max(counts["failed"], len(set(_SWEEP.get("failed", []))))
+    parts = [f"{counts['finished']} finished"]
+    if counts["skipped"]:
+        parts.append(f"{counts['skipped']} skipped (finished before)")
+    parts.append(f"{failed} failed")
+    return f"sweep {root}: {', '.join(parts)}; `torchfield-collect {root}` for the table", failed
+
+
+def _write_sweep_record(root: Path):
+    """What this launch asks of each job (``torchfield_sweep.json``): ``torchfield-collect``
+    compares every job's config hash with it, so a job left from a launch with other config
+    files is not taken for this one's."""
+    jobs, hashes = _SWEEP.get("jobs"), _SWEEP.get("hashes")  # None: unknown (another sweeper)
+    if not _SWEEP.get("multirun"):
+        return  # a sweep not started by main() (Hydra's API): nothing planned to record
+    try:
+        write_json(root / SWEEP_RECORD, {
+            "sweep_token": _SWEEP.get("token"), "started": time.strftime("%Y-%m-%d %H:%M:%S"),
+            "config_dir": str(config_dir()), "jobs": jobs, "config_hashes": hashes})
+    except OSError as e:
+        log.warning("%s not written (%s): torchfield-collect cannot check the jobs' configs "
+                    "against this launch", root / SWEEP_RECORD, e.strerror or e)
+
+
+class SweepSummary(Callback):
+    """Registered in ``conf/hydra/default.yaml``: records what the launch asks of each job
+    (``torchfield_sweep.json``) and ends a sweep with one line per outcome, from the job
+    folders (so jobs run by joblib or submitit in other processes count too)."""
+
+    def on_multirun_start(self, config: DictConfig, **kwargs) -> None:
+        planned = {k: _SWEEP[k] for k in ("jobs", "hashes", "multirun") if k in _SWEEP}
+        _SWEEP.clear()
+        _SWEEP.update(planned)
+        _SWEEP["dir"] = str(config.hydra.sweep.dir)
+        _SWEEP["token"] = os.environ.get("TORCHFIELD_SWEEP_TOKEN")
+        _write_sweep_record(Path(_SWEEP["dir"]))
+
+    def on_multirun_end(self, config: DictConfig, **kwargs) -> None:
+        root = Path(_SWEEP.get("dir") or str(config.hydra.sweep.dir))
+        line, failed = sweep_summary(root, _SWEEP.get("token"))
         _SWEEP["n_failed"] = failed
-        parts = [f"{counts['finished']} finished"]
-        if counts["skipped"]:
-            parts.append(f"{counts['skipped']} skipped (finished before)")
-        parts.append(f"{failed} failed")
-        log.info("sweep %s: %s; `torchfield-collect %s` for the table", root, ", ".join(parts), root)
+        _SWEEP["summarised"] = True
+        log.info("%s", line)
 
 
 # ---------------------------------------------------------------- checks before Hydra runs
@@ -268,7 +313,8 @@ PRECHECK_MAX_JOBS = 256
 
 def precheck(argv) -> dict:
     """Compose what the command line asks for and refuse it in one line (SystemExit) before
-    Hydra creates a folder. Returns ``{"multirun", "jobs", "sweep_dir"}`` for the caller."""
+    Hydra creates a folder. Returns ``{"multirun", "jobs", "sweep_dir", "hashes"}`` for the
+    caller (``hashes``: the config hash each job of a sweep will carry, None where unknown)."""
     from hydra._internal.utils import get_args_parser
     from hydra.core.global_hydra import GlobalHydra
     from hydra.errors import HydraException
@@ -277,7 +323,7 @@ def precheck(argv) -> dict:
     from .build import check_job_memory
 
     args = get_args_parser().parse_args(argv)
-    info = {"multirun": bool(args.multirun), "jobs": None, "sweep_dir": None}
+    info = {"multirun": bool(args.multirun), "jobs": None, "sweep_dir": None, "hashes": None}
     if (args.help or args.hydra_help or args.cfg or args.info or args.shell_completion
             or getattr(args, "experimental_rerun", None) or args.config_path):
         return info
@@ -293,10 +339,17 @@ def precheck(argv) -> dict:
                 raw_dir = OmegaConf.to_container(sweep_cfg.hydra.sweep, resolve=False).get("dir")
                 if isinstance(raw_dir, str) and "${" not in raw_dir:
                     info["sweep_dir"] = raw_dir
+                hashes = []
                 for job in (jobs or [])[:PRECHECK_MAX_JOBS]:
                     cfg = h.compose_config(config_name, job, run_mode=RunMode.RUN,
                                            with_log_configuration=False)
                     _check_keys(job_config(cfg))  # range errors: the job's own error.json
+                    try:  # the identity each job will carry (jobs.JobIdentity.config_hash)
+                        hashes.append(config_hash(config_container(cfg)))
+                    except Exception:  # noqa: BLE001 -- an interpolation that does not resolve
+                        hashes.append(None)
+                if jobs is not None:
+                    info["hashes"] = hashes + [None] * (len(jobs) - len(hashes))
             else:
                 cfg = h.compose_config(config_name, overrides, run_mode=RunMode.RUN,
                                        with_log_configuration=False)
@@ -313,13 +366,48 @@ def precheck(argv) -> dict:
     return info
 
 
-def _terminate_children(signum, frame):  # pragma: no cover -- exercised by hand
-    """SIGTERM to a sweep: stop joblib's worker processes too, then exit like SIGTERM would."""
-    with contextlib.suppress(Exception):
-        from joblib.externals.loky import get_reusable_executor
+def _interrupted(signum, frame):
+    """SIGTERM: one "interrupted" line in the log (and on the console), joblib's worker
+    processes stopped too, then exit 128 + signum; a job being run writes its error.json."""
+    name = signal.Signals(signum).name
+    log.error("interrupted by %s (pid %d)", name, os.getpid())
+    if _SWEEP.get("multirun"):
+        with contextlib.suppress(Exception):
+            from joblib.externals.loky import get_reusable_executor
 
-        get_reusable_executor().shutdown(wait=False, kill_workers=True)
-    raise SystemExit(128 + signum)
+            get_reusable_executor().shutdown(wait=False, kill_workers=True)
+    raise Interrupted(128 + signum, f"interrupted by {name}")
+
+
+def _stopped(e: BaseException) -> str | None:
+    """One line for what stops a run or sweep outside a job's own handling, or None (a bug:
+    its traceback is shown)."""
+    if isinstance(e, OSError):
+        what = {errno.ENOSPC: "the disk is full", errno.EDQUOT: "the disk quota is exceeded",
+                errno.EROFS: "the file system is read-only",
+                errno.EACCES: "permission denied", errno.EPERM: "permission denied"}.get(e.errno)
+        where = f": {e.filename}" if getattr(e, "filename", None) else ""
+        detail = e.strerror or str(e)
+        return f"{what or detail}{where} ({type(e).__name__}: {detail})" if what else \
+            f"{type(e).__name__}: {detail}{where}"
+    names = {c.__name__ for c in type(e).__mro__}
+    if names & {"TerminatedWorkerError", "BrokenProcessPool", "BrokenExecutor"}:
+        first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+        return (f"a worker process of the launcher died ({type(e).__name__}: {first}); the same "
+                "command with resume=true (and the same hydra.sweep.dir) runs the jobs it stopped")
+    return None
+
+
+def _finish(info: dict, why: str | None = None, code: int = 1):
+    """End a run or sweep that was stopped: the sweep's summary, then the reason in one line."""
+    if info["multirun"] and not _SWEEP.get("summarised"):
+        root = _SWEEP.get("dir") or info.get("sweep_dir")
+        if root:
+            line, _ = sweep_summary(root, os.environ.get("TORCHFIELD_SWEEP_TOKEN"))
+            print(f"torchfield: {line}", file=sys.stderr)
+    if why is None:
+        raise SystemExit(code)
+    raise SystemExit(f"torchfield: {why}")
 
 
 def main():
@@ -329,21 +417,37 @@ def main():
         sys.exit(f"torchfield: no config.yaml in {conf}; set TORCHFIELD_CONFIG_DIR to the conf/ folder "
                  "of a torchfield checkout")
     info = precheck(sys.argv[1:])
-    if not info["multirun"]:
-        _app()
-        return
-    os.environ.setdefault("TORCHFIELD_SWEEP_TOKEN", secrets.token_hex(8))
+    _SWEEP.clear()
+    _SWEEP["multirun"] = info["multirun"]
+    if info["multirun"]:
+        os.environ.setdefault("TORCHFIELD_SWEEP_TOKEN", secrets.token_hex(8))
+        if info.get("jobs") is not None:
+            _SWEEP["jobs"], _SWEEP["hashes"] = info["jobs"], info.get("hashes")
     with contextlib.suppress(ValueError):  # not the main thread
-        signal.signal(signal.SIGTERM, _terminate_children)
+        signal.signal(signal.SIGTERM, _interrupted)
+    # Errors outside a job (Hydra writing .hydra/, a launcher) reach this function instead of
+    # Hydra's traceback printer: they are reported in one line below.
+    os.environ.setdefault("HYDRA_FULL_ERROR", "1")
     lock = contextlib.nullcontext()
-    if info["sweep_dir"]:
+    if info["multirun"] and info["sweep_dir"]:
         lock = folder_lock(Path(info["sweep_dir"]), what="sweep folder")
     try:
         with lock:
             _app()
     except FolderBusy as e:
         sys.exit(f"torchfield: {e}; wait for that sweep to end, or choose another hydra.sweep.dir")
-    if _SWEEP.get("n_failed"):
+    except Interrupted as e:
+        _finish(info, None, e.code)
+    except (HydraException, OmegaConfBaseException) as e:  # what Hydra itself refuses (--cfg ...)
+        sys.exit(f"torchfield: {_short(e, sys.argv[1:])}")
+    except Exception as e:  # classified by _stopped; a bug is re-raised
+        why = _stopped(e)
+        if why is None:
+            raise
+        if info["multirun"] and info["sweep_dir"] and not _SWEEP.get("dir") and isinstance(e, OSError):
+            why = f"the sweep folder {info['sweep_dir']} cannot be used: {why}"
+        _finish(info, why)
+    if info["multirun"] and _SWEEP.get("n_failed"):
         sys.exit(f"torchfield: {_SWEEP['n_failed']} job(s) of the sweep failed (each logged above); "
                  f"`torchfield-collect {_SWEEP.get('dir')}` gives every job's status")
 

@@ -7,14 +7,20 @@ Files of a reconstruction job (``outdir``):
 - ``result.npz``: x_true, x_hat, x_exact (when computed), positions, accessible, t, y_obs,
   edges, weights, the scalars T, rate, lam, sigma and the run id -- enough to rebuild the
   network and the observer and recompute every number in metrics.json;
-- ``metrics.json``: written once the numbers are known (before any figure): its presence
-  means the job finished; it carries the identity and lists the files of the run;
+- ``estimate.nc`` (salinity fields): the true, estimated and posterior-std salinity on the
+  robots' lat/lon as CF-1.8 NetCDF, with the run's identity as global attributes;
+- ``metrics.json``: written once the numbers are known (before any figure), again once the
+  figure is drawn; it carries the identity, lists the files of the run and says whether a
+  figure was asked for (``plot``); the job is finished when everything it was asked to
+  write is there (:func:`torchfield.app.jobs.folder_status`): a job stopped while drawing
+  its figure is unfinished, and a resume runs it again;
 - ``field.png``: actual, estimated and |error| contour plots (the paper's figure). A figure
   that fails is logged as a warning and recorded in metrics.json (``plot_error``); the job
   still counts as finished.
 
-A job that fails writes ``error.json`` (identity, type, message, traceback) instead, which is
-how ``torchfield-collect`` tells a failed job from one still running or killed.
+A job that fails, or is stopped by SIGTERM, writes ``error.json`` (identity, type, message,
+traceback) instead, which is how ``torchfield-collect`` tells a failed job from one still
+running or killed. Where even that cannot be written (a full disk), the failure is logged.
 """
 
 from __future__ import annotations
@@ -46,12 +52,23 @@ from .build import (
     reference_memory,
 )
 from .config import AppConfig, Figure, Method, Mode
-from .jobs import JobIdentity, folder_lock, move_aside
+from .jobs import JobIdentity, clean_stray_temporaries, folder_lock, move_aside
 
-__all__ = ["config_container", "error_metrics", "observability_job", "reconstruction_job", "run_job",
-           "start_job", "write_failure"]
+__all__ = ["Interrupted", "config_container", "error_metrics", "observability_job",
+           "reconstruction_job", "run_job", "start_job", "write_failure"]
 
 log = logging.getLogger("torchfield.app")
+
+
+class Interrupted(SystemExit):
+    """The process was told to stop (SIGTERM): exit status ``code``, ``message`` for error.json."""
+
+    def __init__(self, code: int, message: str):
+        super().__init__(code)
+        self.message = message
+
+    def __str__(self) -> str:
+        return self.message
 
 
 def error_metrics(x_true: np.ndarray, x_hat: np.ndarray, x_exact: np.ndarray | None = None) -> dict:
@@ -187,7 +204,7 @@ def reconstruction_job(conf: AppConfig, outdir, ident: JobIdentity | None = None
               "sigma": np.float64(conf.noise.sigma), "run_id": np.array(run_id)}
     if x_exact_np is not None:
         arrays["x_exact"] = x_exact_np
-    post, std = {}, None
+    post, std, p_out = {}, None, None
     if conf.posterior or conf.noise.sigma > 0:
         # SPEC §7: with noise, every robot's estimate gets its posterior std (and field.png a
         # fourth panel); beyond the matrix forms from the low-rank route, with its stated
@@ -206,6 +223,11 @@ def reconstruction_job(conf: AppConfig, outdir, ident: JobIdentity | None = None
             post = {"posterior_std_mean": float(std.mean()), "posterior_std_max": float(std.max()),
                     "posterior_std_error": std_err, "posterior_coverage_95": float(inside.mean())}
     write_npz(outdir / "result.npz", **arrays)
+    files = ["result.npz"]
+    if conf.field.kind.name == "salinity":  # CF-1.8 NetCDF, for xarray, ncview and Panoply
+        tf.write_netcdf(outdir / "estimate.nc", rec, obs, posterior=p_out if std is not None else None,
+                        field=truth, attrs=ident.record() if ident else None)
+        files.append("estimate.nc")
 
     metrics = {
         "status": "finished",
@@ -244,7 +266,8 @@ def reconstruction_job(conf: AppConfig, outdir, ident: JobIdentity | None = None
         "torchfield": tf.__version__,
         "seed": conf.seed,
         "units": truth.units,
-        "files": ["result.npz"],
+        "files": files,
+        "plot": bool(conf.plot),  # a figure is asked for: finished once it is drawn (or failed)
         "figure": None,
         "plot_error": None,
     }
@@ -255,6 +278,8 @@ def reconstruction_job(conf: AppConfig, outdir, ident: JobIdentity | None = None
     if conf.plot:
         figure, plot_error = _plot(conf, net, obs, truth, method, x_true_np, x_hat_np, outdir, std)
         metrics.update(figure=figure, plot_error=plot_error)
+        if figure:
+            metrics["files"] = [*metrics["files"], figure]
         metrics["wall_seconds"] = time.perf_counter() - t_start
         write_json(outdir / "metrics.json", metrics)
     dist = metrics["dist_to_exact"]
@@ -310,6 +335,10 @@ def start_job(outdir, ident: JobIdentity, container: dict | None = None) -> Path
     and write ``run.json``. Returns where the earlier outputs went (None: there were none)."""
     outdir = Path(outdir)
     outdir.mkdir(parents=True, exist_ok=True)
+    stray = clean_stray_temporaries(outdir)  # a writer killed mid-write (kill -9) left these
+    if stray:
+        log.info("removed %d temporary file(s) an earlier run left unfinished: %s", len(stray),
+                 ", ".join(stray))
     moved = move_aside(outdir)
     if moved is not None:
         log.info("moved the outputs of an earlier run into %s", moved)
@@ -338,14 +367,22 @@ def run_job(conf: AppConfig, outdir, ident: JobIdentity | None = None, *, prepar
         if conf.mode is Mode.observability:
             return observability_job(conf, outdir, ident)
         return reconstruction_job(conf, outdir, ident)
-    except Exception as e:
+    except (Exception, Interrupted) as e:
         write_failure(outdir, e, ident)
         raise
 
 
-def write_failure(outdir, e: BaseException, ident: JobIdentity | None = None):
+def write_failure(outdir, e: BaseException, ident: JobIdentity | None = None) -> bool:
+    """Write ``error.json`` for ``e``; False (and a log line) where it cannot be written: the
+    job's own error is what the caller reports, not that one."""
     message = e.args[0] if isinstance(e, KeyError) and e.args else str(e)
-    write_json(Path(outdir) / "error.json", {
-        "status": "failed", **(ident.record() if ident else {}), "type": type(e).__name__,
-        "message": str(message), "traceback": traceback.format_exception(type(e), e, e.__traceback__)})
+    try:
+        write_json(Path(outdir) / "error.json", {
+            "status": "failed", **(ident.record() if ident else {}), "type": type(e).__name__,
+            "message": str(message),
+            "traceback": traceback.format_exception(type(e), e, e.__traceback__)})
+        return True
+    except OSError as w:
+        log.error("error.json not written in %s: %s", outdir, w.strerror or w)
+        return False
 

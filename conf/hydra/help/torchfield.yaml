@@ -20,7 +20,7 @@ footer: |
     python -m torchfield noise=gaussian lam=gcv solver=auto posterior=true   # lam from the data, std
     python -m torchfield sensors=placed sensors.criterion=aopt                # sensors by design
     python -m torchfield noise=gaussian noise.sigma=0.05 seed=4
-    python -m torchfield field=salinity prior=consensus   # Atlantic salinity at 25 m
+    python -m torchfield field=salinity                   # Atlantic salinity at 25 m (consensus prior)
     python -m torchfield experiment=paper_chain           # a named run (conf/experiment/)
     python -m torchfield --cfg job                        # print the composed config
 

@@ -43,6 +43,19 @@ the unchosen candidates is found; a swap is made when it improves the criterion 
 an exact dense evaluation), and passes repeat until a whole pass makes no swap. The result
 is a local optimum under single exchanges.
 
+Certificates (``bound=``): every result carries ``bound`` and ``gap = |bound - value|`` from the
+convex relaxation of :mod:`torchfield.placement.relaxation` (Joshi & Boyd 2009), rigorous
+whenever its solver stops; ``method="relaxation"`` rounds the relaxed weights to the k largest.
+Constraints (``cost``/``budget``, ``min_distance``, ``regions``) are validated and checked for
+feasibility before any search (:mod:`torchfield.placement.constraints`); the greedy adds only
+robots after which they can still be met, and the swaps keep them. ``sigma``/``prior_std``
+place by the Bayesian criteria of SPEC §7 (``lam = sigma^2 h / prior_std^2``).
+``restarts="auto"`` (default) runs 10 random restarts of the swap search for N <= 64.
+
+On grids and chains with N >= 200 the greedy's products with V are fast transforms (two small
+Kronecker factors; a DCT), so a step costs ``O(N^2 r)`` (the Woodbury update of Y) rather than
+``O(N^2 r^2)``, and K's factor comes from a thin SVD of the (N, M+1) sample matrix.
+
 Baselines (``method=``): ``"first"`` (the paper's labels ``0..k-1``; with ``candidates``,
 the lowest labels among them), ``"random"`` (uniform, seeded), ``"spread"``: chains and
 rings evenly along the labels (every ``N/k``-th robot, centred); every other network a
@@ -61,10 +74,10 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
-from .dct import dct_basis
-from .networks import Network
-from .normal.kernel import sampled_kernel
-from .observability import gramian_diagonal
+from ..dct import dct_basis
+from ..networks import Network
+from ..normal.kernel import sampled_kernel
+from ..observability import gramian_diagonal
 
 __all__ = ["CRITERIA", "METHODS", "Placement", "place_sensors", "placement_criterion"]
 
@@ -73,8 +86,8 @@ _F64 = torch.float64
 #: The criteria of SPEC §8 and whether larger is better.
 CRITERIA = {"dopt": True, "aopt": False, "eopt": True, "trace": True}
 
-#: Selection methods: the greedy and three baselines.
-METHODS = ("greedy", "first", "random", "spread")
+#: Selection methods: the greedy, the rounded convex relaxation and three baselines.
+METHODS = ("greedy", "relaxation", "first", "random", "spread")
 
 # Elements of a (chunk, N, N) or (N, chunk * r) temporary held at once.
 _CHUNK_ELEMENTS = 1 << 22
@@ -105,6 +118,19 @@ class Placement:
         the greedy.
     lam, T, rate : the problem's Tikhonov weight, horizon (s) and sample rate (Hz).
     network : the network's name.
+    bound : the certificate (same units as ``value``; SPEC §8): for dopt an upper bound on the
+        best ``log det`` over every admissible k-set, for aopt a lower bound on the best trace
+        of the inverse, for eopt an upper bound on the best ``lambda_min``, for trace the best
+        trace; from the convex relaxation (:mod:`torchfield.placement.relaxation`), rigorous
+        whenever its solver stops. ``nan`` where not computed, with the reason in
+        ``info["bound_reason"]``.
+    gap : ``|bound - value|`` (``nan`` without a bound): how far ``value`` can at most be from the
+        best k-set. Zero only where the relaxation is tight; a positive gap does not mean the
+        placement is not optimal.
+    info : ``starts`` (value reached by each swap search), ``relaxation`` (the
+        :class:`~torchfield.placement.Relaxation`), ``relaxed`` (its value), ``bound_seconds``,
+        ``bound_iterations``, ``bound_converged``, ``bound_reason``, ``bayesian`` (sigma,
+        prior_std, ``s2 = sigma^2 h``), ``constraints`` (those applied).
     """
 
     accessible: torch.Tensor
@@ -124,6 +150,8 @@ class Placement:
     T: float = 50.0
     rate: float = 10.0
     network: str = ""
+    bound: float = math.nan
+    gap: float = math.nan
     info: dict = field(default_factory=dict)
 
     @property
@@ -237,18 +265,85 @@ def _modal_bases(nets: list[Network]) -> tuple[torch.Tensor, torch.Tensor]:
     return torch.stack(lams), torch.stack(Vs)
 
 
-class _Model:
-    """One topology: ``V`` (N, N), time kernel ``K`` (N, N) and its factor ``Z`` (N, r)."""
+#: Above this many robots, products with V on chains and grids use their fast transforms.
+_FAST_V_MIN = 200
 
-    def __init__(self, lam: torch.Tensor, V: torch.Tensor, K: torch.Tensor, rank_rtol: float):
+
+class _Model:
+    """One topology: ``V`` (N, N), time kernel ``K`` (N, N) and its factor ``Z`` (N, r).
+
+    ``apply_V(X)`` / ``apply_VT(X)`` give ``V X`` / ``V^T X`` for X (N, c): on unweighted grids
+    (``V = U_{l2} kron U_{l1}``, SPEC §4) two small dense factors, ``O(N (l1 + l2) c)``; on
+    unweighted chains the DCT-III / DCT-II (``torchfield.dct``), ``O(N log N c)``; otherwise a
+    dense product, ``O(N^2 c)``. The fast forms are used above :data:`_FAST_V_MIN` robots.
+    """
+
+    def __init__(self, lam: torch.Tensor, V: torch.Tensor, K: torch.Tensor, rank_rtol: float,
+                 net: Network | None = None, M: int | None = None, h: float | None = None):
         self.n = V.shape[0]
         self.lam, self.V, self.K = lam, V, K
-        e, U = torch.linalg.eigh(K)
+        self._set_structure(net)
+        if M is not None and self.n >= _FAST_V_MIN:
+            # K = F F^T with F[n, m] = w_m^(1/2) exp(-lam_n t_m) (N x (M+1)): a thin SVD of F
+            # gives K's eigenpairs (U, s^2) in O(N M^2) instead of eigh's O(N^3)
+            from ..sampling import trapezoid_weights
+
+            t = torch.arange(M + 1, dtype=_F64) * h
+            F = torch.exp(-lam[:, None] * t[None, :]) * trapezoid_weights(M, h, _F64, None).sqrt()
+            U, sv, _ = torch.linalg.svd(F, full_matrices=False)
+            e = (sv**2).flip(0)
+            U = U.flip(1)
+            # the eigenvalues F's SVD cannot see (rank <= M + 1) are dropped too
+            missing = max(self.n - e.numel(), 0)
+        else:
+            e, U = torch.linalg.eigh(K)
+            missing = 0
         keep = e > rank_rtol * e[-1]
         self.Z = U[:, keep] * e[keep].sqrt()
         self.r = int(keep.sum())
         dropped = e[~keep]
         self.truncation = float(dropped.abs().max()) if dropped.numel() else 0.0
+        if missing:
+            self.truncation = max(self.truncation, float(rank_rtol * e[-1]))
+
+    def _set_structure(self, net):
+        self.structure = None
+        if net is None or net.is_weighted or self.n < _FAST_V_MIN:
+            return
+        if net.kind == "grid":
+            l1, l2 = net.shape
+            self.structure = ("grid", dct_basis(l2), dct_basis(l1))
+        elif net.kind == "chain":
+            self.structure = ("chain",)
+
+    def apply_V(self, X: torch.Tensor, transpose: bool = False) -> torch.Tensor:
+        """``V X`` (or ``V^T X``) for X (N, c): (N, c) float64."""
+        st = self.structure
+        if st is None:
+            return (self.V.T if transpose else self.V) @ X
+        if st[0] == "chain":
+            from ..dct import dct, idct
+
+            return dct(X, dim=0) if transpose else idct(X, dim=0)
+        U2, U1 = st[1], st[2]
+        if transpose:
+            U2, U1 = U2.T, U1.T
+        l2, l1, c = U2.shape[0], U1.shape[0], X.shape[1]
+        Y = (U2 @ X.reshape(l2, l1 * c)).reshape(l2, l1, c)
+        return torch.matmul(U1, Y).reshape(l2 * l1, c)
+
+    def apply_VT(self, X: torch.Tensor) -> torch.Tensor:
+        return self.apply_V(X, transpose=True)
+
+    def apply_V2(self, X: torch.Tensor) -> torch.Tensor:
+        """``(V o V) X`` (elementwise square of V): fast on grids (a Kronecker product of squares)."""
+        st = self.structure
+        if st is None or st[0] != "grid":
+            return (self.V ** 2) @ X
+        U2, U1 = st[1] ** 2, st[2] ** 2
+        l2, l1, c = U2.shape[0], U1.shape[0], X.shape[1]
+        Y = (U2 @ X.reshape(l2, l1 * c)).reshape(l2, l1, c)
+        return torch.matmul(U1, Y).reshape(l2 * l1, c)
 
     # ---------------------------------------------------------------- exact evaluation
     def gram(self, S) -> torch.Tensor:
@@ -265,6 +360,17 @@ class _Model:
         for s in range(0, sets.shape[0], chunk):
             VS = self.V[sets[s:s + chunk]]  # (b, k, N)
             A = (VS.transpose(1, 2) @ VS) * self.K + eye
+            if n >= _FAST_V_MIN and criterion in ("dopt", "aopt"):
+                # a Cholesky factorisation: ~N^3/3 flops against eigvalsh's ~4 N^3
+                R, info = torch.linalg.cholesky_ex(0.5 * (A + A.transpose(1, 2)))
+                if bool((info != 0).any()):
+                    raise FloatingPointError("G_S + lam I is not positive definite to rounding; "
+                                             "increase lam")
+                if criterion == "dopt":
+                    out[s:s + chunk] = 2.0 * R.diagonal(dim1=1, dim2=2).log().sum(-1)
+                else:
+                    out[s:s + chunk] = torch.cholesky_inverse(R).diagonal(dim1=1, dim2=2).sum(-1)
+                continue
             out[s:s + chunk] = _spectrum_value(torch.linalg.eigvalsh(A), criterion)
         return out
 
@@ -350,7 +456,7 @@ def _inverse(A: torch.Tensor) -> torch.Tensor:
 
 # ============================================================================ the greedy
 def _greedy_lowrank(model: _Model, k: int, lam: float, criterion: str, cand: list[int],
-                    fixed: list[int], lazy: bool, refresh: int):
+                    fixed: list[int], lazy: bool, refresh: int, cons=None):
     """Greedy for dopt / aopt on the low-rank factors. Returns (order, history, evaluations)."""
     n = model.n
     Y = torch.eye(n, dtype=_F64) / lam
@@ -372,8 +478,8 @@ def _greedy_lowrank(model: _Model, k: int, lam: float, criterion: str, cand: lis
             Y = _inverse(model.gram(S) + lam * torch.eye(n, dtype=_F64))
         if criterion == "dopt":
             run = run + gain_of[j]
-        else:
-            run = run - gain_of[j]
+        else:  # tr Y is more accurate than n / lam minus the gains (exact after a refresh)
+            run = float(Y.diagonal().sum())
         history.append(run)
 
     gain_of: dict[int, float] = {}
@@ -410,7 +516,7 @@ def _greedy_lowrank(model: _Model, k: int, lam: float, criterion: str, cand: lis
     for step in range(k - len(fixed)):
         g, _ = model.gains(Y, remaining, criterion)
         evaluations += len(remaining)
-        best = int(torch.argmax(g))  # first maximum: lowest label among exact ties
+        best = _pick(g, remaining, S, cons)  # first maximum: lowest label among exact ties
         j = remaining.pop(best)
         gain_of[j] = float(g[best])
         _, kept = model.gains(Y, [j], criterion, keep=True)
@@ -418,8 +524,30 @@ def _greedy_lowrank(model: _Model, k: int, lam: float, criterion: str, cand: lis
     return S, history, evaluations
 
 
+def _argbest(g: torch.Tensor) -> int:
+    """Index of the largest entry; among entries within ``1e-12`` (relative) of it, the first
+    (lowest label), so that exact ties broken by rounding pick the same robot on every path."""
+    top = float(g.max())
+    tol = 1e-12 * max(1.0, abs(top))
+    return int(torch.nonzero(g >= top - tol)[0, 0])
+
+
+def _pick(g: torch.Tensor, cand: list[int], S: list[int], cons) -> int:
+    """The best entry of ``g`` (over ``cand``) whose robot keeps the constraints satisfiable."""
+    if cons is None or not cons.active:
+        return _argbest(g)
+    g = g.clone()
+    while True:
+        if not bool(torch.isfinite(g).any()):
+            raise FloatingPointError("no admissible robot left: the constraints cannot be met")
+        q = _argbest(g)
+        if cons.admissible(S, cand[q]):
+            return q
+        g[q] = -math.inf
+
+
 def _greedy_incremental(model: _Model, k: int, lam: float, criterion: str, cand: list[int],
-                        fixed: list[int]):
+                        fixed: list[int], cons=None):
     """Exact greedy for dopt / aopt keeping every candidate's r x r gain matrix up to date.
 
     ``M_i = Z_i^T Y Z_i`` (and for aopt ``Q_i = Z_i^T Y^2 Z_i``) for all candidates; adding
@@ -431,9 +559,21 @@ def _greedy_incremental(model: _Model, k: int, lam: float, criterion: str, cand:
     n, r = model.n, model.r
     Z, V = model.Z, model.V
     idx = torch.as_tensor(cand, dtype=torch.long)
-    Vc = V[idx]  # (n_c, N)
+    every = len(cand) == n
+    fast = n >= _FAST_V_MIN  # fused in-place updates (rounding-level differences only)
+    if model.structure is None:
+        Vc = V[idx]  # (n_c, N)
+
+        def rows(X):  # V_c X
+            return Vc @ X
+    else:
+        def rows(X):
+            Y = model.apply_V(X)
+            return Y if every else Y[idx]
     zz = (Z[:, :, None] * Z[:, None, :]).reshape(n, r * r)
-    Mm = ((Vc**2) @ zz).reshape(-1, r, r) / lam  # Z_i^T Z_i / lam
+    V2 = model.apply_V2(zz)
+    Mm = (V2 if every else V2[idx]).reshape(-1, r, r) / lam  # Z_i^T Z_i / lam
+    del V2
     Q = Mm / lam if criterion == "aopt" else None
     Y = torch.eye(n, dtype=_F64) / lam
     eye = torch.eye(r, dtype=_F64)
@@ -450,7 +590,8 @@ def _greedy_incremental(model: _Model, k: int, lam: float, criterion: str, cand:
                  else torch.cholesky_solve(Q[q], R).diagonal().sum())
         else:
             H = eye + Mm
-            R, info = torch.linalg.cholesky_ex(0.5 * (H + H.transpose(1, 2)))
+            # (at large N the lower triangle alone: cholesky reads only that)
+            R, info = torch.linalg.cholesky_ex(H if fast else 0.5 * (H + H.transpose(1, 2)))
             if bool((info[alive] != 0).any()):
                 raise FloatingPointError("lost positive definiteness in a rank update; increase lam")
             if criterion == "dopt":
@@ -459,7 +600,7 @@ def _greedy_incremental(model: _Model, k: int, lam: float, criterion: str, cand:
                 gains = torch.cholesky_solve(Q, R).diagonal(dim1=1, dim2=2).sum(-1)
             gains = gains.masked_fill(~alive, -math.inf)
             evaluations += int(alive.sum())
-            q = int(torch.argmax(gains))  # first maximum: lowest label among exact ties
+            q = _pick(gains, cand, S, cons)  # first maximum: lowest label among exact ties
             g, R = gains[q], R[q]
         j = cand[q]
         alive[q] = False
@@ -476,16 +617,34 @@ def _greedy_incremental(model: _Model, k: int, lam: float, criterion: str, cand:
         if step == k - 1:  # aopt: only the running value is still needed
             history.append(float(_woodbury_add(Y, P, Rx).diagonal().sum()))
             break
-        C = (Vc @ (Z[:, :, None] * P[:, None, :]).reshape(n, r * r)).reshape(-1, r, r)  # Z_i^T P
-        X = torch.cholesky_solve(C.transpose(1, 2), Rx)  # H^-1 C_i^T
-        if criterion == "aopt":
-            YP = Y @ P
-            E = (Vc @ (Z[:, :, None] * YP[:, None, :]).reshape(n, r * r)).reshape(-1, r, r)
-            EX = E @ X
-            Q = Q - EX - EX.transpose(1, 2) + X.transpose(1, 2) @ (P.T @ P) @ X
-        Mm = Mm - C @ X
-        Mm = 0.5 * (Mm + Mm.transpose(1, 2))
-        Y = _woodbury_add(Y, P, Rx)
+        # every candidate's M_i <- M_i - C_i H^-1 C_i^T with C_i = Z_i^T P (one (n_c, N) x
+        # (N, r^2) product), and Y <- Y - P H^-1 P^T
+        if fast:
+            # the same with Pt = P Rx^-T (H = Rx Rx^T): M_i <- M_i - Ct_i Ct_i^T, Ct_i = Z_i^T Pt,
+            # fused and in place; Y is re-symmetrised every 16 steps (an N^2 pass)
+            Pt = torch.linalg.solve_triangular(Rx, P.T, upper=False).T  # (N, r)
+            Ct = rows((Z[:, :, None] * Pt[:, None, :]).reshape(n, r * r)).reshape(-1, r, r)
+            if criterion == "aopt":
+                YPt = Y @ Pt
+                Et = rows((Z[:, :, None] * YPt[:, None, :]).reshape(n, r * r)).reshape(-1, r, r)
+                EC = Et @ Ct.transpose(1, 2)
+                Q = Q - EC - EC.transpose(1, 2) + Ct @ (Pt.T @ Pt) @ Ct.transpose(1, 2)
+            Mm.baddbmm_(Ct, Ct.transpose(1, 2), alpha=-1.0)
+            Y.addmm_(Pt, Pt.T, alpha=-1.0)
+            if (step + 1) % 16 == 0:
+                Y = 0.5 * (Y + Y.T)
+                Mm = 0.5 * (Mm + Mm.transpose(1, 2))
+        else:
+            C = rows((Z[:, :, None] * P[:, None, :]).reshape(n, r * r)).reshape(-1, r, r)  # Z_i^T P
+            X = torch.cholesky_solve(C.transpose(1, 2), Rx)  # H^-1 C_i^T
+            if criterion == "aopt":
+                YP = Y @ P
+                E = rows((Z[:, :, None] * YP[:, None, :]).reshape(n, r * r)).reshape(-1, r, r)
+                EX = E @ X
+                Q = Q - EX - EX.transpose(1, 2) + X.transpose(1, 2) @ (P.T @ P) @ X
+            Mm = Mm - C @ X
+            Mm = 0.5 * (Mm + Mm.transpose(1, 2))
+            Y = _woodbury_add(Y, P, Rx)
         if criterion == "aopt":  # tr Y is more accurate than n / lam minus the gains
             run = float(Y.diagonal().sum())
         if step >= len(fixed):
@@ -507,6 +666,8 @@ def _eopt_scores(model: _Model, base: torch.Tensor, idx: list[int]) -> torch.Ten
 
 def _eopt_pick(model: _Model, base: torch.Tensor, idx: list[int], lam: float):
     """Best candidate for eopt: largest lambda_min; near-ties broken by the D-optimal gain."""
+    if not idx:
+        raise FloatingPointError("no admissible robot left: the constraints cannot be met")
     scores = _eopt_scores(model, base, idx)
     top = float(scores.max())
     norm = float(torch.linalg.eigvalsh(base)[-1]) + float(model.K.diagonal().max())
@@ -520,7 +681,7 @@ def _eopt_pick(model: _Model, base: torch.Tensor, idx: list[int], lam: float):
     return j, float(scores[idx.index(j)])
 
 
-def _greedy_eopt(model: _Model, k: int, lam: float, cand: list[int], fixed: list[int]):
+def _greedy_eopt(model: _Model, k: int, lam: float, cand: list[int], fixed: list[int], cons=None):
     n = model.n
     S = list(fixed)
     free = [c for c in cand if c not in set(fixed)]
@@ -528,7 +689,8 @@ def _greedy_eopt(model: _Model, k: int, lam: float, cand: list[int], fixed: list
     history, evaluations = [], 0
     for _ in range(k - len(fixed)):
         base = (model.gram(S) if S else torch.zeros(n, n, dtype=_F64)) + eye
-        j, s = _eopt_pick(model, base, free, lam)
+        pool = free if cons is None or not cons.active else [c for c in free if cons.admissible(S, c)]
+        j, s = _eopt_pick(model, base, pool, lam)
         evaluations += len(free)
         free.remove(j)
         S.append(j)
@@ -556,7 +718,7 @@ def _swap_values(model: _Model, S: list[int], i: int, others: list[int], criteri
 
 
 def _swap_refine(model: _Model, S: list[int], cand: list[int], fixed: list[int], criterion: str,
-                 lam: float, max_passes: int):
+                 lam: float, max_passes: int, cons=None):
     """Exchange passes until no single swap improves. Returns (S, value, swaps, passes)."""
     maximise = CRITERIA[criterion]
     S = list(S)
@@ -574,6 +736,11 @@ def _swap_refine(model: _Model, S: list[int], cand: list[int], fixed: list[int],
             others = [c for c in cand if c not in inside]
             if not others:
                 return S, value, swaps, passes
+            if cons is not None and cons.active:
+                ok = cons.swap_mask(S, i, others)
+                others = [c for c, o in zip(others, ok.tolist()) if o]
+                if not others:
+                    continue
             vals = _swap_values(model, S, i, others, criterion, lam)
             b = int(torch.argmax(vals) if maximise else torch.argmin(vals))
             tol = 1e-12 * max(1.0, abs(value))
@@ -632,20 +799,83 @@ def _spread(net: Network, k: int, cand: list[int], fixed: list[int], iters: int 
 
 
 # ============================================================================ public API
+#: Problems up to this many robots run on one intra-op thread: their products are tiny, and on
+#: a loaded machine thread hand-offs cost more than they save (measured 15x on grid(4x4)).
+_ONE_THREAD_N = 256
+
+
+def _one_thread_for_small(fn):
+    import functools
+
+    @functools.wraps(fn)
+    def wrapper(net, *args, **kwargs):
+        first = net[0] if isinstance(net, (list, tuple)) and net else net
+        small = isinstance(first, Network) and first.n <= _ONE_THREAD_N
+        before = torch.get_num_threads()
+        if not small or before == 1:
+            return fn(net, *args, **kwargs)
+        torch.set_num_threads(1)
+        try:
+            return fn(net, *args, **kwargs)
+        finally:
+            torch.set_num_threads(before)
+
+    return wrapper
+
+
+def _check_bayes(sigma, prior_std, lam, criterion: str, h: float):
+    """``(lam, s2)``: with ``sigma`` the Bayesian weight ``lam = sigma^2 h / prior_std^2`` (SPEC §7)
+    and the noise variance per unit weight ``s2 = sigma^2 h``; without it ``(lam or 1e-6, None)``."""
+    if sigma is None:
+        return (1e-6 if lam is None else lam), None
+    if criterion == "trace":
+        raise ValueError("sigma= applies to the sampled-Gramian criteria 'dopt', 'aopt', 'eopt'; "
+                         "'trace' (the continuous Gramian) has no noise model")
+    if lam is not None:
+        raise ValueError("give either lam or sigma (with prior_std), not both: with noise the "
+                         "weight is lam = sigma^2 h / prior_std^2 (SPEC §7)")
+    sigma = _check_positive(sigma, "noise level sigma")
+    prior_std = _check_positive(prior_std, "prior standard deviation prior_std")
+    s2 = sigma**2 * h
+    return s2 / prior_std**2, s2
+
+
+def _bayes_value(v, criterion: str, s2, n: int):
+    """Criterion of ``G/s2 + I/prior_std^2`` from that of ``G + lam I`` (same set, SPEC §7)."""
+    if s2 is None:
+        return v
+    if criterion == "dopt":
+        return v - n * math.log(s2)
+    if criterion == "aopt":
+        return v * s2
+    return v / s2
+
+
+@_one_thread_for_small
 def placement_criterion(net: Network, accessible, criterion: str = "dopt", T: float = 50.0,
-                        rate: float = 10.0, lam: float = 1e-6) -> torch.Tensor:
+                        rate: float = 10.0, lam: float | None = None, sigma: float | None = None,
+                        prior_std: float = 1.0) -> torch.Tensor:
     """The criterion of SPEC §8 on one set (k,) or a batch of sets (B, k) of accessible robots.
 
     Exact and dense (float64, the untruncated time kernel): ``log det(G_S + lam I)``,
     ``tr (G_S + lam I)^-1`` (1/s), ``lambda_min(G_S + lam I)`` (s) with the sampled Gramian of
-    SPEC §3, or ``tr W_O(S)`` (s), the continuous Gramian of SPEC §4. Returns a 0-d tensor
-    for one set, (B,) for a batch. ``O(B N^3)``: moderate N.
+    SPEC §3, or ``tr W_O(S)`` (s), the continuous Gramian of SPEC §4. ``lam`` defaults to 1e-6.
+    With ``sigma`` (noise std per sample, field units) the Bayesian forms of SPEC §7 with prior
+    std ``prior_std``: ``log det(G_S / s2 + I / prior_std^2)``, the total posterior variance
+    ``tr (G_S / s2 + I / prior_std^2)^-1`` (field units squared), ``lambda_min`` of it;
+    ``s2 = sigma^2 / rate``. Returns a 0-d tensor for one set, (B,) for a batch.
+    ``O(B N^3)`` time, ``~4 N^2`` float64 memory, checked before anything is built
+    (:class:`~torchfield.memory.MemoryLimitError` with the byte estimate).
     """
     if not isinstance(net, Network):
         raise TypeError(f"net must be a torchfield Network, got {type(net).__name__}")
     criterion = _check_criterion(criterion)
     T, rate = _check_positive(T, "horizon T (s)"), _check_positive(rate, "sample rate (Hz)")
+    lam, s2 = _check_bayes(sigma, prior_std, lam, criterion, 1.0 / rate)
     lam = _check_lam(lam, criterion)
+    from ..memory import check_placement_memory
+
+    check_placement_memory([net], criterion, candidates=())  # before V and K
     t = torch.as_tensor(accessible)
     single = t.dim() == 1
     sets = t.reshape(1, -1) if single else t
@@ -662,7 +892,8 @@ def placement_criterion(net: Network, accessible, criterion: str = "dopt", T: fl
         K = sampled_kernel(lamv[0], lamv[0], M, h)
         model = object.__new__(_Model)
         model.n, model.lam, model.V, model.K = net.n, lamv[0], V[0], K
-        out = model.values(sets, criterion, lam)
+        model.structure = None
+        out = _bayes_value(model.values(sets, criterion, lam), criterion, s2, net.n)
     return out[0] if single else out
 
 
@@ -672,12 +903,21 @@ def _check_criterion(criterion) -> str:
     return criterion
 
 
+#: ``bound="auto"`` computes the relaxation bound up to these N (dopt/aopt, eopt).
+_AUTO_BOUND_N = {"dopt": 1000, "aopt": 1000, "eopt": 400}
+#: ``restarts="auto"``: this many random restarts of the swap search up to :data:`_AUTO_RESTART_N`.
+_AUTO_RESTARTS, _AUTO_RESTART_N = 10, 64
+
+
+@_one_thread_for_small
 def place_sensors(net, k: int, criterion: str = "dopt", T: float = 50.0, rate: float = 10.0,
-                  lam: float = 1e-6, method: str = "greedy", refine: str | None = "auto",
+                  lam: float | None = None, method: str = "greedy", refine: str | None = "auto",
                   candidates=None, fixed=None, seed: int | None = None, lazy: bool | None = None,
-                  max_passes: int = 50, restarts: int = 0, rank_rtol: float = 1e-15,
-                  refresh: int = 0):
-    """Choose ``k`` accessible robots that optimise ``criterion`` (SPEC §8).
+                  max_passes: int = 50, restarts="auto", rank_rtol: float = 1e-15,
+                  refresh: int = 0, bound="auto", bound_options: dict | None = None,
+                  sigma: float | None = None, prior_std: float = 1.0, cost=None, budget=None,
+                  min_distance=None, distance: str = "euclidean", regions=None):
+    """Choose ``k`` accessible robots that optimise ``criterion`` (SPEC §8), with a certificate.
 
     Parameters
     ----------
@@ -687,24 +927,41 @@ def place_sensors(net, k: int, criterion: str = "dopt", T: float = 50.0, rate: f
     criterion : ``"dopt"`` (default), ``"aopt"``, ``"eopt"`` (sampled Gramian G of SPEC §3) or
         ``"trace"`` (continuous W_O of SPEC §4). See the module docstring.
     T, rate : horizon (s) and sample rate (Hz): samples ``t_m = m / rate``, ``m = 0..round(T rate)``.
-    lam : Tikhonov weight (>= 0, finite; > 0 for dopt and aopt).
-    method : ``"greedy"`` (default), or a baseline ``"first"``, ``"random"``, ``"spread"``.
+    lam : Tikhonov weight (>= 0, finite; > 0 for dopt and aopt); default 1e-6, or with ``sigma``
+        the Bayesian ``sigma^2 h / prior_std^2`` (then ``lam`` must not be given).
+    method : ``"greedy"`` (default), ``"relaxation"`` (the relaxed weights rounded to the k
+        largest, Joshi & Boyd 2009), or a baseline ``"first"``, ``"random"``, ``"spread"``.
     refine : ``"swap"`` (exchange passes to a local optimum), ``None``, or ``"auto"`` (default):
-        swap after the greedy, nothing after a baseline. ``trace`` is never refined (top-k is
-        already optimal).
+        swap after the greedy and the relaxation, nothing after a baseline. ``trace`` is never
+        refined without constraints (top-k is already optimal).
     candidates : robots that may be chosen (default: all); ``fixed``: robots that are always
         read (must be candidates; counted in k).
-    seed : seed of ``method="random"`` (default: drawn from torch's global generator).
+    seed : seed of ``method="random"`` and of the restarts (default: drawn / 0).
     lazy : lazy greedy (a priority queue of stale gains) instead of the default, which keeps
         every gain current by rank-r updates. Exact for dopt (submodular); for aopt a heuristic.
-        Not used by eopt and trace.
+        Not used by eopt and trace, nor with constraints.
     max_passes : most exchange passes of the swap refinement.
-    restarts : with swap refinement, also run it from this many random sets (seeded by
-        ``seed``, default 0) and keep the best local optimum (``info["starts"]``: the value
-        each start reached, the greedy's first).
+    restarts : with swap refinement, also run it from this many random (feasible) sets, seeded
+        by ``seed``, and keep the best local optimum (``info["starts"]``: the value each start
+        reached, the first search's first). ``"auto"`` (default): 10 for N <= 64, else 0.
     rank_rtol : eigenvalues of the time kernel K below ``rank_rtol * max`` are dropped.
     refresh : recompute ``(G_S + lam I)^-1`` exactly every ``refresh`` greedy steps (0: never;
         the Woodbury updates are kept symmetric, and ``value`` is exact regardless).
+    bound : compute the certificate (``Placement.bound``, ``.gap``) from the convex relaxation:
+        ``True``, ``False``, or ``"auto"`` (default: for N <= 1000 for dopt/aopt, N <= 400 for
+        eopt; ``trace`` always). ``bound_options``: ``max_iter`` (200), ``tol`` (1e-6),
+        ``time_limit`` (300 s with ``bound=True``, 60 s with ``"auto"``) of the relaxation
+        solver; the bound is rigorous however it stops.
+    sigma, prior_std : noise standard deviation per sample and prior standard deviation of the
+        field (both in field units): place by the Bayesian criteria of SPEC §7 on the posterior
+        precision ``G_S / (sigma^2 h) + I / prior_std^2`` (``h = 1/rate``): ``value`` and
+        ``bound`` are then ``log det`` of it (dopt), the total posterior variance (aopt, field
+        units squared) or its smallest eigenvalue (eopt).
+    cost, budget : cost per robot (N,), >= 0, and the most the chosen set may cost (fixed
+        included; without ``cost`` each robot costs 1).
+    min_distance, distance : every two chosen robots at least this far apart, Euclidean in the
+        unit square (``distance="euclidean"``) or in graph hops (``"hops"``).
+    regions : ``[(robots, count), ...]``, disjoint; exactly ``count`` chosen in each.
 
     Returns
     -------
@@ -713,19 +970,29 @@ def place_sensors(net, k: int, criterion: str = "dopt", T: float = 50.0, rate: f
     Raises
     ------
     TypeError / ValueError naming the argument for bad input (k, candidates, fixed,
-    criterion, method, refine, lam, T, rate).
+    criterion, method, refine, lam, T, rate, sigma, the constraints);
+    :class:`~torchfield.placement.InfeasibleConstraintError` (a ValueError) when no k-set meets
+    a constraint, before any search; :class:`~torchfield.memory.MemoryLimitError` when the
+    dense model cannot fit.
     """
+    from .constraints import Constraints
+    from .relaxation import _poly_from, _relax
+
     nets, batched = _check_networks(net)
     n = nets[0].n
     criterion = _check_criterion(criterion)
     if not isinstance(method, str) or method not in METHODS:
         raise ValueError(f"unknown method {method!r}; choose from {list(METHODS)}")
+    if method == "relaxation" and criterion == "trace":
+        raise ValueError("method='relaxation' needs a sampled-Gramian criterion ('dopt', 'aopt', "
+                         "'eopt'); 'trace' is modular and its greedy top-k is already optimal")
     if refine not in (None, "swap", "auto"):
         raise ValueError(f"unknown refine {refine!r}; choose from 'swap', None or 'auto'")
     T, rate = _check_positive(T, "horizon T (s)"), _check_positive(rate, "sample rate (Hz)")
+    lam, s2 = _check_bayes(sigma, prior_std, lam, criterion, 1.0 / rate)
     lam = _check_lam(lam, criterion)
     k = _check_k(k, n)
-    from .memory import check_placement_memory
+    from ..memory import check_placement_memory
 
     check_placement_memory(nets, criterion, candidates)  # before the candidate list and V, K
     cand = list(range(n)) if candidates is None else _index_list(candidates, n, "candidates")
@@ -743,15 +1010,35 @@ def place_sensors(net, k: int, criterion: str = "dopt", T: float = 50.0, rate: f
         raise ValueError(f"max_passes must be an integer >= 0, got {max_passes!r}")
     if not (isinstance(rank_rtol, float) and 0 <= rank_rtol < 1e-6):
         raise ValueError(f"rank_rtol must be a float in [0, 1e-6), got {rank_rtol!r}")
+    if restarts == "auto":
+        restarts = _AUTO_RESTARTS if n <= _AUTO_RESTART_N else 0
     if isinstance(restarts, bool) or not isinstance(restarts, int) or restarts < 0:
-        raise ValueError(f"restarts must be an integer >= 0, got {restarts!r}")
+        raise ValueError(f"restarts must be an integer >= 0 or 'auto', got {restarts!r}")
     if isinstance(refresh, bool) or not isinstance(refresh, int) or refresh < 0:
         raise ValueError(f"refresh must be an integer >= 0, got {refresh!r}")
+    if bound not in (True, False, "auto"):
+        raise ValueError(f"bound must be True, False or 'auto', got {bound!r}")
+    bopts = {"max_iter": 200, "tol": 1e-6, "time_limit": 300.0 if bound is True else 60.0}
+    if bound_options:
+        unknown = sorted(set(bound_options) - set(bopts))
+        if unknown:
+            raise ValueError(f"unknown bound_options {unknown}; choose from {sorted(bopts)}")
+        bopts.update(bound_options)
+    cand = sorted(cand)
+    # constraints: validated and checked for feasibility on every network before any search
+    cons_all = [Constraints(nt, k, cand, fixed, cost=cost, budget=budget, min_distance=min_distance,
+                            distance=distance, regions=regions) for nt in nets]
+    constrained = cons_all[0].active
     if lazy is None:
         lazy = False
-    cand = sorted(cand)
-    do_swap = (refine == "swap" or (refine == "auto" and method == "greedy")) and criterion != "trace"
+    if lazy and constrained:
+        raise ValueError("lazy=True is not available with constraints (cost/budget, min_distance, "
+                         "regions); use the default greedy")
+    do_swap = (refine == "swap" or (refine == "auto" and method in ("greedy", "relaxation"))) and (
+        criterion != "trace" or constrained)
     refine_name = "swap" if do_swap else None
+    want_bound = bound is True or (bound == "auto" and (criterion == "trace"
+                                                        or n <= _AUTO_BOUND_N[criterion]))
 
     t0 = time.perf_counter()
     M, h = _samples(T, rate)
@@ -764,62 +1051,146 @@ def place_sensors(net, k: int, criterion: str = "dopt", T: float = 50.0, rate: f
         gen.manual_seed(int(seed) if seed is not None else int(torch.randint(0, 2**62, (1,))))
     results = []
     for g, nt in enumerate(nets):
-        model = _Model(lamv[g], V[g], K[g], rank_rtol) if need_model else None
+        cons = cons_all[g]
+        model = _Model(lamv[g], V[g], K[g], rank_rtol, nt, M, h) if need_model else None
+        poly = _poly_from(n, k, cand, fixed, cons.regions, cons.cost, cons.budget)
         history, evaluations = [], 0
+        rel, bound_reason, tb = None, "", 0.0
+        if need_model and (want_bound or method == "relaxation"):
+            tb0 = time.perf_counter()
+            rel = _relax(model, criterion, lam, poly, **bopts)
+            tb = time.perf_counter() - tb0
+        free = [c for c in cand if c not in set(fixed)]
         if method == "greedy" and criterion == "trace":
             d = gramian_diagonal(nt, T)
-            free = torch.as_tensor([c for c in cand if c not in set(fixed)], dtype=torch.long)
-            top = free[torch.argsort(-d[free], stable=True)[: k - len(fixed)]].tolist()
-            order = list(fixed) + top
+            if constrained:
+                order = _admissible_greedy(cons, fixed, sorted(free, key=lambda c: (-float(d[c]), c)))
+                top = order[len(fixed):]
+            else:
+                fr = torch.as_tensor(free, dtype=torch.long)
+                top = fr[torch.argsort(-d[fr], stable=True)[: k - len(fixed)]].tolist()
+                order = list(fixed) + top
             base = float(d[torch.as_tensor(fixed, dtype=torch.long)].sum()) if fixed else 0.0
             history = (base + d[torch.as_tensor(top, dtype=torch.long)].cumsum(0)).tolist()
             evaluations = len(free)
         elif method == "greedy" and criterion == "eopt":
-            order, history, evaluations = _greedy_eopt(model, k, lam, cand, fixed)
+            order, history, evaluations = _greedy_eopt(model, k, lam, cand, fixed, cons)
         elif method == "greedy" and not lazy and not refresh:
-            order, history, evaluations = _greedy_incremental(model, k, lam, criterion, cand, fixed)
+            order, history, evaluations = _greedy_incremental(model, k, lam, criterion, cand, fixed,
+                                                              cons)
         elif method == "greedy":
             order, history, evaluations = _greedy_lowrank(model, k, lam, criterion, cand, fixed,
-                                                          lazy, refresh)
+                                                          lazy, refresh, cons)
+        elif method == "relaxation":
+            zf = rel.z[torch.as_tensor(free, dtype=torch.long)] if free else torch.zeros(0)
+            by_z = [free[q] for q in torch.argsort(-zf, stable=True).tolist()]
+            order = (_admissible_greedy(cons, fixed, by_z) if constrained
+                     else list(fixed) + by_z[: k - len(fixed)])
         elif method == "first":
-            order = list(fixed) + [c for c in cand if c not in set(fixed)][: k - len(fixed)]
+            order = list(fixed) + free[: k - len(fixed)]
         elif method == "random":
-            free = [c for c in cand if c not in set(fixed)]
             pick = torch.randperm(len(free), generator=gen)[: k - len(fixed)].tolist()
             order = list(fixed) + [free[p] for p in pick]
         else:
             order = _spread(nt, k, cand, fixed)
+        if constrained and not cons.satisfied(order):
+            # a baseline that breaks a constraint: its robots in its order while admissible
+            order = _admissible_greedy(cons, fixed, list(order) + free)
         swaps = passes = 0
         starts = []
-        if do_swap:
+
+        def evaluate(S, nt=nt, model=model):
+            if criterion == "trace":
+                return float(gramian_diagonal(nt, T)[torch.as_tensor(S)].sum())
+            return float(model.values(torch.as_tensor([S]), criterion, lam)[0])
+
+        if do_swap and criterion != "trace":
             new, value, swaps, passes = _swap_refine(model, order, cand, fixed, criterion, lam,
-                                                     max_passes)
+                                                     max_passes, cons)
             order = new
             starts.append(value)
             if restarts:
                 rgen = torch.Generator().manual_seed(0 if seed is None else int(seed))
-                free = [c for c in cand if c not in set(fixed)]
                 better = max if CRITERIA[criterion] else min
                 for _ in range(restarts):
-                    pick = torch.randperm(len(free), generator=rgen)[: k - len(fixed)].tolist()
-                    o2, v2, s2, p2 = _swap_refine(model, list(fixed) + [free[p] for p in pick], cand,
-                                                  fixed, criterion, lam, max_passes)
+                    if rel is not None and _certified(rel.bound, value, criterion):
+                        break  # the bound proves the current set optimal
+                    perm = torch.randperm(len(free), generator=rgen).tolist()
+                    start = (cons.complete(list(fixed), [free[p] for p in perm]) if constrained
+                             else list(fixed) + [free[p] for p in perm[: k - len(fixed)]])
+                    if start is None:
+                        continue
+                    o2, v2, s2_, p2 = _swap_refine(model, start, cand, fixed, criterion, lam,
+                                                   max_passes, cons)
                     starts.append(v2)
-                    swaps, passes = swaps + s2, passes + p2
+                    swaps, passes = swaps + s2_, passes + p2
                     if better(v2, value) == v2 and v2 != value:
                         order, value = o2, v2
-        elif criterion == "trace":
-            value = float(gramian_diagonal(nt, T)[torch.as_tensor(order)].sum())
         else:
-            value = float(model.values(torch.as_tensor([order]), criterion, lam)[0])
+            value = evaluate(order)
+        # ---------------------------------------------------------------- the certificate
+        if criterion == "trace":
+            d = gramian_diagonal(nt, T)
+            bval = poly.lin_max(d) * (1 + 1e-12) if want_bound else math.nan
+            bound_reason = "" if want_bound else "not requested (bound=False)"
+        elif rel is not None and want_bound:
+            bval = rel.bound
+        else:
+            bval = math.nan
+            bound_reason = ("not requested (bound=False)" if bound is False else
+                            f"not computed by default above N = {_AUTO_BOUND_N[criterion]} "
+                            f"(each relaxation iteration costs ~{1.3 * n**3 / 1e9:.0f} GFLOP); "
+                            "pass bound=True")
+        if want_bound and cons.conflict is not None:
+            bound_reason = ("the bound relaxes min_distance (dropped from the relaxation), so it "
+                            "may be loose")
+        value_b = _bayes_value(value, criterion, s2, n)
+        bval_b = _bayes_value(bval, criterion, s2, n) if math.isfinite(bval) else bval
+        gap = abs(bval_b - value_b) if math.isfinite(bval_b) else math.nan
+        hist = torch.as_tensor(history, dtype=_F64)
+        if s2 is not None and criterion != "trace":
+            hist = torch.as_tensor([_bayes_value(v, criterion, s2, n) for v in history], dtype=_F64)
+        info = {"starts": [_bayes_value(v, criterion, s2, n) for v in starts]} if starts else {}
+        if rel is not None:
+            info["relaxation"] = rel
+            info["relaxed"] = _bayes_value(rel.relaxed, criterion, s2, n)
+            info["bound_seconds"] = tb
+            info["bound_iterations"] = rel.iterations
+            info["bound_converged"] = rel.converged
+        if bound_reason:
+            info["bound_reason"] = bound_reason
+        if s2 is not None:
+            info["bayesian"] = {"sigma": float(sigma), "prior_std": float(prior_std), "s2": s2}
+        if constrained:
+            info["constraints"] = cons.names()
         acc = torch.sort(torch.as_tensor(order, dtype=torch.long)).values
         t1 = time.perf_counter()
         results.append(Placement(
-            accessible=acc, value=value, criterion=criterion, method=method, refine=refine_name,
-            order=torch.as_tensor(order, dtype=torch.long),
-            history=torch.as_tensor(history, dtype=_F64), seconds=t1 - t0, swaps=swaps,
-            passes=passes, evaluations=evaluations, rank=model.r if model else 0,
+            accessible=acc, value=value_b, criterion=criterion, method=method, refine=refine_name,
+            order=torch.as_tensor(order, dtype=torch.long), history=hist, seconds=t1 - t0,
+            swaps=swaps, passes=passes, evaluations=evaluations, rank=model.r if model else 0,
             truncation=model.truncation if model else 0.0, lam=lam, T=T, rate=rate,
-            network=nt.name, info={"starts": starts} if starts else {}))
+            network=nt.name, bound=bval_b, gap=gap, info=info))
         t0 = t1
     return results if batched else results[0]
+
+
+def _admissible_greedy(cons, fixed: list[int], order: list[int]) -> list[int]:
+    """``fixed``, then the robots of ``order`` in turn while each keeps the constraints
+    satisfiable (so the set always completes: the feasibility check found a completion)."""
+    S = list(fixed)
+    for j in order:
+        if len(S) == cons.k:
+            break
+        if j not in S and cons.admissible(S, j):
+            S.append(j)
+    if len(S) < cons.k:
+        S = cons.complete(S) or cons.complete(list(fixed))
+    return S
+
+
+def _certified(bound: float, value: float, criterion: str) -> bool:
+    """The bound shows ``value`` optimal (to 1e-9 relative)."""
+    if not math.isfinite(bound):
+        return False
+    return abs(bound - value) <= 1e-9 * max(1.0, abs(value))

@@ -1,0 +1,375 @@
+"""Results in the formats oceanographers open: an xarray Dataset and CF-1.8 NetCDF.
+
+:func:`to_xarray` lays a reconstruction out on the dimensions ``field`` (one entry per
+reconstructed field of a batch) and ``robot``: the true values (when known), the estimate,
+the posterior standard deviation (when a :class:`~torchfield.Posterior` is given) and a flag
+for the accessible robots, with the robots' positions as coordinates. A field read from a
+gridded file (:func:`torchfield.salinity`, :func:`torchfield.open_netcdf`) also gives every
+robot its latitude and longitude: the unit square maps onto the box spanned by the first and
+last cell centres (SPEC §6).
+
+:func:`write_netcdf` writes that Dataset as CF-1.8 NetCDF-4, which xarray, ncview and Panoply
+read. Both need the ``ocean`` extra (``pip install torchfield[ocean]``).
+
+Practical salinity is written with the CF units ``"1"`` and the standard name
+``sea_water_practical_salinity`` (the CF way to write "psu"); other fields keep their units.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import json
+import math
+import os
+import secrets
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import TYPE_CHECKING, Any, Literal
+
+import numpy as np
+import torch
+
+if TYPE_CHECKING:  # pragma: no cover
+    import xarray
+
+    from .fields import GriddedField
+    from .networks import Network
+    from .observer import Observer
+    from .posterior import Posterior
+    from .solvers import Reconstruction
+
+    ArrayLike = torch.Tensor | np.ndarray | Sequence[float]
+
+__all__ = ["to_xarray", "write_netcdf"]
+
+_PAPER = ("R. K. Ramachandran and S. Berman, The Effect of Communication Topology on Scalar Field "
+          "Estimation by Networked Robotic Swarms")
+_PSU = ("psu", "pss-78", "pss78", "practical salinity units")
+
+
+def _xarray() -> Any:
+    try:
+        import xarray
+    except ImportError as e:  # the ``ocean`` extra is optional
+        raise ImportError("to_xarray and write_netcdf need xarray and a netCDF engine (netCDF4 or "
+                          "h5netcdf): pip install torchfield[ocean]") from e
+    return xarray
+
+
+def _numpy(t: Any, what: str) -> np.ndarray:
+    if isinstance(t, torch.Tensor):
+        t = t.detach().cpu()
+        if t.is_complex():
+            raise TypeError(f"{what} must be real, got a complex tensor")
+        return t.double().numpy()
+    a = np.asarray(t, dtype=np.float64)
+    return a
+
+
+def _fields(a: np.ndarray, n: int, what: str) -> np.ndarray:
+    """``a`` as (B, N): (N,) is one field."""
+    if a.ndim == 1:
+        a = a[None]
+    if a.ndim != 2 or a.shape[-1] != n:
+        raise ValueError(f"{what} must have shape (N,) or (B, N) with N = {n} robots, got {a.shape}")
+    return a
+
+
+def _network_and_accessible(network: Any, accessible: Any) -> tuple[Network, Any, Observer | None]:
+    from .networks import Network
+    from .observer import Observer
+
+    obs = None
+    if isinstance(network, Observer):
+        obs = network
+        if obs.batched:
+            raise ValueError("to_xarray writes one network; the observer holds a batch of "
+                             f"{obs.G} topologies: export each one with its own Observer")
+        network = obs.network
+        if accessible is None:
+            accessible = obs.accessible
+    if not isinstance(network, Network):
+        raise TypeError(f"network must be a torchfield Network or Observer, got {type(network).__name__}")
+    return network, accessible, obs
+
+
+def _is_psu(units: str) -> bool:
+    return units.strip().lower() in _PSU
+
+
+def _attr(v: object) -> Any:
+    """A value NetCDF can store as an attribute, or None to leave it out."""
+    if v is None:
+        return None
+    if isinstance(v, bool):
+        return int(v)
+    if isinstance(v, (int, float, np.integer, np.floating)):
+        return v.item() if isinstance(v, np.generic) else v
+    if isinstance(v, str):
+        return v
+    if isinstance(v, torch.Tensor) and v.numel() == 1:
+        return v.item()
+    try:
+        return json.dumps(v, default=str)
+    except (TypeError, ValueError):
+        return str(v)
+
+
+def _truth_and_geography(field: Any, network: Network, land: str) -> tuple[Any, str, Any, dict]:
+    """``(truth (B, N) or None, units, extent or None, meta)`` from what ``field`` is."""
+    from .fields import GriddedField
+
+    if field is None:
+        return None, "", None, {}
+    if isinstance(field, GriddedField):
+        return field.at(network.positions, land=land), field.units, field.extent, dict(field.meta)
+    if hasattr(field, "values") and not isinstance(field, (np.ndarray, torch.Tensor)):
+        # Any object with the true values at the robots and, optionally, units/extent/meta.
+        extent = getattr(field, "extent", None)
+        return (field.values, str(getattr(field, "units", "") or ""),
+                None if extent is None else tuple(float(e) for e in extent),
+                dict(getattr(field, "meta", None) or {}))
+    return field, "", None, {}
+
+
+def to_xarray(result: Reconstruction | Posterior | ArrayLike, network: Network | Observer,
+              posterior: Posterior | None = None, field: GriddedField | ArrayLike | Any = None, *,
+              accessible: ArrayLike | None = None, units: str | None = None,
+              name: str | None = None, land: str = "error",
+              attrs: Mapping[str, Any] | None = None) -> xarray.Dataset:
+    """A reconstruction as an :class:`xarray.Dataset` on the dimensions ``(field, robot)``.
+
+    Parameters
+    ----------
+    result : :class:`~torchfield.Reconstruction` (its ``x0``, ``lam``, ``lam_rule`` and route
+        are used), a :class:`~torchfield.Posterior` (its mean), or the estimate itself,
+        shape (N,) or (B, N).
+    network : the :class:`~torchfield.Network`, or the :class:`~torchfield.Observer` that
+        read it (which also gives the accessible robots, T and the sampling rate).
+    posterior : a :class:`~torchfield.Posterior` of the same fields: adds its ``std``.
+    field : the true field: a :class:`~torchfield.GriddedField` (sampled at the robots; adds
+        latitude and longitude, its units and its provenance), an object with ``values`` at
+        the robots and optional ``units``, ``extent`` (lon_min, lon_max, lat_min, lat_max)
+        and ``meta``, or the true values, shape (N,) or (B, N).
+    accessible : indices of the read robots (default: the observer's).
+    units : units of the values (default: the field's; ``"psu"`` becomes CF's ``"1"``).
+    name : prefix of the variable names (default ``"salinity"`` for psu, else ``"value"``).
+    land : how a :class:`~torchfield.GriddedField` is sampled (``"error"`` or ``"nearest"``).
+    attrs : global attributes to add, e.g. the run's identity (run id, overrides, config hash).
+
+    Returns
+    -------
+    xarray.Dataset with the variables ``{name}_estimate``, ``{name}_true`` and ``{name}_std``
+    (field, robot) (the last two when known), ``accessible`` (robot), ``lam`` and ``sigma``
+    (field) when known; the coordinates ``robot``, ``field``, ``x``, ``y`` (unit square) and,
+    for a geographic field, ``lat``/``lon`` (robot) and a scalar ``depth``.
+
+    Raises
+    ------
+    ImportError without xarray; TypeError / ValueError on inputs of the wrong kind or shape.
+
+    Examples
+    --------
+    >>> import torchfield as tf
+    >>> net = tf.grid(4)
+    >>> obs = tf.Observer(net, net.first(5), T=5.0, rate=10.0)
+    >>> x0 = tf.gaussian_field(net.positions)
+    >>> rec = tf.reconstruct(obs, obs.observe(x0), lam=1e-6)
+    >>> from torchfield.export import to_xarray
+    >>> ds = to_xarray(rec, obs, field=x0)
+    >>> dict(ds.sizes)
+    {'field': 1, 'robot': 16}
+    >>> int(ds["accessible"].sum())
+    5
+    """
+    xr = _xarray()
+    from .posterior import Posterior
+    from .solvers import Reconstruction
+
+    net, accessible, obs = _network_and_accessible(network, accessible)
+    n = net.n
+    lam: Any = None
+    rule: str | None = None
+    route: str | None = None
+    raw: Any
+    if isinstance(result, Reconstruction):
+        raw, lam, rule, route = result.x0, result.lam, result.lam_rule, result.route
+    elif isinstance(result, Posterior):
+        raw, lam, rule = result.mean, result.lam, result.rule
+    else:
+        raw = result
+    est = _fields(_numpy(raw, "the estimate"), n, "the estimate")
+    B = est.shape[0]
+    truth, f_units, extent, meta = _truth_and_geography(field, net, land)
+    if truth is not None:
+        truth = _fields(_numpy(truth, "the true field"), n, "the true field")
+        if truth.shape[0] not in (1, B):
+            raise ValueError(f"the true field holds {truth.shape[0]} fields, the estimate {B}")
+        truth = np.broadcast_to(truth, est.shape)
+    units = f_units if units is None else str(units)
+    psu = _is_psu(units)
+    name = ("salinity" if psu else "value") if name is None else str(name)
+    cf_units = "1" if psu else units
+
+    def var(data: np.ndarray, what: str, long_name: str,
+            standard_name: str | None = None) -> tuple[str, tuple]:
+        a = {"long_name": long_name}
+        if cf_units:
+            a["units"] = cf_units
+        if psu:
+            a["standard_name"] = ("sea_water_practical_salinity" if standard_name is None
+                                  else f"sea_water_practical_salinity {standard_name}")
+            a["comment"] = "practical salinity (PSS-78), often written psu"
+        return (f"{name}_{what}", (("field", "robot"), data, a))
+
+    quantity = "sea water practical salinity" if psu else (name if name != "value" else "field value")
+    data = dict([var(est, "estimate", f"estimated {quantity} at t = 0")])
+    if truth is not None:
+        data.update([var(np.array(truth), "true", f"true {quantity} at t = 0")])
+    sigma = None
+    if posterior is not None:
+        if not isinstance(posterior, Posterior):
+            raise TypeError(f"posterior must be a torchfield Posterior, got {type(posterior).__name__}")
+        std = _numpy(posterior.std, "the posterior std")
+        if std.ndim == 1:
+            std = std[None]
+        std = np.broadcast_to(_fields(std, n, "the posterior std"), est.shape)
+        data.update([var(np.array(std), "std", f"posterior standard deviation of the estimated {quantity}",
+                         "standard_error")])
+        sigma = posterior.sigma
+        if lam is None:
+            lam, rule = posterior.lam, posterior.rule
+    flag = np.zeros(n, dtype=np.int8)
+    if accessible is not None:
+        idx = np.asarray(torch.as_tensor(accessible).reshape(-1).cpu().numpy(), dtype=np.int64)
+        if idx.size and (idx.min() < 0 or idx.max() >= n):
+            raise ValueError(f"accessible robots must be labels 0..{n - 1}")
+        flag[idx] = 1
+        data["accessible"] = (("robot",), flag, {
+            "long_name": "robot read by the observer (accessible)", "flag_values": np.array([0, 1], np.int8),
+            "flag_meanings": "not_read read"})
+    for key, v, long_name, u in (("lam", lam, "Tikhonov weight lambda", "s"),
+                                 ("sigma", sigma, "noise standard deviation per sample", cf_units)):
+        if v is None:
+            continue
+        a = _numpy(v, key).reshape(-1)
+        if a.size not in (1, B):
+            raise ValueError(f"{key} holds {a.size} values for {B} fields")
+        data[key] = (("field",), np.broadcast_to(a, (B,)).copy(),
+                     {"long_name": long_name, **({"units": u} if u else {})})
+
+    pos = net.positions.detach().cpu().double().numpy()
+    coords: dict = {
+        "robot": ("robot", np.arange(n), {"long_name": "robot label"}),
+        "field": ("field", np.arange(B), {"long_name": "index of the reconstructed field in the batch"}),
+        "x": ("robot", pos[:, 0], {"long_name": "robot position on the unit square, west to east", "units": "1"}),
+        "y": ("robot", pos[:, 1], {"long_name": "robot position on the unit square, south to north", "units": "1"}),
+    }
+    if extent is not None:
+        lon0, lon1, lat0, lat1 = (float(e) for e in extent)
+        coords["lat"] = ("robot", lat0 + pos[:, 1] * (lat1 - lat0),
+                         {"standard_name": "latitude", "long_name": "latitude", "units": "degrees_north"})
+        coords["lon"] = ("robot", lon0 + pos[:, 0] * (lon1 - lon0),
+                         {"standard_name": "longitude", "long_name": "longitude", "units": "degrees_east"})
+        depth = meta.get("depth_m")
+        if isinstance(depth, (int, float)) and math.isfinite(depth):
+            coords["depth"] = ((), float(depth), {"standard_name": "depth", "long_name": "depth",
+                                                  "units": "m", "positive": "down"})
+    ds = xr.Dataset(data, coords=coords)
+
+    from . import __version__
+
+    g: dict = {
+        "Conventions": "CF-1.8",
+        "title": f"torchfield reconstruction of {quantity} on {net.name}",
+        "source": f"torchfield {__version__}",
+        "history": f"{_dt.datetime.now(_dt.timezone.utc).strftime('%Y-%m-%dT%H:%M:%SZ')} "
+                   f"written by torchfield {__version__}",
+        "references": _PAPER,
+        "network": net.name,
+        "N": n,
+        "k": int(flag.sum()),
+    }
+    if obs is not None:
+        g.update(T_s=float(obs.T), rate_hz=float(obs.rate), propagator=obs.propagator_name)
+    if rule:
+        g["lam_rule"] = rule
+    if route:
+        g["route"] = route
+    for k, v in meta.items():
+        g[f"field_{k}"] = v
+    if meta.get("citation"):
+        g["references"] = f"{_PAPER}; data: {meta['citation']}"
+    for k, v in dict(attrs or {}).items():
+        g[str(k)] = v
+    ds.attrs = {k: a for k, v in g.items() if (a := _attr(v)) is not None}
+    return ds
+
+
+def write_netcdf(path: str | os.PathLike[str], result: xarray.Dataset | Reconstruction | Posterior | ArrayLike,
+                 network: Network | Observer | None = None, posterior: Posterior | None = None,
+                 field: GriddedField | ArrayLike | Any = None, **kwargs: Any) -> Path:
+    """Write a reconstruction as CF-1.8 NetCDF-4 at ``path``, atomically; returns the path.
+
+    ``result`` is an :class:`xarray.Dataset` from :func:`to_xarray`, or anything
+    :func:`to_xarray` takes, with ``network``, ``posterior``, ``field`` and its keyword
+    arguments (``accessible``, ``units``, ``name``, ``land``, ``attrs``). A crash leaves the
+    old file or the new one, never a partial file.
+
+    Examples
+    --------
+    >>> import tempfile, pathlib, xarray
+    >>> import torchfield as tf
+    >>> net = tf.grid(4)
+    >>> obs = tf.Observer(net, net.first(5), T=5.0, rate=10.0)
+    >>> field = tf.salinity()
+    >>> x0 = field.at(net.positions)
+    >>> rec = tf.reconstruct(obs, obs.observe(x0), lam=1e-6, prior="consensus")
+    >>> path = pathlib.Path(tempfile.mkdtemp()) / "estimate.nc"
+    >>> from torchfield.export import write_netcdf
+    >>> _ = write_netcdf(path, rec, obs, field=field, attrs={"run_id": "example"})
+    >>> with xarray.open_dataset(path) as ds:
+    ...     print(ds.attrs["Conventions"], ds["lat"].attrs["units"], ds.attrs["run_id"])
+    CF-1.8 degrees_north example
+    """
+    xr = _xarray()
+    data: Any = result
+    if isinstance(data, xr.Dataset):
+        ds = data
+    elif network is None:
+        raise TypeError("write_netcdf needs the network (or the Observer) beside a result; "
+                        "or pass the Dataset from to_xarray")
+    else:
+        ds = to_xarray(data, network, posterior=posterior, field=field, **kwargs)
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    encoding = {}
+    for vname in list(ds.coords) + list(ds.data_vars):
+        if ds[vname].dtype.kind == "f":
+            # CF: coordinates hold no missing values; a data variable declares NaN as its fill
+            # value only where it holds one (e.g. no posterior std for a noise-free field).
+            missing = vname in ds.data_vars and bool(np.isnan(ds[vname].values).any())
+            encoding[vname] = {"_FillValue": np.nan if missing else None}
+    tmp = path.parent / f".{path.name}.{secrets.token_hex(6)}.tmp"
+    try:
+        ds.to_netcdf(tmp, format="NETCDF4", encoding=encoding, engine=_engine())
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+    return path
+
+
+def _engine() -> Literal["netcdf4", "h5netcdf"]:
+    try:
+        import netCDF4  # noqa: F401
+        return "netcdf4"
+    except ImportError:
+        pass
+    try:
+        import h5netcdf  # noqa: F401
+        return "h5netcdf"
+    except ImportError:
+        pass
+    raise ImportError("write_netcdf needs a NetCDF-4 engine: pip install netCDF4 (or h5netcdf)")
