@@ -3,6 +3,8 @@
 
     python scripts/reproduce_paper.py                 # -> outputs/reproduction/ (about 3 min on 2 CPUs)
     python scripts/reproduce_paper.py --out DIR --jobs 2 --no-sweeps
+    python scripts/reproduce_paper.py --structure           # + structural uncertainty (~10 min)
+    python scripts/reproduce_paper.py --structure-only --out DIR   # DIR/structure.md only
 
 Every figure comes out of the ``torchfield`` app itself -- the paper's runs are the named
 experiments in ``conf/experiment/``, composed with Hydra's compose API and run by the same
@@ -23,6 +25,7 @@ from __future__ import annotations
 import argparse
 import math
 import os
+import statistics
 import subprocess
 import sys
 import time
@@ -78,9 +81,24 @@ def main(argv=None):
                     "figures only)")
     ap.add_argument("--no-noise", action="store_true", help="skip the noise study (lam rules, "
                     "posterior; about 90 s)")
+    ap.add_argument("--structure", action="store_true", help="add the structural-uncertainty and "
+                    "degree studies (model mismatch, observability radius vs N, degree-matched "
+                    "networks; about 10 min on 2 CPUs)")
+    ap.add_argument("--structure-only", action="store_true", help="run only the structural-"
+                    "uncertainty and degree studies and write OUT/structure.md")
     a = ap.parse_args(argv)
     out = a.out.resolve()
     out.mkdir(parents=True, exist_ok=True)
+    if a.structure_only:
+        S = structure_study(out)
+        lines = []
+        _structure_section(lines.append, S)
+        _degree_section(lines.append, degree_study(out))
+        _continuum_section(lines.append, continuum_study())
+        path = out / "structure.md"
+        path.write_text("\n".join(lines) + "\n")
+        print(f"[reproduce] wrote {path}")
+        return 0
     t_all = time.perf_counter()
     times, R = {}, {}
 
@@ -108,6 +126,10 @@ def main(argv=None):
     step("placement", lambda: placement_study(out / "placement", a.threads))
     if not a.no_noise:
         step("noise", lambda: noise_study(out / "noise"))
+    if a.structure:
+        step("structure", lambda: structure_study(out / "structure"))
+        step("degree", lambda: degree_study(out / "structure"))
+        step("continuum", continuum_study)
     total = time.perf_counter() - t_all
     report_path = write_report(out, R, times, total)
     print(f"[reproduce] wrote {report_path} in {total:.0f} s")
@@ -146,6 +168,177 @@ def placement_study(outdir: Path, threads: int) -> dict:
     from torchfield.analysis import placement_figure, placement_vs_k_figure
 
     return {"sets": placement_figure(outdir), "vs_k": placement_vs_k_figure(outdir)}
+
+
+def structure_study(outdir: Path, radius_sizes=(9, 16, 25, 49, 100), restarts: int = 24) -> dict:
+    """Structural uncertainty (docs/structure.md): reconstruction with nominal weights when the
+    data came from perturbed ones (chain and grid, N = 100, the paper's k, T, rate, lam and field),
+    and the observability radius of chain and grid vs N (first 30 % read, unit weights)."""
+    import torchfield as tf
+    from torchfield.io import write_json
+    from torchfield.structure import model_mismatch, observability_radius
+
+    outdir.mkdir(parents=True, exist_ok=True)
+    res = {"mismatch": {}, "radius": [], "setup": {"k": 30, "T": 50.0, "rate": 10.0, "lam": 1e-6,
+                                                  "trials": 3, "restarts": restarts}}
+    for net in (tf.chain(100), tf.grid(10)):
+        t0 = time.perf_counter()
+        m = model_mismatch(net, net.first(30), tf.gaussian_field(net.positions), T=50.0, rate=10.0,
+                           lam=1e-6, trials=3, seed=0, perturbations=(0.001, 0.003, 0.01, 0.03, 0.1, 0.3),
+                           cuts=(1, 3))
+        res["mismatch"][net.kind] = {"rows": m.rows, "table": m.table(), "seconds": time.perf_counter() - t0}
+    for n in radius_sizes:
+        for net in (tf.chain(n), tf.grid(round(n ** 0.5))):
+            t0 = time.perf_counter()
+            r = observability_radius(net, net.ratio(0.3), restarts=restarts)
+            res["radius"].append({"network": net.name, "kind": net.kind, "n": net.n,
+                                  "k": int(net.ratio(0.3).numel()), "radius": r.radius,
+                                  "found": r.kind, "lower_bound": r.lower_bound,
+                                  "mu": r.mu, "seconds": time.perf_counter() - t0})
+    write_json(outdir / "structure.json", res)
+    return res
+
+
+def degree_study(outdir: Path, seeds=(0, 1, 2)) -> dict:
+    """Degree or dimension? Chain- and grid-like networks with the same degrees (or mean degree)
+    but other wiring, N = 100, the paper's k = 30 (first labels), T = 50 s, 10 Hz, lam = 1e-6,
+    the Gaussian field at the robots' positions; exact minimiser x* (direct solve)."""
+    import torchfield as tf
+    from torchfield.io import write_json
+    from torchfield.networks import configuration_model, random_regular, watts_strogatz
+
+    outdir.mkdir(parents=True, exist_ok=True)
+    g10, c100 = tf.grid(10), tf.chain(100)
+    families = {
+        "chain(100)": lambda s: c100,
+        "ring(100)": lambda s: tf.ring(100),
+        "Watts-Strogatz ring p=0.1": lambda s: watts_strogatz(tf.ring(100), 0.1, seed=s),
+        "Watts-Strogatz ring p=0.3": lambda s: watts_strogatz(tf.ring(100), 0.3, seed=s),
+        "grid(10x10)": lambda s: g10,
+        "torus(10x10)": lambda s: tf.torus(10),
+        "configuration, grid degrees": lambda s: configuration_model(g10.degrees, seed=s, positions=g10.positions),
+        "random 4-regular": lambda s: random_regular(100, 4, seed=s, positions=g10.positions),
+        "Watts-Strogatz torus p=0.1": lambda s: watts_strogatz(tf.torus(10), 0.1, seed=s),
+        "Watts-Strogatz torus p=0.3": lambda s: watts_strogatz(tf.torus(10), 0.3, seed=s),
+    }
+    rows = []
+    for name, make in families.items():
+        random = not name.startswith(("chain", "ring", "grid", "torus"))
+        errs, traces, l2s, degs = [], [], [], []
+        for s in seeds if random else seeds[:1]:
+            net = make(s)
+            obs = tf.Observer(net, net.first(30), T=50.0, rate=10.0)
+            x = tf.gaussian_field(net.positions)
+            errs.append(float(tf.reconstruct(obs, obs.observe(x), lam=1e-6).relative_error(x)))
+            traces.append(float(tf.gramian_trace(net, net.first(30), 50.0)))
+            l2s.append(float(net.eigenvalues()[1]))
+            degs.append(float(net.degrees.mean()))
+        rows.append({"network": name, "draws": len(errs), "error": sum(errs) / len(errs),
+                     "error_min": min(errs), "error_max": max(errs), "trace": sum(traces) / len(traces),
+                     "lambda2": sum(l2s) / len(l2s), "mean_degree": sum(degs) / len(degs)})
+    res = {"rows": rows, "seeds": list(seeds)}
+    write_json(outdir / "degree.json", res)
+    return res
+
+
+def _degree_section(w, D: dict):
+    w("## Degree or dimension? (beyond the paper; docs/structure.md)\n")
+    w("Networks with the chain's or the grid's degrees (or mean degree) but other wiring; N = 100, the "
+      "first 30 labels read (robots keep the grid's positions, so the same Gaussian field), T = 50 s, "
+      f"10 Hz, lam = 1e-6, exact x*; random families: mean (min-max) over seeds {D['seeds']}. "
+      "`torchfield.networks.configuration_model`, `random_regular`, `watts_strogatz`.\n")
+    w("| network | mean degree | lambda_2 | tr W_O (s) | error |")
+    w("|---|---|---|---|---|")
+    for r in D["rows"]:
+        spread = f" ({pct(r['error_min'])} - {pct(r['error_max'])})" if r["draws"] > 1 else ""
+        w(f"| {r['network']} | {r['mean_degree']:.2f} | {r['lambda2']:.4f} | {r['trace']:.2f} | "
+          f"{pct(r['error'])}{spread} |")
+    by = {r["network"]: r for r in D["rows"]}
+    low = [r["error"] for r in D["rows"] if r["mean_degree"] < 2.5]
+    rnd4 = [by[k]["error"] for k in ("configuration, grid degrees", "random 4-regular",
+                                     "Watts-Strogatz torus p=0.1", "Watts-Strogatz torus p=0.3")]
+    lat = [by["grid(10x10)"]["error"], by["torus(10x10)"]["error"]]
+    w(f"\nMean degree about 2 (chain, ring, rewired rings): errors {pct(min(low))} to {pct(max(low))}. Mean "
+      f"degree 3.6-4 wired at random: {pct(min(rnd4))} to {pct(max(rnd4))}. The lattices at the same degrees: "
+      f"grid {pct(lat[0])}, torus {pct(lat[1])}. "
+      + ("Both matter: raising the degree with random wiring divides the error by about "
+         f"{statistics.median(low) / statistics.median(rnd4):.1f} (medians), and the lattice wiring at the same "
+         f"degrees divides it by a further {statistics.median(rnd4) / statistics.median(lat):.1f}, although the "
+         "random graphs have the larger lambda_2."
+         if max(rnd4) < min(low) and max(lat) < min(rnd4) else
+         "The ordering is not one of degree alone; see the rows.") + "\n")
+
+
+def continuum_study(a: float = 0.3, taus=(0.05, 0.5), sides=(10, 20, 40, 80, 160)) -> dict:
+    """Lattice Gramian traces against the heat equation's (torchfield.structure.heat_strip_trace):
+    chain(n) / grid(l) reading the strip of the first 30 % at T = tau n^2, trace / n^2."""
+    from torchfield.structure import heat_strip_trace, lattice_strip_trace
+
+    rows = []
+    for tau in taus:
+        h1 = heat_strip_trace(1, a, tau)
+        for n in sides:
+            l2 = lattice_strip_trace(2, n, a, tau)
+            rows.append({"tau": tau, "side": n, "chain": lattice_strip_trace(1, n, a, tau), "heat_1d": h1,
+                         "grid": l2, "heat_2d_truncated": heat_strip_trace(2, a, tau, modes=n)})
+    return {"a": a, "rows": rows}
+
+
+def _continuum_section(w, C: dict):
+    w("## Continuum limit (beyond the paper; docs/structure.md)\n")
+    w(f"Chain(n) and grid(l) as discretised heat equations on [0, 1] and [0, 1]^2 (Neumann), read on the "
+      f"strip of the first a = {C['a']:g} (robots / rows), horizon T = tau n^2, trace / n^2 "
+      "(`torchfield.structure.lattice_strip_trace`) against the Neumann-series trace of the heat equation "
+      "(`heat_strip_trace`). In 1-D the series converges and the lattice converges to it at O(1/n^2). In "
+      "2-D the continuum trace is infinite (it grows like (a / 4 pi) ln l with the modes kept): the "
+      "lattice follows the series truncated at its own l modes, a constant apart.\n")
+    w("| tau | n = l | chain | heat 1-D | chain - heat | grid | heat 2-D (l modes) | grid - series |")
+    w("|---|---|---|---|---|---|---|---|")
+    for r in C["rows"]:
+        w(f"| {r['tau']:g} | {r['side']} | {r['chain']:.6f} | {r['heat_1d']:.6f} | {r['chain'] - r['heat_1d']:+.2e} "
+          f"| {r['grid']:.5f} | {r['heat_2d_truncated']:.5f} | {r['grid'] - r['heat_2d_truncated']:+.5f} |")
+    w("")
+
+
+def _structure_section(w, S: dict):
+    st = S["setup"]
+    w("## Structural uncertainty (beyond the paper; docs/structure.md)\n")
+    w(f"**Model mismatch.** The data come from perturbed link weights (every link by +-p, random "
+      f"signs; or links cut at random), the reconstruction uses the nominal unit weights (N = 100, "
+      f"k = {st['k']}, T = {st['T']:g} s, {st['rate']:g} Hz, lam = {st['lam']:g}, the Gaussian field, "
+      f"noiseless; mean of {st['trials']} draws; `torchfield.structure.model_mismatch`). "
+      "\"first-order\" is x*_nominal + dx*/dw delta, the sensitivity from the Daleckii-Krein "
+      "derivative of the series.\n")
+    for kind, m in S["mismatch"].items():
+        w(f"{kind}:\n")
+        w(m["table"])
+    c = {r["perturbation"]: r for r in S["mismatch"]["chain"]["rows"] if r["cut"] == 0}
+    g = {r["perturbation"]: r for r in S["mismatch"]["grid"]["rows"] if r["cut"] == 0}
+    w(f"At 1 % the grid's error grows from {pct(g[0.01]['baseline'])} to {pct(g[0.01]['error'])} "
+      f"(x{g[0.01]['error'] / g[0.01]['baseline']:.1f}) and the chain's from {pct(c[0.01]['baseline'])} to "
+      f"{pct(c[0.01]['error'])} (x{c[0.01]['error'] / c[0.01]['baseline']:.2f}); at 30 %: grid "
+      f"{pct(g[0.3]['error'])}, chain {pct(c[0.3]['error'])}. The first-order prediction is within "
+      f"{max(abs(r['predicted'] / r['error'] - 1) for r in g.values() if r['perturbation'] <= 0.01) * 100:.1f} % "
+      "(grid) of the measured error up to 1 %; cut links lie outside it.\n")
+    w(f"**Observability radius** (the smallest ||delta||_2 of a weight change on existing links that makes "
+      f"the network unobservable; first 30 % of the robots read; unit weights; {st['restarts']} restarts; "
+      "`torchfield.structure.observability_radius`). `radius` is the best change found (an upper bound, "
+      "verified: its mode is an exact eigenvector of L(w + delta) that the sensors do not see); "
+      "`lower bound` is certified (unstructured distance / norm bound).\n")
+    w("| network | N | k | radius | found by | lower bound | seconds |")
+    w("|---|---|---|---|---|---|---|")
+    for r in S["radius"]:
+        w(f"| {r['network']} | {r['n']} | {r['k']} | {r['radius']:.4f} | {r['found']} | "
+          f"{r['lower_bound']:.2e} | {r['seconds']:.1f} |")
+    chains = [r for r in S["radius"] if r["kind"] == "chain"]
+    if chains and all(abs(r["radius"] - 1.0) < 1e-9 for r in chains):
+        w("\nEvery chain read at one end has radius 1, its weakest link (a Jacobi matrix's eigenvector "
+          "with a zero first entry vanishes, so a link must be cut).\n")
+    grids = [r for r in S["radius"] if r["kind"] == "grid"]
+    if grids:
+        w("Grids: " + ", ".join(f"N = {r['n']}: {r['radius']:.3f} ({r['found']})" for r in grids)
+          + "; 'cut' means no weight change below the cheapest cut (isolating a corner, sqrt(2)) was "
+          "found.\n")
 
 
 def _placement_section(w, P: dict, out: Path):
@@ -294,6 +487,13 @@ def write_report(out: Path, R: dict, times: dict, total: float) -> Path:
 
     if "noise" in R:
         w(R["noise"]["markdown"].strip() + "\n")
+
+    if "structure" in R:
+        _structure_section(w, R["structure"])
+    if "degree" in R:
+        _degree_section(w, R["degree"])
+    if "continuum" in R:
+        _continuum_section(w, R["continuum"])
     w("## Timings\n")
     w("| step | seconds |")
     w("|---|---|")

@@ -409,7 +409,7 @@ def test_unknown_group_option_lists_the_choices():
 
 
 @pytest.mark.parametrize("args, words", [
-    (["network=nosuch"], ["network=nosuch", "chain, grid"]),
+    (["network=nosuch"], ["network=nosuch", "chain, configuration, grid"]),
     (["+lamda=1"], ["lamda: no such key (did you mean lam?)"]),
     pytest.param(["sensors.ratio=1.5"], ["sensors.ratio=1.5"], marks=pytest.mark.slow),
     pytest.param(["T=-1"], ["T=-1"], marks=pytest.mark.slow),
@@ -460,7 +460,7 @@ def test_cli_help_describes_the_app(tmp_path):
     for group in ("network", "field", "sensors", "solver", "propagator", "noise", "experiment"):
         assert f"\n  {group} " in h, group  # a described group line
         assert f"\n{group}: " in h, group  # and its options, as found in conf/
-    assert "network: chain, grid, random_geometric, ring, torus" in h
+    assert "network: chain, configuration, grid, random_geometric, random_regular, ring, torus, watts_strogatz" in h
     for text in ("-m network=chain,grid", "hydra/launcher=joblib", "resume=true", "torchfield-collect",
                  "docs/app.md", "--cfg job"):
         assert text in h, text
@@ -1214,3 +1214,23 @@ def test_what_hydra_itself_refuses_stays_one_line(tmp_path, monkeypatch, capsys)
     code, text = _main(monkeypatch, capsys, ["--cfg", "job", "network=nosuch"])
     assert isinstance(code, str) and code.startswith("torchfield: network=nosuch: no option 'nosuch'")
     assert "Traceback" not in text
+
+
+def test_degree_matched_networks_are_built_from_their_configs():
+    """network=random_regular / configuration / watts_strogatz build the library's graphs with the
+    degrees they promise; bad settings are refused by name."""
+    from torchfield.app.build import build_network
+
+    net = build_network(_conf(["network=random_regular", "network.n=36", "network.degree=3"]).network)
+    assert net.n == 36 and bool((net.degrees == 3).all()) and net.is_connected
+    like = tf.grid(6)
+    net = build_network(_conf(["network=configuration", "network.n=36", "network.like=grid"]).network)
+    assert torch.equal(net.degrees.sort().values, like.degrees.sort().values)
+    net = build_network(_conf(["network=watts_strogatz", "network.n=36", "network.p=0"]).network)
+    assert torch.equal(net.edges, tf.torus(6).edges)  # p = 0: the torus itself
+    for bad, words in ((["network=random_regular", "network.n=9", "network.degree=3"], "n * degree even"),
+                       (["network=configuration", "network.like=ring"], "grid or chain"),
+                       (["network=watts_strogatz", "network.p=2"], "[0, 1]"),
+                       (["network=watts_strogatz", "network.n=30"], "perfect square")):
+        with pytest.raises(Exception, match=re.escape(words)):
+            _conf(bad)

@@ -8,6 +8,7 @@ fails that job with a message saying what is missing rather than the whole app.
 from __future__ import annotations
 
 import importlib
+import math
 from dataclasses import dataclass
 
 import torch
@@ -56,6 +57,16 @@ def build_network(conf: NetworkConf) -> tf.Network:
         return tf.torus(*conf.shape())
     if kind is NetworkKind.random_geometric:
         return tf.random_geometric(conf.n, conf.radius, seed=conf.seed)
+    side = math.isqrt(conf.n)
+    if kind is NetworkKind.random_regular:  # robots where a chain of n would stand
+        return tf.random_regular(conf.n, conf.degree, seed=conf.seed, positions=tf.chain(conf.n).positions)
+    if kind is NetworkKind.configuration:  # a grid's or a chain's degrees, wired at random
+        like = tf.grid(side) if conf.like == "grid" else tf.chain(conf.n)
+        return tf.configuration_model(like.degrees.round().long().tolist(), seed=conf.seed,
+                                      positions=like.positions)
+    if kind is NetworkKind.watts_strogatz:
+        base = tf.torus(side) if conf.base == "torus" else tf.ring(conf.n)
+        return tf.watts_strogatz(base, conf.p, seed=conf.seed)
     raise AssertionError(kind)  # the Enum makes this unreachable
 
 
@@ -131,7 +142,15 @@ def _edge_count(conf: NetworkConf) -> int:
     if conf.kind in (NetworkKind.grid, NetworkKind.torus):
         l1, l2 = conf.shape()
         return 2 * n if conf.kind is NetworkKind.torus else l1 * (l2 - 1) + l2 * (l1 - 1)
+    if conf.kind is NetworkKind.random_regular:
+        return n * conf.degree // 2
+    if conf.kind in (NetworkKind.configuration, NetworkKind.watts_strogatz):
+        return 2 * n  # at most a torus's (or grid's) links
     return 0  # random_geometric: bounded by its N x N distance matrix below
+
+
+#: The kinds with an analytic spectrum and the spectral (DCT/Hartley) propagator.
+LATTICES = (NetworkKind.chain, NetworkKind.ring, NetworkKind.grid, NetworkKind.torus)
 
 
 def _sensor_count(conf: AppConfig) -> int:
@@ -144,7 +163,7 @@ def propagator_kind(conf: AppConfig) -> str:
     the config alone): ``lattice`` (the spectral transforms of chains, rings, grids, tori),
     ``eigh``, ``expm``, ``rk4`` or ``chebyshev``."""
     name = conf.propagator.name.name
-    lattice = conf.network.kind is not NetworkKind.random_geometric
+    lattice = conf.network.kind in LATTICES
     if name == "spectral":
         return "lattice" if lattice else "eigh"
     if name == "auto":

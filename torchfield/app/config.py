@@ -58,7 +58,8 @@ def _choices(name: str, names) -> type[Enum]:
     return Enum(name, {n: n for n in names})
 
 
-NetworkKind = _choices("NetworkKind", ("chain", "grid", "ring", "torus", "random_geometric"))
+NetworkKind = _choices("NetworkKind", ("chain", "grid", "ring", "torus", "random_geometric",
+                                       "random_regular", "configuration", "watts_strogatz"))
 try:  # the library's choices, where this installation has them
     from torchfield.noise import RULES as LAM_RULES
 except ImportError:  # pragma: no cover
@@ -90,7 +91,11 @@ def _int_at_least(value, key: str, minimum: int):
 @dataclass
 class NetworkConf:
     """``network`` group. ``n`` robots; for grid/torus ``n`` must be a perfect square unless
-    ``l1`` (robots per row) or ``l1`` and ``l2`` give the shape. ``radius``/``seed``: random_geometric."""
+    ``l1`` (robots per row) or ``l1`` and ``l2`` give the shape. ``radius``/``seed``: random_geometric.
+    Degree-matched graphs (docs/structure.md): ``random_regular`` (``degree``), ``configuration``
+    (the degree sequence of a ``like`` = grid or chain of n robots, wired at random) and
+    ``watts_strogatz`` (a ``base`` = ring or torus of n robots, each link rewired with
+    probability ``p``); all seeded by ``seed``."""
 
     kind: NetworkKind = NetworkKind.grid
     n: Optional[int] = 100
@@ -98,6 +103,10 @@ class NetworkConf:
     l2: Optional[int] = None
     radius: float = 0.2
     seed: int = 0
+    degree: int = 4
+    like: str = "grid"
+    base: str = "torus"
+    p: float = 0.1
 
     def __post_init__(self):
         lattice = self.kind in (NetworkKind.grid, NetworkKind.torus)
@@ -112,6 +121,25 @@ class NetworkConf:
         _int_at_least(self.n, "network.n", n_min)
         if self.kind is NetworkKind.random_geometric and not self.radius > 0:
             raise ConfigError(f"network.radius={self.radius}: must be > 0")
+        if self.kind is NetworkKind.random_regular:
+            _int_at_least(self.degree, "network.degree", 1)
+            if self.n is not None and (self.degree >= self.n or (self.n * self.degree) % 2):
+                raise ConfigError(f"network.degree={self.degree}: a {self.degree}-regular graph on "
+                                  f"n={self.n} robots needs degree < n and n * degree even")
+        if self.kind is NetworkKind.configuration and self.like not in ("grid", "chain"):
+            raise ConfigError(f"network.like={self.like!r}: choose grid or chain (whose degree "
+                              "sequence is wired at random)")
+        if self.kind is NetworkKind.watts_strogatz:
+            if self.base not in ("ring", "torus"):
+                raise ConfigError(f"network.base={self.base!r}: choose ring or torus")
+            if not 0.0 <= self.p <= 1.0:
+                raise ConfigError(f"network.p={self.p}: a rewiring probability in [0, 1]")
+        if self.kind in (NetworkKind.configuration, NetworkKind.watts_strogatz) and self.n is not None \
+                and (self.like if self.kind is NetworkKind.configuration else self.base) in ("grid", "torus") \
+                and math.isqrt(self.n) ** 2 != self.n:
+            raise ConfigError(f"network.n={self.n} is not a perfect square: a square "
+                              f"{self.like if self.kind is NetworkKind.configuration else self.base} "
+                              "needs n = l*l")
         if lattice:
             self.shape()  # raises for a non-square n or an inconsistent l1/l2/n
         elif self.n is None:
