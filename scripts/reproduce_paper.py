@@ -94,7 +94,7 @@ def main(argv=None):
         lines = []
         _structure_section(lines.append, S)
         _degree_section(lines.append, degree_study(out))
-        _continuum_section(lines.append, continuum_study())
+        _continuum_section(lines.append, continuum_study(out / "structure"))
         path = out / "structure.md"
         path.write_text("\n".join(lines) + "\n")
         print(f"[reproduce] wrote {path}")
@@ -129,7 +129,7 @@ def main(argv=None):
     if a.structure:
         step("structure", lambda: structure_study(out / "structure"))
         step("degree", lambda: degree_study(out / "structure"))
-        step("continuum", continuum_study)
+        step("continuum", lambda: continuum_study(out / "structure"))
     total = time.perf_counter() - t_all
     report_path = write_report(out, R, times, total)
     print(f"[reproduce] wrote {report_path} in {total:.0f} s")
@@ -269,9 +269,11 @@ def _degree_section(w, D: dict):
          "The ordering is not one of degree alone; see the rows.") + "\n")
 
 
-def continuum_study(a: float = 0.3, taus=(0.05, 0.5), sides=(10, 20, 40, 80, 160)) -> dict:
+def continuum_study(outdir: Path | None = None, a: float = 0.3, taus=(0.05, 0.5),
+                    sides=(10, 20, 40, 80, 160)) -> dict:
     """Lattice Gramian traces against the heat equation's (torchfield.structure.heat_strip_trace):
-    chain(n) / grid(l) reading the strip of the first 30 % at T = tau n^2, trace / n^2."""
+    chain(n) / grid(l) reading the strip of the first 30 % at T = tau n^2, trace / n^2; with
+    ``outdir`` also the figure ``continuum.png`` (the convergence in 1-D, the constant offset in 2-D)."""
     from torchfield.structure import heat_strip_trace, lattice_strip_trace
 
     rows = []
@@ -281,7 +283,40 @@ def continuum_study(a: float = 0.3, taus=(0.05, 0.5), sides=(10, 20, 40, 80, 160
             l2 = lattice_strip_trace(2, n, a, tau)
             rows.append({"tau": tau, "side": n, "chain": lattice_strip_trace(1, n, a, tau), "heat_1d": h1,
                          "grid": l2, "heat_2d_truncated": heat_strip_trace(2, a, tau, modes=n)})
-    return {"a": a, "rows": rows}
+    out = {"a": a, "rows": rows}
+    if outdir is not None:
+        out["figure"] = _continuum_figure(Path(outdir), out)
+    return out
+
+
+def _continuum_figure(outdir: Path, C: dict) -> str:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    outdir.mkdir(parents=True, exist_ok=True)
+    fig, (left, right) = plt.subplots(1, 2, figsize=(9, 3.6))
+    for tau in sorted({r["tau"] for r in C["rows"]}):
+        rs = [r for r in C["rows"] if r["tau"] == tau]
+        n = [r["side"] for r in rs]
+        left.loglog(n, [abs(r["chain"] - r["heat_1d"]) for r in rs], "o-", label=f"tau = {tau:g}")
+        right.semilogx(n, [r["grid"] - r["heat_2d_truncated"] for r in rs], "o-", label=f"tau = {tau:g}")
+    n = sorted({r["side"] for r in C["rows"]})
+    first = min(abs(r["chain"] - r["heat_1d"]) for r in C["rows"] if r["side"] == n[0])
+    left.loglog(n, [first * (n[0] / m) ** 2 for m in n], "k:", label="slope -2")
+    left.set(xlabel="robots n", ylabel="|chain trace - heat trace|", title="1-D: chain -> heat equation")
+    right.set(xlabel="grid side l", ylabel="grid trace - series (l modes)",
+              title="2-D: grid vs the truncated series")
+    for ax in (left, right):
+        ax.grid(True, which="both", alpha=0.3)
+        ax.legend(fontsize=8)
+    fig.suptitle(f"Gramian traces read on the strip [0, {C['a']:g}], T = tau n^2, divided by n^2", fontsize=10)
+    fig.tight_layout()
+    path = outdir / "continuum.png"
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path.name
 
 
 def _continuum_section(w, C: dict):
@@ -298,6 +333,8 @@ def _continuum_section(w, C: dict):
         w(f"| {r['tau']:g} | {r['side']} | {r['chain']:.6f} | {r['heat_1d']:.6f} | {r['chain'] - r['heat_1d']:+.2e} "
           f"| {r['grid']:.5f} | {r['heat_2d_truncated']:.5f} | {r['grid'] - r['heat_2d_truncated']:+.5f} |")
     w("")
+    if C.get("figure"):
+        w(f"![continuum](structure/{C['figure']})\n")
 
 
 def _structure_section(w, S: dict):
