@@ -8,6 +8,7 @@ lam = 1e-6, ``method="auto"`` (eigh): as w grows the eigendecomposition's absolu
 eps ||L|| moves x* more and more, and the bound says so.
 Table 2: the 5 x 5 grid, the first 8 robots read, T = 5 s, the Gaussian field's series scaled
 by s: the solve is scale-invariant.
+Table 3: random geometric graphs at the app's defaults: the propagator term e_P and the bound.
 """
 
 from __future__ import annotations
@@ -56,6 +57,19 @@ def scale_rows():
     return rows
 
 
+def rgg_rows():
+    """What the eigensolver term costs on general graphs: random geometric graphs, the first
+    10 % read, T = 50 s, lam = 1e-6 (the app's defaults), ``auto`` (eigh, modal form)."""
+    rows = []
+    for n, r in ((100, 0.2), (400, 0.1), (1000, 0.06)):
+        net = tf.random_geometric(n, r, seed=1)
+        obs = tf.Observer(net, torch.arange(n // 10), T=50.0)
+        res = tf.reconstruct(obs, obs.observe(tf.gaussian_field(net.positions)), 1e-6)
+        rows.append((n, obs.propagator.product_error(50.0), float(res.error_bound),
+                     bool(res.converged)))
+    return rows
+
+
 def main():
     print("stiff links: path [1, w, 1], robot 0 read, T = 5 s, lam = 1e-6, auto")
     print(f"| {'w':>6} | {'distance to x*':>14} | {'error_bound':>11} | converged |")
@@ -68,6 +82,12 @@ def main():
     print("|---:|---|---:|---:|---|")
     for s, m, d, b, c in scale_rows():
         print(f"| {s:>6} | {m} | {d:14.2e} | {b:11.2e} | {c} |")
+    print()
+    print("random geometric graphs: first 10 % read, T = 50 s, lam = 1e-6, auto (eigh)")
+    print("|    N | product_error e_P | error_bound | converged |")
+    print("|---:|---:|---:|---|")
+    for n, e, b, c in rgg_rows():
+        print(f"| {n:>4} | {e:17.2e} | {b:11.2e} | {c} |")
 
 
 if __name__ == "__main__":
