@@ -3,6 +3,7 @@ and (slow) the site builds with warnings as errors."""
 
 import doctest
 import importlib
+import importlib.util
 import os
 import re
 import subprocess
@@ -17,7 +18,12 @@ ROOT = Path(__file__).resolve().parent.parent
 DOCS = ROOT / "docs"
 # Modules whose docstrings carry runnable examples.
 DOCTESTED = ["torchfield.dct", "torchfield.fields", "torchfield.observability",
-             "torchfield.ocean", "torchfield.export"]
+             "torchfield.ocean", "torchfield.export", "torchfield.solvers", "torchfield.noise",
+             "torchfield.posterior", "torchfield.observer", "torchfield.networks",
+             "torchfield.normal", "torchfield.propagators", "torchfield.errors",
+             "torchfield.placement._core"]
+# Examples that need an optional package: skipped (the rest of the module still runs) without it.
+OPTIONAL = {"torchfield.networks.from_networkx": "networkx"}
 
 
 @pytest.mark.parametrize("name", DOCTESTED)
@@ -25,7 +31,12 @@ def test_docstring_examples(name):
     if name == "torchfield.export":
         pytest.importorskip("xarray")
     module = importlib.import_module(name)
-    result = doctest.testmod(module, optionflags=doctest.ELLIPSIS | doctest.NORMALIZE_WHITESPACE)
+    runner = doctest.DocTestRunner(optionflags=doctest.ELLIPSIS | doctest.NORMALIZE_WHITESPACE)
+    for test in doctest.DocTestFinder().find(module):
+        needs = OPTIONAL.get(test.name)
+        if needs is None or importlib.util.find_spec(needs) is not None:
+            runner.run(test)
+    result = runner.summarize(verbose=False)
     assert result.failed == 0
     assert result.attempted > 0, f"{name} has no examples"
 

@@ -8,7 +8,18 @@ __all__ = ["AccuracyWarning", "DivergenceError", "ModelWarning"]
 
 class AccuracyWarning(UserWarning):
     """A result could not certify its accuracy (e.g. ``error_bound`` above the threshold, or a
-    low-rank choice that may lie below what the rank resolves)."""
+    low-rank choice that may lie below what the rank resolves).
+
+    Examples
+    --------
+    >>> import torch, warnings, torchfield as tf
+    >>> obs = tf.Observer(tf.chain(8), [0], T=5.0, rate=10.0)
+    >>> with warnings.catch_warnings(record=True) as caught:  # one CG iteration is not enough
+    ...     warnings.simplefilter("always")
+    ...     res = tf.reconstruct(obs, obs.observe(torch.arange(8.0)), method="cg", max_iter=1)
+    >>> [w.category.__name__ for w in caught], res.converged.item()
+    (['AccuracyWarning'], False)
+    """
 
 
 class DivergenceError(FloatingPointError):
@@ -19,4 +30,15 @@ class DivergenceError(FloatingPointError):
 class ModelWarning(UserWarning):
     """The data and the choices made for them disagree: a prior far from the data, or a lam
     rule whose choice sits at the end of its candidates (the answer is then likely poor, though
-    computed correctly)."""
+    computed correctly).
+
+    Examples
+    --------
+    >>> import warnings, torchfield as tf
+    >>> obs = tf.Observer(tf.chain(8), [0], T=5.0, rate=10.0)
+    >>> with warnings.catch_warnings(record=True) as caught:  # noiseless data, too coarse a grid
+    ...     warnings.simplefilter("always")
+    ...     choice = tf.choose_lam(obs, obs.observe(obs.network.positions[:, 0]), lams=[1e-3, 1e-1])
+    >>> [w.category.__name__ for w in caught]
+    ['ModelWarning']
+    """

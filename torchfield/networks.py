@@ -77,6 +77,15 @@ class Network:
 
     Lattices build ``edges``, ``weights`` and ``positions`` on first use: the spectral
     analysis of a 10^8-robot grid needs only its shape, not 3 GB of edge list.
+
+    Examples
+    --------
+    >>> import torchfield as tf
+    >>> net = tf.grid(4)
+    >>> net.n, net.kind, net.is_lattice, net.num_edges
+    (16, 'grid', True, 24)
+    >>> net.ratio(0.25).tolist(), net.laplacian(layout="dense").sum().item()
+    ([0, 1, 2, 3], 0.0)
     """
 
     n: int
@@ -314,6 +323,32 @@ def grid(l1: int, l2: int | None = None) -> Network:
     """The l1 x l2 grid (4-neighbour lattice), robot ``i = r*l1 + c`` at ``((c+1/2)/l1, (r+1/2)/l2)``.
 
     Its Laplacian has the paper's block form [Lap_grid] with ``l2`` diagonal blocks of size ``l1``.
+
+    Parameters
+    ----------
+    l1 : int
+        Robots per row, along x (>= 1).
+    l2 : int, optional
+        Number of rows, along y (>= 1); default ``l1`` (a square grid).
+
+    Returns
+    -------
+    Network
+        Kind ``"grid"``, shape ``(l1, l2)``; its edges and positions are built on first use.
+
+    Raises
+    ------
+    ValueError
+        If a side is not a positive integer, or the grid has fewer than 2 robots.
+
+    Examples
+    --------
+    >>> import torchfield as tf
+    >>> net = tf.grid(3, 2)
+    >>> net.n, net.shape, net.num_edges
+    (6, (3, 2), 7)
+    >>> [round(v, 4) for v in net.positions[1].tolist()]
+    [0.5, 0.25]
     """
     l1 = _positive_int(l1, "grid side l1")
     l2 = l1 if l2 is None else _positive_int(l2, "grid side l2")
@@ -323,7 +358,32 @@ def grid(l1: int, l2: int | None = None) -> Network:
 
 
 def torus(l1: int, l2: int | None = None) -> Network:
-    """The l1 x l2 periodic grid (needs ``l1, l2 >= 3`` so that wrap edges are simple)."""
+    """The l1 x l2 periodic grid (needs ``l1, l2 >= 3`` so that wrap edges are simple).
+
+    Parameters
+    ----------
+    l1 : int
+        Robots per row, along x (>= 3).
+    l2 : int, optional
+        Number of rows, along y (>= 3); default ``l1``.
+
+    Returns
+    -------
+    Network
+        Kind ``"torus"``, shape ``(l1, l2)``; every robot has 4 neighbours.
+
+    Raises
+    ------
+    ValueError
+        If a side is not an integer >= 3.
+
+    Examples
+    --------
+    >>> import torchfield as tf
+    >>> net = tf.torus(3)
+    >>> net, net.degrees.unique().tolist()
+    (Network(torus(3x3), n=9, edges=18), [4.0])
+    """
     l1 = _positive_int(l1, "torus side l1", 3)
     l2 = l1 if l2 is None else _positive_int(l2, "torus side l2", 3)
     return Network(l1 * l2, None, None, None, f"torus({l1}x{l2})", "torus", (l1, l2))
@@ -341,13 +401,59 @@ def _serpentine_positions(n: int) -> torch.Tensor:
 
 
 def chain(n: int) -> Network:
-    """The path graph ``0 - 1 - ... - (n-1)`` [Lap_chain], laid on the serpentine lattice (SPEC §1)."""
+    """The path graph ``0 - 1 - ... - (n-1)`` [Lap_chain], laid on the serpentine lattice (SPEC §1).
+
+    Parameters
+    ----------
+    n : int
+        Number of robots (>= 2).
+
+    Returns
+    -------
+    Network
+        Kind ``"chain"``, shape ``(n,)``.
+
+    Raises
+    ------
+    ValueError
+        If ``n`` is not an integer >= 2.
+
+    Examples
+    --------
+    >>> import torchfield as tf
+    >>> net = tf.chain(5)
+    >>> net, net.degrees.tolist()
+    (Network(chain(5), n=5, edges=4), [1.0, 2.0, 2.0, 2.0, 1.0])
+    """
     n = _positive_int(n, "chain length n", 2)
     return Network(n, None, None, None, f"chain({n})", "chain", (n,))
 
 
 def ring(n: int) -> Network:
-    """The cycle graph on ``n >= 3`` robots, laid like a chain (serpentine lattice or a line)."""
+    """The cycle graph on ``n >= 3`` robots, laid like a chain (serpentine lattice or a line).
+
+    Parameters
+    ----------
+    n : int
+        Number of robots (>= 3).
+
+    Returns
+    -------
+    Network
+        Kind ``"ring"``, shape ``(n,)``.
+
+    Raises
+    ------
+    ValueError
+        If ``n`` is not an integer >= 3.
+
+    Examples
+    --------
+    >>> import torchfield as tf
+    >>> net = tf.ring(6)
+    >>> net.num_edges, net.eigenvalues().round(decimals=6).tolist()
+    (6, [0.0, 1.0, 1.0, 3.0, 3.0, 4.0])
+    """
     n = _positive_int(n, "ring length n", 3)
     return Network(n, None, None, None, f"ring({n})", "ring", (n,))
 
@@ -382,6 +488,38 @@ def random_geometric(n: int, radius: float, seed: int = 0, connected: bool = Tru
 
     With ``connected=True`` positions are redrawn (same seed stream) until the graph is
     connected, up to ``max_tries``; an observable reconstruction needs a connected swarm.
+
+    Parameters
+    ----------
+    n : int
+        Number of robots (>= 2).
+    radius : float
+        Communication radius on the unit square (> 0).
+    seed : int
+        Seed of the positions' generator (default 0).
+    connected : bool
+        Redraw until the graph is connected (default True).
+    max_tries : int
+        Most draws before giving up (default 100).
+
+    Returns
+    -------
+    Network
+        Kind ``"general"``, with unit weights and the drawn positions.
+
+    Raises
+    ------
+    ValueError
+        If ``n`` or ``radius`` is invalid, or no connected graph was drawn in ``max_tries``.
+    MemoryLimitError
+        If the ``n x n`` pairwise distances would not fit in memory.
+
+    Examples
+    --------
+    >>> import torchfield as tf
+    >>> net = tf.random_geometric(10, radius=0.5, seed=0)
+    >>> net.n, net.kind, net.is_connected, net.positions.shape
+    (10, 'general', True, torch.Size([10, 2]))
     """
     n = _positive_int(n, "number of robots n", 2)
     if not radius > 0:
@@ -418,6 +556,39 @@ def from_edges(edges, n: int, weights=None, positions=None, name: str = "custom"
 
     Duplicate edges (in either direction) are rejected, as are self-loops, out-of-range
     indices and non-positive weights. Without ``positions`` robots sit on a line.
+
+    Parameters
+    ----------
+    edges : array-like (E, 2)
+        Integer robot labels, each undirected edge once (either direction).
+    n : int
+        Number of robots (>= 1).
+    weights : array-like (E,), optional
+        Edge weights, finite and > 0 (default 1).
+    positions : array-like (n, 2), optional
+        Robot positions on the unit square, finite.
+    name : str
+        Name of the network (default ``"custom"``).
+
+    Returns
+    -------
+    Network
+        Kind ``"general"``.
+
+    Raises
+    ------
+    TypeError
+        If an endpoint is not an integer label.
+    ValueError
+        On an empty edge list, an endpoint outside ``0..n-1``, a self-loop, a duplicate edge,
+        a bad weight, or ``weights``/``positions`` of the wrong shape.
+
+    Examples
+    --------
+    >>> import torchfield as tf
+    >>> net = tf.from_edges([(0, 1), (1, 2)], n=3, weights=[1.0, 2.0])
+    >>> net.laplacian(layout="dense").tolist()
+    [[1.0, -1.0, 0.0], [-1.0, 3.0, -2.0], [0.0, -2.0, 2.0]]
     """
     n = _positive_int(n, "number of robots n", 1)
     raw = np.asarray(edges)
@@ -474,6 +645,39 @@ def from_networkx(g, weight: str = "weight", pos: str = "pos", name: str | None 
     two directions summed). Every weight must be finite and > 0 (a Laplacian needs
     ``w >= 0``; one direction of a symmetrised pair may be 0); a bad one is refused naming its
     edge, before any two directions are summed.
+
+    Needs the optional ``networkx`` package (``pip install torchfield[graphs]``).
+
+    Parameters
+    ----------
+    g : networkx.Graph or networkx.DiGraph
+        The graph; multigraphs are refused.
+    weight : str
+        Edge attribute holding the weight (default ``"weight"``; missing means 1).
+    pos : str
+        Node attribute holding the position (default ``"pos"``; used only if every node has it).
+    name : str, optional
+        Name of the network (default ``"networkx(n)"``).
+    directed : str
+        ``"error"`` (default) or ``"symmetrize"``, for a directed ``g``.
+
+    Returns
+    -------
+    Network
+        Kind ``"general"``, as built by :func:`from_edges`.
+
+    Raises
+    ------
+    ValueError
+        On a directed graph with ``directed="error"``, a multigraph, a weight that is not a
+        finite number > 0, or any input :func:`from_edges` refuses.
+
+    Examples
+    --------
+    >>> import networkx as nx, torchfield as tf
+    >>> net = tf.from_networkx(nx.cycle_graph(5))
+    >>> net, net.kind
+    (Network(networkx(5), n=5, edges=5), 'general')
     """
     if directed not in ("error", "symmetrize"):
         raise ValueError(f"directed must be 'error' or 'symmetrize', got {directed!r}")
@@ -536,6 +740,40 @@ def configuration_model(degrees, seed: int = 0, positions=None, connected: bool 
     ``positions`` (N, 2) keeps the robots where another network has them (e.g.
     ``configuration_model(grid(10).degrees, positions=grid(10).positions)``: the grid's robots
     and degrees, wired at random); default: on a line.
+
+    Parameters
+    ----------
+    degrees : sequence of int or Tensor (N,)
+        Degree of each robot (>= 0; their sum must be even).
+    seed : int
+        Seed of the pairing (default 0).
+    positions : array-like (N, 2), optional
+        Robot positions.
+    connected : bool
+        Redraw until the graph is connected (default True).
+    max_tries : int
+        Most draws before giving up (default 10000).
+    name : str, optional
+        Name of the network.
+
+    Returns
+    -------
+    Network
+        Kind ``"general"``, each robot with exactly its degree.
+
+    Raises
+    ------
+    ValueError
+        On an invalid degree sequence (odd sum, a degree >= N, a degree 0 with
+        ``connected=True``), or when no admissible graph is drawn in ``max_tries``.
+
+    Examples
+    --------
+    >>> import torch, torchfield as tf
+    >>> base = tf.grid(3)
+    >>> net = tf.configuration_model(base.degrees, seed=0, positions=base.positions)
+    >>> torch.equal(net.degrees, base.degrees), net.is_connected
+    (True, True)
     """
     d = np.asarray(torch.as_tensor(degrees).round().long() if isinstance(degrees, torch.Tensor)
                    else degrees)
@@ -566,7 +804,40 @@ def configuration_model(degrees, seed: int = 0, positions=None, connected: bool 
 def random_regular(n: int, d: int, seed: int = 0, positions=None, connected: bool = True,
                    max_tries: int = 10_000) -> Network:
     """A uniformly random simple d-regular graph on n robots (``n d`` even), connected by default
-    (:func:`configuration_model` with every degree d)."""
+    (:func:`configuration_model` with every degree d).
+
+    Parameters
+    ----------
+    n : int
+        Number of robots (>= 2).
+    d : int
+        Degree of every robot (>= 1, < n, with ``n d`` even).
+    seed : int
+        Seed of the pairing (default 0).
+    positions : array-like (n, 2), optional
+        Robot positions.
+    connected : bool
+        Redraw until the graph is connected (default True).
+    max_tries : int
+        Most draws before giving up (default 10000).
+
+    Returns
+    -------
+    Network
+        Kind ``"general"``.
+
+    Raises
+    ------
+    ValueError
+        As :func:`configuration_model`, or if ``n`` or ``d`` is not a positive integer.
+
+    Examples
+    --------
+    >>> import torchfield as tf
+    >>> net = tf.random_regular(8, 3, seed=0)
+    >>> net.num_edges, net.degrees.unique().tolist(), net.is_connected
+    (12, [3.0], True)
+    """
     n = _positive_int(n, "number of robots n", 2)
     d = _positive_int(d, "degree d", 1)
     return configuration_model([d] * n, seed, positions, connected, max_tries,
@@ -579,6 +850,36 @@ def watts_strogatz(base: Network, p: float, seed: int = 0, connected: bool = Tru
     ``(i, j)`` in turn, with probability ``p``, keeps ``i`` and moves its other end to a robot
     drawn uniformly among those not yet joined to ``i``. The number of edges and the mean degree
     are kept; positions are the base network's. Redrawn until connected (``connected=True``).
+
+    Parameters
+    ----------
+    base : Network
+        The network to rewire.
+    p : float
+        Rewiring probability per edge, ``0 <= p <= 1``.
+    seed : int
+        Seed of the rewiring (default 0).
+    connected : bool
+        Redraw until the graph is connected (default True).
+    max_tries : int
+        Most draws before giving up (default 1000).
+
+    Returns
+    -------
+    Network
+        Kind ``"general"``, with unit weights and the base network's positions.
+
+    Raises
+    ------
+    ValueError
+        If ``p`` is outside [0, 1], or no connected rewiring is drawn in ``max_tries``.
+
+    Examples
+    --------
+    >>> import torchfield as tf
+    >>> net = tf.watts_strogatz(tf.ring(10), p=0.2, seed=0)
+    >>> net.num_edges, float(net.degrees.mean()), net.is_connected
+    (10, 2.0, True)
     """
     p = float(p)
     if not 0.0 <= p <= 1.0 or math.isnan(p):

@@ -101,6 +101,16 @@ class LamChoice:
     info : ``n_d``, ``h``, ``form``; for the discrepancy principle also ``tau``, ``unsatisfied``
         (int, how many fields no candidate lam brought down to the bound), ``unmet`` ((*batch,)
         bool, which ones) and ``fallback`` (the ``unmet`` option that chose their lam).
+
+    Examples
+    --------
+    >>> import torch, torchfield as tf
+    >>> net, g = tf.grid(4), torch.Generator().manual_seed(0)
+    >>> obs = tf.Observer(net, net.first(4), T=5.0, rate=10.0)
+    >>> y = obs.observe(tf.gaussian_field(net.positions), noise=0.01, generator=g)
+    >>> choice = tf.choose_lam(obs, y, lams=[1e-6, 1e-5, 1e-4, 1e-3])
+    >>> choice.curve.shape, choice.refined, bool(torch.isclose(choice.lam, choice.lams).any())
+    (torch.Size([4]), False, True)
     """
 
     lam: torch.Tensor
@@ -476,6 +486,25 @@ def choose_lam(obs: Observer, y, rule: str = "gcv", sigma=None, lams=None, prior
     (and a forward sweep of a non-zero prior), then O(N) per field and candidate lam; the
     discrepancy principle with unmet fields and ``unmet="gcv"`` runs the GCV selection on the
     same spectral data once more (no further sweep).
+
+    Raises
+    ------
+    TypeError
+        If an argument has the wrong type (e.g. ``rule`` not a string).
+    ValueError
+        On bad input: an unknown rule, route or ``unmet``, a missing or non-positive ``sigma``
+        where the rule needs it, non-positive ``lams``, or ``unmet="error"`` with a field the
+        discrepancy principle cannot satisfy.
+
+    Examples
+    --------
+    >>> import torch, torchfield as tf
+    >>> net, g = tf.grid(4), torch.Generator().manual_seed(0)
+    >>> obs = tf.Observer(net, net.first(4), T=5.0, rate=10.0)
+    >>> y = obs.observe(tf.gaussian_field(net.positions), noise=0.01, generator=g)
+    >>> choice = tf.choose_lam(obs, y, rule="gcv")
+    >>> choice.rule, choice.lam.shape, bool(1e-6 < choice.lam < 1e-3)
+    ('gcv', torch.Size([]), True)
     """
     if not isinstance(rule, str):
         raise TypeError(f"rule must be a string, one of {list(RULES)}, got {rule!r}")

@@ -72,6 +72,26 @@ class Observer:
         float64 on CPU by default; float32 works (use it for speed once verified).
     propagator_options
         Extra options of the propagator (``rk4``, ``chebyshev``: ``tol``).
+
+    Raises
+    ------
+    TypeError
+        If ``network`` is not a Network (or a list of them), or ``dtype`` is not float32/float64.
+    ValueError
+        On networks of different sizes, a network without edges, bad ``accessible`` robots,
+        a non-positive ``T`` or ``rate``, fewer than two samples, or a series too large.
+    MemoryLimitError
+        If the propagator's tables would not fit in memory.
+
+    Examples
+    --------
+    >>> import torchfield as tf
+    >>> net = tf.grid(4)
+    >>> obs = tf.Observer(net, net.first(4), T=5.0, rate=10.0)
+    >>> obs.n, obs.k, obs.M, obs.propagator_name
+    (16, 4, 50, 'eigh')
+    >>> obs.observe(tf.gaussian_field(net.positions)).shape
+    torch.Size([51, 4])
     """
 
     def __init__(self, network, accessible, T: float = 50.0, rate: float = 10.0,

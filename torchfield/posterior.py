@@ -95,6 +95,16 @@ class Posterior:
     info : ``route`` (``"exact"``/``"lowrank"``), ``form``; on the low-rank route also
         ``rank``, ``gap`` (G,), ``mean_error_bound`` (*batch,) (the mean is CG-refined on G
         and certified like :func:`torchfield.reconstruct`) and ``mean_iterations``.
+
+    Examples
+    --------
+    >>> import torch, torchfield as tf
+    >>> obs = tf.Observer(tf.chain(8), [0], T=5.0, rate=10.0)
+    >>> y = obs.observe(tf.gaussian_field(obs.network.positions))
+    >>> post = tf.posterior(obs, y, lam=1e-2, sigma=0.01)
+    >>> lo, hi = post.interval(0.9)
+    >>> bool((lo < post.mean).all()), post.sample(3, torch.Generator().manual_seed(0)).shape
+    (True, torch.Size([3, 8]))
     """
 
     mean: torch.Tensor
@@ -334,6 +344,24 @@ def posterior(obs: Observer, y, lam, sigma, prior=None, lams=None, noise: str = 
     ``"iid"`` adds k states swept over [0, T], their projection onto G's eigenbasis, and one
     unprojection of 2k vectors per network (one lam and sigma for every field) or per field
     (O(k N^2) each in the dense forms).
+
+    Raises
+    ------
+    TypeError
+        If an argument has the wrong type (e.g. ``obs`` not an :class:`~torchfield.Observer`).
+    ValueError
+        On bad input (a non-positive ``lam`` or ``sigma``, an unknown rule, noise model or
+        route), and as :func:`~torchfield.noise.choose_lam` when ``lam`` is a rule.
+
+    Examples
+    --------
+    >>> import torch, torchfield as tf
+    >>> net, g = tf.grid(4), torch.Generator().manual_seed(0)
+    >>> obs = tf.Observer(net, net.first(4), T=5.0, rate=10.0)
+    >>> y = obs.observe(tf.gaussian_field(net.positions), noise=0.01, generator=g)
+    >>> post = tf.posterior(obs, y, lam=1e-2, sigma=0.01)
+    >>> post.mean.shape, post.cov.shape, bool((post.std > 0).all())
+    (torch.Size([16]), torch.Size([16, 16]), True)
     """
     if not isinstance(obs, Observer):
         raise TypeError(f"obs must be a torchfield Observer, got {type(obs).__name__}")

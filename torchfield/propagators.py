@@ -1067,7 +1067,44 @@ def resolve_propagator(name: str, networks: list[Network]) -> str:
 
 def make_propagator(name: str, networks: list[Network], acc: torch.Tensor, h: float,
                     dtype=torch.float64, device=None, **options) -> Propagator:
-    """Build the propagator ``name`` (see the module docstring) for ``networks`` and ``acc`` (G, k)."""
+    """Build the propagator ``name`` (see the module docstring) for ``networks`` and ``acc`` (G, k).
+
+    Parameters
+    ----------
+    name : str
+        ``"auto"``, ``"spectral"``, ``"eigh"``, ``"expm"``, ``"chebyshev"`` or ``"rk4"``.
+    networks : list of Network
+        The topologies, all with the same number of robots N.
+    acc : LongTensor (G, k)
+        The accessible robots of each topology.
+    h : float
+        The sample step ``1 / rate`` in seconds.
+    dtype, device
+        float64 on CPU by default.
+    options
+        Extra options of ``rk4`` and ``chebyshev`` (``tol``, ``T``); the others take none.
+
+    Returns
+    -------
+    Propagator
+        The propagator that ``name`` resolves to for these networks.
+
+    Raises
+    ------
+    ValueError
+        If ``name`` is not a known propagator.
+    TypeError
+        If options are given to a propagator that takes none.
+
+    Examples
+    --------
+    >>> import torch, torchfield as tf
+    >>> net = tf.grid(4)
+    >>> P = tf.make_propagator("auto", [net], net.first(4)[None], h=0.1)
+    >>> x = torch.ones(1, 1, 16, dtype=torch.float64)  # consensus is a fixed point
+    >>> P.name, P.exact, torch.allclose(P.decode(P.step(P.encode(x))), x)
+    ('eigh', True, True)
+    """
     concrete = resolve_propagator(name, networks)
     cls = LatticePropagator if concrete == "lattice" else PROPAGATORS[concrete]
     if concrete not in ("rk4", "chebyshev") and options:

@@ -80,6 +80,15 @@ class Reconstruction:
     unobservable : (N,) bool mask (or (G, N)) of robots in components without an accessible
         robot, returned at the prior (``unobservable="prior"``), or None.
     info : route ("direct/rows", "cg/sweep", ...), propagator, form, refinement, options.
+
+    Examples
+    --------
+    >>> import torchfield as tf
+    >>> net = tf.chain(8)
+    >>> obs = tf.Observer(net, [0], T=5.0, rate=10.0)
+    >>> res = tf.reconstruct(obs, obs.observe(tf.gaussian_field(net.positions)))
+    >>> res.route, res.iterations.item(), res.converged.item(), bool(res.error_bound < 1e-3)
+    ('direct/modal', 0, True, True)
     """
 
     x0: torch.Tensor
@@ -521,6 +530,16 @@ def reconstruct(obs: Observer, y, lam=1e-6, method: str = "auto", prior=None, x_
     Raises
     ------
     ValueError / TypeError on bad input; DivergenceError on NaN/inf or a singular problem.
+
+    Examples
+    --------
+    >>> import torchfield as tf
+    >>> net = tf.grid(4)
+    >>> obs = tf.Observer(net, net.first(4), T=5.0, rate=10.0)
+    >>> x_true = tf.gaussian_field(net.positions)
+    >>> res = tf.reconstruct(obs, obs.observe(x_true), lam=1e-6)
+    >>> res.x0.shape, res.converged.item(), bool(res.relative_error(x_true) < 0.1)
+    (torch.Size([16]), True, True)
     """
     if not isinstance(obs, Observer):
         raise TypeError(f"obs must be a torchfield Observer, got {type(obs).__name__}")

@@ -110,6 +110,39 @@ def normal_equations(obs, lam: float = 0.0, form: str = "auto") -> NormalEquatio
     Forms are built once per observer and cached on it; the returned object is a
     :meth:`~NormalEquations.shift` of the cached one, so its factorisations are shared
     between calls and between values of lam.
+
+    Parameters
+    ----------
+    obs : Observer
+        The measurement model whose sampled Gramian G is meant.
+    lam : float
+        The Tikhonov weight (>= 0, finite; units of G: s).
+    form : str
+        One of :data:`FORMS` (``"gramian"`` is an alias of ``"matrix"``); default ``"auto"``.
+
+    Returns
+    -------
+    NormalEquations
+        Products ``(G + lam I) v``, the right-hand side, solves and diagonals, on (G, B, N) tensors.
+
+    Raises
+    ------
+    ValueError
+        On an invalid ``lam``, an unknown form, or a form that does not apply to ``obs``
+        (``modal``/``kernel`` without a spectral propagator, ``rows`` off a whole-row grid).
+    MemoryLimitError
+        If a matrix form would not fit in memory.
+
+    Examples
+    --------
+    >>> import torch, torchfield as tf
+    >>> obs = tf.Observer(tf.chain(8), [0], T=5.0, rate=10.0)
+    >>> ne = tf.normal_equations(obs, lam=1e-3, form="dense")
+    >>> ne.form, ne.lam, ne.diagonal().shape
+    ('dense', 0.001, torch.Size([1, 8]))
+    >>> v = torch.ones(1, 1, 8, dtype=torch.float64)
+    >>> torch.allclose(ne.solve(ne.matvec(v)), v)
+    True
     """
     lam = check_lam(lam)
     concrete = resolve_form(obs, form)

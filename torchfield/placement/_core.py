@@ -131,6 +131,13 @@ class Placement:
         :class:`~torchfield.placement.Relaxation`), ``relaxed`` (its value), ``bound_seconds``,
         ``bound_iterations``, ``bound_converged``, ``bound_reason``, ``bayesian`` (sigma,
         prior_std, ``s2 = sigma^2 h``), ``constraints`` (those applied).
+
+    Examples
+    --------
+    >>> import torchfield as tf
+    >>> p = tf.place_sensors(tf.chain(10), 2, T=5.0, method="first")
+    >>> p.accessible.tolist(), p.method, p.refine, p.criterion
+    ([0, 1], 'first', None, 'dopt')
     """
 
     accessible: torch.Tensor
@@ -866,6 +873,44 @@ def placement_criterion(net: Network, accessible, criterion: str = "dopt", T: fl
     ``s2 = sigma^2 / rate``. Returns a 0-d tensor for one set, (B,) for a batch.
     ``O(B N^3)`` time, ``~4 N^2`` float64 memory, checked before anything is built
     (:class:`~torchfield.memory.MemoryLimitError` with the byte estimate).
+
+    Parameters
+    ----------
+    net : Network
+        The communication network.
+    accessible : index list (k,) or (B, k)
+        One set of accessible robots, or a batch of sets of the same size.
+    criterion : str
+        ``"dopt"`` (default), ``"aopt"``, ``"eopt"`` or ``"trace"``.
+    T, rate : float
+        Horizon (s) and sample rate (Hz).
+    lam : float, optional
+        Tikhonov weight (default 1e-6); not with ``sigma``.
+    sigma : float, optional
+        Noise standard deviation per sample (field units): the Bayesian forms.
+    prior_std : float
+        Prior standard deviation of the field (field units, default 1).
+
+    Returns
+    -------
+    Tensor
+        float64, 0-d for one set, (B,) for a batch.
+
+    Raises
+    ------
+    TypeError
+        If an argument has the wrong type (e.g. ``net`` not a :class:`~torchfield.Network`).
+    ValueError
+        On bad input (criterion, robots, lam, T, rate, sigma; ``lam`` and ``sigma`` together).
+    MemoryLimitError
+        If the dense model would not fit in memory.
+
+    Examples
+    --------
+    >>> import torchfield as tf
+    >>> crit = tf.placement_criterion(tf.chain(10), [[0, 9], [3, 6]], T=5.0)
+    >>> crit.shape, [round(v, 1) for v in crit.tolist()]
+    (torch.Size([2]), [-54.6, -54.2])
     """
     if not isinstance(net, Network):
         raise TypeError(f"net must be a torchfield Network, got {type(net).__name__}")
@@ -974,6 +1019,13 @@ def place_sensors(net, k: int, criterion: str = "dopt", T: float = 50.0, rate: f
     :class:`~torchfield.placement.InfeasibleConstraintError` (a ValueError) when no k-set meets
     a constraint, before any search; :class:`~torchfield.memory.MemoryLimitError` when the
     dense model cannot fit.
+
+    Examples
+    --------
+    >>> import torchfield as tf
+    >>> p = tf.place_sensors(tf.chain(10), 2, T=5.0)
+    >>> p.accessible.tolist(), p.k, round(p.value, 2), bool(p.gap >= 0)
+    ([3, 6], 2, -54.2, True)
     """
     from .constraints import Constraints
     from .relaxation import _poly_from, _relax
