@@ -110,8 +110,12 @@ def test_refusals():
         to_xarray(torch.zeros(8), net)
     with pytest.raises(TypeError, match="Network or Observer"):
         to_xarray(torch.zeros(9), "grid")
-    with pytest.raises(ValueError, match="labels 0..8"):
+    with pytest.raises(ValueError, match=r"out of range 0\.\.8"):
         to_xarray(torch.zeros(9), net, accessible=[9])
+    mask = torch.zeros(9, dtype=torch.bool)
+    mask[[4, 7]] = True  # a boolean mask names the robots it marks, not robots 0 and 1
+    assert to_xarray(torch.zeros(9), net, accessible=mask)["accessible"].values.tolist() == \
+        [0, 0, 0, 0, 1, 0, 0, 1, 0]
     with pytest.raises(TypeError, match="Posterior"):
         to_xarray(torch.zeros(9), net, posterior=torch.zeros(9))
     obs = tf.Observer([tf.grid(3), tf.chain(9)], [0, 1], T=2.0, rate=5.0)

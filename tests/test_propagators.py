@@ -510,3 +510,26 @@ def test_matrix_exp_of_a_lone_matrix_is_accurate():
     P = tf.Observer(net, [1, 2], T=0.01, rate=100.0, propagator="expm").propagator
     ref = scipy.linalg.expm(-net.dense_laplacian().numpy() / 100.0)
     assert np.abs(P.phi[0].numpy() - ref).max() < 1e-15
+
+
+def test_eigh_keeps_a_slow_mode_apart_from_the_kernel():
+    """Two cliques joined by a 1e-14 link, plus a separate pair: a non-zero eigenvalue far below
+    eps ||L|| sits among the kernel's. The exact kernel put into eigh's basis must not replace
+    that slow mode: the basis stays orthonormal and the series equal scipy's expm."""
+    import scipy.linalg
+
+    edges, w = [], []
+    for base in (0, 6):
+        edges += [(base + i, base + j) for i in range(6) for j in range(i + 1, 6)]
+        w += [100.0] * 15
+    edges += [(5, 6), (12, 13)]
+    w += [1e-14, 1.0]
+    net = tf.from_edges(edges, 14, weights=w)
+    obs = tf.Observer(net, [0, 12], T=5.0, propagator="eigh")
+    V = obs.propagator.V[0]
+    assert float((V.T @ V - torch.eye(14, dtype=V.dtype)).abs().max()) < 1e-14
+    x = torch.randn(14, dtype=torch.float64, generator=torch.Generator().manual_seed(0))
+    L = net.dense_laplacian().numpy()
+    ref = np.stack([scipy.linalg.expm(-L * m / 10)[[0, 12]] @ x.numpy() for m in range(51)])
+    np.testing.assert_allclose(obs.observe(x).numpy(), ref, rtol=0, atol=1e-11)
+

@@ -566,3 +566,15 @@ def test_unit_links_stay_certified_with_the_spectrum_term():
         xstar = mp_minimiser(net.dense_laplacian().numpy(), [0], 5.0, 10.0, y.numpy(), 1e-6)
         dist = np.linalg.norm(res.x0.numpy() - xstar) / np.linalg.norm(xstar)
         assert bool(res.converged) and dist <= float(res.error_bound) < 1e-5, prop
+
+
+def test_float32_objective_of_large_data_does_not_overflow():
+    net = tf.chain(8)
+    obs = tf.Observer(net, [0, 3], T=2.0, dtype=torch.float32)
+    y = obs.observe(torch.rand(8, generator=torch.Generator().manual_seed(0)))
+    one = tf.reconstruct(obs, y, 1e-3)
+    big = tf.reconstruct(obs, y * 1e20, 1e-3)
+    assert torch.isfinite(big.objective) and torch.isfinite(big.history).all()
+    np.testing.assert_allclose(float(big.objective), 1e40 * float(one.objective), rtol=1e-3)
+    gcv = tf.reconstruct(obs, y * 1e20, lam="gcv", prior="consensus")
+    assert gcv.info["prior"] == "consensus" and torch.isfinite(gcv.objective)

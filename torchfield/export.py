@@ -241,10 +241,9 @@ def to_xarray(result: Reconstruction | Posterior | ArrayLike, network: Network |
             lam, rule = posterior.lam, posterior.rule
     flag = np.zeros(n, dtype=np.int8)
     if accessible is not None:
-        idx = np.asarray(torch.as_tensor(accessible).reshape(-1).cpu().numpy(), dtype=np.int64)
-        if idx.size and (idx.min() < 0 or idx.max() >= n):
-            raise ValueError(f"accessible robots must be labels 0..{n - 1}")
-        flag[idx] = 1
+        from .layout import as_accessible  # index lists, (G, k) sets and boolean masks alike
+
+        flag[as_accessible(accessible, n).reshape(-1).numpy()] = 1
         data["accessible"] = (("robot",), flag, {
             "long_name": "robot read by the observer (accessible)", "flag_values": np.array([0, 1], np.int8),
             "flag_meanings": "not_read read"})

@@ -400,11 +400,11 @@ def default_lams(g: torch.Tensor, per_decade: int = PER_DECADE) -> torch.Tensor:
     return torch.pow(10.0, j / per_decade)
 
 
-def _own_range(g: torch.Tensor, lams: torch.Tensor):
+def _own_range(g: torch.Tensor, lams: torch.Tensor, per_decade: int = PER_DECADE):
     """Per topology (G,), the first and last index into the default grid ``lams`` of its own
     range (:func:`_lattice`), so that a batch offers each topology what a single call would."""
-    j0 = round(math.log10(float(lams[0])) * PER_DECADE)
-    bounds = [_lattice(float(t)) for t in g.reshape(g.shape[0], -1).amax(-1)]
+    j0 = round(math.log10(float(lams[0])) * per_decade)
+    bounds = [_lattice(float(t), per_decade) for t in g.reshape(g.shape[0], -1).amax(-1)]
     first = torch.tensor([lo - j0 for lo, _ in bounds], device=lams.device)
     last = torch.tensor([hi - j0 for _, hi in bounds], device=lams.device)
     return first, last

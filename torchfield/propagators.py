@@ -194,6 +194,7 @@ class Propagator:
 
     def gramian(self, M: int) -> torch.Tensor | None:
         """The sampled Gramian in closed form, (G, N, N), or None when there is none."""
+        return None
 
     def sweep_bar(self, samples: int, what: str):
         """A progress bar over the samples of a sweep long enough to watch (``sweep_work``
@@ -221,7 +222,6 @@ class Propagator:
         through the contractive flow). Exact closed-form spectra override it."""
         eps = torch.finfo(self.dtype).eps
         return (8 + math.sqrt(self.n)) * eps * self._norm_L() * float(T)
-        return None
 
     def modal_gramian(self, M: int) -> torch.Tensor | None:
         """The sampled Gramian in the coordinates of the state (``encode``), or None."""
@@ -671,30 +671,43 @@ class EighPropagator(_ModalPropagator):
 
     def __init__(self, networks, acc, h, dtype, device):
         super().__init__(networks, acc, h, dtype, device)
+        n = self.n
         with torch.no_grad():
-            lam, V = torch.linalg.eigh(_dense_laplacians(networks, dtype, device))
             # The kernel of a Laplacian is known exactly (a constant per component): put it in
             # exactly, so that the slowest modes, which never decay, carry no eigensolver error
-            # (product_error then needs no factor T for them). A lattice's whole spectrum is
-            # known: its analytic eigenvalues (relative-accurate) and orthonormal basis.
-            self.kernel_dim = []
+            # (product_error then needs no factor T for them). The kernel K is moved just below
+            # the spectrum (L - s K K^T, s = 1e-3 of ||L||'s Gershgorin bound, far above eigh's
+            # error and below lambda_max, so the norm is unchanged; K commutes with L), so eigh
+            # returns the rest of the spectrum apart from it, however close to 0 a slow mode
+            # lies. A
+            # lattice's whole spectrum is known: its analytic eigenvalues (relative-accurate)
+            # and orthonormal basis.
+            L = _dense_laplacians(networks, dtype, device)
+            kernels = []
             for g, net in enumerate(networks):
                 if net.is_lattice and not net.is_weighted:
-                    eye = torch.eye(self.n, dtype=dtype, device=device)
+                    kernels.append(None)
+                    continue
+                labels = net.component_labels().to(device)
+                K = torch.nn.functional.one_hot(labels, int(labels.max()) + 1).to(dtype)
+                K = K / K.sum(0).sqrt()
+                L[g] -= 1e-3 * max(2 * float(net.degrees.max()), 1.0) * (K @ K.T)
+                kernels.append(K)
+            lam, V = torch.linalg.eigh(L)
+            self.kernel_dim = []
+            for g, (net, K) in enumerate(zip(networks, kernels)):
+                if K is None:
+                    eye = torch.eye(n, dtype=dtype, device=device)
                     V[g] = lattice_transform(eye, net.kind, net.shape)  # rows: encode(e_i)
                     lam[g] = net.analytic_eigenvalues(dtype, device)
                     self.kernel_dim.append(0)  # 0: the whole spectrum is exact
                     continue
-                labels = net.component_labels().to(device)
-                c = int(labels.max()) + 1
-                K = torch.nn.functional.one_hot(labels, c).to(dtype)
-                K = K / K.sum(0).sqrt()
-                rest = V[g, :, c:]
+                c = K.shape[1]
+                rest, lam_rest = V[g, :, c:], lam[g, c:].clamp_min(0.0)  # L >= 0
                 for _ in range(2):  # twice: orthogonal to K to rounding
                     rest = rest - K @ (K.T @ rest)
-                V[g, :, :c] = K
-                V[g, :, c:] = rest / rest.norm(dim=0).clamp_min(torch.finfo(dtype).tiny)
-                lam[g, :c] = 0.0
+                V[g] = torch.cat([K, rest / rest.norm(dim=0).clamp_min(torch.finfo(dtype).tiny)], 1)
+                lam[g] = torch.cat([torch.zeros(c, dtype=dtype, device=device), lam_rest])
                 self.kernel_dim.append(c)
         self.kernel_dim = torch.tensor(self.kernel_dim)  # (G,) components per topology (0: exact)
         self.V = V
@@ -702,13 +715,15 @@ class EighPropagator(_ModalPropagator):
         self.Vc = torch.gather(V, 1, self.acc[:, :, None].expand(self.G, self.k, self.n))
 
     def product_error(self, T: float) -> float:
-        """The eigensolver's backward error ``delta = (8 + sqrt N) eps ||L||`` (twice: the
-        exact kernel put in moves the rest by at most as much), carried through the flow on
+        """The eigensolver's backward error ``delta = (8 + sqrt N) eps ||L||`` (twice: the exact
+        kernel put in moves the rest by at most as much), carried through the flow on
         the complement of the kernel, where both the computed and the true propagator decay
         at least like ``exp(-mu t)``, ``mu = lam_c - 2 delta`` (``lam_c`` the smallest computed
         non-zero eigenvalue): ``2 delta max_{t <= T} t exp(-mu t)``."""
         eps = torch.finfo(self.dtype).eps
-        delta = 2 * (8 + math.sqrt(self.n)) * eps * float(self.lam.abs().amax())
+        # ||L - s K K^T|| = max(lambda_max, s) = lambda_max (s is 1e-3 of Gershgorin's bound)
+        norm = max(float(self.lam.abs().amax()), 1e-3 * self._norm_L())
+        delta = 2 * (8 + math.sqrt(self.n)) * eps * norm
         worst = 0.0
         for g, c in enumerate(self.kernel_dim.tolist()):
             if c == 0 or c >= self.n:  # an exact (lattice) spectrum, or nothing but the kernel

@@ -588,12 +588,16 @@ def reconstruct(obs: Observer, y, lam=1e-6, method: str = "auto", prior=None, x_
         if options:
             raise TypeError(f"lam={rule!r} solves through G's eigendecomposition: it takes no "
                             f"solver option(s) {sorted(options)}")
+        label = prior if isinstance(prior, (str, type(None))) else "tensor"
         if scale is not None:  # the rule sees the scaled data (its choice is scale-invariant)
             y, prior = lead.out(y3, tail=2), lead.out(p3, tail=1)
             if sigma is not None:
-                sigma = torch.as_tensor(sigma, dtype=torch.float64) / lead.out(scale, tail=0).cpu()
-        return _unscaled(_reconstruct_with_rule(obs, y, y3, rule, sigma, p3, lead, mask, method,
-                                                t0, max_error_bound, prior), scale, lead)
+                sig = torch.as_tensor(sigma, dtype=torch.float64)
+                sigma = sig / lead.out(scale, tail=0).to(sig.device, torch.float64)
+        res = _reconstruct_with_rule(obs, y, y3, rule, sigma, p3, lead, mask, method, t0,
+                                     max_error_bound, prior)
+        res.info["prior"] = label
+        return _unscaled(res, scale, lead)
 
     refine = (obs.dtype == torch.float32 and method in ("auto", "cg", "direct")) if refine is None else refine
     if refine and method in ("lbfgs", "adam"):
@@ -683,9 +687,10 @@ def _unscaled(res: Reconstruction, scale, lead) -> Reconstruction:
         return res
     s = lead.out(scale, tail=0).to(res.x0.device)
     res.x0 = res.x0 * s[..., None].to(res.x0.dtype)
-    res.objective = res.objective * (s * s).to(res.objective.dtype)
+    sq = lambda t: (t.double() * s.double() * s.double()).to(t.dtype)  # s^2 may overflow float32
+    res.objective = sq(res.objective)
     res.grad_norm = res.grad_norm * s.to(res.grad_norm.dtype)
-    res.history = res.history * (s * s).to(res.history.dtype)
+    res.history = sq(res.history)
     if res.info.get("sigma") is not None:
         res.info["sigma"] = res.info["sigma"] * s.to(res.info["sigma"].dtype)
     res.info["data_scale"] = s
