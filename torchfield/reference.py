@@ -13,8 +13,8 @@ __all__ = ["exact_minimiser"]
 
 
 def exact_minimiser(L, acc, T, rate, y, lam, prior=None, dps=60):
-    """The minimiser x* of J (SPEC §3) with mpmath at ``dps`` digits, for a Laplacian ``L``
-    (N, N), accessible robots ``acc`` (k,), ``T`` (s), ``rate`` (Hz), data ``y`` (M+1, k), ``lam``
+    """The minimiser x* of J (SPEC §3) with mpmath at ``dps`` digits, for the Laplacian whose
+    off-diagonal entries are those of ``L`` (N, N; the diagonal is their exact sum), accessible robots ``acc`` (k,), ``T`` (s), ``rate`` (Hz), data ``y`` (M+1, k), ``lam``
     and an optional ``prior`` (N,), all taken exactly as their float64 values; ``t_m = m / rate``
     and trapezoid weights as in SPEC §3. Returns float64 (N,).
 
@@ -28,7 +28,13 @@ def exact_minimiser(L, acc, T, rate, y, lam, prior=None, dps=60):
     y = np.asarray(y, dtype=float)
     N, M = L.shape[0], y.shape[0] - 1
     with mp.workdps(dps):
-        ev, V = mp.eigsy(mp.matrix(L.tolist()))
+        # The Laplacian of the given links exactly: off-diagonal entries as given, the diagonal
+        # their exact sums (a float64 diagonal is rounded, so its rows do not sum to 0 and its
+        # kernel would be off by ~eps ||L||: the wrong reference for stiff links)
+        Lm = mp.matrix(L.tolist())
+        for i in range(N):
+            Lm[i, i] = -mp.fsum(Lm[i, j] for j in range(N) if j != i)
+        ev, V = mp.eigsy(Lm)
         h = mp.mpf(1) / mp.mpf(rate)
         lam = mp.mpf(float(lam))
         Vacc = [[V[a, j] for j in range(N)] for a in acc]  # (k, N)
@@ -43,15 +49,18 @@ def exact_minimiser(L, acc, T, rate, y, lam, prior=None, dps=60):
                 d *= decay[i]
             bhat[i] = s
 
-        def timesum(r):  # sum_m w_m r^m, trapezoid weights
-            geo = mp.mpf(M + 1) if r == 1 else (1 - r ** (M + 1)) / (1 - r)
-            return h * (geo - (1 + r ** M) / 2)
+        def timesum(s):  # sum_m w_m exp(-s t_m), trapezoid weights, for s = l_i + l_j >= 0
+            # expm1, not 1 - r: the kernel's computed eigenvalue is ~10^-dps ||L||, not 0, and
+            # 1 - exp(-s h) would keep only a few of its digits
+            s = max(s, mp.mpf(0))
+            geo = mp.mpf(M + 1) if s == 0 else mp.expm1(-s * h * (M + 1)) / mp.expm1(-s * h)
+            return h * (geo - (1 + mp.exp(-s * h * M)) / 2)
 
         A = mp.matrix(N, N)
         for i in range(N):
             for j in range(N):
                 a = mp.fsum(Vacc[q][i] * Vacc[q][j] for q in range(len(acc)))
-                A[i, j] = a * timesum(decay[i] * decay[j])
+                A[i, j] = a * timesum(ev[i] + ev[j])
             A[i, i] += lam
         p = np.zeros(N) if prior is None else np.asarray(prior, dtype=float)
         rhs = mp.matrix([bhat[i] + lam * mp.fsum(V[j, i] * mp.mpf(float(p[j])) for j in range(N))
