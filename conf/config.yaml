@@ -10,6 +10,7 @@ defaults:
   - solver: auto
   - propagator: auto
   - noise: none
+  - motion: none         # none | random_waypoint | lawnmower: links follow proximity
   - hydra: default
   - experiment: null     # conf/experiment/*.yaml: named runs, e.g. experiment=paper_chain
 
@@ -25,5 +26,7 @@ seed: 0                  # measurement noise, random sensors, random geometric g
 threads: 1               # torch intra-op threads per job; 0 = torch's default
 exact_max_n: 2500        # direct solve for dist_to_exact up to this N
 plot: true               # write field.png
+loss: 0.0                # fraction of samples lost (SPEC §9), seeded by seed
+loss_burst: 1.0          # mean run of lost samples (1: i.i.d. loss)
 posterior: false         # posterior std of every robot (needs noise.sigma > 0)
 resume: false            # with the same hydra.sweep.dir: skip jobs finished before

@@ -16,9 +16,14 @@ Sections:
                 over all subsets, per criterion, with the default's bound and gap.
 ``large``       grid(50x50), k = 250 alone: the greedy's wall and CPU time with the load average,
                 and the relaxation bound of its set.
-``noise``       rgg(N=400, r=0.1, seed 0), k = 20, sigma = 0.01: first-k, random and placed sets
-                (lam = 1e-6, and the Bayesian criteria with prior_std 1 and 0.3), reconstructed by
-                the posterior mean at lam = sigma^2 h / prior_std^2, mean error over 5 noise draws.
+``noise``       rgg(N=400, r=0.1, seed 0), k = 20, sigma = 0.01: first-k, random, spread and
+                placed sets (lam = 1e-6; the white Bayesian criteria, prior_std 1 and 0.3; the
+                smooth-prior criteria, SPEC §8, prior_length 0.2 and 0.1, prior_std 0.3), each
+                reconstructed by the same estimators: lam I at lam = sigma^2 h / 0.3^2, lam I
+                with lam by GCV (when ``torchfield.noise.choose_lam`` is present), and the
+                posterior mean with the squared-exponential prior (ell = 0.2, tau = 0.3); mean
+                and std of the relative error over 5 noise draws of the Gaussian bump, and over
+                20 random bumps (one draw each).
 ``matter``      the paper's case (chain(100), grid(10x10), k = 30, lam = 1e-6): reconstruction
                 error of first-k / random / spread / placed sets on the Gaussian bump (noiseless)
                 and, with noise sigma = 1e-3, 1e-2, the mean over 20 random smooth fields (one
@@ -351,59 +356,145 @@ def matter_tables(res) -> str:
 
 
 # ------------------------------------------------------------------------------ noise
-def noise(sigma: float = 0.01, k: int = 20, draws: int = 5, taus=(1.0, 0.3)):
-    """rgg(N=400, r=0.1, seed=0): first-k, random, and placed sets, reconstructed from noisy
-    samples (sigma per sample) by the posterior mean at lam = sigma^2 h / tau^2 (SPEC §7)."""
+def _prior_solver(net, acc, C, s2):
+    """Posterior mean with the prior x0 ~ N(0, C) (SPEC §8, smooth priors): the exact dense
+    solve of (G + Lam) x = b, Lam = s2 C^-1, G and b as in :func:`_solver`."""
+    lam_v, V = torch.linalg.eigh(net.dense_laplacian())
+    M, h = round(T * RATE), 1.0 / RATE
+    t = torch.arange(M + 1, dtype=torch.float64) * h
+    w = torch.full((M + 1,), h, dtype=torch.float64)
+    w[0] = w[-1] = h / 2
+    E = torch.exp(-t[:, None] * lam_v[None])
+    VS = V[acc]
+    G = V @ ((VS.T @ VS) * sampled_kernel(lam_v, lam_v, M, h)) @ V.T
+    Lam = s2 * torch.cholesky_inverse(torch.linalg.cholesky(C))
+    R = torch.linalg.cholesky(0.5 * (G + G.T) + 0.5 * (Lam + Lam.T))
+
+    def solve(y):  # y (B, M+1, k) -> (B, N)
+        b = ((w[:, None] * E)[None] * (y @ VS)).sum(1) @ V.T
+        return torch.cholesky_solve(b.T, R).T
+
+    return solve
+
+
+def noise(sigma: float = 0.01, k: int = 20, draws: int = 5, n_fields: int = 20,
+          tau: float = 0.3, ell: float = 0.2):
+    """rgg(N=400, r=0.1, seed=0), k = 20, sigma per sample: first-k, random and placed sets
+    (white-prior criteria and the smooth-prior criteria of SPEC §8), every set reconstructed by
+    the same estimators: the lam I posterior mean at lam = sigma^2 h / tau^2 (what
+    tf.reconstruct computes), lam I with lam by GCV, and the posterior mean with the
+    squared-exponential prior (ell, tau)."""
+    try:
+        from torchfield.noise import choose_lam
+    except ImportError:
+        choose_lam = None
     net = tf.random_geometric(400, 0.1, seed=0)
     h = 1.0 / RATE
+    s2 = sigma**2 * h
+    lam_w = s2 / tau**2
     x = tf.gaussian_field(net.positions)[None]
+    X = _smooth_fields(net.positions, n_fields, seed=7)
+    C = tf.placement.prior_covariance(net, ell, tau)
     sets = {"first": (net.first(k), None)}
     for s in range(5):
         sets[f"random{s}"] = (net.random(k, seed=s), None)
+    sets["spread"] = (place_sensors(net, k, method="spread").accessible, None)
     t0 = time.perf_counter()
     p = place_sensors(net, k, criterion="dopt", lam=LAM, refine=None)
     sets["dopt, lam = 1e-6 (noise ignored)"] = (p.accessible, p)
-    for tau in taus:
+    for t_w in (1.0, tau):
         for crit in ("dopt", "aopt"):
-            p = place_sensors(net, k, criterion=crit, sigma=sigma, prior_std=tau, refine=None)
-            sets[f"{crit}, sigma = {sigma:g}, prior_std = {tau:g}"] = (p.accessible, p)
+            p = place_sensors(net, k, criterion=crit, sigma=sigma, prior_std=t_w, refine=None)
+            sets[f"{crit}, white prior_std = {t_w:g}"] = (p.accessible, p)
+    for crit, length in (("aopt", ell), ("dopt", ell), ("aopt", ell / 2)):
+        p = place_sensors(net, k, criterion=crit, sigma=sigma, prior_std=tau, prior_length=length,
+                          refine=None)
+        sets[f"**{crit}, smooth prior_length = {length:g}, prior_std = {tau:g}**"] = (p.accessible, p)
     print(f"  placements {time.perf_counter() - t0:.0f} s", flush=True)
     rows = []
     for name, (acc, p) in sets.items():
         obs = tf.Observer(net, acc, T=T, rate=RATE)
-        solve = _solver(net, acc)
+        solve, psolve = _solver(net, acc), _prior_solver(net, acc, C, s2)
         row = {"set": name, "network": net.name, "k": k, "sigma": sigma,
                "gap": None if p is None else p.gap, "bound": None if p is None else p.bound,
                "value": None if p is None else p.value,
-               "criterion": None if p is None else p.criterion}
-        for tau in taus:
-            lam = sigma**2 * h / tau**2
-            errs = []
-            for d in range(draws):
-                gen = torch.Generator().manual_seed(100 + d)
-                y = obs.observe(x, noise=sigma, generator=gen)
-                errs.append(float((solve(y, lam) - x).norm() / x.norm()))
-            row[f"err_tau{tau:g}"] = statistics.fmean(errs)
-            row[f"std_tau{tau:g}"] = statistics.stdev(errs)
+               "criterion": None if p is None else p.criterion,
+               "expected_error": float(placement_criterion(
+                   net, acc, "aopt", T, RATE, sigma=sigma, prior_std=tau, prior_length=ell))}
+        errs = {"white": [], "gcv": [], "smooth": []}
+        for d in range(draws):
+            gen = torch.Generator().manual_seed(100 + d)
+            y = obs.observe(x, noise=sigma, generator=gen)
+            errs["white"].append(float((solve(y, lam_w) - x).norm() / x.norm()))
+            errs["smooth"].append(float((psolve(y) - x).norm() / x.norm()))
+            if choose_lam is not None:
+                try:
+                    lam_g = choose_lam(obs, y, "gcv").lam
+                    errs["gcv"].append(float((solve(y, lam_g) - x).norm() / x.norm()))
+                except Exception as exc:  # noqa: BLE001 (a module under concurrent change)
+                    print(f"  (GCV unavailable: {exc})", flush=True)
+                    choose_lam = None
+        gen = torch.Generator().manual_seed(11)
+        y = obs.observe(X, noise=sigma, generator=gen)
+        errs["fields_white"] = ((solve(y, lam_w) - X).norm(dim=1) / X.norm(dim=1)).tolist()
+        errs["fields_smooth"] = ((psolve(y) - X).norm(dim=1) / X.norm(dim=1)).tolist()
+        row["errs"] = errs
         rows.append(row)
-        print(f"  {name}: " + ", ".join(f"{row[f'err_tau{t:g}']:.3f}" for t in taus), flush=True)
-    return {"rows": rows, "taus": list(taus), "draws": draws}
+        print(f"  {name}: " + ", ".join(f"{key} {statistics.fmean(v):.4f}"
+                                         for key, v in errs.items() if v), flush=True)
+    return {"rows": rows, "tau": tau, "ell": ell, "draws": draws, "n_fields": n_fields,
+            "lam_white": lam_w, "sigma": sigma}
+
+
+_NOISE_COLS = (("white", "bump, λI, λ = σ²h/τ²"), ("gcv", "bump, λI, λ by GCV"),
+               ("smooth", "bump, smooth-prior mean"), ("fields_white", "20 bumps, λI, λ = σ²h/τ²"),
+               ("fields_smooth", "20 bumps, smooth-prior mean"))
+
+
+def _noise_cell(v):
+    if not v:
+        return "—"
+    sd = statistics.stdev(v) if len(v) > 1 else 0.0
+    return f"{100 * statistics.fmean(v):.2f} % ± {100 * sd:.2f}"
 
 
 def noise_table(res) -> str:
-    taus = res["taus"]
-    out = ["| set | " + " | ".join(f"mean error, lam = σ²h/{t:g}²" for t in taus)
-           + " | criterion value | bound | gap |",
-           "|---|" + "---:|" * (len(taus) + 3)]
-    rows = _collapse_random(res["rows"], [f"err_tau{t:g}" for t in taus]
-                            + [f"std_tau{t:g}" for t in taus])
+    cols = [(key, head) for key, head in _NOISE_COLS if any(r["errs"][key] for r in res["rows"])]
+    out = ["| set | " + " | ".join(head for _, head in cols)
+           + " | predicted error | criterion value | bound | gap |",
+           "|---|" + "---:|" * (len(cols) + 4)]
+    rows, rnd = [], [r for r in res["rows"] if r["set"].startswith("random")]
+    for r in res["rows"]:
+        if r["set"].startswith("random"):
+            if r is rnd[0]:  # one row for the 5 random sets: every (set, draw) pooled
+                rows.append({"set": f"random (mean of {len(rnd)} sets)", "gap": None,
+                             "expected_error": statistics.fmean(q["expected_error"] for q in rnd),
+                             "errs": {key: [e for q in rnd for e in q["errs"][key]]
+                                      for key in r["errs"]}})
+            continue
+        rows.append(r)
+    xn2 = float((tf.gaussian_field(tf.random_geometric(400, 0.1, seed=0).positions) ** 2).sum())
     for r in rows:
-        errs = " | ".join(f"{100 * r[f'err_tau{t:g}']:.2f} %" for t in taus)
-        if r.get("gap") is None:
-            tail = "— | — | —"
-        else:
-            tail = f"{r['value']:.6g} | {r['bound']:.6g} | {r['gap']:.3g}"
-        out.append(f"| {r['set']} | {errs} | {tail} |")
+        cells = " | ".join(_noise_cell(r["errs"][key]) for key, _ in cols)
+        pred = f"{100 * math.sqrt(r['expected_error'] / xn2):.2f} %"
+        tail = ("— | — | —" if r.get("gap") is None
+                else f"{r['value']:.6g} | {r['bound']:.6g} | {r['gap']:.3g}")
+        out.append(f"| {r['set']} | {cells} | {pred} | {tail} |")
+    # paired comparisons (same noise draws, same fields): how often a new set beats the baselines
+    first = next(r for r in res["rows"] if r["set"] == "first")
+    out.append("")
+    for r in res["rows"]:
+        if not r["set"].startswith("**"):
+            continue
+        parts = []
+        for key, what in (("smooth", f"{res['draws']} bump draws"),
+                          ("fields_smooth", f"{res['n_fields']} bumps")):
+            mine = r["errs"][key]
+            vs_first = sum(a < b for a, b in zip(mine, first["errs"][key]))
+            vs_rand = sum(a < b for q in rnd for a, b in zip(mine, q["errs"][key]))
+            parts.append(f"{what}: below first-k in {vs_first}/{len(mine)}, below a random set in "
+                         f"{vs_rand}/{len(mine) * len(rnd)}")
+        out.append(f"- {r['set'].strip('*')}, smooth-prior mean, paired: " + "; ".join(parts) + ".")
     return "\n".join(out)
 
 

@@ -17,29 +17,14 @@
 from __future__ import annotations
 
 import argparse
-import statistics
 import sys
 import time
 
 import torch
+from benchutil import paired_times
 
 import torchfield as tf
 from torchfield.structure import calibrate, observability_radius, with_weights
-
-
-def paired_times(fa, fb, repeats=40):
-    """Alternate the two calls (same load for both): (min a, min b, median a, median b) in s."""
-    fa()
-    fb()
-    ta, tb = [], []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fa()
-        ta.append(time.perf_counter() - t0)
-        t0 = time.perf_counter()
-        fb()
-        tb.append(time.perf_counter() - t0)
-    return min(ta), min(tb), statistics.median(ta), statistics.median(tb)
 
 
 def bench_gradient(lines):

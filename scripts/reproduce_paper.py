@@ -5,6 +5,7 @@
     python scripts/reproduce_paper.py --out DIR --jobs 2 --no-sweeps
     python scripts/reproduce_paper.py --structure           # + structural uncertainty (~10 min)
     python scripts/reproduce_paper.py --structure-only --out DIR   # DIR/structure.md only
+    python scripts/reproduce_paper.py --swarms              # + lossy links and moving robots (~4 min)
 
 Every figure comes out of the ``torchfield`` app itself -- the paper's runs are the named
 experiments in ``conf/experiment/``, composed with Hydra's compose API and run by the same
@@ -84,6 +85,8 @@ def main(argv=None):
     ap.add_argument("--structure", action="store_true", help="add the structural-uncertainty and "
                     "degree studies (model mismatch, observability radius vs N, degree-matched "
                     "networks; about 10 min on 2 CPUs)")
+    ap.add_argument("--swarms", action="store_true", help="add the lossy-links and moving-robots "
+                    "study (scripts/swarm_study.py; about 4 min on 2 CPUs)")
     ap.add_argument("--structure-only", action="store_true", help="run only the structural-"
                     "uncertainty and degree studies and write OUT/structure.md")
     a = ap.parse_args(argv)
@@ -130,6 +133,10 @@ def main(argv=None):
         step("structure", lambda: structure_study(out / "structure"))
         step("degree", lambda: degree_study(out / "structure"))
         step("continuum", lambda: continuum_study(out / "structure"))
+    if a.swarms:
+        from swarm_study import swarm_study
+
+        step("swarms", lambda: swarm_study(out / "swarms"))
     total = time.perf_counter() - t_all
     report_path = write_report(out, R, times, total)
     print(f"[reproduce] wrote {report_path} in {total:.0f} s")
@@ -527,6 +534,10 @@ def write_report(out: Path, R: dict, times: dict, total: float) -> Path:
 
     if "structure" in R:
         _structure_section(w, R["structure"])
+    if "swarms" in R:
+        from swarm_study import swarm_section
+
+        swarm_section(w, R["swarms"])
     if "degree" in R:
         _degree_section(w, R["degree"])
     if "continuum" in R:

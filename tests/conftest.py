@@ -1,3 +1,8 @@
+import os
+import runpy
+import subprocess
+import sys
+
 import numpy as np
 import pytest
 import scipy.linalg
@@ -55,3 +60,111 @@ def mp_minimiser(L, acc, T, rate, y, lam, prior=None, dps=60):
     from torchfield.reference import exact_minimiser
 
     return exact_minimiser(L, acc, T, rate, y, lam, prior=prior, dps=dps)
+
+
+# ------------------------------------------------------------ a command run in this process
+def _logging_state():
+    import logging
+
+    loggers = [logging.getLogger(), *(lg for lg in list(logging.Logger.manager.loggerDict.values())
+                                      if isinstance(lg, logging.Logger))]
+    return {lg: (lg.handlers[:], lg.level, lg.propagate, lg.disabled) for lg in loggers}
+
+
+def _restore_logging(saved):
+    kept = {id(h) for handlers, *_ in saved.values() for h in handlers}
+    for lg, (handlers, *_) in _logging_state().items():
+        for h in handlers:
+            if id(h) not in kept:  # configured by the command (Hydra's console and log file)
+                lg.removeHandler(h)
+                h.close()
+    for lg, (handlers, level, propagate, disabled) in saved.items():
+        lg.handlers = handlers
+        lg.setLevel(level)  # (clears the loggers' level caches)
+        lg.propagate, lg.disabled = propagate, disabled
+
+
+def run_in_process(capfd, target, argv, cwd=None, env=None):
+    """What ``subprocess.run([sys.executable, ...], capture_output=True, text=True)`` returns,
+    for a command run in this process instead (no new interpreter importing torch again):
+    ``target()`` with ``sys.argv = argv``, in the folder ``cwd``, with ``env`` as the whole
+    environment (as a child process gets it). The exit status is the interpreter's: SystemExit's
+    code (None: 0; an int: itself; anything else is printed to stderr: 1), an uncaught exception
+    prints its traceback: 1. stdout and stderr are what reached the file descriptors 1 and 2
+    (``capfd``), from the command and from the processes it starts. What the command changes in
+    the process is put back: the environment, argv, sys.path, the folder, the SIGTERM handler,
+    the warning filters, torch's thread count and the logging configuration (Hydra's job logging
+    replaces the root logger's handlers)."""
+    import signal
+    import traceback
+    import warnings
+
+    saved_env, saved_argv, saved_cwd, saved_path = dict(os.environ), sys.argv[:], os.getcwd(), sys.path[:]
+    saved_term = signal.getsignal(signal.SIGTERM)
+    saved_logging = _logging_state()
+    saved_threads = torch.get_num_threads()
+    capfd.readouterr()  # what was written before is not this command's
+    code = 0
+    try:
+        with warnings.catch_warnings():
+            if env is not None:
+                os.environ.clear()
+                os.environ.update(env)
+            # The warning filters a new interpreter starts with (pytest's show every warning)
+            warnings.resetwarnings()
+            for category in (DeprecationWarning, PendingDeprecationWarning, ImportWarning,
+                             ResourceWarning):
+                warnings.simplefilter("ignore", category)
+            warnings.filterwarnings("default", category=DeprecationWarning, module="__main__")
+            if os.environ.get("PYTHONWARNINGS"):
+                warnings._processoptions(os.environ["PYTHONWARNINGS"].split(","))
+            sys.argv = list(argv)
+            if cwd is not None:
+                os.chdir(cwd)
+            try:
+                target()
+            except SystemExit as e:
+                code = e.code
+            except KeyboardInterrupt:
+                raise
+            except BaseException:  # noqa: BLE001 -- the interpreter prints it and exits with 1
+                traceback.print_exc()
+                code = 1
+            if code is None:
+                code = 0
+            elif not isinstance(code, int):
+                sys.stderr.write(f"{code}\n")
+                code = 1
+            sys.stdout.flush()
+            sys.stderr.flush()
+    finally:
+        os.environ.clear()
+        os.environ.update(saved_env)
+        sys.argv, sys.path[:] = saved_argv, saved_path
+        os.chdir(saved_cwd)
+        signal.signal(signal.SIGTERM, saved_term)
+        _restore_logging(saved_logging)
+        if torch.get_num_threads() != saved_threads:
+            torch.set_num_threads(saved_threads)
+    out = capfd.readouterr()
+    return subprocess.CompletedProcess(list(argv), code, out.out, out.err)
+
+
+def python_m(module):
+    """The ``target`` of run_in_process for ``python -m MODULE``: the module run as ``-m`` runs
+    it (as ``__main__``), with the working folder first on sys.path."""
+    def run():
+        sys.path.insert(0, os.getcwd())
+        runpy.run_module(module, run_name="__main__", alter_sys=True)
+
+    return run
+
+
+def python_script(path):
+    """The ``target`` of run_in_process for ``python PATH``: the script run as ``__main__``, with
+    its folder first on sys.path."""
+    def run():
+        sys.path.insert(0, os.path.dirname(os.path.abspath(path)))
+        runpy.run_path(str(path), run_name="__main__")
+
+    return run

@@ -1,13 +1,19 @@
 """The Hydra application: configured runs, bad overrides, sweeps, launchers, job identity.
 
 In-process tests compose the configs with Hydra's compose API and call the job function
-(fast); the command-line behaviour (exit codes, run folders, sweeps, resume, launchers) is
-checked in subprocesses, the long ones marked slow. Collecting damaged folders:
-tests/test_collect.py; memory refusals: tests/test_memory.py.
+(fast). The command-line behaviour (exit codes, stdout and stderr, run folders, sweeps,
+resume, launchers) is checked on ``python -m torchfield`` run in this process as ``-m`` runs
+it (:func:`_run_cli`: the environment, folder, exit status and output of a new process,
+launchers' worker processes included, without a new interpreter importing torch), and in a
+new interpreter (:func:`_cli`) where the process is the point: a default run end to end, a
+refused override, SIGTERM, a wheel installed elsewhere, what the library imports. The long
+ones are marked slow. Collecting damaged folders: tests/test_collect.py; memory refusals:
+tests/test_memory.py.
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import os
@@ -17,9 +23,11 @@ import subprocess
 import sys
 from pathlib import Path
 
+import hydra
 import numpy as np
 import pytest
 import torch
+from conftest import python_m, python_script, run_in_process
 from hydra import compose, initialize_config_dir
 from hydra.errors import ConfigCompositionException, MissingConfigException
 
@@ -57,8 +65,34 @@ def _env(extra=None):
 
 
 def _cli(args, cwd, timeout=300, env_extra=None):
+    """``python -m torchfield ARGS`` in a new interpreter: for what needs the process boundary
+    (a real run end to end, signals, a package installed elsewhere)."""
     return subprocess.run([sys.executable, "-m", "torchfield", *args], check=False, cwd=cwd,
                           env=_env(env_extra), capture_output=True, text=True, timeout=timeout)
+
+
+def _run_cli(capfd, args, cwd, env_extra=None):
+    """``python -m torchfield ARGS`` as :func:`_cli` runs it (the same environment, folder, exit
+    status, stdout and stderr, the launchers' worker processes included), in this process:
+    torchfield/__main__.py is run as ``-m`` runs it (conftest's python_m), without a new
+    interpreter importing torch and Hydra first. A new interpreter reads
+    ``TORCHFIELD_CONFIG_DIR`` when it imports the app (the config path of its ``@hydra.main``):
+    where the environment sets it, the app is made again here as that import makes it."""
+    env = _env(env_extra)
+    app, sweep = main_mod._app, dict(main_mod._SWEEP)
+
+    def target():
+        if env.get("TORCHFIELD_CONFIG_DIR"):
+            main_mod._app = hydra.main(version_base="1.3", config_path=str(main_mod.config_dir()),
+                                       config_name="config")(app.__wrapped__)
+        python_m("torchfield")()
+
+    try:
+        return run_in_process(capfd, target, ["torchfield", *args], cwd=cwd, env=env)
+    finally:
+        main_mod._app = app
+        main_mod._SWEEP.clear()
+        main_mod._SWEEP.update(sweep)
 
 
 def _csv(path: Path) -> list[dict]:
@@ -204,7 +238,7 @@ def test_run_writes_its_files_and_metrics_recompute(tmp_path):
     (["network=random_geometric", "network.n=60", "network.radius=0.3", "sensors=random",
       "solver=direct", "T=10", "rate=5"], {"N": 60, "k": 18, "M": 50}),
     (["network=random_geometric", "network.n=60", "network.radius=0.3", "propagator=chebyshev",
-      "solver=cg", "solver.operator=sweep", "T=10", "rate=5"],
+      "solver=cg", "solver.operator=sweep", "T=10", "rate=2"],  # M = 20: ~90 CG iterations of 2 sweeps
      {"propagator": "chebyshev", "method": "cg"}),
 ])
 def test_run_variants_recompute(tmp_path, overrides, expect):
@@ -377,8 +411,8 @@ def test_unknown_keys_added_with_plus_are_refused(override, closest):
         _conf([override])
 
 
-def test_a_misspelt_key_without_plus_names_the_closest_one(tmp_path):
-    p = _cli(["lamda=1", "solver.tols=1", "hydra.run.dir=run"], cwd=tmp_path, timeout=120)
+def test_a_misspelt_key_without_plus_names_the_closest_one(tmp_path, capfd):
+    p = _run_cli(capfd, ["lamda=1", "solver.tols=1", "hydra.run.dir=run"], cwd=tmp_path)
     assert p.returncode == 1 and not (tmp_path / "run").exists()
     assert p.stderr.strip().splitlines()[-1].endswith("(did you mean lam?)")
 
@@ -408,17 +442,18 @@ def test_unknown_group_option_lists_the_choices():
     assert set(e.value.options) >= {"chain", "grid", "ring", "torus", "random_geometric"}
 
 
-@pytest.mark.parametrize("args, words", [
-    (["network=nosuch"], ["network=nosuch", "chain, configuration, grid"]),
-    (["+lamda=1"], ["lamda: no such key (did you mean lam?)"]),
-    pytest.param(["sensors.ratio=1.5"], ["sensors.ratio=1.5"], marks=pytest.mark.slow),
-    pytest.param(["T=-1"], ["T=-1"], marks=pytest.mark.slow),
-    pytest.param(["network.n=10"], ["network.n=10", "perfect square"], marks=pytest.mark.slow),
-    pytest.param(["solver.method=newton"], ["solver.method", "newton"], marks=pytest.mark.slow),
+@pytest.mark.parametrize("args, words, fresh", [
+    (["network=nosuch"], ["network=nosuch", "chain, configuration, grid"], True),  # a new interpreter
+    (["+lamda=1"], ["lamda: no such key (did you mean lam?)"], False),
+    (["sensors.ratio=1.5"], ["sensors.ratio=1.5"], False),
+    (["T=-1"], ["T=-1"], False),
+    (["network.n=10"], ["network.n=10", "perfect square"], False),
+    (["solver.method=newton"], ["solver.method", "newton"], False),
 ])
-def test_cli_bad_overrides_one_line_and_no_folder(tmp_path, args, words):
+def test_cli_bad_overrides_one_line_and_no_folder(tmp_path, capfd, args, words, fresh):
     run = tmp_path / "run"
-    p = _cli([*args, f"hydra.run.dir={run}"], cwd=tmp_path, timeout=120)
+    argv = [*args, f"hydra.run.dir={run}"]
+    p = _cli(argv, cwd=tmp_path, timeout=120) if fresh else _run_cli(capfd, argv, cwd=tmp_path)
     assert p.returncode == 1
     out = (p.stdout + p.stderr).strip().splitlines()
     assert len(out) == 1, out  # one message, said once
@@ -440,9 +475,9 @@ def test_cli_default_run(tmp_path):
     assert not (tmp_path / "run" / ".torchfield.lock").exists()  # released at the end
 
 
-def test_cli_runtime_error_is_one_line_with_error_json(tmp_path):
+def test_cli_runtime_error_is_one_line_with_error_json(tmp_path, capfd):
     missing = tmp_path / "nosuch.nc"
-    p = _cli(["field=salinity", f"field.path={missing}", "hydra.run.dir=run"], cwd=tmp_path, timeout=120)
+    p = _run_cli(capfd, ["field=salinity", f"field.path={missing}", "hydra.run.dir=run"], cwd=tmp_path)
     assert p.returncode == 1
     lines = (p.stdout + p.stderr).strip().splitlines()
     assert lines == [f"torchfield: no such NetCDF file: {missing}"], lines
@@ -451,8 +486,8 @@ def test_cli_runtime_error_is_one_line_with_error_json(tmp_path):
     assert "no such NetCDF file" in (tmp_path / "run" / "torchfield.log").read_text()  # the log has it too
 
 
-def test_cli_help_describes_the_app(tmp_path):
-    p = _cli(["--help", "network=chain", "solver=direct"], cwd=tmp_path, timeout=120)
+def test_cli_help_describes_the_app(tmp_path, capfd):
+    p = _run_cli(capfd, ["--help", "network=chain", "solver=direct"], cwd=tmp_path)
     assert p.returncode == 0, p.stderr
     h = p.stdout
     assert h.startswith("torchfield: scalar field estimation by a networked robot swarm.")
@@ -509,14 +544,14 @@ def test_a_second_run_in_a_busy_folder_refuses_and_touches_nothing(tmp_path):
     assert _metrics(out)["N"] == 16
 
 
-def test_cli_run_into_a_busy_folder_refuses_and_restores_its_hydra_files(tmp_path):
+def test_cli_run_into_a_busy_folder_refuses_and_restores_its_hydra_files(tmp_path, capfd):
     out = tmp_path / "run"
     run_job(_conf(["network.n=16", "plot=false"]), out)  # a run whose lock we then hold
     run = json.loads((out / "run.json").read_text())
     (out / ".hydra").mkdir()
     (out / ".hydra" / "overrides.yaml").write_text("- network.n=16\n- plot=false\n")
     with folder_lock(out):
-        p = _cli(["network.n=25", "plot=false", f"hydra.run.dir={out}"], cwd=tmp_path, timeout=120)
+        p = _run_cli(capfd, ["network.n=25", "plot=false", f"hydra.run.dir={out}"], cwd=tmp_path)
     assert p.returncode == 1
     lines = (p.stdout + p.stderr).strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith(f"torchfield: job folder {out} is in use by pid {os.getpid()}")
@@ -525,10 +560,10 @@ def test_cli_run_into_a_busy_folder_refuses_and_restores_its_hydra_files(tmp_pat
     assert collect_mod.classify(out).status == "finished"
 
 
-def test_cli_sweep_into_a_busy_sweep_folder_refuses(tmp_path):
+def test_cli_sweep_into_a_busy_sweep_folder_refuses(tmp_path, capfd):
     sweep = tmp_path / "sweep"
     with folder_lock(sweep):
-        p = _cli(["-m", "network.n=16,25", "plot=false", f"hydra.sweep.dir={sweep}"], cwd=tmp_path)
+        p = _run_cli(capfd, ["-m", "network.n=16,25", "plot=false", f"hydra.sweep.dir={sweep}"], cwd=tmp_path)
     assert p.returncode == 1
     assert f"sweep folder {sweep} is in use by pid {os.getpid()}" in p.stderr
     assert "Traceback" not in p.stderr
@@ -537,14 +572,14 @@ def test_cli_sweep_into_a_busy_sweep_folder_refuses(tmp_path):
 
 # --------------------------------------------------------------- sweeps and their folders
 @pytest.mark.slow
-def test_rerun_with_a_bad_config_into_a_used_sweep_folder(tmp_path):
+def test_rerun_with_a_bad_config_into_a_used_sweep_folder(tmp_path, capfd):
     """The old results of job 1 must not pass as the new job 1's: it fails validation, and its
     folder then holds only its own error.json (the old files are in previous/)."""
     sweep = tmp_path / "sweep"
-    first = _cli(["-m", "network.n=16,25", "plot=false", f"hydra.sweep.dir={sweep}"], cwd=tmp_path)
+    first = _run_cli(capfd, ["-m", "network.n=16,25", "plot=false", f"hydra.sweep.dir={sweep}"], cwd=tmp_path)
     assert first.returncode == 0, first.stderr[-2000:]
     old = _metrics(sweep / "1")
-    p = _cli(["-m", "network.n=16,15", "plot=false", f"hydra.sweep.dir={sweep}"], cwd=tmp_path)
+    p = _run_cli(capfd, ["-m", "network.n=16,15", "plot=false", f"hydra.sweep.dir={sweep}"], cwd=tmp_path)
     assert p.returncode == 1
     text = p.stdout + p.stderr
     assert "Traceback" not in text
@@ -563,10 +598,12 @@ def test_rerun_with_a_bad_config_into_a_used_sweep_folder(tmp_path):
 
 
 @pytest.mark.slow
-def test_two_sweeps_into_one_folder_are_told_apart(tmp_path):
+def test_two_sweeps_into_one_folder_are_told_apart(tmp_path, capfd):
     sweep = tmp_path / "sweep"
-    assert _cli(["-m", "network.n=16,25", "plot=false", f"hydra.sweep.dir={sweep}"], cwd=tmp_path).returncode == 0
-    assert _cli(["-m", "network.n=36", "plot=false", f"hydra.sweep.dir={sweep}"], cwd=tmp_path).returncode == 0
+    assert _run_cli(capfd, ["-m", "network.n=16,25", "plot=false", f"hydra.sweep.dir={sweep}"],
+                    cwd=tmp_path).returncode == 0
+    assert _run_cli(capfd, ["-m", "network.n=36", "plot=false", f"hydra.sweep.dir={sweep}"],
+                    cwd=tmp_path).returncode == 0
     res = collect_mod.collect(sweep, plot=False)
     by = {j.path.name: j for j in res["jobs"]}
     assert by["0"].status == "finished" and by["0"].metrics["N"] == 36
@@ -579,10 +616,10 @@ def test_two_sweeps_into_one_folder_are_told_apart(tmp_path):
 
 
 @pytest.mark.slow
-def test_resume_skips_finished_jobs_and_reruns_the_rest(tmp_path):
+def test_resume_skips_finished_jobs_and_reruns_the_rest(tmp_path, capfd):
     sweep = tmp_path / "sweep"
     args = ["-m", "network.n=16,25,36", "plot=false", f"hydra.sweep.dir={sweep}"]
-    assert _cli(args, cwd=tmp_path).returncode == 0
+    assert _run_cli(capfd, args, cwd=tmp_path).returncode == 0
     ids = {n: _metrics(sweep / n)["run_id"] for n in ("0", "1", "2")}
     (sweep / "1" / "metrics.json").unlink()  # as if job 1 had been killed
     run2 = json.loads((sweep / "2" / "run.json").read_text())
@@ -593,7 +630,7 @@ def test_resume_skips_finished_jobs_and_reruns_the_rest(tmp_path):
     res = collect_mod.collect(sweep, plot=False)
     text = collect_mod.report(res, sweep, 0.95)
     assert "a resume (the same command with resume=true) would rerun 2 job(s): 1, 2" in text
-    p = _cli([*args, "resume=true"], cwd=tmp_path)
+    p = _run_cli(capfd, [*args, "resume=true"], cwd=tmp_path)
     assert p.returncode == 0, p.stderr[-2000:]
     assert "job 0 [network.n=16 plot=False resume=True]: finished before" in p.stdout + p.stderr
     after = {n: _metrics(sweep / n)["run_id"] for n in ("0", "1", "2")}
@@ -601,7 +638,8 @@ def test_resume_skips_finished_jobs_and_reruns_the_rest(tmp_path):
     assert after["1"] != ids["1"] and after["2"] != ids["2"]  # rerun
     assert collect_mod.collect(sweep, plot=False)["counts"]["finished"] == 3
     # a resume whose job 2 changed is refused for that job; its finished result stays
-    p = _cli(["-m", "network.n=16,25,49", "plot=false", f"hydra.sweep.dir={sweep}", "resume=true"], cwd=tmp_path)
+    p = _run_cli(capfd, ["-m", "network.n=16,25,49", "plot=false", f"hydra.sweep.dir={sweep}", "resume=true"],
+                 cwd=tmp_path)
     assert p.returncode == 1
     assert ("not overwritten: stale: metrics.json is from a run with overrides [network.n=36 plot=False]"
             in p.stdout + p.stderr)
@@ -610,9 +648,9 @@ def test_resume_skips_finished_jobs_and_reruns_the_rest(tmp_path):
 
 
 @pytest.mark.slow
-def test_sweep_failure_is_one_line_and_the_sweep_goes_on(tmp_path):
+def test_sweep_failure_is_one_line_and_the_sweep_goes_on(tmp_path, capfd):
     sweep = tmp_path / "sweep"
-    p = _cli(["-m", "network.n=10,16", "plot=false", f"hydra.sweep.dir={sweep}"], cwd=tmp_path)
+    p = _run_cli(capfd, ["-m", "network.n=10,16", "plot=false", f"hydra.sweep.dir={sweep}"], cwd=tmp_path)
     assert p.returncode == 1
     text = p.stdout + p.stderr
     assert "Traceback" not in text and "Error executing job" not in text
@@ -621,9 +659,9 @@ def test_sweep_failure_is_one_line_and_the_sweep_goes_on(tmp_path):
     assert (res["counts"]["finished"], res["counts"]["failed"]) == (1, 1)  # job 1 ran after job 0 failed
 
 
-def test_cli_sweep_with_an_unknown_key_refuses_before_any_job(tmp_path):
+def test_cli_sweep_with_an_unknown_key_refuses_before_any_job(tmp_path, capfd):
     sweep = tmp_path / "sweep"
-    p = _cli(["-m", "network.n=16,25", "+lamda=1", f"hydra.sweep.dir={sweep}"], cwd=tmp_path)
+    p = _run_cli(capfd, ["-m", "network.n=16,25", "+lamda=1", f"hydra.sweep.dir={sweep}"], cwd=tmp_path)
     assert p.returncode == 1
     lines = (p.stdout + p.stderr).strip().splitlines()
     assert len(lines) == 1 and "lamda: no such key (did you mean lam?)" in lines[0], lines
@@ -631,12 +669,30 @@ def test_cli_sweep_with_an_unknown_key_refuses_before_any_job(tmp_path):
 
 
 # --------------------------------------------------------------- launchers
+def _stop_joblib_workers():
+    with contextlib.suppress(Exception):
+        from joblib.externals.loky import reusable_executor
+
+        if reusable_executor._executor is not None:
+            reusable_executor._executor.shutdown(wait=True, kill_workers=True)
+
+
+@pytest.fixture
+def _joblib_workers():
+    """A sweep on the joblib launcher run in this process starts its worker processes (loky's
+    reusable executor) as a new command does, and they are stopped after the test, as they are
+    when a command's process ends: no test's sweep runs on another test's workers."""
+    _stop_joblib_workers()
+    yield
+    _stop_joblib_workers()
+
+
 @pytest.mark.slow
-def test_joblib_multirun_resume_and_collect(tmp_path):
+def test_joblib_multirun_resume_and_collect(tmp_path, capfd, _joblib_workers):
     sweep = tmp_path / "sweep"
     args = ["-m", "network=chain,grid", "sensors.ratio=0.1,0.3", "solver=direct", "plot=false",
             "hydra/launcher=joblib", "hydra.launcher.n_jobs=2", f"hydra.sweep.dir={sweep}"]
-    p = _cli(args, cwd=tmp_path, timeout=600)
+    p = _run_cli(capfd, args, cwd=tmp_path)
     assert p.returncode == 0, p.stderr[-3000:]
     res = collect_mod.collect(sweep)
     assert res["counts"]["finished"] == 4 and res["expected"] == 4
@@ -650,7 +706,7 @@ def test_joblib_multirun_resume_and_collect(tmp_path):
             check_metrics(job, plot=False)
     ids = {j.path.name: j.metrics["run_id"] for j in res["jobs"]}
     shutil.rmtree(sweep / "3")
-    p = _cli([*args, "resume=true"], cwd=tmp_path, timeout=600)
+    p = _run_cli(capfd, [*args, "resume=true"], cwd=tmp_path)
     assert p.returncode == 0, p.stderr[-3000:]
     res = collect_mod.collect(sweep, plot=False)
     assert res["counts"]["finished"] == 4
@@ -659,10 +715,10 @@ def test_joblib_multirun_resume_and_collect(tmp_path):
 
 
 @pytest.mark.slow
-def test_submitit_local_job(tmp_path):
+def test_submitit_local_job(tmp_path, capfd):
     sweep = tmp_path / "sweep"
-    p = _cli(["-m", "network=chain", "solver=direct", "hydra/launcher=submitit_local",
-              "hydra.launcher.timeout_min=10", f"hydra.sweep.dir={sweep}"], cwd=tmp_path, timeout=600)
+    p = _run_cli(capfd, ["-m", "network=chain", "solver=direct", "hydra/launcher=submitit_local",
+                         "hydra.launcher.timeout_min=10", f"hydra.sweep.dir={sweep}"], cwd=tmp_path)
     assert p.returncode == 0, p.stderr[-3000:]
     m = check_metrics(sweep / "0")
     assert (m["network"], m["N"], m["k"]) == ("chain", 100, 30)
@@ -762,11 +818,11 @@ def test_salinity_field(tmp_path):
 
 
 @pytest.mark.slow
-def test_reproduce_paper_figures(tmp_path):
+def test_reproduce_paper_figures(tmp_path, capfd):
     out = tmp_path / "repro"
-    p = subprocess.run([sys.executable, str(REPO / "scripts" / "reproduce_paper.py"), "--out", str(out),
-                        "--no-sweeps", "--no-noise", "--threads", "1"], check=False, capture_output=True, text=True,
-                       timeout=600, env=_env())
+    # `python scripts/reproduce_paper.py ...` (its runs are in-process already), in this process
+    script = str(REPO / "scripts" / "reproduce_paper.py")
+    p = run_in_process(capfd, python_script(script), [script, "--out", str(out), "--no-sweeps", "--no-noise", "--threads", "1"], env=_env())
     assert p.returncode == 0, p.stderr[-3000:]
     report = (out / "REPORT.md").read_text()
     for fig in ("estimate_chain/field.png", "estimate_grid/field.png", "estimate_grid_saline/field.png",
@@ -934,9 +990,9 @@ def test_job_memory_counts_the_posterior_covariance_as_n_by_n():
     build_mod.check_job_memory(_conf(["network.n=2500", "noise=gaussian"]), limit=limit)
 
 
-def test_cli_refuses_a_chain_too_large_before_making_a_folder(tmp_path):
-    p = _cli(["network=chain", "network.n=200000", "hydra.run.dir=run"], cwd=tmp_path, timeout=120,
-             env_extra={"TORCHFIELD_MEMORY_LIMIT": "16G"})
+def test_cli_refuses_a_chain_too_large_before_making_a_folder(tmp_path, capfd):
+    p = _run_cli(capfd, ["network=chain", "network.n=200000", "hydra.run.dir=run"], cwd=tmp_path,
+                 env_extra={"TORCHFIELD_MEMORY_LIMIT": "16G"})
     lines = (p.stdout + p.stderr).strip().splitlines()
     assert p.returncode == 1 and len(lines) == 1, lines
     assert "accessible modes" in lines[0] and "more than the memory limit of 16 GiB" in lines[0]
@@ -1113,12 +1169,12 @@ def test_a_dead_launcher_worker_is_one_line_after_the_summary(tmp_path, monkeypa
 
 
 @pytest.mark.slow
-def test_a_job_left_by_a_launch_with_other_config_files_is_not_taken_for_this_ones(tmp_path):
+def test_a_job_left_by_a_launch_with_other_config_files_is_not_taken_for_this_ones(tmp_path, capfd):
     """A sweep at T = 50, rerun with TORCHFIELD_CONFIG_DIR at a copy of conf/ with T = 45 and
     stopped after job 0: collect must not report one finished job at each T."""
     sweep = tmp_path / "sweep"
     args = ["-m", "network.n=16,25", "plot=false", f"hydra.sweep.dir={sweep}"]
-    assert _cli(args, cwd=tmp_path).returncode == 0
+    assert _run_cli(capfd, args, cwd=tmp_path).returncode == 0
     old_job1 = tmp_path / "old1"
     shutil.copytree(sweep / "1", old_job1, symlinks=True)
     conf45 = tmp_path / "conf45"
@@ -1127,7 +1183,7 @@ def test_a_job_left_by_a_launch_with_other_config_files_is_not_taken_for_this_on
     assert "\nT: 50.0" in text
     (conf45 / "config.yaml").write_text(text.replace("\nT: 50.0", "\nT: 45.0"))
     env = {"TORCHFIELD_CONFIG_DIR": str(conf45)}
-    assert _cli(args, cwd=tmp_path, env_extra=env).returncode == 0
+    assert _run_cli(capfd, args, cwd=tmp_path, env_extra=env).returncode == 0
     shutil.rmtree(sweep / "1")
     shutil.copytree(old_job1, sweep / "1", symlinks=True)  # as if stopped before job 1 began
     record = json.loads((sweep / "torchfield_sweep.json").read_text())
@@ -1138,7 +1194,7 @@ def test_a_job_left_by_a_launch_with_other_config_files_is_not_taken_for_this_on
     assert (by["1"].status, by["1"].action) == ("stale", "keep")
     assert "the latest launch of this sweep asks for" in by["1"].problem
     # the resume of the T = 45 sweep decides as collect said: job 0 skipped, job 1 left alone
-    p = _cli([*args, "resume=true"], cwd=tmp_path, env_extra=env)
+    p = _run_cli(capfd, [*args, "resume=true"], cwd=tmp_path, env_extra=env)
     assert p.returncode == 1
     out = p.stdout + p.stderr
     assert "job 0 [" in out and "finished before" in out and "not overwritten: stale" in out
@@ -1191,14 +1247,14 @@ if os.environ.get("TF_TEST_KILL_N"):
 
 
 @pytest.mark.slow
-def test_a_killed_joblib_worker_ends_the_sweep_with_its_summary_and_one_line(tmp_path):
+def test_a_killed_joblib_worker_ends_the_sweep_with_its_summary_and_one_line(tmp_path, capfd, _joblib_workers):
     site = tmp_path / "site"
     site.mkdir()
-    (site / "sitecustomize.py").write_text(_KILLER)  # imported by every worker process too
+    (site / "sitecustomize.py").write_text(_KILLER)  # imported by every worker process
     sweep = tmp_path / "sweep"
-    p = _cli(["-m", "network.n=16,25,36", "plot=false", "hydra/launcher=joblib", "hydra.launcher.n_jobs=2",
-              f"hydra.sweep.dir={sweep}"], cwd=tmp_path, timeout=600,
-             env_extra={"PYTHONPATH": str(site), "TF_TEST_KILL_N": "25"})
+    p = _run_cli(capfd, ["-m", "network.n=16,25,36", "plot=false", "hydra/launcher=joblib",
+                         "hydra.launcher.n_jobs=2", f"hydra.sweep.dir={sweep}"], cwd=tmp_path,
+                 env_extra={"PYTHONPATH": str(site), "TF_TEST_KILL_N": "25"})
     assert p.returncode == 1 and "Traceback" not in p.stdout + p.stderr
     last = p.stderr.strip().splitlines()[-2:]
     assert last[0].startswith(f"torchfield: sweep {sweep}: ") and "finished" in last[0]

@@ -6,11 +6,11 @@ import importlib
 import importlib.util
 import os
 import re
-import subprocess
 import sys
 from pathlib import Path
 
 import pytest
+from conftest import python_m, run_in_process
 
 import torchfield as tf
 
@@ -21,7 +21,8 @@ DOCTESTED = ["torchfield.dct", "torchfield.fields", "torchfield.observability",
              "torchfield.ocean", "torchfield.export", "torchfield.solvers", "torchfield.noise",
              "torchfield.posterior", "torchfield.observer", "torchfield.networks",
              "torchfield.normal", "torchfield.propagators", "torchfield.errors",
-             "torchfield.placement._core"]
+             "torchfield.placement._core", "torchfield.schedule", "torchfield.sampling",
+             "torchfield.motion"]
 # Examples that need an optional package: skipped (the rest of the module still runs) without it.
 OPTIONAL = {"torchfield.networks.from_networkx": "networkx"}
 
@@ -63,15 +64,16 @@ def test_every_public_name_has_a_docstring_and_a_reference_entry():
 
 
 @pytest.mark.slow  # ~30-60 s on 2 cores: the API reference and the pages, gallery not run
-def test_site_builds_without_warnings(tmp_path):
+def test_site_builds_without_warnings(tmp_path, capfd):
     pytest.importorskip("sphinx")
     pytest.importorskip("sphinx_gallery")
     pytest.importorskip("pydata_sphinx_theme")
     pytest.importorskip("myst_parser")
-    proc = subprocess.run(
-        [sys.executable, "-m", "sphinx", "-E", "-W", "--keep-going", "-q", "-b", "html",
-         str(DOCS), str(tmp_path / "html")],
-        cwd=ROOT, capture_output=True, text=True, timeout=900,
-        env={**os.environ, "TORCHFIELD_DOCS_GALLERY": "0"})
+    # `python -m sphinx ...`, run in this process (conftest's run_in_process: the same
+    # environment, exit status and output, without a new interpreter importing torch)
+    proc = run_in_process(
+        capfd, python_m("sphinx"),
+        ["sphinx", "-E", "-W", "--keep-going", "-q", "-b", "html", str(DOCS), str(tmp_path / "html")],
+        cwd=ROOT, env={**os.environ, "TORCHFIELD_DOCS_GALLERY": "0"})
     assert proc.returncode == 0, proc.stderr[-5000:]
     assert (tmp_path / "html" / "api" / "index.html").is_file()

@@ -261,3 +261,37 @@ def test_lowrank_route_on_cuda_matches_cpu():
     assert res[DEV][0] == pytest.approx(res["cpu"][0], rel=1e-4)
     assert _rel(res[DEV][1], res["cpu"][1]) <= 2 * max(res["cpu"][3], res[DEV][3])
     assert _rel(res[DEV][2], res["cpu"][2]) <= 1e-8
+
+
+@requires_cuda
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
+def test_lost_samples_on_cuda_match_the_cpu(dtype):
+    net = tf.grid(6)
+    acc = net.first(12)
+    X = _fields(36, B=2)
+    y = tf.Observer(net, acc, T=5.0, rate=10.0).observe(X)
+    lost = torch.rand(y.shape, generator=torch.Generator().manual_seed(3)) < 0.3
+    y[lost] = float("nan")
+    ref = tf.reconstruct(tf.Observer(net, acc, T=5.0, rate=10.0), y[0], lam=1e-4)
+    obs = tf.Observer(net, acc, T=5.0, rate=10.0, dtype=dtype, device=DEV)
+    got = tf.reconstruct(obs, y[0].to(DEV, dtype), lam=1e-4)  # one mask: the dense route
+    assert _on(got.x0) and bool(got.converged)
+    assert _rel(got.x0, ref.x0) < (1e-10 if dtype == torch.float64 else 1e-5)
+    both = tf.reconstruct(obs, y.to(DEV, dtype), lam=1e-4, method="cg")  # per-field masks
+    for b in range(2):
+        one = tf.reconstruct(tf.Observer(net, acc, T=5.0, rate=10.0), y[b], lam=1e-4)
+        assert _rel(both.x0[b], one.x0) < (1e-9 if dtype == torch.float64 else 1e-4)
+
+
+@requires_cuda
+def test_switching_networks_on_cuda_match_the_cpu():
+    a, b = tf.grid(5), tf.watts_strogatz(tf.grid(5), 0.3, seed=2)
+    sched = tf.switching([a, b, a], [0.0, 1.25, 3.0])
+    x = _fields(25, B=2)
+    cpu = tf.Observer(sched, a.first(5), T=5.0, rate=10.0)
+    gpu = tf.Observer(sched, a.first(5), T=5.0, rate=10.0, device=DEV)
+    y = cpu.observe(x)
+    assert _rel(gpu.observe(x.to(DEV)).flatten(1), y.flatten(1)) < 1e-12
+    ref = tf.reconstruct(cpu, y, lam=1e-4)
+    got = tf.reconstruct(gpu, y.to(DEV), lam=1e-4)
+    assert _on(got.x0) and bool(got.converged.all()) and _rel(got.x0, ref.x0) < 1e-10

@@ -271,7 +271,7 @@ def test_network_with_no_edges_is_rejected():
     (lambda o, y: o.gradient(torch.zeros(16), y[:-1]), "M\\+1, k"),
     (lambda o, y: o.gradient(torch.zeros(16), y[:, :2]), "M\\+1, k"),
     (lambda o, y: o.gradient(torch.zeros(15), y), "N=16"),
-    (lambda o, y: o.gradient(torch.zeros(16), y.clone().index_fill_(0, torch.tensor([2]), float("nan"))), "y contains"),
+    (lambda o, y: o.gradient(torch.zeros(16), y.clone().index_fill_(0, torch.tensor([2]), float("inf"))), "y contains"),
     (lambda o, y: o.gradient(torch.full((16,), float("inf")), y), "x0 contains"),
     (lambda o, y: o.observe(torch.full((16,), float("nan"))), "x0 contains"),
     (lambda o, y: o.observe(torch.zeros(16), noise=-1.0), "noise"),

@@ -2,25 +2,27 @@
 
 import itertools
 import json
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
+from conftest import python_script, run_in_process
 
 ROOT = Path(__file__).resolve().parent.parent
 
 
 @pytest.mark.slow  # ~40-80 s on 2 shared cores
-def test_gpu_check_quick_cpu(tmp_path):
+def test_gpu_check_quick_cpu(tmp_path, capfd):
     # --no-budget: every row runs in full whatever the load on the machine, so the rows (and
     # the assertions on them) do not depend on the wall clock. The spectral propagator covers
     # every route the CPU run has (rows, modal, refinement); chebyshev adds the matrix-free CG,
-    # whose unbounded solves would take minutes here.
-    proc = subprocess.run(
-        [sys.executable, "scripts/gpu_check.py", "--device", "cpu", "--quick", "--no-budget",
+    # whose unbounded solves would take minutes here. `python scripts/gpu_check.py ...`, run in
+    # this process (its `pytest -m gpu` step is still a subprocess).
+    script = str(ROOT / "scripts" / "gpu_check.py")
+    proc = run_in_process(
+        capfd, python_script(script),
+        [script, "--device", "cpu", "--quick", "--no-budget",
          "--props", "spectral", "--batches", "1", "--out", str(tmp_path)],
-        cwd=ROOT, capture_output=True, text=True, timeout=600)
+        cwd=ROOT)
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
     report = json.loads((tmp_path / "gpu_check.json").read_text())
     assert report["tests"]["failures"] == 0 and report["tests"]["errors"] == 0

@@ -194,10 +194,10 @@ def test_unknown_method_and_singular_problem_are_named():
         tf.reconstruct(obs, y, "gcv", tol=0.5)
 
 
-def test_nan_data_is_refused_before_solving(paper_grid):
+def test_inf_data_is_refused_before_solving(paper_grid):
     _, obs, _, y = paper_grid
     bad = y.clone()
-    bad[3, 2] = float("nan")
+    bad[3, 2] = float("inf")  # a NaN is a lost sample (tests/test_sampling.py); inf is no datum
     with pytest.raises(ValueError, match="NaN or inf"):
         tf.reconstruct(obs, bad, 1e-6)
 

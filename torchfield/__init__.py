@@ -9,6 +9,14 @@ from .dct import dct, idct
 from .errors import AccuracyWarning, DivergenceError, ModelWarning
 from .export import to_xarray, write_netcdf
 from .fields import GriddedField, gaussian_field
+from .motion import (
+    Trajectories,
+    lawnmower,
+    plot_tracks,
+    proximity_schedule,
+    random_waypoint,
+    tracks_figure,
+)
 from .networks import (
     Network,
     chain,
@@ -44,10 +52,13 @@ from .placement import (
     Relaxation,
     place_sensors,
     placement_criterion,
+    prior_covariance,
     relaxation_bound,
 )
 from .posterior import Posterior, posterior
 from .propagators import PROPAGATORS, make_propagator
+from .sampling import Sampling
+from .schedule import Schedule, switching
 from .solvers import SOLVERS, Reconstruction, reconstruct
 from .structure import (
     Calibration,
@@ -85,6 +96,9 @@ __all__ = [
     "Posterior",
     "Reconstruction",
     "Relaxation",
+    "Sampling",
+    "Schedule",
+    "Trajectories",
     "calibrate",
     "chain",
     "choose_lam",
@@ -101,6 +115,7 @@ __all__ = [
     "idct",
     "laplacian_energy",
     "lattice_strip_trace",
+    "lawnmower",
     "make_propagator",
     "modal_weights",
     "model_mismatch",
@@ -110,9 +125,13 @@ __all__ = [
     "open_netcdf",
     "place_sensors",
     "placement_criterion",
+    "plot_tracks",
     "posterior",
+    "prior_covariance",
+    "proximity_schedule",
     "random_geometric",
     "random_regular",
+    "random_waypoint",
     "reconstruct",
     "relaxation_bound",
     "ring",
@@ -121,9 +140,11 @@ __all__ = [
     "salinity_study",
     "sensor_count",
     "series_derivative",
+    "switching",
     "to_xarray",
     "torus",
     "trace_bounds",
+    "tracks_figure",
     "unobservable_robots",
     "watts_strogatz",
     "with_weights",

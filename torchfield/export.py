@@ -88,6 +88,10 @@ def _network_and_accessible(network: Any, accessible: Any) -> tuple[Network, Any
         network = obs.network
         if accessible is None:
             accessible = obs.accessible
+    from .schedule import Schedule
+
+    if isinstance(network, Schedule):  # switching links: the robots where the field was sampled
+        network = network.networks[0]
     if not isinstance(network, Network):
         raise TypeError(f"network must be a torchfield Network or Observer, got {type(network).__name__}")
     return network, accessible, obs

@@ -158,6 +158,12 @@ def series(obs, y) -> tuple[torch.Tensor, _Lead]:
     if y.numel() == 0:
         raise ValueError(f"y holds no series: its batch shape {lead} is empty (give at least one "
                          "field's (M+1, k) series)")
+    mask = obs.sampling.mask
+    if mask is not None and mask.shape[1] > 1:
+        fields = y.numel() // (tail[0] * tail[1] * (obs.G if obs.batched else 1))
+        if fields != mask.shape[1]:
+            raise ValueError(f"the observer's mask holds one (M+1, k) mask for each of "
+                             f"{mask.shape[1]} fields; y holds {fields} field(s)")
     if not obs.batched:
         if len(lead) > 1:
             raise ValueError(f"y must be (M+1, k) or (B, M+1, k) for one network, got {tuple(y.shape)}")
@@ -175,7 +181,17 @@ def prior_fields(obs, prior, y3: torch.Tensor, like: torch.Tensor) -> torch.Tens
         if prior != "consensus":
             raise ValueError(f"unknown prior {prior!r}; use None/'zero', 'consensus' or a tensor")
         # At t = T the swarm is near consensus: the accessible mean estimates the field's mean.
-        return y3[:, :, -1, :].mean(-1, keepdim=True).expand_as(like).clone()
+        mask = obs.sampling.mask
+        if mask is None:
+            return y3[:, :, -1, :].mean(-1, keepdim=True).expand_as(like).clone()
+        # Lost samples: each sensor's last received sample, averaged over the sensors read.
+        m = mask.expand(y3.shape[0], y3.shape[1], -1, -1)
+        idx = torch.arange(m.shape[2], device=m.device)
+        last = torch.where(m, idx[:, None], -1).amax(2)  # (G, B, k); -1: never received
+        vals = y3.gather(2, last.clamp_min(0)[:, :, None, :])[:, :, 0, :]
+        got = (last >= 0).to(y3.dtype)
+        mean = (vals * got).sum(-1, keepdim=True) / got.sum(-1, keepdim=True)
+        return mean.expand_as(like).clone()
     p = _as_real(prior, "prior", obs.dtype, obs.device)
     _check_finite(p, "prior")
     if p.shape[-1:] != (obs.n,):
@@ -185,6 +201,32 @@ def prior_fields(obs, prior, y3: torch.Tensor, like: torch.Tensor) -> torch.Tens
     if p.numel() != like.numel():
         raise ValueError(f"prior of shape {tuple(p.shape)} does not match the fields' batch")
     return p.reshape(like.shape).clone()
+
+
+def received(obs, y):
+    """``(obs, y)`` with NaN samples of ``y`` taken as lost (SPEC §9): the observer masked to the
+    received samples (:meth:`~torchfield.observer.Observer.masked`, combined with its own mask)
+    and ``y`` with 0 where a sample was lost. Unchanged when ``y`` holds no NaN."""
+    y = _as_real(y, "y", obs.dtype, obs.device)
+    nan = torch.isnan(y)
+    if not bool(nan.any()):
+        return obs, y
+    tail = (obs.M + 1, obs.k)
+    if y.shape[-2:] != tail:
+        return obs, y  # series() names the shape error
+    got = ~nan
+    lead = got.shape[:-2]
+    if not obs.batched:
+        m = got.reshape(1, -1, *tail)
+    elif len(lead) in (1, 2) and lead[0] == obs.G:
+        m = got.reshape(obs.G, -1, *tail)
+    else:
+        return obs, y
+    if obs.sampling.mask is not None:
+        m = m & obs.sampling.mask.to(m.device)
+    if bool((m == m[:1, :1]).all()):  # one pattern for every field: one Gramian
+        m = m[:1, :1]
+    return obs.masked(m.cpu()), torch.where(nan, torch.zeros((), dtype=y.dtype, device=y.device), y)
 
 
 def pair(obs, x0, y, lam, prior):

@@ -551,7 +551,8 @@ def _weight_message(edge: str, w: float, count: int = 1) -> str:
     return f"edge {edge} has weight {w:g}{more}: edge weights must be finite and > 0{why}"
 
 
-def from_edges(edges, n: int, weights=None, positions=None, name: str = "custom") -> Network:
+def from_edges(edges, n: int, weights=None, positions=None, name: str = "custom",
+               allow_empty: bool = False) -> Network:
     """A network from an edge list ``[(i, j), ...]`` on robots ``0..n-1``, optionally weighted.
 
     Duplicate edges (in either direction) are rejected, as are self-loops, out-of-range
@@ -569,6 +570,9 @@ def from_edges(edges, n: int, weights=None, positions=None, name: str = "custom"
         Robot positions on the unit square, finite.
     name : str
         Name of the network (default ``"custom"``).
+    allow_empty : bool
+        Accept an empty edge list: robots out of range of each other, as an interval of a
+        switching schedule (:func:`~torchfield.schedule.switching`) may have. Default False.
 
     Returns
     -------
@@ -603,8 +607,9 @@ def from_edges(edges, n: int, weights=None, positions=None, name: str = "custom"
         if flat.size % 2:
             raise ValueError(f"edges must be pairs (i, j); got {flat.size} endpoint values")
     e = torch.as_tensor(raw.astype(np.int64).reshape(-1, 2))
-    if e.numel() == 0:
-        raise ValueError("a network needs at least one edge (got an empty edge list)")
+    if e.numel() == 0 and not allow_empty:
+        raise ValueError("a network needs at least one edge (got an empty edge list; robots out of "
+                         "range of each other, inside a schedule, take allow_empty=True)")
     if (e < 0).any() or (e >= n).any():
         raise ValueError(f"edge endpoints must lie in 0..{n - 1}")
     if (e[:, 0] == e[:, 1]).any():

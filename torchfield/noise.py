@@ -14,10 +14,12 @@ every lam and every field (the cost per lam is O(N) per field)::
 ``||y - C Phi p||_w^2 = sum_m w_m ||y_m - C exp(-L t_m) p||^2`` is computed directly (a forward
 sweep of the prior, none for the zero prior), never from an expanded quadratic.
 
-Rules (SPEC §7; ``n_d = (M + 1) k``, ``s^2 = sigma^2 h``, ``h = 1 / rate``):
+Rules (SPEC §7; ``n_d = (M + 1) k``, the received samples when some are lost (SPEC §9),
+``s^2 = sigma^2 h``, ``h = 1 / rate``):
 
 ``"gcv"``          minimise ``V = n_d rho / (n_d - t)^2``.
-``"discrepancy"``  the largest lam with ``rho <= tau^2 sigma^2 k sum_m w_m`` (needs sigma);
+``"discrepancy"``  the largest lam with ``rho <= tau^2 sigma^2 sum_{m,j} W_mj`` (``k sum_m w_m``
+                   when nothing is lost; needs sigma);
                    a field for which no candidate meets the bound gets, by default, the GCV
                    choice (``unmet=``, see :func:`choose_lam`).
 ``"lcurve"``       the maximum signed curvature of ``(log rho^(1/2), log eta)`` as a curve in
@@ -42,13 +44,15 @@ from dataclasses import dataclass, field
 import torch
 
 from .errors import AccuracyWarning, ModelWarning
+from .layout import received
 from .normal import MATRIX_MAX_N, resolve_form
 from .normal.lowrank import LowRankBasis, LowRankGram
+from .normal.svd import KernelSVDGram
 from .observer import Observer, check_choice, check_number
 from .propagators import _ModalPropagator
 
 __all__ = ["ROUTES", "RULES", "LamChoice", "choose_lam", "default_lams", "lowrank_gram", "resolve_route",
-           "select_lam", "spectral_data"]
+           "select_lam", "spectral_data", "svd_gram"]
 
 #: The rules :func:`choose_lam` knows (SPEC §7).
 RULES = ("gcv", "discrepancy", "lcurve", "evidence")
@@ -57,11 +61,16 @@ NEEDS_SIGMA = ("discrepancy",)
 #: What the discrepancy principle does for a field that no candidate lam satisfies.
 UNMET = ("gcv", "smallest", "error")
 
-#: How the spectrum is had: exactly, or from a rank-r Gramian (see :func:`resolve_route`).
-ROUTES = ("auto", "exact", "lowrank")
-#: Low-rank route: curves and variances are used only where ``gap <= LOWRANK_TOL * lam``
-#: (std within ~LOWRANK_TOL / 2 relative; torchfield.normal.lowrank).
+#: How the spectrum is had: exactly (G as a matrix), from a rank-r Gramian (block Lanczos), or
+#: from one thin factorisation of the kernel form's ``B`` (``"svd"`` is an alias of
+#: ``"kernel-svd"``); see :func:`resolve_route`.
+ROUTES = ("auto", "exact", "lowrank", "kernel-svd", "svd")
+#: Low-rank and kernel-SVD routes: curves and variances are used only where
+#: ``gap <= LOWRANK_TOL * lam`` (std within ~LOWRANK_TOL / 2 relative; torchfield.normal.lowrank).
 LOWRANK_TOL = 1e-2
+#: The kernel-SVD route's first factorisation keeps the time terms that resolve every
+#: ``lam >= SVD_START * tr G`` at the route's tolerance (more are added where a choice needs them).
+SVD_START = 1e-6
 
 #: Default candidate grid: from ``LAM_RANGE[0]`` to ``LAM_RANGE[1]`` times ``||G||``.
 LAM_RANGE = (1e-14, 1e2)
@@ -289,15 +298,63 @@ def _matrix_form(obs):
 
 
 def resolve_route(obs: Observer, route: str = "auto") -> str:
-    """``"exact"`` (G's eigendecomposition, the matrix forms) or ``"lowrank"`` (a rank-r
-    Gramian within a stated distance of G, :mod:`torchfield.normal.lowrank`). ``"auto"``:
-    exact where G fits as a matrix (a grid read on whole rows at any N, else up to
-    :data:`~torchfield.normal.MATRIX_MAX_N` robots), low rank beyond."""
-    if check_choice(route, ROUTES, "route") != "auto":
-        return route
-    if resolve_form(obs, "auto") == "rows" or obs.n <= MATRIX_MAX_N:
-        return "exact"
-    return "lowrank"
+    """The route ``route`` means for ``obs``: ``"exact"`` (G's eigendecomposition, the matrix
+    forms), ``"kernel-svd"`` (``G_J = B_J^T B_J`` from one thin factorisation of the kernel
+    form's ``B``, :mod:`torchfield.normal.svd`) or ``"lowrank"`` (a rank-r Gramian by block
+    Lanczos, :mod:`torchfield.normal.lowrank`); the last two within a stated distance of G.
+
+    ``"auto"``: exact where G fits as a matrix (a grid read on whole rows at any N, else up to
+    :data:`~torchfield.normal.MATRIX_MAX_N` robots); beyond, kernel-SVD where it applies (a
+    spectral propagator, every sample received, one step ``exp(-L h)``) and ``r k < N``
+    (``r`` the kernel form's time terms: ``B`` has fewer rows than G), low rank otherwise.
+    :func:`route_reason` says why. ``"svd"`` is an alias of ``"kernel-svd"``; forcing it where
+    it does not apply raises ValueError."""
+    return _route(obs, route)[0]
+
+
+def route_reason(obs: Observer, route: str = "auto") -> str:
+    """Why :func:`resolve_route` takes the route it takes, in words (``info["route_reason"]``)."""
+    return _route(obs, route)[1]
+
+
+def _svd_refusal(obs: Observer) -> str | None:
+    """Why the kernel-SVD route does not apply to ``obs``, or None where it does."""
+    P = obs.propagator
+    if not isinstance(P, _ModalPropagator):
+        return f"it needs a spectral propagator (eigh or spectral), not {obs.propagator_name!r}"
+    if obs.mask is not None:
+        return "lost samples (a mask) need the time series, not the closed-form time kernel"
+    if not P.has_step:
+        return "a switching network has no single step exp(-L h)"
+    return None
+
+
+def _route(obs: Observer, route: str):
+    route = check_choice(route, ROUTES, "route")
+    if route == "svd":
+        route = "kernel-svd"
+    if route == "kernel-svd":
+        refusal = _svd_refusal(obs)
+        if refusal is not None:
+            raise ValueError(f"route='kernel-svd' does not apply here: {refusal}; use route="
+                             "'exact' or 'lowrank'")
+        return route, "asked for (route='kernel-svd')"
+    if route != "auto":
+        return route, f"asked for (route={route!r})"
+    n, k = obs.n, obs.k
+    if resolve_form(obs, "auto") == "rows":
+        return "exact", "G fits as a matrix at any N (a grid read on whole rows: the rows form)"
+    if n <= MATRIX_MAX_N:
+        return "exact", f"G fits as a matrix (N = {n} <= MATRIX_MAX_N = {MATRIX_MAX_N})"
+    beyond = f"N = {n} > MATRIX_MAX_N = {MATRIX_MAX_N}"
+    refusal = _svd_refusal(obs)
+    if refusal is None:
+        r = obs.normal_equations(0.0, "kernel").rank
+        if r * k < n:
+            return "kernel-svd", (f"{beyond} and r k = {r} x {k} = {r * k} < N: G = B^T B with B "
+                                  f"of {r * k} rows, from one thin factorisation of B")
+        refusal = f"r k = {r} x {k} = {r * k} >= N: B has no fewer rows than G"
+    return "lowrank", f"{beyond}; kernel-SVD does not apply ({refusal}): block Lanczos"
 
 
 def lowrank_gram(obs: Observer) -> LowRankGram:
@@ -305,10 +362,29 @@ def lowrank_gram(obs: Observer) -> LowRankGram:
     products from the kernel form for the spectral propagators, sweeps otherwise."""
     cache = obs.__dict__.setdefault("_lowrank", {})
     if "gram" not in cache:
-        form = "kernel" if isinstance(obs.propagator, _ModalPropagator) else "sweep"
+        modal = isinstance(obs.propagator, _ModalPropagator) and obs.mask is None
+        form = "kernel" if modal else "sweep"
         lr = LowRankGram(obs.normal_equations(0.0, form))
         cache["gram"] = lr.grow(rank=min(lr.cap, 8 * lr.block))
     return cache["gram"]
+
+
+def svd_gram(obs: Observer, factor: bool = True, tol: float = LOWRANK_TOL) -> KernelSVDGram:
+    """The observer's kernel-SVD Gramian (float64 observers with a spectral propagator and
+    every sample received), cached on it; ``factor``: factorised with the time terms that
+    resolve ``lam >= SVD_START tr G`` at ``tol`` if it holds none yet (grown on demand)."""
+    cache = obs.__dict__.setdefault("_lowrank", {})
+    if "svd" not in cache:
+        cache["svd"] = KernelSVDGram(obs.normal_equations(0.0, "kernel"))
+    lr = cache["svd"]
+    if factor and not lr.rank:
+        lr.grow(target_gap=tol * SVD_START * lr.trace)
+    return lr
+
+
+def _gram(obs: Observer, route: str, factor: bool = True, tol: float = LOWRANK_TOL):
+    """The Gramian of a route that is not exact: kernel-SVD or low rank."""
+    return svd_gram(obs, factor, tol) if route == "kernel-svd" else lowrank_gram(obs)
 
 
 def _data(obs: Observer, y, prior, ne):
@@ -322,7 +398,9 @@ def _data(obs: Observer, y, prior, ne):
         else:
             r0 = y3
         r0 = r0.to(_F64)
-        r0sq = ((r0 * r0).sum(-1) * obs.weights.to(_F64)).sum(-1)  # sensors first: half the passes
+        # the received samples' weights W_ma (SPEC §9); w_m alone when every sample arrived
+        W = obs.sampling.sample_weights().to(_F64)
+        r0sq = ((r0 * r0).sum(-1) * W[:, 0]).sum(-1) if obs.mask is None else (r0 * r0 * W).sum((-2, -1))
         _warn_if_prior_far(obs, y3, r0sq)
     return b, r0sq, p3, lead
 
@@ -333,13 +411,13 @@ PRIOR_FAR = 10.0
 
 
 def _warn_if_prior_far(obs: Observer, y3, r0sq):
-    w = obs.weights.to(_F64)
+    W = obs.sampling.sample_weights().to(_F64)
     y = y3.to(_F64)
-    n = obs.k * float(w.sum())
+    n = obs.sampling.weight_total()
     if n <= 0:
         return
-    mean = (y.sum(-1) * w).sum(-1) / n  # (G, B)
-    spread = ((((y - mean[..., None, None]) ** 2).sum(-1) * w).sum(-1) / n).sqrt()
+    mean = (y * W).sum((-2, -1)) / n  # (G, B)
+    spread = ((((y - mean[..., None, None]) ** 2) * W).sum((-2, -1)) / n).sqrt()
     miss = (r0sq / n).sqrt()
     far = miss > PRIOR_FAR * spread
     if bool(far.any()):
@@ -363,10 +441,8 @@ def spectral_data(obs: Observer, y, prior=None, route: str = "auto"):
     """
     if not isinstance(obs, Observer):
         raise TypeError(f"obs must be a torchfield Observer, got {type(obs).__name__}")
-    if resolve_route(obs, route) == "exact":
-        ne = _matrix_form(obs)
-    else:
-        ne = LowRankBasis(lowrank_gram(obs))
+    route = resolve_route(obs, route)
+    ne = _matrix_form(obs) if route == "exact" else LowRankBasis(_gram(obs, route))
     b, r0sq, p3, lead = _data(obs, y, prior, ne)
     g, beta = _project(ne, b)
     return ne, g, beta, r0sq, p3, lead
@@ -468,15 +544,19 @@ def choose_lam(obs: Observer, y, rule: str = "gcv", sigma=None, lams=None, prior
 
         A RuntimeWarning names the fields and the fallback; ``info["unmet"]`` marks them.
         Ignored by the other rules (validated all the same).
-    route : ``"auto"`` (default), ``"exact"`` or ``"lowrank"`` (:func:`resolve_route`). The
-        low-rank route evaluates every curve on a rank-r Gramian ``G_r`` with a rigorous bound
-        ``||G - G_r||_2 <= gap`` (:mod:`torchfield.normal.lowrank`) and trusts only candidates
+    route : ``"auto"`` (default), ``"exact"``, ``"kernel-svd"`` (alias ``"svd"``) or
+        ``"lowrank"`` (:func:`resolve_route`; ``info["route"]`` says which was taken and
+        ``info["route_reason"]`` why). The kernel-SVD and low-rank routes evaluate every curve
+        on a Gramian ``G_r`` with a rigorous bound ``||G - G_r||_2 <= gap`` (kernel-SVD: the
+        first J time terms of the kernel form, ``G_J = B_J^T B_J``, :mod:`torchfield.normal.svd`;
+        low rank: block Lanczos, :mod:`torchfield.normal.lowrank`) and trust only candidates
         ``lam >= gap / lowrank_tol``, where every curve is that of a Gramian within a relative
-        ``lowrank_tol`` of G at that lam (``t(lam)`` low by at most ``lowrank_tol``). The rank
-        grows until no field's choice sits at that floor, or the basis cap is reached (an
-        AccuracyWarning then). ``info`` gains ``route``, ``rank``, ``gap``, ``lam_floor``,
-        ``at_floor``.
-    lowrank_tol : the low-rank route's tolerance (> 0, default :data:`LOWRANK_TOL`).
+        ``lowrank_tol`` of G at that lam. J (the rank) grows until no field's choice sits at
+        that floor, or all time terms (the basis cap) are used (an AccuracyWarning then).
+        ``info`` gains ``rank``, ``gap``, ``lam_floor``, ``at_floor`` (kernel-SVD also
+        ``time_terms``, ``time_terms_max``, ``product_error``).
+    lowrank_tol : the tolerance of the kernel-SVD and low-rank routes (> 0, default
+        :data:`LOWRANK_TOL`).
 
     Returns
     -------
@@ -521,18 +601,28 @@ def choose_lam(obs: Observer, y, rule: str = "gcv", sigma=None, lams=None, prior
 
     # The curves in float64 whatever the observer's dtype: in float32 the residual's
     # cancellation and G's rounded small eigenvalues would pick lam near 1e-10.
+    obs, y = received(obs, y)  # NaN samples: lost (SPEC §9)
+    if obs.sampling.per_field:
+        raise ValueError("choose_lam needs one mask shared by the fields (each per-field mask has "
+                         "its own Gramian): call it per field, e.g. on y[b] with obs.masked(mask[b])")
     obs = obs.astype(torch.float64)
     lowrank_tol = check_number(lowrank_tol, "lowrank_tol (the low-rank route's tolerance)")
-    if resolve_route(obs, route) == "exact":
+    route, why = _route(obs, route)
+    if route == "exact":
         ne, g, beta, r0sq, _, lead = spectral_data(obs, y, prior, "exact")
-        return select_lam(obs, ne.form, g, beta, r0sq, lead, rule, sigma, grid, tau, unmet=unmet)
-    return _choose_lowrank(obs, y, prior, rule, sigma, grid, tau, unmet, lowrank_tol)
+        choice = select_lam(obs, ne.form, g, beta, r0sq, lead, rule, sigma, grid, tau, unmet=unmet)
+        choice.info.update(route="exact", route_reason=why)
+        return choice
+    choice = _choose_lowrank(obs, y, prior, rule, sigma, grid, tau, unmet, lowrank_tol, route)
+    choice.info["route_reason"] = why
+    return choice
 
 
-def _choose_lowrank(obs, y, prior, rule, sigma, grid, tau, unmet, tol) -> LamChoice:
-    """choose_lam on the rank-r Gramian: the curves are trusted where ``gap <= tol lam``; the
-    rank grows (the gap shrinks tenfold per round) while a field's choice sits at that floor."""
-    lr = lowrank_gram(obs)
+def _choose_lowrank(obs, y, prior, rule, sigma, grid, tau, unmet, tol, route="lowrank") -> LamChoice:
+    """choose_lam on the rank-r (or kernel-SVD) Gramian: the curves are trusted where
+    ``gap <= tol lam``; the rank (the time terms) grows, the gap shrinking 10 to 1000 times per
+    round, while a field's choice sits at that floor."""
+    lr = _gram(obs, route, tol=tol)
     b, r0sq, _, lead = _data(obs, y, prior, LowRankBasis(lr))
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always", RuntimeWarning)  # the last round's are re-emitted below
@@ -560,14 +650,14 @@ def _choose_lowrank(obs, y, prior, rule, sigma, grid, tau, unmet, tol) -> LamCho
                     more = more or bool((guess < floor).any())
                 if not more:
                     break
-            if lr.rank >= lr.cap:
+            if lr.maxed:
                 break
             # Aim below the guess so that one more round usually suffices: a gap 10 to 1000
             # times smaller per round.
             lr.grow(target_gap=(0.5 * tol * guess).clamp(lr.gap / 1000, lr.gap / 10)
                     if choice is not None else lr.gap / 10)
     if choice is None:
-        raise ValueError(f"no candidate lam is resolved by the rank-{lr.rank} Gramian (it resolves "
+        raise ValueError(f"no candidate lam is resolved by the {lr.name} (it resolves "
                          f"lam >= {float(floor.max()):.3g} at lowrank_tol = {tol:g}): give larger "
                          "lams, or raise lowrank_tol")
     for w in caught:  # the last round's discrepancy warnings (and any other warning) once
@@ -579,18 +669,20 @@ def _choose_lowrank(obs, y, prior, rule, sigma, grid, tau, unmet, tol) -> LamCho
                             unmet=unmet, lam_floor=floor)
     at = choice.info["at_floor"]
     if rule == "lcurve" and bool((guess < floor).any()):
-        warnings.warn(f"choose_lam: the L-curve of the rank-{lr.rank} Gramian (basis cap {lr.cap}) "
+        warnings.warn(f"choose_lam: the L-curve of the {lr.name} ({lr.limit}) "
                       f"has its largest curvature below the smallest lam it resolves "
                       f"({float(floor.min()):.3g}); the choice is the best resolved candidate, and "
                       "the exact route may choose a smaller lam", AccuracyWarning, stacklevel=3)
     if bool(at.any()):
         warnings.warn(f"choose_lam: for {int(at.sum())}/{at.numel()} field(s) the {rule} choice "
-                      f"may lie below the smallest lam the rank-{lr.rank} Gramian resolves "
-                      f"({float(floor.min()):.3g}; basis cap {lr.cap}): the rule's optimum may be "
+                      f"may lie below the smallest lam the {lr.name} resolves "
+                      f"({float(floor.min()):.3g}; {lr.limit}): the rule's optimum may be "
                       "smaller. Raise lowrank_tol, or use the exact route on a smaller network",
                       AccuracyWarning, stacklevel=3)
-    choice.info.update(route="lowrank", rank=lr.rank, gap=lr.gap.clone(), lowrank_tol=tol,
+    choice.info.update(route=lr.route, rank=lr.rank, gap=lr.gap.clone(), lowrank_tol=tol,
                        products=lr.products)
+    if lr.route == "kernel-svd":
+        choice.info.update(time_terms=lr.J, time_terms_max=lr.r, product_error=lr.product_error)
     return choice
 
 
@@ -608,13 +700,13 @@ def select_lam(obs, form, g, beta, r0sq, lead, rule, sigma, grid, tau, unmet="gc
     sig = None if sigma is None else _check_sigma(sigma, lead.shape, G, B).to(dev)
     grid = None if grid is None else grid.to(dev)
     h = 1.0 / obs.rate
-    n_d = (obs.M + 1) * obs.k
+    n_d = obs.sampling.received()  # the received samples (SPEC §9): (M + 1) k when none is lost
     wsum = float(obs.weights.to(_F64).sum())
     sp = _Spectral(g[:, None, :], beta * beta, r0sq, n_d, h, wsum, obs.k, form)
     s2 = None if sig is None else (sig * sig * h)[..., None]  # (G, B, 1)
     target = None
     if rule == "discrepancy":
-        target = (tau * tau * sig * sig * obs.k * wsum)[..., None]
+        target = (tau * tau * sig * sig * obs.sampling.weight_total())[..., None]
     if rule in ("lcurve",) or (rule == "evidence" and sig is None):
         empty = r0sq <= 0
         if empty.any():

@@ -318,13 +318,14 @@ def unobservable_robots(obs: Observer) -> torch.Tensor:
     tensor([[False, False,  True,  True]])
     """
     acc = obs.propagator.acc.cpu()
+    # A sensor none of whose samples arrived reads nothing (SPEC §9); with per-field masks, a
+    # robot counts as read only when every field received it.
+    read = obs.sampling.read_sensors().all(1).expand(obs.G, -1)  # (G, k)
     out = torch.zeros(obs.G, obs.n, dtype=torch.bool)
     for g, net in enumerate(obs.networks):
-        if net.is_lattice or net.is_connected:  # lattices are connected by construction
-            continue
-        labels = net.component_labels()
+        labels = net.component_labels()  # a schedule: the union graph's components
         seen = torch.zeros(int(labels.max()) + 1, dtype=torch.bool)
-        seen[labels[acc[g]]] = True
+        seen[labels[acc[g][read[g]]]] = True
         out[g] = ~seen[labels]
     return out
 
@@ -385,6 +386,10 @@ def gramian(obs: Observer, sampled: bool = False) -> torch.Tensor:
         raise TypeError(f"expected an Observer, got {type(obs).__name__}")
     if sampled:
         return obs.gramian()
+    if obs.mask is not None or not obs.propagator.has_step:
+        raise ValueError("the continuous Gramian W_O(0, T) is that of one network read at every "
+                         "instant; with lost samples or switching networks only the sampled one "
+                         "exists: tf.gramian(obs, sampled=True)")
     if obs.n > _MAX_DENSE_N:
         raise ValueError(f"the dense Gramian needs O(N^2) memory; N = {obs.n} exceeds {_MAX_DENSE_N}")
     dtype, dev = obs.dtype, obs.device

@@ -39,8 +39,8 @@ from .layout import (  # noqa: F401  (re-exported: the observer's validators, us
     check_number,
 )
 from .networks import Network
-from .propagators import Propagator, make_propagator, resolve_propagator
-from .sampling import trapezoid_weights
+from .propagators import Propagator, make_propagator, resolve_propagator, sweep_reads, sweep_sums
+from .sampling import Sampling, as_mask
 
 __all__ = ["ANCHOR_EVERY", "OPERATORS", "Observer", "as_accessible", "check_number"]
 
@@ -57,8 +57,9 @@ class Observer:
 
     Parameters
     ----------
-    network : Network or list of Network
-        One network, or a batch of topologies with the same number of robots.
+    network : Network, list of Network, or Schedule
+        One network, a batch of topologies with the same number of robots, or a schedule of
+        switching networks (:func:`~torchfield.schedule.switching`, SPEC §9; not batched).
     accessible : index list (k,), or (G, k) for one set per topology
         The robots that are read (``C``).
     T : float
@@ -70,6 +71,11 @@ class Observer:
         :mod:`torchfield.propagators`).
     dtype, device
         float64 on CPU by default; float32 works (use it for speed once verified).
+    mask : bool tensor, optional
+        The samples that arrived (True), SPEC §9: (M+1, k) for every field, (B, M+1, k) per
+        field, or (G, B, M+1, k) per topology; lost samples are left out of every sum. A NaN
+        in a series passed to :meth:`objective`, :meth:`gradient` or
+        :func:`~torchfield.reconstruct` marks a lost sample too (:meth:`masked`).
     propagator_options
         Extra options of the propagator (``rk4``, ``chebyshev``: ``tol``).
 
@@ -95,10 +101,18 @@ class Observer:
     """
 
     def __init__(self, network, accessible, T: float = 50.0, rate: float = 10.0,
-                 propagator: str = "auto", dtype=torch.float64, device=None, **propagator_options):
+                 propagator: str = "auto", dtype=torch.float64, device=None, mask=None,
+                 **propagator_options):
+        from .schedule import Schedule
+
         networks = list(network) if isinstance(network, (list, tuple)) else [network]
-        if not networks or not all(isinstance(n, Network) for n in networks):
-            raise TypeError("network must be a Network or a non-empty list of Networks")
+        if not networks or not all(isinstance(n, (Network, Schedule)) for n in networks):
+            raise TypeError("network must be a Network, a Schedule (tf.switching) or a non-empty "
+                            "list of Networks")
+        schedule = networks[0] if isinstance(networks[0], Schedule) else None
+        if any(isinstance(n, Schedule) for n in networks) and len(networks) > 1:
+            raise ValueError("a schedule cannot be batched with other topologies: use one "
+                             "Observer per schedule")
         n = networks[0].n
         if any(net.n != n for net in networks):
             raise ValueError(f"all topologies in a batch need the same N; got {[net.n for net in networks]}")
@@ -118,7 +132,8 @@ class Observer:
                              f"{nbytes / 2**30:.1f} GiB per field; lower T or rate")
         from .memory import check_observer_memory
 
-        check_observer_memory(networks, acc_k, M, propagator, dtype)  # before any table is built
+        distinct = list({id(x): x for x in schedule.networks}.values()) if schedule else networks
+        check_observer_memory(distinct if schedule else networks, acc_k, M, propagator, dtype)
         if dtype not in (torch.float32, torch.float64):
             raise TypeError(f"dtype must be torch.float32 or torch.float64, got {dtype}")
         acc = as_accessible(accessible, n)
@@ -136,13 +151,21 @@ class Observer:
         self.device = torch.device(device) if device is not None else torch.device("cpu")
         self.accessible = acc if self.batched else acc[0]
         self._request = (propagator, dict(propagator_options))  # for a twin in another dtype
-        self.propagator_name = resolve_propagator(propagator, networks)
-        if self.propagator_name in ("rk4", "chebyshev"):
-            propagator_options.setdefault("T", self.T)
-        self.propagator: Propagator = make_propagator(
-            propagator, networks, acc, 1.0 / rate, dtype, self.device, **propagator_options)
+        self.sampling = Sampling(M, 1.0 / rate, self.k, dtype, self.device, mask, G)
+        if schedule is not None:
+            from .schedule import SchedulePropagator
+
+            self.propagator: Propagator = SchedulePropagator(
+                schedule, acc, 1.0 / rate, M, dtype, self.device, propagator, **propagator_options)
+            self.propagator_name = self.propagator.name
+        else:
+            self.propagator_name = resolve_propagator(propagator, networks)
+            if self.propagator_name in ("rk4", "chebyshev"):
+                propagator_options.setdefault("T", self.T)
+            self.propagator = make_propagator(
+                propagator, networks, acc, 1.0 / rate, dtype, self.device, **propagator_options)
         self.t = torch.arange(M + 1, dtype=dtype, device=self.device) / rate
-        self.weights = trapezoid_weights(M, 1.0 / rate, dtype, self.device)
+        self.weights = self.sampling.weights
         self._forms: dict = {}  # forms of G + lam I (torchfield.normal), built on demand
 
     # ------------------------------------------------------------------ shapes
@@ -165,20 +188,7 @@ class Observer:
         of the route :meth:`data_rhs` takes), else the forward sweep in blocks of samples; the
         two agree to rounding. Plain torch ops either way: autograd differentiates through it."""
         P = self.propagator
-        s = P.encode(x3)
-        y = P.time_reads(s, self.M)
-        if y is not None:
-            return y
-        c = P.block_size(x3.shape[1])
-        out, m = [], 0
-        bar = P.sweep_bar(self.M + 1, "forward")
-        while m <= self.M:
-            reads, s = P.forward_block(s, min(c, self.M + 1 - m))
-            out.append(reads)
-            m += reads.shape[2]
-            bar.update(reads.shape[2])
-        bar.close()
-        return torch.cat(out, dim=2)
+        return sweep_reads(P, P.encode(x3), self.M)
 
     def adjoint(self, r3: torch.Tensor) -> torch.Tensor:
         return self.propagator.decode(self.adjoint_state(r3))
@@ -192,20 +202,8 @@ class Observer:
         sum_j Phi^j C^T r_{start+j}``), holding one state per field plus at most one block. Pass
         weighted residuals ``w_m r_m`` for the gradient of J.
         """
-        P = self.propagator
-        s = P.weighted_time_sum(r3, self._unit_weights())
-        if s is not None:
-            return s
-        c = P.block_size(r3.shape[1])
-        p, end = None, self.M + 1
-        bar = P.sweep_bar(self.M + 1, "adjoint")
-        while end > 0:
-            start = max(0, end - c)
-            p = P.adjoint_block(p, r3[:, :, start:end])
-            bar.update(end - start)
-            end = start
-        bar.close()
-        return p  # in the propagator's state coordinates (modal for spectral propagators)
+        # in the propagator's state coordinates (modal for spectral propagators)
+        return sweep_sums(self.propagator, r3, self._unit_weights())
 
     def _unit_weights(self) -> torch.Tensor:
         w = self.__dict__.get("_ones")
@@ -233,11 +231,12 @@ class Observer:
     def _data_rhs(self, y3):
         """:meth:`data_rhs` without the memo: the propagator's route, else the adjoint sweep."""
         P = self.propagator
-        s = P.weighted_time_sum(y3, self.weights)
-        return self.adjoint(self.weighted(y3)) if s is None else P.decode(s)
+        return P.decode(sweep_sums(P, self.sampling.keep(y3), self.weights))
 
     def weighted(self, r3):
-        return r3 * self.weights[:, None]
+        """``W_ma r_ma`` (G, B, M+1, k): the trapezoid weight of each received sample, 0 where
+        it was lost (:class:`~torchfield.sampling.Sampling`)."""
+        return self.sampling.weigh(r3)
 
     def _objective(self, x3, y3, lam, prior3):
         """J (G, B) and the residuals (G, B, M+1, k) by plain torch ops (autograd can trace it)."""
@@ -348,11 +347,12 @@ class Observer:
         (:class:`_AdjointObjective`), so J composes with other losses at the memory of one
         state; ``adjoint=False`` lets autograd trace the forward sweep instead.
         """
-        x3, y3, lam, p3, lead = self._pair(x0, y, lam, prior)
+        obs, y = layout.received(self, y)
+        x3, y3, lam, p3, lead = obs._pair(x0, y, lam, prior)
         if adjoint:
-            J = _AdjointObjective.apply(x3, y3, p3, lam, self)
+            J = _AdjointObjective.apply(x3, y3, p3, lam, obs)
         else:
-            J, _ = self._objective(x3, y3, lam, p3)
+            J, _ = obs._objective(x3, y3, lam, p3)
         return lead.out(J, tail=0)
 
     def gradient(self, x0, y, lam: float = 0.0, prior=None, operator: str = "sweep") -> torch.Tensor:
@@ -373,14 +373,15 @@ class Observer:
         """``(J, grad J)``; ``operator`` as in :meth:`gradient`. With the Gramian, J comes from the
         expanded quadratic and loses digits by cancellation near the minimum (use the default
         ``"sweep"`` or :meth:`objective` for J there)."""
-        x3, y3, lam, p3, lead = self._pair(x0, y, lam, prior)
-        single = operator == "auto" and self.dtype == torch.float32  # J would lose its digits
-        form = "sweep" if single else self._operator_form(operator)
+        obs, y = layout.received(self, y)
+        x3, y3, lam, p3, lead = obs._pair(x0, y, lam, prior)
+        single = operator == "auto" and obs.dtype == torch.float32  # J would lose its digits
+        form = "sweep" if single else obs._operator_form(operator)
         with torch.no_grad():
             if form == "sweep":
-                J, g = self._gradient(x3, y3, lam, p3)
+                J, g = obs._gradient(x3, y3, lam, p3)
             else:
-                J, g = self._gramian_form(x3, y3, lam, p3, self.normal_equations(lam, form))
+                J, g = obs._gramian_form(x3, y3, lam, p3, obs.normal_equations(lam, form))
         return lead.out(J, tail=0), lead.out(g, tail=1)
 
     def weight_gradient(self, x0, y, lam: float = 0.0):
@@ -400,6 +401,46 @@ class Observer:
         Gm = self.normal_equations(0.0, "dense").blocks()[:, 0].clone()
         return Gm if self.batched else Gm[0]
 
+    @property
+    def mask(self) -> torch.Tensor | None:
+        """The received-samples mask (Gm, Bm, M+1, k) bool, or None when every sample arrived."""
+        return self.sampling.mask
+
+    def _twin(self, mask=None, **changes) -> Observer:
+        """A copy sharing the propagator, with ``mask`` as its received samples and every
+        cache that depends on the samples or the batch cleared."""
+        new = object.__new__(Observer)
+        new.__dict__.update(self.__dict__)
+        for name in ("_rhs_memo", "_lowrank", "_masked", "_unmasked"):
+            new.__dict__.pop(name, None)
+        new.__dict__.update(changes, _forms={}, _twins={})
+        new.sampling = Sampling(self.M, 1.0 / self.rate, self.k, self.dtype, self.device, mask, new.G)
+        return new
+
+    def masked(self, mask) -> Observer:
+        """The same observer with only the samples ``mask`` (True = received) counted (SPEC §9).
+
+        ``mask`` is (M+1, k), (B, M+1, k) per field, or (G, B, M+1, k); it replaces any mask
+        this observer had. The propagator is shared; forms of G are rebuilt for the new
+        samples (recent masks are remembered)."""
+        m = as_mask(mask, self.M, self.k, self.G)
+        key = (tuple(m.shape), hash(m.numpy().tobytes()))
+        twins = self.__dict__.setdefault("_masked", {})
+        if key not in twins or not torch.equal(twins[key].mask.cpu(), m):
+            if len(twins) >= 4:
+                twins.pop(next(iter(twins)))
+            # shares the full-sampling forms: the preconditioner of its CG
+            twins[key] = self._twin(m, _unmasked=self.unmasked())
+        return twins[key]
+
+    def unmasked(self) -> Observer:
+        """The same observer with every sample received (``self`` when none is lost)."""
+        if self.mask is None:
+            return self
+        if "_unmasked" not in self.__dict__:
+            self._unmasked = self._twin()
+        return self._unmasked
+
     def astype(self, dtype) -> Observer:
         """The same observer in another dtype (``self`` when it already is): float64 twins
         compute the residuals of mixed-precision refinement."""
@@ -411,23 +452,16 @@ class Observer:
             net = self.networks if self.batched else self.networks[0]
             acc = self.propagator.acc.cpu() if self.batched else self.accessible
             twins[dtype] = Observer(net, acc, T=self.M / self.rate, rate=self.rate, propagator=name,
-                                    dtype=dtype, device=self.device, **options)
+                                    dtype=dtype, device=self.device, mask=self.mask, **options)
         return twins[dtype]
 
     def select(self, g: int) -> Observer:
         """The observer of topology ``g`` alone (a single-network observer sharing tensors)."""
         g = range(self.G)[g]  # negative indices; IndexError when out of range
-        new = object.__new__(Observer)
-        new.__dict__.update(self.__dict__)
-        new.networks = [self.networks[g]]
-        new.batched, new.G = False, 1
-        new.accessible = self.propagator.acc[g].cpu()
-        new.propagator = self.propagator.select(g)
-        new._forms = {}  # forms hold the batch's observer; rebuilt (cheaply) on demand
-        new._twins = {}
-        new._rhs_memo = None
-        new.__dict__.pop("_lowrank", None)  # the batch's rank-r Gramian (torchfield.noise)
-        return new
+        m = self.mask
+        return self._twin(None if m is None else m[g:g + 1] if m.shape[0] > 1 else m,
+                          networks=[self.networks[g]], batched=False, G=1,
+                          accessible=self.propagator.acc[g].cpu(), propagator=self.propagator.select(g))
 
     def __repr__(self):
         nets = ", ".join(n.name for n in self.networks[:3]) + (", ..." if self.G > 3 else "")

@@ -37,6 +37,7 @@ from statistics import NormalDist
 import torch
 
 from .errors import AccuracyWarning
+from .layout import received
 from .noise import (
     LOWRANK_TOL,
     RULES,
@@ -44,10 +45,10 @@ from .noise import (
     _check_sigma,
     _check_unmet,
     _data,
+    _gram,
     _project,
+    _route,
     choose_lam,
-    lowrank_gram,
-    resolve_route,
     spectral_data,
 )
 from .normal.lowrank import LowRankBasis, std_factor
@@ -89,12 +90,15 @@ class Posterior:
         covariance of ``x* - x0`` under the same noise on every sample; module docstring).
     std_error : a rigorous bound on the relative error of ``std``, shaped like ``lam`` (per
         field): on the exact route 0 (exact to rounding) for the exact propagators and from
-        their ``2 tol T`` for the polynomial ones (rk4, chebyshev); on the low-rank route from
-        the bound ``||G - G_r||_2 <= gap`` (:mod:`torchfield.normal.lowrank`). The iid model's
-        bound (weighted part and downdate) is looser than the weighted model's.
-    info : ``route`` (``"exact"``/``"lowrank"``), ``form``; on the low-rank route also
-        ``rank``, ``gap`` (G,), ``mean_error_bound`` (*batch,) (the mean is CG-refined on G
-        and certified like :func:`torchfield.reconstruct`) and ``mean_iterations``.
+        their ``2 tol T`` for the polynomial ones (rk4, chebyshev); on the kernel-SVD and
+        low-rank routes from the bound ``||G - G_r||_2 <= gap`` (:mod:`torchfield.normal.svd`,
+        :mod:`torchfield.normal.lowrank`). The iid model's bound (weighted part and downdate) is
+        looser than the weighted model's.
+    info : ``route`` (``"exact"``/``"kernel-svd"``/``"lowrank"``), ``route_reason`` (why that
+        route), ``form``; on the kernel-SVD and low-rank routes also ``rank``, ``gap`` (G,),
+        ``mean_error_bound`` (*batch,) (the mean is CG-refined on G and certified like
+        :func:`torchfield.reconstruct`) and ``mean_iterations``; kernel-SVD also
+        ``time_terms``, ``time_terms_max`` and ``product_error``.
 
     Examples
     --------
@@ -276,6 +280,18 @@ def _end_sample_rows(obs: Observer) -> torch.Tensor:
     ``exp(-L T) C^T`` is the state of ``C^T`` after M steps of the forward sweep (L symmetric),
     advanced a block at a time by the propagator: k states, no reads kept."""
     P = obs.propagator
+    if obs.mask is not None or not P.has_step:
+        # Lost samples, switching networks: the rows of the received end samples only, as
+        # adjoint sums of unit series (Phi(T)^T C^T e_a is the reversed product for a schedule).
+        k, M = obs.k, obs.M
+        R = torch.zeros(obs.G, 2 * k, M + 1, k, dtype=obs.dtype, device=obs.device)
+        j = torch.arange(k)
+        R[:, j, 0, j] = 1.0
+        R[:, k + j, M, j] = 1.0
+        if obs.mask is not None:
+            got = obs.mask[:, 0].to(obs.dtype)  # (Gm, M+1, k)
+            R = R * torch.cat([got[:, 0], got[:, M]], -1)[:, :, None, None]
+        return obs.adjoint(R).to(_F64)
     eye = torch.eye(obs.k, dtype=obs.dtype, device=obs.device).expand(obs.G, -1, -1).clone()
     s0 = s = P.scatter(eye)  # (G, k, N) in the propagator's state coordinates
     c, m = P.block_size(obs.k), 0
@@ -310,7 +326,7 @@ def posterior(obs: Observer, y, lam, sigma, prior=None, lams=None, noise: str = 
 
     Parameters
     ----------
-    obs : Observer (any N: the exact route where G fits as a matrix, the low-rank one beyond).
+    obs : Observer (any N: the exact route where G fits as a matrix, kernel-SVD or low rank beyond).
     y : (..., M+1, k) measured series (field units).
     lam : the Tikhonov weight (> 0, a number or one per field, units of G: s), or a rule of
         :func:`torchfield.noise.choose_lam` (``"gcv"``, ``"discrepancy"``, ``"lcurve"``,
@@ -328,13 +344,15 @@ def posterior(obs: Observer, y, lam, sigma, prior=None, lams=None, noise: str = 
         docstring); its intervals are calibrated for the noise of SPEC §2.
     unmet : passed to :func:`~torchfield.noise.choose_lam` when ``lam`` is a rule (what the
         discrepancy principle does where no lam meets its bound; default ``"gcv"``).
-    route : ``"auto"`` (default: exact where G fits as a matrix, low rank beyond),
-        ``"exact"`` or ``"lowrank"`` (:func:`torchfield.noise.resolve_route`). The low-rank
-        route grows a rank-r Gramian until ``||G - G_r||_2 <= lowrank_tol * lam``: variances,
-        draws and the covariance are those of ``G_r`` (``std_error`` bounds the relative error
-        of ``std``: about ``lowrank_tol / 2`` for ``noise="weighted"``, looser for ``"iid"``),
-        the mean is CG on G itself, certified (``info["mean_error_bound"]``).
-    lowrank_tol : the low-rank route's tolerance (> 0).
+    route : ``"auto"`` (default: exact where G fits as a matrix; beyond, kernel-SVD where it
+        applies and ``r k < N``, low rank otherwise), ``"exact"``, ``"kernel-svd"`` (alias
+        ``"svd"``) or ``"lowrank"`` (:func:`torchfield.noise.resolve_route`). The kernel-SVD
+        and low-rank routes grow their Gramian ``G_r`` (time terms of ``B``, resp. Lanczos
+        vectors) until ``||G - G_r||_2 <= lowrank_tol * lam``: variances, draws and the
+        covariance are those of ``G_r`` (``std_error`` bounds the relative error of ``std``:
+        about ``lowrank_tol / 2`` for ``noise="weighted"``, looser for ``"iid"``), the mean is
+        CG on G itself, certified (``info["mean_error_bound"]``).
+    lowrank_tol : the tolerance of the kernel-SVD and low-rank routes (> 0).
 
     Returns
     -------
@@ -370,16 +388,21 @@ def posterior(obs: Observer, y, lam, sigma, prior=None, lams=None, noise: str = 
                          "per sample, field units, > 0)")
     noise = _check_noise(noise)
     _check_unmet(unmet)
+    obs, y = received(obs, y)  # NaN samples: lost (SPEC §9)
+    if obs.sampling.per_field:
+        raise ValueError("the posterior needs one mask shared by the fields (each per-field mask "
+                         "has its own Gramian): call it per field, with obs.masked(mask[b])")
     # The spectrum and the variances in float64 whatever the observer's dtype: in float32,
     # G's small eigenvalues are rounding noise next to lam.
     out_dtype, obs = obs.dtype, obs.astype(torch.float64)
     tol = check_number(lowrank_tol, "lowrank_tol (the low-rank route's tolerance)")
-    route = resolve_route(obs, route)
+    asked = route
+    route, why = _route(obs, route)
     if route == "exact":
         ne, g, beta, _, p3, lead = spectral_data(obs, y, prior, "exact")
         b = None
     else:  # lam first (it sets the rank the variances need), then the spectral data
-        lr = lowrank_gram(obs)
+        lr = _gram(obs, route, factor=False, tol=tol)
         ne = LowRankBasis(lr)
         b, _, p3, lead = _data(obs, y, prior, ne)
     G, B = p3.shape[:2]
@@ -391,7 +414,7 @@ def posterior(obs: Observer, y, lam, sigma, prior=None, lams=None, noise: str = 
             raise ValueError(f"unknown rule {lam!r} for choosing lam; choose from {list(RULES)} "
                              "or give a number > 0")
         choice = choose_lam(obs, y, rule=lam, sigma=sigma, lams=lams, prior=prior, unmet=unmet,
-                            route=route, lowrank_tol=tol)
+                            route=asked, lowrank_tol=tol)
     elif isinstance(lam, LamChoice):
         choice = lam
         if choice.lam.numel() != G * B:
@@ -404,19 +427,21 @@ def posterior(obs: Observer, y, lam, sigma, prior=None, lams=None, noise: str = 
     h = 1.0 / obs.rate
     dev = p3.device
     lam_f, sig = lam_f.to(dev), sig.to(dev)
-    info = {"route": route, "form": ne.form}
-    if route == "lowrank":
+    info = {"route": route, "route_reason": why, "form": ne.form}
+    if route != "exact":
         lr.grow(target_gap=tol * lam_f.amin(-1))
         g, beta = _project(ne, b)
         info.update(rank=lr.rank, gap=lr.gap.clone(), lowrank_tol=tol)
-        if lr.rank >= lr.cap and bool((lr.gap > tol * lam_f.amin(-1)).any()):
-            warnings.warn(f"posterior: the rank-{lr.rank} Gramian (basis cap) is within "
+        if route == "kernel-svd":
+            info.update(time_terms=lr.J, time_terms_max=lr.r, product_error=lr.product_error)
+        if lr.maxed and bool((lr.gap > tol * lam_f.amin(-1)).any()):
+            warnings.warn(f"posterior: the {lr.name} ({lr.limit}) is within "
                           f"{float(lr.gap.max()):.3g} of G, more than lowrank_tol = {tol:g} times "
                           f"the smallest lam ({float(lam_f.min()):.3g}): std_error says how far "
                           "the std can be trusted", AccuracyWarning, stacklevel=2)
     with torch.no_grad():
         mean3 = p3.to(_F64) + ne.unproject((beta / (g[:, None, :] + lam_f[..., None])).to(ne.dtype)).to(_F64)
-        if route == "lowrank":
+        if route != "exact":
             mean3 = _refine_mean(obs, lr, y, prior, lam_f, p3, mean3, info, lead)
             bound = info["mean_error_bound"]
             if out_dtype != _F64:  # the float64 mean rounded to the observer's dtype
@@ -434,10 +459,10 @@ def posterior(obs: Observer, y, lam, sigma, prior=None, lams=None, noise: str = 
         if noise == "iid":
             Ec = ne.project(_end_sample_rows(obs).to(ne.dtype)).to(_F64)  # (G, 2k, r)
             down = _downdate_diagonal(ne, g, Ec, lam_s)
-            if route == "lowrank":
+            if route != "exact":
                 err = _iid_std_error(lr, var, down, lam_s, h)
             var = var - (h / 4) * down
-        elif route == "lowrank":
+        elif route != "exact":
             err = std_factor(lr.gap[:, None], lam_s) - 1.0  # (G, b)
         std3 = (s2[..., None] * var.clamp_min(0.0)).sqrt()  # (G, b, N)
         if route == "exact":  # exact to rounding for G of the propagator's own products

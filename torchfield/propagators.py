@@ -69,6 +69,8 @@ __all__ = [
     "make_propagator",
     "resolve_propagator",
     "rk4_substeps",
+    "sweep_reads",
+    "sweep_sums",
     "trapezoid_weights",
 ]
 
@@ -162,6 +164,8 @@ class Propagator:
 
     name = "base"
     exact = True
+    #: False where no single step exp(-L h) exists (a switching schedule): whole-series routes only
+    has_step = True
     #: multiply-adds of one sweep per field, where a sweep is long enough to show its progress
     sweep_work = 0.0
     _batched: tuple = ("acc",)  # tensors with a leading topology dimension, sliced by select()
@@ -296,6 +300,45 @@ class Propagator:
 
     def __repr__(self):
         return f"{type(self).__name__}(G={self.G}, N={self.n}, k={self.k}, h={self.h:g})"
+
+
+def sweep_reads(P: Propagator, s: torch.Tensor, M: int) -> torch.Tensor:
+    """The reads (G, B, M+1, k) of samples 0..M from the state ``s``: the propagator's
+    :meth:`~Propagator.time_reads` where it has one, else the forward sweep a block at a time."""
+    y = P.time_reads(s, M)
+    if y is not None:
+        return y
+    c = P.block_size(s.shape[1])
+    out, m = [], 0
+    bar = P.sweep_bar(M + 1, "forward")
+    while m <= M:
+        reads, s = P.forward_block(s, min(c, M + 1 - m))
+        out.append(reads)
+        m += reads.shape[2]
+        bar.update(reads.shape[2])
+    bar.close()
+    return torch.cat(out, dim=2)
+
+
+def sweep_sums(P: Propagator, r3: torch.Tensor, weights: torch.Tensor) -> torch.Tensor:
+    """``sum_m w_m exp(-L t_m) C^T r_m`` in state coordinates for series r3 (G, B, M+1, k): the
+    propagator's :meth:`~Propagator.weighted_time_sum` where it has one, else the backward
+    recursion ``p_m = exp(-L h) p_{m+1} + w_m C^T r_m`` a block of samples at a time, holding
+    one state per field plus at most one block."""
+    s = P.weighted_time_sum(r3, weights)
+    if s is not None:
+        return s
+    r3 = r3 * weights[:, None]
+    c = P.block_size(r3.shape[1])
+    p, end = None, r3.shape[2]
+    bar = P.sweep_bar(end, "adjoint")
+    while end > 0:
+        start = max(0, end - c)
+        p = P.adjoint_block(p, r3[:, :, start:end])
+        bar.update(end - start)
+        end = start
+    bar.close()
+    return p
 
 
 def matrix_exp(A: torch.Tensor) -> torch.Tensor:
@@ -651,6 +694,34 @@ class _ModalPropagator(Propagator):
         with torch.inference_mode(False), torch.no_grad():
             Vc = self.accessible_modes()
             return sampled_kernel(self.lam, self.lam, M, self.h) * (Vc.transpose(1, 2) @ Vc)
+
+    def masked_modal_gramian(self, M: int, mask: torch.Tensor, weights: torch.Tensor) -> torch.Tensor:
+        """The sampled Gramian of the received samples only, in modal coordinates (G, N, N)
+        (SPEC §9): ``sum_{(m, a) received} w_m r_ma r_ma^T`` with ``r_ma = (C V)_a o exp(-lambda
+        t_m)``, the modal row of sample m of sensor a.
+
+        Where fewer samples are lost than received, the closed-form full Gramian
+        (:meth:`modal_gramian`) less the lost samples' rank-one terms, else the received ones
+        summed directly: one GEMM over at most half of the k (M+1) samples. The subtraction's
+        rounding is a few eps of ``||G_full||``, which can exceed ``||G||`` (e.g. the early
+        samples lost): the certificate's rounding term uses ``sum_m w_m >= ||G_full||``. ``mask`` (Gm, 1, M+1, k) bool
+        shared by the fields, ``weights`` (M+1,) the trapezoid weights."""
+        with torch.inference_mode(False), torch.no_grad():
+            Vc = self.accessible_modes()  # (G, k, N)
+            got = mask[:, 0].expand(self.G, -1, -1)
+            step = max(1, (1 << 22) // self.n)
+            out = []
+            for g in range(self.G):
+                subtract = int((~got[g]).sum()) < int(got[g].sum())
+                mi, ai = (~got[g] if subtract else got[g]).nonzero(as_tuple=True)
+                E = _decay(self.lam[g], 0, M + 1, self.h)  # (M+1, N): one exp per sample and mode
+                part = torch.zeros(self.n, self.n, dtype=self.dtype, device=self.device)
+                for lo in range(0, len(mi), step):
+                    m, a = mi[lo:lo + step], ai[lo:lo + step]
+                    R = Vc[g, a] * E[m]
+                    part += (R * weights[m, None]).T @ R
+                out.append(self.modal_gramian(M)[g] - part if subtract else part)
+            return torch.stack(out)
 
     def gramian(self, M: int) -> torch.Tensor:
         """``G = sum_m w_m exp(-L t_m) C^T C exp(-L t_m)`` exactly, (G, N, N); needs O(N^2) memory."""

@@ -35,6 +35,7 @@ from dataclasses import dataclass, field
 import torch
 
 from .errors import AccuracyWarning, DivergenceError
+from .layout import received
 from .normal import resolve_form
 from .normal.base import check_lam
 from .observability import unobservable_robots
@@ -254,6 +255,24 @@ def _default_tol(dtype):
     return 50 * torch.finfo(dtype).eps
 
 
+def _full_sampling_preconditioner(obs: Observer, lam: float):
+    """``r -> (f G_full + lam I)^-1 r`` for an observer with lost samples, or None.
+
+    ``G_full`` is the Gramian with every sample received and ``f`` the received fraction:
+    under scattered loss ``G ~ f G_full``, so CG on the masked ``G + lam I`` preconditioned by
+    the closed-form solve of the full one (the rows or modal form) needs a few iterations
+    where plain CG needs hundreds. Any SPD preconditioner leaves CG's answer exact. None
+    when nothing is lost, lam = 0, or the full Gramian has no closed-form solve here."""
+    if obs.mask is None or not lam > 0:  # lam = 0: G_full may be singular
+        return None
+    full = obs.unmasked()
+    if resolve_form(full, "auto") not in ("rows", "modal"):
+        return None
+    f = obs.sampling.received_fraction()
+    ne = full.normal_equations(lam / f, "auto")
+    return lambda r: ne.solve(r) / f
+
+
 def _cg(obs: Observer, y3, lam, p3, x3, ne, tol=None, max_iter=None, operator="auto", stall=1000,
         log_every=0, sync_every=8, progress=None):
     tol = _default_tol(obs.dtype) if tol is None else tol
@@ -261,9 +280,10 @@ def _cg(obs: Observer, y3, lam, p3, x3, ne, tol=None, max_iter=None, operator="a
     b = ne.rhs(y3, p3)
     _check(b, "CG right-hand side", 0)
     const = 0.5 * (obs.weighted(y3) * y3).sum((-2, -1)) + 0.5 * lam * _dot(p3, p3)
-    x, iters, _, stalled, history = _pcg(ne.matvec, b, x3, tol=tol, max_iter=max_iter,
-                                               stall=stall, log_every=log_every,
-                                               sync_every=sync_every, const=const, progress=progress)
+    precond = _full_sampling_preconditioner(obs, lam) if ne.form == "sweep" else None
+    x, iters, _, stalled, history = _pcg(ne.matvec, b, x3, precond=precond, tol=tol,
+                                         max_iter=max_iter, stall=stall, log_every=log_every,
+                                         sync_every=sync_every, const=const, progress=progress)
     if stalled.any():
         log.warning("cg: %d/%d fields stalled at their rounding floor above tol=%.1e",
                     int(stalled.sum()), stalled.numel(), tol)
@@ -318,8 +338,10 @@ def _lbfgs(obs: Observer, y3, lam, p3, x3, ne, tol=1e-10, max_iter=1000, history
         og = obs.select(g) if obs.batched else obs
         for b in range(B):
             sl = (slice(g, g + 1), slice(b, b + 1))
+            m = og.mask
+            ob = og.masked(m[:, b:b + 1] if m.shape[1] > 1 else m) if og.sampling.per_field else og
             x, iters[g, b], histories[g, b], op = _lbfgs_one(
-                og, x3[sl], y3[sl], lam, p3[sl], tol, max_iter, history_size, operator)
+                ob, x3[sl], y3[sl], lam, p3[sl], tol, max_iter, history_size, operator)
             used.add(op)
             out[g, b] = x[0, 0]
             if log_every:
@@ -387,8 +409,9 @@ def _unobservable_message(mask):
     rows = mask.nonzero()[:, -1].unique()
     first = rows[:8].tolist()
     return (f"{int(rows.numel())} robot(s) (first: {first}) lie in connected component(s) with no "
-            "accessible robot: nothing they hold ever reaches a sensor, so they cannot be "
-            "reconstructed. Read a robot in every component, or pass unobservable='prior' to "
+            "accessible robot (or only read robots none of whose samples arrived): nothing they "
+            "hold ever reaches a sensor, so they cannot be reconstructed. Read a robot in every "
+            "component, or pass unobservable='prior' to "
             "return the prior there (res.unobservable marks them)")
 
 
@@ -560,6 +583,7 @@ def reconstruct(obs: Observer, y, lam=1e-6, method: str = "auto", prior=None, x_
     if refine is not None and not isinstance(refine, bool):
         raise TypeError(f"refine must be True, False or None, got {refine!r}")
 
+    obs, y = received(obs, y)  # NaN samples were lost (SPEC §9): a masked observer
     rule = lam if isinstance(lam, str) else None
     start = x_init if x_init is not None else torch.zeros(obs.n)
     x3, y3, _, p3, lead = obs._pair(start, y, 0.0 if rule else lam, prior)
@@ -577,6 +601,10 @@ def reconstruct(obs: Observer, y, lam=1e-6, method: str = "auto", prior=None, x_
     mask = unobservable_robots(obs)
     if mask.any() and unobservable == "error":
         raise ValueError(_unobservable_message(mask))
+    if obs.sampling.per_field and mask.any():
+        # a robot unread in one field may be read in another: the prior is right for some only
+        raise ValueError(_unobservable_message(mask) + "; with per-field masks reconstruct the "
+                         "fields whose sensors lost every sample separately")
 
     if mask.any() and rule is None and lam == 0 and method in ("auto", "direct"):
         raise ValueError(

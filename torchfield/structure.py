@@ -1,6 +1,6 @@
 """Structural uncertainty: derivatives with respect to the link weights, calibration, the
 observability radius, model mismatch and the continuum limit (docs/structure.md; SPEC §3 for J,
-§9 for the definitions).
+§10 for the definitions).
 
 Everything here treats the edge weights ``w`` (E,) of a network as variables of the model
 ``y_m = C exp(-L(w) t_m) x0``, ``L(w) = sum_e w_e b_e b_e^T`` with ``b_e = e_i - e_j`` for
@@ -237,6 +237,9 @@ def weight_gradient(obs, x0, y, lam: float = 0.0):
     approximate to their stated accuracy (``Propagator.product_error``): the derivative of their
     own discretisation differs from it by that order.
     """
+    if obs.mask is not None or not obs.propagator.has_step:
+        raise ValueError("weight_gradient differentiates one network's links over the full series; "
+                         "lost samples and switching networks are not supported")
     x3, y3, _lam, _p3, lead = obs._pair(x0, y, lam, None)
     P, lam_g, Vrows = _modal_parts(obs)
     x3, y3 = x3.to(_F64), y3.to(_F64)
@@ -265,7 +268,7 @@ def weight_gradient(obs, x0, y, lam: float = 0.0):
 # ------------------------------------------------------------------- the dense model
 class _Model:
     """``y_m = C exp(-L(w) t_m) x0`` for one network's edges at weights ``w`` (float64), by the
-    eigendecomposition of the dense L(w), and its Jacobians (SPEC §9, docs/structure.md)."""
+    eigendecomposition of the dense L(w), and its Jacobians (SPEC §10, docs/structure.md)."""
 
     def __init__(self, n, edges, w, acc, M, h):
         self.n, self.edges, self.acc, self.M, self.h = n, edges, acc, M, h

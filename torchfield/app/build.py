@@ -8,6 +8,7 @@ fails that job with a message saying what is missing rather than the whole app.
 from __future__ import annotations
 
 import importlib
+import logging
 import math
 from dataclasses import dataclass
 
@@ -30,7 +31,10 @@ from .config import (
     SensorsConf,
 )
 
-__all__ = ["Field", "build_accessible", "build_field", "build_network", "build_observer",
+log = logging.getLogger("torchfield.app")
+
+__all__ = ["Field", "build_accessible", "build_field", "build_mask", "build_network", "build_observer",
+           "build_schedule",
            "check_job_memory", "job_memory", "optional_module", "reference_memory"]
 
 
@@ -126,7 +130,40 @@ def resolve_device(name: str) -> torch.device:
     return dev
 
 
-def build_observer(conf: AppConfig, net: tf.Network, accessible) -> tf.Observer:
+def build_schedule(conf: AppConfig, net: tf.Network):
+    """``(schedule, tracks)`` of the robots' motion (``motion`` group), or ``(None, None)``."""
+    m = conf.motion
+    if m.kind.name == "none":
+        return None, None
+    if m.kind.name == "random_waypoint":
+        tracks = tf.random_waypoint(net.n, m.speed, conf.T, seed=conf.seed, pause=m.pause,
+                                    rate=conf.rate, start=net.positions)
+    else:
+        tracks = tf.lawnmower(net.n, m.speed, conf.T, lanes=m.lanes, rate=conf.rate)
+    radius = m.radius
+    if radius is None:  # the network's longest link: the swarm starts with its links
+        e = net.edges
+        radius = float((net.positions[e[:, 0]] - net.positions[e[:, 1]]).norm(dim=-1).max()) * (1 + 1e-9)
+    schedule = tf.proximity_schedule(tracks, radius, weights=m.weights.name)
+    first = schedule.networks[0]
+    if m.kind.name == "random_waypoint" and first.num_edges != net.num_edges:
+        log.warning("motion: at t = 0 the robots within radius %.3g have %d links where %s has %d; "
+                    "links follow proximity from the start", radius, first.num_edges, net.name,
+                    net.num_edges)
+    return schedule, tracks
+
+
+def build_mask(conf: AppConfig, obs: tf.Observer):
+    """The received-samples mask (M+1, k) of ``loss``/``loss_burst``, or None (nothing lost)."""
+    if conf.loss == 0:
+        return None
+    from torchfield.sampling import lossy_channel
+
+    # its own stream: the noise draws do not change when loss is switched on
+    return lossy_channel(obs.M, obs.k, conf.loss, conf.loss_burst, seed=[conf.seed, 1])
+
+
+def build_observer(conf: AppConfig, net, accessible) -> tf.Observer:
     opts = {} if conf.propagator.tol is None else {"tol": conf.propagator.tol}
     return tf.Observer(net, accessible, T=conf.T, rate=conf.rate, propagator=conf.propagator.name.name,
                        dtype=conf.torch_dtype, device=resolve_device(conf.device), **opts)

@@ -81,6 +81,8 @@ Prior = _choices("Prior", ("zero", "consensus"))
 DType = _choices("DType", ("float64", "float32"))
 Mode = _choices("Mode", ("reconstruct", "observability"))
 Figure = _choices("Figure", ("trace_bounds", "energy", "metrics_vs_error"))
+MotionKind = _choices("MotionKind", ("none", "random_waypoint", "lawnmower"))
+LinkWeights = _choices("LinkWeights", ("unit", "smooth"))
 
 
 def _int_at_least(value, key: str, minimum: int):
@@ -315,6 +317,34 @@ class NoiseConf:
 
 
 @dataclass
+class MotionConf:
+    """``motion`` group (SPEC §9): the robots move and their links follow proximity.
+
+    ``random_waypoint`` starts the robots at the network's positions (where the field is
+    sampled) and moves them between uniform random waypoints at ``speed`` (unit-square units per
+    second), waiting ``pause`` s at each; ``lawnmower`` sweeps the square in ``lanes`` lanes per
+    robot from the bottom edge. Two robots are linked while they are within ``radius``
+    (null: the network's longest link at t = 0, so a random-waypoint swarm starts with the
+    network's links), with ``weights`` unit or smooth; the positions are sampled at ``rate``."""
+
+    kind: MotionKind = MotionKind.none
+    speed: float = 0.01
+    radius: Optional[float] = None
+    pause: float = 0.0
+    lanes: int = 4
+    weights: LinkWeights = LinkWeights.unit
+
+    def __post_init__(self):
+        if not (self.speed > 0 and math.isfinite(self.speed)):
+            raise ConfigError(f"motion.speed={self.speed}: must be a finite number > 0 (units/s)")
+        if self.radius is not None and not (self.radius > 0 and math.isfinite(self.radius)):
+            raise ConfigError(f"motion.radius={self.radius}: must be a finite number > 0, or null")
+        if not (self.pause >= 0 and math.isfinite(self.pause)):
+            raise ConfigError(f"motion.pause={self.pause}: must be a finite number >= 0 (s)")
+        _int_at_least(self.lanes, "motion.lanes", 1)
+
+
+@dataclass
 class ObservabilityConf:
     """``mode=observability``: which figures of the observability analysis to draw.
     ``n`` is the network size of the trace-bounds and metrics figures (a perfect square),
@@ -354,6 +384,7 @@ class AppConfig:
     solver: SolverConf = dc_field(default_factory=SolverConf)
     propagator: PropagatorConf = dc_field(default_factory=PropagatorConf)
     noise: NoiseConf = dc_field(default_factory=NoiseConf)
+    motion: MotionConf = dc_field(default_factory=MotionConf)
     observability: ObservabilityConf = dc_field(default_factory=ObservabilityConf)
     mode: Mode = Mode.reconstruct
     T: float = 50.0
@@ -366,6 +397,11 @@ class AppConfig:
     threads: int = 1
     exact_max_n: int = 2500
     plot: bool = True
+    # Lost samples (SPEC §9): the fraction lost, each sensor's samples through a two-state
+    # channel whose runs of lost samples last loss_burst samples on average (1: i.i.d.),
+    # seeded by seed.
+    loss: float = 0.0
+    loss_burst: float = 1.0
     # The posterior standard deviation of every robot's value (SPEC §7; needs noise.sigma > 0).
     posterior: bool = False
     # With the same hydra.sweep.dir: skip every job whose folder holds a finished run of the same
@@ -404,6 +440,18 @@ class AppConfig:
                               "level: set noise.sigma > 0 (e.g. noise=gaussian)")
         if self.lam == 0 and self.solver.method is Method.direct:
             raise ConfigError("lam=0 with solver=direct: G is singular for k < N; use lam > 0")
+        if not (0 <= self.loss < 1):
+            raise ConfigError(f"loss={self.loss}: the fraction of lost samples must be in [0, 1)")
+        if not (self.loss_burst >= 1 and math.isfinite(self.loss_burst)):
+            raise ConfigError(f"loss_burst={self.loss_burst}: the mean run of lost samples must be "
+                              ">= 1 sample")
+        if self.loss_burst > 1 and self.loss / (self.loss_burst * (1 - self.loss)) > 1:
+            raise ConfigError(f"loss={self.loss} loss_burst={self.loss_burst}: runs of lost samples "
+                              f"must last at least loss / (1 - loss) = "
+                              f"{self.loss / (1 - self.loss):.3g} samples")
+        if self.motion.kind is not MotionKind.none and self.sensors.kind.name == "placed":
+            raise ConfigError("sensors=placed places robots on a fixed network; with motion use "
+                              "sensors=first, random or count")
         if not _DEVICE.match(self.device):
             raise ConfigError(f"device={self.device}: expected cpu, cuda, cuda:<index> or mps")
         _int_at_least(self.threads, "threads", 0)

@@ -45,8 +45,10 @@ from torchfield.memory import MemoryLimitError, check_memory
 from .build import (
     build_accessible,
     build_field,
+    build_mask,
     build_network,
     build_observer,
+    build_schedule,
     check_job_memory,
     optional_module,
     reference_memory,
@@ -167,8 +169,11 @@ def reconstruction_job(conf: AppConfig, outdir, ident: JobIdentity | None = None
     check_job_memory(conf)  # before building anything: refuse what cannot fit
     net = build_network(conf.network)
     acc = build_accessible(conf.sensors, net, T=conf.T, rate=conf.rate, lam=conf.lam)
+    schedule, tracks = build_schedule(conf, net)  # moving robots: links follow proximity (SPEC §9)
+    if schedule is not None:
+        net = schedule.networks[0]  # where the robots are at t = 0: the field is sampled there
     truth = build_field(conf.field, net)
-    obs = build_observer(conf, net, acc)
+    obs = build_observer(conf, schedule or net, acc)
     log.info("%s, k=%d accessible (%s), %s field, T=%g s at %g Hz (M=%d), propagator %s",
              net.name, obs.k, conf.sensors.kind.name, conf.field.kind.name, conf.T, conf.rate, obs.M,
              obs.propagator_name)
@@ -176,6 +181,9 @@ def reconstruction_job(conf: AppConfig, outdir, ident: JobIdentity | None = None
     x_true = truth.values.to(dtype=obs.dtype, device=obs.device)
     gen = torch.Generator(device="cpu").manual_seed(conf.seed)
     y = obs.observe(x_true, noise=conf.noise.sigma, generator=gen)
+    mask = build_mask(conf, obs)
+    if mask is not None:  # NaN: a lost sample (SPEC §9)
+        y = y.masked_fill(~mask.to(y.device), float("nan"))
     method = conf.solver.method
     rule = conf.lam if isinstance(conf.lam, str) else None
     extra = {"sigma": conf.noise.sigma} if rule and conf.noise.sigma > 0 else {}
@@ -248,6 +256,12 @@ def reconstruction_job(conf: AppConfig, outdir, ident: JobIdentity | None = None
         "lam_rule": rule,
         "prior": conf.prior.name,
         "noise": conf.noise.sigma,
+        "loss": conf.loss,
+        "loss_burst": conf.loss_burst,
+        "received_fraction": 1.0 if mask is None else float(mask.double().mean()),
+        "motion": conf.motion.kind.name,
+        "speed": conf.motion.speed if schedule is not None else 0.0,
+        "switches": 0 if schedule is None else schedule.switches,
         "method": method.name,
         "propagator": obs.propagator_name,
         **error_metrics(x_true_np, x_hat_np, x_exact_np),
@@ -280,6 +294,12 @@ def reconstruction_job(conf: AppConfig, outdir, ident: JobIdentity | None = None
         metrics.update(figure=figure, plot_error=plot_error)
         if figure:
             metrics["files"] = [*metrics["files"], figure]
+        if schedule is not None:
+            try:  # the robots' tracks and when their links switched
+                tf.plot_tracks(tracks, outdir / "tracks.png", schedule=schedule, accessible=obs.accessible)
+                metrics["files"] = [*metrics["files"], "tracks.png"]
+            except Exception as e:  # noqa: BLE001 -- a figure never fails a job
+                log.warning("tracks.png not written: %s: %s", type(e).__name__, e)
         metrics["wall_seconds"] = time.perf_counter() - t_start
         write_json(outdir / "metrics.json", metrics)
     dist = metrics["dist_to_exact"]

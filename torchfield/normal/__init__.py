@@ -59,6 +59,27 @@ def resolve_form(obs, form: str = "auto") -> str:
     if form not in FORMS:
         raise ValueError(f"unknown form {form!r}; choose from {list(FORMS)}")
     modal = isinstance(obs.propagator, _ModalPropagator)
+    sampling = obs.sampling
+    if sampling.mask is not None or not obs.propagator.has_step:
+        # Lost samples: G = sum_m C^T W_m C in time, not the closed-form time kernel of the
+        # modal/kernel/rows forms. Dense G (probed through the exact time reads) where one
+        # mask serves every field; per-field masks give each field its own G: sweeps only.
+        if sampling.per_field:
+            if form not in ("auto", "sweep"):
+                raise ValueError(f"per-field masks give every field its own Gramian: the {form} "
+                                 "form holds one per topology; use form='sweep' (method='cg'), or "
+                                 "one mask shared by the fields")
+            return "sweep"
+        # One mask on a spectral propagator: the modal form, the full closed form less the
+        # lost samples' terms (_ModalPropagator.masked_modal_gramian).
+        masked_modal = modal and sampling.mask is not None
+        if form in ("kernel", "rows") or (form == "modal" and not masked_modal):
+            raise ValueError(f"the {form} form sums the full time series of one network in closed "
+                             "form; with lost samples or switching networks use 'dense', 'sweep' "
+                             "or 'auto'" + (" ('modal' too, with lost samples)" if modal else ""))
+        if form == "matrix" or (form == "auto" and obs.n <= MATRIX_MAX_N):
+            return "modal" if masked_modal else "dense"
+        return "sweep" if form == "auto" else form
     if form in ("auto", "matrix"):
         if _rows(obs) is not None:
             return "rows"
@@ -91,8 +112,16 @@ def _dense_builder(obs):
     P = obs.propagator
 
     def build(lo, hi):
-        Gm = P.gramian(obs.M)  # closed form for the spectral propagators, else None
-        if Gm is None:
+        # closed form for the spectral propagators (every sample received), else None
+        Gm = P.gramian(obs.M) if obs.sampling.mask is None else None
+        if Gm is None and obs.n * (obs.M + 1) * obs.k * obs.G <= forms.CHUNK_ELEMENTS \
+                and (obs.sampling.mask is not None or not P.has_step):
+            # Lost samples, switching networks: G = Y^T W Y from the exact reads Y of the unit
+            # fields (N, (M+1) k), one forward pass and one GEMM instead of N adjoint sums
+            eye = torch.eye(obs.n, dtype=obs.dtype, device=obs.device).expand(obs.G, -1, -1)
+            Y = obs.forward(eye)  # (G, N, M+1, k)
+            Gm = torch.matmul(obs.weighted(Y).flatten(2), Y.flatten(2).transpose(1, 2))
+        elif Gm is None:
             cols, chunk = [], 256
             eye = torch.eye(obs.n, dtype=obs.dtype, device=obs.device)
             for start in range(0, obs.n, chunk):
@@ -158,9 +187,13 @@ def normal_equations(obs, lam: float = 0.0, form: str = "auto") -> NormalEquatio
             ne = RowsForm(obs, 0.0, _rows(obs))
         elif concrete == "modal":
             _check_matrix(obs, 1, obs.n, "modal")
-            P, M = obs.propagator, obs.M
-            ne = BlockForm(obs, 0.0, "modal", lambda lo, hi: P.modal_gramian(M)[:, None], 1, obs.n,
-                           encode=P.encode, decode=P.decode, cache_blocks=False)
+            P, M, mask = obs.propagator, obs.M, obs.sampling.mask
+            if mask is None:
+                build = lambda lo, hi: P.modal_gramian(M)[:, None]
+            else:  # lost samples: built once here (the propagator keeps the full one)
+                build = lambda lo, hi: P.masked_modal_gramian(M, mask, obs.weights)[:, None]
+            ne = BlockForm(obs, 0.0, "modal", build, 1, obs.n, encode=P.encode, decode=P.decode,
+                           cache_blocks=mask is not None)
         else:
             _check_matrix(obs, 1, obs.n, "dense")
             ne = BlockForm(obs, 0.0, "dense", _dense_builder(obs), 1, obs.n)

@@ -99,7 +99,9 @@ class NormalEquations:
     def norm_bound(self) -> torch.Tensor:
         """Upper bound on ``||G||_2`` per topology (G,): ``sum_m w_m`` (``||C exp(-L t)|| <= 1``),
         or the largest eigenvalue when the spectrum has been computed."""
-        if "eigh" in self._cache:
+        # With lost samples G may be formed as G_full less the lost terms, whose rounding is
+        # relative to ||G_full|| <= sum_m w_m: keep that bound (SPEC §9).
+        if "eigh" in self._cache and self.obs.sampling.mask is None:
             g = self._cache["eigh"][0]
             return g.amax(-1).clamp_min(0.0) * (1 + 8 * self.n * torch.finfo(self.dtype).eps)
         return torch.full((self.G,), float(self.obs.weights.sum()), dtype=self.dtype,
@@ -111,7 +113,9 @@ class NormalEquations:
         ``lam`` (G is positive semidefinite), raised by G's smallest eigenvalue less its
         rounding error when the spectrum is known."""
         lo = torch.full((self.G,), self.lam, dtype=torch.float64, device=self.device)
-        if "eigh" in self._cache:
+        # With lost samples G may be formed as G_full less the lost terms, whose rounding is
+        # relative to ||G_full|| <= sum_m w_m: keep that bound (SPEC §9).
+        if "eigh" in self._cache and self.obs.sampling.mask is None:
             g = self._cache["eigh"][0].double().reshape(self.G, -1)
             slack = 8 * self.n * torch.finfo(self.dtype).eps * g.abs().amax(-1)
             lo = lo + (g.amin(-1) - slack).clamp_min(0.0)

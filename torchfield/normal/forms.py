@@ -54,6 +54,9 @@ class SweepForm(NormalEquations):
             return self._cache["trace"]
         obs, P = self.obs, self.obs.propagator
         G, n, k = obs.G, obs.n, obs.k
+        if obs.sampling.mask is not None or not P.has_step:
+            self._cache["trace"] = total = self._probed_trace()
+            return total
         acc = P.acc
         step = max(1, CHUNK_ELEMENTS // max(1, G * n))
         total = torch.zeros(G, dtype=torch.float64, device=self.device)
@@ -74,6 +77,27 @@ class SweepForm(NormalEquations):
                         s = P.step(s)
                     total += w[m] * (P.decode(s).double() ** 2).sum((-2, -1))
         self._cache["trace"] = total
+        return total
+
+    def _probed_trace(self) -> torch.Tensor:
+        """``tr G = sum_j sum_{m,a} W_ma (C Phi(t_m) e_j)_a^2`` from the reads of unit fields
+        (lost samples, switching networks), float64 (G,); per-field masks: the largest."""
+        obs = self.obs
+        G, n = obs.G, obs.n
+        total = torch.zeros(G, dtype=torch.float64, device=self.device)
+        step = max(1, CHUNK_ELEMENTS // max(1, G * (obs.M + 1) * obs.k))
+        W = obs.sampling.sample_weights().double()
+        with torch.inference_mode(False), torch.no_grad():
+            for lo in range(0, n, step):
+                hi = min(n, lo + step)
+                eye = torch.zeros(G, hi - lo, n, dtype=self.dtype, device=self.device)
+                eye[:, torch.arange(hi - lo), torch.arange(lo, hi)] = 1.0
+                Y = obs.forward(eye).double()  # (G, c, M+1, k)
+                if obs.sampling.per_field:  # per-field masks: each field's own trace, the largest kept
+                    total += torch.stack([(Y * Y * W[:, b:b + 1]).sum((1, 2, 3))
+                                          for b in range(W.shape[1])]).amax(0)
+                else:
+                    total += (Y * Y * W).sum((1, 2, 3))
         return total
 
     def _kernel_diagonal(self) -> torch.Tensor:

@@ -19,13 +19,17 @@ from ..sampling import trapezoid_weights
 __all__ = ["sampled_kernel", "time_factor"]
 
 
-def sampled_kernel(a: torch.Tensor, b: torch.Tensor, M: int, h: float) -> torch.Tensor:
+def sampled_kernel(a: torch.Tensor, b: torch.Tensor, M: int, h: float,
+                   ends: tuple[float, float] = (0.5, 0.5)) -> torch.Tensor:
     """``K[..., i, j] = sum_{m=0..M} w_m exp(-(a_i + b_j) m h)``; seconds.
 
     Parameters
     ----------
     a : (..., Na) rates (eigenvalues of L, 1/s, >= 0); b : (..., Nb) rates.
     M : number of sample steps (M + 1 samples); h : sample interval (s).
+    ends : the weights are ``h`` less ``ends[0] h`` at m = 0 and ``ends[1] h`` at m = M: the
+        trapezoid (default), or ``(0, 0)`` for samples inside a longer series (an interval of
+        a switching schedule, SPEC §9).
 
     Returns
     -------
@@ -36,7 +40,7 @@ def sampled_kernel(a: torch.Tensor, b: torch.Tensor, M: int, h: float) -> torch.
     # sum_{m=0..M} q^m = expm1(-(M+1) s) / expm1(-s); trapezoid: minus half the two end terms.
     geo = torch.where(pos, torch.expm1(-(M + 1) * s) / torch.expm1(-s).where(pos, -1.0),
                       torch.full_like(s, M + 1.0))
-    return h * (geo - 0.5 * (1.0 + torch.exp(-M * s)))
+    return h * (geo - ends[0] - ends[1] * torch.exp(-M * s))
 
 
 #: Rates sampled (at most) to find the time basis of :func:`time_factor`.

@@ -50,7 +50,75 @@ def std_factor(gap: torch.Tensor, lam) -> torch.Tensor:
     return 0.5 * (rho + torch.sqrt(rho * rho + 4.0))
 
 
-class LowRankGram:
+class _LowRankSpectrum:
+    """``f(G_r) v`` for ``G_r = V^T diag(theta) V`` (orthonormal rows V, (G, r, N)) and its zero
+    complement: what the lam rules and the posterior need, shared by :class:`LowRankGram` and
+    :class:`~torchfield.normal.svd.KernelSVDGram` (which define ``theta``, ``V``, ``gap``,
+    ``grow``, ``rank``, ``G``, ``n``, ``device``)."""
+
+    #: The route of :func:`torchfield.noise.choose_lam` that uses this Gramian.
+    route = "lowrank"
+
+    @property
+    def maxed(self) -> bool:
+        """Whether the Gramian can grow no further (its cap is reached)."""
+        return self.rank >= self.cap
+
+    @property
+    def name(self) -> str:
+        """What warnings call it."""
+        return f"rank-{self.rank} Gramian"
+
+    @property
+    def limit(self) -> str:
+        """What stops it growing, for warnings."""
+        return f"basis cap {self.cap}"
+
+    # ------------------------------------------------------------------ products
+    def coordinates(self, b: torch.Tensor) -> torch.Tensor:
+        """``[V b, ||b - V^T V b||]``: (G, B, r + 1) for b (G, B, N); the last entry lumps the
+        complement, where G_r is 0 (see :meth:`eigenvalues`)."""
+        c, perp = self._split(b.to(_F64))
+        return torch.cat([c, perp.norm(dim=-1, keepdim=True)], -1)
+
+    def eigenvalues(self, zeros: int = 1) -> torch.Tensor:
+        """``[theta, 0 x zeros]``: (G, r + zeros), the Ritz values and the complement's
+        eigenvalue, once for :meth:`coordinates` or N times for :class:`LowRankBasis`."""
+        th = self.theta
+        return torch.cat([th, th.new_zeros(self.G, zeros)], -1)
+
+    def _split(self, v):
+        """``(V v, v - V^T V v)``, the complement orthogonalised twice (CGS2)."""
+        V = self.V
+        c = torch.matmul(v, V.mT)
+        perp = v - torch.matmul(c, V)
+        c2 = torch.matmul(perp, V.mT)
+        return c + c2, perp - torch.matmul(c2, V)
+
+    def apply_inverse(self, v: torch.Tensor, lam: torch.Tensor, power: float = 1.0) -> torch.Tensor:
+        """``(G_r + lam I)^-power v`` for v (G, B, N) and lam (G, B) (or broadcastable)."""
+        lam = torch.as_tensor(lam, dtype=_F64, device=self.device)
+        lam = lam.expand(v.shape[:2])[..., None]
+        c, perp = self._split(v.to(_F64))
+        return torch.matmul(c / (self.theta[:, None, :] + lam) ** power, self.V) + perp / lam ** power
+
+    def inverse_diagonal(self, lam: torch.Tensor) -> torch.Tensor:
+        """``diag((G_r + lam I)^-1)`` for lam (G, U) distinct values: (G, U, N)."""
+        lam = torch.as_tensor(lam, dtype=_F64, device=self.device).reshape(self.G, -1)
+        V = self.V
+        q = V * V  # (G, r, N)
+        rest = (1.0 - q.sum(1)).clamp_min(0.0)  # the complement's share of each robot
+        inv = 1.0 / (self.theta[:, None, :] + lam[..., None])  # (G, U, r)
+        return torch.matmul(inv, q) + rest[:, None, :] / lam[..., None]
+
+    def dense_inverse(self, lam: float) -> torch.Tensor:
+        """``(G_r + lam I)^-1`` as (G, N, N) (small N only)."""
+        eye = torch.eye(self.n, dtype=_F64, device=self.device).expand(self.G, -1, -1)
+        return self.apply_inverse(eye, torch.full((self.G, self.n), float(lam), dtype=_F64,
+                                                  device=self.device))
+
+
+class LowRankGram(_LowRankSpectrum):
     """``G_r = V^T diag(theta) V`` for an observer's G (every topology), grown on demand.
 
     Parameters
@@ -202,49 +270,6 @@ class LowRankGram:
             S = self._spectrum()[1]
             self._V = (self.rank, torch.matmul(S.mT, self._Q[:, :self.rank]))
         return self._V[1]
-
-    # ------------------------------------------------------------------ products
-    def coordinates(self, b: torch.Tensor) -> torch.Tensor:
-        """``[V b, ||b - V^T V b||]``: (G, B, r + 1) for b (G, B, N); the last entry lumps the
-        complement, where G_r is 0 (see :meth:`eigenvalues`)."""
-        c, perp = self._split(b.to(_F64))
-        return torch.cat([c, perp.norm(dim=-1, keepdim=True)], -1)
-
-    def eigenvalues(self, zeros: int = 1) -> torch.Tensor:
-        """``[theta, 0 x zeros]``: (G, r + zeros), the Ritz values and the complement's
-        eigenvalue, once for :meth:`coordinates` or N times for :class:`LowRankBasis`."""
-        th = self.theta
-        return torch.cat([th, th.new_zeros(self.G, zeros)], -1)
-
-    def _split(self, v):
-        """``(V v, v - V^T V v)``, the complement orthogonalised twice (CGS2)."""
-        V = self.V
-        c = torch.matmul(v, V.mT)
-        perp = v - torch.matmul(c, V)
-        c2 = torch.matmul(perp, V.mT)
-        return c + c2, perp - torch.matmul(c2, V)
-
-    def apply_inverse(self, v: torch.Tensor, lam: torch.Tensor, power: float = 1.0) -> torch.Tensor:
-        """``(G_r + lam I)^-power v`` for v (G, B, N) and lam (G, B) (or broadcastable)."""
-        lam = torch.as_tensor(lam, dtype=_F64, device=self.device)
-        lam = lam.expand(v.shape[:2])[..., None]
-        c, perp = self._split(v.to(_F64))
-        return torch.matmul(c / (self.theta[:, None, :] + lam) ** power, self.V) + perp / lam ** power
-
-    def inverse_diagonal(self, lam: torch.Tensor) -> torch.Tensor:
-        """``diag((G_r + lam I)^-1)`` for lam (G, U) distinct values: (G, U, N)."""
-        lam = torch.as_tensor(lam, dtype=_F64, device=self.device).reshape(self.G, -1)
-        V = self.V
-        q = V * V  # (G, r, N)
-        rest = (1.0 - q.sum(1)).clamp_min(0.0)  # the complement's share of each robot
-        inv = 1.0 / (self.theta[:, None, :] + lam[..., None])  # (G, U, r)
-        return torch.matmul(inv, q) + rest[:, None, :] / lam[..., None]
-
-    def dense_inverse(self, lam: float) -> torch.Tensor:
-        """``(G_r + lam I)^-1`` as (G, N, N) (small N only)."""
-        eye = torch.eye(self.n, dtype=_F64, device=self.device).expand(self.G, -1, -1)
-        return self.apply_inverse(eye, torch.full((self.G, self.n), float(lam), dtype=_F64,
-                                                  device=self.device))
 
     def __repr__(self):
         gap = self.gap if self.rank else torch.tensor([math.inf])

@@ -49,7 +49,11 @@ whenever its solver stops; ``method="relaxation"`` rounds the relaxed weights to
 Constraints (``cost``/``budget``, ``min_distance``, ``regions``) are validated and checked for
 feasibility before any search (:mod:`torchfield.placement.constraints`); the greedy adds only
 robots after which they can still be met, and the swaps keep them. ``sigma``/``prior_std``
-place by the Bayesian criteria of SPEC §7 (``lam = sigma^2 h / prior_std^2``).
+place by the Bayesian criteria of SPEC §7 (``lam = sigma^2 h / prior_std^2``); with
+``prior_length`` (a squared-exponential prior on the positions) or ``prior_cov`` the white prior
+becomes a prior covariance ``C`` and ``lam I`` the matrix ``Lam = sigma^2 h C^-1`` everywhere
+(SPEC §8, smooth priors; :mod:`torchfield.placement.priors`): the greedy starts from
+``Y = C / (sigma^2 h)`` and every candidate's gain matrices are formed once (``O(N^3 r)``).
 ``restarts="auto"`` (default) runs 10 random restarts of the swap search for N <= 64.
 
 On grids and chains with N >= 200 the greedy's products with V are fast transforms (two small
@@ -78,6 +82,17 @@ from ..dct import dct_basis
 from ..networks import Network
 from ..normal.kernel import sampled_kernel
 from ..observability import gramian_diagonal
+from .priors import (
+    _check_cov,
+    _Prior,
+    _reg,
+    _reg_inv,
+    _reg_logdet,
+    _reg_min,
+    _reg_trace_inv,
+    prior_covariance,
+)
+from .priors import _positive as _check_positive
 
 __all__ = ["CRITERIA", "METHODS", "Placement", "place_sensors", "placement_criterion"]
 
@@ -116,7 +131,9 @@ class Placement:
     rank : r, the rank kept of the time kernel K; ``truncation``: the largest dropped
         eigenvalue of K (seconds), a bound on the spectral-norm error of every ``G_S`` used by
         the greedy.
-    lam, T, rate : the problem's Tikhonov weight, horizon (s) and sample rate (Hz).
+    lam, T, rate : the problem's Tikhonov weight, horizon (s) and sample rate (Hz); ``lam`` is
+        ``nan`` with a smooth prior (``prior_length`` / ``prior_cov``: the weight is the matrix
+        ``Lam = sigma^2 h C^-1``, SPEC §8).
     network : the network's name.
     bound : the certificate (same units as ``value``; SPEC §8): for dopt an upper bound on the
         best ``log det`` over every admissible k-set, for aopt a lower bound on the best trace
@@ -130,7 +147,8 @@ class Placement:
     info : ``starts`` (value reached by each swap search), ``relaxation`` (the
         :class:`~torchfield.placement.Relaxation`), ``relaxed`` (its value), ``bound_seconds``,
         ``bound_iterations``, ``bound_converged``, ``bound_reason``, ``bayesian`` (sigma,
-        prior_std, ``s2 = sigma^2 h``), ``constraints`` (those applied).
+        prior_std, ``s2 = sigma^2 h``, ``prior``: ``"white"``, ``"squared-exponential"`` (with
+        ``prior_length``) or ``"covariance"``), ``constraints`` (those applied).
 
     Examples
     --------
@@ -167,15 +185,6 @@ class Placement:
 
 
 # ============================================================================ validation
-def _check_positive(x, what: str) -> float:
-    if isinstance(x, bool) or not isinstance(x, (int, float, np.integer, np.floating)):
-        raise TypeError(f"{what} must be a number, got {x!r}")
-    x = float(x)
-    if not (x > 0 and math.isfinite(x)):
-        raise ValueError(f"{what} must be a finite number > 0, got {x}")
-    return x
-
-
 def _check_lam(lam, criterion: str) -> float:
     if isinstance(lam, bool) or not isinstance(lam, (int, float, np.integer, np.floating)):
         raise TypeError(f"regularisation lam must be a number, got {lam!r}")
@@ -363,7 +372,7 @@ class _Model:
         n = self.n
         out = torch.empty(sets.shape[0], dtype=_F64)
         chunk = max(1, _CHUNK_ELEMENTS // (n * n))
-        eye = lam * torch.eye(n, dtype=_F64)
+        eye = _reg(lam, n)  # lam I, or the prior's modal Lam (SPEC §8, smooth priors)
         for s in range(0, sets.shape[0], chunk):
             VS = self.V[sets[s:s + chunk]]  # (b, k, N)
             A = (VS.transpose(1, 2) @ VS) * self.K + eye
@@ -466,9 +475,9 @@ def _greedy_lowrank(model: _Model, k: int, lam: float, criterion: str, cand: lis
                     fixed: list[int], lazy: bool, refresh: int, cons=None):
     """Greedy for dopt / aopt on the low-rank factors. Returns (order, history, evaluations)."""
     n = model.n
-    Y = torch.eye(n, dtype=_F64) / lam
+    Y = _reg_inv(lam, n)  # (G_S + lam I)^-1 of the empty set (or C / s2 for a prior, SPEC §8)
     S = []
-    run = n * math.log(lam) if criterion == "dopt" else n / lam  # value of the empty set
+    run = _reg_logdet(lam, n) if criterion == "dopt" else _reg_trace_inv(lam, n)  # empty set
     for j in fixed:
         g, kept = model.gains(Y, [j], criterion, keep=True)
         Y = _woodbury_add(Y, *kept[0])
@@ -482,7 +491,7 @@ def _greedy_lowrank(model: _Model, k: int, lam: float, criterion: str, cand: lis
         Y = _woodbury_add(Y, P, R)
         S.append(j)
         if refresh and (len(S) - len(fixed)) % refresh == 0:
-            Y = _inverse(model.gram(S) + lam * torch.eye(n, dtype=_F64))
+            Y = _inverse(model.gram(S) + _reg(lam, n))
         if criterion == "dopt":
             run = run + gain_of[j]
         else:  # tr Y is more accurate than n / lam minus the gains (exact after a refresh)
@@ -491,7 +500,7 @@ def _greedy_lowrank(model: _Model, k: int, lam: float, criterion: str, cand: lis
 
     gain_of: dict[int, float] = {}
     if lazy:
-        if fixed:
+        if fixed or isinstance(lam, _Prior):
             b, _ = model.gains(Y, free, criterion)
         else:
             b = model.singleton_gains(lam, criterion)[torch.as_tensor(free)]
@@ -577,16 +586,22 @@ def _greedy_incremental(model: _Model, k: int, lam: float, criterion: str, cand:
         def rows(X):
             Y = model.apply_V(X)
             return Y if every else Y[idx]
-    zz = (Z[:, :, None] * Z[:, None, :]).reshape(n, r * r)
-    V2 = model.apply_V2(zz)
-    Mm = (V2 if every else V2[idx]).reshape(-1, r, r) / lam  # Z_i^T Z_i / lam
-    del V2
-    Q = Mm / lam if criterion == "aopt" else None
-    Y = torch.eye(n, dtype=_F64) / lam
+    if isinstance(lam, _Prior):
+        # Y = (G_S + Lam)^-1 of the empty set is C / s2 (modal): M_i = Z_i^T Y Z_i and
+        # Q_i = Z_i^T Y^2 Z_i = P_i^T P_i (P_i = Y Z_i) for every candidate
+        Y = _reg_inv(lam, n)
+        Mm, Q = _gain_matrices(model, Y, cand, criterion == "aopt")
+    else:
+        zz = (Z[:, :, None] * Z[:, None, :]).reshape(n, r * r)
+        V2 = model.apply_V2(zz)
+        Mm = (V2 if every else V2[idx]).reshape(-1, r, r) / lam  # Z_i^T Z_i / lam
+        del V2
+        Q = Mm / lam if criterion == "aopt" else None
+        Y = torch.eye(n, dtype=_F64) / lam
     eye = torch.eye(r, dtype=_F64)
     alive = torch.ones(len(cand), dtype=torch.bool)
     pos = {c: q for q, c in enumerate(cand)}
-    run = n * math.log(lam) if criterion == "dopt" else n / lam
+    run = _reg_logdet(lam, n) if criterion == "dopt" else _reg_trace_inv(lam, n)
     S, history, evaluations = [], [], 0
     for step in range(k):
         if step < len(fixed):
@@ -659,6 +674,24 @@ def _greedy_incremental(model: _Model, k: int, lam: float, criterion: str, cand:
     return S, history, evaluations
 
 
+def _gain_matrices(model: _Model, Y: torch.Tensor, cand: list[int], want_q: bool):
+    """``M_i = Z_i^T Y Z_i`` (n_c, r, r) and, with ``want_q``, ``Q_i = Z_i^T Y^2 Z_i`` for the
+    robots ``cand`` (``Y`` symmetric): ``O(N^2 r)`` per robot, in chunks."""
+    n, r = model.n, model.r
+    Ms, Qs = [], []
+    chunk = max(1, _CHUNK_ELEMENTS // (n * r))
+    for s in range(0, len(cand), chunk):
+        part = cand[s:s + chunk]
+        Zc = model.factors(part)  # (N, b r)
+        P = (Y @ Zc).reshape(n, len(part), r).permute(1, 0, 2)  # (b, N, r)
+        Zb = Zc.reshape(n, len(part), r).permute(1, 0, 2)
+        Mb = Zb.transpose(1, 2) @ P
+        Ms.append(0.5 * (Mb + Mb.transpose(1, 2)))
+        if want_q:
+            Qs.append(P.transpose(1, 2) @ P)
+    return torch.cat(Ms).contiguous(), (torch.cat(Qs).contiguous() if want_q else None)
+
+
 def _eopt_scores(model: _Model, base: torch.Tensor, idx: list[int]) -> torch.Tensor:
     """``lambda_min(base + G_i)`` for each robot of ``idx`` (dense, exact): (b,)."""
     n = model.n
@@ -680,7 +713,7 @@ def _eopt_pick(model: _Model, base: torch.Tensor, idx: list[int], lam: float):
     norm = float(torch.linalg.eigvalsh(base)[-1]) + float(model.K.diagonal().max())
     tol = 16 * model.n * torch.finfo(_F64).eps * norm
     tied = [c for c, s in zip(idx, scores.tolist()) if s >= top - tol]
-    if len(tied) > 1 and lam > 0:
+    if len(tied) > 1 and _reg_min(lam) > 0:
         d, _ = model.gains(_inverse(base), tied, "dopt")
         j = tied[int(torch.argmax(d))]
     else:
@@ -692,7 +725,7 @@ def _greedy_eopt(model: _Model, k: int, lam: float, cand: list[int], fixed: list
     n = model.n
     S = list(fixed)
     free = [c for c in cand if c not in set(fixed)]
-    eye = lam * torch.eye(n, dtype=_F64)
+    eye = _reg(lam, n)
     history, evaluations = [], 0
     for _ in range(k - len(fixed)):
         base = (model.gram(S) if S else torch.zeros(n, n, dtype=_F64)) + eye
@@ -711,7 +744,7 @@ def _swap_values(model: _Model, S: list[int], i: int, others: list[int], criteri
     """Criterion of ``S - {i} + {j}`` for every ``j`` in ``others`` (float64, (len(others),))."""
     n = model.n
     rest = [s for s in S if s != i]
-    base = (model.gram(rest) if rest else torch.zeros(n, n, dtype=_F64)) + lam * torch.eye(n, dtype=_F64)
+    base = (model.gram(rest) if rest else torch.zeros(n, n, dtype=_F64)) + _reg(lam, n)
     if criterion == "eopt":
         return _eopt_scores(model, base, others)
     R, info = torch.linalg.cholesky_ex(base)
@@ -830,11 +863,22 @@ def _one_thread_for_small(fn):
     return wrapper
 
 
-def _check_bayes(sigma, prior_std, lam, criterion: str, h: float):
-    """``(lam, s2)``: with ``sigma`` the Bayesian weight ``lam = sigma^2 h / prior_std^2`` (SPEC §7)
-    and the noise variance per unit weight ``s2 = sigma^2 h``; without it ``(lam or 1e-6, None)``."""
+def _check_bayes(sigma, prior_std, lam, criterion: str, h: float, prior_length=None,
+                 prior_cov=None, n: int = 0):
+    """``(lam, s2, prior)``: with ``sigma`` the noise variance per unit weight ``s2 = sigma^2 h``
+    and either the white Bayesian weight ``lam = s2 / prior_std^2`` (SPEC §7; ``prior`` None) or,
+    with ``prior_length`` / ``prior_cov``, ``lam`` None and ``prior`` the checked specification
+    of the prior covariance (SPEC §8, smooth priors; built per network by :func:`_make_prior`).
+    Without ``sigma``: ``(lam or 1e-6, None, None)``."""
+    smooth = prior_length is not None or prior_cov is not None
     if sigma is None:
-        return (1e-6 if lam is None else lam), None
+        if smooth or prior_std is not None:
+            given = [name for name, v in (("prior_std", prior_std), ("prior_length", prior_length),
+                                          ("prior_cov", prior_cov)) if v is not None]
+            raise ValueError(f"{' and '.join(given)} need{'s' if len(given) == 1 else ''} sigma= "
+                             "(the noise standard deviation per sample): a prior only enters the "
+                             "Bayesian criteria (SPEC §7, §8)")
+        return (1e-6 if lam is None else lam), None, None
     if criterion == "trace":
         raise ValueError("sigma= applies to the sampled-Gramian criteria 'dopt', 'aopt', 'eopt'; "
                          "'trace' (the continuous Gramian) has no noise model")
@@ -842,9 +886,32 @@ def _check_bayes(sigma, prior_std, lam, criterion: str, h: float):
         raise ValueError("give either lam or sigma (with prior_std), not both: with noise the "
                          "weight is lam = sigma^2 h / prior_std^2 (SPEC §7)")
     sigma = _check_positive(sigma, "noise level sigma")
-    prior_std = _check_positive(prior_std, "prior standard deviation prior_std")
     s2 = sigma**2 * h
-    return s2 / prior_std**2, s2
+    if prior_cov is not None:
+        if prior_length is not None:
+            raise ValueError("give either prior_length (the squared-exponential prior) or "
+                             "prior_cov (a covariance matrix), not both")
+        if prior_std is not None:
+            raise ValueError("prior_std must not be given with prior_cov: the covariance "
+                             "already carries the field's scale")
+        return None, s2, {"kind": "covariance", "C": _check_cov(prior_cov, n)}
+    prior_std = _check_positive(1.0 if prior_std is None else prior_std,
+                                "prior standard deviation prior_std")
+    if prior_length is not None:
+        length = _check_positive(prior_length, "prior correlation length prior_length")
+        return None, s2, {"kind": "squared-exponential", "length": length, "std": prior_std}
+    return s2 / prior_std**2, s2, None
+
+
+def _make_prior(prior: dict, s2: float, net: Network, V: torch.Tensor) -> _Prior:
+    """The prior precision ``Lam = s2 C^-1`` of one network in its modal coordinates."""
+    if prior["kind"] == "covariance":
+        C, info = prior["C"], {"prior": "covariance"}
+    else:
+        C = prior_covariance(net, prior["length"], prior["std"])
+        info = {"prior": "squared-exponential", "prior_length": prior["length"],
+                "prior_std": prior["std"]}
+    return _Prior(C, s2, V, info)
 
 
 def _bayes_value(v, criterion: str, s2, n: int):
@@ -861,7 +928,8 @@ def _bayes_value(v, criterion: str, s2, n: int):
 @_one_thread_for_small
 def placement_criterion(net: Network, accessible, criterion: str = "dopt", T: float = 50.0,
                         rate: float = 10.0, lam: float | None = None, sigma: float | None = None,
-                        prior_std: float = 1.0) -> torch.Tensor:
+                        prior_std: float | None = None, prior_length: float | None = None,
+                        prior_cov=None) -> torch.Tensor:
     """The criterion of SPEC §8 on one set (k,) or a batch of sets (B, k) of accessible robots.
 
     Exact and dense (float64, the untruncated time kernel): ``log det(G_S + lam I)``,
@@ -870,7 +938,10 @@ def placement_criterion(net: Network, accessible, criterion: str = "dopt", T: fl
     With ``sigma`` (noise std per sample, field units) the Bayesian forms of SPEC §7 with prior
     std ``prior_std``: ``log det(G_S / s2 + I / prior_std^2)``, the total posterior variance
     ``tr (G_S / s2 + I / prior_std^2)^-1`` (field units squared), ``lambda_min`` of it;
-    ``s2 = sigma^2 / rate``. Returns a 0-d tensor for one set, (B,) for a batch.
+    ``s2 = sigma^2 / rate``. With ``prior_length`` or ``prior_cov`` the prior covariance ``C``
+    replaces ``prior_std^2 I`` (SPEC §8, smooth priors): ``log det(G_S / s2 + C^-1)``,
+    ``tr (G_S / s2 + C^-1)^-1`` (the expected squared error of the posterior mean), and
+    ``lambda_min(G_S / s2 + C^-1)``. Returns a 0-d tensor for one set, (B,) for a batch.
     ``O(B N^3)`` time, ``~4 N^2`` float64 memory, checked before anything is built
     (:class:`~torchfield.memory.MemoryLimitError` with the byte estimate).
 
@@ -888,8 +959,15 @@ def placement_criterion(net: Network, accessible, criterion: str = "dopt", T: fl
         Tikhonov weight (default 1e-6); not with ``sigma``.
     sigma : float, optional
         Noise standard deviation per sample (field units): the Bayesian forms.
-    prior_std : float
-        Prior standard deviation of the field (field units, default 1).
+    prior_std : float, optional
+        Prior standard deviation of the field (field units, default 1); needs ``sigma``.
+    prior_length : float, optional
+        With ``sigma``: the squared-exponential prior of correlation length ``prior_length``
+        (position units) and standard deviation ``prior_std``
+        (:func:`~torchfield.placement.prior_covariance`).
+    prior_cov : (N, N) array, optional
+        With ``sigma``: the prior covariance itself (symmetric positive definite, field units
+        squared); not with ``prior_std`` or ``prior_length``.
 
     Returns
     -------
@@ -901,7 +979,8 @@ def placement_criterion(net: Network, accessible, criterion: str = "dopt", T: fl
     TypeError
         If an argument has the wrong type (e.g. ``net`` not a :class:`~torchfield.Network`).
     ValueError
-        On bad input (criterion, robots, lam, T, rate, sigma; ``lam`` and ``sigma`` together).
+        On bad input (criterion, robots, lam, T, rate, sigma, the prior; ``lam`` and ``sigma``
+        together; a prior without ``sigma``).
     MemoryLimitError
         If the dense model would not fit in memory.
 
@@ -916,8 +995,10 @@ def placement_criterion(net: Network, accessible, criterion: str = "dopt", T: fl
         raise TypeError(f"net must be a torchfield Network, got {type(net).__name__}")
     criterion = _check_criterion(criterion)
     T, rate = _check_positive(T, "horizon T (s)"), _check_positive(rate, "sample rate (Hz)")
-    lam, s2 = _check_bayes(sigma, prior_std, lam, criterion, 1.0 / rate)
-    lam = _check_lam(lam, criterion)
+    lam, s2, prior = _check_bayes(sigma, prior_std, lam, criterion, 1.0 / rate, prior_length,
+                                  prior_cov, net.n)
+    if prior is None:
+        lam = _check_lam(lam, criterion)
     from ..memory import check_placement_memory
 
     check_placement_memory([net], criterion, candidates=())  # before V and K
@@ -938,6 +1019,8 @@ def placement_criterion(net: Network, accessible, criterion: str = "dopt", T: fl
         model = object.__new__(_Model)
         model.n, model.lam, model.V, model.K = net.n, lamv[0], V[0], K
         model.structure = None
+        if prior is not None:
+            lam = _make_prior(prior, s2, net, V[0])
         out = _bayes_value(model.values(sets, criterion, lam), criterion, s2, net.n)
     return out[0] if single else out
 
@@ -960,7 +1043,8 @@ def place_sensors(net, k: int, criterion: str = "dopt", T: float = 50.0, rate: f
                   candidates=None, fixed=None, seed: int | None = None, lazy: bool | None = None,
                   max_passes: int = 50, restarts="auto", rank_rtol: float = 1e-15,
                   refresh: int = 0, bound="auto", bound_options: dict | None = None,
-                  sigma: float | None = None, prior_std: float = 1.0, cost=None, budget=None,
+                  sigma: float | None = None, prior_std: float | None = None,
+                  prior_length: float | None = None, prior_cov=None, cost=None, budget=None,
                   min_distance=None, distance: str = "euclidean", regions=None):
     """Choose ``k`` accessible robots that optimise ``criterion`` (SPEC §8), with a certificate.
 
@@ -998,10 +1082,21 @@ def place_sensors(net, k: int, criterion: str = "dopt", T: float = 50.0, rate: f
         ``time_limit`` (300 s with ``bound=True``, 60 s with ``"auto"``) of the relaxation
         solver; the bound is rigorous however it stops.
     sigma, prior_std : noise standard deviation per sample and prior standard deviation of the
-        field (both in field units): place by the Bayesian criteria of SPEC §7 on the posterior
-        precision ``G_S / (sigma^2 h) + I / prior_std^2`` (``h = 1/rate``): ``value`` and
-        ``bound`` are then ``log det`` of it (dopt), the total posterior variance (aopt, field
-        units squared) or its smallest eigenvalue (eopt).
+        field (both in field units; ``prior_std`` default 1, and only with ``sigma``): place by
+        the Bayesian criteria of SPEC §7 on the posterior precision
+        ``G_S / (sigma^2 h) + I / prior_std^2`` (``h = 1/rate``): ``value`` and ``bound`` are
+        then ``log det`` of it (dopt), the total posterior variance (aopt, field units squared)
+        or its smallest eigenvalue (eopt). Reconstruct with ``lam = sigma^2 h / prior_std^2``.
+    prior_length : with ``sigma``, a smooth prior instead of the white one (SPEC §8, smooth
+        priors): the squared-exponential covariance ``C`` of correlation length
+        ``prior_length`` (the units of ``net.positions``, the unit square) and standard
+        deviation ``prior_std`` (:func:`~torchfield.placement.prior_covariance`); the posterior
+        precision is ``G_S / (sigma^2 h) + C^-1``. With ``criterion="aopt"`` the value is the
+        expected squared error ``E ||x_hat - x0||^2`` of the posterior mean ``x_hat`` with that
+        prior, which is the reconstruction to use (docs/placement.md). ``lam`` is then ``nan``.
+    prior_cov : with ``sigma``, the prior covariance ``C`` itself, (N, N) symmetric positive
+        definite in field units squared (shared by a topology batch); not with ``prior_std``
+        or ``prior_length``.
     cost, budget : cost per robot (N,), >= 0, and the most the chosen set may cost (fixed
         included; without ``cost`` each robot costs 1).
     min_distance, distance : every two chosen robots at least this far apart, Euclidean in the
@@ -1015,7 +1110,8 @@ def place_sensors(net, k: int, criterion: str = "dopt", T: float = 50.0, rate: f
     Raises
     ------
     TypeError / ValueError naming the argument for bad input (k, candidates, fixed,
-    criterion, method, refine, lam, T, rate, sigma, the constraints);
+    criterion, method, refine, lam, T, rate, sigma, prior_std, prior_length, prior_cov, the
+    constraints);
     :class:`~torchfield.placement.InfeasibleConstraintError` (a ValueError) when no k-set meets
     a constraint, before any search; :class:`~torchfield.memory.MemoryLimitError` when the
     dense model cannot fit.
@@ -1041,8 +1137,10 @@ def place_sensors(net, k: int, criterion: str = "dopt", T: float = 50.0, rate: f
     if refine not in (None, "swap", "auto"):
         raise ValueError(f"unknown refine {refine!r}; choose from 'swap', None or 'auto'")
     T, rate = _check_positive(T, "horizon T (s)"), _check_positive(rate, "sample rate (Hz)")
-    lam, s2 = _check_bayes(sigma, prior_std, lam, criterion, 1.0 / rate)
-    lam = _check_lam(lam, criterion)
+    lam, s2, prior = _check_bayes(sigma, prior_std, lam, criterion, 1.0 / rate, prior_length,
+                                  prior_cov, n)
+    if prior is None:
+        lam = _check_lam(lam, criterion)
     k = _check_k(k, n)
     from ..memory import check_placement_memory
 
@@ -1105,12 +1203,14 @@ def place_sensors(net, k: int, criterion: str = "dopt", T: float = 50.0, rate: f
     for g, nt in enumerate(nets):
         cons = cons_all[g]
         model = _Model(lamv[g], V[g], K[g], rank_rtol, nt, M, h) if need_model else None
+        # the regulariser: lam I, or a smooth prior's Lam = s2 C^-1 in this network's modes
+        reg = _make_prior(prior, s2, nt, V[g]) if prior is not None else lam
         poly = _poly_from(n, k, cand, fixed, cons.regions, cons.cost, cons.budget)
         history, evaluations = [], 0
         rel, bound_reason, tb = None, "", 0.0
         if need_model and (want_bound or method == "relaxation"):
             tb0 = time.perf_counter()
-            rel = _relax(model, criterion, lam, poly, **bopts)
+            rel = _relax(model, criterion, reg, poly, **bopts)
             tb = time.perf_counter() - tb0
         free = [c for c in cand if c not in set(fixed)]
         if method == "greedy" and criterion == "trace":
@@ -1126,12 +1226,12 @@ def place_sensors(net, k: int, criterion: str = "dopt", T: float = 50.0, rate: f
             history = (base + d[torch.as_tensor(top, dtype=torch.long)].cumsum(0)).tolist()
             evaluations = len(free)
         elif method == "greedy" and criterion == "eopt":
-            order, history, evaluations = _greedy_eopt(model, k, lam, cand, fixed, cons)
+            order, history, evaluations = _greedy_eopt(model, k, reg, cand, fixed, cons)
         elif method == "greedy" and not lazy and not refresh:
-            order, history, evaluations = _greedy_incremental(model, k, lam, criterion, cand, fixed,
+            order, history, evaluations = _greedy_incremental(model, k, reg, criterion, cand, fixed,
                                                               cons)
         elif method == "greedy":
-            order, history, evaluations = _greedy_lowrank(model, k, lam, criterion, cand, fixed,
+            order, history, evaluations = _greedy_lowrank(model, k, reg, criterion, cand, fixed,
                                                           lazy, refresh, cons)
         elif method == "relaxation":
             zf = rel.z[torch.as_tensor(free, dtype=torch.long)] if free else torch.zeros(0)
@@ -1151,13 +1251,13 @@ def place_sensors(net, k: int, criterion: str = "dopt", T: float = 50.0, rate: f
         swaps = passes = 0
         starts = []
 
-        def evaluate(S, nt=nt, model=model):
+        def evaluate(S, nt=nt, model=model, reg=reg):
             if criterion == "trace":
                 return float(gramian_diagonal(nt, T)[torch.as_tensor(S)].sum())
-            return float(model.values(torch.as_tensor([S]), criterion, lam)[0])
+            return float(model.values(torch.as_tensor([S]), criterion, reg)[0])
 
         if do_swap and criterion != "trace":
-            new, value, swaps, passes = _swap_refine(model, order, cand, fixed, criterion, lam,
+            new, value, swaps, passes = _swap_refine(model, order, cand, fixed, criterion, reg,
                                                      max_passes, cons)
             order = new
             starts.append(value)
@@ -1172,7 +1272,7 @@ def place_sensors(net, k: int, criterion: str = "dopt", T: float = 50.0, rate: f
                              else list(fixed) + [free[p] for p in perm[: k - len(fixed)]])
                     if start is None:
                         continue
-                    o2, v2, s2_, p2 = _swap_refine(model, start, cand, fixed, criterion, lam,
+                    o2, v2, s2_, p2 = _swap_refine(model, start, cand, fixed, criterion, reg,
                                                    max_passes, cons)
                     starts.append(v2)
                     swaps, passes = swaps + s2_, passes + p2
@@ -1212,7 +1312,10 @@ def place_sensors(net, k: int, criterion: str = "dopt", T: float = 50.0, rate: f
         if bound_reason:
             info["bound_reason"] = bound_reason
         if s2 is not None:
-            info["bayesian"] = {"sigma": float(sigma), "prior_std": float(prior_std), "s2": s2}
+            info["bayesian"] = ({"sigma": float(sigma), "prior_std": float(prior_std or 1.0),
+                                 "s2": s2, "prior": "white"} if prior is None
+                                else {"sigma": float(sigma), "s2": s2, "prior_std": None,
+                                      **reg.info})
         if constrained:
             info["constraints"] = cons.names()
         acc = torch.sort(torch.as_tensor(order, dtype=torch.long)).values
@@ -1221,7 +1324,8 @@ def place_sensors(net, k: int, criterion: str = "dopt", T: float = 50.0, rate: f
             accessible=acc, value=value_b, criterion=criterion, method=method, refine=refine_name,
             order=torch.as_tensor(order, dtype=torch.long), history=hist, seconds=t1 - t0,
             swaps=swaps, passes=passes, evaluations=evaluations, rank=model.r if model else 0,
-            truncation=model.truncation if model else 0.0, lam=lam, T=T, rate=rate,
+            truncation=model.truncation if model else 0.0,
+            lam=lam if prior is None else math.nan, T=T, rate=rate,
             network=nt.name, bound=bval_b, gap=gap, info=info))
         t0 = t1
     return results if batched else results[0]

@@ -46,6 +46,9 @@ the N x N matrix ``A`` (``~1.3 N^3`` flops; A-opt one more product, E-opt a dens
 two products with V, which on chains and grids are fast transforms (``O(N^2 (l1 + l2))``).
 The solver is spectral projected gradient (Barzilai-Borwein steps, Armijo backtracking along
 the projected direction, exact projection onto each region's capped simplex by bisection).
+With a smooth prior (``place_sensors(..., sigma=, prior_length= / prior_cov=)``, SPEC §8) ``lam I``
+is the prior's modal precision ``Lam = sigma^2 h V^T C^-1 V`` throughout: the criteria stay
+concave (convex for A) in ``z`` and the gradients are the same expressions.
 
 Floating point: the bound is widened by a rounding allowance (``4 N eps ||A|| tr A^-1`` for
 D, ``4 N eps ||A|| tr A^-2`` for A, ``4 N eps ||A||`` for E, plus ``64 eps`` times the terms of
@@ -60,6 +63,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import torch
+
+from .priors import _reg, _reg_min
 
 __all__ = ["Relaxation", "relaxation_bound"]
 
@@ -204,10 +209,11 @@ def _grad_diag(model, X: torch.Tensor) -> torch.Tensor:
     return (B * model.V).sum(1)
 
 
-def _objective(model, criterion: str, lam: float, beta: float | None = None):
-    """``obj(z, grad)`` -> F (to maximise) or (F, g, slack); ``slack`` the rounding allowance."""
+def _objective(model, criterion: str, lam, beta: float | None = None):
+    """``obj(z, grad)`` -> F (to maximise) or (F, g, slack); ``slack`` the rounding allowance.
+    ``lam``: a float (``lam I``) or a smooth prior's modal ``Lam`` (:mod:`.priors`, SPEC §8)."""
     n = model.n
-    eye = torch.eye(n, dtype=_F64)
+    reg = _reg(lam, n)
 
     def chol(A):
         R, info = torch.linalg.cholesky_ex(A)
@@ -217,7 +223,7 @@ def _objective(model, criterion: str, lam: float, beta: float | None = None):
         return R
 
     def obj(z, grad=True):
-        A = _gram_z(model, z) + lam * eye
+        A = _gram_z(model, z) + reg
         if criterion == "dopt":
             R = chol(A)
             F = 2.0 * float(R.diagonal().log().sum())
@@ -298,7 +304,7 @@ def _spg(obj, poly: _Polytope, z0, max_iter: int, tol: float, deadline: float, o
     return z, F, best, it, converged
 
 
-def _relax(model, criterion: str, lam: float, poly: _Polytope, max_iter: int = 200,
+def _relax(model, criterion: str, lam, poly: _Polytope, max_iter: int = 200,
            tol: float = 1e-6, time_limit: float = 300.0) -> Relaxation:
     """Solve the relaxation on a placement model (modal V, K, fast products)."""
     t0 = time.perf_counter()
@@ -314,8 +320,8 @@ def _relax(model, criterion: str, lam: float, poly: _Polytope, max_iter: int = 2
         # the smoothing's share of the bound, aimed at 1 % of lambda_min
         z, it, best, relaxed, conv = z0, 0, math.inf, math.nan, False
         for _ in range(3):
-            lmin = float(torch.linalg.eigvalsh(_gram_z(model, z) + lam * torch.eye(n, dtype=_F64))[0])
-            scale = max(lmin, lam, 1e-300)
+            lmin = float(torch.linalg.eigvalsh(_gram_z(model, z) + _reg(lam, n))[0])
+            scale = max(lmin, _reg_min(lam), 1e-300)
             beta = 100.0 * math.log(max(n, 2)) / scale
             z, F, b, i, conv = _spg(_objective(model, "eopt", lam, beta), poly, z,
                                     max(max_iter // 3, min(max_iter, 1)), tol, deadline,
@@ -324,7 +330,7 @@ def _relax(model, criterion: str, lam: float, poly: _Polytope, max_iter: int = 2
             best = min(best, b)
             if time.perf_counter() > deadline:
                 break
-        relaxed = float(torch.linalg.eigvalsh(_gram_z(model, z) + lam * torch.eye(n, dtype=_F64))[0])
+        relaxed = float(torch.linalg.eigvalsh(_gram_z(model, z) + _reg(lam, n))[0])
         bound = best
         conv = bound - relaxed <= max(tol, 0.02) * max(abs(relaxed), 1e-300)
     else:
