@@ -201,5 +201,5 @@ def test_lattice_intervals_take_the_lattice_transforms():
     a = tf.Observer(tf.switching([g, cut], times), [0, 24], T=3.0, rate=10.0, propagator="spectral")
     assert "spectral" in a.propagator_name
     x = torch.linspace(-1, 1, 25, dtype=F64)
-    R, W = model(_dense([g, cut]), times, [0, 24], 30, 0.1)
+    R, _ = model(_dense([g, cut]), times, [0, 24], 30, 0.1)
     np.testing.assert_allclose(a.observe(x).numpy(), R @ x.numpy(), atol=1e-12)
