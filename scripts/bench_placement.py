@@ -31,6 +31,14 @@ Sections:
                 and at the lam chosen by GCV (SPEC §7) when ``torchfield.noise.choose_lam`` is
                 present. Optional: PySensors' SSPOR (QR pivoting on a POD basis of 500 random
                 smooth fields), when ``pysensors`` is installed.
+``swarms``      placement on lossy links and moving robots (SPEC §9), k = 6: a moving swarm
+                (random waypoint, 60 robots, speed 0.02/s, radius 0.25, links every 5 s), a
+                grid(8x8) with 30 % of samples lost i.i.d. (one drawn pattern) and a grid(8x8)
+                whose robots' batteries die at random times (uniform on [0, 50] s). Sets: placed
+                knowing the swarm (dopt on the schedule / the reception pattern), placed on the
+                network at t = 0 with every sample, first-k, spread, random (5 seeds): their
+                log det(G_S + lam I) on the true swarm, the bound and gap, and the median relative
+                error over 20 random smooth fields (noiseless, lam = 1e-6).
 """
 
 from __future__ import annotations
@@ -54,6 +62,7 @@ sys.path.insert(0, str(REPO))
 import torchfield as tf
 from torchfield.normal.kernel import sampled_kernel
 from torchfield.placement import place_sensors, placement_criterion, relaxation_bound
+from torchfield.sampling import lossy_channel
 
 T, RATE, LAM = 50.0, 10.0, 1e-6
 
@@ -498,6 +507,70 @@ def noise_table(res) -> str:
     return "\n".join(out)
 
 
+def _swarm_cases():
+    """(name, network at t = 0, schedule or network, reception mask or None)."""
+    M = round(T * RATE)
+    tr = tf.random_waypoint(60, 0.02, T, seed=1, rate=0.2)
+    sched = tf.proximity_schedule(tr, 0.25)
+    grid = tf.grid(8)
+    lossy = lossy_channel(M, grid.n, 0.3, seed=2)
+    g = torch.Generator().manual_seed(3)
+    death = (torch.rand(grid.n, generator=g) * (M + 1)).long()
+    battery = torch.arange(M + 1)[:, None] < death[None, :]
+    return [("moving swarm (random waypoint, N = 60)", sched.networks[0], sched, None),
+            ("grid 8x8, 30 % i.i.d. loss", grid, grid, lossy),
+            ("grid 8x8, batteries die", grid, grid, battery)]
+
+
+def swarms(k: int = 6, n_fields: int = 20, seeds: int = 5):
+    rows = []
+    for name, net0, src, mask in _swarm_cases():
+        sets = {}
+        t0 = time.perf_counter()
+        placed = place_sensors(src, k, "dopt", T=T, rate=RATE, lam=LAM, mask=mask)
+        t_placed = time.perf_counter() - t0
+        sets["placed (knows the swarm)"] = placed.accessible
+        sets["placed on the t = 0 network, every sample"] = place_sensors(
+            net0, k, "dopt", T=T, rate=RATE, lam=LAM).accessible
+        for method in ("first", "spread"):
+            sets[method] = place_sensors(net0, k, method=method, T=T, rate=RATE, bound=False).accessible
+        for sd in range(seeds):
+            sets[f"random {sd}"] = place_sensors(net0, k, method="random", seed=sd, T=T, rate=RATE,
+                                                 bound=False).accessible
+        X = _smooth_fields(src.positions.double(), n_fields, seed=7)
+        row = {"case": name, "seconds": t_placed, "bound": placed.bound, "rank": placed.rank,
+               "sets": {}}
+        for label, acc in sets.items():
+            value = float(placement_criterion(src, acc, "dopt", T=T, rate=RATE, lam=LAM, mask=mask))
+            m = None if mask is None else mask[:, acc]
+            obs = tf.Observer(src, acc, T=T, rate=RATE, mask=m)
+            res = tf.reconstruct(obs, obs.observe(X), lam=LAM)
+            err = ((res.x0 - X).norm(dim=-1) / X.norm(dim=-1)).median()
+            row["sets"][label] = {"robots": acc.tolist(), "logdet": value, "error": float(err),
+                                  "certified": bool(torch.as_tensor(res.converged).all())}
+        rows.append(row)
+    return rows
+
+
+def swarms_table(rows) -> str:
+    out = ["| case | set | log det(G_S + lam I) | gap to the bound | median error (20 fields) |",
+           "|---|---|---:|---:|---:|"]
+    for r in rows:
+        rnd = [v for lab, v in r["sets"].items() if lab.startswith("random")]
+        cells = [(lab, v) for lab, v in r["sets"].items() if not lab.startswith("random")]
+        cells.append((f"random (median of {len(rnd)})",
+                      {"logdet": statistics.median(v["logdet"] for v in rnd),
+                       "error": statistics.median(v["error"] for v in rnd)}))
+        for lab, v in cells:
+            gap = f"{r['bound'] - v['logdet']:.1f}" if math.isfinite(r["bound"]) else "—"
+            out.append(f"| {r['case']} | {lab} | {v['logdet']:.2f} | {gap} | "
+                       f"{100 * v['error']:.2f} % |")
+    out.append("")
+    out.extend(f"- {r['case']}: placement {r['seconds']:.1f} s (rank {r['rank']}, bound "
+               f"{r['bound']:.2f})" for r in rows)
+    return "\n".join(out)
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--sections", default="speed,exhaustive,noise,matter")
@@ -526,6 +599,9 @@ def main(argv=None):
         elif section == "matter":
             res[section] = matter()
             print(matter_tables(res[section]))
+        elif section == "swarms":
+            res[section] = swarms()
+            print(swarms_table(res[section]))
         else:
             raise SystemExit(f"unknown section {section!r}")
         print(f"[{section}] {time.perf_counter() - t0:.0f} s", flush=True)

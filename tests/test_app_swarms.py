@@ -63,13 +63,32 @@ def test_random_waypoint_motion_links_by_proximity(tmp_path):
     np.testing.assert_allclose(z["y_obs"], obs.observe(torch.tensor(z["x_true"])).numpy(), atol=1e-12)
 
 
+def test_placed_sensors_are_chosen_for_the_moving_lossy_swarm(tmp_path):
+    """sensors=placed with motion and loss places on the schedule's expected Gramian."""
+    base = [o for o in SMALL if not o.startswith("sensors")]
+    m = run_job(_conf([*base, "sensors=placed", "sensors.ratio=0.25", "motion=random_waypoint",
+                       "motion.speed=0.05", "loss=0.2", "lam=1e-4"]), tmp_path)
+    z = np.load(tmp_path / "result.npz")
+    net = tf.grid(4)
+    tracks = tf.random_waypoint(16, 0.05, 5.0, seed=0, start=net.positions)
+    e = net.edges
+    radius = float((net.positions[e[:, 0]] - net.positions[e[:, 1]]).norm(dim=-1).max()) * (1 + 1e-9)
+    sched = tf.proximity_schedule(tracks, radius)
+    want = tf.place_sensors(sched, 4, T=5.0, rate=10.0, lam=1e-4, loss=0.2)
+    assert z["accessible"].tolist() == want.accessible.tolist()
+    assert want.accessible.tolist() != tf.place_sensors(net, 4, T=5.0, rate=10.0,
+                                                        lam=1e-4).accessible.tolist()
+    assert m["switches"] > 0 and m["converged"] is True
+
+
 @pytest.mark.parametrize("overrides, match", [
     (["loss=1.0"], "loss=1.0"),
     (["loss=-0.1"], "loss=-0.1"),
     (["loss_burst=0.5"], "loss_burst"),
     (["motion=random_waypoint", "motion.speed=0"], "motion.speed"),
     (["motion=random_waypoint", "motion.radius=-1"], "motion.radius"),
-    (["motion=random_waypoint", "sensors=placed"], "sensors=placed"),
+    (["motion=random_waypoint", "sensors=placed", "sensors.criterion=trace"], "criterion=trace"),
+    (["loss=0.2", "sensors=placed", "sensors.criterion=trace"], "criterion=trace"),
 ])
 def test_bad_loss_and_motion_configs_are_refused_by_name(overrides, match):
     with pytest.raises(ConfigError, match=match):

@@ -109,3 +109,14 @@ def test_the_bound_covers_a_polynomial_propagators_tolerance():
     lr = LowRankGram(obs.normal_equations(0.0, "sweep"), block=4).grow(1e-8)
     V, th = lr.V[0].numpy(), lr.theta[0].numpy()
     assert np.linalg.norm(G - V.T @ np.diag(th) @ V, 2) <= float(lr.gap[0])
+
+
+def test_the_spectrum_interface_names_the_route_and_its_limit():
+    """LowRankGram and KernelSVDGram share the spectral methods (lowrank._LowRankSpectrum): the
+    route, the name and the limit the warnings of choose_lam use."""
+    _net, _obs, _G, lr = _setup("grid-kernel")
+    lr.grow(rank=8)
+    assert lr.route == "lowrank" and lr.name == f"rank-{lr.rank} Gramian"
+    assert lr.limit == f"basis cap {lr.cap}" and lr.maxed == (lr.rank >= lr.cap)
+    lr.grow(rank=lr.cap)
+    assert lr.maxed

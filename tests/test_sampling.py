@@ -338,3 +338,22 @@ def test_per_field_mask_errors_and_lbfgs():
     for unobservable in ("error", "prior"):
         with pytest.raises(ValueError, match="no accessible"):
             tf.reconstruct(per, torch.zeros(2, 21, 2, dtype=F64), lam=1e-3, unobservable=unobservable)
+
+
+def test_the_masked_modal_form_counts_its_decay_table_before_building(monkeypatch):
+    """A long series with a mask: the (M+1, N) decay table dwarfs the N x N form and is refused
+    up front, while the same limit admits the form with every sample."""
+    from torchfield.memory import ENV_VAR, MemoryLimitError
+    from torchfield.normal import normal_equations
+
+    net = tf.chain(64)
+    M = 200_000
+    obs = tf.Observer(net, [0], T=M / 10.0, rate=10.0)
+    form_bytes = 3 * 64 * 64 * 8
+    table_bytes = (M + 1) * 64 * 8
+    monkeypatch.setenv(ENV_VAR, str(form_bytes + table_bytes // 2 + 2 * (1 << 22) * 8))
+    normal_equations(obs, form="modal")  # every sample: the closed form, no table
+    mask = torch.ones(M + 1, 1, dtype=torch.bool)
+    mask[::3] = False
+    with pytest.raises(MemoryLimitError, match="modal form"):
+        normal_equations(obs.masked(mask), form="modal")

@@ -287,7 +287,7 @@ def check_laplacian_energy_memory(net, limit: int | None = None) -> None:
     _check_all(laplacian_energy_memory(net), limit)
 
 
-def placement_memory(networks, criterion: str, candidates=None) -> list:
+def placement_memory(networks, criterion: str, candidates=None, samples: int | None = None) -> list:
     """What ``place_sensors`` allocates: the Python list of candidate robots and its sorted copy
     (44 B/robot: two 8-byte pointers and an int object each) where ``candidates`` is not
     given; ``trace``: the Gramian diagonal; the other criteria the modal model, the basis V
@@ -301,6 +301,14 @@ def placement_memory(networks, criterion: str, candidates=None) -> list:
                     "fewer robots, or candidates= a short list"))
     if criterion == "trace":
         out.extend(gramian_diagonal_memory(nets[0]))
+    elif samples is not None:
+        # a schedule or a reception mask: every robot's own Gramian, factored (N x N x r,
+        # r <= min(N, M+1)) and a chunk of exact ones with their eigenvectors
+        out.append(((f"sensor placement by {criterion} on a schedule or a reception mask: every "
+                     f"robot's Gramian factor, N x N x r with r <= min(N, M+1) (N={n}, "
+                     f"M+1={samples})"),
+                    estimate_bytes(n, n, min(n, samples)) + estimate_bytes(1 << 22, copies=4),
+                    "fewer robots (N up to a few hundred), or loss= without a mask"))
     else:
         out.append(((f"sensor placement by {criterion}: the modal basis V and the sampled time kernel K, "
                      f"G x N x N each, with a temporary and K's eigenvectors (N={n}, G={G})"),
@@ -309,6 +317,7 @@ def placement_memory(networks, criterion: str, candidates=None) -> list:
     return out
 
 
-def check_placement_memory(networks, criterion: str, candidates=None, limit: int | None = None) -> None:
+def check_placement_memory(networks, criterion: str, candidates=None, limit: int | None = None,
+                           samples: int | None = None) -> None:
     """Refuse a :func:`~torchfield.placement.place_sensors` call that cannot fit."""
-    _check_all(placement_memory(networks, criterion, candidates), limit)
+    _check_all(placement_memory(networks, criterion, candidates, samples), limit)

@@ -75,16 +75,19 @@ def build_network(conf: NetworkConf) -> tf.Network:
 
 
 def build_accessible(conf: SensorsConf, net: tf.Network, T: float = 50.0, rate: float = 10.0,
-                     lam=1e-6) -> torch.Tensor:
+                     lam=1e-6, schedule=None, loss: float | None = None) -> torch.Tensor:
     """The accessible robots; ``placed`` chooses them for the observation ``T``, ``rate`` and the
-    Tikhonov weight ``lam`` (1e-6 where lam is a rule chosen later from the data)."""
+    Tikhonov weight ``lam`` (1e-6 where lam is a rule chosen later from the data), on the
+    motion's ``schedule`` where there is one, with i.i.d. ``loss`` as the expected Gramian
+    (SPEC §9)."""
     k = conf.count if conf.count is not None else tf.sensor_count(conf.ratio, net.n)
     if conf.kind is SensorKind.first:
         return net.first(k)
     if conf.kind is SensorKind.random:
         return net.random(k, seed=conf.seed)
     lam = lam if isinstance(lam, (int, float)) and lam > 0 else 1e-6
-    placed = tf.place_sensors(net, k, criterion=conf.criterion.name, T=T, rate=rate, lam=lam)
+    placed = tf.place_sensors(net if schedule is None else schedule, k,
+                              criterion=conf.criterion.name, T=T, rate=rate, lam=lam, loss=loss)
     return torch.as_tensor(placed.accessible)
 
 
@@ -293,7 +296,13 @@ def job_memory(conf: AppConfig) -> list[tuple[str, int, str]]:
         out.append((f"{how} {_solve_form(conf)} N x N Gramian G + lam I and its factor (N={n})",
                     estimate_bytes(n, n, itemsize=item, copies=3),
                     "solver=cg solver.operator=sweep (matrix-free), or fewer robots"))
-    if conf.sensors.kind is SensorKind.placed:
+    if conf.sensors.kind is SensorKind.placed and conf.motion.kind.name != "none":
+        samples = round(conf.T * conf.rate) + 1  # the schedule: every robot's Gramian factor
+        out.append(((f"choosing the sensors by {conf.sensors.criterion.name} on the motion's schedule "
+                    f"(N x N x r per-robot factors, r <= min(N, M+1), N={n})"),
+                    estimate_bytes(n, n, min(n, samples)), ("sensors=first or sensors=random, or "
+                    "fewer robots")))
+    elif conf.sensors.kind is SensorKind.placed:
         out.append((f"choosing the sensors by {conf.sensors.criterion.name} (N x N modal matrices, N={n})",
                     estimate_bytes(n, n, copies=2), "sensors=first or sensors=random, or fewer robots"))
     if conf.posterior:

@@ -449,9 +449,11 @@ class AppConfig:
             raise ConfigError(f"loss={self.loss} loss_burst={self.loss_burst}: runs of lost samples "
                               f"must last at least loss / (1 - loss) = "
                               f"{self.loss / (1 - self.loss):.3g} samples")
-        if self.motion.kind is not MotionKind.none and self.sensors.kind.name == "placed":
-            raise ConfigError("sensors=placed places robots on a fixed network; with motion use "
-                              "sensors=first, random or count")
+        if self.sensors.kind.name == "placed" and self.sensors.criterion.name == "trace" and (
+                self.motion.kind is not MotionKind.none or self.loss > 0):
+            raise ConfigError("sensors.criterion=trace is the continuous Gramian of one fixed "
+                              "network with every sample; with motion or loss use dopt, aopt or "
+                              "eopt")
         if not _DEVICE.match(self.device):
             raise ConfigError(f"device={self.device}: expected cpu, cuda, cuda:<index> or mps")
         _int_at_least(self.threads, "threads", 0)

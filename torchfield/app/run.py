@@ -168,8 +168,10 @@ def reconstruction_job(conf: AppConfig, outdir, ident: JobIdentity | None = None
     t_start = time.perf_counter()
     check_job_memory(conf)  # before building anything: refuse what cannot fit
     net = build_network(conf.network)
-    acc = build_accessible(conf.sensors, net, T=conf.T, rate=conf.rate, lam=conf.lam)
     schedule, tracks = build_schedule(conf, net)  # moving robots: links follow proximity (SPEC §9)
+    # placed robots are chosen for the swarm as it will be: its schedule, its expected loss
+    acc = build_accessible(conf.sensors, net, T=conf.T, rate=conf.rate, lam=conf.lam,
+                           schedule=schedule, loss=conf.loss or None)
     if schedule is not None:
         net = schedule.networks[0]  # where the robots are at t = 0: the field is sampled there
     truth = build_field(conf.field, net)

@@ -42,14 +42,9 @@ import torch
 from ..propagators import LatticePropagator, lattice_transform
 from .lowrank import _LowRankSpectrum
 
-__all__ = ["KernelSVDGram", "time_rank"]
+__all__ = ["KernelSVDGram"]
 
 _F64 = torch.float64
-
-
-def time_rank(ne) -> int:
-    """The number of time terms ``r`` of a kernel form (``r k`` rows of ``B``)."""
-    return int(ne.rank)
 
 
 def _fast_decode(P):

@@ -78,10 +78,19 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
-from ..dct import dct_basis
 from ..networks import Network
 from ..normal.kernel import sampled_kernel
 from ..observability import gramian_diagonal
+from .models import (
+    _CHUNK_ELEMENTS,
+    _FAST_V_MIN,
+    _FactorModel,
+    _modal_bases,
+    _Model,
+    _RobotGrams,
+    check_reception,
+    criterion_values,
+)
 from .priors import (
     _check_cov,
     _Prior,
@@ -103,10 +112,6 @@ CRITERIA = {"dopt": True, "aopt": False, "eopt": True, "trace": True}
 
 #: Selection methods: the greedy, the rounded convex relaxation and three baselines.
 METHODS = ("greedy", "relaxation", "first", "random", "spread")
-
-# Elements of a (chunk, N, N) or (N, chunk * r) temporary held at once.
-_CHUNK_ELEMENTS = 1 << 22
-
 
 @dataclass
 class Placement:
@@ -148,7 +153,8 @@ class Placement:
         :class:`~torchfield.placement.Relaxation`), ``relaxed`` (its value), ``bound_seconds``,
         ``bound_iterations``, ``bound_converged``, ``bound_reason``, ``bayesian`` (sigma,
         prior_std, ``s2 = sigma^2 h``, ``prior``: ``"white"``, ``"squared-exponential"`` (with
-        ``prior_length``) or ``"covariance"``), ``constraints`` (those applied).
+        ``prior_length``) or ``"covariance"``), ``constraints`` (those applied), ``model``
+        (``"modal"``, or ``"per-robot"`` for a schedule or a mask, SPEC §9), ``loss``.
 
     Examples
     --------
@@ -226,20 +232,56 @@ def _index_list(x, n: int, what: str) -> list[int]:
     return vals
 
 
-def _check_networks(net) -> tuple[list[Network], bool]:
-    if isinstance(net, Network):
+def _check_networks(net) -> tuple[list, bool]:
+    from ..schedule import Schedule
+
+    if isinstance(net, (Network, Schedule)):
         return [net], False
     if isinstance(net, (list, tuple)):
         if not net:
             raise ValueError("net is an empty list: give at least one network")
         bad = [type(x).__name__ for x in net if not isinstance(x, Network)]
         if bad:
-            raise TypeError(f"net must be a torchfield Network or a list of them, got {bad[0]}")
+            raise TypeError(f"net must be a torchfield Network, a Schedule (tf.switching) or a "
+                            f"list of Networks, got {bad[0]} in the list")
         if len({x.n for x in net}) > 1:
             raise ValueError(f"a topology batch needs networks of the same N, got "
                              f"{sorted({x.n for x in net})}")
         return list(net), True
-    raise TypeError(f"net must be a torchfield Network or a list of them, got {type(net).__name__}")
+    raise TypeError(f"net must be a torchfield Network, a Schedule (tf.switching) or a list of "
+                    f"Networks, got {type(net).__name__}")
+
+
+def _check_swarm(nets: list, criterion: str, mask, loss, M: int):
+    """``(scale, reception, per_robot)`` of a lossy or switching swarm (SPEC §9): ``scale = 1 -
+    loss`` (i.i.d. loss: the expected Gramian), ``reception`` the checked (M+1, N) mask or
+    None, ``per_robot`` whether each robot needs its own Gramian (a schedule or a mask)."""
+    from ..schedule import Schedule
+
+    scale = 1.0
+    if loss is not None:
+        if isinstance(loss, bool) or not isinstance(loss, (int, float, np.integer, np.floating)):
+            raise TypeError(f"loss must be a number in [0, 1), got {loss!r}")
+        if not 0.0 <= float(loss) < 1.0:
+            raise ValueError(f"loss must be in [0, 1) (the fraction of samples lost), got {loss}")
+        scale = 1.0 - float(loss)
+    schedule = isinstance(nets[0], Schedule)
+    reception = None if mask is None else check_reception(mask, M, nets[0].n)
+    per_robot = schedule or reception is not None
+    if criterion == "trace" and (per_robot or loss is not None):
+        raise ValueError("criterion 'trace' is the continuous Gramian of one fixed network with "
+                         "every sample; with a schedule, a mask or loss use 'dopt', 'aopt' or "
+                         "'eopt' (the sampled Gramian of the samples received, SPEC §9)")
+    if per_robot and len(nets) > 1:
+        raise ValueError("mask= applies to one network or schedule, not to a topology batch: "
+                         "place on each network in turn")
+    return scale, reception, per_robot
+
+
+def _plane(net):
+    """The network whose positions and hops the constraints and priors use: a schedule's union
+    graph (positions at t = 0, a hop wherever some interval has a link)."""
+    return net.union() if hasattr(net, "union") else net
 
 
 def _samples(T: float, rate: float) -> tuple[int, float]:
@@ -248,213 +290,6 @@ def _samples(T: float, rate: float) -> tuple[int, float]:
         raise ValueError(f"T * rate must give at least 2 samples (M = round(T * rate) >= 1), got "
                          f"T={T}, rate={rate}")
     return M, 1.0 / rate
-
-
-# ============================================================================ modal model
-def _modal_bases(nets: list[Network]) -> tuple[torch.Tensor, torch.Tensor]:
-    """Eigenvalues (G, N) and eigenvectors V (G, N, N), rows = robots, in float64.
-
-    Chains and grids use the analytic DCT-II basis (SPEC §4); other graphs a (batched) dense
-    ``eigh`` of the Laplacian.
-    """
-    lams, Vs = [None] * len(nets), [None] * len(nets)
-    general = []
-    cache = {}
-    for g, net in enumerate(nets):
-        if net.kind in ("chain", "grid") and not net.is_weighted:
-            key = (net.kind, net.shape)
-            if key not in cache:
-                if net.kind == "chain":
-                    V = dct_basis(net.n)
-                else:
-                    l1, l2 = net.shape
-                    V = torch.kron(dct_basis(l2), dct_basis(l1))  # robot r*l1+c, mode b*l1+a
-                cache[key] = (net.analytic_eigenvalues(), V)
-            lams[g], Vs[g] = cache[key]
-        else:
-            general.append(g)
-    if general:
-        L = torch.stack([nets[g].dense_laplacian(_F64) for g in general])
-        lam, V = torch.linalg.eigh(L)
-        for j, g in enumerate(general):
-            lams[g], Vs[g] = lam[j].clamp_min(0.0), V[j]
-    return torch.stack(lams), torch.stack(Vs)
-
-
-#: Above this many robots, products with V on chains and grids use their fast transforms.
-_FAST_V_MIN = 200
-
-
-class _Model:
-    """One topology: ``V`` (N, N), time kernel ``K`` (N, N) and its factor ``Z`` (N, r).
-
-    ``apply_V(X)`` / ``apply_VT(X)`` give ``V X`` / ``V^T X`` for X (N, c): on unweighted grids
-    (``V = U_{l2} kron U_{l1}``, SPEC §4) two small dense factors, ``O(N (l1 + l2) c)``; on
-    unweighted chains the DCT-III / DCT-II (``torchfield.dct``), ``O(N log N c)``; otherwise a
-    dense product, ``O(N^2 c)``. The fast forms are used above :data:`_FAST_V_MIN` robots.
-    """
-
-    def __init__(self, lam: torch.Tensor, V: torch.Tensor, K: torch.Tensor, rank_rtol: float,
-                 net: Network | None = None, M: int | None = None, h: float | None = None):
-        self.n = V.shape[0]
-        self.lam, self.V, self.K = lam, V, K
-        self._set_structure(net)
-        if M is not None and self.n >= _FAST_V_MIN:
-            # K = F F^T with F[n, m] = w_m^(1/2) exp(-lam_n t_m) (N x (M+1)): a thin SVD of F
-            # gives K's eigenpairs (U, s^2) in O(N M^2) instead of eigh's O(N^3)
-            from ..sampling import trapezoid_weights
-
-            t = torch.arange(M + 1, dtype=_F64) * h
-            F = torch.exp(-lam[:, None] * t[None, :]) * trapezoid_weights(M, h, _F64, None).sqrt()
-            U, sv, _ = torch.linalg.svd(F, full_matrices=False)
-            e = (sv**2).flip(0)
-            U = U.flip(1)
-            # the eigenvalues F's SVD cannot see (rank <= M + 1) are dropped too
-            missing = max(self.n - e.numel(), 0)
-        else:
-            e, U = torch.linalg.eigh(K)
-            missing = 0
-        keep = e > rank_rtol * e[-1]
-        self.Z = U[:, keep] * e[keep].sqrt()
-        self.r = int(keep.sum())
-        dropped = e[~keep]
-        self.truncation = float(dropped.abs().max()) if dropped.numel() else 0.0
-        if missing:
-            self.truncation = max(self.truncation, float(rank_rtol * e[-1]))
-
-    def _set_structure(self, net):
-        self.structure = None
-        if net is None or net.is_weighted or self.n < _FAST_V_MIN:
-            return
-        if net.kind == "grid":
-            l1, l2 = net.shape
-            self.structure = ("grid", dct_basis(l2), dct_basis(l1))
-        elif net.kind == "chain":
-            self.structure = ("chain",)
-
-    def apply_V(self, X: torch.Tensor, transpose: bool = False) -> torch.Tensor:
-        """``V X`` (or ``V^T X``) for X (N, c): (N, c) float64."""
-        st = self.structure
-        if st is None:
-            return (self.V.T if transpose else self.V) @ X
-        if st[0] == "chain":
-            from ..dct import dct, idct
-
-            return dct(X, dim=0) if transpose else idct(X, dim=0)
-        U2, U1 = st[1], st[2]
-        if transpose:
-            U2, U1 = U2.T, U1.T
-        l2, l1, c = U2.shape[0], U1.shape[0], X.shape[1]
-        Y = (U2 @ X.reshape(l2, l1 * c)).reshape(l2, l1, c)
-        return torch.matmul(U1, Y).reshape(l2 * l1, c)
-
-    def apply_VT(self, X: torch.Tensor) -> torch.Tensor:
-        return self.apply_V(X, transpose=True)
-
-    def apply_V2(self, X: torch.Tensor) -> torch.Tensor:
-        """``(V o V) X`` (elementwise square of V): fast on grids (a Kronecker product of squares)."""
-        st = self.structure
-        if st is None or st[0] != "grid":
-            return (self.V ** 2) @ X
-        U2, U1 = st[1] ** 2, st[2] ** 2
-        l2, l1, c = U2.shape[0], U1.shape[0], X.shape[1]
-        Y = (U2 @ X.reshape(l2, l1 * c)).reshape(l2, l1, c)
-        return torch.matmul(U1, Y).reshape(l2 * l1, c)
-
-    # ---------------------------------------------------------------- exact evaluation
-    def gram(self, S) -> torch.Tensor:
-        """Modal sampled Gramian ``(V_S^T V_S) o K`` (N, N) of one set."""
-        VS = self.V[torch.as_tensor(S, dtype=torch.long)]
-        return (VS.T @ VS) * self.K
-
-    def values(self, sets: torch.Tensor, criterion: str, lam: float) -> torch.Tensor:
-        """Exact criterion of each row of ``sets`` (B, k) -> (B,) float64 (dense eigvalsh)."""
-        n = self.n
-        out = torch.empty(sets.shape[0], dtype=_F64)
-        chunk = max(1, _CHUNK_ELEMENTS // (n * n))
-        eye = _reg(lam, n)  # lam I, or the prior's modal Lam (SPEC §8, smooth priors)
-        for s in range(0, sets.shape[0], chunk):
-            VS = self.V[sets[s:s + chunk]]  # (b, k, N)
-            A = (VS.transpose(1, 2) @ VS) * self.K + eye
-            if n >= _FAST_V_MIN and criterion in ("dopt", "aopt"):
-                # a Cholesky factorisation: ~N^3/3 flops against eigvalsh's ~4 N^3
-                R, info = torch.linalg.cholesky_ex(0.5 * (A + A.transpose(1, 2)))
-                if bool((info != 0).any()):
-                    raise FloatingPointError("G_S + lam I is not positive definite to rounding; "
-                                             "increase lam")
-                if criterion == "dopt":
-                    out[s:s + chunk] = 2.0 * R.diagonal(dim1=1, dim2=2).log().sum(-1)
-                else:
-                    out[s:s + chunk] = torch.cholesky_inverse(R).diagonal(dim1=1, dim2=2).sum(-1)
-                continue
-            out[s:s + chunk] = _spectrum_value(torch.linalg.eigvalsh(A), criterion)
-        return out
-
-    # ------------------------------------------------------------------ low-rank gains
-    def factors(self, idx) -> torch.Tensor:
-        """``Z_i = diag(v_i) Z`` for the robots ``idx`` as one (N, b * r) matrix."""
-        idx = torch.as_tensor(idx, dtype=torch.long)
-        return (self.V[idx].T[:, :, None] * self.Z[:, None, :]).reshape(self.n, -1)
-
-    def gains(self, Y: torch.Tensor, idx, criterion: str, keep: bool = False):
-        """Gains of adding each robot of ``idx`` to the set whose ``(G_S + lam I)^-1`` is ``Y``.
-
-        dopt: ``log det(I + Z_i^T Y Z_i)``; aopt: the fall of ``tr Y``,
-        ``tr(H_i^-1 P_i^T P_i)`` with ``P_i = Y Z_i``, ``H_i = I + Z_i^T P_i``. Returns
-        (gains (b,), and with ``keep`` the list of (P_i, chol H_i)).
-        """
-        idx = list(idx)
-        r, n = self.r, self.n
-        out, kept = [], []
-        chunk = max(1, _CHUNK_ELEMENTS // (n * r))
-        eye = torch.eye(r, dtype=_F64)
-        for s in range(0, len(idx), chunk):
-            part = idx[s:s + chunk]
-            Zc = self.factors(part)  # (N, b r)
-            P = (Y @ Zc).reshape(n, len(part), r).permute(1, 0, 2)  # (b, N, r)
-            Zb = Zc.reshape(n, len(part), r).permute(1, 0, 2)
-            H = eye + Zb.transpose(1, 2) @ P
-            H = 0.5 * (H + H.transpose(1, 2))
-            R, info = torch.linalg.cholesky_ex(H)
-            if bool((info != 0).any()):
-                raise FloatingPointError("lost positive definiteness in a rank update; "
-                                         "increase lam")
-            if criterion == "aopt":
-                X = torch.cholesky_solve(P.transpose(1, 2) @ P, R)
-                g = X.diagonal(dim1=1, dim2=2).sum(-1)
-            else:
-                g = 2.0 * R.diagonal(dim1=1, dim2=2).log().sum(-1)
-            out.append(g)
-            if keep:
-                kept.extend(zip(P, R))
-        return torch.cat(out), kept
-
-    def singleton_gains(self, lam: float, criterion: str) -> torch.Tensor:
-        """Gains of every robot added to the empty set (``Y = I / lam``), in O(N^2 r^2)."""
-        n, r = self.n, self.r
-        zz = (self.Z[:, :, None] * self.Z[:, None, :]).reshape(n, r * r)
-        out = torch.empty(n, dtype=_F64)
-        step = max(1, _CHUNK_ELEMENTS // (r * r * 4))
-        eye = torch.eye(r, dtype=_F64)
-        for s in range(0, n, step):
-            Gm = ((self.V[s:s + step] ** 2) @ zz).reshape(-1, r, r)  # Z_i^T Z_i
-            H = eye + Gm / lam
-            R = torch.linalg.cholesky(0.5 * (H + H.transpose(1, 2)))
-            if criterion == "aopt":
-                X = torch.cholesky_solve(Gm / lam**2, R)
-                out[s:s + step] = X.diagonal(dim1=1, dim2=2).sum(-1)
-            else:
-                out[s:s + step] = 2.0 * R.diagonal(dim1=1, dim2=2).log().sum(-1)
-        return out
-
-
-def _spectrum_value(ev: torch.Tensor, criterion: str) -> torch.Tensor:
-    """Criterion from the ascending eigenvalues (..., N) of ``G_S + lam I``."""
-    if criterion == "dopt":
-        return ev.log().sum(-1)
-    if criterion == "aopt":
-        return (1.0 / ev).sum(-1)
-    return ev[..., 0]
 
 
 def _woodbury_add(Y: torch.Tensor, P: torch.Tensor, R: torch.Tensor) -> torch.Tensor:
@@ -698,8 +533,7 @@ def _eopt_scores(model: _Model, base: torch.Tensor, idx: list[int]) -> torch.Ten
     out = torch.empty(len(idx), dtype=_F64)
     chunk = max(1, _CHUNK_ELEMENTS // (n * n))
     for s in range(0, len(idx), chunk):
-        v = model.V[torch.as_tensor(idx[s:s + chunk])]  # (b, N)
-        A = base + (v[:, :, None] * v[:, None, :]) * model.K
+        A = base + model.single_grams(idx[s:s + chunk])
         out[s:s + chunk] = torch.linalg.eigvalsh(A)[:, 0]
     return out
 
@@ -710,7 +544,7 @@ def _eopt_pick(model: _Model, base: torch.Tensor, idx: list[int], lam: float):
         raise FloatingPointError("no admissible robot left: the constraints cannot be met")
     scores = _eopt_scores(model, base, idx)
     top = float(scores.max())
-    norm = float(torch.linalg.eigvalsh(base)[-1]) + float(model.K.diagonal().max())
+    norm = float(torch.linalg.eigvalsh(base)[-1]) + model.single_norm()
     tol = 16 * model.n * torch.finfo(_F64).eps * norm
     tied = [c for c, s in zip(idx, scores.tolist()) if s >= top - tol]
     if len(tied) > 1 and _reg_min(lam) > 0:
@@ -850,7 +684,7 @@ def _one_thread_for_small(fn):
     @functools.wraps(fn)
     def wrapper(net, *args, **kwargs):
         first = net[0] if isinstance(net, (list, tuple)) and net else net
-        small = isinstance(first, Network) and first.n <= _ONE_THREAD_N
+        small = isinstance(getattr(first, "n", None), int) and first.n <= _ONE_THREAD_N
         before = torch.get_num_threads()
         if not small or before == 1:
             return fn(net, *args, **kwargs)
@@ -929,7 +763,7 @@ def _bayes_value(v, criterion: str, s2, n: int):
 def placement_criterion(net: Network, accessible, criterion: str = "dopt", T: float = 50.0,
                         rate: float = 10.0, lam: float | None = None, sigma: float | None = None,
                         prior_std: float | None = None, prior_length: float | None = None,
-                        prior_cov=None) -> torch.Tensor:
+                        prior_cov=None, mask=None, loss: float | None = None) -> torch.Tensor:
     """The criterion of SPEC §8 on one set (k,) or a batch of sets (B, k) of accessible robots.
 
     Exact and dense (float64, the untruncated time kernel): ``log det(G_S + lam I)``,
@@ -947,8 +781,8 @@ def placement_criterion(net: Network, accessible, criterion: str = "dopt", T: fl
 
     Parameters
     ----------
-    net : Network
-        The communication network.
+    net : Network or Schedule
+        The communication network, or links that switch (:func:`~torchfield.switching`).
     accessible : index list (k,) or (B, k)
         One set of accessible robots, or a batch of sets of the same size.
     criterion : str
@@ -968,6 +802,12 @@ def placement_criterion(net: Network, accessible, criterion: str = "dopt", T: fl
     prior_cov : (N, N) array, optional
         With ``sigma``: the prior covariance itself (symmetric positive definite, field units
         squared); not with ``prior_std`` or ``prior_length``.
+    mask : (M+1, N) bool, optional
+        The samples each robot's link would deliver (True = received, SPEC §9): a set's
+        Gramian sums its robots' received samples only.
+    loss : float, optional
+        Fraction of samples lost i.i.d.: the criterion of the expected Gramian
+        ``(1 - loss) G_S`` (SPEC §9).
 
     Returns
     -------
@@ -991,17 +831,23 @@ def placement_criterion(net: Network, accessible, criterion: str = "dopt", T: fl
     >>> crit.shape, [round(v, 1) for v in crit.tolist()]
     (torch.Size([2]), [-54.6, -54.2])
     """
-    if not isinstance(net, Network):
-        raise TypeError(f"net must be a torchfield Network, got {type(net).__name__}")
+    from ..schedule import Schedule
+
+    if not isinstance(net, (Network, Schedule)):
+        raise TypeError(f"net must be a torchfield Network or a Schedule (tf.switching), got "
+                        f"{type(net).__name__}")
     criterion = _check_criterion(criterion)
     T, rate = _check_positive(T, "horizon T (s)"), _check_positive(rate, "sample rate (Hz)")
     lam, s2, prior = _check_bayes(sigma, prior_std, lam, criterion, 1.0 / rate, prior_length,
                                   prior_cov, net.n)
     if prior is None:
         lam = _check_lam(lam, criterion)
+    M, h = _samples(T, rate)
+    scale, reception, per_robot = _check_swarm([net], criterion, mask, loss, M)
     from ..memory import check_placement_memory
 
-    check_placement_memory([net], criterion, candidates=())  # before V and K
+    check_placement_memory([net], criterion, candidates=(),  # before V and K
+                           samples=M + 1 if per_robot else None)
     t = torch.as_tensor(accessible)
     single = t.dim() == 1
     sets = t.reshape(1, -1) if single else t
@@ -1013,15 +859,21 @@ def placement_criterion(net: Network, accessible, criterion: str = "dopt", T: fl
     if criterion == "trace":
         out = gramian_diagonal(net, T)[sets].sum(-1)
     else:
-        M, h = _samples(T, rate)
-        lamv, V = _modal_bases([net])
-        K = sampled_kernel(lamv[0], lamv[0], M, h)
-        model = object.__new__(_Model)
-        model.n, model.lam, model.V, model.K = net.n, lamv[0], V[0], K
-        model.structure = None
+        if per_robot:  # every robot's exact Gramian from its own series
+            set_grams, basis = _RobotGrams(net, M, h, reception, scale).set_grams, None
+        else:
+            lamv, V = _modal_bases([net])
+            K = sampled_kernel(lamv[0], lamv[0], M, h) * scale
+            basis = V[0]
+
+            def set_grams(rows):
+                VS = basis[rows]
+                return (VS.transpose(1, 2) @ VS) * K
         if prior is not None:
-            lam = _make_prior(prior, s2, net, V[0])
-        out = _bayes_value(model.values(sets, criterion, lam), criterion, s2, net.n)
+            lam = _make_prior(prior, s2, _plane(net),
+                              torch.eye(net.n, dtype=_F64) if basis is None else basis)
+        out = _bayes_value(criterion_values(set_grams, sets, net.n, criterion, lam), criterion,
+                           s2, net.n)
     return out[0] if single else out
 
 
@@ -1045,13 +897,15 @@ def place_sensors(net, k: int, criterion: str = "dopt", T: float = 50.0, rate: f
                   refresh: int = 0, bound="auto", bound_options: dict | None = None,
                   sigma: float | None = None, prior_std: float | None = None,
                   prior_length: float | None = None, prior_cov=None, cost=None, budget=None,
-                  min_distance=None, distance: str = "euclidean", regions=None):
+                  min_distance=None, distance: str = "euclidean", regions=None, mask=None,
+                  loss: float | None = None):
     """Choose ``k`` accessible robots that optimise ``criterion`` (SPEC §8), with a certificate.
 
     Parameters
     ----------
-    net : Network, or a list of networks with the same N (a topology batch: one result each;
-        their eigendecompositions and time kernels are computed together).
+    net : Network, a list of networks with the same N (a topology batch: one result each;
+        their eigendecompositions and time kernels are computed together), or a
+        :class:`~torchfield.schedule.Schedule` (switching links, SPEC §9).
     k : number of robots to read, ``1 <= k <= len(candidates)`` (``fixed`` counts in k).
     criterion : ``"dopt"`` (default), ``"aopt"``, ``"eopt"`` (sampled Gramian G of SPEC §3) or
         ``"trace"`` (continuous W_O of SPEC §4). See the module docstring.
@@ -1102,6 +956,17 @@ def place_sensors(net, k: int, criterion: str = "dopt", T: float = 50.0, rate: f
     min_distance, distance : every two chosen robots at least this far apart, Euclidean in the
         unit square (``distance="euclidean"``) or in graph hops (``"hops"``).
     regions : ``[(robots, count), ...]``, disjoint; exactly ``count`` chosen in each.
+    mask : (M+1, N) bool, the samples each robot's link would deliver (True = received; e.g. a
+        battery that dies at ``t_j``): robot i's Gramian sums only its received samples
+        (SPEC §9). With a schedule or a mask every robot's Gramian comes from its own series
+        (:mod:`torchfield.placement.models`, ``O(N^4)``: N up to a few hundred).
+    loss : fraction of samples lost at random, i.i.d. (SPEC §9): placement on the expected
+        Gramian ``E[G_S] = (1 - loss) G_S`` (with ``mask``, of the received samples). For D
+        (A) this maximises an upper (minimises a lower) bound on the expected criterion
+        (Jensen: ``log det`` concave, ``tr (.)^-1`` convex in G).
+
+    With a schedule, ``min_distance`` and ``prior_length`` use the positions at t = 0 and
+    ``distance="hops"`` the union graph's hops.
 
     Returns
     -------
@@ -1142,9 +1007,12 @@ def place_sensors(net, k: int, criterion: str = "dopt", T: float = 50.0, rate: f
     if prior is None:
         lam = _check_lam(lam, criterion)
     k = _check_k(k, n)
+    M, h = _samples(T, rate)
+    scale, reception, per_robot = _check_swarm(nets, criterion, mask, loss, M)
     from ..memory import check_placement_memory
 
-    check_placement_memory(nets, criterion, candidates)  # before the candidate list and V, K
+    # before the candidate list and V, K (or the per-robot factors)
+    check_placement_memory(nets, criterion, candidates, samples=M + 1 if per_robot else None)
     cand = list(range(n)) if candidates is None else _index_list(candidates, n, "candidates")
     if not cand:
         raise ValueError("candidates is empty: give at least k robots")
@@ -1176,7 +1044,7 @@ def place_sensors(net, k: int, criterion: str = "dopt", T: float = 50.0, rate: f
         bopts.update(bound_options)
     cand = sorted(cand)
     # constraints: validated and checked for feasibility on every network before any search
-    cons_all = [Constraints(nt, k, cand, fixed, cost=cost, budget=budget, min_distance=min_distance,
+    cons_all = [Constraints(_plane(nt), k, cand, fixed, cost=cost, budget=budget, min_distance=min_distance,
                             distance=distance, regions=regions) for nt in nets]
     constrained = cons_all[0].active
     if lazy is None:
@@ -1191,9 +1059,8 @@ def place_sensors(net, k: int, criterion: str = "dopt", T: float = 50.0, rate: f
                                                         or n <= _AUTO_BOUND_N[criterion]))
 
     t0 = time.perf_counter()
-    M, h = _samples(T, rate)
     need_model = criterion != "trace"
-    if need_model:
+    if need_model and not per_robot:
         lamv, V = _modal_bases(nets)
         K = sampled_kernel(lamv, lamv, M, h)  # (G, N, N)
     if method == "random":
@@ -1202,9 +1069,14 @@ def place_sensors(net, k: int, criterion: str = "dopt", T: float = 50.0, rate: f
     results = []
     for g, nt in enumerate(nets):
         cons = cons_all[g]
-        model = _Model(lamv[g], V[g], K[g], rank_rtol, nt, M, h) if need_model else None
-        # the regulariser: lam I, or a smooth prior's Lam = s2 C^-1 in this network's modes
-        reg = _make_prior(prior, s2, nt, V[g]) if prior is not None else lam
+        model = None
+        if need_model and per_robot:
+            model = _FactorModel(_RobotGrams(nt, M, h, reception, scale), rank_rtol)
+        elif need_model:
+            model = _Model(lamv[g], V[g], K[g], rank_rtol, nt, M, h, scale)
+        # the regulariser: lam I, or a smooth prior's Lam = s2 C^-1 in the model's coordinates
+        basis = torch.eye(n, dtype=_F64) if per_robot else (V[g] if need_model else None)
+        reg = _make_prior(prior, s2, _plane(nt), basis) if prior is not None else lam
         poly = _poly_from(n, k, cand, fixed, cons.regions, cons.cost, cons.budget)
         history, evaluations = [], 0
         rel, bound_reason, tb = None, "", 0.0
@@ -1227,7 +1099,7 @@ def place_sensors(net, k: int, criterion: str = "dopt", T: float = 50.0, rate: f
             evaluations = len(free)
         elif method == "greedy" and criterion == "eopt":
             order, history, evaluations = _greedy_eopt(model, k, reg, cand, fixed, cons)
-        elif method == "greedy" and not lazy and not refresh:
+        elif method == "greedy" and not lazy and not refresh and model.incremental:
             order, history, evaluations = _greedy_incremental(model, k, reg, criterion, cand, fixed,
                                                               cons)
         elif method == "greedy":
@@ -1318,6 +1190,10 @@ def place_sensors(net, k: int, criterion: str = "dopt", T: float = 50.0, rate: f
                                       **reg.info})
         if constrained:
             info["constraints"] = cons.names()
+        if need_model:
+            info["model"] = "per-robot" if per_robot else "modal"
+        if loss is not None:
+            info["loss"] = float(loss)
         acc = torch.sort(torch.as_tensor(order, dtype=torch.long)).values
         t1 = time.perf_counter()
         results.append(Placement(

@@ -197,18 +197,6 @@ class _Polytope:
 
 
 # ============================================================================ objectives
-def _gram_z(model, z: torch.Tensor) -> torch.Tensor:
-    """Modal ``(V^T diag(z) V) o K`` (N, N)."""
-    W = model.apply_VT(z[:, None] * model.V)
-    return 0.5 * (W + W.T) * model.K
-
-
-def _grad_diag(model, X: torch.Tensor) -> torch.Tensor:
-    """``g_i = v_i^T (X o K) v_i`` for every robot: (N,)."""
-    B = model.apply_V(X * model.K)
-    return (B * model.V).sum(1)
-
-
 def _objective(model, criterion: str, lam, beta: float | None = None):
     """``obj(z, grad)`` -> F (to maximise) or (F, g, slack); ``slack`` the rounding allowance.
     ``lam``: a float (``lam I``) or a smooth prior's modal ``Lam`` (:mod:`.priors`, SPEC §8)."""
@@ -223,14 +211,14 @@ def _objective(model, criterion: str, lam, beta: float | None = None):
         return R
 
     def obj(z, grad=True):
-        A = _gram_z(model, z) + reg
+        A = model.gram_z(z) + reg
         if criterion == "dopt":
             R = chol(A)
             F = 2.0 * float(R.diagonal().log().sum())
             if not grad:
                 return F
             X = torch.cholesky_inverse(R)
-            g = _grad_diag(model, X)
+            g = model.grad_diag(X)
             slack = 4 * n * _EPS * float(torch.linalg.matrix_norm(A, 2)) * float(X.diagonal().sum())
             return F, g, slack
         if criterion == "aopt":
@@ -240,7 +228,7 @@ def _objective(model, criterion: str, lam, beta: float | None = None):
             if not grad:
                 return F
             X2 = X @ X
-            g = _grad_diag(model, 0.5 * (X2 + X2.T))
+            g = model.grad_diag(0.5 * (X2 + X2.T))
             slack = 4 * n * _EPS * float(torch.linalg.matrix_norm(A, 2)) * float(X2.diagonal().sum())
             return F, g, slack
         # eopt, smoothed: F_beta = mu_min - (1/beta) log sum exp(-beta (mu - mu_min))
@@ -251,7 +239,7 @@ def _objective(model, criterion: str, lam, beta: float | None = None):
             return F
         w = torch.softmax(s, 0)
         X = (U * w) @ U.T
-        g = _grad_diag(model, 0.5 * (X + X.T))
+        g = model.grad_diag(0.5 * (X + X.T))
         slack = 4 * n * _EPS * float(mu[-1].abs())
         return F, g, slack
 
@@ -320,7 +308,7 @@ def _relax(model, criterion: str, lam, poly: _Polytope, max_iter: int = 200,
         # the smoothing's share of the bound, aimed at 1 % of lambda_min
         z, it, best, relaxed, conv = z0, 0, math.inf, math.nan, False
         for _ in range(3):
-            lmin = float(torch.linalg.eigvalsh(_gram_z(model, z) + _reg(lam, n))[0])
+            lmin = float(torch.linalg.eigvalsh(model.gram_z(z) + _reg(lam, n))[0])
             scale = max(lmin, _reg_min(lam), 1e-300)
             beta = 100.0 * math.log(max(n, 2)) / scale
             z, F, b, i, conv = _spg(_objective(model, "eopt", lam, beta), poly, z,
@@ -330,7 +318,7 @@ def _relax(model, criterion: str, lam, poly: _Polytope, max_iter: int = 200,
             best = min(best, b)
             if time.perf_counter() > deadline:
                 break
-        relaxed = float(torch.linalg.eigvalsh(_gram_z(model, z) + _reg(lam, n))[0])
+        relaxed = float(torch.linalg.eigvalsh(model.gram_z(z) + _reg(lam, n))[0])
         bound = best
         conv = bound - relaxed <= max(tol, 0.02) * max(abs(relaxed), 1e-300)
     else:
