@@ -239,16 +239,18 @@ class Observer:
         return self.sampling.weigh(r3)
 
     def _objective(self, x3, y3, lam, prior3):
-        """J (G, B) and the residuals (G, B, M+1, k) by plain torch ops (autograd can trace it)."""
+        """J (G, B) and the weighted residuals ``W r`` (G, B, M+1, k) by plain torch ops
+        (autograd can trace it)."""
         r = self.forward(x3) - y3
-        J = 0.5 * (self.weighted(r) * r).sum((-2, -1))
+        wr = self.weighted(r)
+        J = 0.5 * (wr * r).sum((-2, -1))
         if lam:
             J = J + 0.5 * lam * ((x3 - prior3) ** 2).sum(-1)
-        return J, r
+        return J, wr
 
     def _gradient(self, x3, y3, lam, prior3):
-        J, r = self._objective(x3, y3, lam, prior3)
-        g = self.adjoint(self.weighted(r))
+        J, wr = self._objective(x3, y3, lam, prior3)
+        g = self.adjoint(wr)
         if lam:
             g = g + lam * (x3 - prior3)
         return J, g
@@ -475,16 +477,15 @@ class _AdjointObjective(torch.autograd.Function):
     @staticmethod
     def forward(ctx, x3, y3, p3, lam, obs):
         with torch.no_grad():
-            J, r = obs._objective(x3, y3, lam, p3)
-        ctx.save_for_backward(x3, p3, r)
+            J, wr = obs._objective(x3, y3, lam, p3)
+        ctx.save_for_backward(x3, p3, wr)
         ctx.lam, ctx.obs = lam, obs
         return J
 
     @staticmethod
     def backward(ctx, gJ):
-        x3, p3, r = ctx.saved_tensors
+        x3, p3, wr = ctx.saved_tensors
         obs = ctx.obs
-        wr = obs.weighted(r)
         gx = gy = gp = None
         if ctx.needs_input_grad[0]:
             gx = obs.adjoint(wr)

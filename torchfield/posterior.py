@@ -26,6 +26,12 @@ since ``w_m^2 = h w_m`` inside and ``h w_m - h^2/4`` at the ends. ``Phi_0^T = C^
 projection of 2k vectors onto G's eigenbasis: its credible intervals are calibrated (95 % of
 95 % intervals contain x0 on average over the prior and the noise) where ``Sigma``'s
 over-cover.
+
+With a Gaussian prior covariance ``x0 ~ N(prior, C)`` (``prior_cov=C``, SPEC §8 "Smooth priors")
+``lam I`` is replaced by ``Lam = sigma^2 h C^-1`` throughout: ``mean = (G + Lam)^-1 (b0 + Lam
+prior)``, ``Sigma = sigma^2 h (G + Lam)^-1`` (``= (G / (sigma^2 h) + C^-1)^-1``), from the
+eigendecomposition of ``G + Lam`` held as a matrix (dense or modal form); the iid downdate is the
+same with ``A = G + Lam``.
 """
 
 from __future__ import annotations
@@ -51,6 +57,7 @@ from .noise import (
     choose_lam,
     spectral_data,
 )
+from .normal import normal_equations
 from .normal.lowrank import LowRankBasis, std_factor
 from .observer import Observer, check_choice, check_number
 
@@ -80,7 +87,8 @@ class Posterior:
     std : posterior standard deviation per robot (field units): (N,) for one network, (G, N) for
         a topology batch, when one lam and one sigma serve every field; (*batch, N) otherwise.
         ``diag(Sigma)^(1/2)`` for ``noise="weighted"``, ``diag(Cov)^(1/2)`` for ``"iid"``.
-    lam : (*batch,) float64, the Tikhonov weight per field (given, or chosen by ``rule``).
+    lam : (*batch,) float64, the Tikhonov weight per field (given, or chosen by ``rule``; ``nan``
+        with ``prior_cov``, whose weight is the matrix ``Lam = sigma^2 h C^-1``).
     sigma : (*batch,) float64, the noise standard deviation per field.
     rule : the rule that chose lam, or None.
     cov : the covariance (N, N) (or (G, N, N), or (*batch, N, N) as for ``std``) when
@@ -320,8 +328,9 @@ def _downdate_diagonal(ne, g, Ec, lam_s) -> torch.Tensor:
     return torch.cat(parts, 1)
 
 
-def posterior(obs: Observer, y, lam, sigma, prior=None, lams=None, noise: str = "weighted",
-              unmet: str = "gcv", route: str = "auto", lowrank_tol: float = LOWRANK_TOL) -> Posterior:
+def posterior(obs: Observer, y, lam=None, sigma=None, prior=None, lams=None, noise: str = "weighted",
+              unmet: str = "gcv", route: str = "auto", lowrank_tol: float = LOWRANK_TOL,
+              prior_cov=None) -> Posterior:
     """The posterior of the initial field given the series ``y`` (SPEC §7).
 
     Parameters
@@ -331,9 +340,11 @@ def posterior(obs: Observer, y, lam, sigma, prior=None, lams=None, noise: str = 
     lam : the Tikhonov weight (> 0, a number or one per field, units of G: s), or a rule of
         :func:`torchfield.noise.choose_lam` (``"gcv"``, ``"discrepancy"``, ``"lcurve"``,
         ``"evidence"``), or a :class:`~torchfield.noise.LamChoice` already made for ``y``.
-        The prior standard deviation is ``(sigma^2 h / lam)^(1/2)``.
-    sigma : the noise standard deviation per sample (> 0, field units): a number or one per field.
-    prior : None/"zero", "consensus" or a field, as in :func:`torchfield.reconstruct`.
+        The prior standard deviation is ``(sigma^2 h / lam)^(1/2)``. Not with ``prior_cov``.
+    sigma : the noise standard deviation per sample (> 0, field units): a number or one per field
+        (one number with ``prior_cov``).
+    prior : None/"zero", "consensus" or a field, as in :func:`torchfield.reconstruct` (the prior
+        mean).
     lams : candidate grid passed to :func:`~torchfield.noise.choose_lam` when ``lam`` is a rule.
     noise : the noise model the covariance describes (the mean is ``x*`` either way):
         ``"weighted"`` (default): ``Sigma = sigma^2 h (G + lam I)^-1``, the exact posterior for
@@ -353,6 +364,11 @@ def posterior(obs: Observer, y, lam, sigma, prior=None, lams=None, noise: str = 
         about ``lowrank_tol / 2`` for ``noise="weighted"``, looser for ``"iid"``), the mean is
         CG on G itself, certified (``info["mean_error_bound"]``).
     lowrank_tol : the tolerance of the kernel-SVD and low-rank routes (> 0).
+    prior_cov : the prior covariance ``C`` of x0, (N, N) symmetric positive definite in field
+        units^2 (e.g. :func:`torchfield.placement.prior_covariance`; SPEC §8, "Smooth priors"), in
+        place of ``lam``: ``lam I`` becomes ``Lam = sigma^2 h C^-1``, so ``mean = (G + Lam)^-1
+        (b0 + Lam prior)`` and ``std_i = (sigma^2 h diag((G + Lam)^-1)_i)^(1/2)``. Route
+        ``exact`` only (G + Lam as a dense or modal matrix; not ``rows``, kernel-SVD or low rank).
 
     Returns
     -------
@@ -380,6 +396,13 @@ def posterior(obs: Observer, y, lam, sigma, prior=None, lams=None, noise: str = 
     >>> post = tf.posterior(obs, y, lam=1e-2, sigma=0.01)
     >>> post.mean.shape, post.cov.shape, bool((post.std > 0).all())
     (torch.Size([16]), torch.Size([16, 16]), True)
+
+    With the smooth prior that placement uses (SPEC §8): every std is below the prior's 0.3.
+
+    >>> C = tf.placement.prior_covariance(net, length=0.2, std=0.3)
+    >>> post = tf.posterior(obs, y, sigma=0.01, prior_cov=C)
+    >>> bool((post.std < 0.3).all()), post.lam.isnan().item()
+    (True, True)
     """
     if not isinstance(obs, Observer):
         raise TypeError(f"obs must be a torchfield Observer, got {type(obs).__name__}")
@@ -397,8 +420,21 @@ def posterior(obs: Observer, y, lam, sigma, prior=None, lams=None, noise: str = 
     out_dtype, obs = obs.dtype, obs.astype(torch.float64)
     tol = check_number(lowrank_tol, "lowrank_tol (the low-rank route's tolerance)")
     asked = route
-    route, why = _route(obs, route)
-    if route == "exact":
+    reg = _prior_precision(obs, lam, sigma, prior_cov, lams, route) if prior_cov is not None else None
+    if reg is not None:
+        route, why = "exact", "a prior covariance: G + Lam held as a matrix (dense or modal form)"
+    elif lam is None:
+        raise ValueError("the posterior needs lam (a number > 0, one per field, or a rule), or "
+                         "prior_cov (a prior covariance, with sigma)")
+    else:
+        route, why = _route(obs, route)
+    if reg is not None:  # the eigendecomposition of G + Lam, as a form of its own (lam = 0)
+        ne_g = normal_equations(obs, 0.0, "matrix", reg)
+        ne = ne_g.regularised()
+        b, _, p3, lead = _data(obs, y, prior, ne_g)  # b0 - G p
+        g, beta = _project(ne, b)
+        b = None
+    elif route == "exact":
         ne, g, beta, _, p3, lead = spectral_data(obs, y, prior, "exact")
         b = None
     else:  # lam first (it sets the rank the variances need), then the spectral data
@@ -422,12 +458,14 @@ def posterior(obs: Observer, y, lam, sigma, prior=None, lams=None, noise: str = 
     if choice is not None:
         rule = choice.rule
         lam_f = choice.lam.to(_F64).reshape(G, B).cpu()
+    elif reg is not None:  # the weight is Lam, held by ne
+        lam_f = torch.zeros(G, B, dtype=_F64)
     else:
         lam_f = _check_lam_arg(lam, lead.shape, G, B)
     h = 1.0 / obs.rate
     dev = p3.device
     lam_f, sig = lam_f.to(dev), sig.to(dev)
-    info = {"route": route, "route_reason": why, "form": ne.form}
+    info = {"route": route, "route_reason": why, "form": ne.form, "prior_cov": reg is not None}
     if route != "exact":
         lr.grow(target_gap=tol * lam_f.amin(-1))
         g, beta = _project(ne, b)
@@ -468,8 +506,9 @@ def posterior(obs: Observer, y, lam, sigma, prior=None, lams=None, noise: str = 
         if route == "exact":  # exact to rounding for G of the propagator's own products
             P = obs.propagator
             eps_P = P.product_error(obs.T)
+            lam_lo = lam_s if reg is None else torch.full_like(lam_s, reg.min)  # <= lambda_min(Lam)
             err = torch.zeros_like(lam_s) if not eps_P else std_factor(
-                torch.full_like(lam_s, 2 * eps_P * obs.T), lam_s) - 1.0
+                torch.full_like(lam_s, 2 * eps_P * obs.T), lam_lo) - 1.0
     ctx = {"ne": ne, "g": g, "lead": lead, "G": G, "B": B, "n": N, "shared": shared,
            "batched": obs.batched, "s2": s2[..., None], "lam": lam_s[..., None],
            "mean3": mean3, "std3": std3, "noise": noise, "Ec": Ec, "h": h}
@@ -479,8 +518,23 @@ def posterior(obs: Observer, y, lam, sigma, prior=None, lams=None, noise: str = 
         std = lead.out(std3, tail=1)
     std_error = lead.out(err.expand(G, B).contiguous(), tail=0)
     return Posterior(mean=lead.out(mean3.to(out_dtype), tail=1), std=std.to(out_dtype),
-                     lam=lead.out(lam_f, tail=0), sigma=lead.out(sig, tail=0), rule=rule,
+                     lam=lead.out(lam_f if reg is None else torch.full_like(lam_f, torch.nan), tail=0),
+                     sigma=lead.out(sig, tail=0), rule=rule,
                      choice=choice, noise=noise, std_error=std_error, info=info, _ctx=ctx)
+
+
+def _prior_precision(obs, lam, sigma, prior_cov, lams, route):
+    """``Lam = sigma^2 h C^-1`` for ``prior_cov=C`` (as :func:`torchfield.reconstruct`), refusing
+    what the posterior cannot serve with it."""
+    from .solvers import _prior_precision as precision
+
+    if lams is not None:
+        raise ValueError("lams (a lam grid for a rule) does not apply with prior_cov, whose weight "
+                         "is Lam = sigma^2 h C^-1")
+    if route not in ("auto", "exact"):
+        raise ValueError(f"route={route!r} does not support prior_cov: the posterior with a prior "
+                         "covariance holds G + Lam as a matrix (route 'auto' or 'exact')")
+    return precision(obs, lam, sigma, prior_cov)
 
 
 def _refine_mean(obs, lr, y, prior, lam_f, p3, x3, info, lead):

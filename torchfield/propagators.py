@@ -125,6 +125,10 @@ def _spans(n: int, c: int) -> list[tuple[int, int]]:
     return [(a, min(n, a + c)) for a in range(0, n, c)]
 
 
+#: Elements of the decay table ``exp(-lambda_n t_m)`` a modal propagator keeps between calls.
+DECAY_CACHE_ELEMENTS = 1 << 23
+
+
 def _decay(lam: torch.Tensor, m0: int, m1: int, h: float, weights=None) -> torch.Tensor:
     """``[w_m] exp(-lam_n t_m)`` for ``t_m = m h``, ``m0 <= m < m1``: (..., c, N) for lam (..., N)."""
     t = torch.arange(m0, m1, dtype=lam.dtype, device=lam.device) * h
@@ -144,7 +148,9 @@ class _Tiles:
         self.tiles: dict = {}
 
     def put(self, g0: int, b0: int, m0: int, tile: torch.Tensor):
-        if self.taped:
+        if not self.taped and tuple(tile.shape) == tuple(self.out.shape):
+            self.out = tile  # one tile is the whole: no copy (a view, possibly strided)
+        elif self.taped:
             self.tiles.setdefault(g0, {}).setdefault(b0, {})[m0] = tile
         else:
             g, b, c, _ = tile.shape
@@ -618,18 +624,22 @@ class _ModalPropagator(Propagator):
         acc = (self.scatter(q) * P[:, :, :c]).sum(2)
         return acc if p is None else acc + p * P[:, :, c]
 
-    def _modal_plan(self, B: int, T1: int, weights=None):
+    def _modal_plan(self, B: int, T1: int):
         """The chunks of the general modal route, shared by both directions: yields
         ``(b0, b1, m0, m1, E)`` over chunks of fields and samples (samples outer), with
-        ``E = [w_m] exp(-lambda_n t_m)`` of shape (G|1, c, N) (one spectrum for a lattice batch).
+        ``E = exp(-lambda_n t_m)`` of shape (G|1, c, N) (one spectrum for a lattice batch).
 
-        A chunk's temporaries, (G, cb, k, N) and (G, cb, k, c), stay within :data:`RHS_ELEMENTS`."""
+        A chunk's temporaries, (G, cb, k, N) and (G, cb, k, c), stay within :data:`RHS_ELEMENTS`.
+        Where the whole table fits in :data:`DECAY_CACHE_ELEMENTS` it is computed once and kept:
+        its exponentials cost a third of a gradient's two GEMMs (N = 1024, k = 102, M + 1 = 501)."""
         lam = self.lam[:1] if self.lam.stride(0) == 0 else self.lam  # a lattice batch: one spectrum
         G, k, n = self.G, self.k, self.n
         cb = max(1, min(B, RHS_ELEMENTS // (G * k * n)))
         ct = max(1, min(T1, RHS_ELEMENTS // max(lam.shape[0] * n, G * cb * k)))
+        keep = lam.shape[0] * n * T1 <= DECAY_CACHE_ELEMENTS
         for m0, m1 in _spans(T1, ct):
-            E = _decay(lam, m0, m1, self.h, weights)
+            E = (self._cached(("decay", m0, m1), lambda m0=m0, m1=m1: _decay(lam, m0, m1, self.h))
+                 if keep else _decay(lam, m0, m1, self.h))
             for b0, b1 in _spans(B, cb):
                 yield b0, b1, m0, m1, E
 
@@ -645,9 +655,14 @@ class _ModalPropagator(Propagator):
         (:meth:`_modal_plan`). Plain torch ops: differentiable in ``y3``, any device and dtype.
         """
         Vc = self._cached("modes", self.accessible_modes)[:, None]  # (G, 1, k, N)
+        unit = bool((weights == 1).all())  # the adjoint of pre-weighted residuals
         sums = {}
-        for b0, b1, m0, m1, E in self._modal_plan(y3.shape[1], y3.shape[2], weights):
-            P = torch.matmul(y3[:, b0:b1, m0:m1].transpose(-1, -2), E[:, None])
+        for b0, b1, m0, m1, E in self._modal_plan(y3.shape[1], y3.shape[2]):
+            # the weights on the series (k c per field) rather than on the table (c N)
+            yw = y3[:, b0:b1, m0:m1]
+            if not unit:
+                yw = yw * weights[m0:m1, None]
+            P = torch.matmul(yw.transpose(-1, -2), E[:, None])
             term = P.mul_(Vc).sum(-2)  # (G, cb, N); in place: the product keeps no output
             sums[b0] = term if b0 not in sums else sums[b0] + term
         parts = [sums[b0] for b0 in sorted(sums)]

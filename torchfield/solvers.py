@@ -21,6 +21,13 @@ minimiser from it and a lower bound on the spectrum of ``G + lam I``. ``converge
 True only where that bound is below ``max_error_bound`` (default 1e-3). In float32 the
 default is mixed-precision refinement: the expensive products and factorisations run in
 float32 and the residuals and corrections are accumulated in float64.
+
+With a Gaussian prior covariance (``prior_cov=C``, ``sigma``; SPEC §8, "Smooth priors") the
+weight ``lam I`` is replaced by the matrix ``Lam = sigma^2 h C^-1`` (a
+:class:`~torchfield.normal.prior.PriorPrecision` on the normal equations): ``x*`` is then the
+posterior mean ``(G + Lam)^-1 (b0 + Lam prior)``, by ``direct`` (dense or modal form) or ``cg``,
+and the certificate's lower bound on the spectrum is ``lambda_min(Lam) >= sigma^2 h /
+lambda_max(C)``.
 """
 
 from __future__ import annotations
@@ -36,7 +43,7 @@ import torch
 
 from .errors import AccuracyWarning, DivergenceError
 from .layout import received
-from .normal import resolve_form
+from .normal import PriorPrecision, normal_equations, resolve_form
 from .normal.base import check_lam
 from .observability import unobservable_robots
 from .observer import Observer, check_number
@@ -68,16 +75,21 @@ class Reconstruction:
     objective : (*lead,)  final J.
     grad_norm : (*lead,)  final ``||grad J|| = ||(G + lam I) x - b||``, recomputed.
     residual : (*lead,)   ``||(G + lam I) x - b|| / ||b||`` of the normal equations, recomputed
-        at the end (in float64 where refinement ran), not the solver's own recurrence.
+        at the end (in float64 where refinement ran), not the solver's own recurrence
+        (``G + Lam`` and ``b = b0 + Lam prior`` with ``prior_cov``).
     error_bound : (*lead,) a bound on ``||x0 - x*|| / ||x*||``, ``x*`` the exact minimiser of J
         (``inf`` where none can be given, e.g. lam = 0 without a known spectrum). It covers the
-        residual, the rounding of the products and, for rk4/chebyshev, their stated ``tol``.
+        residual, the rounding of the products and, for rk4/chebyshev, their stated ``tol``;
+        with ``prior_cov`` it divides by ``lambda_min(Lam) >= sigma^2 h / lambda_max(C)``
+        (raised by G's spectrum where known) and holds for the C that the products with
+        ``Lam = sigma^2 h C^-1`` are exact for (Cholesky solves: C to a backward error of rounding).
     iterations : (*lead,) iterations per field (0 for direct).
     converged : (*lead,)  bool: the recomputed residual met ``tol`` (or its rounding floor) and
         ``error_bound <= max_error_bound``.
     history : (iterations + 1, *lead) J after each iteration.
     seconds : wall-clock time of the solve.
-    lam : (*lead,) the lam of each field; ``lam_rule`` the rule that chose it (or None).
+    lam : (*lead,) the lam of each field (``nan`` with ``prior_cov``: the weight is the matrix
+        Lam); ``lam_rule`` the rule that chose it (or None).
     unobservable : (N,) bool mask (or (G, N)) of robots in components without an accessible
         robot, returned at the prior (``unobservable="prior"``), or None.
     info : route ("direct/rows", "cg/sweep", ...), propagator, form, refinement, options.
@@ -280,6 +292,8 @@ def _cg(obs: Observer, y3, lam, p3, x3, ne, tol=None, max_iter=None, operator="a
     b = ne.rhs(y3, p3)
     _check(b, "CG right-hand side", 0)
     const = 0.5 * (obs.weighted(y3) * y3).sum((-2, -1)) + 0.5 * lam * _dot(p3, p3)
+    if ne.prior is not None:
+        const = const + 0.5 * _dot(p3, ne.prior.apply(p3))
     precond = _full_sampling_preconditioner(obs, lam) if ne.form == "sweep" else None
     x, iters, _, stalled, history = _pcg(ne.matvec, b, x3, precond=precond, tol=tol,
                                          max_iter=max_iter, stall=stall, log_every=log_every,
@@ -292,7 +306,7 @@ def _cg(obs: Observer, y3, lam, p3, x3, ne, tol=None, max_iter=None, operator="a
 
 def _direct(obs: Observer, y3, lam, p3, x3, ne):
     if not ne.has_matrix:
-        ne = obs.normal_equations(lam, "matrix")
+        ne = normal_equations(obs, lam, "matrix", ne.prior)
     b = ne.rhs(y3, p3)
     x = ne.solve(b)
     if ne.factor_cached():
@@ -426,19 +440,21 @@ def _certify(obs_c: Observer, ne_c, y3c, lam, p3c, x_c, extra_rel=None):
     ``2 e_P T ||x|| + e_P (T sum_m w_m ||y_m||^2)^(1/2)`` where the propagator is exact only to
     ``e_P = propagator.product_error(T)`` (a spectrum computed to ``eps ||L||``; rk4/chebyshev's
     ``tol``). Relative to ``||x*|| >= ||x|| - ||x - x*||``; zero data
-    with a zero field is exact. Returns (residual, error_bound, floor, ||r||) per field.
+    with a zero field is exact. With a prior precision on ``ne_c`` (``G + Lam``, lam = 0) the
+    residual is that of ``(G + Lam) x = b0 + Lam prior``, ``||A|| <= ||G|| + ||Lam||`` and
+    ``mu >= lambda_min(Lam)`` (Weyl) plus G's. Returns (residual, error_bound, floor, ||r||) per field.
     """
     lam_t = torch.as_tensor(lam, dtype=torch.float64, device=x_c.device)
     lam_t = lam_t.expand(x_c.shape[:2]) if lam_t.dim() == 0 else lam_t.reshape(x_c.shape[:2])
     lam_x = lam_t.to(x_c.dtype)[..., None]
-    b = ne_c.rhs(y3c) + lam_x * p3c
-    r = b - (ne_c.gram(x_c) + lam_x * x_c)
+    base = ne_c.shift(0.0)  # G (+ Lam): lam per field is added here
+    b = base.rhs(y3c, p3c) + lam_x * p3c
+    r = b - (base.matvec(x_c) + lam_x * x_c)
     eps = torch.finfo(obs_c.dtype).eps
     bn = b.norm(dim=-1).double()
     xn = x_c.norm(dim=-1).double()
     rn = r.norm(dim=-1).double()
-    base = ne_c.shift(0.0)
-    Anorm = base.norm_bound().double()[:, None] + lam_t
+    Anorm = base.norm_bound().double()[:, None] + lam_t + (0.0 if base.prior is None else base.prior.norm)
     slack = (8 + math.sqrt(obs_c.n)) * eps * (Anorm * xn + bn)
     if ne_c.product_error:  # the kernel form: products of a Gramian within this of G
         slack = slack + ne_c.product_error * xn
@@ -465,25 +481,27 @@ def _refined(method, obs, obs64, y3, lam, p3, x3, ne, options, y64, p64):
     """float32 solve, float64 residuals: flexible PCG in float64 preconditioned by the
     float32 solver (a Cholesky solve, or a few float32 CG iterations)."""
     form = ne.form
-    ne64 = obs64.normal_equations(lam, form)
+    ne64 = normal_equations(obs64, lam, form, ne.prior)
     b64 = ne64.rhs(y64, p64)
     scale = lambda r: r.norm(dim=-1, keepdim=True).clamp_min(torch.finfo(torch.float64).tiny)
     if method == "direct" or (method == "auto" and ne.has_matrix):
         if not ne.has_matrix:
-            ne = obs.normal_equations(lam, "matrix")
-            ne64 = obs64.normal_equations(lam, ne.form)
+            ne = normal_equations(obs, lam, "matrix", ne.prior)
+            ne64 = normal_equations(obs64, lam, ne.form, ne.prior)
             b64 = ne64.rhs(y64, p64)
         # The float32 Cholesky of an ill-conditioned G + lam I may fail: shift it by the least
         # multiple of eps32 ||G|| that factors (remembered per lam: a failed factorisation costs
         # as much as a good one). Any SPD preconditioner keeps the float64 PCG exact.
         shifts = ne._cache.setdefault("float32_shift", {})
-        shift = shifts.get(lam, 0.0)
-        unit = torch.finfo(torch.float32).eps * float(ne.norm_bound().max())
+        key = (lam, ne.prior)
+        shift = shifts.get(key, 0.0)
+        unit = torch.finfo(torch.float32).eps * (float(ne.norm_bound().max()) +
+                                                 (0.0 if ne.prior is None else ne.prior.norm))
         for _ in range(8):
             inner_ne = ne.shift(lam + shift)
             try:
                 inner_ne.solve(torch.zeros_like(x3[:, :1]))
-                shifts[lam] = shift
+                shifts[key] = shift
                 break
             except DivergenceError:
                 shift = 4 * shift if shift else unit
@@ -519,28 +537,36 @@ def _refined(method, obs, obs64, y3, lam, p3, x3, ne, options, y64, p64):
 
 
 # ------------------------------------------------------------------------------ entry point
-def reconstruct(obs: Observer, y, lam=1e-6, method: str = "auto", prior=None, x_init=None,
+def reconstruct(obs: Observer, y, lam=None, method: str = "auto", prior=None, x_init=None,
                 sigma=None, refine=None, max_error_bound: float = 1e-3,
-                unobservable: str = "error", **options) -> Reconstruction:
+                unobservable: str = "error", prior_cov=None, **options) -> Reconstruction:
     """Reconstruct the initial field from the accessible robots' series ``y`` (SPEC §3).
 
     Parameters
     ----------
     obs : Observer
     y : (..., M+1, k) tensor, the measured series (see :mod:`torchfield.observer` for shapes).
-    lam : Tikhonov weight (a number >= 0), or a rule that chooses it per field from the data
-        (SPEC §7): ``"gcv"``, ``"discrepancy"`` (needs ``sigma``), ``"lcurve"``, ``"evidence"``.
+    lam : Tikhonov weight (a number >= 0; default 1e-6), or a rule that chooses it per field from
+        the data (SPEC §7): ``"gcv"``, ``"discrepancy"`` (needs ``sigma``), ``"lcurve"``,
+        ``"evidence"``. Not with ``prior_cov``.
     method : ``"auto"`` (default), ``"cg"``, ``"direct"``, ``"lbfgs"`` or ``"adam"``.
     prior : ``None``/``"zero"`` (the paper), ``"consensus"`` (the mean of the accessible robots
-        at t = T), or a field broadcastable to x0.
+        at t = T), or a field broadcastable to x0 (with ``prior_cov``: the prior mean ``x_prior``).
     x_init : starting point of the iterative methods (default: the prior).
-    sigma : the noise level (field units), for the lam rules that need it.
+    sigma : the noise level (field units), for the lam rules that need it and ``prior_cov``.
     refine : mixed-precision refinement (float32 products, float64 residuals); default True
         for float32 observers and cg/direct/auto.
     max_error_bound : fields whose ``error_bound`` exceeds it are not ``converged`` and an
         :class:`AccuracyWarning` says so (raise lam, or use float64).
     unobservable : ``"error"`` (default) refuses a network with a component that holds no
-        accessible robot; ``"prior"`` returns the prior there and marks it.
+        accessible robot; ``"prior"`` returns the prior there and marks it (with ``prior_cov``
+        the exact minimiser there: the prior mean conditioned, through C, on the rest).
+    prior_cov : a Gaussian prior covariance ``C`` of x0, (N, N) symmetric positive definite in
+        field units^2 (e.g. :func:`torchfield.placement.prior_covariance`, the prior placement
+        places by; SPEC §8, "Smooth priors"), with ``sigma`` (one number, > 0): ``lam I`` is
+        replaced by ``Lam = sigma^2 h C^-1`` (h = 1 / rate), so ``x0`` is the posterior mean
+        ``(G + Lam)^-1 (b0 + Lam prior)``. Methods ``auto``, ``direct`` (dense or modal form)
+        and ``cg``; not with a ``lam``.
     options : solver options: ``tol``, ``max_iter``, ``log_every``; ``cg``: ``operator``,
         ``stall``, ``sync_every``, ``progress``; ``lbfgs``: ``history_size``, ``operator``;
         ``adam``: ``lr``, ``operator``, ``sync_every``, ``progress``. ``progress``: a bar on
@@ -563,6 +589,13 @@ def reconstruct(obs: Observer, y, lam=1e-6, method: str = "auto", prior=None, x_
     >>> res = tf.reconstruct(obs, obs.observe(x_true), lam=1e-6)
     >>> res.x0.shape, res.converged.item(), bool(res.relative_error(x_true) < 0.1)
     (torch.Size([16]), True, True)
+
+    With the smooth prior of SPEC §8 (``Lam = sigma^2 h C^-1`` in place of ``lam I``):
+
+    >>> C = tf.placement.prior_covariance(net, length=0.2, std=0.3)
+    >>> res = tf.reconstruct(obs, obs.observe(x_true), prior_cov=C, sigma=0.01)
+    >>> res.route, res.converged.item(), res.lam.isnan().item()
+    ('direct/modal', True, True)
     """
     if not isinstance(obs, Observer):
         raise TypeError(f"obs must be a torchfield Observer, got {type(obs).__name__}")
@@ -584,6 +617,11 @@ def reconstruct(obs: Observer, y, lam=1e-6, method: str = "auto", prior=None, x_
         raise TypeError(f"refine must be True, False or None, got {refine!r}")
 
     obs, y = received(obs, y)  # NaN samples were lost (SPEC §9): a masked observer
+    reg = None
+    if prior_cov is not None:  # lam I -> Lam = sigma^2 h C^-1 (SPEC §8)
+        reg, lam = _prior_precision(obs, lam, sigma, prior_cov, method), 0.0
+    elif lam is None:
+        lam = 1e-6
     rule = lam if isinstance(lam, str) else None
     start = x_init if x_init is not None else torch.zeros(obs.n)
     x3, y3, _, p3, lead = obs._pair(start, y, 0.0 if rule else lam, prior)
@@ -606,7 +644,7 @@ def reconstruct(obs: Observer, y, lam=1e-6, method: str = "auto", prior=None, x_
         raise ValueError(_unobservable_message(mask) + "; with per-field masks reconstruct the "
                          "fields whose sensors lost every sample separately")
 
-    if mask.any() and rule is None and lam == 0 and method in ("auto", "direct"):
+    if mask.any() and rule is None and lam == 0 and reg is None and method in ("auto", "direct"):
         raise ValueError(
             "lam = 0 with unobservable robots: G + lam I is exactly singular there. Any lam > 0 "
             "returns exactly the prior on them (unobservable='prior'), or use method='cg', "
@@ -631,9 +669,8 @@ def reconstruct(obs: Observer, y, lam=1e-6, method: str = "auto", prior=None, x_
     if refine and method in ("lbfgs", "adam"):
         raise ValueError("refine=True applies to the auto, cg and direct methods")
     operator = options.get("operator", "auto")
-    form = "matrix" if method == "direct" else obs._operator_form(operator) if method == "cg" else \
-        resolve_form(obs, "auto")
-    ne = obs.normal_equations(lam, form)
+    form = "matrix" if method == "direct" else obs._operator_form(operator) if method == "cg" else "auto"
+    ne = normal_equations(obs, lam, form, reg)
     with torch.no_grad():
         if refine and obs.dtype != torch.float64:
             obs64 = obs.astype(torch.float64)
@@ -645,7 +682,7 @@ def reconstruct(obs: Observer, y, lam=1e-6, method: str = "auto", prior=None, x_
         else:
             x, iters, history, extra = SOLVERS[method](obs, y3, lam, p3, x3, ne, **options)
             obs_c, ne_c, y3c, p3c, x_c = obs, ne, y3, p3, x
-        if mask.any():  # exactly the prior where nothing was observed
+        if mask.any() and reg is None:  # exactly the prior where nothing was observed
             m3 = mask.to(x.device)[:, None, :]
             x = torch.where(m3, p3, x)
             x_c = torch.where(m3, p3c, x_c)
@@ -662,6 +699,8 @@ def reconstruct(obs: Observer, y, lam=1e-6, method: str = "auto", prior=None, x_
         # J in residual form (one forward sweep: no cancellation near the minimum); the
         # gradient is -(b - A x), whose norm the certificate has just computed.
         J, _ = obs._objective(x, y3, lam, p3)
+        if reg is not None:
+            J = J + 0.5 * _dot(x - p3, reg.apply(x - p3))
     final = int(iters.max()) if iters.numel() else 0
     _check(x, f"{method} result", final)
     _check(J, f"{method} objective", final)
@@ -684,14 +723,29 @@ def reconstruct(obs: Observer, y, lam=1e-6, method: str = "auto", prior=None, x_
         converged=lead.out(converged.to(x.device), tail=0),
         history=hist.reshape(hist.shape[0], *lead.shape),
         seconds=seconds,
-        lam=torch.full(lead.shape, lam, dtype=torch.float64, device=x.device),
+        lam=torch.full(lead.shape, math.nan if reg is not None else lam, dtype=torch.float64, device=x.device),
         unobservable=(mask if obs.batched else mask[0]).to(x.device) if mask.any() else None,
         info={"route": route, "propagator": obs.propagator_name, "options": options,
               "form": ne.form, "operator": _label(extra.pop("operator", ne.form)),
-              **extra, "prior": prior if isinstance(prior, (str, type(None))) else "tensor"},
+              **extra, "prior": prior if isinstance(prior, (str, type(None))) else "tensor",
+              "prior_cov": reg is not None},
     )
     _warn_if_uncertified(res, max_error_bound)
     return _unscaled(res, scale, lead)
+
+
+def _prior_precision(obs: Observer, lam, sigma, prior_cov, method="auto") -> PriorPrecision:
+    """``Lam = sigma^2 h C^-1`` for ``prior_cov=C`` (SPEC §8), after refusing what it cannot serve."""
+    if lam is not None:
+        raise ValueError("lam and prior_cov exclude each other: with a prior covariance C the "
+                         "weight is the matrix Lam = sigma^2 h C^-1 (give sigma, not lam)")
+    if method not in ("auto", "direct", "cg"):
+        raise ValueError(f"method {method!r} does not support prior_cov; use 'auto', 'direct' or 'cg'")
+    if sigma is None:
+        raise ValueError("prior_cov needs sigma, the noise standard deviation per sample (field "
+                         "units): the weight is Lam = sigma^2 h C^-1")
+    sigma = check_number(sigma, "sigma (one noise standard deviation for every field, with prior_cov)")
+    return PriorPrecision(prior_cov, sigma ** 2 / obs.rate, obs.n)
 
 
 def _data_scale(y3, p3, x3):

@@ -16,6 +16,12 @@ another lam, spectrum, solve, diagonals). The forms (:data:`FORMS`):
 ``matrix``  the cheapest of rows / modal / dense that applies (``"gramian"`` is an alias).
 ``auto``    rows where it applies; modal for spectral propagators up to
             :data:`MATRIX_MAX_N` robots and kernel above; sweeps otherwise.
+
+``prior=`` (a :class:`~torchfield.normal.prior.PriorPrecision`) adds the precision
+``Lam = sigma^2 h C^-1`` of a Gaussian prior covariance ``C`` to ``lam I`` (SPEC §8, "Smooth
+priors"). Solves need ``Lam`` in the form's coordinates as one block: ``dense`` and ``modal``
+(``Lam_modal = V^T Lam V``); ``auto``/``matrix`` then hold G in one of those instead of ``rows``.
+The matrix-free forms apply ``Lam`` as a product (``C^-1 v`` by ``cholesky_solve``).
 """
 
 from __future__ import annotations
@@ -27,9 +33,10 @@ from . import forms
 from .base import DivergenceError, NormalEquations, check_lam
 from .forms import BlockForm, KernelForm, RowsForm, SweepForm
 from .kernel import sampled_kernel
+from .prior import PriorPrecision
 
-__all__ = ["FORMS", "MATRIX_MAX_N", "DivergenceError", "NormalEquations", "check_lam",
-           "normal_equations", "resolve_form", "sampled_kernel"]
+__all__ = ["FORMS", "MATRIX_MAX_N", "DivergenceError", "NormalEquations", "PriorPrecision",
+           "check_lam", "normal_equations", "resolve_form", "sampled_kernel"]
 
 FORMS = ("auto", "sweep", "kernel", "dense", "modal", "rows", "matrix")
 
@@ -101,10 +108,14 @@ def _check_matrix(obs, nb: int, bs: int, form: str, chunked: bool = False):
     elements = obs.G * nb * bs * bs
     if chunked and elements > forms.CACHE_ELEMENTS:  # formed and factored a chunk at a time
         elements = forms.CHUNK_ELEMENTS
-    nbytes = elements * torch.finfo(obs.dtype).bits // 8
+    item = torch.finfo(obs.dtype).bits // 8
+    nbytes = 3 * elements * item
+    if form == "modal" and obs.sampling.mask is not None:
+        # masked_modal_gramian: the (M+1, N) decay table and a chunk of sample rows with its copy
+        nbytes += ((obs.M + 1) * obs.n + 2 * (1 << 22)) * item
     from ..memory import check_memory
 
-    check_memory(3 * nbytes, f"the {form} form of the sampled Gramian (G = {obs.G}, N = {obs.n})",
+    check_memory(nbytes, f"the {form} form of the sampled Gramian (G = {obs.G}, N = {obs.n})",
                  hint="use form='sweep' (matrix-free) or a smaller network", device=obs.device)
 
 
@@ -133,8 +144,9 @@ def _dense_builder(obs):
     return build
 
 
-def normal_equations(obs, lam: float = 0.0, form: str = "auto") -> NormalEquations:
-    """``G + lam I`` of ``obs`` in the form ``form`` (see the module docstring).
+def normal_equations(obs, lam: float = 0.0, form: str = "auto",
+                     prior: PriorPrecision | None = None) -> NormalEquations:
+    """``G + lam I`` (``+ Lam`` with ``prior``) of ``obs`` in the form ``form`` (module docstring).
 
     Forms are built once per observer and cached on it; the returned object is a
     :meth:`~NormalEquations.shift` of the cached one, so its factorisations are shared
@@ -148,6 +160,9 @@ def normal_equations(obs, lam: float = 0.0, form: str = "auto") -> NormalEquatio
         The Tikhonov weight (>= 0, finite; units of G: s).
     form : str
         One of :data:`FORMS` (``"gramian"`` is an alias of ``"matrix"``); default ``"auto"``.
+    prior : PriorPrecision, optional
+        A prior precision ``Lam`` (N, N) added to ``lam I`` (``ne.prior``); with it ``auto`` and
+        ``matrix`` resolve to ``modal``/``dense`` where they would be ``rows``.
 
     Returns
     -------
@@ -175,6 +190,8 @@ def normal_equations(obs, lam: float = 0.0, form: str = "auto") -> NormalEquatio
     """
     lam = check_lam(lam)
     concrete = resolve_form(obs, form)
+    if prior is not None and concrete == "rows" and form in ("auto", "matrix", "gramian"):
+        concrete = "modal" if isinstance(obs.propagator, _ModalPropagator) else "dense"
     forms = obs.__dict__.setdefault("_forms", {})
     if concrete not in forms:
         if concrete == "sweep":
@@ -198,4 +215,4 @@ def normal_equations(obs, lam: float = 0.0, form: str = "auto") -> NormalEquatio
             _check_matrix(obs, 1, obs.n, "dense")
             ne = BlockForm(obs, 0.0, "dense", _dense_builder(obs), 1, obs.n)
         forms[concrete] = ne
-    return forms[concrete].shift(lam)
+    return forms[concrete].shift(lam).with_prior(prior)

@@ -10,6 +10,7 @@ and placement criterion needs its products, its spectrum or its diagonal. One ob
 ``matvec(v)``          ``(G + lam I) v``               every form
 ``rhs(y, prior)``      ``sum_m w_m exp(-L t_m) C^T y_m + lam prior``
 ``shift(lam)``         the same G at another lam, sharing every cached factor
+``with_prior(P)``      the same G with the prior precision ``Lam`` (:mod:`~torchfield.normal.prior`)
 ``norm_bound()``       an upper bound on ``||G||_2`` (seconds)
 ``lower_bound()``      a lower bound on ``lambda_min(G + lam I)`` (rigorous)
 ``eigh()``             eigenvalues ``g`` (ascending) and eigenvectors, in the form's coordinates
@@ -22,6 +23,12 @@ and placement criterion needs its products, its spectrum or its diagonal. One ob
 Vectors use the observer's internal layout (G, B, N): topology, field, robot. Forms that
 cannot offer a spectral method (the matrix-free sweeps) raise ``NotImplementedError``
 naming the form that can.
+
+With a prior precision ``Lam = sigma^2 h C^-1`` (``ne.prior``, a
+:class:`~torchfield.normal.prior.PriorPrecision`; SPEC §8, "Smooth priors") the regulariser is
+``lam I + Lam``: ``matvec``, ``rhs``, ``lower_bound``, ``solve``, ``inverse_diagonal`` and
+``logdet`` are those of ``G + lam I + Lam``; ``gram``, ``norm_bound``, ``eigh``, ``project``
+and ``diagonal`` stay those of G.
 """
 
 from __future__ import annotations
@@ -55,6 +62,8 @@ class NormalEquations:
     """
 
     form = "base"
+    #: The prior precision ``Lam`` added to ``lam I`` (a PriorPrecision), or None.
+    prior = None
     #: The form holds G as a matrix (so ``solve``/``eigh``/``diagonal`` are available).
     has_matrix = False
     #: A bound on ``||G_form - G||_2`` (seconds) beyond rounding: nonzero where the products
@@ -74,25 +83,45 @@ class NormalEquations:
         raise NotImplementedError
 
     def matvec(self, v: torch.Tensor) -> torch.Tensor:
-        """``(G + lam I) v`` for v (G, B, N)."""
+        """``(G + lam I) v`` for v (G, B, N) (``+ Lam v`` with a prior precision)."""
         Gv = self.gram(v)
+        if self.prior is not None:
+            Gv = Gv + self.prior.apply(v)
         return Gv + self.lam * v if self.lam else Gv
 
     def rhs(self, y3: torch.Tensor, prior3: torch.Tensor | None = None) -> torch.Tensor:
-        """``b = sum_m w_m exp(-L t_m) C^T y_m + lam prior`` for y (G, B, M+1, k): (G, B, N)."""
+        """``b = sum_m w_m exp(-L t_m) C^T y_m + lam prior`` for y (G, B, M+1, k): (G, B, N)
+        (``+ Lam prior`` with a prior precision)."""
         b = self.obs.data_rhs(y3)
         if self.lam and prior3 is not None:
             b = b + self.lam * prior3
+        if self.prior is not None and prior3 is not None:
+            b = b + self.prior.apply(prior3)
         return b
+
+    @property
+    def _chol_key(self):
+        """The cache key of the factorisation of ``G + lam I (+ Lam)``."""
+        return ("chol", self.lam) if self.prior is None else ("chol", self.lam, self.prior)
 
     def factor_cached(self) -> bool:
         """Whether a factorisation at this lam is kept, so that another solve is O(N^2)."""
-        return ("chol", self.lam) in self._cache
+        return self._chol_key in self._cache
 
     def shift(self, lam: float) -> NormalEquations:
         """The same G at another ``lam``; cached factorisations are shared, not recomputed."""
         new = copy.copy(self)
         new.lam = check_lam(lam)
+        return new
+
+    def with_prior(self, prior) -> NormalEquations:
+        """The same G and lam with the prior precision ``prior`` (a
+        :class:`~torchfield.normal.prior.PriorPrecision` of N robots, or None) added to
+        ``lam I``; cached factors of G are shared."""
+        if prior is not None and prior.n != self.n:
+            raise ValueError(f"the prior precision is of {prior.n} robots, the observer has {self.n}")
+        new = copy.copy(self)
+        new.prior = prior
         return new
 
     # ------------------------------------------------------------- spectrum
@@ -110,9 +139,11 @@ class NormalEquations:
     def lower_bound(self) -> torch.Tensor:
         """A rigorous lower bound on ``lambda_min(G + lam I)`` per topology (G,).
 
-        ``lam`` (G is positive semidefinite), raised by G's smallest eigenvalue less its
-        rounding error when the spectrum is known."""
-        lo = torch.full((self.G,), self.lam, dtype=torch.float64, device=self.device)
+        ``lam`` (G is positive semidefinite), plus ``lambda_min(Lam)``'s bound with a prior
+        precision (Weyl), raised by G's smallest eigenvalue less its rounding error when the
+        spectrum is known."""
+        reg = self.lam + (self.prior.min if self.prior is not None else 0.0)
+        lo = torch.full((self.G,), reg, dtype=torch.float64, device=self.device)
         # With lost samples G may be formed as G_full less the lost terms, whose rounding is
         # relative to ||G_full|| <= sum_m w_m: keep that bound (SPEC §9).
         if "eigh" in self._cache and self.obs.sampling.mask is None:
@@ -157,6 +188,8 @@ class NormalEquations:
 
     def logdet(self) -> torch.Tensor:
         """``log det(G + lam I)`` per topology (G,)."""
+        if self.prior is not None:
+            self._no("log-determinant with a prior precision")
         g = self.eigvalsh().double()
         return torch.log(g.clamp_min(0.0) + self.lam).sum(-1)
 
@@ -165,4 +198,5 @@ class NormalEquations:
         return self.diagonal().sum(-1)
 
     def __repr__(self):
-        return f"{type(self).__name__}(form={self.form}, G={self.G}, N={self.n}, lam={self.lam:g})"
+        prior = "" if self.prior is None else f", prior={self.prior}"
+        return f"{type(self).__name__}(form={self.form}, G={self.G}, N={self.n}, lam={self.lam:g}{prior})"

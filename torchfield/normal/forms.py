@@ -214,10 +214,43 @@ class BlockForm(NormalEquations):
         return self.from_blocks(self._blockwise(v, lambda lo, hi, s: self._apply(s, self.blocks(lo, hi))))
 
     # ------------------------------------------------------- factorisations
+    def _prior_blocks(self) -> torch.Tensor:
+        """The prior precision in this form's coordinates, ``E Lam E^T`` (G, 1, N, N) for
+        ``s = E x`` (``encode``); the last one is kept."""
+        if self.nb != 1 or self.perm is not None:
+            raise ValueError(f"the {self.form!r} form holds G as {self.nb} blocks, which a prior "
+                             "covariance couples: use form='modal' (spectral propagators) or "
+                             "'dense', or method='cg'")
+        key = ("prior", self.prior)
+        if key not in self._cache:
+            for old in [k for k in self._cache if isinstance(k, tuple) and k[0] == "prior"]:
+                del self._cache[old]
+            n = self.n
+            Lam = self.prior.matrix(self.dtype, self.device).expand(self.G, n, n)
+            S = self.encode(self.encode(Lam).transpose(-1, -2))  # E (Lam E^T)
+            self._cache[key] = (0.5 * (S + S.transpose(-1, -2)))[:, None]
+        return self._cache[key]
+
+    def regularised(self) -> BlockForm:
+        """``G + lam I (+ Lam)`` held as the Gramian of a form of its own (lam = 0, no prior), in
+        this form's coordinates, cached: its ``eigh``, ``project``/``unproject``, ``solve`` and
+        ``inverse_diagonal`` are those of the regularised matrix (the posterior with a prior
+        covariance, SPEC §8). Its ``rhs`` and bounds are not meant (they are the observer's G's)."""
+        key = ("regularised", self.lam, self.prior)
+        if key not in self._cache:
+            for old in [k for k in self._cache if isinstance(k, tuple) and k[0] == "regularised"]:
+                del self._cache[old]
+            eye = torch.eye(self.bs, dtype=self.dtype, device=self.device)
+            reg = self.lam * eye + (self._prior_blocks() if self.prior is not None else 0.0)
+            self._cache[key] = BlockForm(self.obs, 0.0, self.form,
+                                         lambda lo, hi: self.blocks(lo, hi) + reg, self.nb,
+                                         self.bs, self.encode, self.decode, self.perm)
+        return self._cache[key]
+
     def _cholesky(self, lo, hi):
-        """Cholesky factors of blocks lo..hi-1 of G + lam I; kept (for the last few lam) where
-        they fit, formed chunk by chunk and dropped otherwise (N = 10^6 on whole rows)."""
-        key = ("chol", self.lam)
+        """Cholesky factors of blocks lo..hi-1 of G + lam I (+ Lam); kept (for the last few
+        lam) where they fit, formed chunk by chunk and dropped otherwise (N = 10^6 on whole rows)."""
+        key = self._chol_key
         if key in self._cache:
             return self._cache[key][:, lo:hi]
         if not self._keep_factors:
@@ -231,8 +264,15 @@ class BlockForm(NormalEquations):
         with torch.inference_mode(False), torch.no_grad():
             A = self.blocks(lo, hi)
             eye = torch.eye(self.bs, dtype=A.dtype, device=A.device)
-            chol, info = torch.linalg.cholesky_ex(A + self.lam * eye)
+            A = A + self.lam * eye
+            if self.prior is not None:
+                A = A + self._prior_blocks()
+            chol, info = torch.linalg.cholesky_ex(A)
         if (info != 0).any():
+            if self.prior is not None:
+                raise DivergenceError(
+                    f"G + Lam is not positive definite to working precision ({self.dtype}): use "
+                    "float64, or a better-conditioned prior covariance")
             advice = "raise lam" + (", or use float64" if self.dtype != torch.float64 else "")
             raise DivergenceError(
                 f"G + lam I is not positive definite to working precision (lam={self.lam:g}, "
@@ -289,11 +329,13 @@ class BlockForm(NormalEquations):
         return self._weighted_eigvec_diag(self.eigh()[0])
 
     def inverse_diagonal(self):
+        if self.prior is not None:
+            return self.regularised().inverse_diagonal()
         g = self.eigh()[0]
         return self._weighted_eigvec_diag(1.0 / (g.clamp_min(0.0) + self.lam))
 
     def logdet(self):
-        if self.lam > 0 and ("chol", self.lam) in self._cache or "eigh" not in self._cache:
+        if self.prior is not None or self.lam > 0 and self.factor_cached() or "eigh" not in self._cache:
             total = torch.zeros(self.G, dtype=torch.float64, device=self.device)
             for lo, hi in self._chunks():
                 L = self._cholesky(lo, hi)
