@@ -38,6 +38,16 @@ if ref:
     row["reference_s"] = time.perf_counter() - t4
     row["dist_to_reference"] = float((res.x0 - xs).norm() / xs.norm())
 row["peak_rss_gib"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20
+if {floor}:
+    # the floor: Cholesky factorisations of l blocks of l x l (SPD), in chunks of 64 blocks,
+    # as the rows form factors them (its blocks come from a closed form)
+    g = torch.Generator().manual_seed(0)
+    B = torch.randn(min(64, l), l, l, generator=g, dtype=torch.float64)
+    B = B @ B.mT + l * torch.eye(l, dtype=torch.float64)
+    t5 = time.perf_counter()
+    for lo in range(0, l, 64):
+        torch.linalg.cholesky(B[: min(64, l - lo)])
+    row["floor_s"] = time.perf_counter() - t5
 print(json.dumps(row))
 """
 
@@ -47,14 +57,17 @@ def main(argv=None):
     ap.add_argument("--sizes", default="100,320,1000", help="grid sides l (N = l^2; 10 % must be whole rows: l a multiple of 10)")
     ap.add_argument("--reference", default="100", help="sides at which to solve the dense reference too")
     ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--floor", action="store_true",
+                    help="also time the l Cholesky factorisations of l x l blocks (the rows form's floor)")
     ap.add_argument("--out", default=None, help="JSON file for the rows")
     a = ap.parse_args(argv)
     refs = {int(s) for s in a.reference.split(",") if s}
     rows = []
-    print("| N | k | route | observe | reconstruct | residual | error bound | dist. to dense x* | peak RSS |")
-    print("|---:|---:|---|---:|---:|---:|---:|---:|---:|")
+    print("| N | k | route | observe | reconstruct | residual | error bound | dist. to dense x* | peak RSS"
+          + (" | Cholesky floor | ratio |" if a.floor else " |"))
+    print("|---:|---:|---|---:|---:|---:|---:|---:|---:|" + ("---:|---:|" if a.floor else ""))
     for l in (int(s) for s in a.sizes.split(",")):
-        code = ROW.format(threads=a.threads, l=l, ref=l in refs)
+        code = ROW.format(threads=a.threads, l=l, ref=l in refs, floor=a.floor)
         out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
         if out.returncode:
             last = (out.stderr.strip().splitlines() or [f"exit status {out.returncode}"])[-1]
@@ -64,7 +77,8 @@ def main(argv=None):
         rows.append(r)
         dist = f"{r['dist_to_reference']:.1e}" if "dist_to_reference" in r else "—"
         print(f"| {r['N']} | {r['k']} | {r['route']} | {r['observe_s']:.1f} s | {r['reconstruct_s']:.1f} s | "
-              f"{r['residual']:.1e} | {r['error_bound']:.1e} | {dist} | {r['peak_rss_gib']:.2f} GiB |",
+              f"{r['residual']:.1e} | {r['error_bound']:.1e} | {dist} | {r['peak_rss_gib']:.2f} GiB |"
+              + (f" {r['floor_s']:.1f} s | {r['reconstruct_s'] / r['floor_s']:.2f} |" if a.floor else ""),
               flush=True)
         if a.out:
             with open(a.out, "w") as f:

@@ -24,6 +24,10 @@ gets ``max_iter`` bounded to what its allowance buys instead; such rows are mark
     python scripts/gpu_check.py --sizes 100,1024 --batches 1,64 --out results/
     python scripts/gpu_check.py --device cpu --quick --no-budget   # every row, whatever the clock says
 
+3. The routes beyond the core table (lost samples, a switching schedule, a prior covariance,
+   the kernel-SVD lam route, the rows form streamed block by block as at N = 10^6, placement
+   on a schedule), each on every device against the same call on the CPU in float64.
+
 Writes ``DIR/gpu_check.json`` and ``DIR/gpu_check.md`` (``--out DIR``, default ``gpu_check/``).
 Exit status 1 when a CUDA test failed or a row raised.
 """
@@ -393,6 +397,82 @@ def run_device(device, args, refs: References, budget: float, log) -> tuple[list
 
 
 # ------------------------------------------------------------------------------ output
+def run_routes(device: torch.device, quick: bool, log) -> list:
+    """The routes beyond the core table, each timed on ``device`` and checked against the same
+    call on the CPU in float64: lost samples (30 % i.i.d.), a switching schedule, a prior
+    covariance, the kernel-SVD lam route, the streamed rows form and placement on a schedule.
+    A row records the seconds, the route, the certificate and the largest difference to the CPU."""
+    l = 10 if quick else 40
+    net = tf.grid(l)
+    k = max(4, net.n // 10)
+    g = torch.Generator().manual_seed(0)
+    acc = net.random(k, seed=0)
+    x = tf.gaussian_field(net.positions)
+    other = tf.from_edges(net.edges.flip(0)[: net.num_edges // 2], net.n, name="half",
+                          positions=net.positions, allow_empty=True)
+    sched = tf.switching([net, other, net], [0.0, 15.0, 30.0])
+    mask = torch.rand(M + 1, k, generator=g) > 0.3
+    C = tf.placement.prior_covariance(net, 0.2, 0.3)
+    noisy = tf.Observer(net, acc).observe(x, noise=0.01, generator=g)  # one draw for both devices
+
+    def recon(obs, **kw):
+        return tf.reconstruct(obs, obs.observe(x.to(obs.device)), **kw)
+
+    cases = {
+        "lost samples (30 %)": lambda d: recon(tf.Observer(net, acc, device=d, mask=mask.to(d))),
+        "switching schedule": lambda d: recon(tf.Observer(sched, acc, device=d)),
+        "prior covariance": lambda d: recon(tf.Observer(net, acc, device=d), prior_cov=C.to(d),
+                                            sigma=0.01),
+        "rows form, streamed": lambda d: recon(tf.Observer(net, net.ratio(0.1), device=d)),
+        "lam by GCV, kernel-SVD": lambda d: tf.choose_lam(
+            tf.Observer(net, acc, device=d), noisy.to(d), "gcv", route="kernel-svd"),
+        "placement on a schedule": lambda d: tf.place_sensors(sched, 4, T=5.0, bound=False),
+    }
+    rows = []
+    for what, run in cases.items():
+        row = {"device": device.type, "what": what, "n": net.n}
+        try:
+            if what == "rows form, streamed":  # as at N = 10^6: nothing kept between calls
+                from torchfield.normal import forms
+                keep, forms.CACHE_ELEMENTS = forms.CACHE_ELEMENTS, 1
+            t0 = time.perf_counter()
+            out = run(device)
+            sync(device)
+            row["seconds"] = time.perf_counter() - t0
+            ref = run(torch.device("cpu"))
+            if what == "rows form, streamed":
+                forms.CACHE_ELEMENTS = keep
+            if hasattr(out, "accessible"):  # a Placement
+                row.update(route=out.info.get("model", ""), diff_to_cpu=float(out.value - ref.value))
+            elif hasattr(out, "x0"):
+                row.update(route=out.route, max_error_bound=float(out.error_bound.max()),
+                           converged=bool(out.converged.all()),
+                           diff_to_cpu=float((out.x0.cpu().double() - ref.x0.double()).abs().max()))
+            else:  # a LamChoice
+                row.update(route=out.info.get("route", ""),
+                           diff_to_cpu=float(abs(float(out.lam) - float(ref.lam)) / float(ref.lam)))
+        except Exception as e:  # noqa: BLE001 - a row that raises is reported, not fatal
+            row["error"] = f"{type(e).__name__}: {e}"
+        log(f"  {device.type} routes: {what}: {row.get('seconds', 0):.2f} s {row.get('route', '')} "
+            f"{row.get('error', '')}")
+        rows.append(row)
+    return rows
+
+
+def routes_markdown(rows) -> str:
+    out = ["\nRoutes beyond the core table (each against the same call on the CPU, float64):\n",
+           "| device | N | what | route | time | max error_bound | converged | difference to CPU |",
+           "|---|---:|---|---|---:|---:|---|---:|"]
+    for r in rows:
+        if "error" in r:
+            out.append(f"| {r['device']} | {r['n']} | {r['what']} | error: {r['error']} | | | | |")
+            continue
+        out.append(f"| {r['device']} | {r['n']} | {r['what']} | {r.get('route', '')} | "
+                   f"{fmt_s(r['seconds'])} | {fmt_e(r.get('max_error_bound'))} | "
+                   f"{r.get('converged', '')} | {fmt_e(r.get('diff_to_cpu'))} |")
+    return "\n".join(out) + "\n"
+
+
 def markdown(report) -> str:
     rows = [r for r in report["rows"] if "error" not in r]
     devs = report["devices"]
@@ -472,6 +552,9 @@ def parse_args(argv=None):
                    help="no time budget: every row runs in full (deterministic rows, e.g. for tests)")
     p.add_argument("--no-tests", action="store_true", help="skip the pytest -m gpu step")
     p.add_argument("--no-reference", action="store_true", help="skip the CPU float64 minimisers")
+    p.add_argument("--no-routes", action="store_true",
+                   help="skip the routes beyond the core table (lost samples, schedules, a prior "
+                        "covariance, the kernel-SVD lam route, the streamed rows form, placement)")
     p.add_argument("--threads", type=int, default=None,
                    help="CPU intra-op threads (default: all cores with CUDA, 1 in --device cpu)")
     a = p.parse_args(argv)
@@ -530,6 +613,12 @@ def main(argv=None) -> int:
     rows, skipped = [], []
     left = args.budget - (time.perf_counter() - start)
     shares = {"cuda": 0.65, "cpu": 0.35} if len(args.devices) > 1 else {args.devices[0]: 1.0}
+    routes = []
+    if not args.no_routes:
+        for d in args.devices:
+            log(f"routes beyond the core table on {d} ...")
+            routes += run_routes(torch.device(d), args.quick, log)
+    left = args.budget - (time.perf_counter() - start)
     for d in args.devices:
         budget = max(5.0, left * shares[d]) if d == args.devices[0] else \
             max(5.0, args.budget - (time.perf_counter() - start))
@@ -545,19 +634,19 @@ def main(argv=None) -> int:
                                fields="Gaussian bumps, width 0.15",
                                accessible="rows: first round(l/10) whole rows; scattered: "
                                           "net.random(k, seed=0)"),
-                  tests=tests, rows=rows, skipped=skipped,
+                  tests=tests, rows=rows, skipped=skipped, routes=routes,
                   reference_seconds={f"{k[0]}/{k[1]}": v for k, v in refs.seconds.items()},
                   seconds=time.perf_counter() - start)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     (out / "gpu_check.json").write_text(json.dumps(report, indent=1))
-    table = markdown(report)
+    table = markdown(report) + (routes_markdown(routes) if routes else "")
     (out / "gpu_check.md").write_text(table)
     print()
     print(table)
     print(f"wrote {out / 'gpu_check.json'} and {out / 'gpu_check.md'} in {report['seconds']:.0f} s")
     bad_tests = tests is not None and (tests["failures"] or tests["errors"] or tests["rc"] not in (0, 5))
-    return 1 if bad_tests or any("error" in r for r in rows) else 0
+    return 1 if bad_tests or any("error" in r for r in rows + routes) else 0
 
 
 if __name__ == "__main__":

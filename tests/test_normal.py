@@ -145,7 +145,36 @@ def test_rows_form_works_chunk_by_chunk(monkeypatch):
     ne = obs2.normal_equations(1e-3, "rows")
     assert not ne._keep and not ne._keep_factors
     assert torch.allclose(ne.matvec(v), ref_mv, atol=1e-13)
-    assert torch.allclose(ne.solve(v), ref_x, atol=1e-10)
+    x = ne.solve(v)
+    assert torch.allclose(x, ref_x, atol=1e-10)
+    # the streamed solve keeps G x of its solution, formed from the same blocks
+    assert ne._cache["gram_memo"][0] is x
+    assert torch.allclose(ne.shift(0.0).gram(x), whole.gram(x), atol=1e-13)
+    x.mul_(2.0)  # changed in place: the memo no longer applies
+    assert torch.allclose(ne.gram(x), whole.gram(x), atol=1e-13)
+
+
+def test_split_kernel_matches_the_direct_sums():
+    """The rows form's kernel without a transcendental per entry: against the closed form and
+    against 40-digit sums of the series, slow modes (s h ~ 1e-7) and s = 0 included."""
+    import mpmath as mp
+
+    from torchfield.networks import path_eigenvalues
+    from torchfield.normal.kernel import sampled_kernel, split_kernel
+
+    mu, nu = path_eigenvalues(7), path_eigenvalues(2000)[:9]  # nu_1 ~ 2.5e-6
+    M, h = 500, 0.1
+    rates = mu[:, None] + nu[None, :]
+    P = torch.rand(9, 9, dtype=F64, generator=torch.Generator().manual_seed(0)) + 0.1
+    K = split_kernel(2 * mu, nu, M, h, P)
+    direct = sampled_kernel(rates, rates, M, h) * P
+    assert float(((K - direct).abs() / direct).max()) < 4e-15
+    mp.mp.dps = 40
+    for a, i, j in [(0, 0, 0), (0, 0, 1), (0, 1, 1), (1, 0, 0), (6, 8, 3)]:
+        s = 2 * mp.mpf(float(mu[a])) + mp.mpf(float(nu[i])) + mp.mpf(float(nu[j]))
+        q = mp.e ** (-s * mp.mpf(h))
+        ref = mp.mpf(h) * (sum(q**m for m in range(M + 1)) - (1 + q**M) / 2) * mp.mpf(float(P[i, j]))
+        assert abs(float(K[a, i, j]) - ref) <= 4e-16 * ref
 
 
 def test_factorisations_are_kept_per_form_and_only_for_the_last_few_lam():

@@ -41,8 +41,18 @@ def test_gpu_check_quick_cpu(tmp_path, capfd):
         assert r["repeats"] == 1  # the one timed call after the first, never cut by a clock
         assert r["k"] == r["side"] * max(1, round(r["side"] / 10))  # k ~ 0.1 N, whole rows
     # one table line per row, with its time
-    table = (tmp_path / "gpu_check.md").read_text()
+    table, extra = (tmp_path / "gpu_check.md").read_text().split("Routes beyond the core table")
     lines = [ln for ln in table.splitlines() if ln.startswith("| ") and not ln.startswith("| N ")]
+    # the routes beyond the core table: each ran, agrees with the CPU float64 call, is certified
+    routes_run = {r["what"]: r for r in report["routes"]}
+    assert set(routes_run) == {"lost samples (30 %)", "switching schedule", "prior covariance",
+                               "rows form, streamed", "lam by GCV, kernel-SVD",
+                               "placement on a schedule"}
+    for what, r in routes_run.items():
+        assert "error" not in r and r["diff_to_cpu"] <= 1e-12, (what, r)
+        assert r.get("converged", True) is True and what in extra
+    assert routes_run["rows form, streamed"]["route"] == "direct/rows"
+    assert routes_run["lam by GCV, kernel-SVD"]["route"] == "kernel-svd"
     assert len(lines) == len(rows) and all(" ms |" in ln or " s |" in ln for ln in lines)
     recs = [r for r in rows if r["what"].startswith("reconstruct/")]
     routes = {r["route"] for r in recs}

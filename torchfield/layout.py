@@ -208,6 +208,8 @@ def received(obs, y):
     received samples (:meth:`~torchfield.observer.Observer.masked`, combined with its own mask)
     and ``y`` with 0 where a sample was lost. Unchanged when ``y`` holds no NaN."""
     y = _as_real(y, "y", obs.dtype, obs.device)
+    if y.numel() and bool(torch.isfinite(y.sum())):  # a NaN would make the sum NaN: one pass
+        return obs, y
     nan = torch.isnan(y)
     if not bool(nan.any()):
         return obs, y

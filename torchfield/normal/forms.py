@@ -25,7 +25,7 @@ import torch
 from ..dct import dct, idct
 from ..networks import path_eigenvalues
 from .base import DivergenceError, NormalEquations
-from .kernel import sampled_kernel, time_factor
+from .kernel import sampled_kernel, split_kernel, time_factor
 
 __all__ = ["BlockForm", "KernelForm", "RowsForm", "SweepForm"]
 
@@ -211,6 +211,9 @@ class BlockForm(NormalEquations):
 
     # ------------------------------------------------------------ products
     def gram(self, v):
+        memo = self._cache.get("gram_memo")  # G x of the last streamed solve (see solve)
+        if memo is not None and memo[0] is v and memo[1] == v._version:
+            return memo[2]
         return self.from_blocks(self._blockwise(v, lambda lo, hi, s: self._apply(s, self.blocks(lo, hi))))
 
     # ------------------------------------------------------- factorisations
@@ -260,11 +263,16 @@ class BlockForm(NormalEquations):
         self._cache[key] = torch.cat([self._cholesky_chunk(a, b) for a, b in self._chunks()], 1)
         return self._cache[key][:, lo:hi]
 
-    def _cholesky_chunk(self, lo, hi):
+    def _cholesky_chunk(self, lo, hi, A=None):
+        """Cholesky factors of blocks lo..hi-1 of G + lam I (+ Lam); ``A``: those blocks of G
+        freshly built (lam is then added in place)."""
         with torch.inference_mode(False), torch.no_grad():
-            A = self.blocks(lo, hi)
-            eye = torch.eye(self.bs, dtype=A.dtype, device=A.device)
-            A = A + self.lam * eye
+            if A is None:
+                A = self.blocks(lo, hi)
+                eye = torch.eye(self.bs, dtype=A.dtype, device=A.device)
+                A = A + self.lam * eye
+            else:
+                A.diagonal(dim1=-2, dim2=-1).add_(self.lam)
             if self.prior is not None:
                 A = A + self._prior_blocks()
             chol, info = torch.linalg.cholesky_ex(A)
@@ -280,6 +288,9 @@ class BlockForm(NormalEquations):
         return chol
 
     def solve(self, b):
+        if not self._keep_factors and not self._keep and self.prior is None:
+            return self._solve_streamed(b)
+
         def op(lo, hi, s):
             L = self._cholesky(lo, hi)
             rhs = s.transpose(1, 2).transpose(-1, -2)  # (G, c, bs, B)
@@ -289,6 +300,28 @@ class BlockForm(NormalEquations):
             return x.transpose(-1, -2).transpose(1, 2)
 
         return self.from_blocks(self._blockwise(b, op))
+
+    def _solve_streamed(self, b):
+        """``(G + lam I)^-1 b`` where neither the blocks nor their factors fit (N = 10^6 on whole
+        rows): each chunk's blocks are built once, factored, used and dropped. While they are
+        in memory they also give ``G x`` of the solution (``A x - lam x``, the same blocks the
+        certificate would build again), kept for the next :meth:`gram` of that very tensor."""
+        sb = self.to_blocks(b)
+        xb, gb = torch.empty_like(sb), torch.empty_like(sb)
+        for lo, hi in self._chunks():
+            with torch.inference_mode(False), torch.no_grad():
+                A = self._build(lo, hi)
+            L = self._cholesky_chunk(lo, hi, A)  # A is now G + lam I
+            rhs = sb[:, :, lo:hi].transpose(1, 2).transpose(-1, -2)  # (G, c, bs, B)
+            z = torch.linalg.solve_triangular(L, rhs, upper=False)
+            x = torch.linalg.solve_triangular(L.mT, z, upper=True)
+            xb[:, :, lo:hi] = x.transpose(-1, -2).transpose(1, 2)
+            gx = torch.matmul(A, x).sub_(x, alpha=self.lam) if self.lam else torch.matmul(A, x)
+            gb[:, :, lo:hi] = gx.transpose(-1, -2).transpose(1, 2)
+            del A, L
+        x = self.from_blocks(xb)
+        self._cache["gram_memo"] = (x, x._version, self.from_blocks(gb))
+        return x
 
     def eigh(self):
         if "eigh" not in self._cache:
@@ -370,9 +403,10 @@ class RowsForm(BlockForm):
         perm = (torch.arange(l2, device=dev)[None, :] * l1 + a[:, None]).reshape(-1)
 
         def build(lo, hi):
-            rates = self.mu[lo:hi, None] + self.nu[None, :]  # (c, l2)
-            K = sampled_kernel(rates, rates, M, h)  # (c, l2, l2)
-            return self.Prow[:, None] * K[None]
+            # (K_a)_bb' for rates mu_a + nu_b: split into 2 mu_a and nu_b + nu_b' (no exp per entry)
+            if self.G == 1:
+                return split_kernel(2.0 * self.mu[lo:hi], self.nu, M, h, self.Prow[0])[None]
+            return self.Prow[:, None] * split_kernel(2.0 * self.mu[lo:hi], self.nu, M, h)[None]
 
         def encode(x):  # mode (b, a) at b * l1 + a, as the lattice propagator orders it
             y = x.reshape(*x.shape[:-1], l2, l1)

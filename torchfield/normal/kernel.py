@@ -16,7 +16,7 @@ import torch
 
 from ..sampling import trapezoid_weights
 
-__all__ = ["sampled_kernel", "time_factor"]
+__all__ = ["sampled_kernel", "split_kernel", "time_factor"]
 
 
 def sampled_kernel(a: torch.Tensor, b: torch.Tensor, M: int, h: float,
@@ -41,6 +41,49 @@ def sampled_kernel(a: torch.Tensor, b: torch.Tensor, M: int, h: float,
     geo = torch.where(pos, torch.expm1(-(M + 1) * s) / torch.expm1(-s).where(pos, -1.0),
                       torch.full_like(s, M + 1.0))
     return h * (geo - ends[0] - ends[1] * torch.exp(-M * s))
+
+
+def split_kernel(c: torch.Tensor, r: torch.Tensor, M: int, h: float,
+                 scale: torch.Tensor | None = None) -> torch.Tensor:
+    """``K[a, i, j] = sum_{m=0..M} w_m exp(-(c_a + r_i + r_j) m h)`` (trapezoid ``w_m``); seconds.
+
+    :func:`sampled_kernel` of rates that split into a per-block and a per-entry part (a grid
+    read on whole rows: ``c_a = 2 mu_a``, ``r_i = nu_i``, SPEC §4), without a transcendental per
+    entry: with ``x' = expm1(x)``, ``expm1(x + y) = x' + y' + x' y'``, and for ``x, y <= 0`` the
+    three terms cancel by at most a factor 2 (``|x' y'| <= min(|x'|, |y'|)``), so the series
+    ``expm1(-(M+1) s) / expm1(-s)`` keeps the relative precision of the direct formula while
+    each entry costs a few multiply-adds on the (A,) and (n, n) tables, two blocks at a time
+    (their temporaries stay in cache: 2.7x faster than whole chunks at n = 1000).
+
+    Parameters
+    ----------
+    c : (A,) rates >= 0 (1/s); r : (n,) rates >= 0 (1/s).
+    M : number of sample steps; h : sample interval (s).
+    scale : optional (n, n) factor multiplied in, ``K[a] o scale`` (the rows form's
+        ``U[R]^T U[R]``), at no extra pass.
+
+    Returns
+    -------
+    (A, n, n) tensor in the dtype of ``c``; ``M h`` (times ``scale``) where ``c_a + r_i + r_j = 0``.
+    """
+    cc = (c * h).clamp_min(0.0)[:, None, None]
+    rr = ((r[:, None] + r[None, :]) * h).clamp_min(0.0)
+    X1, XM, AM = torch.expm1(-cc), torch.expm1(-(M + 1) * cc), torch.exp(-M * cc)
+    Y1, YM = torch.expm1(-rr), torch.expm1(-(M + 1) * rr)
+    P = torch.ones_like(rr) if scale is None else scale.to(rr.dtype)
+    Ph, Q = P * h, P * (0.5 * h)
+    QZ = Q * torch.exp(-M * rr)  # half the last term, exp(-M s) = exp(-M c_a h) exp(-M r_ij h)
+    za = (cc.reshape(-1) == 0).nonzero()[:, 0].tolist()
+    zero = (rr == 0).nonzero(as_tuple=True)  # s = 0 where also c_a = 0: M + 1 terms of 1
+    out = torch.empty(c.shape[0], *rr.shape, dtype=rr.dtype, device=rr.device)
+    for a0 in range(0, c.shape[0], 2):
+        a1 = min(c.shape[0], a0 + 2)
+        den = torch.addcmul(X1[a0:a1], Y1, 1.0 + X1[a0:a1])  # expm1(-s)
+        num = torch.addcmul(XM[a0:a1], YM, 1.0 + XM[a0:a1], out=out[a0:a1])  # expm1(-(M+1) s)
+        for a in (a for a in za if a0 <= a < a1):
+            den[a - a0][zero], num[a - a0][zero] = 1.0, M + 1.0
+        num.div_(den).mul_(Ph).sub_(Q).addcmul_(QZ, AM[a0:a1], value=-1.0)
+    return out
 
 
 #: Rates sampled (at most) to find the time basis of :func:`time_factor`.
