@@ -3,6 +3,14 @@ import runpy
 import subprocess
 import sys
 
+# The suite runs tiny dense problems on 2 shared cores. numpy's and scipy's OpenBLAS start one
+# thread per core unless told otherwise, and on a loaded machine their spinning threads made the
+# dense scipy references 30-100x slower (a test of 2.4 s took 229 s; tests/test_solvers.py ~10
+# minutes instead of 1). OpenBLAS reads these once, when numpy/scipy are first imported, which is
+# here (below): one BLAS thread, unless the caller chose a count. Child processes inherit it.
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
+
 import numpy as np
 import pytest
 import scipy.linalg
@@ -116,8 +124,11 @@ def run_in_process(capfd, target, argv, cwd=None, env=None):
                              ResourceWarning):
                 warnings.simplefilter("ignore", category)
             warnings.filterwarnings("default", category=DeprecationWarning, module="__main__")
-            if os.environ.get("PYTHONWARNINGS"):
-                warnings._processoptions(os.environ["PYTHONWARNINGS"].split(","))
+            options = [o for o in os.environ.get("PYTHONWARNINGS", "").split(",") if o]
+            if hasattr(warnings, "_processoptions"):  # what the interpreter does with them
+                warnings._processoptions(options)
+            elif "ignore" in options:
+                warnings.simplefilter("ignore")
             sys.argv = list(argv)
             if cwd is not None:
                 os.chdir(cwd)

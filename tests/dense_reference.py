@@ -1,6 +1,7 @@
 """Dense float64 references for lost samples and switching networks (SPEC §9): scipy's expm
 per interval, the Gramian and right-hand side summed sample by sample, numpy solves. Shared by
-tests/test_sampling.py and tests/test_schedule.py."""
+tests/test_sampling.py and tests/test_schedule.py; the cached flows of one fixed network
+(stepped_flows, sampled_gramian, sampled_rhs) by tests/test_solvers.py and tests/test_posterior.py."""
 
 from __future__ import annotations
 
@@ -46,3 +47,51 @@ def minimiser(R, W, y, lam, prior=None):
     b = np.einsum("mak,ma,ma->k", R, W, y)
     p = np.zeros(G.shape[0]) if prior is None else np.asarray(prior, dtype=float)
     return np.linalg.solve(G + lam * np.eye(len(G)), b + lam * p)
+
+
+# ------------------------------------------------ the fixed network's flows, stepped and cached
+_STEPPED: dict = {}
+
+
+def stepped_flows(L, T, rate, every=25):
+    """``Phi(t_m) = expm(-L t_m)`` for ``t_m = m / rate``, m = 0..M, as an (M+1, N, N) read-only
+    array, by scipy: ``expm(-L t)`` itself at every ``every``-th sample and ``Phi(t_{m+1}) =
+    expm(-L h) Phi(t_m)`` in between (an expm per sample to ~3e-15 absolute on the paper's
+    N = 100, M = 500, at a tenth of the cost). Independent of torchfield. Cached per (L, T, rate):
+    several tests share one reference; the four most recent are kept."""
+    L = np.ascontiguousarray(L, dtype=float)
+    M = round(T * rate)
+    key = (L.shape, L.tobytes(), M, float(rate), every)
+    if key not in _STEPPED:
+        h = 1.0 / rate
+        step = sl.expm(-L * h)
+        out = np.empty((M + 1, *L.shape))
+        for m in range(M + 1):
+            out[m] = sl.expm(-L * (m * h)) if m % every == 0 else step @ out[m - 1]
+        out.setflags(write=False)
+        while len(_STEPPED) >= 4:
+            _STEPPED.pop(next(iter(_STEPPED)))
+        _STEPPED[key] = out
+    return _STEPPED[key]
+
+
+def trapezoid_weights(M, rate):
+    w = np.full(M + 1, 1.0 / rate)
+    w[0] = w[-1] = 0.5 / rate
+    return w
+
+
+def sampled_gramian(L, acc, T, rate, power=1):
+    """``sum_m w_m^power Phi_m^T C^T C Phi_m`` (trapezoid weights w) from :func:`stepped_flows`."""
+    R = stepped_flows(L, T, rate)[:, np.asarray(acc), :]
+    w = trapezoid_weights(R.shape[0] - 1, rate) ** power
+    n = R.shape[-1]
+    return R.reshape(-1, n).T @ (w[:, None, None] * R).reshape(-1, n)
+
+
+def sampled_rhs(L, acc, T, rate, y):
+    """``b = sum_m w_m Phi_m^T C^T y_m`` for a series y (M+1, k) from :func:`stepped_flows`."""
+    R = stepped_flows(L, T, rate)[:, np.asarray(acc), :]
+    w = trapezoid_weights(R.shape[0] - 1, rate)
+    wy = w[:, None] * np.asarray(y, dtype=float)
+    return R.reshape(-1, R.shape[-1]).T @ wy.reshape(-1)

@@ -13,7 +13,6 @@ tests/test_memory.py.
 
 from __future__ import annotations
 
-import contextlib
 import json
 import math
 import os
@@ -670,11 +669,9 @@ def test_cli_sweep_with_an_unknown_key_refuses_before_any_job(tmp_path, capfd):
 
 # --------------------------------------------------------------- launchers
 def _stop_joblib_workers():
-    with contextlib.suppress(Exception):
-        from joblib.externals.loky import reusable_executor
+    from joblib.externals.loky import get_reusable_executor
 
-        if reusable_executor._executor is not None:
-            reusable_executor._executor.shutdown(wait=True, kill_workers=True)
+    get_reusable_executor().shutdown(wait=True, kill_workers=True)  # (the running one, if any)
 
 
 @pytest.fixture

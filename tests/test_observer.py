@@ -108,7 +108,7 @@ def test_optimiser_form_keeps_J_accurate_at_the_minimum():
     Ja, _ = value_and_grad(0.99 * x3)  # evaluation 4: a new anchor near the minimum (~1e-4 J0)
     J, g = value_and_grad(x3)  # expanded about it: J = 0 and g = 0 at the truth
     # Rounding relative to the anchor's J, not to J0: the expanded quadratic about 0
-    # (Observer._gramian_form) gives ~2e-13 here, cancellation against J0 ~ 1e3.
+    # (torchfield.objective.gramian_gradient) gives ~2e-13 here, cancellation against J0 ~ 1e3.
     assert abs(float(J)) <= 1e-13 * float(Ja) and float(g.norm()) <= 1e-12
 
 

@@ -5,9 +5,8 @@ import importlib
 
 import numpy as np
 import pytest
-import scipy.linalg
 import torch
-from conftest import dense_gramian, trapezoid
+from dense_reference import sampled_gramian, sampled_rhs
 
 import torchfield as tf
 from torchfield.noise import choose_lam
@@ -22,11 +21,9 @@ F64 = torch.float64
 def _dense(net, acc, T, rate, y, lam, sigma, prior=None):
     """Independent reference: mean, std, covariance from scipy expm sums and a dense inverse."""
     L = net.dense_laplacian().numpy()
-    G = dense_gramian(L, acc, T, rate)
-    M = round(T * rate)
-    w = trapezoid(M, rate)
+    G = sampled_gramian(L, acc, T, rate)
     p = np.zeros(net.n) if prior is None else prior
-    b = sum(w[m] * scipy.linalg.expm(-L * m / rate)[acc].T @ y[m] for m in range(M + 1))
+    b = sampled_rhs(L, acc, T, rate, y)
     Ainv = np.linalg.inv(G + lam * np.eye(net.n))
     cov = sigma ** 2 / rate * Ainv
     return Ainv @ (b + lam * p), np.sqrt(np.diag(cov)), cov
@@ -65,17 +62,10 @@ def test_mean_std_cov_match_a_dense_inverse(case):
 
 
 def _dense_moments(net, acc, T, rate):
-    """G = sum_m w_m Phi_m^T Phi_m and W2 = sum_m w_m^2 Phi_m^T Phi_m from scipy expm."""
+    """G = sum_m w_m Phi_m^T Phi_m and W2 = sum_m w_m^2 Phi_m^T Phi_m from scipy expm
+    (tests/dense_reference.py: one flow per network and T, shared by the tests)."""
     L = net.dense_laplacian().numpy()
-    M = round(T * rate)
-    w = trapezoid(M, rate)
-    G = np.zeros_like(L)
-    W2 = np.zeros_like(L)
-    for m in range(M + 1):
-        Phi = scipy.linalg.expm(-L * m / rate)[acc]
-        G += w[m] * Phi.T @ Phi
-        W2 += w[m] ** 2 * Phi.T @ Phi
-    return G, W2
+    return sampled_gramian(L, acc, T, rate), sampled_gramian(L, acc, T, rate, power=2)
 
 
 def _dense_iid(net, acc, T, rate, lam, sigma):

@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 import torch
 from conftest import dense_gramian, trapezoid
+from dense_reference import sampled_gramian, sampled_rhs
 
 import torchfield as tf
 from torchfield.solvers import DivergenceError
@@ -21,13 +22,11 @@ def paper_grid():
 
 
 def _independent_minimiser(net, acc, T, rate, y, lam, prior=None):
+    """x* = (G + lam I)^-1 (b + lam p), G and b summed from scipy's expm (tests/dense_reference.py:
+    one flow per network and T, shared by the tests)."""
     L = net.dense_laplacian().numpy()
-    G = dense_gramian(L, acc, T, rate)
-    M = round(T * rate)
-    w = trapezoid(M, rate)
-    import scipy.linalg
-
-    b = sum(w[m] * scipy.linalg.expm(-L * m / rate)[acc].T @ y[m] for m in range(M + 1))
+    G = sampled_gramian(L, acc, T, rate)
+    b = sampled_rhs(L, acc, T, rate, y)
     if prior is not None:
         b = b + lam * prior
     return np.linalg.solve(G + lam * np.eye(net.n), b)
@@ -75,12 +74,9 @@ def test_lbfgs_and_adam_lower_J_and_report_how_far_they_got(paper_grid):
     xstar = tf.reconstruct(obs, y, 1e-6, method="direct").x0
     J0 = float(obs.objective(torch.zeros(net.n, dtype=F64), y, 1e-6))
     Jstar = float(obs.objective(xstar, y, 1e-6))
-    import scipy.linalg
-
     L, acc = net.dense_laplacian().numpy(), obs.accessible.numpy()
-    G = dense_gramian(L, acc, obs.T, obs.rate)
-    w = trapezoid(obs.M, obs.rate)
-    b = sum(w[m] * scipy.linalg.expm(-L * m / obs.rate)[acc].T @ y.numpy()[m] for m in range(obs.M + 1))
+    G = sampled_gramian(L, acc, obs.T, obs.rate)
+    b = sampled_rhs(L, acc, obs.T, obs.rate, y.numpy())
     for method, opts in [("lbfgs", {"max_iter": 200}), ("adam", {"max_iter": 300})]:
         res = tf.reconstruct(obs, y, 1e-6, method=method, **opts)
         assert float(res.objective) < 0.1 * J0, method
@@ -295,7 +291,7 @@ def test_a_truncated_cg_run_is_not_converged_and_its_bound_holds(paper_grid):
     assert not res.converged.item() and float(res.error_bound) >= d
     # the recomputed residual, not CG's recurrence: it matches an independent one
     L = net.dense_laplacian().numpy()
-    G = dense_gramian(L, obs.accessible.numpy(), 50.0, 10.0)
+    G = sampled_gramian(L, obs.accessible.numpy(), 50.0, 10.0)
     b = (G + 1e-6 * np.eye(net.n)) @ xstar
     r = np.linalg.norm(b - (G + 1e-6 * np.eye(net.n)) @ res.x0.numpy()) / np.linalg.norm(b)
     assert float(res.residual) == pytest.approx(r, rel=1e-6)
@@ -491,17 +487,29 @@ def _scale_case():
     return obs, obs.observe(x0)
 
 
+_MP_XSTAR: dict = {}
+
+
+def _scale_case_xstar(obs, y):
+    """The 60-digit minimiser of the scale case at lam = 1e-6, computed once per distinct data
+    (the 20 cases of the test below share it)."""
+    from conftest import mp_minimiser
+
+    L, yn = obs.network.dense_laplacian().numpy(), y.numpy()
+    key = (L.tobytes(), tuple(obs.accessible.tolist()), yn.tobytes())
+    if key not in _MP_XSTAR:
+        _MP_XSTAR[key] = mp_minimiser(L, obs.accessible.tolist(), 5.0, 10.0, yn, 1e-6)
+    return _MP_XSTAR[key].copy()
+
+
 @pytest.mark.parametrize("scale", [1e-300, 1e-160, 1e-155, 1e160, 1e200])
 @pytest.mark.parametrize("method", ["auto", "cg", "direct", "lbfgs"])
 def test_the_solve_is_invariant_to_the_data_scale(scale, method):
     """x* is linear in the data: a result for y * s is s times the one for y, certified alike.
     (Before, 1e-160 was 'converged' 38 % away, 1e-300 'converged' with bound 0, 1e160
     raised from inside torch and 1e-155 said G + lam I was singular.)"""
-    from conftest import mp_minimiser
-
     obs, y = _scale_case()
-    xstar = mp_minimiser(obs.network.dense_laplacian().numpy(), obs.accessible.tolist(), 5.0, 10.0,
-                         y.numpy(), 1e-6)
+    xstar = _scale_case_xstar(obs, y)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", tf.AccuracyWarning)
         one = tf.reconstruct(obs, y, method=method)

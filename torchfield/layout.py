@@ -231,6 +231,21 @@ def received(obs, y):
     return obs.masked(m.cpu()), torch.where(nan, torch.zeros((), dtype=y.dtype, device=y.device), y)
 
 
+def broadcast_shapes(*shapes) -> tuple:
+    """NumPy broadcasting of shape tuples (RuntimeError where they do not broadcast).
+
+    ``torch.broadcast_shapes`` imports ``torch.fx``'s symbolic shapes and with it sympy on its
+    first call (~0.5-1 s once per process); this is the same rule in a few lines."""
+    n = max((len(s) for s in shapes), default=0)
+    out = []
+    for dims in zip(*[(1,) * (n - len(s)) + tuple(s) for s in shapes]):
+        big = {int(d) for d in dims if d != 1}
+        if len(big) > 1:
+            raise RuntimeError(f"shapes {shapes} do not broadcast")
+        out.append(big.pop() if big else 1)
+    return tuple(out)
+
+
 def pair(obs, x0, y, lam, prior):
     """Validate and broadcast ``x0`` (..., N) against ``y`` (..., M+1, k) to (G, B, ...)."""
     lam = check_lam(lam)
@@ -245,7 +260,7 @@ def pair(obs, x0, y, lam, prior):
         yl = (yl[0], 1) if len(yl) == 1 else yl
         x0, y = x0.reshape(*xl, x0.shape[-1]), y.reshape(*yl, *y.shape[-2:])
     try:
-        lead = torch.broadcast_shapes(xl, yl)
+        lead = broadcast_shapes(xl, yl)
     except RuntimeError:
         raise ValueError(f"x0 batch shape {tuple(x0.shape[:-1])} does not match y batch shape "
                          f"{tuple(y.shape[:-2])}") from None

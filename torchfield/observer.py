@@ -29,6 +29,7 @@ from __future__ import annotations
 import torch
 
 from . import layout
+from . import objective as objective_mod
 from .layout import (  # noqa: F401  (re-exported: the observer's validators, used across the library)
     MAX_SERIES_ELEMENTS,
     _as_real,
@@ -39,17 +40,11 @@ from .layout import (  # noqa: F401  (re-exported: the observer's validators, us
     check_number,
 )
 from .networks import Network
+from .objective import ANCHOR_EVERY, OPERATORS
 from .propagators import Propagator, make_propagator, resolve_propagator, sweep_reads, sweep_sums
 from .sampling import Sampling, as_mask
 
 __all__ = ["ANCHOR_EVERY", "OPERATORS", "Observer", "as_accessible", "check_number"]
-
-#: How products with the sampled Gramian G are formed (``operator=`` of gradients and solvers).
-OPERATORS = ("auto", "sweep", "gramian")
-
-#: Optimisers evaluating J through the Gramian re-anchor on an exact sweep evaluation this
-#: often (see :meth:`Observer._quadratic`).
-ANCHOR_EVERY = 25
 
 
 class Observer:
@@ -238,22 +233,12 @@ class Observer:
         it was lost (:class:`~torchfield.sampling.Sampling`)."""
         return self.sampling.weigh(r3)
 
+    # The objective, its gradient and the optimisers' quadratic model: torchfield.objective.
     def _objective(self, x3, y3, lam, prior3):
-        """J (G, B) and the weighted residuals ``W r`` (G, B, M+1, k) by plain torch ops
-        (autograd can trace it)."""
-        r = self.forward(x3) - y3
-        wr = self.weighted(r)
-        J = 0.5 * (wr * r).sum((-2, -1))
-        if lam:
-            J = J + 0.5 * lam * ((x3 - prior3) ** 2).sum(-1)
-        return J, wr
+        return objective_mod.residual_objective(self, x3, y3, lam, prior3)
 
     def _gradient(self, x3, y3, lam, prior3):
-        J, wr = self._objective(x3, y3, lam, prior3)
-        g = self.adjoint(wr)
-        if lam:
-            g = g + lam * (x3 - prior3)
-        return J, g
+        return objective_mod.sweep_gradient(self, x3, y3, lam, prior3)
 
     # ------------------------------------------------------ normal-equations form
     # J is quadratic: J(x) = c + 1/2 x.(G + lam I) x - x.b with b = sum_m w_m Phi^m C^T y_m +
@@ -266,63 +251,12 @@ class Observer:
         return normal_equations(self, lam, form)
 
     def _operator_form(self, operator: str) -> str:
-        """The form of G that ``operator`` (``"auto"``/``"sweep"``/``"gramian"``) means here."""
-        if operator not in OPERATORS:
-            raise ValueError(f"unknown operator {operator!r}; use 'auto', 'sweep' or 'gramian'")
-        from .normal import resolve_form
-
-        return resolve_form(self, {"gramian": "matrix"}.get(operator, operator))
-
-    def _gramian_form(self, x3, y3, lam, prior3, ne):
-        """(J, grad J) as ``G x0 + lam (x0 - prior) - b`` from one adjoint sweep over the data.
-
-        J from the expanded quadratic loses digits by cancellation near the minimum (absolute
-        error ~ eps * sum_m w_m |y_m|^2, which can exceed J itself); the gradient is as accurate
-        as the sweep's to ~eps * |b|.
-        """
-        wy = self.weighted(y3)
-        b = self.adjoint(wy)
-        Gx = ne.gram(x3)
-        J = 0.5 * (wy * y3).sum((-2, -1)) + ((0.5 * Gx - b) * x3).sum(-1)
-        g = Gx - b
-        if lam:
-            d = x3 - prior3
-            J, g = J + 0.5 * lam * (d * d).sum(-1), g + lam * d
-        return J, g
+        return objective_mod.operator_form(self, operator)
 
     def quadratic(self, y3, lam, prior3, operator: str = "auto", anchor_every: int = ANCHOR_EVERY):
-        """``(x3 -> (J, grad J), form)`` for an optimiser's repeated evaluations on fixed data.
-
-        With G held as a matrix, every ``anchor_every``-th evaluation is exact (forward and
-        adjoint sweeps on the residuals) and the ones between are its Taylor expansion, exact
-        for a quadratic: ``g = g_a + A d``, ``J = J_a + (g_a + A d / 2).d`` with ``d = x - x_a``
-        and ``A = G + lam I``, one product with G each. Re-anchoring keeps the rounding error at
-        ~eps * (|J_a| + |A d|.|d|), i.e. near the residual form's even close to the minimum,
-        where the expanded quadratic of :meth:`_gramian_form` loses J to cancellation. In
-        float32 ``"auto"`` means sweeps: at eps ~ 1e-7 the expansions' rounding stalls
-        L-BFGS's line search (measured: J 30x higher on the paper's case).
-        """
-        single = operator == "auto" and self.dtype == torch.float32
-        used = "sweep" if single else self._operator_form(operator)
-        exact = lambda x3: self._gradient(x3, y3, lam, prior3)
-        if used == "sweep":
-            return exact, used
-        ne = self.normal_equations(lam, used)
-        anchor = {"calls": 0}
-
-        def value_and_grad(x3):
-            if anchor["calls"] % anchor_every == 0:
-                J, g = exact(x3)
-                anchor.update(x=x3.clone(), J=J, g=g)
-            else:
-                d = x3 - anchor["x"]
-                Ad = ne.matvec(d)
-                g = anchor["g"] + Ad
-                J = anchor["J"] + ((anchor["g"] + 0.5 * Ad) * d).sum(-1)
-            anchor["calls"] += 1
-            return J, g
-
-        return value_and_grad, used
+        """``(x3 -> (J, grad J), form)`` for an optimiser's repeated evaluations on fixed data
+        (:func:`torchfield.objective.quadratic`)."""
+        return objective_mod.quadratic(self, y3, lam, prior3, operator, anchor_every)
 
     # --------------------------------------------------------------- public API
     def observe(self, x0, noise: float = 0.0, generator: torch.Generator | None = None,
@@ -335,7 +269,7 @@ class Observer:
         """
         x3, lead = self._fields(x0)
         noise = check_number(noise, "noise (the standard deviation sigma)", strict=False)
-        y = _AdjointObserve.apply(x3, self) if adjoint else self.forward(x3)
+        y = objective_mod.AdjointObserve.apply(x3, self) if adjoint else self.forward(x3)
         if noise > 0:
             e = torch.randn(y.shape, generator=generator, dtype=self.dtype,
                             device=generator.device if generator is not None else self.device)
@@ -346,16 +280,10 @@ class Observer:
         """``J(x0)`` of SPEC §3, one value per field (batch shape of ``y``).
 
         Differentiable in ``x0``: by default the backward pass is the hand-written adjoint
-        (:class:`_AdjointObjective`), so J composes with other losses at the memory of one
+        (:class:`torchfield.objective.AdjointObjective`), so J composes with other losses at the memory of one
         state; ``adjoint=False`` lets autograd trace the forward sweep instead.
         """
-        obs, y = layout.received(self, y)
-        x3, y3, lam, p3, lead = obs._pair(x0, y, lam, prior)
-        if adjoint:
-            J = _AdjointObjective.apply(x3, y3, p3, lam, obs)
-        else:
-            J, _ = obs._objective(x3, y3, lam, p3)
-        return lead.out(J, tail=0)
+        return objective_mod.objective(self, x0, y, lam, prior, adjoint)
 
     def gradient(self, x0, y, lam: float = 0.0, prior=None, operator: str = "sweep") -> torch.Tensor:
         """``grad J(x0)`` (SPEC §3), shape of the fields' batch.
@@ -375,16 +303,7 @@ class Observer:
         """``(J, grad J)``; ``operator`` as in :meth:`gradient`. With the Gramian, J comes from the
         expanded quadratic and loses digits by cancellation near the minimum (use the default
         ``"sweep"`` or :meth:`objective` for J there)."""
-        obs, y = layout.received(self, y)
-        x3, y3, lam, p3, lead = obs._pair(x0, y, lam, prior)
-        single = operator == "auto" and obs.dtype == torch.float32  # J would lose its digits
-        form = "sweep" if single else obs._operator_form(operator)
-        with torch.no_grad():
-            if form == "sweep":
-                J, g = obs._gradient(x3, y3, lam, p3)
-            else:
-                J, g = obs._gramian_form(x3, y3, lam, p3, obs.normal_equations(lam, form))
-        return lead.out(J, tail=0), lead.out(g, tail=1)
+        return objective_mod.objective_and_gradient(self, x0, y, lam, prior, operator)
 
     def weight_gradient(self, x0, y, lam: float = 0.0):
         """``dJ/dw`` for every edge of ``net.edges`` in that order: (E,), (B, E), or with a
@@ -469,45 +388,3 @@ class Observer:
         nets = ", ".join(n.name for n in self.networks[:3]) + (", ..." if self.G > 3 else "")
         return (f"Observer([{nets}], k={self.k}, T={self.T:g} s, rate={self.rate:g} Hz, M={self.M}, "
                 f"propagator={self.propagator_name}, dtype={self.dtype}, device={self.device})")
-
-
-class _AdjointObjective(torch.autograd.Function):
-    """J with a backward pass by the discrete adjoint: stores the residual series, not the states."""
-
-    @staticmethod
-    def forward(ctx, x3, y3, p3, lam, obs):
-        with torch.no_grad():
-            J, wr = obs._objective(x3, y3, lam, p3)
-        ctx.save_for_backward(x3, p3, wr)
-        ctx.lam, ctx.obs = lam, obs
-        return J
-
-    @staticmethod
-    def backward(ctx, gJ):
-        x3, p3, wr = ctx.saved_tensors
-        obs = ctx.obs
-        gx = gy = gp = None
-        if ctx.needs_input_grad[0]:
-            gx = obs.adjoint(wr)
-            if ctx.lam:
-                gx = gx + ctx.lam * (x3 - p3)
-            gx = gJ[..., None] * gx
-        if ctx.needs_input_grad[1]:
-            gy = -gJ[..., None, None] * wr  # dJ/dy_m = -w_m r_m
-        if ctx.needs_input_grad[2]:
-            gp = -gJ[..., None] * ctx.lam * (x3 - p3)
-        return gx, gy, gp, None, None
-
-
-class _AdjointObserve(torch.autograd.Function):
-    """The forward map with its transpose (the adjoint sweep) as the backward pass."""
-
-    @staticmethod
-    def forward(ctx, x3, obs):
-        ctx.obs = obs
-        with torch.no_grad():
-            return obs.forward(x3)
-
-    @staticmethod
-    def backward(ctx, gy):
-        return ctx.obs.adjoint(gy), None
