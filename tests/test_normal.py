@@ -218,3 +218,39 @@ def test_time_factor_bounds_the_kernel_error():
         assert true <= err
         assert err <= (1e-7 if tol else 1e-10) * float(torch.linalg.matrix_norm(K, 2))
         assert A.shape[-1] < 60  # low rank whatever N and M
+
+
+def test_a_streamed_solve_leaves_a_cached_gramian_as_it_was(monkeypatch):
+    """The modal form's blocks are views of the propagator's cached Gramian: a solve that
+    streams them (nothing kept, as for a large topology batch) must not add lam into them."""
+    from torchfield.normal import forms
+
+    net = tf.chain(12)
+    x = tf.gaussian_field(net.positions)
+    y = tf.Observer(net, [0, 5], T=5.0).observe(x)
+    want = tf.reconstruct(tf.Observer(net, [0, 5], T=5.0), y, lam=1e-2, method="direct").x0
+    monkeypatch.setattr(forms, "CACHE_ELEMENTS", 10)
+    obs = tf.Observer(net, [0, 5], T=5.0)
+    G0 = obs.gramian().clone()
+    for _ in range(3):
+        res = tf.reconstruct(obs, y, lam=1e-2, method="direct")
+        assert torch.allclose(res.x0, want, rtol=1e-12, atol=1e-14) and res.converged
+    assert torch.equal(obs.gramian(), G0)
+
+
+def test_the_streamed_rows_route_under_inference_mode_and_its_memo_is_a_copy(monkeypatch):
+    from torchfield.normal import forms
+
+    monkeypatch.setattr(forms, "CACHE_ELEMENTS", 1)
+    net = tf.grid(6, 5)
+    obs = tf.Observer(net, net.first(12), T=2.0)
+    y = obs.observe(tf.gaussian_field(net.positions))
+    with torch.inference_mode():
+        res = tf.reconstruct(obs, y, 1e-3)
+    assert res.route == "direct/rows" and bool(res.converged)
+    ne = obs.normal_equations(1e-3, "rows")
+    v = torch.randn(1, 1, net.n, dtype=F64)
+    x = ne.solve(v)
+    ref = ne.gram(x.clone())  # not the memo: built afresh
+    ne.gram(x).zero_()  # writing into what gram returned does not reach the memo
+    assert torch.allclose(ne.gram(x), ref, atol=1e-14)

@@ -172,6 +172,8 @@ def test_bad_swarm_input_is_refused_by_name():
     net = tf.chain(8)
     with pytest.raises(ValueError, match=r"\(M\+1, N\)"):
         place_sensors(net, 2, T=T, rate=RATE, mask=torch.ones(M + 1, 3, dtype=torch.bool))
+    with pytest.raises(ValueError, match=r"\(M\+1, N\)"):  # a per-field stack is not a pattern
+        place_sensors(net, 2, T=T, rate=RATE, mask=np.ones((2, M + 1, 8), dtype=bool))
     with pytest.raises(TypeError, match="bool"):
         place_sensors(net, 2, T=T, rate=RATE, mask=torch.ones(M + 1, 8))
     with pytest.raises(ValueError, match="every sample is lost"):

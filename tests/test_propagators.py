@@ -533,3 +533,16 @@ def test_eigh_keeps_a_slow_mode_apart_from_the_kernel():
     ref = np.stack([scipy.linalg.expm(-L * m / 10)[[0, 12]] @ x.numpy() for m in range(51)])
     np.testing.assert_allclose(obs.observe(x).numpy(), ref, rtol=0, atol=1e-11)
 
+
+
+def test_the_decay_table_is_kept_once_per_series_length_and_reads_are_contiguous():
+    """The modal route's exp(-lambda t_m) table is cached once (its chunks, which depend on the
+    batch size, are slices of it), and the reads come back contiguous."""
+    net = tf.chain(300)
+    obs = tf.Observer(net, torch.arange(0, 300, 3), T=50.0)
+    P = obs.propagator
+    for B in (1, 84, 97, 139):
+        y = obs.observe(torch.randn(B, 300, dtype=torch.float64))
+        assert y.is_contiguous()
+        obs.adjoint(y[None])  # the internal layout (G, B, M+1, k)
+    assert [k for k in P._ops if isinstance(k, tuple) and k[0] == "decay"] == [("decay", 501)]

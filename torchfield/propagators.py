@@ -148,8 +148,8 @@ class _Tiles:
         self.tiles: dict = {}
 
     def put(self, g0: int, b0: int, m0: int, tile: torch.Tensor):
-        if not self.taped and tuple(tile.shape) == tuple(self.out.shape):
-            self.out = tile  # one tile is the whole: no copy (a view, possibly strided)
+        if not self.taped and tuple(tile.shape) == tuple(self.out.shape) and tile.is_contiguous():
+            self.out = tile  # one tile is the whole: no copy
         elif self.taped:
             self.tiles.setdefault(g0, {}).setdefault(b0, {})[m0] = tile
         else:
@@ -636,10 +636,11 @@ class _ModalPropagator(Propagator):
         G, k, n = self.G, self.k, self.n
         cb = max(1, min(B, RHS_ELEMENTS // (G * k * n)))
         ct = max(1, min(T1, RHS_ELEMENTS // max(lam.shape[0] * n, G * cb * k)))
-        keep = lam.shape[0] * n * T1 <= DECAY_CACHE_ELEMENTS
+        # one table per series length (the chunks, which vary with B, are slices of it)
+        full = (self._cached(("decay", T1), lambda: _decay(lam, 0, T1, self.h))
+                if lam.shape[0] * n * T1 <= DECAY_CACHE_ELEMENTS else None)
         for m0, m1 in _spans(T1, ct):
-            E = (self._cached(("decay", m0, m1), lambda m0=m0, m1=m1: _decay(lam, m0, m1, self.h))
-                 if keep else _decay(lam, m0, m1, self.h))
+            E = full[..., m0:m1, :] if full is not None else _decay(lam, m0, m1, self.h)
             for b0, b1 in _spans(B, cb):
                 yield b0, b1, m0, m1, E
 
@@ -684,8 +685,9 @@ class _ModalPropagator(Propagator):
         out = _Tiles((G, B, M + 1, k), s)
         for b0, b1, m0, m1, E in self._modal_plan(B, M + 1):
             Q = s[:, b0:b1, None, :] * Vc  # (G, cb, k, N)
-            Y = torch.matmul(Q.reshape(G, -1, n), E.transpose(-1, -2))  # (G, cb k, c)
-            out.put(0, b0, m0, Y.reshape(G, b1 - b0, k, m1 - m0).transpose(-1, -2))
+            # E Q^T: (G, c, cb k), samples outer, so that one field's tile is (c, k) contiguous
+            Y = torch.matmul(E, Q.reshape(G, -1, n).transpose(-1, -2))
+            out.put(0, b0, m0, Y.reshape(G, m1 - m0, b1 - b0, k).transpose(1, 2))
         return out.result()
 
     def accessible_modes(self) -> torch.Tensor:

@@ -164,6 +164,8 @@ class BlockForm(NormalEquations):
         self.inv_perm = None if perm is None else torch.argsort(perm)
         fits = self.G * nb * bs * bs <= CACHE_ELEMENTS
         self._keep = cache_blocks and fits  # the blocks (False where the builder caches them)
+        # the builder returns new tensors (True) or views of what it caches itself (False)
+        self._fresh = cache_blocks
         self._keep_factors = fits  # Cholesky factors and the eigendecomposition
 
     # -------------------------------------------------------------- layout
@@ -212,8 +214,8 @@ class BlockForm(NormalEquations):
     # ------------------------------------------------------------ products
     def gram(self, v):
         memo = self._cache.get("gram_memo")  # G x of the last streamed solve (see solve)
-        if memo is not None and memo[0] is v and memo[1] == v._version:
-            return memo[2]
+        if memo is not None and memo[0] is v and not v.is_inference() and memo[1] == v._version:
+            return memo[2].clone()  # a copy: the caller may write into it
         return self.from_blocks(self._blockwise(v, lambda lo, hi, s: self._apply(s, self.blocks(lo, hi))))
 
     # ------------------------------------------------------- factorisations
@@ -264,11 +266,12 @@ class BlockForm(NormalEquations):
         return self._cache[key][:, lo:hi]
 
     def _cholesky_chunk(self, lo, hi, A=None):
-        """Cholesky factors of blocks lo..hi-1 of G + lam I (+ Lam); ``A``: those blocks of G
-        freshly built (lam is then added in place)."""
+        """Cholesky factors of blocks lo..hi-1 of G + lam I (+ Lam); ``A``: those blocks of G,
+        just built, to which lam is added (in place where the builder made them anew, not
+        where they are views of a Gramian it caches, e.g. the modal form's)."""
         with torch.inference_mode(False), torch.no_grad():
-            if A is None:
-                A = self.blocks(lo, hi)
+            if A is None or not self._fresh:
+                A = self.blocks(lo, hi) if A is None else A
                 eye = torch.eye(self.bs, dtype=A.dtype, device=A.device)
                 A = A + self.lam * eye
             else:
@@ -311,16 +314,19 @@ class BlockForm(NormalEquations):
         for lo, hi in self._chunks():
             with torch.inference_mode(False), torch.no_grad():
                 A = self._build(lo, hi)
-            L = self._cholesky_chunk(lo, hi, A)  # A is now G + lam I
+            L = self._cholesky_chunk(lo, hi, A)  # A + lam I in place where A is the builder's own
             rhs = sb[:, :, lo:hi].transpose(1, 2).transpose(-1, -2)  # (G, c, bs, B)
             z = torch.linalg.solve_triangular(L, rhs, upper=False)
             x = torch.linalg.solve_triangular(L.mT, z, upper=True)
             xb[:, :, lo:hi] = x.transpose(-1, -2).transpose(1, 2)
-            gx = torch.matmul(A, x).sub_(x, alpha=self.lam) if self.lam else torch.matmul(A, x)
+            gx = torch.matmul(A, x)
+            if self._fresh and self.lam:
+                gx.sub_(x, alpha=self.lam)  # A holds G + lam I
             gb[:, :, lo:hi] = gx.transpose(-1, -2).transpose(1, 2)
             del A, L
         x = self.from_blocks(xb)
-        self._cache["gram_memo"] = (x, x._version, self.from_blocks(gb))
+        if not x.is_inference():  # (an inference tensor has no version to tell a change)
+            self._cache["gram_memo"] = (x, x._version, self.from_blocks(gb))
         return x
 
     def eigh(self):

@@ -135,7 +135,9 @@ class Placement:
     evaluations : candidate gains evaluated by the greedy (N per step without laziness).
     rank : r, the rank kept of the time kernel K; ``truncation``: the largest dropped
         eigenvalue of K (seconds), a bound on the spectral-norm error of every ``G_S`` used by
-        the greedy.
+        the greedy. For a schedule or a mask (the per-robot model) r is the largest rank kept
+        of a robot's Gramian and ``truncation`` bounds each ``G_i``'s error (with eigh's
+        backward error), so a k-set's ``G_S`` is within ``k * truncation``.
     lam, T, rate : the problem's Tikhonov weight, horizon (s) and sample rate (Hz); ``lam`` is
         ``nan`` with a smooth prior (``prior_length`` / ``prior_cov``: the weight is the matrix
         ``Lam = sigma^2 h C^-1``, SPEC §8).

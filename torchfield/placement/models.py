@@ -269,8 +269,12 @@ _CACHE_ELEMENTS = 1 << 25
 
 def check_reception(mask, M: int, n: int) -> torch.Tensor:
     """A reception pattern (M+1, N) bool (True = robot i's sample m would arrive), validated."""
+    import numpy as np
+
     from ..sampling import as_mask
 
+    if isinstance(mask, np.ndarray):
+        mask = torch.from_numpy(mask)
     if isinstance(mask, torch.Tensor) and mask.dim() != 2:
         raise ValueError(f"mask must be (M+1, N) = ({M + 1}, {n}): one column per robot, the "
                          f"samples its link would deliver; got {tuple(mask.shape)}")
@@ -338,7 +342,8 @@ class _FactorModel(_Model):
     ``Z_i`` (N, r) keeps the eigenvalues above ``tol`` times robot i's largest, ``tol`` =
     max(``rank_rtol``, 4 N eps) (eigh resolves eigenvalues to ``~N eps ||G_i||``), and ranks
     are padded to a common r with zero columns. The greedy works on ``Z_i Z_i^T <= G_i``;
-    ``truncation`` is the largest dropped eigenvalue, so ``G_i <= Z_i Z_i^T + truncation I``:
+    ``truncation`` is the largest dropped eigenvalue plus eigh's backward error
+    (``4 N eps max_i ||G_i||``), so ``G_i <= Z_i Z_i^T + truncation I``:
     the relaxation runs on that upper model (``gram_z``, ``grad_diag``), which keeps its bound
     rigorous for all three monotone criteria, and every reported value uses the exact ``G_i``.
     ``O(N^4)`` to build (the N eigendecompositions), ``N^2 r`` floats held.
@@ -347,13 +352,15 @@ class _FactorModel(_Model):
     def __init__(self, grams: _RobotGrams, rank_rtol: float):
         n = grams.n
         self.n, self.grams, self.incremental, self.structure = n, grams, False, None
-        tol = max(rank_rtol, 4 * n * torch.finfo(_F64).eps)
+        eps = torch.finfo(_F64).eps
+        tol = max(rank_rtol, 4 * n * eps)
         parts, trunc = [], 0.0
         for s in range(0, n, grams.chunk()):
             e, U = torch.linalg.eigh(grams.compute(list(range(s, min(n, s + grams.chunk())))))
             keep = e > tol * e[:, -1:].clamp_min(0)  # a suffix: e ascends
             dropped = e.masked_fill(keep, 0.0).clamp_min(0.0)
-            trunc = max(trunc, float(dropped.max()))
+            # eigh's backward error (~N eps ||G_i||) belongs to what the factor may miss too
+            trunc = max(trunc, float(dropped.max()) + 4 * n * eps * float(e[:, -1].max()))
             rc = max(int(keep.sum(-1).max()), 1)
             parts.append((U * (e.clamp_min(0).sqrt() * keep)[:, None, :])[:, :, -rc:])
         self.r = max(p.shape[-1] for p in parts)
