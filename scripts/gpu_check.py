@@ -431,17 +431,17 @@ def run_routes(device: torch.device, quick: bool, log) -> list:
     rows = []
     for what, run in cases.items():
         row = {"device": device.type, "what": what, "n": net.n}
+        from torchfield.normal import forms
+
+        keep = forms.CACHE_ELEMENTS
         try:
             if what == "rows form, streamed":  # as at N = 10^6: nothing kept between calls
-                from torchfield.normal import forms
-                keep, forms.CACHE_ELEMENTS = forms.CACHE_ELEMENTS, 1
+                forms.CACHE_ELEMENTS = 1
             t0 = time.perf_counter()
             out = run(device)
             sync(device)
             row["seconds"] = time.perf_counter() - t0
             ref = run(torch.device("cpu"))
-            if what == "rows form, streamed":
-                forms.CACHE_ELEMENTS = keep
             if hasattr(out, "accessible"):  # a Placement
                 row.update(route=out.info.get("model", ""), diff_to_cpu=float(out.value - ref.value))
             elif hasattr(out, "x0"):
@@ -453,6 +453,8 @@ def run_routes(device: torch.device, quick: bool, log) -> list:
                            diff_to_cpu=float(abs(float(out.lam) - float(ref.lam)) / float(ref.lam)))
         except Exception as e:  # noqa: BLE001 - a row that raises is reported, not fatal
             row["error"] = f"{type(e).__name__}: {e}"
+        finally:
+            forms.CACHE_ELEMENTS = keep
         log(f"  {device.type} routes: {what}: {row.get('seconds', 0):.2f} s {row.get('route', '')} "
             f"{row.get('error', '')}")
         rows.append(row)

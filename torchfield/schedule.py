@@ -302,14 +302,9 @@ class SchedulePropagator(Propagator):
         if len(self.segments) * (6 * n + k) >= 2 * k * (M + 1):
             return None
         with torch.inference_mode(False), torch.no_grad():
-            Psi = torch.eye(n, dtype=self.dtype, device=self.device)[None]  # rows: Phi(t)^T
+            eye = torch.eye(n, dtype=self.dtype, device=self.device)[None]
             G = torch.zeros(1, n, n, dtype=self.dtype, device=self.device)
-            for seg in self.segments:
-                P = self._props[id(seg.net)]
-                if not seg.count:
-                    Psi = self._advance(seg.net, Psi, seg.t1 - seg.t0)
-                    continue
-                Psi = self._advance(seg.net, Psi, seg.a * self.h - seg.t0)
+            for seg, P, Psi in self._walk(eye):  # Psi: rows Phi(t)^T at the first sample
                 ends = (0.5 if seg.a == 0 else 0.0, 0.5 if seg.b == M else 0.0)
                 if isinstance(P, _StillPropagator):  # Phi = I: sum of the weights, at the sensors
                     w = self.h * (seg.count - ends[0] - ends[1])
@@ -321,8 +316,6 @@ class SchedulePropagator(Propagator):
                     Gm = sampled_kernel(lam, lam, seg.count - 1, self.h, ends) * (Vc.transpose(1, 2) @ Vc)
                     Gi = P.decode(P.decode(Gm).transpose(1, 2)).transpose(1, 2)
                 G = G + Psi @ Gi @ Psi.transpose(1, 2)
-                if seg is not self.segments[-1]:
-                    Psi = self._advance(seg.net, Psi, seg.t1 - seg.a * self.h)
             return 0.5 * (G + G.transpose(1, 2))
 
     def step(self, s):
@@ -349,17 +342,22 @@ class SchedulePropagator(Propagator):
         """Reads (G, B, M+1, k) of the fields ``s`` at every sample: interval by interval."""
         if M != self.M:
             raise ValueError(f"this schedule was laid out for M = {self.M} samples, not {M}")
-        x, out = s, []
+        out = [sweep_reads(P, P.encode(z), seg.count - 1) for seg, P, z in self._walk(s)]
+        return torch.cat(out, dim=2)
+
+    def _walk(self, x):
+        """Carry states ``x`` forward through the schedule: yields ``(segment, its propagator,
+        x at the segment's first sample)`` for each interval that holds samples, advancing by
+        the fractional steps to it and on to the next switch (intervals without samples are
+        crossed whole)."""
         for seg in self.segments:
-            P = self._props[id(seg.net)]
             if not seg.count:
                 x = self._advance(seg.net, x, seg.t1 - seg.t0)
                 continue
-            z = self._advance(seg.net, x, seg.a * self.h - seg.t0)
-            out.append(sweep_reads(P, P.encode(z), seg.count - 1))
+            x = self._advance(seg.net, x, seg.a * self.h - seg.t0)
+            yield seg, self._props[id(seg.net)], x
             if seg is not self.segments[-1]:
-                x = self._advance(seg.net, z, seg.t1 - seg.a * self.h)
-        return torch.cat(out, dim=2)
+                x = self._advance(seg.net, x, seg.t1 - seg.a * self.h)
 
     def weighted_time_sum(self, y3, weights):
         """``sum_m w_m Phi(t_m)^T C^T y_m`` (G, B, N): the reversed product, interval by interval."""

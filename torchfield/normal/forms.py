@@ -25,7 +25,7 @@ import torch
 from ..dct import dct, idct
 from ..networks import path_eigenvalues
 from .base import DivergenceError, NormalEquations
-from .kernel import sampled_kernel, split_kernel, time_factor
+from .kernel import sampled_kernel, split_kernel, split_tables, time_factor
 
 __all__ = ["BlockForm", "KernelForm", "RowsForm", "SweepForm"]
 
@@ -408,11 +408,13 @@ class RowsForm(BlockForm):
         a = torch.arange(l1, device=dev)
         perm = (torch.arange(l2, device=dev)[None, :] * l1 + a[:, None]).reshape(-1)
 
+        # the per-pair tables of the block kernel, once for every chunk (P folded in for G = 1)
+        tables = split_tables(self.nu, M, h, self.Prow[0] if len(rows) == 1 else None)
+
         def build(lo, hi):
             # (K_a)_bb' for rates mu_a + nu_b: split into 2 mu_a and nu_b + nu_b' (no exp per entry)
-            if self.G == 1:
-                return split_kernel(2.0 * self.mu[lo:hi], self.nu, M, h, self.Prow[0])[None]
-            return self.Prow[:, None] * split_kernel(2.0 * self.mu[lo:hi], self.nu, M, h)[None]
+            K = split_kernel(2.0 * self.mu[lo:hi], self.nu, M, h, tables=tables)
+            return K[None] if len(rows) == 1 else self.Prow[:, None] * K[None]
 
         def encode(x):  # mode (b, a) at b * l1 + a, as the lattice propagator orders it
             y = x.reshape(*x.shape[:-1], l2, l1)

@@ -16,7 +16,7 @@ import torch
 
 from ..sampling import trapezoid_weights
 
-__all__ = ["sampled_kernel", "split_kernel", "time_factor"]
+__all__ = ["sampled_kernel", "split_kernel", "split_tables", "time_factor"]
 
 
 def sampled_kernel(a: torch.Tensor, b: torch.Tensor, M: int, h: float,
@@ -43,8 +43,20 @@ def sampled_kernel(a: torch.Tensor, b: torch.Tensor, M: int, h: float,
     return h * (geo - ends[0] - ends[1] * torch.exp(-M * s))
 
 
+def split_tables(r: torch.Tensor, M: int, h: float, scale: torch.Tensor | None = None) -> tuple:
+    """The per-entry tables of :func:`split_kernel` for rates ``r`` (n,): computed once and
+    passed as ``tables=`` where the same ``r`` serves many calls (the rows form's chunks)."""
+    rr = ((r[:, None] + r[None, :]) * h).clamp_min(0.0)
+    P = torch.ones_like(rr) if scale is None else scale.to(rr.dtype)
+    Q = P * (0.5 * h)
+    # expm1(-r_ij h), expm1(-(M+1) r_ij h), h P, h P / 2 and half the last term's factor
+    # exp(-M r_ij h) P h / 2, and where r_ij = 0
+    return (torch.expm1(-rr), torch.expm1(-(M + 1) * rr), P * h, Q, Q * torch.exp(-M * rr),
+            (rr == 0).nonzero(as_tuple=True))
+
+
 def split_kernel(c: torch.Tensor, r: torch.Tensor, M: int, h: float,
-                 scale: torch.Tensor | None = None) -> torch.Tensor:
+                 scale: torch.Tensor | None = None, tables: tuple | None = None) -> torch.Tensor:
     """``K[a, i, j] = sum_{m=0..M} w_m exp(-(c_a + r_i + r_j) m h)`` (trapezoid ``w_m``); seconds.
 
     :func:`sampled_kernel` of rates that split into a per-block and a per-entry part (a grid
@@ -61,21 +73,18 @@ def split_kernel(c: torch.Tensor, r: torch.Tensor, M: int, h: float,
     M : number of sample steps; h : sample interval (s).
     scale : optional (n, n) factor multiplied in, ``K[a] o scale`` (the rows form's
         ``U[R]^T U[R]``), at no extra pass.
+    tables : :func:`split_tables` of the same ``r``, ``M``, ``h`` and ``scale``, if at hand.
 
     Returns
     -------
     (A, n, n) tensor in the dtype of ``c``; ``M h`` (times ``scale``) where ``c_a + r_i + r_j = 0``.
     """
     cc = (c * h).clamp_min(0.0)[:, None, None]
-    rr = ((r[:, None] + r[None, :]) * h).clamp_min(0.0)
     X1, XM, AM = torch.expm1(-cc), torch.expm1(-(M + 1) * cc), torch.exp(-M * cc)
-    Y1, YM = torch.expm1(-rr), torch.expm1(-(M + 1) * rr)
-    P = torch.ones_like(rr) if scale is None else scale.to(rr.dtype)
-    Ph, Q = P * h, P * (0.5 * h)
-    QZ = Q * torch.exp(-M * rr)  # half the last term, exp(-M s) = exp(-M c_a h) exp(-M r_ij h)
-    za = (cc.reshape(-1) == 0).nonzero()[:, 0].tolist()
-    zero = (rr == 0).nonzero(as_tuple=True)  # s = 0 where also c_a = 0: M + 1 terms of 1
-    out = torch.empty(c.shape[0], *rr.shape, dtype=rr.dtype, device=rr.device)
+    # QZ: half the last term, exp(-M s) = exp(-M c_a h) exp(-M r_ij h)
+    Y1, YM, Ph, Q, QZ, zero = tables if tables is not None else split_tables(r, M, h, scale)
+    za = (cc.reshape(-1) == 0).nonzero()[:, 0].tolist()  # s = 0 where also r_ij = 0: M + 1 ones
+    out = torch.empty(c.shape[0], *Y1.shape, dtype=Y1.dtype, device=Y1.device)
     for a0 in range(0, c.shape[0], 2):
         a1 = min(c.shape[0], a0 + 2)
         den = torch.addcmul(X1[a0:a1], Y1, 1.0 + X1[a0:a1])  # expm1(-s)

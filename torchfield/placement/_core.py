@@ -70,6 +70,7 @@ robot to the candidate nearest the centroid of its Voronoi cell.
 
 from __future__ import annotations
 
+import functools
 import heapq
 import math
 import time
@@ -90,6 +91,7 @@ from .models import (
     _RobotGrams,
     check_reception,
     criterion_values,
+    modal_set_grams,
 )
 from .priors import (
     _check_cov,
@@ -865,12 +867,9 @@ def placement_criterion(net: Network, accessible, criterion: str = "dopt", T: fl
             set_grams, basis = _RobotGrams(net, M, h, reception, scale).set_grams, None
         else:
             lamv, V = _modal_bases([net])
-            K = sampled_kernel(lamv[0], lamv[0], M, h) * scale
             basis = V[0]
-
-            def set_grams(rows):
-                VS = basis[rows]
-                return (VS.transpose(1, 2) @ VS) * K
+            set_grams = functools.partial(modal_set_grams, basis,
+                                          sampled_kernel(lamv[0], lamv[0], M, h) * scale)
         if prior is not None:
             lam = _make_prior(prior, s2, _plane(net),
                               torch.eye(net.n, dtype=_F64) if basis is None else basis)

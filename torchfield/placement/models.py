@@ -146,8 +146,7 @@ class _Model:
 
     def set_grams(self, sets: torch.Tensor) -> torch.Tensor:
         """``G_S`` (b, N, N) of each row of ``sets`` (b, k), untruncated."""
-        VS = self.V[sets]  # (b, k, N)
-        return (VS.transpose(1, 2) @ VS) * self.K
+        return modal_set_grams(self.V, self.K, sets)
 
     def single_grams(self, idx) -> torch.Tensor:
         """``G_i = (v_i v_i^T) o K`` (b, N, N) of the robots ``idx``."""
@@ -237,6 +236,12 @@ def _spectrum_value(ev: torch.Tensor, criterion: str) -> torch.Tensor:
     if criterion == "aopt":
         return (1.0 / ev).sum(-1)
     return ev[..., 0]
+
+
+def modal_set_grams(V: torch.Tensor, K: torch.Tensor, sets: torch.Tensor) -> torch.Tensor:
+    """Modal ``G_S = (V_S^T V_S) o K`` (b, N, N) for each row of ``sets`` (b, k)."""
+    VS = V[sets]  # (b, k, N)
+    return (VS.transpose(1, 2) @ VS) * K
 
 
 def criterion_values(set_grams, sets: torch.Tensor, n: int, criterion: str, lam) -> torch.Tensor:
