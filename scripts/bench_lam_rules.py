@@ -1,4 +1,4 @@
-"""choose_lam beyond the matrix forms: the kernel-SVD route against the previous (low-rank) one.
+"""choose_lam beyond the matrix forms: the kernel-SVD and band routes, the low-rank one, the floor.
 
 Grid l x l (default 100: N = 10^4, beyond the matrix limit of ``route="auto"``), T = 50 s at
 10 Hz, one Gaussian bump with noise sigma = 0.01 on every sample, k robots at random (seed 0),
@@ -10,12 +10,17 @@ the GCV rule. For each k it reports
   fresh observer (nothing cached: the kernel form, the factorisation or the Lanczos basis are
   part of the time), the two alternated ``--repeat`` times so that both see the same load;
   median seconds, the ratio, the chosen lam of each and their relative difference;
+* where ``auto`` takes the band route (``r k >= N``), that route, and with ``--floor``
+  its floor measured in the same run: ``torch.linalg.eigvalsh`` of the same modal G (G's
+  eigenvalues alone, without the data's coordinates: the least any exact route computes),
+  timed after it, as often; with ``--lowrank`` also the low-rank route (minutes there);
 * with ``--exact``, the exact route's lam and std (one dense eigendecomposition of the
   N x N Gramian: minutes; kept in ``--cache`` so that reruns are quick) and the posterior std
   of the new route at the same lam: stated ``std_error`` against the measured one.
 
     python scripts/bench_lam_rules.py [--l 100] [--ks 100,1000] [--repeat 2] [--threads 1]
-                                      [--exact] [--force-svd] [--out docs/bench_lam_rules.txt]
+                                      [--exact] [--force-svd] [--floor] [--lowrank]
+                                      [--out docs/bench_lam_rules.txt]
 """
 
 from __future__ import annotations
@@ -52,6 +57,10 @@ def main():
     ap.add_argument("--exact", action="store_true", help="also the exact route (cached in --cache)")
     ap.add_argument("--force-svd", action="store_true",
                     help="also time kernel-svd where r k >= N (auto does not take it there)")
+    ap.add_argument("--floor", action="store_true",
+                    help="with the band route: also time G's eigenvalues alone (the floor)")
+    ap.add_argument("--lowrank", action="store_true",
+                    help="where auto takes the band route, also time the low-rank one")
     ap.add_argument("--cache", default="outputs/bench_lam_rules", help="folder for the exact reference")
     ap.add_argument("--out", default=None, help="also write the table here")
     args = ap.parse_args()
@@ -83,10 +92,12 @@ def main():
         make = lambda: tf.Observer(net, acc, T=50.0, rate=10.0)
         y = make().observe(x, noise=args.sigma, generator=torch.Generator().manual_seed(0))
         probe = make()
-        auto, why = resolve_route(probe), route_reason(probe)
+        auto, why = resolve_route(probe, rules_only=True), route_reason(probe, rules_only=True)
         notes.append(f"k = {k}: auto takes {auto}: {why}")
         print(notes[-1], flush=True)
         routes = ["kernel-svd", "lowrank"] if (auto == "kernel-svd" or args.force_svd) else ["lowrank"]
+        if auto == "band":  # low rank only when asked: minutes at r k >= N
+            routes = ["band", *(["lowrank"] if args.lowrank else [])]
         times = {r: [] for r in routes}
         last = {}
         for rep in range(args.repeat):
@@ -116,7 +127,7 @@ def main():
             diff = (f"{abs(lam - float(last[other[0]].lam)) / lam:.1e}" if other else "-")
             to_exact = "-" if ref is None else f"{abs(lam - ref['lam']) / ref['lam']:.1e}"
             size = (f"{c.info['time_terms']} / {c.info['rank']}" if r == "kernel-svd"
-                    else f"- / {c.info['rank']}")
+                    else f"- / {N}" if r == "band" else f"- / {c.info['rank']}")
             lines.append(f"| {k} | {auto if r == routes[0] else ''} | {r} | "
                          f"{statistics.median(times[r]):.1f} ({', '.join(f'{t:.1f}' for t in times[r])}) | "
                          f"{size} | {lam:.5g} | {diff} | {to_exact} |")
@@ -124,6 +135,21 @@ def main():
             ratios = [b / a for a, b in zip(times[routes[0]], times[routes[1]])]
             notes.append(f"k = {k}: {routes[1]} / {routes[0]} time ratio per pair: "
                          + ", ".join(f"{q:.1f}" for q in ratios))
+        if args.floor and "band" in routes:
+            # The floor: G's eigenvalues alone (no data), torch.linalg.eigvalsh of the same modal
+            # G, each after the same build; as often as the route, medians compared.
+            floors = []
+            for _ in range(args.repeat):
+                obs = make()
+                G = obs.normal_equations(0.0, "modal").blocks()[0, 0]
+                t, _ = _timed(lambda: torch.linalg.eigvalsh(G))
+                floors.append(t)
+                print(f"  k = {k} floor (eigvalsh of the modal G): {t:.2f} s", flush=True)
+                del G, obs
+            f_med, t_med = statistics.median(floors), statistics.median(times["band"])
+            lines.append(f"| {k} | | floor: torch.linalg.eigvalsh of G (eigenvalues only, no data) | "
+                         f"{f_med:.1f} ({', '.join(f'{t:.1f}' for t in floors)}) | - / {N} | - | - | - |")
+            notes.append(f"k = {k}: band / floor (medians) = {t_med / f_med:.2f}")
         if ref is not None:
             lines.append(f"| {k} | | exact (dense eigh, cached run, {ref['threads']} thread(s)) | "
                          f"{ref['t_choose']:.1f} | - / {N} | {ref['lam']:.5g} | - | reference |")

@@ -25,8 +25,8 @@ gets ``max_iter`` bounded to what its allowance buys instead; such rows are mark
     python scripts/gpu_check.py --device cpu --quick --no-budget   # every row, whatever the clock says
 
 3. The routes beyond the core table (lost samples, a switching schedule, a prior covariance,
-   the kernel-SVD lam route, the rows form streamed block by block as at N = 10^6, placement
-   on a schedule), each on every device against the same call on the CPU in float64.
+   the kernel-SVD and band lam routes, the rows form streamed block by block as at
+   N = 10^6, placement on a schedule), each on every device against the same call on the CPU in float64.
 
 Writes ``DIR/gpu_check.json`` and ``DIR/gpu_check.md`` (``--out DIR``, default ``gpu_check/``).
 Exit status 1 when a CUDA test failed or a row raised.
@@ -400,7 +400,8 @@ def run_device(device, args, refs: References, budget: float, log) -> tuple[list
 def run_routes(device: torch.device, quick: bool, log) -> list:
     """The routes beyond the core table, each timed on ``device`` and checked against the same
     call on the CPU in float64: lost samples (30 % i.i.d.), a switching schedule, a prior
-    covariance, the kernel-SVD lam route, the streamed rows form and placement on a schedule.
+    covariance, the kernel-SVD and band lam routes, the streamed rows form and placement
+    on a schedule.
     A row records the seconds, the route, the certificate and the largest difference to the CPU."""
     l = 10 if quick else 40
     net = tf.grid(l)
@@ -426,6 +427,9 @@ def run_routes(device: torch.device, quick: bool, log) -> list:
         "rows form, streamed": lambda d: recon(tf.Observer(net, net.ratio(0.1), device=d)),
         "lam by GCV, kernel-SVD": lambda d: tf.choose_lam(
             tf.Observer(net, acc, device=d), noisy.to(d), "gcv", route="kernel-svd"),
+        # the panels run on the device, the band's eigenvalues and solves in the CPU's LAPACK
+        "lam by GCV, band": lambda d: tf.choose_lam(
+            tf.Observer(net, acc, device=d), noisy.to(d), "gcv", route="band"),
         "placement on a schedule": lambda d: tf.place_sensors(sched, 4, T=5.0, bound=False),
     }
     rows = []

@@ -47,12 +47,13 @@ def test_gpu_check_quick_cpu(tmp_path, capfd):
     routes_run = {r["what"]: r for r in report["routes"]}
     assert set(routes_run) == {"lost samples (30 %)", "switching schedule", "prior covariance",
                                "rows form, streamed", "lam by GCV, kernel-SVD",
-                               "placement on a schedule"}
+                               "lam by GCV, band", "placement on a schedule"}
     for what, r in routes_run.items():
         assert "error" not in r and r["diff_to_cpu"] <= 1e-12, (what, r)
         assert r.get("converged", True) is True and what in extra
     assert routes_run["rows form, streamed"]["route"] == "direct/rows"
     assert routes_run["lam by GCV, kernel-SVD"]["route"] == "kernel-svd"
+    assert routes_run["lam by GCV, band"]["route"] == "band"
     assert len(lines) == len(rows) and all(" ms |" in ln or " s |" in ln for ln in lines)
     recs = [r for r in rows if r["what"].startswith("reconstruct/")]
     routes = {r["route"] for r in recs}

@@ -46,6 +46,7 @@ import torch
 from .errors import AccuracyWarning, ModelWarning
 from .layout import received
 from .normal import MATRIX_MAX_N, resolve_form
+from .normal.band import BandSpectrum
 from .normal.lowrank import LowRankBasis, LowRankGram
 from .normal.svd import KernelSVDGram
 from .observer import Observer, check_choice, check_number
@@ -64,7 +65,7 @@ UNMET = ("gcv", "smallest", "error")
 #: How the spectrum is had: exactly (G as a matrix), from a rank-r Gramian (block Lanczos), or
 #: from one thin factorisation of the kernel form's ``B`` (``"svd"`` is an alias of
 #: ``"kernel-svd"``); see :func:`resolve_route`.
-ROUTES = ("auto", "exact", "lowrank", "kernel-svd", "svd")
+ROUTES = ("auto", "exact", "band", "lowrank", "kernel-svd", "svd")
 #: Low-rank and kernel-SVD routes: curves and variances are used only where
 #: ``gap <= LOWRANK_TOL * lam`` (std within ~LOWRANK_TOL / 2 relative; torchfield.normal.lowrank).
 LOWRANK_TOL = 1e-2
@@ -143,22 +144,27 @@ class LamChoice:
 
 # ------------------------------------------------------------------------------ the spectrum
 class _Spectral:
-    """``g`` (G, 1, N), ``beta^2`` (G, B, N), ``||y - C Phi p||_w^2`` (G, B): all a rule needs."""
+    """``g`` (G, 1, N), ``beta^2`` (G, B, N), ``||y - C Phi p||_w^2`` (G, B): all a rule needs.
 
-    def __init__(self, g, beta2, r0sq, n_d, h, wsum, k, form):
-        self.g, self.beta2, self.r0sq = g, beta2, r0sq
+    ``data`` (a :class:`~torchfield.normal.band.BandSpectrum`, with ``beta2`` None): the data
+    sums ``S_j`` come from its band solves instead of eigenpairs."""
+
+    def __init__(self, g, beta2, r0sq, n_d, h, wsum, k, form, data=None):
+        self.g, self.beta2, self.r0sq, self.data = g, beta2, r0sq, data
         self.n_d, self.h, self.wsum, self.k, self.form = n_d, h, wsum, k, form
-        self.G, self.B, self.N = beta2.shape
+        self.G, self.B = r0sq.shape
+        self.N = g.shape[-1]
 
     # Sums sum_i beta_i^2 / (g_i + lam)^j (j = 1..4), t(lam) and sum_i log(1 + g_i / lam)
     # on a grid shared by every field (matrix products), or one lam per field and point.
     def grid_sums(self, lams: torch.Tensor, powers=(1, 2)) -> dict:
         """lams (n,) -> {j: (G, B, n)} and 't', 'logdet': (G, 1, n)."""
-        out = {}
         g = self.g[:, 0, :, None]  # (G, N, 1)
         u = 1.0 / (g + lams)  # (G, N, n)
-        for j in powers:
-            out[j] = torch.matmul(self.beta2, u ** j)
+        if self.data is not None:
+            out = self.data.grid_sums(lams, powers)
+        else:
+            out = {j: torch.matmul(self.beta2, u ** j) for j in powers}
         out["t"] = (g * u).sum(1)[:, None]
         out["logdet"] = torch.log1p(g / lams).sum(1)[:, None]
         return out
@@ -167,23 +173,28 @@ class _Spectral:
         """lam (G, B, J) -> {j: (G, B, J)} (and 't', 'logdet' as asked), chunked over fields."""
         J = lam.shape[-1]
         step = max(1, _CHUNK // max(1, self.G * J * self.N))
-        parts = {key: [] for key in (*powers, *extra)}
+        data = self.data is not None
+        parts = {key: [] for key in ((*extra,) if data else (*powers, *extra))}
         g = self.g[:, :, None, :]  # (G, 1, 1, N)
         for lo in range(0, self.B, step):
             sl = slice(lo, lo + step)
             lm = lam[:, sl, :, None]
             u = 1.0 / (g + lm)  # (G, b, J, N)
-            b2 = self.beta2[:, sl, None, :]
-            uj = u
-            for j in range(1, max(powers, default=0) + 1):
-                if j in powers:
-                    parts[j].append((b2 * uj).sum(-1))
-                uj = uj * u
+            if not data:
+                b2 = self.beta2[:, sl, None, :]
+                uj = u
+                for j in range(1, max(powers, default=0) + 1):
+                    if j in powers:
+                        parts[j].append((b2 * uj).sum(-1))
+                    uj = uj * u
             if "t" in extra:
                 parts["t"].append((g * u).sum(-1))
             if "logdet" in extra:
                 parts["logdet"].append(torch.log1p(g / lm).sum(-1))
-        return {key: torch.cat(v, 1) for key, v in parts.items()}
+        out = {key: torch.cat(v, 1) for key, v in parts.items()}
+        if data and powers:
+            out.update(self.data.field_sums(lam, powers))
+        return out
 
     # ---- the quantities of SPEC §7 from the sums
     def rho(self, lam, S):
@@ -287,34 +298,41 @@ def _check_lams(lams) -> torch.Tensor:
     return t
 
 
-def _matrix_form(obs):
+def _matrix_form(obs, eigh: bool = True):
     try:
         ne = obs.normal_equations(0.0, "matrix")
-        ne.eigh()
+        if eigh:
+            ne.eigh()
     except (MemoryError, ValueError, NotImplementedError) as e:
-        raise ValueError(f"choosing lam needs the eigendecomposition of the sampled Gramian, which "
+        what = "eigendecomposition" if eigh else "band reduction"
+        raise ValueError(f"choosing lam needs the {what} of the sampled Gramian, which "
                          f"this observer cannot hold (N = {obs.n}): {e}") from e
     return ne
 
 
-def resolve_route(obs: Observer, route: str = "auto") -> str:
+def resolve_route(obs: Observer, route: str = "auto", rules_only: bool = False) -> str:
     """The route ``route`` means for ``obs``: ``"exact"`` (G's eigendecomposition, the matrix
-    forms), ``"kernel-svd"`` (``G_J = B_J^T B_J`` from one thin factorisation of the kernel
-    form's ``B``, :mod:`torchfield.normal.svd`) or ``"lowrank"`` (a rank-r Gramian by block
-    Lanczos, :mod:`torchfield.normal.lowrank`); the last two within a stated distance of G.
+    forms), ``"band"`` (G's eigenvalues and the data sums from its reduction to band form, no
+    eigenvectors, :mod:`torchfield.normal.band`; exact too, for the lam rules only),
+    ``"kernel-svd"`` (``G_J = B_J^T B_J`` from one thin factorisation of the
+    kernel form's ``B``, :mod:`torchfield.normal.svd`) or ``"lowrank"`` (a rank-r Gramian by
+    block Lanczos, :mod:`torchfield.normal.lowrank`); the last two within a stated distance of G.
 
     ``"auto"``: exact where G fits as a matrix (a grid read on whole rows at any N, else up to
     :data:`~torchfield.normal.MATRIX_MAX_N` robots); beyond, kernel-SVD where it applies (a
     spectral propagator, every sample received, one step ``exp(-L h)``) and ``r k < N``
-    (``r`` the kernel form's time terms: ``B`` has fewer rows than G), low rank otherwise.
-    :func:`route_reason` says why. ``"svd"`` is an alias of ``"kernel-svd"``; forcing it where
-    it does not apply raises ValueError."""
-    return _route(obs, route)[0]
+    (``r`` the kernel form's time terms: ``B`` has fewer rows than G); where it applies but
+    ``r k >= N``, for the lam rules (``rules_only``: :func:`choose_lam`) the band route on the
+    CPU and the exact one on a GPU, where the modal G fits in memory; low rank otherwise.
+    :func:`route_reason` says why. ``"svd"`` is an alias of ``"kernel-svd"``; forcing a route
+    where it does not apply (``"band"`` without ``rules_only``: the posterior needs
+    eigenvectors) raises ValueError."""
+    return _route(obs, route, rules_only)[0]
 
 
-def route_reason(obs: Observer, route: str = "auto") -> str:
+def route_reason(obs: Observer, route: str = "auto", rules_only: bool = False) -> str:
     """Why :func:`resolve_route` takes the route it takes, in words (``info["route_reason"]``)."""
-    return _route(obs, route)[1]
+    return _route(obs, route, rules_only)[1]
 
 
 def _svd_refusal(obs: Observer) -> str | None:
@@ -329,10 +347,26 @@ def _svd_refusal(obs: Observer) -> str | None:
     return None
 
 
-def _route(obs: Observer, route: str):
+#: N x N float64 matrices the band route's auto choice allows for: the modal G it reduces in
+#: place, and as much again for the products it is built from and headroom.
+BAND_COPIES = 2
+
+
+def _fits(nbytes: int) -> bool:
+    from .memory import memory_limit
+
+    limit = memory_limit()[0]
+    return limit is None or nbytes <= limit
+
+
+def _route(obs: Observer, route: str, rules_only: bool = False):
     route = check_choice(route, ROUTES, "route")
     if route == "svd":
         route = "kernel-svd"
+    if route == "band" and not rules_only:
+        raise ValueError("route='band' serves the lam rules (choose_lam) only: it gives G's "
+                         "eigenvalues without its eigenvectors, which the posterior and "
+                         "spectral_data need; use route='exact', 'kernel-svd' or 'lowrank'")
     if route == "kernel-svd":
         refusal = _svd_refusal(obs)
         if refusal is not None:
@@ -354,6 +388,13 @@ def _route(obs: Observer, route: str):
             return "kernel-svd", (f"{beyond} and r k = {r} x {k} = {r * k} < N: G = B^T B with B "
                                   f"of {r * k} rows, from one thin factorisation of B")
         refusal = f"r k = {r} x {k} = {r * k} >= N: B has no fewer rows than G"
+        if rules_only and _fits(BAND_COPIES * 8 * obs.G * n * n):
+            if obs.device.type == "cpu":
+                return "band", (f"{beyond} and {refusal}; the lam rules need G's eigenvalues and "
+                                "the data sums only: the modal G reduced to band form by "
+                                "Householder panels, no eigenvectors")
+            return "exact", (f"{beyond} and {refusal}; the modal G fits in memory: its "
+                             f"eigendecomposition on the {obs.device.type} device")
     return "lowrank", f"{beyond}; kernel-SVD does not apply ({refusal}): block Lanczos"
 
 
@@ -544,9 +585,12 @@ def choose_lam(obs: Observer, y, rule: str = "gcv", sigma=None, lams=None, prior
 
         A RuntimeWarning names the fields and the fallback; ``info["unmet"]`` marks them.
         Ignored by the other rules (validated all the same).
-    route : ``"auto"`` (default), ``"exact"``, ``"kernel-svd"`` (alias ``"svd"``) or
-        ``"lowrank"`` (:func:`resolve_route`; ``info["route"]`` says which was taken and
-        ``info["route_reason"]`` why). The kernel-SVD and low-rank routes evaluate every curve
+    route : ``"auto"`` (default), ``"exact"``, ``"band"``, ``"kernel-svd"`` (alias ``"svd"``)
+        or ``"lowrank"`` (:func:`resolve_route` with ``rules_only``; ``info["route"]`` says
+        which was taken and ``info["route_reason"]`` why). The band route is exact like the
+        exact one, without G's eigenvectors: one Householder reduction of G to band form (4/3
+        N^3 flops, no O(N^3) back-transformation), G's eigenvalues from the band and two band
+        solves per candidate lam (:mod:`torchfield.normal.band`). The kernel-SVD and low-rank routes evaluate every curve
         on a Gramian ``G_r`` with a rigorous bound ``||G - G_r||_2 <= gap`` (kernel-SVD: the
         first J time terms of the kernel form, ``G_J = B_J^T B_J``, :mod:`torchfield.normal.svd`;
         low rank: block Lanczos, :mod:`torchfield.normal.lowrank`) and trust only candidates
@@ -562,8 +606,10 @@ def choose_lam(obs: Observer, y, rule: str = "gcv", sigma=None, lams=None, prior
     -------
     LamChoice with ``lam`` of the batch shape of ``y`` (float64).
 
-    Cost: one eigendecomposition of G (cached on the observer), one adjoint sweep over the data
-    (and a forward sweep of a non-zero prior), then O(N) per field and candidate lam; the
+    Cost: one eigendecomposition of G (cached on the observer; the band route: one reduction
+    per call, and two band solves per field and candidate lam), one
+    adjoint sweep over the data (and a forward sweep of a non-zero prior), then O(N) per field
+    and candidate lam; the
     discrepancy principle with unmet fields and ``unmet="gcv"`` runs the GCV selection on the
     same spectral data once more (no further sweep).
 
@@ -607,11 +653,19 @@ def choose_lam(obs: Observer, y, rule: str = "gcv", sigma=None, lams=None, prior
                          "its own Gramian): call it per field, e.g. on y[b] with obs.masked(mask[b])")
     obs = obs.astype(torch.float64)
     lowrank_tol = check_number(lowrank_tol, "lowrank_tol (the low-rank route's tolerance)")
-    route, why = _route(obs, route)
+    route, why = _route(obs, route, rules_only=True)
     if route == "exact":
         ne, g, beta, r0sq, _, lead = spectral_data(obs, y, prior, "exact")
         choice = select_lam(obs, ne.form, g, beta, r0sq, lead, rule, sigma, grid, tau, unmet=unmet)
         choice.info.update(route="exact", route_reason=why)
+        return choice
+    if route == "band":
+        ne = _matrix_form(obs, eigh=False)  # for its coordinates: G is built for the reduction
+        b, r0sq, _, lead = _data(obs, y, prior, obs.normal_equations(0.0, "sweep"))
+        data = BandSpectrum(ne, b)
+        choice = select_lam(obs, ne.form, data.g.clamp_min(0.0), None, r0sq, lead, rule, sigma,
+                            grid, tau, unmet=unmet, data=data)
+        choice.info.update(route="band", route_reason=why, band_width=data.width)
         return choice
     choice = _choose_lowrank(obs, y, prior, rule, sigma, grid, tau, unmet, lowrank_tol, route)
     choice.info["route_reason"] = why
@@ -687,22 +741,24 @@ def _choose_lowrank(obs, y, prior, rule, sigma, grid, tau, unmet, tol, route="lo
 
 
 def select_lam(obs, form, g, beta, r0sq, lead, rule, sigma, grid, tau, unmet="gcv",
-               lam_floor=None) -> LamChoice:
+               lam_floor=None, data=None) -> LamChoice:
     """The selection stage of :func:`choose_lam`, from :func:`spectral_data`'s output
     (``grid`` a validated 1-D float64 tensor or None, ``unmet`` as in :func:`choose_lam`).
     ``lam_floor`` (G,) or None: candidates below it are not trusted (the low-rank route) and
     never chosen; their curve values are NaN. ``info["at_floor"]`` marks the fields whose
     choice is the smallest trusted candidate while smaller ones exist (the optimum may lie
-    below). O(N) per field and candidate lam."""
+    below). ``data`` (with ``beta`` None): the data sums from a
+    :class:`~torchfield.normal.band.BandSpectrum`. O(N) per field and candidate lam."""
     _check_unmet(unmet)
-    G, B, _N = beta.shape
-    dev = beta.device  # everything below on the observer's device
+    G, B = r0sq.shape
+    dev = g.device  # everything below on the observer's device
     sig = None if sigma is None else _check_sigma(sigma, lead.shape, G, B).to(dev)
     grid = None if grid is None else grid.to(dev)
     h = 1.0 / obs.rate
     n_d = obs.sampling.received()  # the received samples (SPEC §9): (M + 1) k when none is lost
     wsum = float(obs.weights.to(_F64).sum())
-    sp = _Spectral(g[:, None, :], beta * beta, r0sq, n_d, h, wsum, obs.k, form)
+    sp = _Spectral(g[:, None, :], None if beta is None else beta * beta, r0sq, n_d, h, wsum,
+                   obs.k, form, data)
     s2 = None if sig is None else (sig * sig * h)[..., None]  # (G, B, 1)
     target = None
     if rule == "discrepancy":
@@ -764,7 +820,7 @@ def select_lam(obs, form, g, beta, r0sq, lead, rule, sigma, grid, tau, unmet="gc
             # The whole batch through the GCV branch, so that a fallback field gets exactly the
             # lam choose_lam(rule="gcv") gives it (same sums, same refinement).
             fallback = select_lam(obs, form, g, beta, r0sq, lead, "gcv", None, grid, tau,
-                                  lam_floor=lam_floor)
+                                  lam_floor=lam_floor, data=data)
             best = torch.where(none, fallback.index.reshape(G, B), best)
         if n_unmet:
             what = ("the GCV choice" if unmet == "gcv" else

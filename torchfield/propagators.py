@@ -710,7 +710,7 @@ class _ModalPropagator(Propagator):
 
         with torch.inference_mode(False), torch.no_grad():
             Vc = self.accessible_modes()
-            return sampled_kernel(self.lam, self.lam, M, self.h) * (Vc.transpose(1, 2) @ Vc)
+            return sampled_kernel(self.lam, self.lam, M, self.h).mul_(Vc.transpose(1, 2) @ Vc)
 
     def masked_modal_gramian(self, M: int, mask: torch.Tensor, weights: torch.Tensor) -> torch.Tensor:
         """The sampled Gramian of the received samples only, in modal coordinates (G, N, N)
