@@ -154,6 +154,29 @@ def test_rows_form_works_chunk_by_chunk(monkeypatch):
     assert torch.allclose(ne.gram(x), whole.gram(x), atol=1e-13)
 
 
+def test_sampled_kernel_matches_40_digit_sums(monkeypatch):
+    """The modal time kernel from per-rate expm1 tables: against 40-digit sums of the series
+    (zero, slow and fast rates, both end conventions), and the same across chunk boundaries."""
+    import mpmath as mp
+
+    from torchfield.normal import kernel
+
+    rates = torch.tensor([0.0, 1e-12, 2.5e-7, 1e-3, 0.1, 1.0, 4.0, 8.0], dtype=F64)
+    mp.mp.dps = 40
+    for M, h, ends in ((500, 0.1, (0.5, 0.5)), (7, 0.3, (0.0, 0.0))):
+        K = kernel.sampled_kernel(rates, rates, M, h, ends)
+        for i in range(len(rates)):
+            for j in range(len(rates)):
+                q = mp.e ** (-(mp.mpf(float(rates[i])) + mp.mpf(float(rates[j]))) * mp.mpf(h))
+                ref = mp.mpf(h) * (mp.fsum(q**m for m in range(M + 1)) - ends[0] - ends[1] * q**M)
+                assert abs(float(K[i, j]) - ref) <= 4e-16 * abs(ref), (M, i, j)
+    a = torch.rand(2, 1, 13, dtype=F64, generator=torch.Generator().manual_seed(1))
+    b = torch.rand(1, 3, 5, dtype=F64, generator=torch.Generator().manual_seed(2))
+    whole = kernel.sampled_kernel(a, b, 40, 0.1)
+    monkeypatch.setattr(kernel, "_KERNEL_CHUNK", 7)  # a row or two per chunk
+    assert whole.shape == (2, 3, 13, 5) and torch.equal(kernel.sampled_kernel(a, b, 40, 0.1), whole)
+
+
 def test_split_kernel_matches_the_direct_sums():
     """The rows form's kernel without a transcendental per entry: against the closed form and
     against 40-digit sums of the series, slow modes (s h ~ 1e-7) and s = 0 included."""
