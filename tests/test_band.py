@@ -185,7 +185,7 @@ def test_auto_takes_it_beyond_the_matrix_limit_where_kernel_svd_does_not_apply(m
     choice = choose_lam(many, y, "gcv")
     assert choice.info["route"] == "band" and "r k" in choice.info["route_reason"]
     _same_choice(many, y, choice, choose_lam(many, y, "gcv", route="exact"))
-    monkeypatch.setattr(noise, "_fits", lambda nbytes: False)  # the modal G does not fit
+    monkeypatch.setattr(noise, "_fits", lambda nbytes, device=None: False)  # the modal G does not fit
     assert resolve_route(many, "auto", rules_only=True) == "lowrank"
 
 
@@ -198,3 +198,32 @@ def test_the_posterior_refuses_it_by_name():
     ne = obs.normal_equations(0.0, "kernel")
     with pytest.raises(ValueError, match="needs G as a matrix"):
         BandSpectrum(ne, torch.zeros(1, 1, obs.n, dtype=F64))
+
+
+def test_auto_leaves_it_where_the_memory_limit_refuses_the_modal_form(monkeypatch):
+    monkeypatch.setattr(noise, "MATRIX_MAX_N", 16)
+    obs, y = _case(tf.grid(6), list(range(0, 36, 2)), T=8.0, fields=1)
+    square = 8 * obs.n * obs.n
+    monkeypatch.setenv("TORCHFIELD_MEMORY_LIMIT", str(int(2.5 * square)))  # under the form's 3 N^2
+    assert resolve_route(obs, "auto", rules_only=True) == "lowrank"
+    monkeypatch.setenv("TORCHFIELD_MEMORY_LIMIT", str(int(3.5 * square)))
+    assert resolve_route(obs, "auto", rules_only=True) == "band"
+    assert choose_lam(obs, y, "gcv").info["route"] == "band"  # and the route then runs
+
+
+def test_reconstruct_with_a_rule_solves_without_an_eigendecomposition(monkeypatch):
+    """Beyond the matrix limit the rule takes the band route; each field is then solved by a
+    Cholesky factorisation of G + lam I at its own lam, certified, no eigendecomposition."""
+    monkeypatch.setattr(noise, "MATRIX_MAX_N", 16)
+    obs, y = _case(tf.grid(6), list(range(0, 36, 2)), T=8.0, fields=3)
+    res = tf.reconstruct(obs, y, lam="gcv")
+    assert res.info["route"] == "direct/modal" and bool(res.converged.all())
+    assert "eigh" not in obs.astype(F64).normal_equations(0.0, "matrix")._cache
+    L = tf.grid(6).dense_laplacian().numpy()
+    G = sampled_gramian(L, obs.accessible, obs.T, obs.rate)
+    for f in range(3):
+        lam = float(res.lam[f])
+        ref = np.linalg.solve(G + lam * np.eye(obs.n), sampled_rhs(L, obs.accessible, obs.T,
+                                                                   obs.rate, y[f].numpy()))
+        err = np.linalg.norm(res.x0[f].numpy() - ref) / np.linalg.norm(ref)
+        assert err <= float(res.error_bound[f]) + 1e-12 and float(res.error_bound[f]) < 1e-6

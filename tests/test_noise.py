@@ -520,7 +520,7 @@ def test_reconstruct_with_a_rule_beyond_the_matrix_limit(monkeypatch):
     ref = tf.reconstruct(obs, y, lam="gcv")
     monkeypatch.setattr(noise, "MATRIX_MAX_N", 16)
     # r k >= N here: without room for the modal G (no tridiagonal route), the low-rank one
-    monkeypatch.setattr(noise, "_fits", lambda nbytes: False)
+    monkeypatch.setattr(noise, "_fits", lambda nbytes, device=None: False)
     obs2 = tf.Observer(obs.network, obs.accessible, T=30.0, rate=10.0)
     res = tf.reconstruct(obs2, y, lam="gcv")
     assert res.info["route"] == "cg+lowrank/kernel" and res.converged.all()

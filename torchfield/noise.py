@@ -322,8 +322,9 @@ def resolve_route(obs: Observer, route: str = "auto", rules_only: bool = False) 
     :data:`~torchfield.normal.MATRIX_MAX_N` robots); beyond, kernel-SVD where it applies (a
     spectral propagator, every sample received, one step ``exp(-L h)``) and ``r k < N``
     (``r`` the kernel form's time terms: ``B`` has fewer rows than G); where it applies but
-    ``r k >= N``, for the lam rules (``rules_only``: :func:`choose_lam`) the band route on the
-    CPU and the exact one on a GPU, where the modal G fits in memory; low rank otherwise.
+    ``r k >= N``, for the lam rules (``rules_only``: :func:`choose_lam`) the exact route on a GPU
+    where G and its eigenvectors fit there, else the band route where the modal G fits in
+    memory; low rank otherwise.
     :func:`route_reason` says why. ``"svd"`` is an alias of ``"kernel-svd"``; forcing a route
     where it does not apply (``"band"`` without ``rules_only``: the posterior needs
     eigenvectors) raises ValueError."""
@@ -348,15 +349,21 @@ def _svd_refusal(obs: Observer) -> str | None:
 
 
 #: N x N float64 matrices the band route's auto choice allows for: the modal G it reduces in
-#: place, and as much again for the products it is built from and headroom.
-BAND_COPIES = 2
+#: place and the matrix form's own allowance (which the form checks for when it is made).
+BAND_COPIES = 3
+#: ... and the exact route's on a GPU (G, its eigenvectors and the solver's workspace).
+EIGH_COPIES = 5
 
 
-def _fits(nbytes: int) -> bool:
-    from .memory import memory_limit
+def _fits(nbytes: int, device=None) -> bool:
+    """Whether ``nbytes`` pass :func:`~torchfield.memory.check_memory` on ``device``."""
+    from .memory import check_memory
 
-    limit = memory_limit()[0]
-    return limit is None or nbytes <= limit
+    try:
+        check_memory(nbytes, "", device=device)
+    except MemoryError:
+        return False
+    return True
 
 
 def _route(obs: Observer, route: str, rules_only: bool = False):
@@ -388,13 +395,17 @@ def _route(obs: Observer, route: str, rules_only: bool = False):
             return "kernel-svd", (f"{beyond} and r k = {r} x {k} = {r * k} < N: G = B^T B with B "
                                   f"of {r * k} rows, from one thin factorisation of B")
         refusal = f"r k = {r} x {k} = {r * k} >= N: B has no fewer rows than G"
-        if rules_only and _fits(BAND_COPIES * 8 * obs.G * n * n):
-            if obs.device.type == "cpu":
-                return "band", (f"{beyond} and {refusal}; the lam rules need G's eigenvalues and "
-                                "the data sums only: the modal G reduced to band form by "
-                                "Householder panels, no eigenvectors")
-            return "exact", (f"{beyond} and {refusal}; the modal G fits in memory: its "
-                             f"eigendecomposition on the {obs.device.type} device")
+        from .normal.forms import CACHE_ELEMENTS
+
+        square = 8 * obs.G * n * n
+        if rules_only and obs.device.type != "cpu" and obs.G * n * n <= CACHE_ELEMENTS \
+                and _fits(EIGH_COPIES * square, obs.device):
+            return "exact", (f"{beyond} and {refusal}; the modal G and its eigenvectors fit in "
+                             f"the {obs.device.type} device's memory: its eigendecomposition there")
+        if rules_only and _fits(BAND_COPIES * square, obs.device):
+            return "band", (f"{beyond} and {refusal}; the lam rules need G's eigenvalues and "
+                            "the data sums only: the modal G reduced to band form by "
+                            "Householder panels, no eigenvectors")
     return "lowrank", f"{beyond}; kernel-SVD does not apply ({refusal}): block Lanczos"
 
 

@@ -820,9 +820,14 @@ def _reconstruct_with_rule(obs, y, y3, rule, sigma, p3, lead, mask, method, t0, 
         else:
             ne = obs.normal_equations(0.0, "matrix")
             b0 = ne.rhs(y3)  # data part; + lam prior per field below
-            g, _ = ne.eigh()
-            c = ne.project(b0 + lam_f[..., None].to(b0.dtype) * p3)
-            x = ne.unproject(c / (g[:, None, :] + lam_f[..., None].to(g.dtype)))
+            rhs = b0 + lam_f[..., None].to(b0.dtype) * p3
+            if choice.info.get("route") == "exact":  # the rule's eigendecomposition, cached
+                g, _ = ne.eigh()
+                x = ne.unproject(ne.project(rhs) / (g[:, None, :] + lam_f[..., None].to(g.dtype)))
+            else:  # band, kernel-SVD: no eigendecomposition; a Cholesky per distinct lam
+                x = torch.zeros_like(rhs)
+                for lam in torch.unique(lam_f).tolist():
+                    x = torch.where((lam_f == lam)[..., None], ne.shift(lam).solve(rhs), x)
         if mask.any():
             x = torch.where(mask.to(x.device)[:, None, :], p3, x)
         residual, bound, _, _ = _certify(obs, ne, y3, lam_f, p3, x)

@@ -29,7 +29,8 @@ def sampled_kernel(a: torch.Tensor, b: torch.Tensor, M: int, h: float,
 
     Parameters
     ----------
-    a : (..., Na) rates (eigenvalues of L, 1/s, >= 0); b : (..., Nb) rates.
+    a : (..., Na) rates (eigenvalues of L, 1/s, >= 0; an entry below 0, as rounding leaves a
+        Laplacian's zero eigenvalue, counts as 0); b : (..., Nb) rates.
     M : number of sample steps (M + 1 samples); h : sample interval (s).
     ends : the weights are ``h`` less ``ends[0] h`` at m = 0 and ``ends[1] h`` at m = M: the
         trapezoid (default), or ``(0, 0)`` for samples inside a longer series (an interval of
@@ -37,13 +38,15 @@ def sampled_kernel(a: torch.Tensor, b: torch.Tensor, M: int, h: float,
 
     Returns
     -------
-    (..., Na, Nb) tensor in the dtype of ``a``. At ``a_i + b_j = 0`` it is ``M h``.
+    (..., Na, Nb) tensor in the promoted dtype of ``a`` and ``b``. At ``a_i + b_j = 0`` it is
+    ``M h``.
     """
     # sum_{m=0..M} q^m = expm1(-(M+1) s) / expm1(-s), s = (a_i + b_j) h; trapezoid: minus
     # the two end terms' shares. No transcendental per entry: with x' = expm1(x),
     # expm1(x + y) = x' + y' + x' y' = x' + y' (1 + x'), two terms of one sign for x, y <= 0,
     # so the relative precision of expm1 is kept (slow modes too) at a few flops per entry.
-    a, b = (a * h).clamp_min(0.0), (b * h).clamp_min(0.0)
+    dtype = torch.promote_types(a.dtype, b.dtype)
+    a, b = (a.to(dtype) * h).clamp_min(0.0), (b.to(dtype) * h).clamp_min(0.0)
     ta = (torch.expm1(-a), torch.expm1(-(M + 1.0) * a), torch.exp(-M * a))  # per-rate tables
     tb = (torch.expm1(-b), torch.expm1(-(M + 1.0) * b), torch.exp(-M * b))
     lead = torch.broadcast_shapes(a.shape[:-1], b.shape[:-1])
