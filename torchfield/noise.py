@@ -47,6 +47,7 @@ from .errors import AccuracyWarning, ModelWarning
 from .layout import received
 from .normal import MATRIX_MAX_N, resolve_form
 from .normal.band import BandSpectrum
+from .normal.forms import CACHE_ELEMENTS
 from .normal.lowrank import LowRankBasis, LowRankGram
 from .normal.svd import KernelSVDGram
 from .observer import Observer, check_choice, check_number
@@ -395,8 +396,6 @@ def _route(obs: Observer, route: str, rules_only: bool = False):
             return "kernel-svd", (f"{beyond} and r k = {r} x {k} = {r * k} < N: G = B^T B with B "
                                   f"of {r * k} rows, from one thin factorisation of B")
         refusal = f"r k = {r} x {k} = {r * k} >= N: B has no fewer rows than G"
-        from .normal.forms import CACHE_ELEMENTS
-
         square = 8 * obs.G * n * n
         if rules_only and obs.device.type != "cpu" and obs.G * n * n <= CACHE_ELEMENTS \
                 and _fits(EIGH_COPIES * square, obs.device):

@@ -706,11 +706,14 @@ class _ModalPropagator(Propagator):
         """
         return self._cached(("gramian", M), lambda: self._build_modal_gramian(M))
 
-    def _build_modal_gramian(self, M: int) -> torch.Tensor:
-
+    def _build_modal_gramian(self, M: int, g: int | None = None) -> torch.Tensor:
+        """:meth:`modal_gramian` built anew (the caller may overwrite it): (G, N, N), or (N, N)
+        for topology ``g`` alone."""
         with torch.inference_mode(False), torch.no_grad():
-            Vc = self.accessible_modes()
-            return sampled_kernel(self.lam, self.lam, M, self.h).mul_(Vc.transpose(1, 2) @ Vc)
+            Vc, lam = self._cached("modes", self.accessible_modes), self.lam
+            if g is not None:
+                Vc, lam = Vc[g], lam[g if lam.shape[0] > 1 else 0]
+            return sampled_kernel(lam, lam, M, self.h).mul_(Vc.transpose(-1, -2) @ Vc)
 
     def masked_modal_gramian(self, M: int, mask: torch.Tensor, weights: torch.Tensor) -> torch.Tensor:
         """The sampled Gramian of the received samples only, in modal coordinates (G, N, N)

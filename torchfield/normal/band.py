@@ -127,17 +127,6 @@ def _reduce(block: torch.Tensor, data: np.ndarray, fresh: bool):
         return ab, W.cpu().numpy()
 
 
-def _modal_block(P, M: int, gi: int) -> torch.Tensor:
-    """The modal Gramian ``(V_S^T V_S) o K`` of topology ``gi``, (N, N), built anew (the
-    reduction overwrites it), not the propagator's cached one."""
-    from .kernel import sampled_kernel
-
-    with torch.inference_mode(False), torch.no_grad():
-        Vc = P.accessible_modes()[gi].to(_F64)  # (k, N)
-        lam = P.lam[gi if P.lam.shape[0] > 1 else 0].to(_F64)
-        return sampled_kernel(lam, lam, M, P.h).mul_(Vc.mT @ Vc)
-
-
 class BandSpectrum:
     """G's eigenvalues and the data sums ``S_j(lam)`` from its reduction to band form.
 
@@ -174,7 +163,7 @@ class BandSpectrum:
         P = ne.obs.propagator
         if ne.form == "modal" and ne.obs.sampling.mask is None:  # built for the reduction alone
             for gi in range(self.G):
-                self._set(gi, 0, *_reduce(_modal_block(P, ne.obs.M, gi), sb[gi, :, 0].T, True))
+                self._set(gi, 0, *_reduce(P._build_modal_gramian(ne.obs.M, gi), sb[gi, :, 0].T, True))
         else:
             with torch.inference_mode(False), torch.no_grad():
                 for lo, hi in ne._chunks():

@@ -53,7 +53,7 @@ def sampled_kernel(a: torch.Tensor, b: torch.Tensor, M: int, h: float,
     na, nb = a.shape[-1], b.shape[-1]
     out = torch.empty(*lead, na, nb, dtype=a.dtype, device=a.device)
     # Rows a chunk at a time: the entrywise steps then run in cache instead of streaming
-    # N x N temporaries through memory (5x faster at N = 10^4 on a CPU).
+    # N x N temporaries through memory.
     step = max(1, _KERNEL_CHUNK // max(1, nb * max(1, math.prod(lead))))
     for lo in range(0, na, step):
         hi = min(na, lo + step)
