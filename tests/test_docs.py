@@ -77,3 +77,49 @@ def test_site_builds_without_warnings(tmp_path, capfd):
         cwd=ROOT, env={**os.environ, "TORCHFIELD_DOCS_GALLERY": "0"})
     assert proc.returncode == 0, proc.stderr[-5000:]
     assert (tmp_path / "html" / "api" / "index.html").is_file()
+
+
+def _undefined_names(page: Path) -> list[tuple[int, list[str]]]:
+    """Names that a ```python block of ``page`` reads but neither it nor an earlier block of
+    the page defines (assignment, import, def, loop or comprehension variable, argument)."""
+    import ast
+    import builtins
+
+    defined = set(dir(builtins))
+    out = []
+    for i, block in enumerate(re.findall(r"^```python\n(.*?)^```", page.read_text(), re.M | re.S)):
+        tree = ast.parse(block)
+        for node in ast.walk(tree):
+            if isinstance(node, ast.Name) and not isinstance(node.ctx, ast.Load):
+                defined.add(node.id)
+            elif isinstance(node, (ast.Import, ast.ImportFrom)):
+                defined.update((a.asname or a.name).split(".")[0] for a in node.names)
+            elif isinstance(node, (ast.FunctionDef, ast.ClassDef)):
+                defined.add(node.name)
+            elif isinstance(node, ast.arg):
+                defined.add(node.arg)
+        loads = {n.id for n in ast.walk(tree)
+                 if isinstance(n, ast.Name) and isinstance(n.ctx, ast.Load)}
+        if loads - defined:
+            out.append((i, sorted(loads - defined)))
+    return out
+
+
+@pytest.mark.parametrize("page", ["placement.md", "real_swarms.md", "structure.md"])
+def test_code_blocks_use_only_names_they_define(page):
+    assert _undefined_names(DOCS / page) == []
+
+
+def test_the_constraints_example_of_placement_md_runs():
+    """The constraints line of docs/placement.md with the names it defines, as written."""
+    page = (DOCS / "placement.md").read_text()
+    block = re.findall(r"^```python\n(.*?)^```", page, re.M | re.S)[0]
+    lines = block.splitlines()
+    wanted = [ln for ln in lines if ln.startswith(("import", "from", "net =", "x, y =", "c =",
+                                                    "west, east ="))]
+    call = [ln for ln in lines if "min_distance=" in ln]
+    assert len(call) == 1 and len(wanted) == 6
+    scope: dict = {}
+    exec("\n".join(wanted + ["p = " + call[0].split("#")[0]]), scope)  # noqa: S102 - our own docs
+    p, c = scope["p"], scope["c"]
+    assert len(p.accessible) == 30 and float(c[p.accessible].sum()) <= 45.0 + 1e-9

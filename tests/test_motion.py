@@ -202,6 +202,33 @@ def test_robots_out_of_range_give_networks_without_edges():
     assert len(alone.networks) == 1 and alone.networks[0].num_edges == 0
 
 
+@pytest.mark.parametrize("brute_max", [motion.BRUTE_FORCE_MAX, 0])  # all pairs, KD-tree
+def test_robots_exactly_at_the_radius_are_linked_and_smooth_weights_leave_them_out(
+        monkeypatch, brute_max):
+    """Dyadic positions: the distances 0.25 are exact, so d = r is tested as it is."""
+    monkeypatch.setattr(motion, "BRUTE_FORCE_MAX", brute_max)
+    p = torch.tensor([[0.0, 0.0], [0.25, 0.0], [0.5, 0.0], [0.25, 0.25]], dtype=F64)
+    pos, times = torch.stack([p, p]), [0.0, 1.0]
+    unit = proximity_schedule(pos, 0.25, times=times)
+    assert edge_set(unit.networks[0]) == {(0, 1), (1, 2), (1, 3)}
+    smooth = proximity_schedule(pos, 0.25, times=times, weights="smooth")
+    assert smooth.networks[0].num_edges == 0  # weight (1 - (d/r)^2)^2 = 0 at d = r
+    below = proximity_schedule(pos, 0.25 * (1 - 1e-6), times=times)
+    assert below.networks[0].num_edges == 0
+
+
+@pytest.mark.parametrize("brute_max", [motion.BRUTE_FORCE_MAX, 0])
+def test_a_lattice_formation_keeps_every_link_at_its_spacing(monkeypatch, brute_max):
+    """grid(10).positions at radius 0.1 (the spacing): some differences round to
+    0.10000000000000003; the relative tolerance links all 180 lattice pairs, the grid itself."""
+    monkeypatch.setattr(motion, "BRUTE_FORCE_MAX", brute_max)
+    net = tf.grid(10)
+    tr = random_waypoint(100, 0.03, 0.5, seed=0, start=net.positions)
+    sched = proximity_schedule(tr, 0.1)
+    assert edge_set(sched.networks[0]) == edge_set(net)
+    assert sched.networks[0].num_edges == 180
+
+
 def test_smooth_weights_fall_continuously_to_zero_at_the_radius():
     r = 0.2
     d = np.linspace(0.0, 0.25, 251)  # robot 1 drifts away from robot 0 along x
@@ -390,6 +417,18 @@ def test_bad_input_is_refused_before_a_large_allocation(monkeypatch):
         random_waypoint(10**6, 0.1, 100.0)
     with pytest.raises(MemoryLimitError, match="lawnmower"):
         lawnmower(10**6, 0.1, 100.0)
+
+
+@pytest.mark.parametrize("make", [random_waypoint, lawnmower])
+def test_a_huge_duration_is_refused_before_its_sample_times_are_allocated(make, monkeypatch):
+    """T = 1e9 s at 10 Hz: 10^10 sample times alone are 74.5 GiB; refused by the memory guard,
+    with the size, before the times exist."""
+    monkeypatch.setenv("TORCHFIELD_MEMORY_LIMIT", "64G")
+    with pytest.raises(MemoryLimitError, match="10000000001 samples") as err:
+        make(2, 0.1, 1e9)
+    assert err.value.nbytes >= 8 * 10**10
+    with pytest.raises(ValueError, match="more samples than a float can count"):
+        make(2, 0.1, 1e308)
 
 
 # --------------------------------------------------------------------------- figures

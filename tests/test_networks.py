@@ -131,6 +131,45 @@ def test_random_geometric_is_seeded_connected_and_respects_radius():
     assert int(mask.sum()) == a.num_edges  # every close pair is an edge
 
 
+# Robots on a dyadic spacing: every coordinate and the distances 0.25 are exact in float64.
+DYADIC = torch.tensor([[0.0, 0.0], [0.25, 0.0], [0.5, 0.0], [0.25, 0.25]], dtype=torch.float64)
+
+
+def test_the_proximity_rule_links_robots_exactly_at_the_radius():
+    from torchfield.networks import _proximity_edges
+
+    assert _proximity_edges(DYADIC, 0.25).tolist() == [[0, 1], [1, 2], [1, 3]]  # d = r exactly
+    assert _proximity_edges(DYADIC, 0.25 * (1 - 1e-6)).tolist() == []  # just below: no link
+    # sqrt(2) * 0.25 for (0, 3) and (2, 3): linked only once the radius reaches it
+    assert len(_proximity_edges(DYADIC, 0.25 * math.sqrt(2) * (1 + 1e-7))) == 5
+
+
+def test_the_proximity_rule_absorbs_the_rounding_of_a_lattice_spacing():
+    """grid(10)'s spacing 0.1 is 0.1000000000000000055... and some coordinate differences
+    round above 0.1: the rule's relative tolerance (RADIUS_RTOL) still links all 180 pairs."""
+    from torchfield.networks import RADIUS_RTOL, _proximity_edges, within_radius
+
+    net = tf.grid(10)
+    p = net.positions.numpy()
+    i, j = net.edges.numpy().T
+    d = np.hypot(*(p[i] - p[j]).T)
+    assert (d > 0.1).any()  # the case: a plain d <= r would drop these links
+    got = _proximity_edges(net.positions, 0.1)
+    assert {tuple(e) for e in got.tolist()} == {tuple(e) for e in net.edges.tolist()}
+    # the tolerance is relative to the radius and tight: 10 x RADIUS_RTOL beyond is no link
+    assert not within_radius(np.float64(1.0 + 10 * RADIUS_RTOL), 1.0)
+    assert within_radius(np.float64(1.0 + 0.5 * RADIUS_RTOL), 1.0)
+    assert not within_radius(np.float64(1.0 - 0.5 * RADIUS_RTOL), 1.0, strict=True)
+
+
+def test_random_geometric_links_by_the_proximity_rule_on_its_positions():
+    net = tf.random_geometric(50, 0.2, seed=2)
+    p = net.positions.numpy()
+    d = np.sqrt(((p[:, None] - p[None]) ** 2).sum(-1))  # pair by pair, numpy
+    want = {(a, b) for a in range(50) for b in range(a + 1, 50) if d[a, b] <= 0.2 * (1 + 1e-9)}
+    assert {tuple(e) for e in net.edges.tolist()} == want
+
+
 def test_disconnected_components_counted():
     net = tf.from_edges([(0, 1), (2, 3)], 5)
     assert net.components() == 3 and not net.is_connected

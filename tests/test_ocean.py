@@ -3,6 +3,7 @@ reconstruction. Only the NetCDF tests need xarray; the others run without it."""
 
 import csv
 import json
+import math
 import sys
 from importlib import resources
 from pathlib import Path
@@ -74,6 +75,35 @@ def test_salinity_errors():
         salinity("pacific")
     with pytest.raises(ValueError, match="not shipped"):
         salinity(depth=50)
+
+
+@pytest.mark.parametrize("depth,exc", [("25", TypeError), (True, TypeError), (None, TypeError),
+                                       (math.nan, ValueError)])
+def test_salinity_and_open_netcdf_refuse_the_same_depths(woa_file, depth, exc):
+    """A depth is a number of metres in both loaders: the string '25' is refused by both (it
+    once loaded the shipped 25 m field), by the same words."""
+    path, *_ = woa_file
+    with pytest.raises(exc, match="depth must be a") as a:
+        salinity("natl_subtropical", depth)
+    if depth is None:  # None means "no depth axis" for a file, and has no shipped meaning
+        return
+    with pytest.raises(exc, match="depth must be a") as b:
+        open_netcdf(path, depth=depth)
+    assert str(a.value).split(",")[0] == str(b.value).split(",")[0]
+
+
+@pytest.mark.parametrize("bbox,exc,words", [
+    ((10, 20, -60), ValueError, r"bbox must be 4 numbers \(lat_min, lat_max, lon_min, lon_max\).*got 3"),
+    ((10, 20, -60, -30, 5), ValueError, "got 5 value"),
+    ("10,20,-60,-30", TypeError, "bbox must be 4 numbers"),
+    (10, TypeError, "bbox must be 4 numbers"),
+    ((10, 20, "w", -30), TypeError, "lon_min is 'w'"),
+    ((10, math.inf, -60, -30), ValueError, "lat_max is inf, not finite"),
+])
+def test_a_malformed_bbox_is_named(woa_file, bbox, exc, words):
+    path, *_ = woa_file
+    with pytest.raises(exc, match=words):
+        open_netcdf(path, bbox=bbox)
 
 
 # ----------------------------------------------------------------------------- NetCDF

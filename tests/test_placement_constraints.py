@@ -161,3 +161,144 @@ def test_infeasible_constraints_refused_before_the_search(monkeypatch, kwargs, c
 def test_bad_constraint_input(kwargs, exc, match):
     with pytest.raises(exc, match=match):
         place_sensors(tf.grid(4), 4, **kwargs)
+
+
+# ------------------------------------------------------------------ feasibility, exactly
+def _random_swarm(seed, n):
+    from torchfield.placement.constraints import Constraints  # noqa: F401  (imported by callers)
+
+    rng = np.random.default_rng(seed)
+    pos = rng.random((n, 2))
+    net = tf.from_edges([(i, i + 1) for i in range(n - 1)], n, positions=pos)
+    return rng, net, pos
+
+
+def _max_packing(pos, d):
+    """The most robots pairwise >= d apart, by trying every subset (largest first)."""
+    n = len(pos)
+    D = np.sqrt(((pos[:, None] - pos[None]) ** 2).sum(-1))
+    for size in range(n, 0, -1):
+        for s in itertools.combinations(range(n), size):
+            if all(D[a, b] >= d for a, b in itertools.combinations(s, 2)):
+                return size
+    return 0
+
+
+@pytest.mark.parametrize("seed", range(40))
+def test_the_packing_bound_is_at_least_the_largest_packing(seed):
+    """The occupied cells of side d / sqrt(2) bound the number of robots pairwise >= d apart
+    (two robots in one cell are closer than d); checked against every subset of 9 robots."""
+    from torchfield.placement.constraints import Constraints
+
+    rng, net, pos = _random_swarm(seed, 9)
+    d = float(rng.uniform(0.15, 0.7))
+    c = Constraints(net, 1, list(range(9)), [], min_distance=d)
+    free = list(range(9))
+    assert c._packing_upper(free, c.conflict[np.ix_(free, free)]) >= _max_packing(pos, d)
+
+
+@pytest.mark.parametrize("seed", range(10))
+def test_the_packing_bound_holds_on_hexagonal_packings(seed):
+    """36 robots on a hexagonal lattice of spacing d (1 + 1e-6), rotated and shifted at random:
+    all 36 are pairwise >= d apart, the densest packing there is; the bound must reach 36."""
+    from torchfield.placement.constraints import Constraints
+
+    rng = np.random.default_rng(seed)
+    d = 0.1
+    hexagonal = np.array([[i + 0.5 * (j % 2), j * np.sqrt(3) / 2] for i in range(6)
+                          for j in range(6)]) * d * (1 + 1e-6)
+    th = rng.uniform(0, np.pi / 3)
+    pos = hexagonal @ np.array([[np.cos(th), np.sin(th)], [-np.sin(th), np.cos(th)]])
+    pos += rng.uniform(0.2, 0.3, 2)
+    net = tf.from_edges([(i, i + 1) for i in range(35)], 36, positions=pos)
+    c = Constraints(net, 1, list(range(36)), [], min_distance=d)
+    assert not c.conflict.any()  # the case: every pair at least d apart
+    free = list(range(36))
+    assert c._packing_upper(free, c.conflict) >= 36
+
+
+def _brute_feasible(c, n, k, fixed, cost, budget, regions):
+    for s in itertools.combinations(range(n), k):
+        if not set(fixed) <= set(s):
+            continue
+        if c.conflict is not None and c.conflict[np.ix_(s, s)].any():
+            continue
+        if budget is not None and float(cost[list(s)].sum()) > budget:
+            continue
+        if regions and any(sum(1 for j in s if j in m) != q for m, q in regions):
+            continue
+        return True
+    return False
+
+
+@pytest.mark.parametrize("seed", [*range(60), 72, 140])  # 72, 140: both greedy orders fail
+def test_constraints_are_refused_exactly_when_no_set_meets_them(seed):
+    """Random small problems (min_distance, budget, regions, fixed robots): the check refuses
+    exactly the infeasible ones (against every k-set), and its witness meets them all. Seeds
+    72 and 140 are feasible problems that only the depth-first search solves."""
+    from torchfield.placement.constraints import Constraints
+
+    n = 9
+    rng, net, pos = _random_swarm(1000 + seed, n)
+    k = int(rng.integers(2, 5))
+    d = float(rng.uniform(0.2, 0.6))
+    cost = rng.uniform(0.5, 2.0, n) if rng.random() < 0.5 else None
+    budget = float(rng.uniform(0.5, 2.0) * k) if cost is not None else None
+    regions = None
+    if rng.random() < 0.5:
+        perm = rng.permutation(n)
+        regions = [(sorted(perm[:3].tolist()), int(rng.integers(0, 3))),
+                   (sorted(perm[3:6].tolist()), int(rng.integers(0, 2)))]
+    fixed = [int(rng.integers(n))] if rng.random() < 0.3 else []
+    feasible = _brute_feasible(Constraints(net, 1, list(range(n)), [], min_distance=d),
+                               n, k, fixed, cost, budget, regions)
+    try:
+        c = Constraints(net, k, list(range(n)), fixed, cost=cost, budget=budget, min_distance=d,
+                        regions=regions)
+    except InfeasibleConstraintError as e:
+        assert not feasible, f"refused a feasible problem: {e}"
+        assert "may still exist" not in str(e)  # 9 robots: the search is exhaustive
+        return
+    assert feasible
+    assert c.satisfied(c.witness) and set(fixed) <= set(c.witness)
+    assert c.complete(list(fixed)) is not None
+
+
+def test_a_feasible_spacing_the_label_order_greedy_misses_is_placed():
+    """Robot 0 in the middle conflicts with both ends; the ends are far enough apart. Taking
+    robots in label order finds no pair; the set {1, 2} exists and is placed."""
+    pos = [[0.5, 0.0], [0.0, 0.0], [1.0, 0.0]]
+    net = tf.from_edges([(0, 1), (0, 2)], 3, positions=pos)
+    p = place_sensors(net, 2, min_distance=0.6, T=5.0, rate=10.0)
+    assert sorted(p.accessible.tolist()) == [1, 2]
+
+
+def test_a_search_that_gives_up_says_the_set_may_still_exist(monkeypatch):
+    """Greedy completions failing and the depth-first search cut to 2 nodes: the problem is
+    undecided, and the refusal says so (and names the constraints)."""
+    import torchfield.placement.constraints as cons
+    from torchfield.placement.constraints import Constraints
+
+    monkeypatch.setattr(cons, "SEARCH_NODES", 2)
+    monkeypatch.setattr(Constraints, "_greedy_complete", lambda self, S, order=None: None)
+    _, net, _ = _random_swarm(7, 30)
+    with pytest.raises(InfeasibleConstraintError,
+                       match=r"min_distance=0.1 .*gave up after 2 steps.*may still exist") as e:
+        Constraints(net, 4, list(range(30)), [], min_distance=0.1)
+    assert e.value.constraint == "together"
+    monkeypatch.setattr(cons, "SEARCH_NODES", 10**5)  # searched to the end: a set exists
+    assert Constraints(net, 4, list(range(30)), [], min_distance=0.1).witness is not None
+
+
+def test_robots_exactly_min_distance_apart_are_far_enough():
+    """grid(10)'s spacing 0.1 comes out a few ulps either side of 0.1; at min_distance = 0.1
+    every robot may be read (the proximity rule's relative tolerance), at 0.1 (1 + 1e-6) none
+    of the lattice neighbours together."""
+    from torchfield.placement.constraints import Constraints
+
+    net = tf.grid(10)
+    c = Constraints(net, 100, list(range(100)), [], min_distance=0.1)
+    assert not c.conflict.any() and sorted(c.witness) == list(range(100))
+    strict = Constraints(net, 50, list(range(100)), [], min_distance=0.1 * (1 + 1e-6))
+    assert {tuple(e) for e in np.argwhere(np.triu(strict.conflict)).tolist()} == \
+        {tuple(e) for e in net.edges.tolist()}

@@ -70,12 +70,13 @@ def _tol(value, criterion):
 
 # ------------------------------------------------------------------ the criterion itself
 @pytest.mark.parametrize("criterion", ["dopt", "aopt", "eopt"])
-@pytest.mark.parametrize("case", ["schedule", "mask", "schedule+mask", "loss"])
+@pytest.mark.parametrize("case", ["schedule", "mask", "schedule+mask", "loss", "schedule+loss",
+                                  "mask+loss"])
 def test_the_criterion_on_swarms_matches_scipy(case, criterion):
     sched, net = _schedule(), tf.chain(8)
     mask = _mask(8) if "mask" in case else None
     src = sched if case.startswith("schedule") else net
-    loss = 0.3 if case == "loss" else None
+    loss = 0.3 if "loss" in case else None
     Gi = _shares(src, mask, 1.0 - (loss or 0.0))
     sets = [[0, 3, 6], [1, 2, 7], [4, 5, 6]]
     got = placement_criterion(src, sets, criterion, T=T, rate=RATE, lam=LAM, mask=mask, loss=loss)
@@ -158,6 +159,19 @@ def test_constraints_and_priors_on_a_schedule():
     Gi = _shares(sched) / (0.01**2 / RATE)
     A = Gi[q.accessible.numpy()].sum(0) + np.linalg.inv(C)
     assert abs(q.value - np.trace(np.linalg.inv(A))) <= 1e-9 * q.value
+
+
+@pytest.mark.parametrize("case", ["schedule", "mask"])
+def test_placement_with_loss_on_swarms_reaches_the_exhaustive_optimum(case):
+    """The per-robot model with i.i.d. loss: its value is the set's criterion on the expected
+    Gramian (1 - loss) G_S, from scipy."""
+    mask = _mask(8, seed=3) if case == "mask" else None
+    src = _schedule() if case == "schedule" else tf.chain(8)
+    Gi = _shares(src, mask, 1.0 - 0.4)
+    best, _ = _best(Gi, 3, "dopt")
+    p = place_sensors(src, 3, "dopt", T=T, rate=RATE, lam=LAM, mask=mask, loss=0.4)
+    assert p.info["model"] == "per-robot" and p.info["loss"] == 0.4
+    assert abs(p.value - best) <= _tol(best, "dopt")
 
 
 def test_loss_keeps_the_modal_model_and_its_set_value():

@@ -237,6 +237,55 @@ def test_calibrate_noisy_matches_scipy_least_squares():
     assert bool((cal.weights - true.weights).abs().le(6 * cal.std + 1e-9).all())
 
 
+def _scipy_objective(net, acc, y, T, rate, w_start, x0=None, x_start=None):
+    """Independent J at the least-squares fit: scipy.optimize.least_squares on a dense scipy
+    expm model, over the weights (``x0`` given) or the weights and the fields (``x_start``)."""
+    M, h = round(T * rate), 1.0 / rate
+    sw = np.sqrt(trapezoid_weights(M, h).numpy())
+    e, n, E = net.edges.numpy(), net.n, net.num_edges
+    B = y.shape[0]
+
+    def resid(z):
+        L = np.zeros((n, n))
+        for (i, j), we in zip(e, z[:E]):
+            L[[i, j], [i, j]] += we
+            L[i, j] -= we
+            L[j, i] -= we
+        X = (np.asarray(x0) if x_start is None else z[E:].reshape(B, n)).T
+        step = scipy.linalg.expm(-L * h)
+        out = []
+        for m in range(M + 1):
+            out.append(sw[m] * (X[acc] - y[:, m].T))
+            X = step @ X
+        return np.concatenate([o.ravel() for o in out])
+
+    z0 = np.concatenate([w_start, [] if x_start is None else np.ravel(x_start)])
+    sol = scipy.optimize.least_squares(resid, z0, xtol=1e-15, ftol=1e-15, gtol=1e-15,
+                                       method="lm", diff_step=1e-7)
+    return 0.5 * float(sol.fun @ sol.fun), len(z0)
+
+
+@pytest.mark.parametrize("joint", [False, True])
+def test_calibrate_sigma_counts_the_fitted_parameters(joint):
+    """sigma^2 h = 2 J / (n_d - p): n_d = B (M+1) k data, p = E weights (+ B N fields when
+    they are estimated). Few data per parameter (n_d = 22, p = 2 or 5), so dividing by n_d
+    instead would be off by 10-30 %; J from an independent scipy fit."""
+    net = tf.chain(3)
+    acc, T, rate = [0, 2], 5.0, 2.0
+    true = with_weights(net, torch.tensor([0.7, 1.3], dtype=F64))
+    x0 = torch.tensor([[1.0, -1.0, 0.5]], dtype=F64)  # a contrast that fixes both weights
+    y = tf.Observer(true, acc, T=T, rate=rate).observe(
+        x0, noise=0.02, generator=torch.Generator().manual_seed(5))
+    cal = calibrate(true, acc, y, x0=None if joint else x0, T=T, rate=rate, max_iter=200)
+    assert cal.converged
+    J, p = _scipy_objective(net, acc, y.numpy(), T, rate, true.weights.numpy(), x0=x0.numpy(),
+                            x_start=x0.numpy() if joint else None)
+    n_d = y.numel()
+    assert (n_d, p) == (22, 5 if joint else 2)
+    assert cal.objective == pytest.approx(J, rel=1e-7)
+    assert cal.sigma ** 2 == pytest.approx(2 * J / (n_d - p) * rate, rel=1e-6)
+
+
 def test_calibrate_joint_fields_noiseless():
     # Weights and fields together from a start 5 % off. (Joint fits can have other exact
     # solutions further away: the data fix the spectrum and products V[acc, j] s_j only.)
@@ -275,6 +324,43 @@ def test_calibrate_bad_input():
     with pytest.raises(ValueError, match="one entry per edge"):
         calibrate(net, [0, 1, 2], y, x0=torch.zeros(9, dtype=F64), T=10.0, rate=4.0,
                   weights0=torch.ones(3, dtype=F64))
+    with pytest.raises(ValueError, match=r"x0 must be .*got shape \(3, 9\)"):
+        calibrate(net, [0, 1, 2], torch.zeros(2, 41, 3, dtype=F64), x0=torch.zeros(3, 9),
+                  T=10.0, rate=4.0)
+    for xtol in (-1e-7, 0.0, math.nan):
+        with pytest.raises(ValueError, match="xtol must be a finite number > 0"):
+            calibrate(net, [0, 1, 2], y, x0=torch.zeros(9, dtype=F64), T=10.0, rate=4.0, xtol=xtol)
+    with pytest.raises(ValueError, match="max_iter must be an integer >= 1"):
+        calibrate(net, [0, 1, 2], y, x0=torch.zeros(9, dtype=F64), T=10.0, rate=4.0, max_iter=0)
+
+
+def test_exp_derivative_kernel_far_apart_eigenvalues():
+    """(e^{-a t} - e^{-b t}) / (a - b) where sinh(|a - b| t / 2) overflows: finite, exact."""
+    from torchfield.structure import exp_derivative_kernel
+
+    a = torch.tensor([0.0, 3.0, 1.0, 5.0], dtype=F64)
+    b = torch.tensor([2000.0, 1.0, 1.0, 5.0], dtype=F64)
+    t = torch.tensor([[1.0], [0.5]], dtype=F64)
+    got = exp_derivative_kernel(a, b, t)
+    want = [[(math.exp(-ai * ti) - math.exp(-bi * ti)) / (ai - bi) if ai != bi
+             else -ti * math.exp(-ai * ti) for ai, bi in zip(a.tolist(), b.tolist())]
+            for ti in t[:, 0].tolist()]
+    torch.testing.assert_close(got, torch.tensor(want, dtype=F64), rtol=1e-14, atol=0)
+
+
+def test_calibrate_that_drives_a_weight_far_off_returns_its_state():
+    """Joint fit of a path read at both ends from a nearly flat field at 1 Hz: the fit pushes
+    one weight towards infinity (robots merged). The eigen-solves of those steps once raised
+    LinAlgError (sinh overflow -> NaN Jacobian); now the step is rejected or the result says
+    it did not converge."""
+    net = with_weights(tf.chain(3), torch.tensor([0.7, 1.3], dtype=F64))
+    g = torch.Generator().manual_seed(5)
+    x0 = torch.randn(1, 3, generator=g, dtype=F64)
+    y = tf.Observer(net, [0, 2], T=10.0, rate=1.0).observe(x0, noise=0.02, generator=g)
+    cal = calibrate(net, [0, 2], y, x0=None, T=10.0, rate=1.0, max_iter=200)
+    assert math.isfinite(cal.objective) and cal.objective <= cal.history[0]
+    assert bool(torch.isfinite(cal.weights).all())
+    assert not cal.converged or cal.step <= 1e-7
 
 
 # ------------------------------------------------------------------ observability radius
@@ -398,6 +484,27 @@ def test_model_mismatch_first_order_prediction():
     assert "| 30.0 % |" in m.table()
     with pytest.raises(ValueError, match="x0 must be one field"):
         model_mismatch(net, [0], torch.zeros(3, dtype=F64))
+
+
+def test_model_mismatch_and_series_derivative_name_their_bad_input():
+    net = tf.grid(3)  # 12 links
+    x = tf.gaussian_field(net.positions)
+    with pytest.raises(ValueError, match="cuts: 13 links cut of grid.*12; at most 11"):
+        model_mismatch(net, [0], x, perturbations=(), cuts=(13,), T=2.0)
+    with pytest.raises(ValueError, match="at most 11"):
+        model_mismatch(net, [0], x, perturbations=(), cuts=(12,), T=2.0)
+    with pytest.raises(ValueError, match="cuts must be counts"):
+        model_mismatch(net, [0], x, perturbations=(), cuts=(-1,), T=2.0)
+    with pytest.raises(ValueError, match=r"perturbations .* in \[0, 1\]"):
+        model_mismatch(net, [0], x, perturbations=(1.5,), cuts=(), T=2.0)
+    with pytest.raises(ValueError, match="trials must be"):
+        model_mismatch(net, [0], x, trials=0, T=2.0)
+    d = torch.zeros(net.num_edges, dtype=F64)
+    with pytest.raises(ValueError, match=r"x0 must be \(N,\) or \(B, N\) with N = 9, got shape "
+                                         r"\(2, 8\)"):
+        series_derivative(net, [0], torch.zeros(2, 8), d, T=2.0)
+    with pytest.raises(ValueError, match=r"got shape \(2, 2, 9\)"):
+        series_derivative(net, [0], torch.zeros(2, 2, 9), d, T=2.0)
 
 
 # ----------------------------------------------------------------------- continuum limit

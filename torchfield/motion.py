@@ -24,7 +24,7 @@ import torch
 from .io import atomic_write
 from .layout import check_choice, check_number
 from .memory import check_memory, estimate_bytes
-from .networks import Network, from_edges
+from .networks import RADIUS_RTOL, Network, from_edges, within_radius
 from .schedule import Schedule, switching
 
 __all__ = ["Trajectories", "lawnmower", "plot_tracks", "proximity_schedule", "random_waypoint",
@@ -107,10 +107,19 @@ def _check_tracks(positions, times) -> tuple[torch.Tensor, torch.Tensor]:
     return pos, t
 
 
-def _sample_times(T, rate) -> tuple[float, float, np.ndarray]:
+def _sample_count(T, rate) -> tuple[float, float, int]:
+    """``(T, rate, S)``: the checked duration and rate and the number of samples
+    ``S = round(T * rate) + 1``, counted before anything of that length is allocated."""
     T = check_number(T, "duration T", unit="s")
     rate = check_number(rate, "sampling rate", unit="Hz")
-    return T, rate, np.arange(round(T * rate) + 1, dtype=np.float64) / rate
+    if not math.isfinite(T * rate):
+        raise ValueError(f"duration T = {T:g} s at {rate:g} Hz gives more samples than a float "
+                         "can count; a shorter T or a lower rate")
+    return T, rate, round(T * rate) + 1
+
+
+def _sample_times(S: int, rate: float) -> np.ndarray:
+    return np.arange(S, dtype=np.float64) / rate
 
 
 # --------------------------------------------------------------------------- trajectories
@@ -229,16 +238,18 @@ def random_waypoint(n: int, speed: float, T: float, seed=0, pause: float = 0.0,
     """
     n = _count(n, "number of robots n")
     speed = check_number(speed, "speed", unit="area units/s")
-    T, rate, t = _sample_times(T, rate)
+    T, rate, S = _sample_count(T, rate)
     pause = check_number(pause, "pause", strict=False, unit="s")
     W, H = _area(area)
     rng = _rng(seed)
-    S = len(t)
-    # Each leg lasts pause + |d| / speed, and E|d| >= max(W, H) / 3 for uniform points.
-    legs = math.ceil(t[-1] / (pause + max(W, H) / (3.0 * speed))) + 2
-    check_memory(estimate_bytes(S, n, 2, copies=2) + estimate_bytes(2 * legs + 1, n, 3, copies=3),
+    # Each leg lasts pause + |d| / speed, and E|d| >= max(W, H) / 3 for uniform points; the
+    # times (S,) themselves are counted too, and nothing is allocated before the check.
+    legs = math.ceil((S - 1) / rate / (pause + max(W, H) / (3.0 * speed))) + 2
+    check_memory(estimate_bytes(S, n, 2, copies=2) + estimate_bytes(S)
+                 + estimate_bytes(2 * legs + 1, n, 3, copies=3),
                  f"random_waypoint(n={n})'s tracks ({S} samples) and their ~{legs} legs",
                  hint="fewer robots, a shorter T, a lower rate or a lower speed")
+    t = _sample_times(S, rate)
     scale = np.array([W, H])
     if start is None:
         points = [rng.random((1, n, 2)) * scale]  # P_0: the starts
@@ -332,12 +343,14 @@ def lawnmower(n: int, speed: float, T: float, lanes: int = 4, area=(1.0, 1.0),
     """
     n = _count(n, "number of robots n")
     speed = check_number(speed, "speed", unit="area units/s")
-    T, rate, t = _sample_times(T, rate)
+    T, rate, S = _sample_count(T, rate)
     lanes = _count(lanes, "lanes")
     W, H = _area(area)
-    S = len(t)
-    check_memory(estimate_bytes(S, n, 2, copies=2), f"lawnmower(n={n})'s tracks ({S} samples)",
+    # the tracks (S, n, 2) twice and the path's arc positions (S,) a few times, before any
+    check_memory(estimate_bytes(S, n, 2, copies=2) + estimate_bytes(S, copies=4),
+                 f"lawnmower(n={n})'s tracks ({S} samples)",
                  hint="fewer robots, a shorter T or a lower rate")
+    t = _sample_times(S, rate)
     strip = W / n
     dx = strip / lanes
     # The path in strip coordinates: xi from the strip's starting side, two vertices per lane.
@@ -359,7 +372,9 @@ def _links(p: np.ndarray, radius: float, smooth: bool, pairs=None) -> tuple[np.n
     """The proximity graph of positions p (N, 2): edges (E, 2) with i < j in lexicographic
     order, and their weights (E,). Distances are ``sqrt(dx^2 + dy^2)``. ``pairs``, the
     ``triu_indices`` of every robot pair, tests them all; without it a KD-tree finds the
-    candidate pairs (with a margin far above its rounding) and the same exact test decides."""
+    candidate pairs (with a margin far above its rounding and the rule's tolerance) and the
+    same test decides: :func:`~torchfield.networks.within_radius`, strict for smooth weights
+    (which are 0 at the radius)."""
     n = len(p)
     if pairs is not None:
         cand = pairs
@@ -367,16 +382,17 @@ def _links(p: np.ndarray, radius: float, smooth: bool, pairs=None) -> tuple[np.n
         from scipy.spatial import cKDTree  # 1-2 s to import: only for large swarms
 
         tree = cKDTree(p)
+        reach = radius * (1 + 1e3 * RADIUS_RTOL)  # every pair the rule could link, and more
         if n * (n - 1) // 2 > _PAIRS_UNCHECKED:  # the pairs the query would return, counted first
-            count = (int(tree.count_neighbors(tree, radius * (1 + 1e-9))) - n) // 2
+            count = (int(tree.count_neighbors(tree, reach)) - n) // 2
             check_memory(estimate_bytes(count, 5, copies=2), f"the {count} links of {n} robots",
                          hint="a smaller radius")
-        cand = tree.query_pairs(radius * (1 + 1e-9), output_type="ndarray")
+        cand = tree.query_pairs(reach, output_type="ndarray")
         cand = np.sort(cand.astype(np.int64).reshape(-1, 2), axis=1)
         cand = cand[np.lexsort((cand[:, 1], cand[:, 0]))]
     delta = p[cand[:, 1]] - p[cand[:, 0]]
     d = np.sqrt(delta[:, 0] ** 2 + delta[:, 1] ** 2)
-    keep = d < radius if smooth else d <= radius  # a smooth weight is 0 at the radius: no link
+    keep = within_radius(d, radius, strict=smooth)  # a smooth weight is 0 at the radius: no link
     e, d = cand[keep], d[keep]
     w = (1.0 - (d / radius) ** 2) ** 2 if smooth else np.ones(len(e))
     return np.ascontiguousarray(e), w
@@ -396,9 +412,13 @@ def proximity_schedule(trajectories, radius: float, times=None, weights: str = "
 
     At each sample time ``t_s`` robots i and j are linked when their distance
     ``d_ij = |p_i(t_s) - p_j(t_s)|`` is at most ``radius`` (the unit-disk graph), and that graph
-    acts until ``t_{s+1}``. Consecutive samples with the same links (and weights) are one
-    interval with one :class:`~torchfield.networks.Network`, so the schedule has an interval
-    only where the links change; a link set that recurs later reuses the Network of its first
+    acts until ``t_{s+1}``. A distance within ``RADIUS_RTOL * radius`` (1e-9 of it,
+    :data:`~torchfield.networks.RADIUS_RTOL`) of the radius counts as the radius, so robots
+    meant to be exactly ``radius`` apart are linked whatever the rounding of their positions
+    (on ``grid(10).positions`` with radius 0.1, all 180 lattice links). Consecutive samples
+    with the same links (and weights) are one interval with one
+    :class:`~torchfield.networks.Network`, so the schedule has an interval only where the links
+    change; a link set that recurs later reuses the Network of its first
     occurrence (its propagator is built once). Samples where no two robots are in range give a
     network without edges: nothing moves then.
 
@@ -414,9 +434,9 @@ def proximity_schedule(trajectories, radius: float, times=None, weights: str = "
     weights : str
         ``"unit"`` (default): every link weighs 1. ``"smooth"``: a link weighs
         ``(1 - (d/r)^2)^2``, 1 for robots together and falling continuously (with a zero slope)
-        to 0 at the radius, so links fade in and out; robots at exactly ``d = r`` are not
-        linked. Every change of any weight starts a new interval: with moving robots, nearly
-        every sample (one propagator per sample when observed).
+        to 0 at the radius, so links fade in and out; robots at ``d = r`` (within the same
+        tolerance) are not linked. Every change of any weight starts a new interval: with
+        moving robots, nearly every sample (one propagator per sample when observed).
 
     Returns
     -------
@@ -438,8 +458,8 @@ def proximity_schedule(trajectories, radius: float, times=None, weights: str = "
     Notes
     -----
     Swarms of up to :data:`BRUTE_FORCE_MAX` robots test every pair at every sample; larger
-    ones find the candidate pairs with ``scipy.spatial.cKDTree`` and apply the same exact test,
-    ``sqrt(dx^2 + dy^2) <= radius``, so both routes give the same links.
+    ones find the candidate pairs with ``scipy.spatial.cKDTree`` and apply the same test,
+    ``sqrt(dx^2 + dy^2) <= radius (1 + RADIUS_RTOL)``, so both routes give the same links.
 
     Examples
     --------

@@ -25,6 +25,7 @@ import logging
 import math
 import os
 import time
+from collections.abc import Iterable, Mapping
 from functools import lru_cache
 from importlib import resources
 from pathlib import Path
@@ -132,10 +133,7 @@ def salinity(box: str = "natl_subtropical", depth: float = 25) -> GriddedField:
     if box not in boxes:
         raise ValueError(f"unknown salinity box {box!r}; shipped boxes: {sorted(boxes)} "
                          "(use open_netcdf for your own file)")
-    try:
-        d = float(depth)
-    except (TypeError, ValueError):
-        raise TypeError(f"depth must be a number of metres, got {depth!r}") from None
+    d = _check_depth(depth, allow_none=False)
     if d not in SHIPPED_DEPTHS:
         raise ValueError(f"depth {depth!r} m is not shipped; shipped depths: 0 (WOA13), 20, 30 "
                          "(Levitus 1982) and 25 (mean of 20 and 30). For other depths read a WOA "
@@ -150,6 +148,39 @@ def salinity(box: str = "natl_subtropical", depth: float = 25) -> GriddedField:
                 files=f20.meta["files"] + f30.meta["files"],
                 product=f20.meta["product"] + "; 25 m = mean of the 20 m and 30 m levels")
     return GriddedField(f20.lat, f20.lon, values, units="psu", meta=meta)
+
+
+def _check_depth(depth, allow_none: bool) -> float | None:
+    """A depth in metres as a float: a real number (not a string, not a bool), finite; None
+    only where ``allow_none`` (a file without a depth axis). Shared by :func:`salinity` and
+    :func:`open_netcdf`, so both take and refuse the same values."""
+    if depth is None and allow_none:
+        return None
+    if isinstance(depth, bool) or not isinstance(depth, (int, float, np.integer, np.floating)):
+        raise TypeError(f"depth must be a number of metres"
+                        + (", or None for a file without a depth axis" if allow_none else "")
+                        + f", got {depth!r}")
+    if not math.isfinite(float(depth)):
+        raise ValueError(f"depth must be a finite number of metres, got {depth!r}")
+    return float(depth)
+
+
+def _check_bbox(bbox) -> tuple[float, float, float, float] | None:
+    """``(lat_min, lat_max, lon_min, lon_max)``: four finite real numbers (degrees), or None."""
+    if bbox is None:
+        return None
+    form = "bbox must be 4 numbers (lat_min, lat_max, lon_min, lon_max) in degrees"
+    if isinstance(bbox, (str, bytes, Mapping)) or not isinstance(bbox, Iterable):
+        raise TypeError(f"{form}, got {bbox!r}")
+    values = list(bbox)
+    if len(values) != 4:
+        raise ValueError(f"{form}, got {len(values)} value(s): {bbox!r}")
+    for name, v in zip(("lat_min", "lat_max", "lon_min", "lon_max"), values):
+        if isinstance(v, (bool, str, bytes)) or not isinstance(v, (int, float, np.integer, np.floating)):
+            raise TypeError(f"{form}; {name} is {v!r}")
+        if not math.isfinite(float(v)):
+            raise ValueError(f"{form}; {name} is {v!r}, not finite")
+    return tuple(float(v) for v in values)
 
 
 # ----------------------------------------------------------------------------- NetCDF
@@ -439,13 +470,8 @@ def open_netcdf(path: str | os.PathLike[str], variable: str = "s_an", depth: flo
     xr = _import_xarray()
     path = Path(path)
     _check_netcdf_file(path)
-    if depth is not None:
-        if isinstance(depth, bool) or not isinstance(depth, (int, float, np.integer, np.floating)):
-            raise TypeError(f"depth must be a number of metres, or None for a file without a depth axis, "
-                            f"got {depth!r}")
-        if not math.isfinite(float(depth)):
-            raise ValueError(f"depth must be a finite number of metres, got {depth!r}")
-        depth = float(depth)
+    depth = _check_depth(depth, allow_none=True)
+    bbox = _check_bbox(bbox)
     if time_index is not None and (isinstance(time_index, bool) or not isinstance(time_index, (int, np.integer))):
         raise TypeError(f"time_index must be an integer index along the file's time axis, got {time_index!r}")
     try:

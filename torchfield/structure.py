@@ -106,13 +106,18 @@ def with_weights(net: Network, weights, name: str | None = None) -> Network:
 def exp_derivative_kernel(lam_i: torch.Tensor, lam_j: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
     """The divided difference ``F(t) = (exp(-lam_i t) - exp(-lam_j t)) / (lam_i - lam_j)``
     (limit ``-t exp(-lam t)`` on ties), in the stable form that never subtracts: broadcast
-    over ``lam_i``, ``lam_j`` (..., P) and ``t`` (T, 1), giving (T, ..., P)."""
-    d = (lam_i - lam_j)
-    z = 0.5 * d * t
-    small = z.abs() < 1e-4
-    zs = torch.where(small, torch.ones_like(z), z)
-    sinhc = torch.where(small, 1.0 + z * z / 6.0, torch.sinh(zs) / zs)
-    return -t * torch.exp(-0.5 * (lam_i + lam_j) * t) * sinhc
+    over ``lam_i``, ``lam_j`` (..., P) and ``t`` (T, 1), giving (T, ..., P).
+
+    ``exp(-(lam_i + lam_j) t / 2) sinh(z) / z`` with ``z = (lam_i - lam_j) t / 2`` is evaluated
+    as ``exp(-min(lam_i, lam_j) t) (1 - exp(-2|z|)) / (2|z|)``: the same value, without the
+    ``0 x inf`` that ``sinh`` would give beyond ``|z| ~ 710`` (eigenvalues far apart)."""
+    z = 0.5 * (lam_i - lam_j) * t
+    a = z.abs()
+    small = a < 1e-4
+    a_safe = torch.where(small, torch.ones_like(a), a)
+    far = torch.exp(-torch.minimum(lam_i, lam_j) * t) * (-torch.expm1(-2.0 * a_safe) / (2.0 * a_safe))
+    near = torch.exp(-0.5 * (lam_i + lam_j) * t) * (1.0 + z * z / 6.0)
+    return -t * torch.where(small, near, far)
 
 
 def _modal_parts(obs):
@@ -239,7 +244,8 @@ def weight_gradient(obs, x0, y, lam: float = 0.0):
     """
     if obs.mask is not None or not obs.propagator.has_step:
         raise ValueError("weight_gradient differentiates one network's links over the full series; "
-                         "lost samples and switching networks are not supported")
+                         "lost samples, per-robot sample times and switching networks are not "
+                         "supported")
     x3, y3, _lam, _p3, lead = obs._pair(x0, y, lam, None)
     P, lam_g, Vrows = _modal_parts(obs)
     x3, y3 = x3.to(_F64), y3.to(_F64)
@@ -376,8 +382,8 @@ def calibrate(net: Network, accessible, y, x0=None, T: float = 50.0, rate: float
     T, rate : horizon (s) and sampling rate (Hz), as for :class:`~torchfield.Observer`.
     lam, prior : Tikhonov weight and prior of the estimated fields (SPEC §3).
     sigma : the noise level for ``std`` (field units); None estimates it from the residual.
-    max_iter : iteration limit.
-    xtol : ``converged`` means that the full Gauss-Newton step from the returned point is at most
+    max_iter : iteration limit (an integer >= 1).
+    xtol : (> 0) ``converged`` means that the full Gauss-Newton step from the returned point is at most
         ``xtol`` relative to ``||(w, x0)||``; the iterations go on to ``xtol / 1000`` or until no
         step lowers J (its rounding floor).
     nonnegative : keep the weights >= 0 (a step that would cross 0 is clipped there).
@@ -390,6 +396,9 @@ def calibrate(net: Network, accessible, y, x0=None, T: float = 50.0, rate: float
     T = check_number(T, "observation horizon T", unit="s")
     rate = check_number(rate, "sampling rate", unit="Hz")
     lam = check_number(lam, "lam", strict=False)
+    xtol = check_number(xtol, "xtol")
+    if isinstance(max_iter, bool) or not isinstance(max_iter, (int, np.integer)) or max_iter < 1:
+        raise ValueError(f"max_iter must be an integer >= 1, got {max_iter!r}")
     M = round(T * rate)
     h = 1.0 / rate
     n, edges = net.n, net.edges
@@ -490,7 +499,14 @@ def calibrate(net: Network, accessible, y, x0=None, T: float = 50.0, rate: float
             if nonnegative:
                 w_new = w_new.clamp_min(0.0)
             x_new = x + d[E:].reshape(B, n) if joint else x
-            mod_new = model(w_new)
+            if not bool(torch.isfinite(w_new).all()):
+                mu *= 10
+                continue
+            try:
+                mod_new = model(w_new)
+            except torch.linalg.LinAlgError:  # a step to weights whose L eigh cannot take:
+                mu *= 10  # too long, as a step that raises J
+                continue
             J_new, r_new = cost(mod_new, x_new)
             if J_new <= J:
                 accepted = True
@@ -938,6 +954,8 @@ def series_derivative(net: Network, accessible, x0, delta, T: float = 50.0, rate
     acc = as_accessible(accessible, net.n)
     x = torch.as_tensor(np.asarray(x0, dtype=np.float64))
     one = x.dim() == 1
+    if x.dim() not in (1, 2) or x.shape[-1] != net.n:
+        raise ValueError(f"x0 must be (N,) or (B, N) with N = {net.n}, got shape {tuple(x.shape)}")
     x = x.reshape(-1, net.n)
     d = torch.as_tensor(np.asarray(delta, dtype=np.float64))
     if d.shape != (net.num_edges,):
@@ -994,7 +1012,8 @@ def model_mismatch(net: Network, accessible, x0, perturbations=(0.001, 0.01, 0.0
     noiseless (SPEC §2) from the true weights; ``x_hat = reconstruct(nominal, y, lam)`` (SPEC §3).
     The first-order prediction is ``x*_nominal + x*(dy)``, ``dy`` the derivative of the series
     along the weight change (:func:`series_derivative`), ``x*`` linear in the data.
-    ``x0`` is one field (N,). Dense (moderate N).
+    ``x0`` is one field (N,). Dense (moderate N). Each cut leaves at least one link (at most
+    E - 1 links cut); perturbations lie in [0, 1], so that every weight stays >= 0.
     """
     from .observer import Observer
     from .solvers import reconstruct
@@ -1002,6 +1021,19 @@ def model_mismatch(net: Network, accessible, x0, perturbations=(0.001, 0.01, 0.0
     x = torch.as_tensor(np.asarray(x0, dtype=np.float64))
     if x.shape != (net.n,):
         raise ValueError(f"x0 must be one field of shape ({net.n},), got {tuple(x.shape)}")
+    E = net.num_edges
+    for c in cuts:
+        if isinstance(c, bool) or not isinstance(c, (int, np.integer)) or c < 0:
+            raise ValueError(f"cuts must be counts of links (integers >= 0), got {c!r}")
+        if c >= E:
+            raise ValueError(f"cuts: {c} links cut of {net.name}'s {E}; at most {E - 1} (with every "
+                             "link cut the data come from robots that do not communicate)")
+    for p in perturbations:
+        if isinstance(p, (bool, str)) or not (0.0 <= float(p) <= 1.0):
+            raise ValueError(f"perturbations must be relative weight changes in [0, 1] (a link "
+                             f"of weight w becomes w (1 +- p) >= 0), got {p!r}")
+    if isinstance(trials, bool) or not isinstance(trials, (int, np.integer)) or trials < 1:
+        raise ValueError(f"trials must be an integer >= 1, got {trials!r}")
     nominal = net if not net.is_lattice else from_edges(net.edges, net.n, net.weights,
                                                         net.positions, net.name)
     obs = Observer(nominal, accessible, T=T, rate=rate)
@@ -1010,7 +1042,6 @@ def model_mismatch(net: Network, accessible, x0, perturbations=(0.001, 0.01, 0.0
     baseline = float((base - x).norm() / xn)
     g = torch.Generator().manual_seed(int(seed))
     w = nominal.weights
-    E = len(w)
 
     def run(w_true):
         y = Observer(with_weights(nominal, w_true), accessible, T=T, rate=rate).observe(x)

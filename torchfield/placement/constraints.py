@@ -5,8 +5,10 @@ A constrained placement chooses a k-set ``S`` (``fixed`` included, only ``candid
 - ``sum_{i in S} cost_i <= budget`` (``cost=`` (N,) non-negative, in any unit; ``budget=``
   in the same unit; without ``cost`` every robot costs 1);
 - every two chosen robots at least ``min_distance`` apart: Euclidean distance between
-  ``net.positions`` (unit square) with ``distance="euclidean"``, or graph hops (shortest path
-  in the unweighted communication graph) with ``distance="hops"``;
+  ``net.positions`` (unit square) with ``distance="euclidean"`` (a distance within
+  ``RADIUS_RTOL * min_distance`` of it counts as far enough, the proximity rule's tolerance:
+  :func:`~torchfield.networks.within_radius`), or graph hops (shortest path in the unweighted
+  communication graph) with ``distance="hops"``;
 - ``regions=[(robots, count), ...]``: disjoint sets of robots, exactly ``count`` chosen in each
   (the robots outside every region fill the remaining ``k - sum(count)`` places).
 
@@ -15,9 +17,12 @@ Feasibility is checked before the search, and an infeasible constraint raises
 region asking for more robots than it has, or fewer than its fixed robots; a minimum distance
 that no k-set meets. For the distance that is decided by a greedy packing (a feasible set
 proves feasibility) against an upper bound on the number of robots that can be pairwise far
-enough apart (Euclidean: the occupied cells of side ``min_distance / sqrt(2)``, any two robots
-in one cell being closer; hops: a greedy clique cover), and by exhaustive branch and bound
-when neither settles it and at most 48 candidates are left.
+enough apart (Euclidean: the occupied cells of side ``min_distance / sqrt(2)`` (less the
+tolerance), any two robots in one cell being closer; hops: a greedy clique cover), and by
+exhaustive branch and bound when neither settles it and at most 48 candidates are left. All constraints together must then
+admit one k-set: greedy completions first, then a depth-first search of at most
+:data:`SEARCH_NODES` nodes. A search that ends without a set and without exhausting the tree
+says so: the error then states that such a set may still exist.
 """
 
 from __future__ import annotations
@@ -26,7 +31,12 @@ import math
 
 import numpy as np
 
+from ..networks import RADIUS_RTOL, within_radius
+
 __all__ = ["InfeasibleConstraintError"]
+
+#: Nodes the depth-first completion search visits at most before it gives up (heuristic).
+SEARCH_NODES = 20000
 
 
 class InfeasibleConstraintError(ValueError):
@@ -56,7 +66,8 @@ class Constraints:
     Attributes: ``n``, ``k``, ``cand`` (sorted list), ``fixed``, ``cost`` (N,) or None,
     ``budget``, ``conflict`` (N, N) bool or None (pairs closer than ``min_distance``),
     ``region_of`` (N,) int (-1 outside every region), ``quota`` (count per region and, last,
-    for the robots outside every region).
+    for the robots outside every region), ``witness`` (a k-set meeting them all, or None when
+    no constraint is active).
     """
 
     def __init__(self, net, k: int, cand: list[int], fixed: list[int], cost=None, budget=None,
@@ -98,10 +109,13 @@ class Constraints:
                 X = net.positions.numpy().astype(float)
                 D = np.sqrt(((X[:, None] - X[None]) ** 2).sum(-1))
                 self._positions = X
+                # the proximity rule's tolerance: robots meant to be exactly d apart (a lattice
+                # at spacing d, rounded) are far enough apart
+                conf = within_radius(D, d, strict=True)
             else:
                 D = _hop_distances(net)
                 self._positions = None
-            conf = D < d
+                conf = D < d
             np.fill_diagonal(conf, False)
             self.conflict = conf
         # -------------------------------------------------------------- regions
@@ -130,6 +144,7 @@ class Constraints:
                 parsed.append((members, int(count)))
             self.regions = parsed
             self.quota = [c for _, c in parsed] + [k - sum(c for _, c in parsed)]
+        self.witness = None  # a k-set meeting every constraint, found by the check
         self.active = (self.cost is not None or self.conflict is not None
                        or self.regions is not None)
         if self.active:
@@ -189,12 +204,27 @@ class Constraints:
                     f"k={k} robots ({cheapest:g}, fixed robots included)", "budget")
         if self.conflict is not None:
             self._check_distance()
-        # all together: one constructive completion must succeed
-        if self.complete(list(fixed)) is None:
+        # all together: one completion must exist. Greedy first (label order, then fewest
+        # conflicts first), then a bounded depth-first search; the set found is kept as a
+        # witness, so that completions of its subsets never fail (see complete).
+        found = self.complete(list(fixed))
+        if found is None:
+            found = self.complete(list(fixed), self._search_order())
+        exhaustive = False
+        if found is None:
+            found, exhaustive = self._search(list(fixed), self._search_order())
+        if found is None:
+            what = "the constraints together (" + ", ".join(self.names()) + ")"
+            if exhaustive:
+                raise InfeasibleConstraintError(
+                    f"{what} admit no set of k={k} robots (exhaustive search); relax one of them",
+                    "together")
             raise InfeasibleConstraintError(
-                "the constraints together (" + ", ".join(self.names()) + ") admit no set of "
-                f"k={k} robots that the constructive search could find; relax one of them",
+                f"{what}: the search for a set of k={k} robots meeting them all gave up after "
+                f"{SEARCH_NODES} steps without one; the search is heuristic, so such a set may "
+                "still exist: relax one of them, or fix some robots (fixed=) to guide it",
                 "together")
+        self.witness = list(found)
 
     def names(self) -> list[str]:
         out = []
@@ -254,7 +284,8 @@ class Constraints:
         if not free:
             return 0
         if self._positions is not None:
-            s = self.min_distance / math.sqrt(2.0)  # two robots in one half-open cell: < d apart
+            # two robots in one half-open cell are < d (1 - 2 RADIUS_RTOL) apart: in conflict
+            s = self.min_distance * (1.0 - 2.0 * RADIUS_RTOL) / math.sqrt(2.0)
             cells = np.floor(self._positions[free] / s).astype(np.int64)
             return len({tuple(c) for c in cells})
         # greedy clique cover of the conflict graph
@@ -297,9 +328,77 @@ class Constraints:
         return best[0]
 
     # ------------------------------------------------------------------ construction
+    def _search_order(self) -> list[int]:
+        """Candidates, fewest conflicts first (then cheapest, then by label): the order in which
+        a packing of far-apart robots is most likely to be found early."""
+        conf = (self.conflict[np.ix_(self.cand, self.cand)].sum(1) if self.conflict is not None
+                else np.zeros(len(self.cand)))
+        cost = self.cost if self.cost is not None else np.zeros(self.n)
+        return [c for _, _, c in sorted(zip(conf.tolist(), [cost[c] for c in self.cand], self.cand))]
+
+    def _search(self, S: list[int], order: list[int], nodes: int | None = None):
+        """Depth-first search for a k-set that contains ``S`` and meets every constraint, robots
+        of ``order`` tried first; at most ``nodes`` nodes (default :data:`SEARCH_NODES`).
+        Returns ``(set or None, exhaustive)``: ``exhaustive`` is True when the whole tree was
+        searched, so that None proves that no such set exists."""
+        k, n = self.k, self.n
+        quota = np.asarray(self.quota if self.quota else [k])
+        blk = (np.array([self._block(j) for j in range(n)]) if self.quota
+               else np.zeros(n, dtype=np.int64))
+        cost = self.cost
+        limit = self.budget * (1 + 1e-12) if cost is not None else math.inf
+        conflict = self.conflict
+        inside = set(S)
+        pool = np.array([j for j in order if j not in inside], dtype=np.int64)
+        left = [SEARCH_NODES if nodes is None else int(nodes)]
+        cnt0 = np.bincount(blk[S], minlength=len(quota)) if S else np.zeros(len(quota), np.int64)
+        blocked0 = (conflict[S].any(0) if (conflict is not None and S)
+                    else np.zeros(n, dtype=bool))
+        spent0 = float(cost[S].sum()) if cost is not None and S else 0.0
+        if (cnt0 > quota).any() or (S and blocked0[S].any()) or spent0 > limit:
+            return None, True
+
+        def rec(start, chosen, blocked, cnt, spent):
+            if len(chosen) == k:
+                return chosen
+            left[0] -= 1
+            if left[0] < 0:
+                return None
+            rest = pool[start:]
+            ok = ~blocked[rest] & (cnt[blk[rest]] < quota[blk[rest]])
+            if cost is not None:
+                ok &= spent + cost[rest] <= limit
+            need = quota - cnt
+            if (np.bincount(blk[rest[ok]], minlength=len(quota)) < need).any():
+                return None  # some block cannot be filled from what is left
+            if cost is not None and (
+                    spent + float(np.sort(cost[rest[ok]])[: k - len(chosen)].sum()) > limit):
+                return None  # even the cheapest robots left overrun the budget
+            for off in np.flatnonzero(ok):
+                j = int(rest[off])
+                b = blk[j]
+                cnt[b] += 1
+                got = rec(start + off + 1, chosen + [j],
+                          blocked | conflict[j] if conflict is not None else blocked, cnt,
+                          spent + (float(cost[j]) if cost is not None else 0.0))
+                cnt[b] -= 1
+                if got is not None or left[0] < 0:
+                    return got
+            return None
+
+        found = rec(0, list(S), blocked0, cnt0.copy(), spent0)
+        return found, found is None and left[0] >= 0
+
     def complete(self, S: list[int], order=None) -> list[int] | None:
         """Extend ``S`` to a k-set meeting every constraint, preferring robots early in ``order``
-        (default: cheapest first, then by label); None if this greedy completion fails."""
+        (default: cheapest first, then by label); None if this greedy completion fails and
+        ``S`` is not part of the witness set that the feasibility check found."""
+        found = self._greedy_complete(S, order)
+        if found is None and self.witness is not None and set(S) <= set(self.witness):
+            return list(S) + [w for w in self.witness if w not in set(S)]
+        return found
+
+    def _greedy_complete(self, S: list[int], order=None) -> list[int] | None:
         S = list(S)
         if order is None:
             order = (sorted(self.cand, key=lambda c: (self.cost[c], c)) if self.cost is not None
