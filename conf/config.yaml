@@ -23,7 +23,7 @@ prior: zero              # zero (the paper) | consensus (the accessible mean at 
 dtype: float64           # float64 | float32
 device: cpu              # cpu | cuda | cuda:<i> | mps
 seed: 0                  # measurement noise, random sensors, random geometric graphs
-threads: 1               # torch intra-op threads per job; 0 = torch's default
+threads: 0               # torch intra-op threads per job; 0 = max(1, cores // parallel jobs)
 exact_max_n: 2500        # direct solve for dist_to_exact up to this N
 plot: true               # write field.png
 loss: 0.0                # fraction of samples lost (SPEC §9), seeded by seed

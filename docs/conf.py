@@ -105,8 +105,6 @@ _write_if_changed(HERE / "api" / "index.rst", _api_page())
 _DATA_DOCS = {
     "FORMS": "The forms of ``G + lam I`` (:func:`torchfield.normal_equations`), by name.",
     "LAM_RULES": "The rules that choose lam from data (:func:`torchfield.choose_lam`).",
-    "PROPAGATORS": "The propagators of ``dX/dt = -L X`` (:func:`torchfield.make_propagator`).",
-    "SOLVERS": "The reconstruction methods of :func:`torchfield.reconstruct`, by name.",
 }
 
 

@@ -60,7 +60,7 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 import torchfield as tf
-from torchfield.normal.kernel import sampled_kernel
+from torchfield.timekernel import sampled_kernel
 from torchfield.placement import place_sensors, placement_criterion, relaxation_bound
 from torchfield.sampling import lossy_channel
 

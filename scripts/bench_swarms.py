@@ -25,6 +25,7 @@ from benchutil import emit, paired_times
 
 import torchfield as tf
 from torchfield.memory import observer_memory
+from torchfield.propagators import resolve_propagator
 
 LAM = 1e-6
 
@@ -85,7 +86,7 @@ def bench_schedule(lines, repeats=5):
 def bench_large(lines):
     net = tf.grid(100)
     acc = net.first(100)
-    items = observer_memory([net], 100, 500, "auto", torch.float64)
+    items = observer_memory([net], 100, 500, resolve_propagator("auto", [net]), torch.float64)
     mib = sum(b for _, b, _ in items) / 2**20
     lines.append("## N = 10^4 (100 x 100 grid, first 100 robots read, T = 50 s, 10 Hz, "
                  f"lam = {LAM:g}) with lost samples")

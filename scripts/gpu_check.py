@@ -54,6 +54,7 @@ import torch
 import torchfield as tf
 from torchfield.memory import available_bytes
 from torchfield.normal import resolve_form
+from torchfield.solvers import SOLVERS
 
 ROOT = Path(__file__).resolve().parent.parent
 T, RATE, LAM = 50.0, 10.0, 1e-6
@@ -587,7 +588,7 @@ def parse_args(argv=None):
             p.error("--device cuda: torch.cuda.is_available() is False (is this a CUDA build of torch?)")
     for name, allowed in (("props", ("spectral", "chebyshev", "eigh", "expm", "rk4", "auto")),
                           ("dtypes", ("float32", "float64")), ("accessible", ("rows", "scattered")),
-                          ("methods", tuple(tf.SOLVERS))):
+                          ("methods", tuple(SOLVERS))):
         bad = [v for v in getattr(a, name) if v not in allowed]
         if bad:
             p.error(f"--{name}: unknown {bad}; choose from {list(allowed)}")

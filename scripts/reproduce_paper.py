@@ -87,6 +87,9 @@ def main(argv=None):
                     "networks; about 10 min on 2 CPUs)")
     ap.add_argument("--swarms", action="store_true", help="add the lossy-links and moving-robots "
                     "study (scripts/swarm_study.py; about 4 min on 2 CPUs)")
+    ap.add_argument("--tracking", action="store_true", help="add the study of a field that changes "
+                    "(scripts/tracking_study.py: per-window, filter and smoother against the "
+                    "field's change per window; a few minutes on 2 CPUs)")
     ap.add_argument("--structure-only", action="store_true", help="run only the structural-"
                     "uncertainty and degree studies and write OUT/structure.md")
     a = ap.parse_args(argv)
@@ -137,6 +140,10 @@ def main(argv=None):
         from swarm_study import swarm_study
 
         step("swarms", lambda: swarm_study(out / "swarms"))
+    if a.tracking:
+        from tracking_study import tracking_study
+
+        step("tracking", lambda: tracking_study(out / "tracking"))
     total = time.perf_counter() - t_all
     report_path = write_report(out, R, times, total)
     print(f"[reproduce] wrote {report_path} in {total:.0f} s")
@@ -538,6 +545,10 @@ def write_report(out: Path, R: dict, times: dict, total: float) -> Path:
         from swarm_study import swarm_section
 
         swarm_section(w, R["swarms"])
+    if "tracking" in R:
+        from tracking_study import tracking_section
+
+        tracking_section(w, R["tracking"])
     if "degree" in R:
         _degree_section(w, R["degree"])
     if "continuum" in R:

@@ -711,6 +711,121 @@ def test_joblib_multirun_resume_and_collect(tmp_path, capfd, _joblib_workers):
     assert [n for n in ids if new[n] == ids[n]] == ["0", "1", "2"] and new["3"] != ids["3"]
 
 
+# ------------------------------------------------------------------ threads per job
+@pytest.mark.parametrize("launcher, cores, env, want", [
+    (None, 2, {}, (2, 1)),  # a single run: every core
+    ({"_target_": "hydra._internal.core_plugins.basic_launcher.BasicLauncher"}, 8, {}, (8, 1)),
+    ({"_target_": "hydra_plugins.hydra_joblib_launcher.joblib_launcher.JoblibLauncher", "n_jobs": 2}, 2, {}, (1, 2)),
+    ({"_target_": "hydra_plugins.hydra_joblib_launcher.joblib_launcher.JoblibLauncher", "n_jobs": 3}, 8, {}, (2, 3)),
+    ({"_target_": "hydra_plugins.hydra_joblib_launcher.joblib_launcher.JoblibLauncher", "n_jobs": 4}, 2, {}, (1, 4)),
+    ({"_target_": "hydra_plugins.hydra_joblib_launcher.joblib_launcher.JoblibLauncher", "n_jobs": -1}, 4, {}, (1, 4)),
+    ({"_target_": "hydra_plugins.hydra_joblib_launcher.joblib_launcher.JoblibLauncher", "n_jobs": -2}, 8, {}, (1, 7)),
+    ({"_target_": "hydra_plugins.hydra_submitit_launcher.submitit_launcher.SlurmLauncher",
+      "cpus_per_task": 4}, 16, {}, (4, 1)),
+    (None, 8, {"OMP_NUM_THREADS": "3"}, (3, 1)),  # the environment's choice caps it
+    ({"_target_": "x.JoblibLauncher", "n_jobs": 2}, 8, {"OMP_NUM_THREADS": "8"}, (4, 2)),
+])
+def test_job_threads_share_the_cores_among_parallel_jobs(launcher, cores, env, want):
+    got = run_mod.job_threads(0, launcher, cores=cores, env=env)
+    assert (got["torch_threads"], got["parallel_jobs"]) == want and got["cores"] == cores
+    assert run_mod.job_threads(3, launcher, cores=cores, env=env)["torch_threads"] == 3  # as given
+
+
+def test_a_job_runs_with_its_threads_records_them_and_restores_the_callers(tmp_path, monkeypatch):
+    seen = {}
+    real = run_mod.reconstruction_job
+
+    def job(*a, **k):
+        seen["threads"] = torch.get_num_threads()
+        return real(*a, **k)
+
+    monkeypatch.setattr(run_mod, "reconstruction_job", job)
+    monkeypatch.setenv("OMP_NUM_THREADS", "1")
+    before = torch.get_num_threads()
+    m = run_job(_conf(["network.n=16", "plot=false", "threads=2"]), tmp_path / "a")
+    assert seen["threads"] == m["torch_threads"] == 2 and torch.get_num_threads() == before
+    run = json.loads((tmp_path / "a" / "run.json").read_text())
+    assert run["torch_threads"] == 2 and run["cores"] == run_mod.usable_cores()
+    m = run_job(_conf(["network.n=16", "plot=false"]), tmp_path / "b")  # threads=0: the share
+    assert m["torch_threads"] == seen["threads"] == 1  # capped by OMP_NUM_THREADS=1
+
+
+@pytest.mark.slow
+def test_a_joblib_sweep_gives_each_job_its_share_of_the_cores(tmp_path, capfd, _joblib_workers):
+    """n_jobs=2 with OMP_NUM_THREADS at the machine's cores (as a user may export it): each
+    job runs max(1, cores // 2) torch threads, not the environment's count per job."""
+    cores = run_mod.usable_cores()
+    sweep = tmp_path / "sweep"
+    p = _run_cli(capfd, ["-m", "network.n=16,25", "plot=false", "hydra/launcher=joblib",
+                         "hydra.launcher.n_jobs=2", f"hydra.sweep.dir={sweep}"], cwd=tmp_path,
+                 env_extra={"OMP_NUM_THREADS": str(cores)})
+    assert p.returncode == 0, p.stderr[-3000:]
+    for n in ("0", "1"):
+        run = json.loads((sweep / n / "run.json").read_text())
+        assert (run["torch_threads"], run["parallel_jobs"], run["cores"]) == (max(1, cores // 2), 2, cores)
+        assert _metrics(sweep / n)["torch_threads"] == max(1, cores // 2)
+
+
+def test_the_slurm_launcher_gives_blas_the_jobs_cpus():
+    from omegaconf import OmegaConf
+
+    cfg = _compose(["hydra/launcher=slurm", "hydra.launcher.cpus_per_task=4"], return_hydra_config=True)
+    launcher = OmegaConf.to_container(cfg.hydra.launcher, resolve=True)
+    assert launcher["setup"] == ["export OMP_NUM_THREADS=4 OPENBLAS_NUM_THREADS=4 MKL_NUM_THREADS=4"]
+    assert run_mod.job_threads(0, launcher, cores=16, env={})["torch_threads"] == 4
+
+
+# ------------------------------------------------ damaged results, blocked job folders
+def test_resume_repairs_damaged_results(tmp_path, capfd):
+    """Eight bytes altered inside job 0's x_hat (np.load fails its CRC) and job 1's result.npz
+    rewritten whole with another x_hat (a valid zip): collect names both damaged, a resume runs
+    both again, and the sweep is whole."""
+    from test_collect import alter_x_hat
+
+    sweep = tmp_path / "sweep"
+    args = ["-m", "network.n=16,25", "plot=false", f"hydra.sweep.dir={sweep}"]
+    assert _run_cli(capfd, args, cwd=tmp_path).returncode == 0
+    ids = {n: _metrics(sweep / n)["run_id"] for n in ("0", "1")}
+    alter_x_hat(sweep / "0" / "result.npz")
+    d = dict(np.load(sweep / "1" / "result.npz"))
+    np.savez(sweep / "1" / "result.npz", **{**d, "x_hat": d["x_hat"] * 0.5})
+    res = collect_mod.collect(sweep, plot=False)
+    assert [(j.status, j.action) for j in res["jobs"]] == [("damaged", "run")] * 2
+    assert all(j.problem.startswith("result.npz is damaged") for j in res["jobs"])
+    text = collect_mod.report(res, sweep, 0.95)
+    assert "2 damaged" in text and "would rerun 2 job(s): 0, 1" in text
+    p = _run_cli(capfd, [*args, "resume=true"], cwd=tmp_path)
+    assert p.returncode == 0, p.stderr[-2000:]
+    res = collect_mod.collect(sweep, plot=False)
+    assert res["counts"]["finished"] == 2
+    for n in ("0", "1"):
+        assert _metrics(sweep / n)["run_id"] != ids[n]
+        check_metrics(sweep / n, plot=False)  # the new result.npz recomputes
+        assert (sweep / n / "previous" / ids[n] / "result.npz").is_file()  # the damaged one, kept
+
+
+@pytest.mark.parametrize("make, what", [(lambda p: p.write_text("notes"), "a regular file"),
+                                        (os.mkfifo, "a FIFO (named pipe)")])
+def test_a_sweep_refuses_to_start_where_a_job_folder_is_not_a_folder(tmp_path, capfd, make, what):
+    sweep = tmp_path / "sweep"
+    sweep.mkdir()
+    make(sweep / "1")
+    args = ["-m", "network.n=16,25", "plot=false", f"hydra.sweep.dir={sweep}", "resume=true"]
+    p = _run_cli(capfd, args, cwd=tmp_path)
+    assert p.returncode == 1
+    lines = (p.stdout + p.stderr).strip().splitlines()
+    assert lines == [f"torchfield: {sweep / '1'} is {what}, not a folder: job 1 [network.n=25 "
+                     "plot=False resume=True] cannot be written there (move it away or remove it); "
+                     "nothing was run"], lines
+    assert sorted(x.name for x in sweep.iterdir()) == ["1"]  # no job ran, no multirun.yaml
+    job = collect_mod.classify(sweep / "1")
+    assert (job.status, job.action) == ("corrupt", "keep") and f"is {what}, not a folder" in job.problem
+    if what == "a regular file":
+        (sweep / "1").unlink()
+        assert _run_cli(capfd, args, cwd=tmp_path).returncode == 0  # moved away: the sweep runs
+        assert collect_mod.collect(sweep, plot=False)["counts"]["finished"] == 2
+
+
 @pytest.mark.slow
 def test_submitit_local_job(tmp_path, capfd):
     sweep = tmp_path / "sweep"
@@ -812,6 +927,32 @@ def test_salinity_field(tmp_path):
         est = next(v for v, ln in names.items() if "estimat" in ln.lower())
         np.testing.assert_allclose(ds[est].values.reshape(-1), res["x_hat"].reshape(-1), rtol=1e-12)
         assert m["run_id"] in str(ds.attrs)
+    # run.json holds the SHA-256 of every file of the result, the NetCDF file included
+    import hashlib
+
+    run = json.loads((tmp_path / "run" / "run.json").read_text())
+    assert set(run["sha256"]) == {"metrics.json", "result.npz", "estimate.nc", "field.png"}
+    for name, digest in run["sha256"].items():
+        assert hashlib.sha256((tmp_path / "run" / name).read_bytes()).hexdigest() == digest, name
+
+
+def test_estimate_nc_writes_the_horizon_rounded():
+    """A rate with a rounding error of its own (1 / (5.1 - 5.0) = 10.000000000000036 Hz) makes
+    M / rate = 29.999999999999893 s: written to 12 significant digits, T_s is 30 s."""
+    import xarray as xr
+
+    net = tf.grid(3)
+    rate = 1 / (5.1 - 5.0)
+    obs = tf.Observer(net, net.first(3), T=30.0, rate=rate)
+    assert obs.M == 300 and obs.T == 29.999999999999893  # the library's horizon: M / rate
+    rec = tf.reconstruct(obs, obs.observe(tf.gaussian_field(net.positions)), lam=1e-6, method="direct")
+    ds = tf.to_xarray(rec, obs)
+    assert isinstance(ds, xr.Dataset)
+    assert repr(ds.attrs["T_s"]) == "30.0" and repr(ds.attrs["rate_hz"]) == "10.0"
+    obs = tf.Observer(net, net.first(3), T=0.3, rate=3.0)  # 1/3 s: kept to 12 digits, not to 1
+    ds = tf.to_xarray(tf.reconstruct(obs, obs.observe(tf.gaussian_field(net.positions)), lam=1e-6,
+                                     method="direct"), obs)
+    assert ds.attrs["T_s"] == pytest.approx(1 / 3, rel=1e-12) and ds.attrs["rate_hz"] == 3.0
 
 
 @pytest.mark.slow
@@ -976,6 +1117,43 @@ def test_accessible_modes_estimate_covers_the_librarys_allocation(overrides):
     assert est >= 2 * modes.numel() * modes.element_size()  # the identity it is built from, and it
 
 
+_NETS = {"grid": ["network=grid", "network.n=16"],
+         "grid_rows": ["network=grid", "network.n=16", "sensors=count", "sensors.count=8"],
+         "chain": ["network=chain", "network.n=16"],
+         "rgg": ["network=random_geometric", "network.n=16", "network.radius=0.5"]}
+_ROUTE_CASES = [  # (network, overrides): propagators x lost samples x motion x solvers
+    *[(net, [p, s]) for net in ("grid", "grid_rows", "chain", "rgg")
+      for p, s in (("propagator=auto", "solver=auto"), ("propagator=auto", "solver=cg"),
+                   ("propagator=expm", "solver=auto"))],
+    ("grid", ["propagator=chebyshev", "solver=cg", "solver.operator=gramian"]),
+    ("grid_rows", ["propagator=spectral", "solver=direct"]),
+    ("chain", ["propagator=spectral", "lam=gcv", "noise=gaussian"]),
+    *[(net, [extra, s]) for net in ("grid", "grid_rows", "rgg") for extra in ("loss=0.2", "motion=random_waypoint")
+      for s in ("solver=auto", "solver=cg")],
+    ("grid", ["loss=0.2", "propagator=expm", "solver=auto"]),
+    ("chain", ["motion=random_waypoint", "lam=gcv", "noise=gaussian"]),
+]
+
+
+@pytest.mark.parametrize("limit", ["8", "default"])
+@pytest.mark.parametrize("net, overrides", _ROUTE_CASES)
+def test_the_app_expects_the_route_the_library_takes(tmp_path, monkeypatch, limit, net, overrides):
+    """The memory check's prediction of the propagator and the form of G (build.py, from the
+    config alone) is what the job then runs (the library's own report, metrics.json's
+    ``propagator`` and ``route``), on both sides of the matrix limit (lowered to 8 robots so
+    that both sides are small) and of the eigh limit."""
+    import torchfield.plan as plan
+    import torchfield.propagators as propagators
+
+    if limit == "8":  # the library's limits: the app's plan reads the same ones
+        monkeypatch.setattr(plan, "MATRIX_MAX_N", 8)
+        monkeypatch.setattr(propagators, "EIGH_MAX_N", 8)
+    conf = _conf([*_NETS[net], *overrides, "plot=false", "T=2", "rate=5", "exact_max_n=0"])
+    m = run_mod.reconstruction_job(conf, tmp_path)
+    form = m["route"].split("/")[-1].split("+")[0]
+    assert (build_mod.propagator_name(conf), build_mod._solve_form(conf)) == (m["propagator"], form), m["route"]
+
+
 def test_job_memory_counts_the_posterior_covariance_as_n_by_n():
     n = 2500
     conf = _conf(["network.n=2500", "noise=gaussian", "posterior=true"])
@@ -1077,6 +1255,14 @@ def test_a_full_disk_while_hydra_saves_a_jobs_config_stops_the_sweep_in_one_line
     assert str(sweep / "1" / ".hydra" / "config.yaml") in code and "\n" not in code
     assert f"sweep {sweep}: 1 finished, 0 failed" in text and "Traceback" not in text
     assert collect_mod.classify(sweep / "0").status == "finished"
+
+
+def test_a_run_folder_that_is_a_file_is_one_line(tmp_path, monkeypatch, capsys):
+    (tmp_path / "run").write_text("notes")
+    code, text = _main(monkeypatch, capsys, ["network.n=16", f"hydra.run.dir={tmp_path / 'run'}"])
+    assert code == (f"torchfield: {tmp_path / 'run'} is a regular file, not a folder: nothing can be "
+                    "written there (FileExistsError: File exists)")
+    assert "Traceback" not in text and (tmp_path / "run").read_text() == "notes"
 
 
 def test_a_read_only_run_folder_is_one_line(tmp_path, monkeypatch, capsys):
@@ -1205,7 +1391,7 @@ def test_cli_sigterm_logs_interrupted_and_leaves_a_record(tmp_path):
 
     run = tmp_path / "run"
     proc = subprocess.Popen([sys.executable, "-m", "torchfield", "network.n=900", "solver=cg",
-                             "solver.operator=sweep", "propagator=rk4", "solver.max_iter=100000",
+                             "solver.operator=sweep", "propagator=rk4", "propagator.allow_slow=true", "solver.max_iter=100000",
                              "solver.tol=1e-300", "exact_max_n=0", "plot=false", f"hydra.run.dir={run}"],
                             cwd=tmp_path, env=_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:

@@ -13,6 +13,7 @@ import torch
 from dense_reference import sampled_gramian, sampled_rhs
 
 import torchfield as tf
+import torchfield.plan as tfplan
 from torchfield import noise
 from torchfield.noise import _data, choose_lam, resolve_route, route_reason
 from torchfield.normal import band
@@ -173,7 +174,7 @@ def test_lost_samples_and_a_rank_deficient_gramian(reduction):
 
 
 def test_auto_takes_it_beyond_the_matrix_limit_where_kernel_svd_does_not_apply(monkeypatch):
-    monkeypatch.setattr(noise, "MATRIX_MAX_N", 16)
+    monkeypatch.setattr(tfplan, "MATRIX_MAX_N", 16)
     many, y = _case(tf.grid(6), list(range(0, 36, 2)), T=8.0, fields=1)  # r k >= N
     few, _ = _case(tf.grid(6), [0], T=8.0, fields=1)
     r = many.normal_equations(0.0, "kernel").rank
@@ -185,7 +186,7 @@ def test_auto_takes_it_beyond_the_matrix_limit_where_kernel_svd_does_not_apply(m
     choice = choose_lam(many, y, "gcv")
     assert choice.info["route"] == "band" and "r k" in choice.info["route_reason"]
     _same_choice(many, y, choice, choose_lam(many, y, "gcv", route="exact"))
-    monkeypatch.setattr(noise, "_fits", lambda nbytes, device=None: False)  # the modal G does not fit
+    monkeypatch.setattr(tfplan, "_fits", lambda nbytes, device=None: False)  # the modal G does not fit
     assert resolve_route(many, "auto", rules_only=True) == "lowrank"
 
 
@@ -201,7 +202,7 @@ def test_the_posterior_refuses_it_by_name():
 
 
 def test_auto_leaves_it_where_the_memory_limit_refuses_the_modal_form(monkeypatch):
-    monkeypatch.setattr(noise, "MATRIX_MAX_N", 16)
+    monkeypatch.setattr(tfplan, "MATRIX_MAX_N", 16)
     obs, y = _case(tf.grid(6), list(range(0, 36, 2)), T=8.0, fields=1)
     square = 8 * obs.n * obs.n
     monkeypatch.setenv("TORCHFIELD_MEMORY_LIMIT", str(int(2.5 * square)))  # under the form's 3 N^2
@@ -214,7 +215,7 @@ def test_auto_leaves_it_where_the_memory_limit_refuses_the_modal_form(monkeypatc
 def test_reconstruct_with_a_rule_solves_without_an_eigendecomposition(monkeypatch):
     """Beyond the matrix limit the rule takes the band route; each field is then solved by a
     Cholesky factorisation of G + lam I at its own lam, certified, no eigendecomposition."""
-    monkeypatch.setattr(noise, "MATRIX_MAX_N", 16)
+    monkeypatch.setattr(tfplan, "MATRIX_MAX_N", 16)
     obs, y = _case(tf.grid(6), list(range(0, 36, 2)), T=8.0, fields=3)
     res = tf.reconstruct(obs, y, lam="gcv")
     assert res.info["route"] == "direct/modal" and bool(res.converged.all())

@@ -30,6 +30,7 @@ from torchfield.app.jobs import (
     move_aside,
     new_run_id,
     normalise_overrides,
+    record_hashes,
     resume_decision,
 )
 from torchfield.app.main import config_dir
@@ -87,6 +88,43 @@ def test_a_real_sweep_collects_as_finished(sweep):
 
 def _rewrite(path: Path, **changes):
     write_json(path, {**json.loads(path.read_text()), **changes})
+
+
+def _rewrite_result(job: Path, **changes):
+    """metrics.json with other values, as a job would have written them: hashes recorded again."""
+    _rewrite(job / "metrics.json", **changes)
+    record_hashes(job, _metrics(job)["files"])
+
+
+def alter_x_hat(npz: Path, n: int = 8) -> int:
+    """Flip ``n`` bytes in the middle of x_hat's data inside ``npz`` (the zip's layout, its
+    directory and every other member untouched): ``np.load(npz)['x_hat']`` then fails its CRC
+    check. Returns the offset altered."""
+    with zipfile.ZipFile(npz) as z:
+        info = z.getinfo("x_hat.npy")
+        assert info.compress_type == zipfile.ZIP_STORED
+    data = bytearray(npz.read_bytes())
+    name_len, extra_len = int.from_bytes(data[info.header_offset + 26: info.header_offset + 28], "little"), \
+        int.from_bytes(data[info.header_offset + 28: info.header_offset + 30], "little")
+    start = info.header_offset + 30 + name_len + extra_len  # the member's bytes: .npy header, data
+    at = start + info.file_size - info.file_size // 4  # inside the float64 data, past the header
+    data[at: at + n] = bytes(b ^ 0xFF for b in data[at: at + n])
+    npz.write_bytes(bytes(data))
+    return at
+
+
+def _x_hat_resaved(job: Path):
+    """result.npz rewritten whole by np.savez, a valid zip of the same run with another x_hat."""
+    d = dict(np.load(job / "result.npz"))
+    d["x_hat"] = d["x_hat"] + 1e-3
+    np.savez(job / "result.npz", **d)
+
+
+def _hashes_never_recorded(job: Path):
+    """Stopped between the last metrics.json and run.json's hashes."""
+    run = json.loads((job / "run.json").read_text())
+    run.pop("sha256")
+    write_json(job / "run.json", run)
 
 
 def _truncate(path: Path):
@@ -176,13 +214,26 @@ DAMAGES = {
                                     "Hydra's write of .hydra/ stopped after config.yaml (a full disk?)", "run"),
     "job_folder_a_symlink": (_folder_a_link, "corrupt", "the job folder is a symbolic link", "keep"),
     "job_folder_a_file": (lambda j: (shutil.rmtree(j), j.write_text("")), "corrupt",
-                          "the job folder is not a folder", "keep"),
+                          "the job folder is a regular file, not a folder", "keep"),
+    "job_folder_a_fifo": (lambda j: (shutil.rmtree(j), os.mkfifo(j)), "corrupt",
+                          "the job folder is a FIFO (named pipe), not a folder", "keep"),
     "error_not_an_object": (lambda j: ((j / "metrics.json").unlink(), (j / "error.json").write_text('"boom"')),
                             "corrupt", "error.json holds a JSON str, not an object", "run"),
     "result_npz_gone": (lambda j: (j / "result.npz").unlink(), "corrupt", "result.npz is missing", "run"),
     "result_npz_truncated": (lambda j: _truncate(j / "result.npz"), "corrupt", "result.npz cannot be read", "run"),
     "result_npz_is_a_fifo": (lambda j: _fifo(j / "result.npz"), "corrupt", "is a FIFO", "run"),
     "result_npz_of_another_run": (_other_npz, "mixed", "result.npz is from run", "run"),
+    "result_npz_bytes_altered": (lambda j: alter_x_hat(j / "result.npz"), "damaged",
+                                 "result.npz is damaged: its SHA-256 is", "run"),
+    "result_npz_resaved": (_x_hat_resaved, "damaged", "result.npz is damaged: its SHA-256 is", "run"),
+    "metrics_values_changed": (lambda j: _rewrite(j / "metrics.json", rel_error=1e-9), "damaged",
+                               "metrics.json is damaged", "run"),
+    "run_json_deleted": (lambda j: (j / "run.json").unlink(), "damaged",
+                         "run.json is missing: it holds the SHA-256 of the job's files", "run"),
+    "run_json_hashes_not_a_mapping": (lambda j: _rewrite(j / "run.json", sha256=["x"]), "damaged",
+                                      "run.json's sha256 is not a mapping", "run"),
+    "hashes_never_recorded": (_hashes_never_recorded, "unfinished",
+                              "SHA-256 of the files were never recorded in run.json", "run"),
     "run_json_of_another_run": (lambda j: _rewrite(j / "run.json", run_id=new_run_id()), "mixed",
                                 "two runs wrote this folder", "run"),
     "metrics_of_other_overrides": (
@@ -311,7 +362,7 @@ def test_status_of_a_folder_with_nothing_yet(tmp_path):
 
 
 def test_a_metric_written_as_null_is_counted_apart(sweep):
-    _rewrite(sweep / "0" / "metrics.json", rel_error=None)  # NaN on disk is null
+    _rewrite_result(sweep / "0", rel_error=None)  # NaN on disk is null
     (g,) = collect_mod.collect(sweep, plot=False)["groups"]
     assert (g["rel_error_n"], g["rel_error_nonfinite"]) == (1, 1)
     assert g["rel_error_mean"] == _metrics(sweep / "1")["rel_error"]
@@ -320,7 +371,7 @@ def test_a_metric_written_as_null_is_counted_apart(sweep):
 
 
 def test_unconverged_jobs_are_flagged_and_left_out_unless_asked(sweep):
-    _rewrite(sweep / "0" / "metrics.json", converged=False)
+    _rewrite_result(sweep / "0", converged=False)
     res = collect_mod.collect(sweep, plot=False)
     (g,) = res["groups"]
     assert (g["jobs"], g["unconverged"], g["used"], g["rel_error_n"]) == (2, 1, 1, 1)
@@ -354,6 +405,77 @@ def test_resume_decision(sweep):
     assert resume_decision(sweep / "0", edited)[0] == "refuse"
     (sweep / "0" / "result.npz").unlink()
     assert resume_decision(sweep / "0", same)[:1] == ("run",)
+
+
+# ------------------------------------------------- the content hashes of a finished run
+def test_run_json_holds_the_sha256_of_every_file_of_the_result(sweep):
+    import hashlib
+
+    run, m = json.loads((sweep / "0" / "run.json").read_text()), _metrics(sweep / "0")
+    assert set(run["sha256"]) == {*m["files"], "metrics.json"} == {"result.npz", "metrics.json"}
+    for name, digest in run["sha256"].items():
+        assert digest == hashlib.sha256((sweep / "0" / name).read_bytes()).hexdigest(), name
+    assert m["content_hashes"] == "run.json" and run["run_id"] == m["run_id"]
+
+
+def test_bytes_altered_inside_x_hat_fail_its_crc_and_the_job_is_damaged(sweep):
+    job = sweep / "1"
+    before = np.load(job / "result.npz")["x_hat"]
+    alter_x_hat(job / "result.npz")
+    with pytest.raises(zipfile.BadZipFile, match="CRC"):
+        np.load(job / "result.npz")["x_hat"]
+    assert collect_mod._npz_run_id(job / "result.npz")[0] == _metrics(job)["run_id"]  # still reads
+    st = folder_status(job)
+    assert (st.status, st.action) == ("damaged", "run") and st.reason.startswith("result.npz is damaged")
+    # the other way: a valid zip of the same run with another estimate, readable without error
+    _hydra_job(tmp := sweep.parent / "again", 0, OVERRIDES[0])
+    _x_hat_resaved(tmp)
+    assert np.abs(np.load(tmp / "result.npz")["x_hat"] - before).max() > 0
+    assert folder_status(tmp).status == "damaged"
+
+
+def test_a_resume_runs_a_damaged_job_again_and_keeps_the_damaged_files(sweep):
+    job = sweep / "1"
+    ident = _resume_ident(job)
+    old_id = _metrics(job)["run_id"]
+    alter_x_hat(job / "result.npz")
+    decision, _, why = resume_decision(job, ident)
+    assert decision == "run" and "damaged: result.npz is damaged" in why
+    with initialize_config_dir(config_dir=str(config_dir()), version_base="1.3", job_name="test"):
+        cfg = compose(config_name="config", overrides=OVERRIDES[1])
+    run_job(to_config(cfg), job, ident)  # what the resume runs: start_job moves the old files aside
+    assert folder_status(job).status == "finished" and _metrics(job)["run_id"] != old_id
+    np.load(job / "result.npz")["x_hat"]  # reads again
+    (aside,) = (job / "previous").iterdir()
+    assert aside.name == old_id and (aside / "result.npz").is_file()
+
+
+def test_an_older_run_without_hashes_is_finished_but_unverified(sweep, capsys):
+    for n in ("0", "1"):  # as an older version left them: no hashes, no mark in metrics.json
+        _hashes_never_recorded(sweep / n)
+        m = _metrics(sweep / n)
+        m.pop("content_hashes")
+        write_json(sweep / n / "metrics.json", m)
+    res = collect_mod.collect(sweep, plot=False)
+    assert [(j.status, j.action) for j in res["jobs"]] == [("finished", "skip")] * 2
+    assert all(j.problem.startswith("unverified: run.json holds no SHA-256") for j in res["jobs"])
+    text = collect_mod.report(res, sweep, 0.95)
+    assert "2 finished job(s) are unverified" in text
+    assert not any(ln.startswith("  finished") for ln in text.splitlines())  # one line, not one each
+    assert collect_mod.main([str(sweep), "--no-plot"]) == 0
+
+
+@pytest.mark.parametrize("make, words", [
+    (lambda p: p.write_text("x"), "is a regular file, not a sweep folder"),
+    (os.mkfifo, "is a FIFO (named pipe), not a sweep folder"),
+    (lambda p: p.symlink_to(p.parent / "gone"), "is a dangling symbolic link"),
+])
+def test_collect_on_what_is_not_a_folder_says_what_it_is(tmp_path, make, words):
+    make(tmp_path / "sweep")
+    with _no_hang(), pytest.raises(SystemExit) as e:
+        collect_mod.main([str(tmp_path / "sweep")])
+    assert str(e.value).startswith(f"torchfield-collect: {tmp_path / 'sweep'} {words}")
+    assert str(e.value).endswith("not a sweep folder")
 
 
 def test_identity_ignores_resume_and_order():
@@ -398,7 +520,7 @@ def test_collect_groups_over_seeds_with_t_intervals(tmp_path):
 
     res = collect_mod.collect(tmp_path)
     assert res["counts"] == {"finished": 20, "failed": 1, "unfinished": 1, "stale": 0, "mixed": 0,
-                             "corrupt": 0, "missing": 8}
+                             "corrupt": 0, "damaged": 0, "missing": 8}
     assert res["expected"] == 30
     rows = list(csv.DictReader(open(tmp_path / "jobs.csv", newline="")))
     assert len(rows) == 30  # one row per job, the missing ones included

@@ -21,15 +21,17 @@ DOCTESTED = ["torchfield.dct", "torchfield.fields", "torchfield.observability",
              "torchfield.ocean", "torchfield.export", "torchfield.solvers", "torchfield.noise",
              "torchfield.posterior", "torchfield.observer", "torchfield.networks",
              "torchfield.normal", "torchfield.propagators", "torchfield.errors",
-             "torchfield.placement._core", "torchfield.schedule", "torchfield.sampling",
-             "torchfield.motion"]
+             "torchfield.placement.api", "torchfield.placement.result", "torchfield.schedule",
+             "torchfield.sampling", "torchfield.motion", "torchfield.tracking.api",
+             "torchfield.tracking.export", "torchfield.tracking.online", "torchfield.swarmlog",
+             "torchfield.threads"]
 # Examples that need an optional package: skipped (the rest of the module still runs) without it.
 OPTIONAL = {"torchfield.networks.from_networkx": "networkx"}
 
 
 @pytest.mark.parametrize("name", DOCTESTED)
 def test_docstring_examples(name):
-    if name == "torchfield.export":
+    if name in ("torchfield.export", "torchfield.tracking.export", "torchfield.swarmlog"):
         pytest.importorskip("xarray")
     module = importlib.import_module(name)
     runner = doctest.DocTestRunner(optionflags=doctest.ELLIPSIS | doctest.NORMALIZE_WHITESPACE)

@@ -18,7 +18,7 @@ EXAMPLES = Path(__file__).resolve().parent.parent / "examples"
 SCRIPTS = sorted(EXAMPLES.glob("plot_*.py"))
 # More than a few seconds on 2 CPU cores, even at the quick sizes.
 SLOW = {"plot_08_hydra_sweep.py"}  # runs the app's sweep (four jobs) and torchfield-collect
-NEEDS = {"plot_07_netcdf.py": "xarray"}
+NEEDS = {"plot_07_netcdf.py": "xarray", "plot_11_your_data.py": "xarray"}
 
 
 def _python_m(capfd):

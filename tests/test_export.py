@@ -1,5 +1,7 @@
 """to_xarray and write_netcdf: layout, CF attributes, and a write -> open round trip."""
 
+import os
+
 import numpy as np
 import pytest
 import torch
@@ -142,3 +144,57 @@ def test_salinity_script_netcdf(tmp_path):
         assert ds.attrs["Conventions"] == "CF-1.8" and ds.attrs["prior"] == "consensus"
         assert ds["salinity_true"].attrs["units"] == "1"
         np.testing.assert_array_equal(ds["salinity_true"].values[0], ds["salinity_true"].values[1])
+
+
+def test_variables_holding_nan_declare_it_as_their_fill_value(tmp_path):
+    """CF: a data variable with missing values declares _FillValue = NaN (read back as the
+    attribute by netCDF4 itself); variables without NaN and coordinates declare none."""
+    netCDF4 = pytest.importorskip("netCDF4")
+    net = tf.chain(6)
+    obs = tf.Observer(net, net.first(2), T=2.0, rate=5.0)
+    x = tf.gaussian_field(net.positions)
+    ds = to_xarray(tf.reconstruct(obs, obs.observe(x), lam=1e-6), obs, field=x)
+    ds["value_true"][0, 3] = np.nan  # a robot whose true value is unknown
+    path = write_netcdf(tmp_path / "e.nc", ds)
+    with netCDF4.Dataset(path) as nc:
+        v = nc.variables["value_true"]
+        assert "_FillValue" in v.ncattrs() and np.isnan(v.getncattr("_FillValue"))
+        assert "_FillValue" not in nc.variables["value_estimate"].ncattrs()
+    with xr.open_dataset(path) as back:
+        assert np.isnan(back["value_true"].encoding["_FillValue"])
+        assert np.isnan(back["value_true"].values[0, 3])
+        np.testing.assert_array_equal(back["value_true"].values[0, :3], x.numpy()[:3])
+
+
+def test_an_unwritable_folder_is_named_not_the_temporary_file(tmp_path, monkeypatch):
+    """netCDF4 reports the temporary name it was writing; the error names the user's path."""
+    net = tf.chain(4)
+    ds = to_xarray(torch.zeros(4), net)
+
+    def refuse(self, target, *a, **k):  # what netCDF4 raises in a folder it cannot write
+        raise PermissionError(13, "Permission denied", str(target))
+
+    monkeypatch.setattr(xr.Dataset, "to_netcdf", refuse)
+    target = tmp_path / "ro" / "estimate.nc"
+    with pytest.raises(PermissionError, match="cannot write .*estimate.nc: permission denied") as e:
+        write_netcdf(target, ds)
+    assert ".tmp" not in str(e.value) and e.value.filename == str(target)
+    assert not list((tmp_path / "ro").iterdir())
+
+
+@pytest.mark.skipif(not hasattr(os, "geteuid") or os.geteuid() == 0,
+                    reason="root writes into read-only folders")
+def test_a_read_only_folder_is_named(tmp_path):
+    folder = tmp_path / "ro"
+    folder.mkdir()
+    folder.chmod(0o555)
+    try:
+        with pytest.raises(PermissionError, match="cannot write .*estimate.nc"):
+            write_netcdf(folder / "estimate.nc", to_xarray(torch.zeros(4), tf.chain(4)))
+    finally:
+        folder.chmod(0o755)
+
+
+def test_a_folder_as_the_target_is_refused(tmp_path):
+    with pytest.raises(IsADirectoryError, match="is a folder"):
+        write_netcdf(tmp_path, to_xarray(torch.zeros(4), tf.chain(4)))

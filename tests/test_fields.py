@@ -145,3 +145,40 @@ def test_gaussian_field_closed_form():
     assert float(g2[2]) == 2.5
     with pytest.raises(ValueError, match="width"):
         gaussian_field(p, width=0.0)
+
+
+# ----------------------------------------------------------------------------- gaussian_field's area
+def test_gaussian_field_domain_scales_the_unit_square_bump():
+    net = grid(7)
+    unit = gaussian_field(net.positions)
+    # the unit square itself: bit-identical to the default
+    assert torch.equal(gaussian_field(net.positions, domain=(0.0, 1.0, 0.0, 1.0)), unit)
+    # a 400 m x 300 m area: an independent closed form in metres
+    p = net.positions.double() * torch.tensor([400.0, 300.0])
+    got = gaussian_field(p, center=(0.3, 0.6), width=0.2, domain=(0, 400, 0, 300))
+    c = np.array([0.3 * 400, 0.6 * 300])
+    w = 0.2 * 400
+    want = np.exp(-((p.numpy() - c) ** 2).sum(-1) / (2 * w * w))
+    np.testing.assert_allclose(got.numpy(), want, rtol=1e-14)
+    box = gaussian_field(p + 1000.0, domain="positions")
+    bb = (1000.0 + p[:, 0].min().item(), 1000.0 + p[:, 0].max().item(),
+          1000.0 + p[:, 1].min().item(), 1000.0 + p[:, 1].max().item())
+    assert torch.allclose(box, gaussian_field(p + 1000.0, domain=bb), rtol=0, atol=0)
+    with pytest.raises(ValueError, match="domain"):
+        gaussian_field(p, domain=(0, 0, 0, 0))
+    with pytest.raises(ValueError, match="domain"):
+        gaussian_field(p, domain="box")
+
+
+def test_gaussian_field_warns_on_metre_positions_without_domain():
+    from torchfield.errors import ModelWarning
+
+    p = grid(5).positions.double() * 400.0
+    with pytest.warns(ModelWarning, match="far off the unit square"):
+        v = gaussian_field(p)
+    assert float(v.max()) < 1e-100  # what the warning is about: the bump is nowhere
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        gaussian_field(grid(5).positions)  # unit square: silent

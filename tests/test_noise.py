@@ -12,6 +12,7 @@ import torch
 from conftest import dense_gramian, trapezoid
 
 import torchfield as tf
+import torchfield.plan as tfplan
 from torchfield.noise import RULES, choose_lam, default_lams
 
 F64 = torch.float64
@@ -501,7 +502,7 @@ def test_routes_auto_policy_and_refusals(monkeypatch):
     grid_rows = tf.Observer(tf.grid(6), tf.grid(6).first(12), T=2.0)
     scattered = tf.Observer(tf.grid(6), [0, 7, 20], T=2.0)
     assert noise.resolve_route(scattered) == "exact"
-    monkeypatch.setattr(noise, "MATRIX_MAX_N", 16)
+    monkeypatch.setattr(tfplan, "MATRIX_MAX_N", 16)
     assert noise.resolve_route(scattered) == "lowrank"
     assert noise.resolve_route(grid_rows) == "exact"  # the rows form holds any N
     with pytest.raises(ValueError, match="unknown route 'fast'"):
@@ -518,9 +519,9 @@ def test_reconstruct_with_a_rule_beyond_the_matrix_limit(monkeypatch):
 
     _net, obs, y, _ = _lowrank_case("grid-kernel")
     ref = tf.reconstruct(obs, y, lam="gcv")
-    monkeypatch.setattr(noise, "MATRIX_MAX_N", 16)
+    monkeypatch.setattr(tfplan, "MATRIX_MAX_N", 16)
     # r k >= N here: without room for the modal G (no tridiagonal route), the low-rank one
-    monkeypatch.setattr(noise, "_fits", lambda nbytes, device=None: False)
+    monkeypatch.setattr(tfplan, "_fits", lambda nbytes, device=None: False)
     obs2 = tf.Observer(obs.network, obs.accessible, T=30.0, rate=10.0)
     res = tf.reconstruct(obs2, y, lam="gcv")
     assert res.info["route"] == "cg+lowrank/kernel" and res.converged.all()
@@ -607,3 +608,95 @@ def test_a_prior_far_from_the_data_and_a_choice_at_the_grid_end_are_named():
     with pytest.warns(tf.ModelWarning, match="smallest candidate"):
         c = choose_lam(obs, y - 35.0, rule="gcv", lams=[1e2, 1e3, 1e4])
     assert float(c.lam) == 1e2
+
+
+# ------------------------------------------------------------------ candidates as given
+def test_python_candidates_are_float64_and_a_bad_one_is_named():
+    """``lams=[1e-4]`` is the float64 number 1e-4 (not rounded through float32 to 9.9999997e-05),
+    and an inf or NaN candidate is named with its position."""
+    net = tf.grid(4)
+    obs = tf.Observer(net, net.first(4), T=3.0, rate=10.0)
+    y = obs.observe(tf.gaussian_field(net.positions), noise=1e-2, generator=torch.Generator().manual_seed(0))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # one candidate: the rule has no inside optimum
+        for lams in ([1e-4], (1e-4,), np.array([1e-4])):
+            c = choose_lam(obs, y, lams=lams)
+            assert c.lams.dtype == F64 and c.lams.tolist() == [1e-4] and float(c.lam) == 1e-4
+        # a float32 tensor keeps its own (float32) values exactly
+        c = choose_lam(obs, y, lams=torch.tensor([1e-4]))
+        assert float(c.lam) == float(np.float32(1e-4))
+    with pytest.raises(ValueError, match=r"got inf at index 1 \(1 bad value"):
+        choose_lam(obs, y, lams=[1e-3, float("inf"), 1e-2])
+    with pytest.raises(ValueError, match=r"got nan at index 0"):
+        choose_lam(obs, y, lams=[float("nan"), 1e-3])
+    with pytest.raises(ValueError, match=r"got -1.0 at index 2"):
+        choose_lam(obs, y, lams=[1e-3, 1e-2, -1.0])
+
+
+# ------------------------------------------------------------------ per-field masks
+def _per_field_case():
+    net = tf.grid(4)
+    obs = tf.Observer(net, net.first(4), T=3.0, rate=10.0)
+    gen = torch.Generator().manual_seed(4)
+    x = torch.stack([tf.gaussian_field(net.positions), 0.5 * tf.gaussian_field(net.positions) + 0.2,
+                     torch.rand(net.n, generator=gen, dtype=F64)])
+    y = obs.observe(x, noise=1e-2, generator=gen)
+    received = torch.rand(y.shape, generator=gen) > 0.3
+    received[2] = torch.rand(y.shape[1:], generator=gen) > 0.8  # one field lost 80 %
+    return net, obs, y, received
+
+
+@pytest.mark.parametrize("rule, sigma", [("gcv", None), ("discrepancy", 1e-2), ("evidence", None),
+                                         ("lcurve", None)])
+def test_per_field_masks_choose_each_fields_lam_alone(rule, sigma):
+    """NaNs that differ per field (one Gramian per field): each field gets exactly the lam a call
+    on that field alone (its own mask) gives, on the union of their grids."""
+    _, obs, y, received = _per_field_case()
+    lost = y.clone()
+    lost[~received] = float("nan")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        batch = choose_lam(obs, lost, rule=rule, sigma=sigma)
+        alone = [choose_lam(obs.masked(received[b]), y[b], rule=rule, sigma=sigma) for b in range(3)]
+        # the same by a (B, M+1, k) mask on the observer
+        masked = choose_lam(obs.masked(received), y, rule=rule, sigma=sigma)
+    assert batch.lam.shape == (3,) and batch.info["masks"] == "per-field"
+    assert batch.lam.tolist() == [float(a.lam) for a in alone] == masked.lam.tolist()
+    assert len(set(batch.lam.tolist())) == 3  # the fields' own choices differ
+    for b, a in enumerate(alone):
+        i = int(batch.index[b])
+        assert float(batch.lams[i]) == pytest.approx(float(a.lams[int(a.index)]), rel=1e-12)
+        own = ~torch.isnan(batch.curve[b])
+        np.testing.assert_allclose(batch.curve[b][own].numpy(), a.curve.numpy(), rtol=1e-12)
+        np.testing.assert_allclose(batch.dof[b][own].numpy(), a.dof[0].numpy(), rtol=1e-12)
+        assert int(batch.info["n_d"][b]) == int(received[b].sum())
+
+
+def test_per_field_masks_reconstruct_with_a_rule_at_each_fields_own_lam():
+    """``reconstruct(lam=rule)`` on per-field NaNs: field b is the dense minimiser of its own
+    received samples at its own chosen lam (a float64 numpy solve from scipy's expm)."""
+    from dense_reference import minimiser, model
+
+    net, obs, y, received = _per_field_case()
+    lost = y.clone()
+    lost[~received] = float("nan")
+    res = tf.reconstruct(obs, lost, lam="gcv")
+    choice = choose_lam(obs, lost, rule="gcv")
+    assert res.lam.tolist() == choice.lam.tolist() and res.lam_rule == "gcv"
+    assert res.converged.all() and res.x0.shape == (3, net.n)
+    L = net.dense_laplacian().numpy()
+    for b in range(3):
+        R, W = model([L], [0.0], obs.accessible.tolist(), obs.M, 1.0 / obs.rate, received[b].numpy())
+        ref = minimiser(R, W, lost[b].numpy(), float(res.lam[b]))
+        dist = np.linalg.norm(res.x0[b].numpy() - ref) / np.linalg.norm(ref)
+        assert dist <= float(res.error_bound[b]) <= 1e-6
+    # the same with sigma per field for the discrepancy principle, and consensus priors
+    sig = torch.tensor([1e-2, 1e-2, 2e-2], dtype=F64)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        res = tf.reconstruct(obs, lost, lam="discrepancy", sigma=sig, prior="consensus")
+        one = [tf.reconstruct(obs.masked(received[b]), y[b], lam="discrepancy", sigma=float(sig[b]),
+                              prior="consensus") for b in range(3)]
+    for b in range(3):
+        assert float(res.lam[b]) == float(one[b].lam)
+        np.testing.assert_allclose(res.x0[b].numpy(), one[b].x0.numpy(), rtol=1e-12, atol=1e-14)

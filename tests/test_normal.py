@@ -6,6 +6,7 @@ import torch
 from conftest import dense_gramian
 
 import torchfield as tf
+import torchfield.plan as tfplan
 from torchfield.normal import resolve_form
 
 F64 = torch.float64
@@ -159,7 +160,7 @@ def test_sampled_kernel_matches_40_digit_sums(monkeypatch):
     (zero, slow and fast rates, both end conventions), and the same across chunk boundaries."""
     import mpmath as mp
 
-    from torchfield.normal import kernel
+    from torchfield import timekernel as kernel
 
     rates = torch.tensor([0.0, 1e-12, 2.5e-7, 1e-3, 0.1, 1.0, 4.0, 8.0], dtype=F64)
     mp.mp.dps = 40
@@ -183,7 +184,7 @@ def test_split_kernel_matches_the_direct_sums():
     import mpmath as mp
 
     from torchfield.networks import path_eigenvalues
-    from torchfield.normal.kernel import sampled_kernel, split_kernel
+    from torchfield.timekernel import sampled_kernel, split_kernel
 
     mu, nu = path_eigenvalues(7), path_eigenvalues(2000)[:9]  # nu_1 ~ 2.5e-6
     M, h = 500, 0.1
@@ -225,13 +226,13 @@ def test_auto_uses_the_kernel_form_beyond_the_matrix_limit(monkeypatch):
     from torchfield import normal
 
     obs = tf.Observer(tf.grid(6), [0, 7, 20], T=2.0)
-    monkeypatch.setattr(normal, "MATRIX_MAX_N", 16)
+    monkeypatch.setattr(tfplan, "MATRIX_MAX_N", 16)
     assert resolve_form(obs, "auto") == "kernel"
     assert resolve_form(tf.Observer(tf.grid(6), [0, 7, 20], T=2.0, propagator="chebyshev"), "auto") == "sweep"
 
 
 def test_time_factor_bounds_the_kernel_error():
-    from torchfield.normal.kernel import sampled_kernel, time_factor
+    from torchfield.timekernel import sampled_kernel, time_factor
 
     rates = torch.cat([torch.zeros(1, dtype=F64), torch.rand(300, dtype=F64, generator=torch.Generator().manual_seed(0)) * 8])
     for tol in (None, 1e-8):

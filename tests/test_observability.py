@@ -432,3 +432,20 @@ def test_metrics_count_the_unobservable_robots():
     m = observability_metrics(tf.Observer(net, [0], T=2.0), 1e-3)
     assert m["unobservable"] == 2 and m["W_lambda_min"] <= 1e-12
     assert observability_metrics(tf.Observer(tf.grid(3), [0], T=2.0), 1e-3)["unobservable"] == 0
+
+
+def test_a_sensor_received_only_at_t0_reads_itself_alone():
+    # the links have not acted at t = 0: robot 0's lone first sample says nothing of 1 and 2
+    # (G = w_0 e_0 e_0^T exactly), while one later sample reaches its whole component
+    net = tf.from_edges([(0, 1), (1, 2)], 3)
+    only_first = torch.zeros(21, 1, dtype=torch.bool)
+    only_first[0] = True
+    obs = tf.Observer(net, [0], T=2.0, rate=10.0, mask=only_first)
+    assert tf.unobservable_robots(obs).tolist() == [[False, True, True]]
+    G = gramian(obs, sampled=True).numpy()  # zero off robot 0 to rounding (a closed form less terms)
+    assert G[0, 0] == pytest.approx(0.05) and np.abs(G - np.diag([G[0, 0], 0, 0])).max() <= 1e-15
+    with pytest.raises(ValueError, match="no accessible"):
+        tf.reconstruct(obs, obs.observe(torch.ones(3, dtype=torch.float64)), lam=1e-3)
+    second = only_first.clone()
+    second[1] = True
+    assert not tf.unobservable_robots(tf.Observer(net, [0], T=2.0, rate=10.0, mask=second)).any()

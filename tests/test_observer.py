@@ -5,6 +5,7 @@ import torch
 from conftest import dense_series, trapezoid
 
 import torchfield as tf
+import torchfield.plan as tfplan
 from torchfield.networks import Network
 
 F64 = torch.float64
@@ -317,7 +318,7 @@ def test_auto_form_holds_g_as_a_matrix_only_where_it_is_closed_form_and_fits(mon
 
     obs = tf.Observer([tf.grid(4)] * 3, torch.tensor([0, 5, 6, 9]), T=1.0)  # 3 topologies, N = 16
     assert obs._operator_form("auto") == "modal"
-    monkeypatch.setattr(normal, "MATRIX_MAX_N", 15)
+    monkeypatch.setattr(tfplan, "MATRIX_MAX_N", 15)
     assert obs._operator_form("auto") == "kernel"  # matrix-free, the time kernel in low rank
     assert obs._operator_form("gramian") == "modal"  # asked for explicitly: still a matrix
     assert tf.Observer(tf.grid(4), [0], T=1.0, propagator="expm")._operator_form("auto") == "sweep"

@@ -161,7 +161,7 @@ def test_bayesian_criteria(criterion):
 
 
 def test_bound_not_computed_by_default_for_large_n(monkeypatch):
-    import torchfield.placement._core as core
+    import torchfield.placement.problem as core
 
     monkeypatch.setitem(core._AUTO_BOUND_N, "dopt", 10)  # as if N = 16 were large
     p = place_sensors(tf.grid(4), 3, restarts=0)

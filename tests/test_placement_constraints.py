@@ -15,7 +15,7 @@ import pytest
 from test_placement import _set_values, _shares, _tol
 
 import torchfield as tf
-import torchfield.placement._core as core
+import torchfield.placement.api as core
 from torchfield.placement import InfeasibleConstraintError, place_sensors
 
 

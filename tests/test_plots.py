@@ -140,7 +140,8 @@ def test_lattice_panels_contours_and_std_panel():
     axes = _panels(fig)
     assert [ax.get_title() for ax in axes] == ["Actual field", "Estimated field", "Absolute value of error"]
     assert all(any(isinstance(c, ContourSet) for c in ax.collections) for ax in axes)
-    assert all(ax.get_xlabel() == "x (m)" and ax.get_ylabel() == "y (m)" for ax in axes)
+    # positions on the unit square are labelled so, not as metres
+    assert all(ax.get_xlabel() == "x (unit square)" and ax.get_ylabel() == "y (unit square)" for ax in axes)
     assert _colourbar_axes(axes[0]).get_ylabel() == "psu"
 
     std = np.linspace(0.3, 0.5, net.n)
@@ -362,3 +363,58 @@ def test_lambda_curves(tmp_path):
     assert _png(out)
     with pytest.raises(ValueError, match="shape"):
         plots.lambda_curves_figure(lams, {"GCV": gcv[:-1]})
+
+
+# --------------------------------------------------------------------------- without ground truth
+def test_axis_units_follow_the_positions():
+    net = tf.grid(5)
+    x = _bump(net.positions)
+    fig = plots.field_comparison_figure(net.positions * 400.0, x, x, position_units="m")
+    assert all(ax.get_xlabel() == "x (m)" for ax in _panels(fig))
+    fig = plots.field_comparison_figure(net.positions * 400.0, x, x)  # units unknown: none claimed
+    assert all(ax.get_xlabel() == "x" for ax in _panels(fig))
+
+
+def test_field_comparison_without_actual():
+    net = tf.grid(6)
+    e = _bump(net.positions)
+    std = np.linspace(0.1, 0.2, net.n)
+    fig = plots.field_comparison_figure(net.positions, None, e, std=std, units="degC", accessible=[0, 7])
+    axes = _panels(fig)
+    assert [ax.get_title() for ax in axes] == ["Estimated field", "Posterior standard deviation"]
+    fig = plots.field_comparison_figure(tf.chain(30).positions, None, e[:30], std=std[:30])
+    axes = _panels(fig)
+    assert [ax.get_title() for ax in axes] == ["Estimated field", "Posterior standard deviation"]
+    assert np.allclose(axes[1].get_lines()[0].get_ydata(), std[:30])
+
+
+def test_estimate_map_is_masked_outside_the_hull(tmp_path):
+    from matplotlib.path import Path as MPath
+    from matplotlib.tri import TriContourSet
+    from scipy.spatial import ConvexHull
+
+    rng = np.random.default_rng(4)
+    pos = rng.uniform(0, 1, (40, 2)) * [400.0, 300.0]
+    e = 14 + np.sin(pos[:, 0] / 100)
+    std = 0.1 + pos[:, 1] / 3000
+    fig = plots.estimate_map_figure(pos, e, std, accessible=[1, 2, 3], quantity="water temperature",
+                                    units="degC")
+    axes = _panels(fig)
+    assert [ax.get_title() for ax in axes] == ["Estimate", "Posterior standard deviation"]
+    assert all(ax.get_xlabel() == "x (m)" and ax.get_ylabel() == "y (m)" for ax in axes)
+    assert _colourbar_axes(axes[0]).get_ylabel() == "water temperature (degC)"
+    assert _colourbar_axes(axes[1]).get_ylabel() == "std (degC)"
+    hull = MPath(pos[ConvexHull(pos).vertices])
+    for ax in axes:
+        sets = [c for c in ax.collections if isinstance(c, TriContourSet)]
+        assert len(sets) == 1
+        verts = np.concatenate([p.vertices for p in sets[0].get_paths() if len(p.vertices)])
+        # every filled point lies in the robots' convex hull (to rounding)
+        assert hull.contains_points(verts, radius=1e-6).all() or \
+            hull.contains_points(verts, radius=-1e-6).all()
+        circled = [ln for ln in ax.get_lines() if ln.get_marker() == "o"]
+        assert len(circled) == 1 and len(circled[0].get_xdata()) == 3
+    labels = [t.get_text() for t in fig.legends[0].texts]
+    assert labels == ["robots (N = 40)", "read robots (k = 3)"]
+    out = plots.plot_estimate_map(pos, e, tmp_path / "m.png", std=std)
+    assert out.stat().st_size > 1000

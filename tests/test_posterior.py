@@ -318,7 +318,7 @@ def test_bad_input_raises_clear_errors(monkeypatch):
         with pytest.raises(ValueError, match="sigma"):
             posterior(obs, y, 1e-3, bad)
     with pytest.raises(ValueError, match="sigma"):
-        posterior(obs, y, 1e-3, None)
+        posterior(obs, y, 1e-3, "unknown")  # None / "evidence": sigma by the evidence rule
     for bad in (0.0, -1e-3, float("nan")):
         with pytest.raises(ValueError, match="lam"):
             posterior(obs, y, bad, 0.01)

@@ -1,3 +1,7 @@
+import contextlib
+import logging
+import warnings
+
 import numpy as np
 import pytest
 import torch
@@ -18,7 +22,9 @@ def test_propagators_match_dense_scipy_expm(net, prop):
     acc = net.random(min(5, net.n - 1), seed=1)
     x0 = torch.randn(3, net.n, dtype=torch.float64)
     T, rate = (1.5 if prop == "rk4" else 3.0), 10.0
-    y = tf.Observer(net, acc, T=T, rate=rate, propagator=prop).observe(x0).numpy()
+    fallback = prop == "spectral" and not (net.is_lattice and not net.is_weighted)
+    with pytest.warns(UserWarning, match="running 'eigh'") if fallback else contextlib.nullcontext():
+        y = tf.Observer(net, acc, T=T, rate=rate, propagator=prop).observe(x0).numpy()
     ref = dense_series(net.dense_laplacian().numpy(), acc.numpy(), x0.numpy(), T, rate)
     err = np.abs(y - ref).max() / np.abs(ref).max()
     assert err <= 1e-10, f"{prop} on {net.name}: rel. error {err:.2e}"
@@ -546,3 +552,100 @@ def test_the_decay_table_is_kept_once_per_series_length_and_reads_are_contiguous
         assert y.is_contiguous()
         obs.adjoint(y[None])  # the internal layout (G, B, M+1, k)
     assert [k for k in P._ops if isinstance(k, tuple) and k[0] == "decay"] == [("decay", 501)]
+
+
+# ------------------------------------------------------------- slow polynomial work, refused
+STIFF = tf.from_edges([(0, 1), (1, 2)], 3, weights=[1.0, 1e6])  # h ||L|| = 2e5 at 10 Hz
+
+
+def test_rk4_on_stiff_links_is_refused_when_built_with_its_count_and_the_exact_way():
+    with pytest.raises(ValueError) as info:
+        tf.Observer(STIFF, [0], T=5.0, propagator="rk4")
+    msg = str(info.value)
+    substeps = rk4_substeps(2.0 * (1e6 + 1.0), 0.1, 50, 1e-11)  # Gershgorin: 2 max degree
+    assert substeps >= 80_000 and f"{substeps} sub-steps" in msg and "one sweep" in msg
+    assert "propagator='eigh' (or 'auto') or 'expm'" in msg and "allow_slow=True" in msg
+
+
+def test_reconstruct_with_a_slow_polynomial_is_refused_before_it_sweeps():
+    # the chebyshev degree on stiff links, and rk4's sub-steps on grid(5): each sweep is cheap
+    # enough to build and observe, the ~55 sweeps of a matrix-free solve are not
+    cheb = tf.Observer(STIFF, [0], T=5.0, propagator="chebyshev")
+    degree = len(chebyshev_coefficients(0.5 * 2.0 * (1e6 + 1.0) * 0.1, 50, 1e-13)) - 1
+    assert cheb.propagator.degree == degree > 1000
+    y = torch.randn(51, 1, dtype=torch.float64)
+    with pytest.raises(ValueError, match=f"degree {degree} .*'eigh' \\(or 'auto'\\) or 'expm'"):
+        tf.reconstruct(cheb, y, lam=1e-6)
+    grid = tf.grid(5)
+    rk4 = tf.Observer(grid, range(8), T=5.0, propagator="rk4")
+    y = torch.randn(51, 8, dtype=torch.float64)
+    with pytest.raises(ValueError) as info:
+        tf.reconstruct(rk4, y, lam=1e-6)
+    msg = str(info.value)
+    assert f"{rk4.propagator.substeps} sub-steps" in msg and f"{2 * 25 + 5} sweeps" in msg
+    assert "'eigh' (or 'auto'), 'spectral' or 'expm'" in msg and "method='direct'" in msg
+    # a solve capped at one iteration is cheap again, and runs (not converged: capped)
+    with pytest.warns(tf.AccuracyWarning):
+        tf.reconstruct(rk4, y, lam=1e-6, method="cg", max_iter=1)
+
+
+def test_a_small_rk4_problem_still_runs_and_matches_eigh():
+    net = tf.from_edges([(0, 1), (1, 2), (2, 3), (1, 4), (4, 5)], 6, weights=[1.0, 2.0, 0.5, 1.5, 1.0])
+    x = torch.tensor([0.3, -1.0, 2.0, 0.1, 1.5, -0.4], dtype=torch.float64)
+    exact = tf.Observer(net, [0, 3], T=2.0, rate=10.0, propagator="eigh")
+    y = exact.observe(x, noise=0.01, generator=torch.Generator().manual_seed(3))
+    ref = tf.reconstruct(exact, y, lam=1e-3)
+    for prop in ("rk4", "chebyshev"):
+        res = tf.reconstruct(tf.Observer(net, [0, 3], T=2.0, rate=10.0, propagator=prop), y, lam=1e-3)
+        assert bool(res.converged) and res.info["route"] == "cg/sweep"
+        np.testing.assert_allclose(res.x0.numpy(), ref.x0.numpy(), rtol=0, atol=1e-7)
+
+
+def test_allow_slow_runs_the_work_with_its_estimate_logged_and_a_progress_bar(monkeypatch, caplog, capsys):
+    import torchfield.propagators as propagators_module
+
+    monkeypatch.setattr(propagators_module, "SLOW_SECONDS", 1e-6)  # as if every sweep were slow
+    net = tf.chain(6)
+    with pytest.raises(ValueError, match="allow_slow=True"):
+        tf.Observer(net, [0], T=1.0, propagator="rk4")
+    with pytest.raises(TypeError, match="allow_slow must be True or False"):
+        tf.Observer(net, [0], T=1.0, propagator="rk4", allow_slow="yes")
+    monkeypatch.setenv("TORCHFIELD_PROGRESS", "1")
+    with caplog.at_level(logging.WARNING, logger="torchfield"):
+        obs = tf.Observer(net, [0], T=1.0, propagator="rk4", allow_slow=True)
+        y = obs.observe(torch.ones(6, dtype=torch.float64))
+        res = tf.reconstruct(obs, y, lam=1e-3)
+    assert bool(res.converged)
+    assert "estimated at" in caplog.text and "(allow_slow=True)" in caplog.text
+    assert "rk4 forward sweep" in capsys.readouterr().err
+    assert obs.propagator.select(0).allow_slow
+
+
+def test_a_schedule_counts_the_work_of_its_intervals():
+    sched = tf.switching([tf.chain(3), STIFF], [0.0, 1.0])
+    with pytest.raises(ValueError, match="propagator='rk4'.*2 intervals"):
+        tf.Observer(sched, [0], T=5.0, propagator="rk4")
+    assert tf.Observer(tf.switching([tf.chain(3), tf.chain(3)], [0.0, 1.0]), [0], T=2.0,
+                       propagator="rk4").propagator.sweep_seconds() > 0
+
+
+# ------------------------------------------------------------------ the name asked for
+def test_spectral_off_a_lattice_warns_and_reports_what_ran():
+    rgg = tf.random_geometric(12, 0.5, seed=1)
+    with pytest.warns(UserWarning, match="fast transform for unweighted chains, rings, grids and tori"):
+        obs = tf.Observer(rgg, [0], T=1.0, propagator="spectral")
+    assert obs.propagator.name == obs.propagator_name == "eigh" and obs.propagator.requested == "spectral"
+    weighted = tf.from_edges([(0, 1), (1, 2)], 3, weights=[1.0, 2.0])
+    with pytest.warns(UserWarning, match="running 'eigh'"):
+        tf.Observer(weighted, [0], T=1.0, propagator="spectral")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # a lattice takes the transform: no warning
+        lattice = tf.Observer(tf.grid(4), [0], T=1.0, propagator="spectral").propagator
+        auto = tf.Observer(tf.grid(4), [0], T=1.0).propagator
+        # a schedule with one lattice interval takes its transform there
+        tf.Observer(tf.switching([tf.chain(12), rgg], [0.0, 0.5]), [0], T=1.0, propagator="spectral")
+    assert (lattice.name, lattice.requested) == ("spectral", "spectral")
+    assert (auto.name, auto.requested) == ("eigh", "auto")
+    with pytest.warns(UserWarning, match="no interval of switching"):
+        tf.Observer(tf.switching([rgg, tf.random_geometric(12, 0.6, seed=2)], [0.0, 0.5]), [0],
+                    T=1.0, propagator="spectral")

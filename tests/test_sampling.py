@@ -146,8 +146,9 @@ def test_per_field_masks_give_each_field_its_own_minimiser():
         np.testing.assert_allclose(res.x0[b].numpy(), ref, rtol=1e-8, atol=1e-10)
     with pytest.raises(ValueError, match="per-field"):
         tf.reconstruct(obs, y, lam=1e-4, method="direct")
-    with pytest.raises(ValueError, match="per field"):
-        tf.choose_lam(obs, y)
+    # a lam rule: each field alone, on its own mask (tests/test_noise.py checks the rules)
+    lams = tf.choose_lam(obs, y).lam
+    assert lams.tolist() == [float(tf.choose_lam(obs.masked(~lost[b]), y[b]).lam) for b in range(2)]
 
 
 def test_a_sensor_that_received_nothing_counts_as_unread():

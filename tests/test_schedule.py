@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 import torch
 from dense_reference import flows, gramian, minimiser, model
-from hypothesis import given, settings
+from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
 import torchfield as tf
@@ -114,6 +114,85 @@ def test_an_unread_component_of_the_union_is_refused():
     obs = tf.Observer(sched, [0], T=3.0, rate=10.0)
     with pytest.raises(ValueError, match="no accessible"):
         tf.reconstruct(obs, torch.zeros(31, 1, dtype=F64))
+
+
+def test_links_that_act_only_after_the_last_sample_do_not_make_robots_observable():
+    # robots 3 and 4 meet the others only at t = 10, after the last sample at T = 6: the union
+    # graph over every interval is connected, yet nothing they hold reaches robot 0 by T
+    early = tf.from_edges([(0, 1), (1, 2), (3, 4)], 5)
+    late = tf.from_edges([(0, 1), (1, 2), (2, 3), (3, 4)], 5)
+    sched = tf.switching([early, late], [0.0, 10.0])
+    assert sched.union().is_connected
+    obs = tf.Observer(sched, [0], T=6.0, rate=10.0)
+    assert tf.unobservable_robots(obs).tolist() == [[False, False, False, True, True]]
+    x = torch.tensor([1.0, 2.0, -1.0, 0.5, -0.5], dtype=F64)
+    y = obs.observe(x)
+    with pytest.raises(ValueError, match=r"2 robot\(s\) \(first: \[3, 4\]\)"):
+        tf.reconstruct(obs, y, lam=1e-6)
+    res = tf.reconstruct(obs, y, lam=1e-6, unobservable="prior", prior=torch.full((5,), 7.0, dtype=F64))
+    assert res.unobservable.tolist() == [False, False, False, True, True]
+    assert res.x0[3:].tolist() == [7.0, 7.0]
+    # G is exactly zero on them (the dense reference, the links up to T only)
+    R, W = model(_dense([early]), [0.0], [0], 60, 0.1)
+    assert np.abs(gramian(R, W)[3:]).max() == 0.0
+    # read long enough, the late links count
+    assert not tf.unobservable_robots(tf.Observer(sched, [0], T=12.0, rate=10.0)).any()
+
+
+def test_links_in_the_wrong_time_order_carry_nothing_to_the_sensor():
+    # 0-4 linked first, 3-4 later: robot 3's value reaches robot 4 only after 4 has left 0
+    first = tf.from_edges([(0, 4), (1, 2)], 5)
+    then = tf.from_edges([(3, 4), (0, 1), (1, 2)], 5)
+    sched = tf.switching([first, then], [0.0, 1.0])
+    assert sched.union().is_connected
+    assert tf.unobservable_robots(tf.Observer(sched, [0], T=3.0, rate=10.0)).tolist() == \
+        [[False, False, False, True, False]]
+    # the other order carries it: 3-4 first, then 4-0
+    back = tf.switching([then, first], [0.0, 1.0])
+    assert not tf.unobservable_robots(tf.Observer(back, [0], T=3.0, rate=10.0)).any()
+
+
+def _heard_by_reachability(nets, times, acc, M, h, got):
+    """Independent of torchfield: Phi(t_m)'s support is the product of each interval's
+    reachability (boolean powers of A + I) over the intervals that act before t_m; a robot is
+    heard where some received sample's row of that support holds it."""
+    n = nets[0].n
+    def reach(net):
+        R = np.eye(n, dtype=bool)
+        for i, j in net.edges.tolist():
+            R[i, j] = R[j, i] = True
+        for _ in range(n):
+            R = (R.astype(int) @ R.astype(int)) > 0
+        return R
+    ends = [*times[1:], np.inf]
+    heard = np.zeros(n, dtype=bool)
+    for m in range(M + 1):
+        t, S = m * h, np.eye(n, dtype=bool)
+        for net, t0, t1 in zip(nets, times, ends):
+            if t > t0:  # the interval acts for a positive time before t_m
+                S = (reach(net).astype(int) @ S.astype(int)) > 0
+        for a, robot in enumerate(acc):
+            if got[m, a]:
+                heard |= S[robot]
+    return heard
+
+
+@settings(max_examples=30, deadline=None)
+@given(seed=st.integers(0, 10_000), switches=st.integers(1, 4), n=st.integers(3, 7))
+def test_unobservable_robots_match_the_reachability_of_a_time_ordered_walk(seed, switches, n):
+    rng = np.random.default_rng(seed)
+    nets = [tf.random_geometric(n, 0.5, seed=int(rng.integers(1 << 30)), connected=False)
+            for _ in range(switches + 1)]
+    # switches on the grid (h = 1/8 is exact) and between samples, some after T
+    times = [0.0, *np.sort(rng.choice(np.arange(1, 40) / 16, switches, replace=False))]
+    acc = sorted(rng.choice(n, size=int(rng.integers(1, 3)), replace=False).tolist())
+    assume(any(net.num_edges for net in nets))  # an observer needs some link
+    M, h = 16, 0.125
+    got = rng.random((M + 1, len(acc))) < 0.6
+    got[rng.integers(M + 1), 0] = True  # something is received
+    obs = tf.Observer(tf.switching(nets, times), acc, T=M * h, rate=1 / h, mask=torch.from_numpy(got))
+    ref = _heard_by_reachability(nets, times, acc, M, h, got)
+    assert tf.unobservable_robots(obs)[0].numpy().tolist() == (~ref).tolist()
 
 
 def test_schedules_with_lost_samples_and_an_edgeless_interval():

@@ -586,3 +586,22 @@ def test_float32_objective_of_large_data_does_not_overflow():
     np.testing.assert_allclose(float(big.objective), 1e40 * float(one.objective), rtol=1e-3)
     gcv = tf.reconstruct(obs, y * 1e20, lam="gcv", prior="consensus")
     assert gcv.info["prior"] == "consensus" and torch.isfinite(gcv.objective)
+
+
+def test_an_uncertified_warning_advises_only_what_applies_to_the_run():
+    """float64 is advice for a float32 run only; a rule's too-small lam is named as the rule's
+    (the solve ran in float64 already); more iterations only for an iterative method."""
+    net = tf.grid(5)
+    obs = tf.Observer(net, net.first(8), T=5.0)
+    y = obs.observe(tf.gaussian_field(net.positions), noise=1e-3, generator=torch.Generator().manual_seed(0))
+    cases = [  # (observer, kwargs, must say, must not say)
+        (obs, {"lam": "gcv", "max_error_bound": 1e-12}, "gcv rule chose lam down to", "float64"),
+        (obs, {"lam": 1e-6, "max_error_bound": 1e-14}, "Raise lam", "float64"),
+        (obs, {"lam": 1e-6, "method": "cg", "max_iter": 2}, "more iterations", "float64"),
+        (obs.astype(torch.float32), {"lam": 1e-6, "refine": False}, "use float64", "iterations"),
+    ]
+    for o, kwargs, says, never in cases:
+        with pytest.warns(tf.AccuracyWarning, match="not certified") as caught:
+            tf.reconstruct(o, y.to(o.dtype), **kwargs)
+        text = " ".join(str(w.message) for w in caught if issubclass(w.category, tf.AccuracyWarning))
+        assert says in text and never not in text, (kwargs, text)

@@ -10,6 +10,7 @@ import torch
 from conftest import trapezoid
 
 import torchfield as tf
+import torchfield.plan as tfplan
 from torchfield import noise
 from torchfield.noise import RULES, choose_lam, resolve_route, route_reason, svd_gram
 from torchfield.normal.svd import KernelSVDGram
@@ -183,7 +184,7 @@ def test_time_terms_grow_until_the_choice_leaves_the_floor():
 def test_auto_takes_kernel_svd_beyond_the_matrix_limit_where_r_k_is_below_n(monkeypatch):
     _net, obs, y, _ = _case("grid-spectral")
     assert resolve_route(obs) == "exact"  # N = 144 fits as a matrix
-    monkeypatch.setattr(noise, "MATRIX_MAX_N", 16)
+    monkeypatch.setattr(tfplan, "MATRIX_MAX_N", 16)
     assert resolve_route(obs) == "kernel-svd"
     assert "r k = " in route_reason(obs) and "< N" in route_reason(obs)
     c = choose_lam(obs, y, rule="gcv")
@@ -206,7 +207,7 @@ def test_lost_samples_keep_the_time_series_routes(monkeypatch):
         choose_lam(obs, y, rule="gcv", route="svd")
     with pytest.raises(ValueError, match="lost samples"):
         posterior(obs, y, 1e-3, 0.01, route="svd")
-    monkeypatch.setattr(noise, "MATRIX_MAX_N", 16)
+    monkeypatch.setattr(tfplan, "MATRIX_MAX_N", 16)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", tf.AccuracyWarning)
         c = choose_lam(obs, y, rule="gcv")

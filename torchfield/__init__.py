@@ -5,8 +5,14 @@ Reconstruct the initial values of N robots that average with their neighbours
 communication topology matters. Conventions: ``SPEC.md`` (shipped as ``docs/SPEC.md``).
 """
 
-from .dct import dct, idct
-from .errors import AccuracyWarning, DivergenceError, ModelWarning
+from ._version import __version__  # noqa: F401  (one definition; pyproject.toml repeats it)
+from .errors import (
+    AccuracyWarning,
+    DivergenceError,
+    InfeasibleConstraintError,
+    MemoryLimitError,
+    ModelWarning,
+)
 from .export import to_xarray, write_netcdf
 from .fields import GriddedField, gaussian_field
 from .motion import (
@@ -45,9 +51,8 @@ from .observability import (
     unobservable_robots,
 )
 from .observer import Observer
-from .ocean import open_netcdf, salinity, salinity_boxes, salinity_study
+from .ocean import open_netcdf, salinity, salinity_boxes
 from .placement import (
-    InfeasibleConstraintError,
     Placement,
     Relaxation,
     place_sensors,
@@ -56,10 +61,9 @@ from .placement import (
     relaxation_bound,
 )
 from .posterior import Posterior, posterior
-from .propagators import PROPAGATORS, make_propagator
-from .sampling import Sampling
+from .sampling import Sampling, union_grid
 from .schedule import Schedule, switching
-from .solvers import SOLVERS, Reconstruction, reconstruct
+from .solvers import Reconstruction, reconstruct
 from .structure import (
     Calibration,
     Mismatch,
@@ -72,20 +76,19 @@ from .structure import (
     series_derivative,
     with_weights,
 )
-
-__version__ = "0.1.0"
+from .swarmlog import SwarmLog, SwarmLogError, read_swarm
+from .tracking import Track, Tracker, track, track_to_xarray, write_track_netcdf
 
 __all__ = [
     "FORMS",
     "LAM_RULES",
-    "PROPAGATORS",
-    "SOLVERS",
     "AccuracyWarning",
     "Calibration",
     "DivergenceError",
     "GriddedField",
     "InfeasibleConstraintError",
     "LamChoice",
+    "MemoryLimitError",
     "Mismatch",
     "ModelWarning",
     "Network",
@@ -98,12 +101,15 @@ __all__ = [
     "Relaxation",
     "Sampling",
     "Schedule",
+    "SwarmLog",
+    "SwarmLogError",
+    "Track",
+    "Tracker",
     "Trajectories",
     "calibrate",
     "chain",
     "choose_lam",
     "configuration_model",
-    "dct",
     "from_edges",
     "from_networkx",
     "gaussian_field",
@@ -112,11 +118,9 @@ __all__ = [
     "gramian_trace",
     "grid",
     "heat_strip_trace",
-    "idct",
     "laplacian_energy",
     "lattice_strip_trace",
     "lawnmower",
-    "make_propagator",
     "modal_weights",
     "model_mismatch",
     "normal_equations",
@@ -132,21 +136,25 @@ __all__ = [
     "random_geometric",
     "random_regular",
     "random_waypoint",
+    "read_swarm",
     "reconstruct",
     "relaxation_bound",
     "ring",
     "salinity",
     "salinity_boxes",
-    "salinity_study",
     "sensor_count",
     "series_derivative",
     "switching",
     "to_xarray",
     "torus",
     "trace_bounds",
+    "track",
+    "track_to_xarray",
     "tracks_figure",
+    "union_grid",
     "unobservable_robots",
     "watts_strogatz",
     "with_weights",
     "write_netcdf",
+    "write_track_netcdf",
 ]

@@ -29,8 +29,11 @@ from .io import json_safe, write_text
 from .networks import chain, grid, sensor_count
 from .observability import gramian_diagonal, laplacian_energy, observability_metrics, trace_bounds
 from .observer import Observer
+from .placement import place_sensors, placement_criterion
 from .plots import _save
+from .sampling import sample_count
 from .solvers import reconstruct
+from .timekernel import sampled_kernel
 
 __all__ = ["energy_figure", "metrics_vs_error_figure", "trace_bounds_figure"]
 
@@ -281,10 +284,9 @@ def _dense_errors(net, acc, X: torch.Tensor, T: float, rate: float, lam: float) 
     Dense and modal: ``G = V ((V_S^T V_S) o K) V^T`` and ``b = G x0`` (noiseless data), so
     ``x* = (G + lam I)^-1 G x0``; float64, one eigendecomposition of G per set.
     """
-    from .normal.kernel import sampled_kernel
 
     lam_v, V = torch.linalg.eigh(net.dense_laplacian())
-    M = round(T * rate)
+    M = sample_count(T, rate)
     K = sampled_kernel(lam_v, lam_v, M, 1.0 / rate)
     VS = V[torch.as_tensor(acc, dtype=torch.long)]
     G = V @ ((VS.T @ VS) * K) @ V.T
@@ -296,8 +298,6 @@ def _dense_errors(net, acc, X: torch.Tensor, T: float, rate: float, lam: float) 
 
 
 def _placed_sets(net, k: int, T: float, rate: float, lam: float, criteria, seeds: int) -> dict:
-    from .placement import place_sensors
-
     sets = {"first": net.first(k), "spread": place_sensors(net, k, method="spread").accessible}
     for s in range(seeds):
         sets[f"random{s}"] = net.random(k, seed=s)
@@ -315,7 +315,6 @@ def placement_figure(outdir, n: int = 100, k: int = 30, T: float = 50.0, rate: f
     G of SPEC §3). Error: the exact minimiser for the noiseless Gaussian test field (SPEC §6).
     Writes ``placement_n{n}_k{k}.{png,csv,json}``.
     """
-    from .placement import placement_criterion
 
     side = _square_side(n)
     names = ["first", "spread", "trace", "dopt", "aopt", "eopt"]
@@ -367,7 +366,6 @@ def placement_vs_k_figure(outdir, n: int = 100, ks=(10, 20, 30, 40, 50), T: floa
     error over every set, k and topology pooled: which metric predicts the error across *sets*.
     Writes ``placement_vs_k_n{n}.{png,csv,json}``.
     """
-    from .placement import placement_criterion
 
     side = _square_side(n)
     ks = [int(k) for k in ks]

@@ -36,8 +36,9 @@ def dct(x: torch.Tensor, dim: int = -1) -> torch.Tensor:
 
     Examples
     --------
-    >>> import torch, torchfield as tf
-    >>> tf.dct(torch.arange(4, dtype=torch.float64))
+    >>> import torch
+    >>> from torchfield.dct import dct, idct
+    >>> dct(torch.arange(4, dtype=torch.float64))
     tensor([ 3.0000, -2.2304,  0.0000, -0.1585], dtype=torch.float64)
     """
     x = x.movedim(dim, -1)
@@ -53,9 +54,10 @@ def idct(X: torch.Tensor, dim: int = -1) -> torch.Tensor:
 
     Examples
     --------
-    >>> import torch, torchfield as tf
+    >>> import torch
+    >>> from torchfield.dct import dct, idct
     >>> x = torch.arange(4, dtype=torch.float64)
-    >>> torch.allclose(tf.idct(tf.dct(x)), x)
+    >>> torch.allclose(idct(dct(x)), x)
     True
     """
     X = X.movedim(dim, -1)

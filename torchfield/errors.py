@@ -3,7 +3,8 @@ two modules import each other for a class)."""
 
 from __future__ import annotations
 
-__all__ = ["AccuracyWarning", "DivergenceError", "ModelWarning"]
+__all__ = ["AccuracyWarning", "ConfigError", "DivergenceError", "InfeasibleConstraintError", "MemoryLimitError",
+           "ModelWarning"]
 
 
 class AccuracyWarning(UserWarning):
@@ -27,6 +28,28 @@ class DivergenceError(FloatingPointError):
     definite to working precision."""
 
 
+class InfeasibleConstraintError(ValueError):
+    """No set of k robots satisfies a constraint of :func:`~torchfield.placement.place_sensors`.
+
+    ``constraint`` names it (``"budget"``, ``"min_distance"``, ``"regions"`` or ``"together"``).
+    """
+
+    def __init__(self, message: str, constraint: str):
+        super().__init__(message)
+        self.constraint = constraint
+
+
+class MemoryLimitError(MemoryError):
+    """An estimated allocation exceeds the memory limit; the message gives both and what to change.
+
+    Attributes: ``nbytes`` (the estimate), ``limit`` (bytes), ``what``.
+    """
+
+    def __init__(self, message: str, nbytes: int = 0, limit: int = 0, what: str = ""):
+        super().__init__(message)
+        self.nbytes, self.limit, self.what = nbytes, limit, what
+
+
 class ModelWarning(UserWarning):
     """The data and the choices made for them disagree: a prior far from the data, or a lam
     rule whose choice sits at the end of its candidates (the answer is then likely poor, though
@@ -42,3 +65,8 @@ class ModelWarning(UserWarning):
     >>> [w.category.__name__ for w in caught]
     ['ModelWarning']
     """
+
+
+class ConfigError(ValueError):
+    """A configuration value of the app (``python -m torchfield``) is out of range or
+    inconsistent; the message names the key."""

@@ -29,14 +29,17 @@ from typing import TYPE_CHECKING, Any, Literal
 import numpy as np
 import torch
 
+from ._version import __version__
+from .fields import GriddedField
+from .layout import as_accessible
+from .networks import Network
+from .observer import Observer
+from .posterior import Posterior
+from .schedule import Schedule
+from .solvers import Reconstruction
+
 if TYPE_CHECKING:  # pragma: no cover
     import xarray
-
-    from .fields import GriddedField
-    from .networks import Network
-    from .observer import Observer
-    from .posterior import Posterior
-    from .solvers import Reconstruction
 
     ArrayLike = torch.Tensor | np.ndarray | Sequence[float]
 
@@ -76,9 +79,6 @@ def _fields(a: np.ndarray, n: int, what: str) -> np.ndarray:
 
 
 def _network_and_accessible(network: Any, accessible: Any) -> tuple[Network, Any, Observer | None]:
-    from .networks import Network
-    from .observer import Observer
-
     obs = None
     if isinstance(network, Observer):
         obs = network
@@ -88,7 +88,6 @@ def _network_and_accessible(network: Any, accessible: Any) -> tuple[Network, Any
         network = obs.network
         if accessible is None:
             accessible = obs.accessible
-    from .schedule import Schedule
 
     if isinstance(network, Schedule):  # switching links: the robots where the field was sampled
         network = network.networks[0]
@@ -121,7 +120,6 @@ def _attr(v: object) -> Any:
 
 def _truth_and_geography(field: Any, network: Network, land: str) -> tuple[Any, str, Any, dict]:
     """``(truth (B, N) or None, units, extent or None, meta)`` from what ``field`` is."""
-    from .fields import GriddedField
 
     if field is None:
         return None, "", None, {}
@@ -140,7 +138,8 @@ def to_xarray(result: Reconstruction | Posterior | ArrayLike, network: Network |
               posterior: Posterior | None = None, field: GriddedField | ArrayLike | Any = None, *,
               accessible: ArrayLike | None = None, units: str | None = None,
               name: str | None = None, land: str = "error",
-              attrs: Mapping[str, Any] | None = None) -> xarray.Dataset:
+              attrs: Mapping[str, Any] | None = None, position_units: str | None = None,
+              robot_coords: Mapping[str, tuple[Any, Mapping[str, Any]]] | None = None) -> xarray.Dataset:
     """A reconstruction as an :class:`xarray.Dataset` on the dimensions ``(field, robot)``.
 
     Parameters
@@ -160,6 +159,11 @@ def to_xarray(result: Reconstruction | Posterior | ArrayLike, network: Network |
     name : prefix of the variable names (default ``"salinity"`` for psu, else ``"value"``).
     land : how a :class:`~torchfield.GriddedField` is sampled (``"error"`` or ``"nearest"``).
     attrs : global attributes to add, e.g. the run's identity (run id, overrides, config hash).
+    position_units : the units of the network's positions, e.g. ``"m"`` for a swarm's own log
+        (:class:`~torchfield.SwarmLog`). Default: ``"1"`` (the unit square) for positions on the
+        unit square; positions off it are written without units (they are not known).
+    robot_coords : further coordinates on ``robot``, ``{name: (values (N,), attributes)}``, e.g.
+        the robots' ``lat``/``lon`` of a log given in degrees.
 
     Returns
     -------
@@ -187,8 +191,6 @@ def to_xarray(result: Reconstruction | Posterior | ArrayLike, network: Network |
     5
     """
     xr = _xarray()
-    from .posterior import Posterior
-    from .solvers import Reconstruction
 
     net, accessible, obs = _network_and_accessible(network, accessible)
     n = net.n
@@ -245,7 +247,6 @@ def to_xarray(result: Reconstruction | Posterior | ArrayLike, network: Network |
             lam, rule = posterior.lam, posterior.rule
     flag = np.zeros(n, dtype=np.int8)
     if accessible is not None:
-        from .layout import as_accessible  # index lists, (G, k) sets and boolean masks alike
 
         flag[as_accessible(accessible, n).reshape(-1).numpy()] = 1
         data["accessible"] = (("robot",), flag, {
@@ -268,6 +269,19 @@ def to_xarray(result: Reconstruction | Posterior | ArrayLike, network: Network |
         "x": ("robot", pos[:, 0], {"long_name": "robot position on the unit square, west to east", "units": "1"}),
         "y": ("robot", pos[:, 1], {"long_name": "robot position on the unit square, south to north", "units": "1"}),
     }
+    on_square = bool(((pos >= -1e-9) & (pos <= 1 + 1e-9)).all())
+    if position_units is not None or not on_square:
+        # not the unit square: the units given (metres of a swarm's log), or none known
+        for c, way in (("x", "west to east"), ("y", "south to north")):
+            pattrs = {"long_name": f"robot position, {way}"}
+            if position_units:
+                pattrs["units"] = str(position_units)
+            coords[c] = ("robot", pos[:, "xy".index(c)], pattrs)
+    for cname, (cvalues, cattrs) in dict(robot_coords or {}).items():
+        cv = np.asarray(cvalues)
+        if cv.shape != (n,):
+            raise ValueError(f"robot_coords[{cname!r}] must have shape ({n},), got {cv.shape}")
+        coords[str(cname)] = ("robot", cv, dict(cattrs))
     if extent is not None:
         lon0, lon1, lat0, lat1 = (float(e) for e in extent)
         coords["lat"] = ("robot", lat0 + pos[:, 1] * (lat1 - lat0),
@@ -280,7 +294,7 @@ def to_xarray(result: Reconstruction | Posterior | ArrayLike, network: Network |
                                                   "units": "m", "positive": "down"})
     ds = xr.Dataset(data, coords=coords)
 
-    from . import __version__
+
 
     g: dict = {
         "Conventions": "CF-1.8",
@@ -294,7 +308,10 @@ def to_xarray(result: Reconstruction | Posterior | ArrayLike, network: Network |
         "k": int(flag.sum()),
     }
     if obs is not None:
-        g.update(T_s=float(obs.T), rate_hz=float(obs.rate), propagator=obs.propagator_name)
+        # 12 significant digits: a rate that carries a rounding error (1 / 0.09999999999999964)
+        # would otherwise write T = M / rate as 29.999999999999893 s.
+        g.update(T_s=float(f"{obs.T:.12g}"), rate_hz=float(f"{obs.rate:.12g}"),
+                 propagator=obs.propagator_name)
     if rule:
         g["lam_rule"] = rule
     if route:
@@ -345,7 +362,14 @@ def write_netcdf(path: str | os.PathLike[str], result: xarray.Dataset | Reconstr
     else:
         ds = to_xarray(data, network, posterior=posterior, field=field, **kwargs)
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise type(e)(e.errno, f"cannot create the folder of {path}: {e.strerror}",
+                      str(path.parent)) from None
+    if path.is_dir():
+        raise IsADirectoryError(f"{path} is a folder; write_netcdf needs a file path (e.g. "
+                                f"{path / 'estimate.nc'})")
     encoding = {}
     for vname in list(ds.coords) + list(ds.data_vars):
         if ds[vname].dtype.kind == "f":
@@ -357,10 +381,12 @@ def write_netcdf(path: str | os.PathLike[str], result: xarray.Dataset | Reconstr
     try:
         ds.to_netcdf(tmp, format="NETCDF4", encoding=encoding, engine=_engine())
         os.replace(tmp, path)
-    except BaseException:
+    except PermissionError as e:  # netCDF4 names its temporary file; the user knows the path
+        raise PermissionError(e.errno, f"cannot write {path}: permission denied in the folder "
+                              f"{path.parent} (not writable by this user?)", str(path)) from None
+    finally:
         if os.path.exists(tmp):
             os.unlink(tmp)
-        raise
     return path
 
 

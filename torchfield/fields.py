@@ -5,20 +5,35 @@ from __future__ import annotations
 import numpy as np
 import torch
 
+from .errors import ModelWarning
+
 __all__ = ["GriddedField", "gaussian_field"]
 
 
 def gaussian_field(positions: torch.Tensor | np.ndarray, center: tuple[float, float] = (0.5, 0.5),
                    width: float = 0.15, amplitude: float = 1.0,
-                   dtype: torch.dtype = torch.float64) -> torch.Tensor:
-    """``f(p) = amplitude * exp(-|p - center|^2 / (2 width^2))`` at ``positions`` (..., 2) -> (...).
+                   dtype: torch.dtype = torch.float64, domain=None) -> torch.Tensor:
+    """``f(p) = amplitude * exp(-|p - c|^2 / (2 w^2))`` at ``positions`` (..., 2) -> (...).
 
-    Positions are on the unit square (SPEC §1); the default is the paper's test bump.
+    ``center`` and ``width`` are on the unit square (SPEC §1), the default being the paper's
+    test bump: without ``domain``, ``c = center`` and ``w = width`` in the units of the
+    positions, which suits positions on the unit square only (the networks' default).
+
+    ``domain``: the area the unit square stands for, ``(x_min, x_max, y_min, y_max)`` in the
+    positions' units (e.g. metres), or ``"positions"`` for the positions' bounding box. Then
+    ``c = (x_min + center[0] (x_max - x_min), y_min + center[1] (y_max - y_min))`` and
+    ``w = width * max(x_max - x_min, y_max - y_min)``: the same bump on a swarm's own area.
+    ``domain=(0, 1, 0, 1)`` gives the unit-square values exactly.
+
+    Warns (:class:`~torchfield.errors.ModelWarning`) without ``domain`` for positions far off
+    the unit square (beyond [-1, 2]^2), where the bump would be nearly 0 everywhere.
 
     Examples
     --------
     >>> import torch, torchfield as tf
     >>> tf.gaussian_field(torch.tensor([[0.5, 0.5], [0.65, 0.5]]))
+    tensor([1.0000, 0.6065], dtype=torch.float64)
+    >>> tf.gaussian_field(torch.tensor([[200.0, 150.0], [260.0, 150.0]]), domain=(0, 400, 0, 300))
     tensor([1.0000, 0.6065], dtype=torch.float64)
     """
     p = torch.as_tensor(positions, dtype=dtype)
@@ -26,8 +41,36 @@ def gaussian_field(positions: torch.Tensor | np.ndarray, center: tuple[float, fl
         raise ValueError(f"positions must have shape (..., 2), got {tuple(p.shape)}")
     if not width > 0:
         raise ValueError(f"width must be > 0, got {width}")
-    c = torch.as_tensor(center, dtype=dtype, device=p.device)
-    return amplitude * torch.exp(-((p - c) ** 2).sum(-1) / (2 * width**2))
+    if domain is None:
+        if p.numel() and bool(((p < -1) | (p > 2)).any()):
+            import warnings
+
+            lo, hi = p.reshape(-1, 2).amin(0).tolist(), p.reshape(-1, 2).amax(0).tolist()
+            warnings.warn(f"gaussian_field: positions span x {lo[0]:g}..{hi[0]:g}, y {lo[1]:g}..{hi[1]:g}, "
+                          "far off the unit square its center and width are given on; pass "
+                          "domain='positions' (or the area's (x_min, x_max, y_min, y_max))",
+                          ModelWarning, stacklevel=2)
+        c = torch.as_tensor(center, dtype=dtype, device=p.device)
+        return amplitude * torch.exp(-((p - c) ** 2).sum(-1) / (2 * width**2))
+    if isinstance(domain, str):
+        if domain != "positions":
+            raise ValueError(f"domain must be 'positions' or (x_min, x_max, y_min, y_max), got {domain!r}")
+        flat = p.reshape(-1, 2)
+        box: tuple[float, ...] = (float(flat[:, 0].min()), float(flat[:, 0].max()),
+                                  float(flat[:, 1].min()), float(flat[:, 1].max()))
+    else:
+        box = tuple(float(v) for v in domain)
+        if len(box) != 4:
+            raise ValueError(f"domain must be (x_min, x_max, y_min, y_max), got {domain!r}")
+    x0, x1, y0, y1 = box
+    span = max(x1 - x0, y1 - y0)
+    if not (np.isfinite(box).all() and x1 >= x0 and y1 >= y0 and span > 0):
+        raise ValueError(f"domain {box} must be a finite box of positive size (x_min <= x_max, "
+                         "y_min <= y_max)")
+    c = torch.tensor([x0 + center[0] * (x1 - x0), y0 + center[1] * (y1 - y0)], dtype=dtype,
+                     device=p.device)
+    w = width * span
+    return amplitude * torch.exp(-((p - c) ** 2).sum(-1) / (2 * w**2))
 
 
 # ----------------------------------------------------------------------------- gridded fields

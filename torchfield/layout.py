@@ -206,8 +206,14 @@ def prior_fields(obs, prior, y3: torch.Tensor, like: torch.Tensor) -> torch.Tens
 def received(obs, y):
     """``(obs, y)`` with NaN samples of ``y`` taken as lost (SPEC §9): the observer masked to the
     received samples (:meth:`~torchfield.observer.Observer.masked`, combined with its own mask)
-    and ``y`` with 0 where a sample was lost. Unchanged when ``y`` holds no NaN."""
+    and ``y`` with 0 where a sample was lost. Unchanged when ``y`` holds no NaN. With per-robot
+    sample times (SPEC §13) the observer is kept and ``y`` holds the samples held, 0 elsewhere
+    (whatever it held where a robot has no sample, NaN included); a NaN where a robot has a
+    sample is refused."""
     y = _as_real(y, "y", obs.dtype, obs.device)
+    if obs.sampling.irregular and y.shape[-2:] == (obs.M + 1, obs.k):
+        # Per-robot times (SPEC §13) say which samples exist: the samples held, NaN refused there
+        return obs, obs.sampling.held_series(y, obs.times)
     if y.numel() and bool(torch.isfinite(y.sum())):  # a NaN would make the sum NaN: one pass
         return obs, y
     nan = torch.isnan(y)

@@ -35,6 +35,8 @@ import re
 
 import torch
 
+from .errors import MemoryLimitError
+
 __all__ = [
     "DEFAULT_FRACTION",
     "ENV_VAR",
@@ -60,17 +62,6 @@ ENV_VAR = "TORCHFIELD_MEMORY_LIMIT"
 DEFAULT_FRACTION = 0.8
 
 _UNITS = {"": 1, "B": 1, "K": 1024, "M": 1024**2, "G": 1024**3, "T": 1024**4, "P": 1024**5}
-
-
-class MemoryLimitError(MemoryError):
-    """An estimated allocation exceeds the memory limit; the message gives both and what to change.
-
-    Attributes: ``nbytes`` (the estimate), ``limit`` (bytes), ``what``.
-    """
-
-    def __init__(self, message: str, nbytes: int = 0, limit: int = 0, what: str = ""):
-        super().__init__(message)
-        self.nbytes, self.limit, self.what = nbytes, limit, what
 
 
 def format_bytes(n: float) -> str:
@@ -204,22 +195,20 @@ def _edge_count(net) -> int:
     return int(net.num_edges)  # lattices count their edges without building them
 
 
-def observer_memory(networks, k: int, M: int, propagator: str = "auto", dtype=torch.float64) -> list:
+def observer_memory(networks, k: int, M: int, propagator: str | None, dtype=torch.float64) -> list:
     """What ``Observer(networks, accessible, T, rate, propagator, dtype)`` allocates for G
     topologies of N robots, k of them read, M + 1 samples: the sample times and trapezoid
     weights with one observed series ``(M+1) x k`` (any use of the observer holds them), and
     the propagator's tables (spectral: eigenvalues and decay factors, O(N); eigh / expm: dense
-    N x N matrices; rk4 / chebyshev: the sparse Laplacian)."""
+    N x N matrices; rk4 / chebyshev: the sparse Laplacian). ``propagator`` is the concrete
+    name (:func:`torchfield.propagators.resolve_propagator`; None: only the series is counted)."""
     nets = list(networks)
     G, n, s = len(nets), int(nets[0].n), _itemsize(dtype)
     out = [((f"the sample times, trapezoid weights and one observed series ((M+1) x (2 + k) = "
              f"{M + 1} x {2 + G * k} values)"), estimate_bytes(M + 1, 2 + G * k, itemsize=s),
             "a shorter T or a lower rate (M + 1 = round(T * rate) + 1 samples), or fewer read robots")]
-    try:
-        from .propagators import resolve_propagator
-
-        name = resolve_propagator(propagator, nets)
-    except (ValueError, TypeError):  # an unknown name: the constructor says so in its own words
+    name = propagator
+    if name is None:  # an unknown name: the propagator's constructor says so in its own words
         return out
     if name == "lattice":
         # eigenvalues (N), and exp(-h lam) formed over the (G, N) batch with its temporary
@@ -239,7 +228,7 @@ def observer_memory(networks, k: int, M: int, propagator: str = "auto", dtype=to
     return out
 
 
-def check_observer_memory(networks, k: int, M: int, propagator: str = "auto", dtype=torch.float64,
+def check_observer_memory(networks, k: int, M: int, propagator: str | None, dtype=torch.float64,
                           limit: int | None = None) -> None:
     """Refuse (:class:`MemoryLimitError`) an :class:`~torchfield.observer.Observer` whose
     tables (see :func:`observer_memory`) cannot fit, before anything is allocated."""

@@ -25,6 +25,7 @@ from .io import atomic_write
 from .layout import check_choice, check_number
 from .memory import check_memory, estimate_bytes
 from .networks import RADIUS_RTOL, Network, from_edges, within_radius
+from .sampling import sample_count
 from .schedule import Schedule, switching
 
 __all__ = ["Trajectories", "lawnmower", "plot_tracks", "proximity_schedule", "random_waypoint",
@@ -115,7 +116,7 @@ def _sample_count(T, rate) -> tuple[float, float, int]:
     if not math.isfinite(T * rate):
         raise ValueError(f"duration T = {T:g} s at {rate:g} Hz gives more samples than a float "
                          "can count; a shorter T or a lower rate")
-    return T, rate, round(T * rate) + 1
+    return T, rate, sample_count(T, rate) + 1
 
 
 def _sample_times(S: int, rate: float) -> np.ndarray:

@@ -1,7 +1,8 @@
 """Communication networks of a robot swarm (SPEC §1).
 
 A :class:`Network` is a small immutable value: the number of robots ``n``, an
-undirected weighted edge list, robot ``positions`` on the unit square, and, for
+undirected weighted edge list, robot ``positions`` (on the unit square for the generated
+families, in the caller's units for :func:`from_edges`), and, for
 the lattice families, the analytic spectrum and the shape that lets the
 propagators diagonalise the Laplacian with a DCT or an FFT (SPEC §4).
 
@@ -96,7 +97,8 @@ class Network:
     weights : Tensor (E,), float64
         Positive edge weights (1 for the unweighted families).
     positions : Tensor (N, 2), float64
-        Robot positions on the unit square (x east, y north), SPEC §1.
+        Robot positions (x east, y north), SPEC §1: on the unit square for the generated
+        networks; in the caller's units (e.g. metres) for :func:`from_edges`.
     name : str
         Human-readable name, e.g. ``"grid(10x10)"``.
     kind : str
@@ -598,7 +600,10 @@ def from_edges(edges, n: int, weights=None, positions=None, name: str = "custom"
     weights : array-like (E,), optional
         Edge weights, finite and > 0 (default 1).
     positions : array-like (n, 2), optional
-        Robot positions on the unit square, finite.
+        Robot positions, finite, in any units (e.g. metres; default: the unit square). The
+        positions only place robots on maps and in fields; the Laplacian depends on the
+        links alone. Functions that assume the unit square (``gaussian_field``'s default
+        domain) say so.
     name : str
         Name of the network (default ``"custom"``).
     allow_empty : bool

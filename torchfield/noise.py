@@ -45,16 +45,14 @@ import torch
 
 from .errors import AccuracyWarning, ModelWarning
 from .layout import received
-from .normal import MATRIX_MAX_N, resolve_form
 from .normal.band import BandSpectrum
-from .normal.forms import CACHE_ELEMENTS
 from .normal.lowrank import LowRankBasis, LowRankGram
 from .normal.svd import KernelSVDGram
 from .observer import Observer, check_choice, check_number
-from .propagators import _ModalPropagator
+from .plan import LAM_ROUTES
 
-__all__ = ["ROUTES", "RULES", "LamChoice", "choose_lam", "default_lams", "lowrank_gram", "resolve_route",
-           "select_lam", "spectral_data", "svd_gram"]
+__all__ = ["ROUTES", "RULES", "LamChoice", "choose_lam", "default_lams", "field_observer", "lowrank_gram",
+           "resolve_route", "select_lam", "spectral_data", "svd_gram"]
 
 #: The rules :func:`choose_lam` knows (SPEC §7).
 RULES = ("gcv", "discrepancy", "lcurve", "evidence")
@@ -66,7 +64,7 @@ UNMET = ("gcv", "smallest", "error")
 #: How the spectrum is had: exactly (G as a matrix), from a rank-r Gramian (block Lanczos), or
 #: from one thin factorisation of the kernel form's ``B`` (``"svd"`` is an alias of
 #: ``"kernel-svd"``); see :func:`resolve_route`.
-ROUTES = ("auto", "exact", "band", "lowrank", "kernel-svd", "svd")
+ROUTES = LAM_ROUTES
 #: Low-rank and kernel-SVD routes: curves and variances are used only where
 #: ``gap <= LOWRANK_TOL * lam`` (std within ~LOWRANK_TOL / 2 relative; torchfield.normal.lowrank).
 LOWRANK_TOL = 1e-2
@@ -108,7 +106,8 @@ class LamChoice:
     refined : whether ``lam`` was refined off the grid (``lams=None``).
     rho, eta : (*batch, n) float64, residual ``rho(lam)`` (field units^2 s) and solution norm
         ``eta(lam) = ||x_lam - prior||`` on ``lams`` (SPEC §7).
-    dof : (G, n) float64, ``t(lam) = tr(G (G + lam I)^-1)`` on ``lams`` per topology.
+    dof : (G, n) float64, ``t(lam) = tr(G (G + lam I)^-1)`` on ``lams`` per topology ((*batch, n),
+        per field, with per-field masks: one Gramian per field).
     info : ``n_d``, ``h``, ``form``; for the discrepancy principle also ``tau``, ``unsatisfied``
         (int, how many fields no candidate lam brought down to the bound), ``unmet`` ((*batch,)
         bool, which ones) and ``fallback`` (the ``unmet`` option that chose their lam).
@@ -280,10 +279,19 @@ def _check_unmet(unmet) -> str:
 
 
 def _check_lams(lams) -> torch.Tensor:
+    """The candidate grid as a 1-D float64 tensor: Python numbers are read as float64 (never
+    rounded through torch's float32 default); a tensor or array keeps its own values exactly."""
     if isinstance(lams, (str, bytes)):
         raise TypeError(f"lams must be a 1-D sequence of numbers > 0, got {lams!r}")
     try:
-        t = torch.as_tensor(lams)
+        if isinstance(lams, torch.Tensor):
+            t = lams
+        else:
+            import numpy as np
+
+            a = np.asarray(lams)
+            t = torch.as_tensor(a if a.dtype.kind in "cb" or a.dtype == np.float32
+                                else np.asarray(a, dtype=np.float64))
     except (TypeError, ValueError, RuntimeError):
         raise TypeError(f"lams must be a 1-D sequence of numbers > 0, got {lams!r}") from None
     if t.is_complex() or t.dtype == torch.bool:
@@ -293,9 +301,11 @@ def _check_lams(lams) -> torch.Tensor:
         raise ValueError("lams must be 1-D (a grid of candidate values)")
     if t.numel() == 0:
         raise ValueError("lams is empty: give at least one candidate lam > 0")
-    if not (torch.isfinite(t).all() and (t > 0).all()):
-        raise ValueError(f"lams must be finite and > 0, got min {float(t.min())} "
-                         f"({int((~torch.isfinite(t) | (t <= 0)).sum())} bad value(s))")
+    bad = ~torch.isfinite(t) | ~(t > 0)
+    if bool(bad.any()):
+        i = int(bad.nonzero()[0, 0])
+        raise ValueError(f"lams must be finite and > 0, got {float(t[i])} at index {i} "
+                         f"({int(bad.sum())} bad value(s) of {t.numel()})")
     return t
 
 
@@ -337,84 +347,18 @@ def route_reason(obs: Observer, route: str = "auto", rules_only: bool = False) -
     return _route(obs, route, rules_only)[1]
 
 
-def _svd_refusal(obs: Observer) -> str | None:
-    """Why the kernel-SVD route does not apply to ``obs``, or None where it does."""
-    P = obs.propagator
-    if not isinstance(P, _ModalPropagator):
-        return f"it needs a spectral propagator (eigh or spectral), not {obs.propagator_name!r}"
-    if obs.mask is not None:
-        return "lost samples (a mask) need the time series, not the closed-form time kernel"
-    if not P.has_step:
-        return "a switching network has no single step exp(-L h)"
-    return None
-
-
-#: N x N float64 matrices the band route's auto choice allows for: the modal G it reduces in
-#: place and the matrix form's own allowance (which the form checks for when it is made).
-BAND_COPIES = 3
-#: ... and the exact route's on a GPU (G, its eigenvectors and the solver's workspace).
-EIGH_COPIES = 5
-
-
-def _fits(nbytes: int, device=None) -> bool:
-    """Whether ``nbytes`` pass :func:`~torchfield.memory.check_memory` on ``device``."""
-    from .memory import check_memory
-
-    try:
-        check_memory(nbytes, "", device=device)
-    except MemoryError:
-        return False
-    return True
-
-
 def _route(obs: Observer, route: str, rules_only: bool = False):
     route = check_choice(route, ROUTES, "route")
-    if route == "svd":
-        route = "kernel-svd"
-    if route == "band" and not rules_only:
-        raise ValueError("route='band' serves the lam rules (choose_lam) only: it gives G's "
-                         "eigenvalues without its eigenvectors, which the posterior and "
-                         "spectral_data need; use route='exact', 'kernel-svd' or 'lowrank'")
-    if route == "kernel-svd":
-        refusal = _svd_refusal(obs)
-        if refusal is not None:
-            raise ValueError(f"route='kernel-svd' does not apply here: {refusal}; use route="
-                             "'exact' or 'lowrank'")
-        return route, "asked for (route='kernel-svd')"
-    if route != "auto":
-        return route, f"asked for (route={route!r})"
-    n, k = obs.n, obs.k
-    if resolve_form(obs, "auto") == "rows":
-        return "exact", "G fits as a matrix at any N (a grid read on whole rows: the rows form)"
-    if n <= MATRIX_MAX_N:
-        return "exact", f"G fits as a matrix (N = {n} <= MATRIX_MAX_N = {MATRIX_MAX_N})"
-    beyond = f"N = {n} > MATRIX_MAX_N = {MATRIX_MAX_N}"
-    refusal = _svd_refusal(obs)
-    if refusal is None:
-        r = obs.normal_equations(0.0, "kernel").rank
-        if r * k < n:
-            return "kernel-svd", (f"{beyond} and r k = {r} x {k} = {r * k} < N: G = B^T B with B "
-                                  f"of {r * k} rows, from one thin factorisation of B")
-        refusal = f"r k = {r} x {k} = {r * k} >= N: B has no fewer rows than G"
-        square = 8 * obs.G * n * n
-        if rules_only and obs.device.type != "cpu" and obs.G * n * n <= CACHE_ELEMENTS \
-                and _fits(EIGH_COPIES * square, obs.device):
-            return "exact", (f"{beyond} and {refusal}; the modal G and its eigenvectors fit in "
-                             f"the {obs.device.type} device's memory: its eigendecomposition there")
-        if rules_only and _fits(BAND_COPIES * square, obs.device):
-            return "band", (f"{beyond} and {refusal}; the lam rules need G's eigenvalues and "
-                            "the data sums only: the modal G reduced to band form by "
-                            "Householder panels, no eigenvectors")
-    return "lowrank", f"{beyond}; kernel-SVD does not apply ({refusal}): block Lanczos"
+    return obs.plan.lam_route(route, rules_only,
+                              kernel_rank=lambda: obs.normal_equations(0.0, "kernel").rank)
 
 
 def lowrank_gram(obs: Observer) -> LowRankGram:
     """The observer's rank-r Gramian (float64 observers), cached on it and grown on demand:
     products from the kernel form for the spectral propagators, sweeps otherwise."""
-    cache = obs.__dict__.setdefault("_lowrank", {})
+    cache = obs.cache.lowrank
     if "gram" not in cache:
-        modal = isinstance(obs.propagator, _ModalPropagator) and obs.mask is None
-        form = "kernel" if modal else "sweep"
+        form = "kernel" if obs.plan.modal and not obs.plan.masked else "sweep"
         lr = LowRankGram(obs.normal_equations(0.0, form))
         cache["gram"] = lr.grow(rank=min(lr.cap, 8 * lr.block))
     return cache["gram"]
@@ -424,7 +368,7 @@ def svd_gram(obs: Observer, factor: bool = True, tol: float = LOWRANK_TOL) -> Ke
     """The observer's kernel-SVD Gramian (float64 observers with a spectral propagator and
     every sample received), cached on it; ``factor``: factorised with the time terms that
     resolve ``lam >= SVD_START tr G`` at ``tol`` if it holds none yet (grown on demand)."""
-    cache = obs.__dict__.setdefault("_lowrank", {})
+    cache = obs.cache.lowrank
     if "svd" not in cache:
         cache["svd"] = KernelSVDGram(obs.normal_equations(0.0, "kernel"))
     lr = cache["svd"]
@@ -574,6 +518,13 @@ def choose_lam(obs: Observer, y, rule: str = "gcv", sigma=None, lams=None, prior
     ----------
     obs : Observer; its sampled Gramian must fit as a matrix (any form but the sweeps).
     y : (..., M+1, k) measured series (field units), shapes as in :mod:`torchfield.observer`.
+        Every field gets its own lam. Fields that share the observer's samples share one
+        Gramian (one eigendecomposition serves them all); with per-field masks (a (B, M+1, k)
+        mask, or NaNs that differ from field to field) each field is chosen alone on its own
+        Gramian, its lam exactly that of ``choose_lam(field_observer(obs, g, b), y[g, b], ...)``
+        (:func:`field_observer`; one decomposition per field). ``lams`` is then the union of the
+        fields' default grids (one lattice), a field's curves NaN off its own, ``index`` into
+        that union and ``dof`` per field, (*batch, n).
     rule : ``"gcv"`` (default), ``"discrepancy"`` (needs ``sigma``), ``"lcurve"`` or
         ``"evidence"`` (``sigma`` known, or profiled out when None).
     sigma : noise standard deviation per sample (field units, > 0): a number, or a tensor
@@ -658,11 +609,10 @@ def choose_lam(obs: Observer, y, rule: str = "gcv", sigma=None, lams=None, prior
     # The curves in float64 whatever the observer's dtype: in float32 the residual's
     # cancellation and G's rounded small eigenvalues would pick lam near 1e-10.
     obs, y = received(obs, y)  # NaN samples: lost (SPEC §9)
-    if obs.sampling.per_field:
-        raise ValueError("choose_lam needs one mask shared by the fields (each per-field mask has "
-                         "its own Gramian): call it per field, e.g. on y[b] with obs.masked(mask[b])")
-    obs = obs.astype(torch.float64)
     lowrank_tol = check_number(lowrank_tol, "lowrank_tol (the low-rank route's tolerance)")
+    if obs.sampling.per_field:  # one Gramian per field: each field alone, as its own call would
+        return _choose_per_field(obs, y, rule, sigma, grid, prior, tau, unmet, route, lowrank_tol)
+    obs = obs.astype(torch.float64)
     route, why = _route(obs, route, rules_only=True)
     if route == "exact":
         ne, g, beta, r0sq, _, lead = spectral_data(obs, y, prior, "exact")
@@ -680,6 +630,88 @@ def choose_lam(obs: Observer, y, rule: str = "gcv", sigma=None, lams=None, prior
     choice = _choose_lowrank(obs, y, prior, rule, sigma, grid, tau, unmet, lowrank_tol, route)
     choice.info["route_reason"] = why
     return choice
+
+
+def field_observer(obs: Observer, g: int, b: int) -> Observer:
+    """The single-network observer of field ``(g, b)`` of an observer with per-field masks: its
+    own mask, shared by nothing else (one Gramian, the forms that hold it as a matrix)."""
+    og = obs.select(g) if obs.batched else obs
+    m = og.mask
+    return og.masked(m[:, b:b + 1] if m.shape[1] > 1 else m)
+
+
+def field_by_field(obs: Observer, y, prior, sigma):
+    """``(y3, p3, sigma (G, B) or None, lead)`` of a call on an observer with per-field masks:
+    the series, priors (``"consensus"`` resolved per field) and noise levels of each field."""
+    _, y3, _, p3, lead = obs._pair(torch.zeros(obs.n, dtype=obs.dtype), y, 0.0, prior)
+    G, B = y3.shape[:2]
+    sig = None if sigma is None else _check_sigma(sigma, lead.shape, G, B)
+    return y3, p3, sig, lead
+
+
+def _replayed(caught, where: str):
+    """Re-emit the warnings of one field's call once each, naming the field."""
+    for w in caught:
+        text = str(w.message)
+        text = text[len("choose_lam: "):] if text.startswith("choose_lam: ") else text
+        warnings.warn(f"{where}: {text}", w.category, stacklevel=4)
+
+
+def _choose_per_field(obs, y, rule, sigma, grid, prior, tau, unmet, route, tol) -> LamChoice:
+    """:func:`choose_lam` on an observer with per-field masks: every field is chosen alone, on
+    its own observer (:func:`field_observer`: its own Gramian, spectrum and default grid), and
+    gets exactly the lam of ``choose_lam(field_observer(obs, g, b), y[g, b], ...)``. ``lams`` is
+    the union of the fields' grids (one lattice), each field's curves NaN off its own; ``dof``
+    is per field, (*batch, n)."""
+    y3, p3, sig, lead = field_by_field(obs, y, prior, sigma)
+    G, B = y3.shape[:2]
+    choices = []
+    for g in range(G):
+        for b in range(B):
+            with warnings.catch_warnings(record=True) as caught:
+                warnings.simplefilter("always")
+                c = choose_lam(field_observer(obs, g, b), y3[g, b], rule=rule,
+                               sigma=None if sig is None else float(sig[g, b]), lams=grid,
+                               prior=p3[g, b], tau=tau, unmet=unmet, route=route, lowrank_tol=tol)
+            _replayed(caught, f"choose_lam, field {(g, b) if obs.batched else b} (its own mask)")
+            choices.append(c)
+    if grid is not None:
+        lams, offsets = grid.to(choices[0].lams), [0] * len(choices)
+    else:  # one lattice: a field's grid is a run of it
+        j = [round(math.log10(float(c.lams[0])) * PER_DECADE) for c in choices]
+        j_end = [jj + c.lams.numel() for jj, c in zip(j, choices)]
+        lo, hi = min(j), max(j_end)
+        lams = torch.pow(10.0, torch.arange(lo, hi, dtype=_F64) / PER_DECADE).to(choices[0].lams.device)
+        offsets = [jj - lo for jj in j]
+
+    def curves(name):  # (G, B, n): each field's curve at its place on the union grid
+        out = torch.full((G * B, lams.numel()), math.nan, dtype=_F64, device=lams.device)
+        for i, (c, o) in enumerate(zip(choices, offsets)):
+            v = getattr(c, name)
+            v = v.reshape(-1, v.shape[-1])[0]
+            out[i, o:o + v.numel()] = v.to(out)
+        return lead.out(out.reshape(G, B, -1), tail=1)
+
+    def scalars(get, dtype=None):
+        t = torch.stack([torch.as_tensor(get(c)).reshape(()) for c in choices])
+        return lead.out(t.reshape(G, B).to(dtype or t.dtype), tail=0)
+
+    info = dict(choices[0].info)
+    info.update(n_d=scalars(lambda c: c.info["n_d"]), masks="per-field",
+                per_field=[c.info for c in choices])
+    routes = sorted({c.info.get("route") for c in choices})
+    info["route"] = routes[0] if len(routes) == 1 else "/".join(routes)
+    if rule == "discrepancy":
+        info.update(unsatisfied=sum(int(c.info["unsatisfied"]) for c in choices),
+                    unmet=scalars(lambda c: c.info["unmet"]))
+    if "at_floor" in info:
+        info["at_floor"] = scalars(lambda c: c.info.get("at_floor", False), torch.bool)
+    return LamChoice(
+        lam=scalars(lambda c: c.lam, _F64), lams=lams, curve=curves("curve"),
+        index=scalars(lambda c: c.index) + lead.out(torch.tensor(offsets).reshape(G, B), tail=0).to(
+            choices[0].index.device),
+        rule=rule, sigma=None if choices[0].sigma is None else scalars(lambda c: c.sigma, _F64),
+        refined=grid is None, rho=curves("rho"), eta=curves("eta"), dof=curves("dof"), info=info)
 
 
 def _choose_lowrank(obs, y, prior, rule, sigma, grid, tau, unmet, tol, route="lowrank") -> LamChoice:

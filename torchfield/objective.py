@@ -5,9 +5,13 @@
     J(x0) = 1/2 sum_m sum_j W_mj (C exp(-L t_m) x0 - y_m)_j^2 + lam/2 ||x0 - prior||^2
     p_M = w_M C^T r_M;   p_m = exp(-L h) p_{m+1} + w_m C^T r_m;   grad J = p_0 + lam (x0 - prior)
 
-(``W`` the trapezoid weight of each received sample, SPEC §9). Everything works on the
-observer's internal layout (G, B, ...) and takes the observer as its first argument; it never
-imports :mod:`torchfield.observer`.
+(``W`` the trapezoid weight of each received sample, SPEC §9). With per-robot sample times
+(SPEC §13) ``W_mj`` is robot j's trapezoid weight on its own times at the union time ``t_m`` (0
+where it has no sample), and the adjoint steps each interval of the union grid,
+``p_m = exp(-L (t_{m+1} - t_m)) p_{m+1} + C^T W_m r_m``, or for the spectral propagators sums
+``sum_s W_s exp(-L t_s) C^T r_s`` over the samples held in one product (the same sum). Everything
+works on the observer's internal layout (G, B, ...) and takes the observer as its first argument;
+it never imports :mod:`torchfield.observer`.
 """
 
 from __future__ import annotations
@@ -15,6 +19,9 @@ from __future__ import annotations
 import torch
 
 from . import layout
+from .normal import resolve_form
+from .propagators import serial
+from .threads import single_threaded
 
 __all__ = ["ANCHOR_EVERY", "OPERATORS", "AdjointObjective", "AdjointObserve", "gramian_gradient",
            "objective", "objective_and_gradient", "operator_form", "quadratic",
@@ -30,12 +37,16 @@ ANCHOR_EVERY = 25
 
 def residual_objective(obs, x3, y3, lam, prior3):
     """J (G, B) and the weighted residuals ``W r`` (G, B, M+1, k) by plain torch ops (autograd
-    can trace it): one forward sweep, no cancellation near the minimum."""
-    r = obs.forward(x3) - y3
-    wr = obs.weighted(r)
-    J = 0.5 * (wr * r).sum((-2, -1))
-    if lam:
-        J = J + 0.5 * lam * ((x3 - prior3) ** 2).sum(-1)
+    can trace it): one forward sweep, no cancellation near the minimum. The passes over the
+    residuals run on one thread where they are small (:func:`~torchfield.propagators.serial`):
+    the forward map's products keep every thread."""
+    reads = obs.forward(x3)
+    with single_threaded(serial(reads, reads.numel())):
+        r = reads - y3
+        wr = obs.weighted(r)
+        J = 0.5 * (wr * r).sum((-2, -1))
+        if lam:
+            J = J + 0.5 * lam * ((x3 - prior3) ** 2).sum(-1)
     return J, wr
 
 
@@ -52,7 +63,6 @@ def operator_form(obs, operator: str) -> str:
     """The form of G that ``operator`` (``"auto"``/``"sweep"``/``"gramian"``) means for ``obs``."""
     if operator not in OPERATORS:
         raise ValueError(f"unknown operator {operator!r}; use 'auto', 'sweep' or 'gramian'")
-    from .normal import resolve_form
 
     return resolve_form(obs, {"gramian": "matrix"}.get(operator, operator))
 
@@ -110,11 +120,20 @@ def quadratic(obs, y3, lam, prior3, operator: str = "auto", anchor_every: int = 
     return value_and_grad, used
 
 
+def _small_input(obs, y) -> bool:
+    """True where the checks of series ``y`` (a NaN scan for lost samples, one for finiteness)
+    should run on one thread: small CPU input (:func:`~torchfield.propagators.serial`)."""
+    if isinstance(y, torch.Tensor):
+        return serial(y, y.numel())
+    return obs.device.type == "cpu"  # a list or an array: on the CPU until checked
+
+
 def objective(obs, x0, y, lam: float = 0.0, prior=None, adjoint: bool = True) -> torch.Tensor:
     """``J(x0)`` per field in the user's layout (:meth:`Observer.objective
     <torchfield.observer.Observer.objective>`)."""
-    obs, y = layout.received(obs, y)
-    x3, y3, lam, p3, lead = obs._pair(x0, y, lam, prior)
+    with single_threaded(_small_input(obs, y)):  # the input checks: passes over y
+        obs, y = layout.received(obs, y)
+        x3, y3, lam, p3, lead = obs._pair(x0, y, lam, prior)
     if adjoint:
         J = AdjointObjective.apply(x3, y3, p3, lam, obs)
     else:
@@ -125,8 +144,9 @@ def objective(obs, x0, y, lam: float = 0.0, prior=None, adjoint: bool = True) ->
 def objective_and_gradient(obs, x0, y, lam: float = 0.0, prior=None, operator: str = "sweep"):
     """``(J, grad J)`` in the user's layout (:meth:`Observer.objective_and_gradient
     <torchfield.observer.Observer.objective_and_gradient>`)."""
-    obs, y = layout.received(obs, y)
-    x3, y3, lam, p3, lead = obs._pair(x0, y, lam, prior)
+    with single_threaded(_small_input(obs, y)):  # the input checks: passes over y
+        obs, y = layout.received(obs, y)
+        x3, y3, lam, p3, lead = obs._pair(x0, y, lam, prior)
     single = operator == "auto" and obs.dtype == torch.float32  # J would lose its digits
     form = "sweep" if single else operator_form(obs, operator)
     with torch.no_grad():

@@ -34,6 +34,7 @@ import math
 
 import torch
 
+from .memory import check_gramian_trace_memory, check_laplacian_energy_memory
 from .networks import Network, path_eigenvalues
 from .observer import Observer, as_accessible
 
@@ -234,7 +235,6 @@ def gramian_trace(net: Network, accessible: torch.Tensor | list[int], T: float =
     26.36
     """
     net = _check_net(net)
-    from .memory import check_gramian_trace_memory
 
     check_gramian_trace_memory(net)  # before the O(N) (or dense) diagonal is built
     acc = as_accessible(accessible, net.n)
@@ -304,10 +304,16 @@ def trace_bounds(net: Network, k: int | list[int] | torch.Tensor,
 
 
 def unobservable_robots(obs: Observer) -> torch.Tensor:
-    """Robots in connected components that hold no accessible robot: (G, N) bool.
+    """Robots whose initial value reaches no received sample: (G, N) bool.
 
-    Nothing of such a component ever reaches an accessible robot, so G is zero on it and
-    its initial values cannot be reconstructed (only the prior is returned there).
+    Nothing such a robot holds ever reaches a sensor while it is read, so G is zero on it and
+    its initial value cannot be reconstructed (only the prior is returned there). On one
+    network these are the connected components that hold no read robot (a robot read only at
+    ``t = 0`` reads itself alone: the links have not acted yet). On a switching schedule
+    (SPEC §9) a robot counts as heard when a chain of links, each acting in its own interval and
+    in time order, carries its value to a sensor before one of that sensor's received samples:
+    intervals after the last received sample (links that appear only after ``T``, say) count
+    for nothing. A robot counts as heard only when it is heard in every field (per-field masks).
 
     Examples
     --------
@@ -316,18 +322,59 @@ def unobservable_robots(obs: Observer) -> torch.Tensor:
     >>> obs = tf.Observer(two, [0], T=5.0, rate=10.0)
     >>> tf.unobservable_robots(obs)
     tensor([[False, False,  True,  True]])
+    >>> late = tf.switching([two, tf.from_edges([(1, 2), (2, 3)], 4)], [0.0, 10.0])
+    >>> tf.unobservable_robots(tf.Observer(late, [0], T=6.0, rate=10.0))  # links from t = 10 on
+    tensor([[False, False,  True,  True]])
     """
-    acc = obs.propagator.acc.cpu()
-    # A sensor none of whose samples arrived reads nothing (SPEC §9); with per-field masks, a
-    # robot counts as read only when every field received it.
-    read = obs.sampling.read_sensors().all(1).expand(obs.G, -1)  # (G, k)
+    P = obs.propagator
+    # A sample counts where it carries weight: received (SPEC §9), and not a lone per-robot
+    # sample, whose trapezoid weight is 0 (SPEC §13). (Gm, Bm, M+1, k) after the expand.
+    got = (obs.sampling.sample_weights() > 0).cpu()
+    got = got.reshape((1,) * (4 - got.dim()) + tuple(got.shape)).expand(obs.G, -1, obs.M + 1, obs.k)
+    times = getattr(obs, "times", None)
+    t_first = 0.0 if times is None else float(times[0])
     out = torch.zeros(obs.G, obs.n, dtype=torch.bool)
     for g, net in enumerate(obs.networks):
-        labels = net.component_labels()  # a schedule: the union graph's components
-        seen = torch.zeros(int(labels.max()) + 1, dtype=torch.bool)
-        seen[labels[acc[g][read[g]]]] = True
-        out[g] = ~seen[labels]
+        if not P.has_step:  # a schedule on the sample grid (intervals after t_M dropped)
+            # a sample at an interval's start is read before that interval's links act
+            # (the same test as SchedulePropagator._advance: a step of length <= 0 is none)
+            spans = [(s.net, s.a, s.b, s.a * P.h - s.t0 <= 0) for s in P.segments]
+        else:
+            spans = [(net, 0, obs.M, t_first <= 0)]
+        out[g] = ~_heard(spans, got[g], P.acc[g].cpu(), obs.n).all(0)
     return out
+
+
+def _heard(spans, got: torch.Tensor, acc: torch.Tensor, n: int) -> torch.Tensor:
+    """(B, N) bool: the robots whose value at the first span's start reaches a sample in ``got``
+    (B, M+1, k) of the sensors ``acc`` (k,), for ``spans`` ``(network, a, b, starts_on_sample)``
+    in time order, each acting over samples a..b (none when b < a).
+
+    Backwards in time: a sample adds its sensor; an interval of positive length spreads the
+    set over the components of its network (``exp(-L t)`` with t > 0 is positive on each
+    component and zero between components)."""
+    heard = torch.zeros(got.shape[0], n, dtype=torch.bool)
+    for net, a, b, on_start in reversed(spans):
+        first = None
+        if b >= a:
+            here = got[:, a:b + 1]  # (B, c, k)
+            if on_start:
+                first, here = here[:, 0], here[:, 1:]
+            heard |= _at_sensors(here.any(1), acc, n)
+        if net.num_edges:
+            labels = net.component_labels()
+            parts = torch.zeros(heard.shape[0], int(labels.max()) + 1, dtype=torch.float64)
+            heard = parts.index_add_(1, labels, heard.double())[:, labels] > 0
+        if first is not None:
+            heard |= _at_sensors(first, acc, n)
+    return heard
+
+
+def _at_sensors(read: torch.Tensor, acc: torch.Tensor, n: int) -> torch.Tensor:
+    """(B, k) flags of the sensors ``acc`` (k,) as (B, N) flags of robots (a robot read twice
+    counts once it is read by either)."""
+    counts = torch.zeros(read.shape[0], n, dtype=torch.float64)
+    return counts.index_add_(1, acc, read.double()) > 0
 
 
 
@@ -350,7 +397,6 @@ def laplacian_energy(net: Network) -> float:
     (833.25, 33.656)
     """
     net = _check_net(net)
-    from .memory import check_laplacian_energy_memory
 
     check_laplacian_energy_memory(net)  # before the spectrum (or the dense Laplacian) is built
     n = net.n
@@ -386,7 +432,7 @@ def gramian(obs: Observer, sampled: bool = False) -> torch.Tensor:
         raise TypeError(f"expected an Observer, got {type(obs).__name__}")
     if sampled:
         return obs.gramian()
-    if obs.mask is not None or not obs.propagator.has_step:
+    if not obs.plan.closed_form_time:
         raise ValueError("the continuous Gramian W_O(0, T) is that of one network read at every "
                          "instant; with lost samples or switching networks only the sampled one "
                          "exists: tf.gramian(obs, sampled=True)")

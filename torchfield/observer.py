@@ -1,7 +1,8 @@
 """The measurement model, the objective and its hand-written discrete adjoint (SPEC §2, §3).
 
 An :class:`Observer` holds the Laplacian(s), the accessible robots, the sampling
-(``T``, ``rate``), dtype, device and a propagator. It maps initial fields to the accessible
+(``T`` and ``rate``: the grid ``t_m = m / rate``; or each robot's own sample times, SPEC §13),
+dtype, device and a propagator. It maps initial fields to the accessible
 robots' time series (:meth:`Observer.observe`), evaluates the Tikhonov objective ``J``
 (:meth:`Observer.objective`) and its gradient by the discrete adjoint recursion
 (:meth:`Observer.gradient`)::
@@ -17,7 +18,10 @@ Gramian each, where it is closed-form (``operator="auto"``, float64).
 
 Shapes
 ------
-One network: ``x0`` is (N,) or (B, N) and ``y`` is (M+1, k) or (B, M+1, k).
+One network: ``x0`` is (N,) or (B, N) and ``y`` is (M+1, k) or (B, M+1, k). With per-robot
+sample times (``times=``), the M+1 rows of ``y`` are the union of every robot's times
+(``obs.times``, :func:`~torchfield.sampling.union_grid`) and ``y`` holds NaN where a robot has no
+sample at that time.
 A batch of ``G`` topologies (``Observer([net1, net2, ...], ...)``, all with the same N and
 k): the topology is the first batch dimension; ``x0`` is (G, N) or (G, B, N), and an (N,)
 field is broadcast to every topology; ``y`` is (G, M+1, k) or (G, B, M+1, k). Internally
@@ -39,16 +43,44 @@ from .layout import (  # noqa: F401  (re-exported: the observer's validators, us
     check_choice,
     check_number,
 )
+from .linkgrad import weight_gradient
+from .memory import check_observer_memory
 from .networks import Network
+from .normal import normal_equations
+from .normal.samples import sample_rows
 from .objective import ANCHOR_EVERY, OPERATORS
+from .plan import Plan
 from .propagators import Propagator, make_propagator, resolve_propagator, sweep_reads, sweep_sums
-from .sampling import Sampling, as_mask
+from .sampling import Sampling, as_mask, check_times, sample_count
+from .schedule import Schedule, SchedulePropagator
 
 __all__ = ["ANCHOR_EVERY", "OPERATORS", "Observer", "as_accessible", "check_number"]
 
 
+class ObserverCache:
+    """What the library keeps on an observer between calls, one named slot each (a dict its
+    owner fills): ``forms``, the forms of G + lam I (:mod:`torchfield.normal`); ``lowrank``, the
+    low-rank and kernel-SVD Gramians (:mod:`torchfield.noise`); ``link_eigh`` and ``link_plans``,
+    the link-weight gradient's float64 eigenbasis and divided-difference tables
+    (:mod:`torchfield.linkgrad`). A twin (:meth:`Observer.masked`, :meth:`~Observer.select`,
+    :meth:`~Observer.astype`) starts with empty sample-dependent slots and shares the slots
+    that depend on the networks alone."""
+
+    __slots__ = ("forms", "link_eigh", "link_plans", "lowrank")
+
+    def __init__(self, link_eigh: dict | None = None, link_plans: dict | None = None):
+        self.forms: dict = {}
+        self.lowrank: dict = {}
+        self.link_eigh: dict = {} if link_eigh is None else link_eigh
+        self.link_plans: dict = {} if link_plans is None else link_plans
+
+    def twin(self) -> ObserverCache:
+        return ObserverCache(self.link_eigh, self.link_plans)
+
+
 class Observer:
-    """Measurement model ``y_m = C exp(-L t_m) x0 (+ noise)`` with ``t_m = m / rate`` (SPEC §2).
+    """Measurement model ``y_m = C exp(-L t_m) x0 (+ noise)`` with ``t_m = m / rate`` (SPEC §2),
+    or at each robot's own sample times (SPEC §13).
 
     Parameters
     ----------
@@ -58,9 +90,11 @@ class Observer:
     accessible : index list (k,), or (G, k) for one set per topology
         The robots that are read (``C``).
     T : float
-        Observation horizon in seconds (> 0). ``M = round(T * rate)`` steps, M + 1 samples.
+        Observation horizon in seconds (> 0; default 50). ``M = round(T * rate)`` steps, M + 1
+        samples. Not with ``times`` (there T is the last sample time).
     rate : float
-        Sampling rate in Hz (> 0).
+        Sampling rate in Hz (> 0; default 10). Not with ``times`` (there ``obs.rate`` is
+        ``1/h``, h the mean interval between a robot's consecutive samples).
     propagator : str
         ``"auto"``, ``"spectral"``, ``"eigh"``, ``"expm"``, ``"chebyshev"`` or ``"rk4"`` (see
         :mod:`torchfield.propagators`).
@@ -71,6 +105,19 @@ class Observer:
         field, or (G, B, M+1, k) per topology; lost samples are left out of every sum. A NaN
         in a series passed to :meth:`objective`, :meth:`gradient` or
         :func:`~torchfield.reconstruct` marks a lost sample too (:meth:`masked`).
+    times : list of k 1-D arrays, or one 1-D array, optional
+        Per-robot sample times (SPEC §13): ``times[a]`` accessible robot a's sorted sample times
+        in seconds (>= 0, strictly increasing; empty: no sample), or one array of times shared by
+        every robot (any spacing). The series ``y`` then lives on the union of all times,
+        ``obs.times`` (M+1,), with NaN where a robot has no sample (as
+        :func:`~torchfield.sampling.union_grid` lays it out); a NaN where a robot *has* a sample
+        is refused (leave a sample not received out of its times), and values where it has none
+        are ignored. The least-squares weights are each robot's trapezoid weights on its own
+        times (not SPEC §9's mask, where a lost sample's neighbours keep the grid's weights).
+        Times on a uniform grid ``m h`` from 0, the same for every robot, give exactly the grid
+        observer of ``T = M h``, ``rate = 1/h``. Propagators: ``eigh``, ``spectral`` (closed-form
+        sums at any times) and ``expm`` (one ``matrix_exp`` per distinct interval); not rk4,
+        chebyshev, or a schedule.
     propagator_options
         Extra options of the propagator (``rk4``, ``chebyshev``: ``tol``).
 
@@ -95,10 +142,14 @@ class Observer:
     torch.Size([51, 4])
     """
 
-    def __init__(self, network, accessible, T: float = 50.0, rate: float = 10.0,
+    def __init__(self, network, accessible, T: float | None = None, rate: float | None = None,
                  propagator: str = "auto", dtype=torch.float64, device=None, mask=None,
-                 **propagator_options):
-        from .schedule import Schedule
+                 times=None, **propagator_options):
+        per_robot = None
+        if times is not None:
+            T, rate, per_robot = _grid_of_times(network, accessible, times, T, rate, mask)
+        T = 50.0 if T is None else T
+        rate = 10.0 if rate is None else rate
 
         networks = list(network) if isinstance(network, (list, tuple)) else [network]
         if not networks or not all(isinstance(n, (Network, Schedule)) for n in networks):
@@ -117,18 +168,26 @@ class Observer:
                                  "the accessible ones can be reconstructed")
         T = check_number(T, "observation horizon T", unit="s")
         rate = check_number(rate, "sampling rate", unit="Hz")
-        M = round(T * rate)
-        if M < 1:
-            raise ValueError(f"T * rate = {T * rate:g} gives fewer than two samples")
         acc_k = as_accessible(accessible, n).shape[-1]
+        sampling = None
+        if per_robot is not None:  # per-robot times (SPEC §13): the union grid sets M
+            sampling = Sampling(0, 1.0 / rate, acc_k, dtype, torch.device(device or "cpu"),
+                                times=per_robot)
+            M = sampling.M
+        else:
+            M = sample_count(T, rate)
+            if M < 1:
+                raise ValueError(f"T * rate = {T * rate:g} gives fewer than two samples")
         if (M + 1) * acc_k * len(networks) > MAX_SERIES_ELEMENTS:
             nbytes = (M + 1) * acc_k * len(networks) * (4 if dtype == torch.float32 else 8)
             raise ValueError(f"T * rate = {M} samples of k = {acc_k} robots make a series of "
                              f"{nbytes / 2**30:.1f} GiB per field; lower T or rate")
-        from .memory import check_observer_memory
-
         distinct = list({id(x): x for x in schedule.networks}.values()) if schedule else networks
-        check_observer_memory(distinct if schedule else networks, acc_k, M, propagator, dtype)
+        try:
+            concrete = resolve_propagator(propagator, distinct)
+        except (ValueError, TypeError):  # an unknown name: the constructor says so in its own words
+            concrete = None
+        check_observer_memory(distinct, acc_k, M, concrete, dtype)
         if dtype not in (torch.float32, torch.float64):
             raise TypeError(f"dtype must be torch.float32 or torch.float64, got {dtype}")
         acc = as_accessible(accessible, n)
@@ -141,15 +200,20 @@ class Observer:
         self.batched = isinstance(network, (list, tuple))
         self.n, self.G, self.k = n, G, acc.shape[1]
         # The horizon actually sampled: t_M = M / rate (SPEC §2 rounds T * rate).
-        self.T, self.rate, self.M = M / rate, rate, M
+        self.T, self.rate, self.M = (M / rate if sampling is None else float(sampling.t[-1])), rate, M
         self.dtype = dtype
         self.device = torch.device(device) if device is not None else torch.device("cpu")
         self.accessible = acc if self.batched else acc[0]
         self._request = (propagator, dict(propagator_options))  # for a twin in another dtype
-        self.sampling = Sampling(M, 1.0 / rate, self.k, dtype, self.device, mask, G)
+        self.sampling = sampling or Sampling(M, 1.0 / rate, self.k, dtype, self.device, mask, G)
+        if sampling is not None:
+            self.sampling.h = 1.0 / rate  # the nominal step, as validated
+            name = resolve_propagator(propagator, networks)
+            if name in ("rk4", "chebyshev"):
+                raise ValueError(f"the {name!r} propagator steps a fixed interval h = 1/rate; per-robot "
+                                 "or irregular sample times need 'eigh', 'spectral' or 'expm' "
+                                 "(propagator='auto' picks the fastest of them)")
         if schedule is not None:
-            from .schedule import SchedulePropagator
-
             self.propagator: Propagator = SchedulePropagator(
                 schedule, acc, 1.0 / rate, M, dtype, self.device, propagator, **propagator_options)
             self.propagator_name = self.propagator.name
@@ -159,14 +223,28 @@ class Observer:
                 propagator_options.setdefault("T", self.T)
             self.propagator = make_propagator(
                 propagator, networks, acc, 1.0 / rate, dtype, self.device, **propagator_options)
-        self.t = torch.arange(M + 1, dtype=dtype, device=self.device) / rate
+        self.t = (torch.arange(M + 1, dtype=dtype, device=self.device) / rate if sampling is None
+                  else sampling.t)
+        # the times the sweeps pass to the propagator: None on the grid t_m = m h
+        self._at = None if sampling is None else self.t
         self.weights = self.sampling.weights
-        self._forms: dict = {}  # forms of G + lam I (torchfield.normal), built on demand
+        self.cache = ObserverCache()
 
     # ------------------------------------------------------------------ shapes
     @property
     def network(self) -> Network:
         return self.networks[0]
+
+    @property
+    def times(self) -> torch.Tensor:
+        """The sample times ``t_m`` (M+1,) in seconds: the grid ``m / rate``, or with per-robot
+        times their union (SPEC §13), the rows of ``y``."""
+        return self.t
+
+    @property
+    def robot_times(self) -> list | None:
+        """Each accessible robot's own sample times (k float64 numpy vectors), or None on a grid."""
+        return self.sampling.robot_times
 
     # Validation and layout of inputs (torchfield.layout): user shapes <-> (G, B, ...).
     _fields = layout.fields
@@ -181,9 +259,20 @@ class Observer:
         By the propagator's :meth:`~torchfield.propagators.Propagator.time_reads` where it has
         one (the exact spectral propagators: every sample at once in a few GEMMs, the transpose
         of the route :meth:`data_rhs` takes), else the forward sweep in blocks of samples; the
-        two agree to rounding. Plain torch ops either way: autograd differentiates through it."""
+        two agree to rounding. Plain torch ops either way: autograd differentiates through it.
+        With per-robot times only the samples held are read (0 elsewhere, where their weight is
+        0): on a modal propagator by one product with their modal rows (:meth:`_sample_rows`)."""
         P = self.propagator
-        return sweep_reads(P, P.encode(x3), self.M)
+        rows = self._sample_rows()
+        if rows is not None:  # per-robot times: the samples held (0 where none)
+            R, m, a, _ = rows
+            G, B = x3.shape[:2]
+            out = torch.zeros(G, B, (self.M + 1) * self.k, dtype=x3.dtype, device=x3.device)
+            out = out.index_add(2, m * self.k + a, R.reads(P.encode(x3)))
+            return out.reshape(G, B, self.M + 1, self.k)
+        y = sweep_reads(P, P.encode(x3), self.M, self._at)
+        # per-robot times: the samples held only, as the rows route gives them
+        return y if self._at is None else self.sampling.keep(y)
 
     def adjoint(self, r3: torch.Tensor) -> torch.Tensor:
         return self.propagator.decode(self.adjoint_state(r3))
@@ -198,7 +287,40 @@ class Observer:
         weighted residuals ``w_m r_m`` for the gradient of J.
         """
         # in the propagator's state coordinates (modal for spectral propagators)
-        return sweep_sums(self.propagator, r3, self._unit_weights())
+        rows = self._sample_rows()
+        if rows is not None:  # per-robot times: the samples held
+            R, m, a, _ = rows
+            return R.sums(r3[:, :, m, a])
+        return sweep_sums(self.propagator, r3, self._unit_weights(), self._at)
+
+    #: Per-robot times on a modal propagator keep the modal rows of every sample held, (G, n_s, N),
+    #: up to this many elements (128 MiB in float64); beyond, the union grid's time sums.
+    SAMPLE_ROWS_ELEMENTS = 1 << 24
+
+    def _sample_rows(self):
+        """``(R, m, a, w)`` for per-robot times on a modal propagator (SPEC §13): the modal rows
+        ``R`` (:mod:`torchfield.normal.samples`: ``(C V)_a o exp(-lambda t_m)`` for each sample
+        held, robot by robot, robot a at union time m; its Gramian by distinct pair sums where
+        that is cheaper) and the weights ``w = W_ma``; None on a grid, for other
+        propagators, or where dense rows would not fit in :data:`SAMPLE_ROWS_ELEMENTS` (a
+        two-dimensional lattice keeps two small factors instead). The reads, the adjoint, the
+        data term and the modal Gramian then cost ~n_s N per field (n_s samples), not the union
+        grid's (M+1) k N: each robot's samples, not every robot at every union time."""
+        if self._at is None:
+            return None
+        rows = self.__dict__.get("_rows")
+        if rows is None:
+            P = self.propagator
+            rows = self._rows = False
+            if P.modal:
+                held = self.sampling.held()  # robot by robot: each robot's run for the Gramian
+                with torch.inference_mode(False), torch.no_grad():
+                    m, a = (torch.from_numpy(x).to(self.device) for x in held[:2])
+                    w = torch.from_numpy(held[2]).to(self.dtype).to(self.device)
+                    R = sample_rows(self, m, a, w, self.SAMPLE_ROWS_ELEMENTS, held)
+                if R is not None:
+                    rows = self._rows = (R, m, a, w)
+        return rows or None
 
     def _unit_weights(self) -> torch.Tensor:
         w = self.__dict__.get("_ones")
@@ -226,6 +348,13 @@ class Observer:
     def _data_rhs(self, y3):
         """:meth:`data_rhs` without the memo: the propagator's route, else the adjoint sweep."""
         P = self.propagator
+        rows = self._sample_rows()
+        if rows is not None:
+            R, m, a, w = rows  # the samples held only: whatever y holds elsewhere is ignored
+            return P.decode(R.sums(y3[:, :, m, a] * w))
+        if self._at is not None:  # per-robot weights W_ma (SPEC §13): on the series
+            return P.decode(sweep_sums(P, self.sampling.weigh(self.sampling.keep(y3)),
+                                       self._unit_weights(), self._at))
         return P.decode(sweep_sums(P, self.sampling.keep(y3), self.weights))
 
     def weighted(self, r3):
@@ -235,7 +364,19 @@ class Observer:
 
     # The objective, its gradient and the optimisers' quadratic model: torchfield.objective.
     def _objective(self, x3, y3, lam, prior3):
-        return objective_mod.residual_objective(self, x3, y3, lam, prior3)
+        """``(J, W r)`` of SPEC §3 in residual form (no cancellation near the minimum). With
+        per-robot times on the samples' modal rows, J sums over the n_s samples held, not the
+        (M+1) k union grid, and ``W r`` is (G, B, n_s) in :meth:`_sample_rows`' order."""
+        rows = self._sample_rows()
+        if rows is None:
+            return objective_mod.residual_objective(self, x3, y3, lam, prior3)
+        R, m, a, w = rows
+        r = R.reads(self.propagator.encode(x3)) - y3[:, :, m, a]
+        wr = r * w
+        J = 0.5 * (wr * r).sum(-1)
+        if lam:
+            J = J + 0.5 * lam * ((x3 - prior3) ** 2).sum(-1)
+        return J, wr
 
     def _gradient(self, x3, y3, lam, prior3):
         return objective_mod.sweep_gradient(self, x3, y3, lam, prior3)
@@ -246,7 +387,6 @@ class Observer:
     # with G instead of a forward and an adjoint sweep.
     def normal_equations(self, lam: float = 0.0, form: str = "auto"):
         """``G + lam I`` in the form ``form`` (:func:`torchfield.normal.normal_equations`)."""
-        from .normal import normal_equations
 
         return normal_equations(self, lam, form)
 
@@ -261,7 +401,8 @@ class Observer:
     # --------------------------------------------------------------- public API
     def observe(self, x0, noise: float = 0.0, generator: torch.Generator | None = None,
                 adjoint: bool = False) -> torch.Tensor:
-        """Time series of the accessible robots, (..., M+1, k) (SPEC §2).
+        """Time series of the accessible robots, (..., M+1, k) (SPEC §2); with per-robot sample
+        times, on the union of the times with NaN where a robot has no sample (SPEC §13).
 
         ``noise`` is the standard deviation sigma of i.i.d. Gaussian measurement noise
         (field units); ``generator`` seeds it. With ``adjoint=True`` the backward pass uses
@@ -274,6 +415,9 @@ class Observer:
             e = torch.randn(y.shape, generator=generator, dtype=self.dtype,
                             device=generator.device if generator is not None else self.device)
             y = y + noise * e.to(self.device)
+        if self.sampling.irregular:  # the union grid's layout: NaN where a robot has no sample
+            y = torch.where(self.sampling.mask[0, 0], y, torch.full((), torch.nan, dtype=y.dtype,
+                                                                    device=y.device))
         return lead.out(y, tail=2)
 
     def objective(self, x0, y, lam: float = 0.0, prior=None, adjoint: bool = True) -> torch.Tensor:
@@ -308,7 +452,6 @@ class Observer:
     def weight_gradient(self, x0, y, lam: float = 0.0):
         """``dJ/dw`` for every edge of ``net.edges`` in that order: (E,), (B, E), or with a
         leading G for a topology batch (docs/structure.md; :func:`torchfield.structure.weight_gradient`)."""
-        from .structure import weight_gradient
 
         return weight_gradient(self, x0, y, lam)
 
@@ -327,15 +470,28 @@ class Observer:
         """The received-samples mask (Gm, Bm, M+1, k) bool, or None when every sample arrived."""
         return self.sampling.mask
 
+    @property
+    def plan(self) -> Plan:
+        """The routes this observer's computations take: propagator, form of G, lam route,
+        closed-form time sums (:class:`~torchfield.plan.Plan`, decided once)."""
+        plan = self.__dict__.get("_plan")
+        if plan is None:
+            plan = self.__dict__["_plan"] = Plan.of(self)
+        return plan
+
     def _twin(self, mask=None, **changes) -> Observer:
         """A copy sharing the propagator, with ``mask`` as its received samples and every
         cache that depends on the samples or the batch cleared."""
         new = object.__new__(Observer)
         new.__dict__.update(self.__dict__)
-        for name in ("_rhs_memo", "_lowrank", "_masked", "_unmasked"):
+        for name in ("_rhs_memo", "_masked", "_unmasked", "_rows", "_plan"):
             new.__dict__.pop(name, None)
-        new.__dict__.update(changes, _forms={}, _twins={})
-        new.sampling = Sampling(self.M, 1.0 / self.rate, self.k, self.dtype, self.device, mask, new.G)
+        new.__dict__.update(changes, cache=self.cache.twin(), _twins={})
+        if self.sampling.irregular:  # the samples are the times: shared
+            new.sampling = self.sampling
+        else:
+            new.sampling = Sampling(self.M, 1.0 / self.rate, self.k, self.dtype, self.device, mask,
+                                    new.G)
         return new
 
     def masked(self, mask) -> Observer:
@@ -343,7 +499,12 @@ class Observer:
 
         ``mask`` is (M+1, k), (B, M+1, k) per field, or (G, B, M+1, k); it replaces any mask
         this observer had. The propagator is shared; forms of G are rebuilt for the new
-        samples (recent masks are remembered)."""
+        samples (recent masks are remembered). Not with per-robot times, whose samples are
+        the times given (leave a sample not received out of them)."""
+        if self.sampling.irregular:
+            raise ValueError("this observer has per-robot sample times: they say which samples "
+                             "exist, a mask cannot drop more; build the observer with the times of "
+                             "the samples received (SPEC §13)")
         m = as_mask(mask, self.M, self.k, self.G)
         key = (tuple(m.shape), hash(m.numpy().tobytes()))
         twins = self.__dict__.setdefault("_masked", {})
@@ -355,11 +516,21 @@ class Observer:
         return twins[key]
 
     def unmasked(self) -> Observer:
-        """The same observer with every sample received (``self`` when none is lost)."""
+        """The same observer with every sample received (``self`` when none is lost). With
+        per-robot times: the grid observer of the nominal step ``h`` (1/rate) over the same
+        horizon, every robot read at every step (the Gramian CG's preconditioner approximates)."""
         if self.mask is None:
             return self
         if "_unmasked" not in self.__dict__:
-            self._unmasked = self._twin()
+            if self.sampling.irregular:
+                name, options = self._request
+                net = self.networks if self.batched else self.networks[0]
+                acc = self.propagator.acc.cpu() if self.batched else self.accessible
+                M = max(1, sample_count(self.T, self.rate))
+                self._unmasked = Observer(net, acc, T=M / self.rate, rate=self.rate, propagator=name,
+                                          dtype=self.dtype, device=self.device, **options)
+            else:
+                self._unmasked = self._twin()
         return self._unmasked
 
     def astype(self, dtype) -> Observer:
@@ -372,8 +543,13 @@ class Observer:
             name, options = self._request
             net = self.networks if self.batched else self.networks[0]
             acc = self.propagator.acc.cpu() if self.batched else self.accessible
-            twins[dtype] = Observer(net, acc, T=self.M / self.rate, rate=self.rate, propagator=name,
-                                    dtype=dtype, device=self.device, mask=self.mask, **options)
+            if self.sampling.irregular:
+                twins[dtype] = Observer(net, acc, propagator=name, dtype=dtype, device=self.device,
+                                        times=self.sampling.robot_times, **options)
+            else:
+                twins[dtype] = Observer(net, acc, T=self.M / self.rate, rate=self.rate,
+                                        propagator=name, dtype=dtype, device=self.device,
+                                        mask=self.mask, **options)
         return twins[dtype]
 
     def select(self, g: int) -> Observer:
@@ -386,5 +562,60 @@ class Observer:
 
     def __repr__(self):
         nets = ", ".join(n.name for n in self.networks[:3]) + (", ..." if self.G > 3 else "")
+        if self.sampling.irregular:
+            return (f"Observer([{nets}], k={self.k}, per-robot times to T={self.T:g} s "
+                    f"({self.sampling.received()} samples, mean interval {1 / self.rate:g} s), "
+                    f"M+1={self.M + 1} union times, propagator={self.propagator_name}, "
+                    f"dtype={self.dtype}, device={self.device})")
         return (f"Observer([{nets}], k={self.k}, T={self.T:g} s, rate={self.rate:g} Hz, M={self.M}, "
                 f"propagator={self.propagator_name}, dtype={self.dtype}, device={self.device})")
+
+
+def _grid_of_times(network, accessible, times, T, rate, mask):
+    """``(T, rate, per_robot)`` of ``Observer(..., times=times)``: the grid ``T = M h``, ``rate =
+    1/h`` and ``per_robot = None`` where every robot has the same times ``m h`` from 0 (the grid's
+    fast routes, exactly), else the nominal ``T``, ``rate`` and the validated per-robot times
+    (SPEC §13). Refuses a ``T``, ``rate`` or ``mask`` given beside them that says otherwise."""
+    import numpy as np
+
+    if isinstance(network, Schedule) or (isinstance(network, (list, tuple)) and any(
+            isinstance(n, Schedule) for n in network)):
+        raise ValueError("per-robot sample times are not supported with a schedule of switching "
+                         "networks (its intervals are laid out on the grid t_m = m / rate): use T "
+                         "and rate, with a mask for lost samples")
+    if mask is not None:
+        raise ValueError("times and mask both say which samples exist: with per-robot times, leave "
+                         "a sample not received out of its robot's times and give no mask")
+    n = (network[0] if isinstance(network, (list, tuple)) and network else network).n
+    k = as_accessible(accessible, n).shape[-1]
+    ts = check_times(times, k)
+    shared = all(a is ts[0] or (a.shape == ts[0].shape and np.array_equal(a, ts[0])) for a in ts)
+    t0 = ts[0]
+    grid = None
+    if shared and t0.size >= 2 and t0[0] == 0.0:
+        M = t0.size - 1
+        h = float(t0[-1]) / M
+        if np.abs(t0 - np.arange(M + 1) * h).max() <= 1e-9 * h:
+            grid = (float(t0[-1]), M / float(t0[-1]))
+    if grid is not None:
+        t_end, nominal = grid
+    else:
+        steps = sum(max(0, a.size - 1) for a in ts)
+        span = sum(float(a[-1] - a[0]) for a in ts if a.size > 1)
+        if not steps or not span > 0:
+            raise ValueError("per-robot times need at least one robot with two or more samples: "
+                             "the least-squares weights are each robot's trapezoid weights on its "
+                             "own times, which a lone sample does not have (SPEC §13)")
+        t_end = max(float(a[-1]) for a in ts if a.size)
+        nominal = steps / span
+    if rate is not None:
+        r = check_number(rate, "sampling rate", unit="Hz")
+        if abs(r - nominal) > 1e-9 * nominal:
+            raise ValueError(f"rate = {r:g} Hz conflicts with the sample times given (their mean "
+                             f"interval gives {nominal:.12g} Hz): with times, give no rate")
+    if T is not None:
+        t = check_number(T, "observation horizon T", unit="s")
+        if abs(t - t_end) > 1e-9 * t_end:
+            raise ValueError(f"T = {t:g} s conflicts with the sample times given (the last is "
+                             f"{t_end:.12g} s): with times, give no T")
+    return t_end, nominal, None if grid is not None else ts

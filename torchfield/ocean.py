@@ -35,6 +35,10 @@ import torch
 
 from .fields import GriddedField
 from .io import json_safe, regular_file, write_text
+from .memory import check_memory
+from .networks import chain, grid
+from .observer import Observer
+from .solvers import reconstruct
 
 log = logging.getLogger("torchfield")
 
@@ -157,7 +161,7 @@ def _check_depth(depth, allow_none: bool) -> float | None:
     if depth is None and allow_none:
         return None
     if isinstance(depth, bool) or not isinstance(depth, (int, float, np.integer, np.floating)):
-        raise TypeError(f"depth must be a number of metres"
+        raise TypeError("depth must be a number of metres"
                         + (", or None for a file without a depth axis" if allow_none else "")
                         + f", got {depth!r}")
     if not math.isfinite(float(depth)):
@@ -180,7 +184,8 @@ def _check_bbox(bbox) -> tuple[float, float, float, float] | None:
             raise TypeError(f"{form}; {name} is {v!r}")
         if not math.isfinite(float(v)):
             raise ValueError(f"{form}; {name} is {v!r}, not finite")
-    return tuple(float(v) for v in values)
+    lat0, lat1, lon0, lon1 = (float(v) for v in values)
+    return lat0, lat1, lon0, lon1
 
 
 # ----------------------------------------------------------------------------- NetCDF
@@ -573,7 +578,6 @@ def _read_netcdf(ds, path: Path, variable, depth, bbox, time_index, units, plaus
             f"{path.name}: the box selects {ila.size} latitudes x {ilo.size} longitudes{levels_note} "
             f"= {cells} cells, more than max_cells={max_cells}; pass a smaller bbox "
             "(field.bbox in the app), or a larger max_cells if the machine can hold it")
-    from .memory import check_memory
 
     check_memory(cells * 8 * 2, f"reading {cells} cells of {variable!r} from {path.name}",
                  hint="pass a smaller bbox")
@@ -619,8 +623,6 @@ _ROW_FIELDS = (
 
 
 def _networks(N: int):
-    from .networks import chain, grid
-
     side = math.isqrt(int(N))
     if side * side != N:
         raise ValueError(f"study sizes must be perfect squares (an l x l grid beside a chain on the "
@@ -657,8 +659,6 @@ def salinity_study(outdir: str | os.PathLike[str],
     ``rel_error`` = ||x - x_true|| / ||x_true||, ``anomaly_rel_error`` = ||x - x_true|| /
     ||x_true - mean||, ``rmse_over_std``. Writes ``rows.csv``, ``rows.json`` and PNGs to ``outdir``.
     """
-    from .observer import Observer
-    from .solvers import reconstruct
 
     if figures not in ("clean", "all", "none"):
         raise ValueError(f"figures must be 'clean', 'all' or 'none', got {figures!r}")
@@ -715,7 +715,7 @@ def salinity_study(outdir: str | os.PathLike[str],
                         "figure": "",
                     }
                     if figures == "all" or (figures == "clean" and sigma == 0.0):
-                        from .plots import plot_field_comparison
+                        from .plots import plot_field_comparison  # matplotlib only when a figure is asked for
 
                         name = f"{topo}_N{net.n}_{prior}_noise{sigma:g}.png"
                         title = (f"{box_name} {depth_m:g} m: {net.name}, k={row['k']}, noise {sigma:g} psu, "

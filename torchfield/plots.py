@@ -41,8 +41,8 @@ from matplotlib.ticker import FuncFormatter, MaxNLocator, ScalarFormatter
 
 from .io import atomic_write
 
-__all__ = ["field_colormap", "field_comparison_figure", "lambda_curves_figure", "nice_levels",
-           "plot_field_comparison", "plot_lambda_curves", "plot_layout", "plot_sensor_sets",
+__all__ = ["estimate_map_figure", "field_colormap", "field_comparison_figure", "lambda_curves_figure",
+           "nice_levels", "plot_estimate_map", "plot_field_comparison", "plot_lambda_curves", "plot_layout", "plot_sensor_sets",
            "plot_sweep", "sensor_sets_figure"]
 
 #: Steps MaxNLocator may use between ticks and levels: 1, 2, 2.5, 5 times a power of ten.
@@ -248,11 +248,23 @@ def _data_aspect(extent) -> float:
     return 1.0 / max(math.cos(math.radians(lat)), 0.1)
 
 
-def _map_axes(ax, extent):
-    """Plain metre axes, or longitude/latitude axes with hemisphere letters for ``extent``."""
+def _xy_units(pos: np.ndarray, position_units: str | None) -> str:
+    """The label of plain x/y axes: the units given, else "unit square" for positions on it
+    (the networks' default, dimensionless), else none (units unknown)."""
+    if position_units is not None:
+        return str(position_units)
+    ok = np.isfinite(pos).all(1)
+    on_square = ok.any() and bool(((pos[ok] >= -1e-9) & (pos[ok] <= 1 + 1e-9)).all())
+    return "unit square" if on_square else ""
+
+
+def _map_axes(ax, extent, xy_units: str = ""):
+    """Plain x/y axes labelled with ``xy_units``, or longitude/latitude axes with hemisphere
+    letters for ``extent``."""
     if extent is None:
-        ax.set_xlabel("x (m)")
-        ax.set_ylabel("y (m)")
+        u = f" ({xy_units})" if xy_units else ""
+        ax.set_xlabel(f"x{u}")
+        ax.set_ylabel(f"y{u}")
         return
     ax.set_xlabel("longitude")
     ax.set_ylabel("latitude")
@@ -332,15 +344,16 @@ def _bottom_legend(fig, handles, ncols: int | None = None):
 def field_comparison_figure(positions, actual, estimate, *, extent=None, units: str = "",
                             title: str | None = None, cmap=None, levels=15, accessible=None,
                             std=None, std_units: str | None = None, shared_scale: bool | None = None,
-                            style: str = "auto"):
+                            style: str = "auto", position_units: str | None = None):
     """The figure of :func:`plot_field_comparison`, not written anywhere (close it when done)."""
     pos = np.asarray(_np(positions), dtype=float)
-    a = np.asarray(_np(actual), dtype=float)
     e = np.asarray(_np(estimate), dtype=float)
-    if pos.ndim != 2 or pos.shape[1] != 2 or pos.shape[0] == 0 or a.shape != (pos.shape[0],) \
-            or e.shape != a.shape:
-        raise ValueError(f"positions (N, 2) and fields (N,) expected, got {pos.shape}, {a.shape}, {e.shape}")
-    n = len(a)
+    a = None if actual is None else np.asarray(_np(actual), dtype=float)
+    if pos.ndim != 2 or pos.shape[1] != 2 or pos.shape[0] == 0 or e.shape != (pos.shape[0],) \
+            or (a is not None and a.shape != e.shape):
+        raise ValueError(f"positions (N, 2) and fields (N,) expected, got {pos.shape}, "
+                         f"{'no actual field' if a is None else a.shape}, {e.shape}")
+    n = len(e)
     s = None
     if std is not None:
         s = np.asarray(_np(std), dtype=float)
@@ -365,8 +378,8 @@ def field_comparison_figure(positions, actual, estimate, *, extent=None, units: 
     elif kind == "lattice":
         kind = "contour"
     if shared_scale is None:
-        shared_scale = _share_by_default(a, e)
-    err = np.abs(e - a)
+        shared_scale = a is None or _share_by_default(a, e)
+    err = None if a is None else np.abs(e - a)
     std_units = units if std_units is None else std_units
     if kind == "line":
         fig = _line_figure(a, e, err, s, acc, units, std_units)
@@ -375,7 +388,7 @@ def field_comparison_figure(positions, actual, estimate, *, extent=None, units: 
             x, y = _to_map(pos, extent)
             tri = mtri.Triangulation(x, y, layout.triangles)
         fig = _map_figure(pos, a, e, err, s, acc, kind, tri, layout, extent, units, std_units, cmap,
-                          levels, bool(shared_scale), title)
+                          levels, bool(shared_scale), title, _xy_units(pos, position_units))
     if title:
         fig.suptitle(title)
     return fig
@@ -388,18 +401,21 @@ def _panel_levels(levels, lo, hi):
 
 
 def _map_figure(pos, a, e, err, s, acc, kind, tri, layout, extent, units, std_units, cmap, levels,
-                shared, title):
+                shared, title, xy_units=""):
     x, y = _to_map(pos, extent)
     cmap = _cmap(cmap or field_colormap(units))
-    if shared:
-        lev_a = lev_e = _panel_levels(levels, *_finite_range(a, e))
+    if a is None:  # no ground truth: the estimate (and its std) alone
+        panels = [(e, "Estimated field", _panel_levels(levels, *_finite_range(e)), cmap, units)]
     else:
-        lev_a, lev_e = _panel_levels(levels, *_finite_range(a)), _panel_levels(levels, *_finite_range(e))
-    own = "" if shared else " (own scale)"
-    panels = [(a, "Actual field" + own, lev_a, cmap, units),
-              (e, "Estimated field" + own, lev_e, cmap, units),
-              (err, "Absolute value of error", nice_levels(0.0, _finite_range(err)[1] or 1.0, 10),
-               _cmap("magma"), units)]
+        if shared:
+            lev_a = lev_e = _panel_levels(levels, *_finite_range(a, e))
+        else:
+            lev_a, lev_e = _panel_levels(levels, *_finite_range(a)), _panel_levels(levels, *_finite_range(e))
+        own = "" if shared else " (own scale)"
+        panels = [(a, "Actual field" + own, lev_a, cmap, units),
+                  (e, "Estimated field" + own, lev_e, cmap, units),
+                  (err, "Absolute value of error", nice_levels(0.0, _finite_range(err)[1] or 1.0, 10),
+                   _cmap("magma"), units)]
     if s is not None:
         panels.append((s, "Posterior standard deviation", nice_levels(*_finite_range(s), 10),
                        _cmap("cividis"), std_units))
@@ -444,7 +460,7 @@ def _map_figure(pos, a, e, err, s, acc, kind, tri, layout, extent, units, std_un
             ms = 5.0 if kind == "contour" else diam + 3.5
             ax.plot(x[acc], y[acc], ms=ms, **_CIRCLE)
         ax.set_title(name)
-        _map_axes(ax, extent)
+        _map_axes(ax, extent, xy_units)
         _apply_frame(ax, frame)
         _colorbar(fig, mappable, ax, lev, label)
     if acc is not None:
@@ -455,15 +471,38 @@ def _map_figure(pos, a, e, err, s, acc, kind, tri, layout, extent, units, std_un
     return fig
 
 
+def _line_estimate(fig, axes, idx, e, s, acc, unit, std_units, mk):
+    ax = axes[0]
+    ax.plot(idx, e, "-", color="C1", lw=1.4, label="estimated", **mk)
+    if s is not None:
+        ax.fill_between(idx, e - 2 * s, e + 2 * s, color="C1", alpha=0.2, lw=0, label="estimate ± 2 std")
+        axes[1].plot(idx, s, "-", color="C4", lw=1.2, **mk)
+        axes[1].set_title("Posterior standard deviation")
+        axes[1].set_ylabel("std" + (f" ({std_units})" if std_units else ""))
+    ax.set_title("Estimated field")
+    ax.set_ylabel("value" + unit)
+    if acc is not None and len(acc):
+        ax.plot(acc, e[acc], marker="o", ls="none", mfc="none", mec="k", mew=0.9, ms=6,
+                label=_accessible_label(len(acc)))
+    for a_ in axes:
+        a_.grid(True, alpha=0.3)
+    axes[-1].set_xlabel("robot index")
+    _bottom_legend(fig, ax.get_legend_handles_labels()[0])
+    return fig
+
+
 def _line_figure(a, e, err, s, acc, units, std_units):
-    n = len(a)
+    n = len(e)
     idx = np.arange(n)
-    rows = 3 if s is not None else 2
+    rows = (3 if s is not None else 2) if a is not None else (2 if s is not None else 1)
     fig, axes = plt.subplots(rows, 1, figsize=(9.5, 2.5 * rows + 0.9), sharex=True,
-                             layout="constrained")
+                             layout="constrained", squeeze=False)
+    axes = axes[:, 0]
     unit = f" ({units})" if units else ""
     mk = {"marker": "." if n <= 200 else None, "ms": 3}
     ax = axes[0]
+    if a is None:  # no ground truth: the estimate's row, and the std's
+        return _line_estimate(fig, axes, idx, e, s, acc, unit, std_units, mk)
     ax.plot(idx, a, "-", color="C0", lw=1.4, label="actual", **mk)
     ax.plot(idx, e, "--", color="C1", lw=1.4, label="estimated", **mk)
     if s is not None:
@@ -501,14 +540,18 @@ def _line_figure(a, e, err, s, acc, units, std_units):
 def plot_field_comparison(positions, actual, estimate, path, *, extent=None, units: str = "",
                           title: str | None = None, cmap=None, levels=15, accessible=None,
                           std=None, std_units: str | None = None, shared_scale: bool | None = None,
-                          style: str = "auto") -> Path:
+                          style: str = "auto", position_units: str | None = None) -> Path:
     """The actual field, the estimate, ``|estimate - actual|`` and, given ``std``, the posterior
     standard deviation, side by side; written as a PNG.
 
     Parameters
     ----------
-    positions : (N, 2) robot positions on the unit square (x east, y north).
+    positions : (N, 2) robot positions (x east, y north): on the unit square (the networks'
+        default), or in ``position_units``.
     actual, estimate : (N,) field values at the robots; NaN values are left blank (grey dots).
+        ``actual=None`` (no ground truth, e.g. a swarm's own log): the estimate and, given
+        ``std``, its standard deviation alone (:func:`plot_estimate_map` draws them as surfaces
+        over the swarm's area).
     path : where the PNG goes (parent folders are created; written atomically).
     extent : optional ``(lon_min, lon_max, lat_min, lat_max)``: the unit square is drawn as
         that box (SPEC §6 mapping), with longitude (°W/°E) and latitude (°S/°N) axes.
@@ -530,16 +573,100 @@ def plot_field_comparison(positions, actual, estimate, path, *, extent=None, uni
         line, irregular -> scatter), ``"contour"`` (also on irregular positions where their
         Delaunay triangulation is valid and well-shaped, else scatter), ``"scatter"`` or
         ``"line"``. Positions that cannot be drawn in 2-D always give the line layout.
+    position_units : the units of the x/y axes, e.g. ``"m"`` (default: ``"unit square"`` for
+        positions on it, else none); not with ``extent``.
     """
     return _save(field_comparison_figure(positions, actual, estimate, extent=extent, units=units,
                                          title=title, cmap=cmap, levels=levels, accessible=accessible,
                                          std=std, std_units=std_units, shared_scale=shared_scale,
-                                         style=style), path)
+                                         style=style, position_units=position_units), path)
+
+
+# --------------------------------------------------------------------------- maps without truth
+def _label(quantity: str, units: str) -> str:
+    return f"{quantity} ({units})" if quantity and units else (quantity or units)
+
+
+def estimate_map_figure(positions, estimate, std=None, *, accessible=None, quantity: str = "",
+                        units: str = "", std_units: str | None = None, position_units: str | None = "m",
+                        title: str | None = None, cmap=None, levels=15):
+    """The figure of :func:`plot_estimate_map`, not written anywhere (close it when done)."""
+    pos = np.asarray(_np(positions), dtype=float)
+    e = np.asarray(_np(estimate), dtype=float)
+    if pos.ndim != 2 or pos.shape[1] != 2 or e.shape != (len(pos),) or len(pos) == 0:
+        raise ValueError(f"positions (N, 2) and estimate (N,) expected, got {pos.shape}, {e.shape}")
+    s = None if std is None else np.asarray(_np(std), dtype=float)
+    if s is not None and s.shape != e.shape:
+        raise ValueError(f"std must have shape {e.shape} like the estimate, got {s.shape}")
+    n = len(e)
+    acc = None if accessible is None else _indices(accessible, n)
+    std_units = units if std_units is None else std_units
+    x, y = pos[:, 0], pos[:, 1]
+    try:  # Delaunay: the triangles tile exactly the convex hull of the robots
+        tri = mtri.Triangulation(x, y)
+        tri.get_masked_triangles()
+    except (RuntimeError, ValueError):
+        tri = None
+    if tri is None or _detect(pos).kind == "line" or not (np.isfinite(e).all()):
+        return field_comparison_figure(pos, None, e, std=s, accessible=acc, units=_label(quantity, units),
+                                       std_units=std_units, title=title, position_units=position_units)
+    panels = [(e, "Estimate", _label(quantity, units), _cmap(cmap or field_colormap(units)))]
+    if s is not None:
+        panels.append((s, "Posterior standard deviation", _label("std", std_units), _cmap("cividis")))
+    spacing = _nn_distance(x, y)
+    frame = _frame(x, y, max(0.04 * np.ptp(x), 0.3 * spacing), max(0.04 * np.ptp(y), 0.3 * spacing))
+    fig, axes = plt.subplots(1, len(panels), figsize=(5.0 * len(panels), 3.4 * frame[2] + 1.4),
+                             layout="constrained", squeeze=False)
+    xy_units = _xy_units(pos, position_units)
+    for ax, (v, name, label, cm) in zip(axes[0], panels):
+        lev = _panel_levels(levels, *_finite_range(v))
+        cs = ax.tricontourf(tri, v, levels=lev, cmap=cm, extend="neither")
+        ax.triplot(tri, color="w", lw=0.25, alpha=0.35)
+        ax.plot(x, y, ".", color="k", ms=2.5, alpha=0.7)
+        if acc is not None and len(acc):
+            ax.plot(x[acc], y[acc], ms=6.0, **_CIRCLE)
+        ax.set_title(name)
+        _map_axes(ax, None, xy_units)
+        _apply_frame(ax, frame)
+        _colorbar(fig, cs, ax, lev, label)
+    handles = [Line2D([], [], marker=".", ls="none", color="k", ms=5, label=f"robots (N = {n})")]
+    if acc is not None:
+        h = Line2D([], [], ms=6.0, label=f"read robots (k = {len(acc)})", **_CIRCLE)
+        h.set_mfc("0.6")
+        handles.append(h)
+    _bottom_legend(fig, handles)
+    if title:
+        fig.suptitle(title)
+    return fig
+
+
+def plot_estimate_map(positions, estimate, path, std=None, *, accessible=None, quantity: str = "",
+                      units: str = "", std_units: str | None = None, position_units: str | None = "m",
+                      title: str | None = None, cmap=None, levels=15) -> Path:
+    """A map of an estimate without ground truth, and its posterior standard deviation: filled
+    contours on the Delaunay triangulation of the robots (so nothing is drawn outside their
+    convex hull), every robot a dot, the read robots circled; written as a PNG.
+
+    Parameters
+    ----------
+    positions : (N, 2) robot positions in ``position_units`` (default metres, x east, y north;
+        e.g. :attr:`torchfield.SwarmLog.positions`).
+    estimate : (N,) estimated values (``units``); ``std`` : optional (N,) posterior standard
+        deviation (``std_units``, default ``units``): a second panel with its own scale.
+    path : where the PNG goes (written atomically).
+    accessible : the read robots (indices or a boolean mask), circled.
+    quantity, units : the colour bar's label, e.g. ``"water temperature"``, ``"degC"``.
+    Positions a triangulation cannot cover (collinear, fewer than 3 robots) give the line
+    layout of :func:`plot_field_comparison` instead.
+    """
+    return _save(estimate_map_figure(positions, estimate, std, accessible=accessible, quantity=quantity,
+                                     units=units, std_units=std_units, position_units=position_units,
+                                     title=title, cmap=cmap, levels=levels), path)
 
 
 # --------------------------------------------------------------------------- sensor sets
 def sensor_sets_figure(positions, sets: dict, *, edges=None, title: str | None = None, extent=None,
-                       ncols: int | None = None):
+                       ncols: int | None = None, position_units: str | None = None):
     """The figure of :func:`plot_sensor_sets`, not written anywhere (close it when done)."""
     pos = np.asarray(_np(positions), dtype=float)
     if pos.ndim != 2 or pos.shape[1] != 2 or pos.shape[0] == 0:
@@ -592,7 +719,7 @@ def sensor_sets_figure(positions, sets: dict, *, edges=None, title: str | None =
             for side in ("left", "right", "top"):
                 ax.spines[side].set_visible(False)
         else:
-            _map_axes(ax, extent)
+            _map_axes(ax, extent, _xy_units(pos, position_units))
             _apply_frame(ax, frame)
     for ax in axes.ravel()[len(chosen):]:
         ax.set_visible(False)
@@ -624,7 +751,7 @@ def _arc_edges(ax, ed, n):
 
 
 def plot_sensor_sets(positions, sets: dict, path, edges=None, title: str | None = None, *,
-                     extent=None, ncols: int | None = None) -> Path:
+                     extent=None, ncols: int | None = None, position_units: str | None = None) -> Path:
     """A network with its chosen sensor sets: one panel per named set; written as a PNG.
 
     Parameters
@@ -639,9 +766,11 @@ def plot_sensor_sets(positions, sets: dict, path, edges=None, title: str | None 
     title : figure title.
     extent : optional ``(lon_min, lon_max, lat_min, lat_max)`` as in :func:`plot_field_comparison`.
     ncols : panels per row (default up to 3; one for the row-of-robots layout).
+    position_units : the units of the x/y axes, e.g. ``"m"`` (default: ``"unit square"`` for
+        positions on it, else none).
     """
     return _save(sensor_sets_figure(positions, sets, edges=edges, title=title, extent=extent,
-                                    ncols=ncols), path)
+                                    ncols=ncols, position_units=position_units), path)
 
 
 # --------------------------------------------------------------------------- lambda curves

@@ -6,7 +6,10 @@ variances ``sigma^2 h / w_m`` and the prior ``x0 ~ N(prior, (sigma^2 h / lam) I)
     mean  = x* = prior + U diag(1 / (g + lam)) U^T (b0 - G prior)
     Sigma = sigma^2 h (G + lam I)^-1,       std_i = (sigma^2 h diag((G + lam I)^-1)_i)^(1/2)
 
-(``noise="weighted"``, the default). :func:`posterior` computes both exactly from the
+(``noise="weighted"``, the default; ``sigma`` given, or chosen by the evidence rule, which
+profiles ``s^2 = sigma^2 h = 2 J(x*) / n_d``, SPEC §7). With per-robot sample times (SPEC §13)
+``w_m`` is each sample's own weight ``w_(a,i)`` and ``h`` the mean interval between a robot's
+consecutive samples. :func:`posterior` computes both exactly from the
 eigendecomposition ``G = U diag(g) U^T`` of the sampled Gramian that
 :func:`torchfield.noise.choose_lam` uses (cached on the observer).
 
@@ -60,6 +63,8 @@ from .noise import (
 from .normal import normal_equations
 from .normal.lowrank import LowRankBasis, std_factor
 from .observer import Observer, check_choice, check_number
+from .solvers import _pcg_certified
+from .solvers import _prior_precision as solvers_prior_precision
 
 __all__ = ["COV_MAX_N", "NOISE", "Posterior", "posterior"]
 
@@ -89,7 +94,8 @@ class Posterior:
         ``diag(Sigma)^(1/2)`` for ``noise="weighted"``, ``diag(Cov)^(1/2)`` for ``"iid"``.
     lam : (*batch,) float64, the Tikhonov weight per field (given, or chosen by ``rule``; ``nan``
         with ``prior_cov``, whose weight is the matrix ``Lam = sigma^2 h C^-1``).
-    sigma : (*batch,) float64, the noise standard deviation per field.
+    sigma : (*batch,) float64, the noise standard deviation per field: given, or chosen by the
+        evidence rule (``sigma=None``; ``info["sigma_rule"]``).
     rule : the rule that chose lam, or None.
     cov : the covariance (N, N) (or (G, N, N), or (*batch, N, N) as for ``std``) when
         N <= :data:`COV_MAX_N`, else None (see :meth:`covariance`).
@@ -103,7 +109,8 @@ class Posterior:
         :mod:`torchfield.normal.lowrank`). The iid model's bound (weighted part and downdate) is
         looser than the weighted model's.
     info : ``route`` (``"exact"``/``"kernel-svd"``/``"lowrank"``), ``route_reason`` (why that
-        route), ``form``; on the kernel-SVD and low-rank routes also ``rank``, ``gap`` (G,),
+        route), ``form``, ``sigma_rule`` (``"given"``, or ``"evidence"`` where sigma was profiled
+        by the evidence rule); on the kernel-SVD and low-rank routes also ``rank``, ``gap`` (G,),
         ``mean_error_bound`` (*batch,) (the mean is CG-refined on G and certified like
         :func:`torchfield.reconstruct`) and ``mean_iterations``; kernel-SVD also
         ``time_terms``, ``time_terms_max`` and ``product_error``.
@@ -288,7 +295,11 @@ def _end_sample_rows(obs: Observer) -> torch.Tensor:
     ``exp(-L T) C^T`` is the state of ``C^T`` after M steps of the forward sweep (L symmetric),
     advanced a block at a time by the propagator: k states, no reads kept."""
     P = obs.propagator
-    if obs.mask is not None or not P.has_step:
+    if obs.sampling.irregular:
+        raise ValueError("the end-sample rows belong to the grid t_m = m / rate (its trapezoid "
+                         "weights h/2 at t_0 and t_M); per-robot sample times have weights of "
+                         "their own (SPEC §13)")
+    if not obs.plan.closed_form_time:
         # Lost samples, switching networks: the rows of the received end samples only, as
         # adjoint sums of unit series (Phi(T)^T C^T e_a is the reversed product for a schedule).
         k, M = obs.k, obs.M
@@ -342,7 +353,13 @@ def posterior(obs: Observer, y, lam=None, sigma=None, prior=None, lams=None, noi
         ``"evidence"``), or a :class:`~torchfield.noise.LamChoice` already made for ``y``.
         The prior standard deviation is ``(sigma^2 h / lam)^(1/2)``. Not with ``prior_cov``.
     sigma : the noise standard deviation per sample (> 0, field units): a number or one per field
-        (one number with ``prior_cov``).
+        (one number with ``prior_cov``); or None / ``"evidence"``: chosen per field by the
+        evidence rule (SPEC §7, type-II maximum likelihood), which profiles ``s^2 = sigma^2 h``
+        at the lam used: ``s^2 = (rho(lam) + lam eta(lam)^2) / n_d`` (= ``2 J(x*) / n_d``,
+        ``n_d`` the samples received), so ``sigma = (s^2 / h)^(1/2)``; with ``lam="evidence"``
+        this is :class:`~torchfield.noise.LamChoice`'s profiled sigma. ``info["sigma_rule"]``
+        says which (``"given"`` or ``"evidence"``). Not with ``prior_cov`` (whose weight
+        ``Lam = sigma^2 h C^-1`` needs sigma) or the discrepancy rule (which needs it too).
     prior : None/"zero", "consensus" or a field, as in :func:`torchfield.reconstruct` (the prior
         mean).
     lams : candidate grid passed to :func:`~torchfield.noise.choose_lam` when ``lam`` is a rule.
@@ -406,12 +423,28 @@ def posterior(obs: Observer, y, lam=None, sigma=None, prior=None, lams=None, noi
     """
     if not isinstance(obs, Observer):
         raise TypeError(f"obs must be a torchfield Observer, got {type(obs).__name__}")
-    if sigma is None:
-        raise ValueError("the posterior needs the noise level sigma (the noise standard deviation "
-                         "per sample, field units, > 0)")
+    by_evidence = sigma is None or (isinstance(sigma, str) and sigma == "evidence")
+    if isinstance(sigma, str) and not by_evidence:
+        raise ValueError(f"sigma={sigma!r}: give the noise standard deviation (a number > 0, or one "
+                         "per field), or None / 'evidence' to choose it by the evidence rule")
+    if by_evidence:
+        if prior_cov is not None:
+            raise ValueError("prior_cov needs the noise level sigma (its weight is Lam = sigma^2 h "
+                             "C^-1): give sigma, or lam instead of prior_cov to choose sigma by the "
+                             "evidence rule")
+        if isinstance(lam, str) and lam == "discrepancy" or isinstance(lam, LamChoice) and \
+                lam.rule == "discrepancy" and lam.sigma is None:
+            raise ValueError("the discrepancy rule needs the noise level sigma: give sigma, or "
+                             "choose lam by 'gcv', 'lcurve' or 'evidence' to have sigma from the "
+                             "evidence rule")
+        sigma = None
     noise = _check_noise(noise)
     _check_unmet(unmet)
     obs, y = received(obs, y)  # NaN samples: lost (SPEC §9)
+    if noise == "iid" and obs.sampling.irregular:
+        raise ValueError("noise='iid' is the exact covariance for the same noise on every sample of "
+                         "a grid t_m = m / rate (its end-sample downdate); with per-robot sample "
+                         "times use noise='weighted' (variances sigma^2 h / w_(a,i), SPEC §7, §13)")
     if obs.sampling.per_field:
         raise ValueError("the posterior needs one mask shared by the fields (each per-field mask "
                          "has its own Gramian): call it per field, with obs.masked(mask[b])")
@@ -435,15 +468,15 @@ def posterior(obs: Observer, y, lam=None, sigma=None, prior=None, lams=None, noi
         g, beta = _project(ne, b)
         b = None
     elif route == "exact":
-        ne, g, beta, _, p3, lead = spectral_data(obs, y, prior, "exact")
+        ne, g, beta, r0sq, p3, lead = spectral_data(obs, y, prior, "exact")
         b = None
     else:  # lam first (it sets the rank the variances need), then the spectral data
         lr = _gram(obs, route, factor=False, tol=tol)
         ne = LowRankBasis(lr)
-        b, _, p3, lead = _data(obs, y, prior, ne)
+        b, r0sq, p3, lead = _data(obs, y, prior, ne)
     G, B = p3.shape[:2]
     N = obs.n
-    sig = _check_sigma(sigma, lead.shape, G, B)
+    sig = None if sigma is None else _check_sigma(sigma, lead.shape, G, B)
     choice, rule = None, None
     if isinstance(lam, str):
         if lam not in RULES:
@@ -464,8 +497,9 @@ def posterior(obs: Observer, y, lam=None, sigma=None, prior=None, lams=None, noi
         lam_f = _check_lam_arg(lam, lead.shape, G, B)
     h = 1.0 / obs.rate
     dev = p3.device
-    lam_f, sig = lam_f.to(dev), sig.to(dev)
-    info = {"route": route, "route_reason": why, "form": ne.form, "prior_cov": reg is not None}
+    lam_f = lam_f.to(dev)
+    info = {"route": route, "route_reason": why, "form": ne.form, "prior_cov": reg is not None,
+            "sigma_rule": "evidence" if sigma is None else "given"}
     if route != "exact":
         lr.grow(target_gap=tol * lam_f.amin(-1))
         g, beta = _project(ne, b)
@@ -477,6 +511,12 @@ def posterior(obs: Observer, y, lam=None, sigma=None, prior=None, lams=None, noi
                           f"{float(lr.gap.max()):.3g} of G, more than lowrank_tol = {tol:g} times "
                           f"the smallest lam ({float(lam_f.min()):.3g}): std_error says how far "
                           "the std can be trusted", AccuracyWarning, stacklevel=2)
+    if sigma is None and choice is not None and choice.sigma is not None and choice.rule != "evidence":
+        sig = choice.sigma.to(_F64).reshape(G, B).cpu()  # the sigma that choice was made with
+        info["sigma_rule"] = "given"
+    elif sigma is None:
+        sig = _evidence_sigma(g, beta, r0sq, lam_f, obs.sampling.received(), h)
+    sig = sig.to(dev)
     with torch.no_grad():
         mean3 = p3.to(_F64) + ne.unproject((beta / (g[:, None, :] + lam_f[..., None])).to(ne.dtype)).to(_F64)
         if route != "exact":
@@ -507,8 +547,10 @@ def posterior(obs: Observer, y, lam=None, sigma=None, prior=None, lams=None, noi
             P = obs.propagator
             eps_P = P.product_error(obs.T)
             lam_lo = lam_s if reg is None else torch.full_like(lam_s, reg.min)  # <= lambda_min(Lam)
+            # ||G_P - G|| <= 2 eps_P sum_m max_a W_ma: T on a grid (SPEC §3, §13)
+            Tw = float(obs.weights.double().sum()) if obs.sampling.irregular else obs.T
             err = torch.zeros_like(lam_s) if not eps_P else std_factor(
-                torch.full_like(lam_s, 2 * eps_P * obs.T), lam_lo) - 1.0
+                torch.full_like(lam_s, 2 * eps_P * Tw), lam_lo) - 1.0
     ctx = {"ne": ne, "g": g, "lead": lead, "G": G, "B": B, "n": N, "shared": shared,
            "batched": obs.batched, "s2": s2[..., None], "lam": lam_s[..., None],
            "mean3": mean3, "std3": std3, "noise": noise, "Ec": Ec, "h": h}
@@ -523,25 +565,36 @@ def posterior(obs: Observer, y, lam=None, sigma=None, prior=None, lams=None, noi
                      choice=choice, noise=noise, std_error=std_error, info=info, _ctx=ctx)
 
 
+def _evidence_sigma(g, beta, r0sq, lam_f, n_d: int, h: float) -> torch.Tensor:
+    """sigma (G, B) by the evidence rule at lam (SPEC §7): the profiled ``s^2 = (rho + lam eta^2) /
+    n_d`` with ``rho + lam eta^2 = ||r0||_w^2 - S_1``, ``S_1 = sum_i beta_i^2 / (g_i + lam)``, and
+    ``sigma = (s^2 / h)^(1/2)``."""
+    lam = lam_f.to(beta.device, _F64)[..., None]
+    S1 = (beta * beta / (g[:, None, :] + lam)).sum(-1)
+    q = (r0sq.to(_F64) - S1).clamp_min(0.0)
+    if bool((q <= 0).any()):
+        raise ValueError("sigma by the evidence rule needs data that the estimate does not fit "
+                         f"exactly: {int((q <= 0).sum())} field(s) have no residual at this lam; "
+                         "give sigma")
+    return (q / (n_d * h)).sqrt()
+
+
 def _prior_precision(obs, lam, sigma, prior_cov, lams, route):
     """``Lam = sigma^2 h C^-1`` for ``prior_cov=C`` (as :func:`torchfield.reconstruct`), refusing
     what the posterior cannot serve with it."""
-    from .solvers import _prior_precision as precision
-
     if lams is not None:
         raise ValueError("lams (a lam grid for a rule) does not apply with prior_cov, whose weight "
                          "is Lam = sigma^2 h C^-1")
     if route not in ("auto", "exact"):
         raise ValueError(f"route={route!r} does not support prior_cov: the posterior with a prior "
                          "covariance holds G + Lam as a matrix (route 'auto' or 'exact')")
-    return precision(obs, lam, sigma, prior_cov)
+    return solvers_prior_precision(obs, lam, sigma, prior_cov)
 
 
 def _refine_mean(obs, lr, y, prior, lam_f, p3, x3, info, lead):
     """The low-rank route's mean: CG on ``(G + lam I) x = b`` itself (per-field lam), started at
     the rank-r solution and preconditioned by ``(G_r + lam I)^-1`` (eigenvalues of the
     preconditioned matrix within ``1 -+ gap / lam``: a few iterations), then certified."""
-    from .solvers import _pcg_certified
 
     _, y3, _, _, _ = obs._pair(torch.zeros(obs.n, dtype=obs.dtype), y, 0.0, prior)
     x, iters, _, bound = _pcg_certified(obs, lr.ne, y3, lam_f, p3, x3,

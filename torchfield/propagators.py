@@ -25,16 +25,20 @@ The registry (:data:`PROPAGATORS`, :func:`make_propagator`):
               the 4th-order Taylor polynomial, evaluated by Horner in 4 sparse products),
               with sub-steps chosen from the spectrum bound so that the propagated state's
               error is at most ``tol`` (default 1e-11) relative to ``||x0||`` at every sample
-              over [0, T]; O(E) per sub-step; any N.
+              over [0, T]; O(E) per sub-step; any N. Stiff links (large ``h ||L||``) need many
+              sub-steps: work estimated above :data:`SLOW_SECONDS` is refused where an exact
+              propagator fits (:func:`check_work`; ``allow_slow=True`` runs it).
 ``chebyshev`` the truncated Chebyshev expansion of ``exp(-L h)`` on the sparse Laplacian
               (Bessel coefficients, degree chosen so that the error is at most ``tol``,
               default 1e-13, relative to ``||x0||`` at every sample over [0, T]); O(E) per
-              degree, ~10-30 degrees per sample; any N, any graph.
+              degree, ~10-30 degrees per sample (more as ``||L|| h`` grows: about
+              ``sqrt(||L|| h)`` times a few); any N, any graph; refused as rk4 is.
 ``eigh``      exact through the eigendecomposition ``L = V diag(lambda) V^T``; the state is
               modal, a step is elementwise; O(N k) per step; moderate N.
 ``spectral``  exact: for chains and grids the orthonormal DCT-II (SPEC §4), for rings and
               tori the discrete Hartley transform (a real orthonormal Fourier basis), both on
-              ``torch.fft`` at O(N log N) per step for any N; ``eigh`` for other graphs.
+              ``torch.fft`` at O(N log N) per step for any N; ``eigh`` for other graphs, with a
+              warning (ask for ``eigh`` or ``auto`` there).
 ``auto``      the fastest choice accurate to rounding: ``eigh`` up to :data:`EIGH_MAX_N` robots, then
               ``spectral`` for lattices; for other graphs ``eigh`` up to
               :data:`EIGH_GENERAL_MAX_N`, then ``chebyshev``.
@@ -52,9 +56,10 @@ import torch
 
 from .dct import dct, idct
 from .networks import Network, cycle_eigenvalues, path_eigenvalues, to_csr
-from .normal.kernel import sampled_kernel
+from .timekernel import sampled_kernel
 from .progress import progress_bar
 from .sampling import trapezoid_weights
+from .threads import is_small, single_threaded
 
 __all__ = [
     "EIGH_MAX_N",
@@ -66,9 +71,12 @@ __all__ = [
     "Propagator",
     "RK4Propagator",
     "chebyshev_coefficients",
+    "check_solve_work",
+    "check_work",
     "make_propagator",
     "resolve_propagator",
     "rk4_substeps",
+    "solve_sweeps",
     "sweep_reads",
     "sweep_sums",
     "trapezoid_weights",
@@ -117,6 +125,20 @@ RHS_ELEMENTS = 1 << 22
 #: which stay in cache (their passes are memory-bound).
 RHS_CACHE_ELEMENTS = 1 << 18
 
+#: Elementwise passes of the modal time products and of a gradient (the sensor rows ``C V``
+#: on the states and on the time sums, the residuals and their weights) over at most this many
+#: elements run on one thread on the CPU (:func:`serial`): they are memory-bound, so a second
+#: thread saves microseconds at best, and where the cores are busy each such pass waits for
+#: both threads to be scheduled; the products themselves keep every thread
+#: (docs/benchmarks.md, "One gradient against its GEMM floor").
+SERIAL_ELEMENTS = 1 << 20
+
+
+def serial(like: torch.Tensor, elements: int) -> bool:
+    """True where an elementwise pass over ``elements`` values of ``like``'s device should run
+    on one thread (:data:`SERIAL_ELEMENTS`; for :func:`~torchfield.threads.single_threaded`)."""
+    return like.device.type == "cpu" and elements <= SERIAL_ELEMENTS
+
 
 # Shared by the two directions of the time products (weighted_time_sum and its transpose
 # time_reads): the chunks, the decay factors and the assembly of the (G, B, M+1, k) reads.
@@ -129,9 +151,11 @@ def _spans(n: int, c: int) -> list[tuple[int, int]]:
 DECAY_CACHE_ELEMENTS = 1 << 23
 
 
-def _decay(lam: torch.Tensor, m0: int, m1: int, h: float, weights=None) -> torch.Tensor:
-    """``[w_m] exp(-lam_n t_m)`` for ``t_m = m h``, ``m0 <= m < m1``: (..., c, N) for lam (..., N)."""
-    t = torch.arange(m0, m1, dtype=lam.dtype, device=lam.device) * h
+def _decay(lam: torch.Tensor, m0: int, m1: int, h: float, weights=None, times=None) -> torch.Tensor:
+    """``[w_m] exp(-lam_n t_m)`` for ``t_m = m h`` (or ``times[m]``, sample times of any
+    spacing, SPEC §13), ``m0 <= m < m1``: (..., c, N) for lam (..., N)."""
+    t = (torch.arange(m0, m1, dtype=lam.dtype, device=lam.device) * h if times is None
+         else times[m0:m1].to(lam.dtype))
     E = torch.exp(-t[:, None] * lam[..., None, :])
     return E if weights is None else E * weights[m0:m1, None]
 
@@ -169,7 +193,12 @@ class Propagator:
     """Base class: ``exp(-L h)`` for ``G`` topologies on ``N`` robots with accessible sets ``acc``."""
 
     name = "base"
+    #: the name it was asked for (``"auto"``, ``"spectral"``, ...), set by make_propagator
+    requested: str | None = None
     exact = True
+    #: True where the state lives in a modal basis L = V diag(mu) V^T (eigh, spectral): the modal
+    #: and kernel forms of G and the kernel-SVD route of the lam rules apply
+    modal = False
     #: False where no single step exp(-L h) exists (a switching schedule): whole-series routes only
     has_step = True
     #: multiply-adds of one sweep per field, where a sweep is long enough to show its progress
@@ -208,11 +237,29 @@ class Propagator:
 
     def sweep_bar(self, samples: int, what: str):
         """A progress bar over the samples of a sweep long enough to watch (``sweep_work``
-        above ``RK4_WARN_WORK``: rk4 with many sub-steps); shown as torchfield's other bars
-        are (on a terminal, or with ``$TORCHFIELD_PROGRESS=1``), else a no-op."""
-        if self.sweep_work <= RK4_WARN_WORK:
+        above ``RK4_WARN_WORK``: rk4 with many sub-steps; or work above :data:`SLOW_SECONDS`
+        run anyway, :func:`check_work`); shown as torchfield's other bars are (on a terminal,
+        or with ``$TORCHFIELD_PROGRESS=1``), else a no-op."""
+        if self.sweep_work <= RK4_WARN_WORK and not getattr(self, "_watched", False):
             return progress_bar(0, what, False)
         return progress_bar(samples, f"{self.name} {what} sweep")
+
+    def sample_seconds(self, B: int = 1) -> float:
+        """A lower estimate of the seconds that one sample of a sweep of ``B`` fields takes
+        where that can be long (the polynomial propagators, :func:`check_work`); 0 for the
+        exact propagators, whose steps are a few large tensor operations."""
+        return 0.0
+
+    def sweep_seconds(self, B: int = 1) -> float:
+        """A lower estimate of the seconds of one sweep (M + 1 samples) of ``B`` fields."""
+        return 0.0
+
+    def work_description(self) -> str:
+        """The work of a sweep in counts, for the messages of :func:`check_work`."""
+        return f"{self.name}: a few tensor operations per sample"
+
+    #: True where the user asked for work estimated above SLOW_SECONDS (``allow_slow=True``)
+    allow_slow = False
 
     def _norm_L(self) -> float:
         """An upper bound on ``||L||_2`` over the batch (Gershgorin: twice the largest
@@ -258,22 +305,35 @@ class Propagator:
             p = self.step(p) + self.scatter(q[:, :, j]) if p is not None else self.scatter(q[:, :, j])
         return p
 
-    def weighted_time_sum(self, y3: torch.Tensor, weights: torch.Tensor) -> torch.Tensor | None:
+    def weighted_time_sum(self, y3: torch.Tensor, weights: torch.Tensor,
+                          times: torch.Tensor | None = None) -> torch.Tensor | None:
         """``sum_m w_m exp(-L t_m) C^T y_m`` in state coordinates (G, B, N), or None.
 
-        ``y3`` (G, B, M+1, k) are series on ``t_m = m h`` and ``weights`` (M+1,) the quadrature
-        weights (SPEC §3). Propagators that know their spectrum contract time and sensors with
-        matrix products instead of stepping one sample at a time; None means "no such route":
-        the caller runs the adjoint sweep, which gives the same sum."""
+        ``y3`` (G, B, M+1, k) are series on ``t_m = m h`` (or on ``times`` (M+1,), sorted sample
+        times of any spacing, SPEC §13) and ``weights`` (M+1,) the quadrature weights (SPEC §3).
+        Propagators that know their spectrum contract time and sensors with matrix products
+        instead of stepping one sample at a time; None means "no such route": the caller runs
+        the adjoint sweep, which gives the same sum."""
         return None
 
-    def time_reads(self, s: torch.Tensor, M: int) -> torch.Tensor | None:
+    def time_reads(self, s: torch.Tensor, M: int, times: torch.Tensor | None = None
+                   ) -> torch.Tensor | None:
         """The reads ``y_m = C exp(-L t_m) x`` (G, B, M+1, k) of the state ``s = encode(x)``, or None.
 
         The transpose of :meth:`weighted_time_sum` (with unit weights): the same routes and
         chunks, run the other way. None means "no such route": the caller runs the forward
         sweep (:meth:`forward_block`), which gives the same reads."""
         return None
+
+    #: Propagators that step sample times of any spacing (:meth:`step_by`, SPEC §13).
+    irregular_times = False
+
+    def step_by(self, s: torch.Tensor, dt: float) -> torch.Tensor:
+        """``exp(-L dt)`` applied once for a step ``dt`` (s) of its own: the sweeps over sample
+        times of any spacing (SPEC §13). Refused by the propagators whose step is tied to
+        ``h = 1/rate`` (rk4, chebyshev: their sub-steps and degree are chosen for it)."""
+        raise ValueError(f"the {self.name!r} propagator steps a fixed interval h = 1/rate; per-robot "
+                         "or irregular sample times need 'eigh', 'spectral' or 'expm'")
 
     def _cached(self, key, build):
         """``build()`` once per key: operators that depend only on the propagator, not on data.
@@ -308,12 +368,23 @@ class Propagator:
         return f"{type(self).__name__}(G={self.G}, N={self.n}, k={self.k}, h={self.h:g})"
 
 
-def sweep_reads(P: Propagator, s: torch.Tensor, M: int) -> torch.Tensor:
+def sweep_reads(P: Propagator, s: torch.Tensor, M: int, times: torch.Tensor | None = None
+                ) -> torch.Tensor:
     """The reads (G, B, M+1, k) of samples 0..M from the state ``s``: the propagator's
-    :meth:`~Propagator.time_reads` where it has one, else the forward sweep a block at a time."""
-    y = P.time_reads(s, M)
+    :meth:`~Propagator.time_reads` where it has one, else the forward sweep a block at a time
+    (with ``times``, sample times of any spacing: one :meth:`~Propagator.step_by` per interval)."""
+    y = P.time_reads(s, M) if times is None else P.time_reads(s, M, times=times)
     if y is not None:
         return y
+    if times is not None:
+        t = times.double().cpu().tolist()
+        reads = []
+        for m in range(M + 1):
+            step = t[m] - (t[m - 1] if m else 0.0)
+            if step > 0:
+                s = P.step_by(s, step)
+            reads.append(P.read(s))
+        return torch.stack(reads, dim=2)
     c = P.block_size(s.shape[1])
     out, m = [], 0
     bar = P.sweep_bar(M + 1, "forward")
@@ -326,15 +397,27 @@ def sweep_reads(P: Propagator, s: torch.Tensor, M: int) -> torch.Tensor:
     return torch.cat(out, dim=2)
 
 
-def sweep_sums(P: Propagator, r3: torch.Tensor, weights: torch.Tensor) -> torch.Tensor:
+def sweep_sums(P: Propagator, r3: torch.Tensor, weights: torch.Tensor,
+               times: torch.Tensor | None = None) -> torch.Tensor:
     """``sum_m w_m exp(-L t_m) C^T r_m`` in state coordinates for series r3 (G, B, M+1, k): the
     propagator's :meth:`~Propagator.weighted_time_sum` where it has one, else the backward
     recursion ``p_m = exp(-L h) p_{m+1} + w_m C^T r_m`` a block of samples at a time, holding
-    one state per field plus at most one block."""
-    s = P.weighted_time_sum(r3, weights)
+    one state per field plus at most one block (with ``times``, sample times of any spacing:
+    one :meth:`~Propagator.step_by` per interval)."""
+    s = P.weighted_time_sum(r3, weights) if times is None else P.weighted_time_sum(r3, weights,
+                                                                                  times=times)
     if s is not None:
         return s
     r3 = r3 * weights[:, None]
+    if times is not None:  # the recursion p_m = exp(-L (t_{m+1} - t_m)) p_{m+1} + C^T r_m
+        t = times.double().cpu().tolist()
+        p = None
+        for m in range(len(t) - 1, -1, -1):
+            q = P.scatter(r3[:, :, m])
+            p = q if p is None else P.step_by(p, t[m + 1] - t[m]) + q
+        if t[0] > 0:
+            p = P.step_by(p, t[0])
+        return p
     c = P.block_size(r3.shape[1])
     p, end = None, r3.shape[2]
     bar = P.sweep_bar(end, "adjoint")
@@ -376,6 +459,23 @@ class ExpmPropagator(Propagator):
     def step(self, s):
         return torch.matmul(s, self.phi)  # Phi symmetric: (Phi x^T)^T = x Phi
 
+    irregular_times = True
+
+    def step_by(self, s, dt):
+        """``exp(-L dt)`` by ``torch.matrix_exp`` of its own, kept for the last
+        :data:`_CACHE_ENTRIES` x 64 distinct steps (a jittered log repeats few of them)."""
+        ops = self.__dict__.setdefault("_ops", {})  # dropped by select(), as the batch's are
+        cache = ops.setdefault("steps", {})
+        phi = cache.get(dt)
+        if phi is None:
+            if len(cache) >= 64 * _CACHE_ENTRIES:
+                cache.pop(next(iter(cache)))
+            with torch.inference_mode(False), torch.no_grad():
+                if "laplacians" not in ops:
+                    ops["laplacians"] = _dense_laplacians(self.networks, self.dtype, self.device)
+                phi = cache[dt] = matrix_exp(-float(dt) * ops["laplacians"])
+        return torch.matmul(s, phi)
+
     def block_size(self, B):
         # The block holds C Phi^j for j < c: (G, N, c * k).
         return int(max(1, min(32, BLOCK_ELEMENTS // max(1, self.G * self.k * self.n))))
@@ -412,6 +512,83 @@ class ExpmPropagator(Propagator):
 
 #: rk4 warns when one sweep of one field costs more multiply-adds than this.
 RK4_WARN_WORK = 1e9
+
+#: Work of a polynomial propagator estimated above this many seconds is refused where an exact
+#: propagator fits (N <= EIGH_GENERAL_MAX_N), unless asked for with ``allow_slow=True``.
+SLOW_SECONDS = 10.0
+
+#: The least one small torch operation costs on a CPU (dispatch and a pass over a short
+#: vector), seconds: a floor, so that the estimates of :func:`check_work` err on the fast side.
+#: Measured per operation of an rk4 stage (a sparse product, a scaling, a subtraction) on 25
+#: robots: about 15 us on one thread of a 2-core machine busy with other processes.
+OP_SECONDS = 3e-6
+
+#: The least one multiply-add of a sparse product costs (seconds), also a floor.
+MULADD_SECONDS = 1e-9
+
+
+def solve_sweeps(n: int, max_iter: int | None = None) -> int:
+    """Sweeps a matrix-free solve of ``(G + lam I) x = b`` on ``n`` robots is estimated to take:
+    two (a forward and an adjoint sweep) per conjugate-gradient iteration, one iteration per
+    unknown (CG's bound in exact arithmetic; at least 10, at most 200 or ``max_iter``), and 5
+    for the right-hand side, the certificate and the objective. Ill-conditioned problems take
+    more (measured: 1.7 to 3.7 sweeps per robot on 25 and 30 robots); large ones often fewer."""
+    iters = min(max(int(n), 10), 200)
+    if max_iter is not None:
+        iters = min(iters, int(max_iter))
+    return 2 * iters + 5
+
+
+def check_solve_work(P: Propagator, what: str, max_iter: int | None = None) -> None:
+    """:func:`check_work` for a matrix-free solve (:func:`solve_sweeps` sweeps of one field);
+    where forming G instead (the dense form probes it with two sweeps of N fields, in
+    chunks of 256) is estimated under :data:`SLOW_SECONDS`, the refusal names that way too."""
+    n = P.n
+    probe = 2 * math.ceil(n / 256) * P.sweep_seconds(min(n, 256))
+    hint = "; or method='direct', which forms G from two sweeps of N fields" if probe <= SLOW_SECONDS else ""
+    check_work(P, solve_sweeps(n, max_iter), what, hint=hint)
+
+
+def check_work(P: Propagator, sweeps: int, what: str, B: int = 1, hint: str = "") -> None:
+    """Refuse ``sweeps`` sweeps of ``B`` fields through ``P`` when they are estimated at more than
+    :data:`SLOW_SECONDS` and an exact propagator would do the same in milliseconds.
+
+    The estimate (:meth:`Propagator.sweep_seconds`) is a floor: operations at
+    :data:`OP_SECONDS`, multiply-adds at :data:`MULADD_SECONDS`. Where the propagator was built
+    with ``allow_slow=True``, or N is beyond the exact propagators' reach
+    (:data:`EIGH_GENERAL_MAX_N`), the work runs: its estimate is logged once and the sweeps
+    show a progress bar (on a terminal or with ``$TORCHFIELD_PROGRESS=1``).
+
+    Raises
+    ------
+    ValueError
+        Naming the estimate (sub-steps or degree per sample, sparse products per sweep, sweeps)
+        and the exact propagators that fit (and ``hint``, another way out, where given).
+    """
+    per_sweep = P.sweep_seconds(B)
+    seconds = sweeps * per_sweep
+    name = getattr(P, "requested", None) or P.name
+    if not seconds > SLOW_SECONDS:
+        return
+    work = P.work_description()
+    cost = (f"{what} with propagator={name!r} is estimated at {seconds:.3g} s or more on a CPU "
+            f"({work}; {sweeps} sweep{'s' if sweeps != 1 else ''} of {per_sweep:.2g} s or more)")
+    if P.allow_slow or P.n > EIGH_GENERAL_MAX_N:
+        import logging
+
+        logged = P.__dict__.setdefault("_logged", set())
+        if what not in logged:
+            logged.add(what)
+            logging.getLogger("torchfield").warning("%s: running it%s", cost,
+                                                    " (allow_slow=True)" if P.allow_slow else "")
+        P._watched = True
+        return
+    lattice = all(net.is_lattice and not net.is_weighted for net in P.networks)
+    exact = ["'eigh' (or 'auto')", *(["'spectral'"] if lattice else []), "'expm'"]
+    raise ValueError(
+        f"{cost}. The exact propagators do this in milliseconds on N = {P.n} robots: "
+        f"propagator={', '.join(exact[:-1])} or {exact[-1]}{hint}. To run {name!r} anyway, with a "
+        f"progress bar, pass allow_slow=True (Observer(..., propagator={name!r}, allow_slow=True))")
 
 
 def rk4_substeps(lam_max: float, h: float, M: int, tol: float, max_substeps: int = 100_000) -> int:
@@ -455,12 +632,17 @@ class _SparsePropagator(Propagator):
     topology and field. Subclasses choose their polynomial from ``lam_max`` (Gershgorin)."""
 
     _batched = ()
+    #: torch operations per sparse product of a step (the product and its vector updates)
+    _ops_per_product = 1
 
     def __init__(self, networks, acc, h, dtype, device, T: float = 50.0, tol: float = 1e-11,
-                 lam_max: float | None = None):
+                 lam_max: float | None = None, allow_slow: bool = False):
         super().__init__(networks, acc, h, dtype, device)
         if isinstance(tol, bool) or not isinstance(tol, (int, float)) or not (0 < tol < math.inf):
             raise ValueError(f"{self.name} tol must be a finite number > 0, got {tol!r}")
+        if not isinstance(allow_slow, bool):
+            raise TypeError(f"{self.name} allow_slow must be True or False, got {allow_slow!r}")
+        self.allow_slow = allow_slow
         n = self.n
         blocks = [net.laplacian(dtype) for net in networks]
         idx = torch.cat([b.indices() + g * n for g, b in enumerate(blocks)], dim=1)
@@ -490,12 +672,38 @@ class _SparsePropagator(Propagator):
         """The stated ``tol`` of the polynomial, plus the rounding of its steps."""
         return self.tol + super().product_error(T)
 
+    @property
+    def products_per_sample(self) -> int:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def sample_seconds(self, B: int = 1) -> float:
+        """A floor on one step's seconds for ``B`` fields: its sparse products, each with its
+        vector updates at :data:`OP_SECONDS` an operation, and their multiply-adds."""
+        p = self.products_per_sample
+        return p * (self._ops_per_product * OP_SECONDS + self.L._nnz() * B * MULADD_SECONDS)
+
+    def sweep_seconds(self, B: int = 1) -> float:
+        return (self.M + 1) * self.sample_seconds(B)
+
+    def work_description(self) -> str:
+        """The work of a sweep in counts: the polynomial per sample, products per sweep."""
+        return (f"{self._polynomial()} per sample, {self.products_per_sample * (self.M + 1):.3g} "
+                f"sparse products per sweep of {self.M + 1} samples")
+
+    def _small(self, s) -> bool:
+        """Steps on tensors this small run on one thread (torchfield.threads): a sub-step is
+        a few microseconds of work, less than the hand-off to other threads."""
+        return is_small(self.L, s)
+
     def select(self, g):
         # Rebuild: the block-diagonal matrix cannot be sliced cheaply. The same polynomial
         # (spectrum bound) as the batch, so that the result is the batch's topology g exactly.
         g = range(self.G)[g]
-        return type(self)([self.networks[g]], self.acc[g : g + 1], self.h, self.dtype,
-                          self.device, T=self.T, tol=self.tol, lam_max=self.lam_max)
+        new = type(self)([self.networks[g]], self.acc[g : g + 1], self.h, self.dtype,
+                         self.device, T=self.T, tol=self.tol, lam_max=self.lam_max,
+                         allow_slow=self.allow_slow)
+        new.requested = self.requested
+        return new
 
 
 class RK4Propagator(_SparsePropagator):
@@ -503,10 +711,12 @@ class RK4Propagator(_SparsePropagator):
 
     name = "rk4"
     exact = False
+    _ops_per_product = 3  # a stage: the sparse product, its scaling, the subtraction
 
     def __init__(self, networks, acc, h, dtype, device, T: float = 50.0, tol: float = 1e-11,
-                 lam_max: float | None = None):
-        super().__init__(networks, acc, h, dtype, device, T=T, tol=tol, lam_max=lam_max)
+                 lam_max: float | None = None, allow_slow: bool = False):
+        super().__init__(networks, acc, h, dtype, device, T=T, tol=tol, lam_max=lam_max,
+                         allow_slow=allow_slow)
         self.substeps = rk4_substeps(self.lam_max, h, self.M, tol)
         self.dt = h / self.substeps
         work = 4 * self.substeps * self.M * max(1, self.L._nnz())  # one sweep, multiply-adds
@@ -520,13 +730,21 @@ class RK4Propagator(_SparsePropagator):
                 "tol with a few sparse products per sample; 'spectral' is exact for chains, "
                 "grids, rings and tori", self.substeps, tol, work)
 
+    @property
+    def products_per_sample(self) -> int:
+        return 4 * self.substeps
+
+    def _polynomial(self) -> str:
+        return f"{self.substeps} sub-steps of 4 sparse products (h ||L|| <= {self.h * self.lam_max:.3g})"
+
     def step(self, s):
         dt = self.dt
-        for _ in range(self.substeps):
-            y = s
-            for j in (4, 3, 2, 1):  # Horner: (I - dt L (I - dt L/2 (I - dt L/3 (I - dt L/4))))
-                y = s - (dt / j) * torch.sparse.mm(self.L, y)
-            s = y
+        with single_threaded(self._small(s)):
+            for _ in range(self.substeps):
+                y = s
+                for j in (4, 3, 2, 1):  # Horner: (I - dt L (I - dt L/2 (I - dt L/3 (I - dt L/4))))
+                    y = s - (dt / j) * torch.sparse.mm(self.L, y)
+                s = y
         return s
 
     def __repr__(self):
@@ -568,23 +786,33 @@ class ChebyshevPropagator(_SparsePropagator):
 
     name = "chebyshev"
     exact = False
+    _ops_per_product = 7  # a degree: the product, the recurrence's 4 vector ops, the sum's 2
 
     def __init__(self, networks, acc, h, dtype, device, T: float = 50.0, tol: float = 1e-13,
-                 lam_max: float | None = None):
-        super().__init__(networks, acc, h, dtype, device, T=T, tol=tol, lam_max=lam_max)
+                 lam_max: float | None = None, allow_slow: bool = False):
+        super().__init__(networks, acc, h, dtype, device, T=T, tol=tol, lam_max=lam_max,
+                         allow_slow=allow_slow)
         self.coef = chebyshev_coefficients(0.5 * self.lam_max * h, self.M, tol).tolist()
         self.degree = len(self.coef) - 1
         self._scale = 2.0 / self.lam_max  # L~ = scale * L - I
+
+    @property
+    def products_per_sample(self) -> int:
+        return max(1, self.degree)
+
+    def _polynomial(self) -> str:
+        return f"degree {self.degree} (one sparse product a degree; ||L|| h / 2 <= {0.5 * self.lam_max * self.h:.3g})"
 
     def step(self, s):
         c, scale = self.coef, self._scale
         if len(c) == 1:
             return c[0] * s
-        t_prev, t = s, scale * torch.sparse.mm(self.L, s) - s
-        out = c[0] * t_prev + c[1] * t
-        for cj in c[2:]:
-            t_prev, t = t, 2.0 * (scale * torch.sparse.mm(self.L, t) - t) - t_prev
-            out = out + cj * t
+        with single_threaded(self._small(s)):
+            t_prev, t = s, scale * torch.sparse.mm(self.L, s) - s
+            out = c[0] * t_prev + c[1] * t
+            for cj in c[2:]:
+                t_prev, t = t, 2.0 * (scale * torch.sparse.mm(self.L, t) - t) - t_prev
+                out = out + cj * t
         return out
 
     def __repr__(self):
@@ -594,6 +822,8 @@ class ChebyshevPropagator(_SparsePropagator):
 class _ModalPropagator(Propagator):
     """Shared by the exact spectral propagators: modal state, elementwise step, closed-form Gramian."""
 
+    modal = True
+
     _batched = ("acc", "lam", "decay")
 
     def _set_spectrum(self, lam: torch.Tensor):
@@ -602,6 +832,12 @@ class _ModalPropagator(Propagator):
 
     def step(self, s):
         return s * self.decay
+
+    irregular_times = True
+
+    def step_by(self, s, dt):
+        """``exp(-L dt)`` on modal states: elementwise, exact for any step (SPEC §13)."""
+        return s * torch.exp(-float(dt) * self.lam)[:, None, :]
 
     def block_size(self, B):
         return int(max(1, min(64, BLOCK_ELEMENTS // max(1, self.G * B * self.n))))
@@ -624,7 +860,20 @@ class _ModalPropagator(Propagator):
         acc = (self.scatter(q) * P[:, :, :c]).sum(2)
         return acc if p is None else acc + p * P[:, :, c]
 
-    def _modal_plan(self, B: int, T1: int):
+    def _times_decay(self, lam, times):
+        """The decay table ``exp(-lambda_n t_m)`` of sample times ``times`` (any spacing), or None
+        where it would not fit in :data:`DECAY_CACHE_ELEMENTS`; the last one is kept (with the
+        times it belongs to: an observer passes the same tensor every call)."""
+        if lam.shape[0] * self.n * times.shape[0] > DECAY_CACHE_ELEMENTS:
+            return None
+        ops = self.__dict__.setdefault("_ops", {})
+        kept = ops.get("decay_at")
+        if kept is None or kept[0] is not times:
+            with torch.inference_mode(False), torch.no_grad():
+                kept = ops["decay_at"] = (times, _decay(lam, 0, times.shape[0], self.h, times=times))
+        return kept[1]
+
+    def _modal_plan(self, B: int, T1: int, times=None):
         """The chunks of the general modal route, shared by both directions: yields
         ``(b0, b1, m0, m1, E)`` over chunks of fields and samples (samples outer), with
         ``E = exp(-lambda_n t_m)`` of shape (G|1, c, N) (one spectrum for a lattice batch).
@@ -637,15 +886,19 @@ class _ModalPropagator(Propagator):
         cb = max(1, min(B, RHS_ELEMENTS // (G * k * n)))
         ct = max(1, min(T1, RHS_ELEMENTS // max(lam.shape[0] * n, G * cb * k)))
         # one table per series length (the chunks, which vary with B, are slices of it)
-        full = (self._cached(("decay", T1), lambda: _decay(lam, 0, T1, self.h))
-                if lam.shape[0] * n * T1 <= DECAY_CACHE_ELEMENTS else None)
+        if times is not None:
+            full = self._times_decay(lam, times)
+        else:
+            full = (self._cached(("decay", T1), lambda: _decay(lam, 0, T1, self.h))
+                    if lam.shape[0] * n * T1 <= DECAY_CACHE_ELEMENTS else None)
         for m0, m1 in _spans(T1, ct):
-            E = full[..., m0:m1, :] if full is not None else _decay(lam, m0, m1, self.h)
+            E = full[..., m0:m1, :] if full is not None else _decay(lam, m0, m1, self.h, times=times)
             for b0, b1 in _spans(B, cb):
                 yield b0, b1, m0, m1, E
 
-    def weighted_time_sum(self, y3, weights):
-        """``V^T sum_m w_m exp(-L t_m) C^T y_m`` in modal coordinates (G, B, N) (SPEC §3).
+    def weighted_time_sum(self, y3, weights, times=None):
+        """``V^T sum_m w_m exp(-L t_m) C^T y_m`` in modal coordinates (G, B, N) (SPEC §3; on
+        ``times`` of any spacing, SPEC §13, the same products with the table at those times).
 
         Per mode n, ``s[n] = sum_j V[acc_j, n] P[j, n]`` with the time contracted first,
         ``P[j, n] = sum_m y_m[j] w_m exp(-lambda_n t_m)``: one (B k x c) @ (c x N) product per
@@ -658,20 +911,24 @@ class _ModalPropagator(Propagator):
         Vc = self._cached("modes", self.accessible_modes)[:, None]  # (G, 1, k, N)
         unit = bool((weights == 1).all())  # the adjoint of pre-weighted residuals
         sums = {}
-        for b0, b1, m0, m1, E in self._modal_plan(y3.shape[1], y3.shape[2]):
+        for b0, b1, m0, m1, E in self._modal_plan(y3.shape[1], y3.shape[2], times):
             # the weights on the series (k c per field) rather than on the table (c N)
             yw = y3[:, b0:b1, m0:m1]
             if not unit:
-                yw = yw * weights[m0:m1, None]
-            P = torch.matmul(yw.transpose(-1, -2), E[:, None])
-            term = P.mul_(Vc).sum(-2)  # (G, cb, N); in place: the product keeps no output
-            sums[b0] = term if b0 not in sums else sums[b0] + term
+                with single_threaded(serial(yw, yw.numel())):
+                    yw = yw * weights[m0:m1, None]
+            P = torch.matmul(yw.transpose(-1, -2), E[:, None])  # on every thread
+            with single_threaded(serial(P, P.numel())):
+                # (G, cb, N): one pass over P, in place (the product keeps no output)
+                term = P.mul_(Vc).sum(-2)
+                sums[b0] = term if b0 not in sums else sums[b0] + term
         parts = [sums[b0] for b0 in sorted(sums)]
         return parts[0] if len(parts) == 1 else torch.cat(parts, 1)
 
-    def time_reads(self, s, M):
+    def time_reads(self, s, M, times=None):
         """The reads ``y_m = C V diag(exp(-lambda t_m)) s`` (G, B, M+1, k), the transpose of
-        :meth:`weighted_time_sum`: ``y_m[i] = sum_n V[acc_i, n] exp(-lambda_n t_m) s_n``.
+        :meth:`weighted_time_sum`: ``y_m[i] = sum_n V[acc_i, n] exp(-lambda_n t_m) s_n``
+        (``t_m = times[m]`` where given, any spacing).
 
         Per chunk of fields and samples, ``Q = s o (C V)`` (G, cb, k, N) and one
         (cb k x N) @ (N x c) product with ``exp(-lambda_n t_m)``: the ~k (M+1) N multiply-adds
@@ -683,11 +940,14 @@ class _ModalPropagator(Propagator):
         k = self.k
         Vc = self._cached("modes", self.accessible_modes)[:, None]  # (G, 1, k, N)
         out = _Tiles((G, B, M + 1, k), s)
-        for b0, b1, m0, m1, E in self._modal_plan(B, M + 1):
-            Q = s[:, b0:b1, None, :] * Vc  # (G, cb, k, N)
-            # E Q^T: (G, c, cb k), samples outer, so that one field's tile is (c, k) contiguous
+        for b0, b1, m0, m1, E in self._modal_plan(B, M + 1, times):
+            with single_threaded(serial(s, G * (b1 - b0) * k * n)):
+                Q = s[:, b0:b1, None, :] * Vc  # (G, cb, k, N)
+            # E Q^T: (G, c, cb k), samples outer, so that one field's tile is (c, k) contiguous;
+            # on every thread
             Y = torch.matmul(E, Q.reshape(G, -1, n).transpose(-1, -2))
-            out.put(0, b0, m0, Y.reshape(G, m1 - m0, b1 - b0, k).transpose(1, 2))
+            with single_threaded(serial(Y, Y.numel())):  # a copy into place for several tiles
+                out.put(0, b0, m0, Y.reshape(G, m1 - m0, b1 - b0, k).transpose(1, 2))
         return out.result()
 
     def accessible_modes(self) -> torch.Tensor:
@@ -715,7 +975,8 @@ class _ModalPropagator(Propagator):
                 Vc, lam = Vc[g], lam[g if lam.shape[0] > 1 else 0]
             return sampled_kernel(lam, lam, M, self.h).mul_(Vc.transpose(-1, -2) @ Vc)
 
-    def masked_modal_gramian(self, M: int, mask: torch.Tensor, weights: torch.Tensor) -> torch.Tensor:
+    def masked_modal_gramian(self, M: int, mask: torch.Tensor, weights: torch.Tensor,
+                             times: torch.Tensor | None = None) -> torch.Tensor:
         """The sampled Gramian of the received samples only, in modal coordinates (G, N, N)
         (SPEC §9): ``sum_{(m, a) received} w_m r_ma r_ma^T`` with ``r_ma = (C V)_a o exp(-lambda
         t_m)``, the modal row of sample m of sensor a.
@@ -725,21 +986,26 @@ class _ModalPropagator(Propagator):
         summed directly: one GEMM over at most half of the k (M+1) samples. The subtraction's
         rounding is a few eps of ``||G_full||``, which can exceed ``||G||`` (e.g. the early
         samples lost): the certificate's rounding term uses ``sum_m w_m >= ||G_full||``. ``mask`` (Gm, 1, M+1, k) bool
-        shared by the fields, ``weights`` (M+1,) the trapezoid weights."""
+        shared by the fields, ``weights`` (M+1,) the trapezoid weights. Per-robot sample times
+        (SPEC §13): ``times`` (M+1,) the union grid and ``weights`` (M+1, k) each sample's own
+        weight ``W_ma``; then the received samples are always summed directly (the closed form
+        is that of a grid)."""
         with torch.inference_mode(False), torch.no_grad():
             Vc = self.accessible_modes()  # (G, k, N)
             got = mask[:, 0].expand(self.G, -1, -1)
             step = max(1, (1 << 22) // self.n)
             out = []
             for g in range(self.G):
-                subtract = int((~got[g]).sum()) < int(got[g].sum())
+                subtract = times is None and int((~got[g]).sum()) < int(got[g].sum())
                 mi, ai = (~got[g] if subtract else got[g]).nonzero(as_tuple=True)
-                E = _decay(self.lam[g], 0, M + 1, self.h)  # (M+1, N): one exp per sample and mode
+                # (M+1, N): one exp per sample and mode
+                E = _decay(self.lam[g if self.lam.shape[0] > 1 else 0], 0, M + 1, self.h, times=times)
                 part = torch.zeros(self.n, self.n, dtype=self.dtype, device=self.device)
                 for lo in range(0, len(mi), step):
                     m, a = mi[lo:lo + step], ai[lo:lo + step]
                     R = Vc[g, a] * E[m]
-                    part += (R * weights[m, None]).T @ R
+                    w = weights[m, None] if weights.dim() == 1 else weights[m, a][:, None]
+                    part += (R * w).T @ R
                 out.append(self.modal_gramian(M)[g] - part if subtract else part)
             return torch.stack(out)
 
@@ -902,12 +1168,13 @@ class _Lines:
             return Y
         return torch.gather(Y, -1, self.slots[g].expand(*Y.shape[:-1], self.slots.shape[1]))
 
-    def factors(self, g: int, m0: int, m1: int, h: float, weights=None):
+    def factors(self, g: int, m0: int, m1: int, h: float, weights=None, times=None):
         """The separable decay of samples ``m0 <= m < m1`` for topology g:
         ``W[m, 0, a] = exp(-mu_a t_m)`` (c, 1, l_line) along the lines and
-        ``F[b, (m, r)] = [w_m] exp(-nu_b t_m) U_other[r, b]`` (l_other, c L) across them."""
-        W = _decay(self.lam_line, m0, m1, h)[:, None, :]
-        E = _decay(self.lam_other, m0, m1, h, weights).T  # (l_other, c)
+        ``F[b, (m, r)] = [w_m] exp(-nu_b t_m) U_other[r, b]`` (l_other, c L) across them
+        (``t_m = m h``, or ``times[m]``)."""
+        W = _decay(self.lam_line, m0, m1, h, times=times)[:, None, :]
+        E = _decay(self.lam_other, m0, m1, h, weights, times).T  # (l_other, c)
         F = (E[:, :, None] * self.U_other[g].T[:, None, :]).reshape(E.shape[0], -1)
         return W, F
 
@@ -1049,7 +1316,7 @@ class LatticePropagator(_ModalPropagator):
         X = dct(X.reshape(*r.shape[:-1], -1, l1), -1)  # (..., R, l1)
         return torch.matmul(U.transpose(-1, -2), X).reshape(*r.shape[:-1], self.n)
 
-    def _line_plan(self, B: int, T1: int, device, weights=None):
+    def _line_plan(self, B: int, T1: int, device, weights=None, times=None):
         """The chunks of the lines route, shared by both directions: yields
         ``(g, b0, b1, m0, m1, W, F)`` per topology, chunk of samples and chunk of fields, with the
         decay factors of :meth:`_Lines.factors`. Each chunk of series, (bb, c, L l_line), goes
@@ -1062,7 +1329,8 @@ class LatticePropagator(_ModalPropagator):
         cb = max(1, min(B, budget // (ct * width))) if ct == T1 else 1
         for g in range(self.G):
             for m0, m1 in _spans(T1, ct):
-                W, F = lines.factors(g, m0, m1, self.h, weights)
+                with single_threaded(serial(lines.U_other, (m1 - m0) * width)):  # elementwise
+                    W, F = lines.factors(g, m0, m1, self.h, weights, times)
                 for b0, b1 in _spans(B, cb):
                     yield g, b0, b1, m0, m1, W, F
 
@@ -1078,8 +1346,9 @@ class LatticePropagator(_ModalPropagator):
         S = S if self._lines.axis == "rows" else S.transpose(-1, -2)
         return S.reshape(*S.shape[:-2], self.n)
 
-    def weighted_time_sum(self, y3, weights):
-        """``V^T sum_m w_m exp(-L t_m) C^T y_m`` (G, B, N) through the lattice's separability.
+    def weighted_time_sum(self, y3, weights, times=None):
+        """``V^T sum_m w_m exp(-L t_m) C^T y_m`` (G, B, N) through the lattice's separability
+        (``t_m = times[m]`` where given, any spacing: the decay factors are separable at any t).
 
         Mode (b, a) (row frequency b, column frequency a) has eigenvalue ``nu_b + mu_a`` and
         eigenvector ``U2[:, b] (x) U1[:, a]``. With the L lines (say rows r) that hold sensors
@@ -1098,15 +1367,18 @@ class LatticePropagator(_ModalPropagator):
         """
         lines = self._lines
         if lines is None:
-            return super().weighted_time_sum(y3, weights)
+            return super().weighted_time_sum(y3, weights, times)
         G, B, T1, _ = y3.shape
         L, l_line = lines.U_other.shape[1], lines.U_line.shape[0]
         sums = {}
-        for g, b0, b1, m0, m1, W, F in self._line_plan(B, T1, y3.device, weights):
+        for g, b0, b1, m0, m1, W, F in self._line_plan(B, T1, y3.device, weights, times):
             bb, c = b1 - b0, m1 - m0
-            D = lines.fill(g, y3[g, b0:b1, m0:m1])  # (bb, c, L l_line)
+            one = serial(y3, bb * c * lines.width)  # the elementwise passes; products threaded
+            with single_threaded(one):
+                D = lines.fill(g, y3[g, b0:b1, m0:m1])  # (bb, c, L l_line)
             Q = torch.matmul(D.reshape(bb * c * L, l_line), lines.U_line)
-            Q = Q.reshape(bb, c, L, l_line).mul_(W)  # exp(-mu_a t_m) Yhat_m[r, a]
+            with single_threaded(one):
+                Q = Q.reshape(bb, c, L, l_line).mul_(W)  # exp(-mu_a t_m) Yhat_m[r, a]
             term = torch.matmul(F, Q.reshape(bb, c * L, l_line))  # (bb, l_other, l_line)
             sums[g, b0] = term if (g, b0) not in sums else sums[g, b0] + term
         cat = lambda parts, dim: parts[0] if len(parts) == 1 else torch.cat(parts, dim)
@@ -1114,7 +1386,7 @@ class LatticePropagator(_ModalPropagator):
                          for g in range(G)])  # (G, B, l_other, l_line)
         return self._line_modes(s)
 
-    def time_reads(self, s, M):
+    def time_reads(self, s, M, times=None):
         """The reads (G, B, M+1, k) of modal states ``s`` through the lattice's separability, the
         transpose of :meth:`weighted_time_sum` (same layout, decay factors and chunks):
 
@@ -1128,17 +1400,20 @@ class LatticePropagator(_ModalPropagator):
         """
         lines = self._lines
         if lines is None:
-            return super().time_reads(s, M)
+            return super().time_reads(s, M, times)
         G, B, _ = s.shape
         L, l_line = lines.U_other.shape[1], lines.U_line.shape[0]
         S = self._line_state(s)  # (G, B, l_other, l_line)
         out = _Tiles((G, B, M + 1, self.k), s)
-        for g, b0, b1, m0, m1, W, F in self._line_plan(B, M + 1, s.device):
+        for g, b0, b1, m0, m1, W, F in self._line_plan(B, M + 1, s.device, times=times):
             bb, c = b1 - b0, m1 - m0
+            one = serial(s, bb * c * lines.width)  # the elementwise passes; products threaded
             Z = torch.matmul(F.T, S[g, b0:b1])  # (bb, c L, l_line)
-            Z = Z.reshape(bb, c, L, l_line).mul_(W)
+            with single_threaded(one):
+                Z = Z.reshape(bb, c, L, l_line).mul_(W)
             Y = torch.matmul(Z.reshape(bb * c * L, l_line), lines.U_line.T)  # along the lines
-            out.put(g, b0, m0, lines.pick(g, Y.reshape(bb, c, -1))[None])
+            with single_threaded(one):
+                out.put(g, b0, m0, lines.pick(g, Y.reshape(bb, c, -1))[None])
         return out.result()
 
 
@@ -1171,6 +1446,17 @@ def resolve_propagator(name: str, networks: list[Network]) -> str:
     return name
 
 
+def capabilities(name: str) -> dict:
+    """What the concrete registry entry ``name`` (:func:`resolve_propagator`'s answer) can do,
+    without building it: ``{"exact": bool, "modal": bool}`` (the class attributes of the same
+    names; :mod:`torchfield.plan` decides routes from them)."""
+    classes = {"lattice": LatticePropagator, **{k: v for k, v in PROPAGATORS.items() if v is not None}}
+    if name not in classes:
+        raise ValueError(f"unknown propagator {name!r}; choose from {sorted(classes)}")
+    cls = classes[name]
+    return {"exact": bool(cls.exact), "modal": bool(cls.modal)}
+
+
 def make_propagator(name: str, networks: list[Network], acc: torch.Tensor, h: float,
                     dtype=torch.float64, device=None, **options) -> Propagator:
     """Build the propagator ``name`` (see the module docstring) for ``networks`` and ``acc`` (G, k).
@@ -1188,31 +1474,66 @@ def make_propagator(name: str, networks: list[Network], acc: torch.Tensor, h: fl
     dtype, device
         float64 on CPU by default.
     options
-        Extra options of ``rk4`` and ``chebyshev`` (``tol``, ``T``); the others take none.
+        Extra options of ``rk4`` and ``chebyshev`` (``tol``, ``T``, ``allow_slow``); the others
+        take none.
 
     Returns
     -------
     Propagator
-        The propagator that ``name`` resolves to for these networks.
+        The propagator that ``name`` resolves to for these networks (``P.name``; the name asked
+        for is ``P.requested``).
 
     Raises
     ------
     ValueError
-        If ``name`` is not a known propagator.
+        If ``name`` is not a known propagator, or one sweep of rk4 or chebyshev is estimated at
+        more than :data:`SLOW_SECONDS` where an exact propagator fits (:func:`check_work`;
+        ``allow_slow=True`` runs it).
+
+    Warns
+    -----
+    UserWarning
+        ``"spectral"`` for networks that are not one unweighted lattice (``eigh`` runs).
     TypeError
         If options are given to a propagator that takes none.
 
     Examples
     --------
     >>> import torch, torchfield as tf
+    >>> from torchfield.propagators import make_propagator
     >>> net = tf.grid(4)
-    >>> P = tf.make_propagator("auto", [net], net.first(4)[None], h=0.1)
+    >>> P = make_propagator("auto", [net], net.first(4)[None], h=0.1)
     >>> x = torch.ones(1, 1, 16, dtype=torch.float64)  # consensus is a fixed point
     >>> P.name, P.exact, torch.allclose(P.decode(P.step(P.encode(x))), x)
     ('eigh', True, True)
     """
+    P = build_propagator(name, networks, acc, h, dtype, device, **options)
+    if name == "spectral" and P.name != "spectral":
+        warn_spectral_fallback(networks[0].name if len(networks) == 1 else
+                               f"a batch of {len(networks)} topologies that are not one lattice")
+    check_work(P, 1, "one sweep (observe, or one product with G)")
+    return P
+
+
+def build_propagator(name: str, networks: list[Network], acc: torch.Tensor, h: float,
+                     dtype=torch.float64, device=None, **options) -> Propagator:
+    """:func:`make_propagator` without its checks (the cost of a sweep, the fallback of
+    ``spectral``), for callers that make those for a whole of their own (a schedule)."""
     concrete = resolve_propagator(name, networks)
     cls = LatticePropagator if concrete == "lattice" else PROPAGATORS[concrete]
     if concrete not in ("rk4", "chebyshev") and options:
         raise TypeError(f"propagator {concrete!r} takes no options, got {sorted(options)}")
-    return cls(networks, acc, h, dtype, device, **options)
+    P = cls(networks, acc, h, dtype, device, **options)
+    P.requested = name
+    return P
+
+
+def warn_spectral_fallback(what: str, stacklevel: int = 4) -> None:
+    """The warning of ``propagator='spectral'`` where no topology is an unweighted lattice."""
+    import warnings
+
+    warnings.warn(f"propagator='spectral' has a fast transform for unweighted chains, rings, grids "
+                  f"and tori only (every topology of a batch the same lattice); {what} is not one: "
+                  "running 'eigh' (exact; O(N^2) memory and an O(N^3) eigendecomposition). Ask for "
+                  "propagator='eigh' (or 'auto') to choose it without this warning",
+                  UserWarning, stacklevel=stacklevel)

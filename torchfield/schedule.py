@@ -17,8 +17,17 @@ from dataclasses import dataclass
 import torch
 
 from .networks import Network, from_edges
-from .normal.kernel import sampled_kernel
-from .propagators import Propagator, make_propagator, resolve_propagator, sweep_reads, sweep_sums
+from .propagators import (
+    Propagator,
+    build_propagator,
+    check_work,
+    resolve_propagator,
+    sweep_reads,
+    sweep_sums,
+    warn_spectral_fallback,
+)
+from .threads import SMALL_ELEMENTS, single_threaded
+from .timekernel import sampled_kernel
 
 __all__ = ["Schedule", "SchedulePropagator", "switching"]
 
@@ -44,10 +53,11 @@ class Schedule:
     positions : (N, 2) tensor
         The first network's positions (where the field is sampled at t = 0).
 
-    The union graph (:meth:`union`) decides which robots an accessible robot can ever hear
-    from: :func:`~torchfield.observability.unobservable_robots` refuses a schedule only when a
-    component of the union holds no read robot, so a swarm observable only through switching
-    is reconstructed.
+    The union graph (:meth:`union`) holds every interval's links, whatever the horizon. Which
+    robots a sensor hears by the last sample is a question of time order, not of the union:
+    :func:`~torchfield.observability.unobservable_robots` follows the intervals up to the last
+    received sample (a link that acts only after ``T`` carries nothing), so a swarm observable
+    only through switching is reconstructed and one linked only after ``T`` is refused.
     """
 
     kind = "switching"
@@ -91,7 +101,8 @@ class Schedule:
         return sum(1 for a, b in zip(self.networks, self.networks[1:]) if a is not b)
 
     def union(self) -> Network:
-        """The union graph: an edge wherever some interval has one (weights summed)."""
+        """The union graph: an edge wherever some interval has one (weights summed), over every
+        interval, including those that start after an observer's last sample."""
         if "union" not in self._cache:
             edges = torch.cat([net.edges for net in self.networks]).sort(dim=1).values
             weights = torch.cat([net.weights.double() for net in self.networks])
@@ -188,11 +199,14 @@ def switching(networks, times) -> Schedule:
     --------
     >>> import torchfield as tf
     >>> a = tf.from_edges([(0, 1)], 3)   # robot 2 alone at first
-    >>> b = tf.from_edges([(1, 2)], 3)   # then 1 meets 2
+    >>> b = tf.from_edges([(0, 1), (1, 2)], 3)   # then 1 meets 2
     >>> sched = tf.switching([a, b], [0.0, 2.0])
     >>> obs = tf.Observer(sched, [0], T=5.0, rate=10.0)
     >>> bool(tf.unobservable_robots(obs).any())  # 2 reaches 0 only through the switch
     False
+    >>> gone = tf.switching([a, tf.from_edges([(1, 2)], 3)], [0.0, 2.0])  # 1 leaves 0 as it meets 2
+    >>> tf.unobservable_robots(tf.Observer(gone, [0], T=5.0, rate=10.0)).tolist()
+    [[False, False, True]]
     """
     return Schedule(networks, times)
 
@@ -232,12 +246,28 @@ class SchedulePropagator(Propagator):
         self.segments = schedule.segments(M, h)
         self._options = options
         self._props: dict = {}  # one propagator per distinct network
-        self._build_batched(propagator)
-        for seg in self.segments:
-            self._prop(seg.net, propagator)
+        with single_threaded(self._one_thread()):
+            self._build_batched(propagator)
+            for seg in self.segments:
+                self._prop(seg.net, propagator)
         names = sorted({p.name for p in self._props.values()})
         self.name = f"switching/{'+'.join(names)}"
+        self.requested = propagator
         self.exact = all(p.exact for p in self._props.values())
+        self.allow_slow = bool(options.get("allow_slow", False))
+        if propagator == "spectral" and "spectral" not in names:
+            warn_spectral_fallback(f"no interval of {schedule.name}")
+        check_work(self, 1, "one sweep (observe, or one product with G)")
+
+    def _one_thread(self, B: int = 1) -> bool:
+        """Whether the per-interval work runs on one thread (torchfield.threads): on the CPU,
+        where an interval's matrices (N x N) and states (B x N) are small. A swarm in motion
+        has hundreds of intervals, each a few tiny products, exponentials and (batched)
+        eigendecompositions of N x N: more threads than one only wait for each other there,
+        and far longer where the cores are busy (docs/benchmarks.md, "Threads")."""
+        n = self.n
+        return torch.device(self.device or "cpu").type == "cpu" and n * n <= SMALL_ELEMENTS \
+            and self.G * B * n <= SMALL_ELEMENTS
 
     def _build_batched(self, request):
         """Networks that resolve to ``eigh`` are factored as topology batches (one batched
@@ -250,8 +280,8 @@ class SchedulePropagator(Propagator):
         per = max(1, _BATCH_ELEMENTS // (self.n * self.n))
         for lo in range(0, len(group), per):
             chunk = group[lo:lo + per]
-            P = make_propagator("eigh", chunk, self.acc.expand(len(chunk), -1), self.h,
-                                self.dtype, self.device)
+            P = build_propagator("eigh", chunk, self.acc.expand(len(chunk), -1), self.h,
+                                 self.dtype, self.device)
             for g, net in enumerate(chunk):
                 self._props[id(net)] = P.select(g)
 
@@ -266,8 +296,8 @@ class SchedulePropagator(Propagator):
                 if name in ("rk4", "chebyshev"):
                     opts.setdefault("T", self.M * self.h)
                 # "lattice" is the registry's name for what "spectral" gives a lattice
-                self._props[key] = make_propagator("spectral" if name == "lattice" else name, [net],
-                                                   self.acc, self.h, self.dtype, self.device, **opts)
+                self._props[key] = build_propagator("spectral" if name == "lattice" else name, [net],
+                                                    self.acc, self.h, self.dtype, self.device, **opts)
         return self._props[key]
 
     def _advance(self, net, x, t):
@@ -275,7 +305,7 @@ class SchedulePropagator(Propagator):
         if t <= 0:
             return x
         P = self._props[id(net)]
-        if hasattr(P, "lam"):  # a modal propagator: the exponent is elementwise
+        if P.modal:  # a modal propagator: the exponent is elementwise
             return P.decode(P.encode(x) * torch.exp(-t * P.lam)[:, None, :])
         if isinstance(P, _StillPropagator):
             return x
@@ -285,15 +315,15 @@ class SchedulePropagator(Propagator):
             opts = dict(self._options)
             if P.name in ("rk4", "chebyshev"):
                 opts["T"] = t
-            twin = self._props[key] = make_propagator(P.name, [net], self.acc, t, self.dtype,
-                                                      self.device, **opts)  # expm, rk4, chebyshev
+            twin = self._props[key] = build_propagator(P.name, [net], self.acc, t, self.dtype,
+                                                       self.device, **opts)  # expm, rk4, chebyshev
         return twin.decode(twin.step(twin.encode(x)))
 
     def gramian(self, M: int) -> torch.Tensor | None:
         """The sampled Gramian in closed form (1, N, N) where every interval's propagator is
         spectral and that is cheaper than probing: ``G = sum_i Phi_i^T G_i Phi_i``, with ``G_i``
         the interval's own samples in closed form (``(V_S^T V_S) o K_i``, the geometric sums of
-        :func:`~torchfield.normal.kernel.sampled_kernel`) and ``Phi_i`` the flow to its first
+        :func:`~torchfield.timekernel.sampled_kernel`) and ``Phi_i`` the flow to its first
         sample. O(S N^3) against the probe's O(N^2 k M); None where the probe is cheaper."""
         n, k = self.n, self.k
         if M != self.M or not all(hasattr(p, "lam") or isinstance(p, _StillPropagator)
@@ -301,7 +331,7 @@ class SchedulePropagator(Propagator):
             return None
         if len(self.segments) * (6 * n + k) >= 2 * k * (M + 1):
             return None
-        with torch.inference_mode(False), torch.no_grad():
+        with torch.inference_mode(False), torch.no_grad(), single_threaded(self._one_thread(n)):
             eye = torch.eye(n, dtype=self.dtype, device=self.device)[None]
             G = torch.zeros(1, n, n, dtype=self.dtype, device=self.device)
             for seg, P, Psi in self._walk(eye):  # Psi: rows Phi(t)^T at the first sample
@@ -322,6 +352,18 @@ class SchedulePropagator(Propagator):
         raise NotImplementedError("a switching schedule has no single step exp(-L h): its operator "
                                   "changes with the interval")
 
+    def sweep_seconds(self, B: int = 1) -> float:
+        """The intervals' propagators, each over its own samples plus two fractional steps."""
+        return sum((seg.count + 2) * self._props[id(seg.net)].sample_seconds(B) for seg in self.segments)
+
+    def work_description(self) -> str:
+        slow = {id(p): p for p in self._props.values()
+                if isinstance(p, Propagator) and p.sample_seconds() > 0}
+        parts = [p.work_description() for p in list(slow.values())[:2]]
+        more = f" and {len(slow) - 2} more" if len(slow) > 2 else ""
+        return (f"{len(self.segments)} intervals; per interval network over the whole horizon: "
+                + "; ".join(parts) + more)
+
     def _norm_L(self) -> float:
         return max(p._norm_L() for p in self._props.values() if isinstance(p, Propagator)
                    and not isinstance(p, _StillPropagator)) if self._props else 0.0
@@ -334,7 +376,7 @@ class SchedulePropagator(Propagator):
         for seg in self.segments:
             P = self._props[id(seg.net)]
             total += P.product_error(seg.t1 - seg.t0 + self.h)
-            if not hasattr(P, "lam"):  # up to two fractional steps by twins with their own tol
+            if not P.modal:  # up to two fractional steps by twins with their own tol
                 total += 2 * P.product_error(self.h)
         return total
 
@@ -342,8 +384,9 @@ class SchedulePropagator(Propagator):
         """Reads (G, B, M+1, k) of the fields ``s`` at every sample: interval by interval."""
         if M != self.M:
             raise ValueError(f"this schedule was laid out for M = {self.M} samples, not {M}")
-        out = [sweep_reads(P, P.encode(z), seg.count - 1) for seg, P, z in self._walk(s)]
-        return torch.cat(out, dim=2)
+        with single_threaded(self._one_thread(s.shape[1])):
+            out = [sweep_reads(P, P.encode(z), seg.count - 1) for seg, P, z in self._walk(s)]
+            return torch.cat(out, dim=2)
 
     def _walk(self, x):
         """Carry states ``x`` forward through the schedule: yields ``(segment, its propagator,
@@ -361,6 +404,10 @@ class SchedulePropagator(Propagator):
 
     def weighted_time_sum(self, y3, weights):
         """``sum_m w_m Phi(t_m)^T C^T y_m`` (G, B, N): the reversed product, interval by interval."""
+        with single_threaded(self._one_thread(y3.shape[1])):
+            return self._reversed_sum(y3, weights)
+
+    def _reversed_sum(self, y3, weights):
         p = None
         for i in range(len(self.segments) - 1, -1, -1):
             seg = self.segments[i]

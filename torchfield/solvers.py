@@ -43,12 +43,14 @@ import torch
 
 from .errors import AccuracyWarning, DivergenceError
 from .layout import received
-from .normal import PriorPrecision, normal_equations, resolve_form
+from .noise import choose_lam, field_by_field, field_observer, lowrank_gram
+from .normal import PriorPrecision, normal_equations
 from .normal.base import check_lam
 from .observability import unobservable_robots
 from .observer import Observer, check_number
 from .progress import _Null as _NullBar
 from .progress import progress_bar
+from .propagators import check_solve_work
 
 __all__ = ["SOLVERS", "AccuracyWarning", "DivergenceError", "Reconstruction", "reconstruct"]
 
@@ -78,8 +80,11 @@ class Reconstruction:
         at the end (in float64 where refinement ran), not the solver's own recurrence
         (``G + Lam`` and ``b = b0 + Lam prior`` with ``prior_cov``).
     error_bound : (*lead,) a bound on ``||x0 - x*|| / ||x*||``, ``x*`` the exact minimiser of J
-        (``inf`` where none can be given, e.g. lam = 0 without a known spectrum). It covers the
-        residual, the rounding of the products and, for rk4/chebyshev, their stated ``tol``;
+        for the data as given (float64 data for a float32 observer: those, not their float32
+        rounding) (``inf`` where none can be given, e.g. lam = 0 without a known spectrum). It
+        covers the residual, the rounding of the products, the rounding of ``x0`` itself where
+        it lies below the dtype's normal range (float32 under 1.2e-38: few significant bits
+        left) and, for rk4/chebyshev, their stated ``tol``;
         with ``prior_cov`` it divides by ``lambda_min(Lam) >= sigma^2 h / lambda_max(C)``
         (raised by G's spectrum where known) and holds for the C that the products with
         ``Lam = sigma^2 h C^-1`` are exact for (Cholesky solves: C to a backward error of rounding).
@@ -278,7 +283,7 @@ def _full_sampling_preconditioner(obs: Observer, lam: float):
     if obs.mask is None or not lam > 0:  # lam = 0: G_full may be singular
         return None
     full = obs.unmasked()
-    if resolve_form(full, "auto") not in ("rows", "modal"):
+    if full.plan.form("auto") not in ("rows", "modal"):
         return None
     f = obs.sampling.received_fraction()
     ne = full.normal_equations(lam / f, "auto")
@@ -423,7 +428,9 @@ def _unobservable_message(mask):
     rows = mask.nonzero()[:, -1].unique()
     first = rows[:8].tolist()
     return (f"{int(rows.numel())} robot(s) (first: {first}) lie in connected component(s) with no "
-            "accessible robot (or only read robots none of whose samples arrived): nothing they "
+            "accessible robot (or only read robots none of whose samples arrived; on a switching "
+            "schedule, no chain of links in time order to a sensor before its last received "
+            "sample): nothing they "
             "hold ever reaches a sensor, so they cannot be reconstructed. Read a robot in every "
             "component, or pass unobservable='prior' to "
             "return the prior there (res.unobservable marks them)")
@@ -463,7 +470,9 @@ def _certify(obs_c: Observer, ne_c, y3c, lam, p3c, x_c, extra_rel=None):
     eps_P = obs_c.propagator.product_error(obs_c.T)
     if eps_P:
         yw = (obs_c.weighted(y3c) * y3c).sum((-2, -1)).double().sqrt()
-        slack = slack + eps_P * (2 * obs_c.T * xn + math.sqrt(obs_c.T) * yw)
+        # per-robot times (SPEC §13): T becomes sum_m max_a W_ma, the bound on ||G|| it stands for
+        Tw = float(obs_c.weights.double().sum()) if obs_c.sampling.irregular else obs_c.T
+        slack = slack + eps_P * (2 * Tw * xn + math.sqrt(Tw) * yw)
     mu = base.lower_bound()[:, None] + lam_t
     tiny = torch.finfo(torch.float64).tiny
     inf = torch.full_like(rn, math.inf)
@@ -548,7 +557,9 @@ def reconstruct(obs: Observer, y, lam=None, method: str = "auto", prior=None, x_
     y : (..., M+1, k) tensor, the measured series (see :mod:`torchfield.observer` for shapes).
     lam : Tikhonov weight (a number >= 0; default 1e-6), or a rule that chooses it per field from
         the data (SPEC §7): ``"gcv"``, ``"discrepancy"`` (needs ``sigma``), ``"lcurve"``,
-        ``"evidence"``. Not with ``prior_cov``.
+        ``"evidence"``. Not with ``prior_cov``. Each field gets its own lam (with per-field
+        masks each field is chosen and solved alone, on its own Gramian:
+        :func:`torchfield.choose_lam`).
     method : ``"auto"`` (default), ``"cg"``, ``"direct"``, ``"lbfgs"`` or ``"adam"``.
     prior : ``None``/``"zero"`` (the paper), ``"consensus"`` (the mean of the accessible robots
         at t = T), or a field broadcastable to x0 (with ``prior_cov``: the prior mean ``x_prior``).
@@ -557,7 +568,9 @@ def reconstruct(obs: Observer, y, lam=None, method: str = "auto", prior=None, x_
     refine : mixed-precision refinement (float32 products, float64 residuals); default True
         for float32 observers and cg/direct/auto.
     max_error_bound : fields whose ``error_bound`` exceeds it are not ``converged`` and an
-        :class:`AccuracyWarning` says so (raise lam, or use float64).
+        :class:`AccuracyWarning` says so, with the remedies that apply to the run (raise lam;
+        float64 for a float32 observer; more iterations for an iterative method; another rule,
+        or a given lam, where a rule chose one too small to certify).
     unobservable : ``"error"`` (default) refuses a network with a component that holds no
         accessible robot; ``"prior"`` returns the prior there and marks it (with ``prior_cov``
         the exact minimiser there: the prior mean conditioned, through C, on the rest).
@@ -616,6 +629,13 @@ def reconstruct(obs: Observer, y, lam=None, method: str = "auto", prior=None, x_
     if refine is not None and not isinstance(refine, bool):
         raise TypeError(f"refine must be True, False or None, got {refine!r}")
 
+    # Data in a wider dtype than the observer's, far outside its range: powers of two per field
+    # before the cast, which would round a float64 1e-42 to a float32 subnormal of a few bits.
+    pre = _wide_data_scale(obs, y, per_field=not any(
+        getattr(v, "ndim", 0) >= 2 for v in (prior, x_init) if not isinstance(v, str)))
+    if pre is not None:
+        pre, y, prior, x_init, sigma = _prescaled(pre, y, prior, x_init, sigma, prior_cov is None)
+    wide = _wide_series(obs, y)
     obs, y = received(obs, y)  # NaN samples were lost (SPEC §9): a masked observer
     reg = None
     if prior_cov is not None:  # lam I -> Lam = sigma^2 h C^-1 (SPEC §8)
@@ -629,12 +649,16 @@ def reconstruct(obs: Observer, y, lam=None, method: str = "auto", prior=None, x_
         lam = check_lam(lam)
     if x_init is None:
         x3 = p3.clone()
+    # float64 data for a float32 observer: the refinement and the certificate use them as given
+    y3w = _wide_layout(obs, wide, start, y3)
 
     # The minimiser is linear in (y, prior): solve for data of unit size and scale back, so
     # that neither the solvers nor the certificate meet under- or overflow (1e-300 or 1e200).
     scale = _data_scale(y3, p3, x3)
     if scale is not None:
         y3, p3, x3 = y3 / scale[..., None, None], p3 / scale[..., None], x3 / scale[..., None]
+        if y3w is not None:
+            y3w = y3w / scale.to(y3w.device, torch.float64)[..., None, None]
 
     mask = unobservable_robots(obs)
     if mask.any() and unobservable == "error":
@@ -660,10 +684,16 @@ def reconstruct(obs: Observer, y, lam=None, method: str = "auto", prior=None, x_
             if sigma is not None:
                 sig = torch.as_tensor(sigma, dtype=torch.float64)
                 sigma = sig / lead.out(scale, tail=0).to(sig.device, torch.float64)
-        res = _reconstruct_with_rule(obs, y, y3, rule, sigma, p3, lead, mask, method, t0,
-                                     max_error_bound, prior)
+        if obs.sampling.per_field:  # one Gramian per field: each field alone, at its own lam
+            res = _rule_per_field(obs, y3 if y3w is None else y3w, p3, rule, sigma, lead, method,
+                                  t0, max_error_bound, unobservable)
+        else:
+            res = _reconstruct_with_rule(obs, y, y3, rule, sigma, p3, lead, mask, method, t0,
+                                         max_error_bound, prior, y3w)
         res.info["prior"] = label
-        return _unscaled(res, scale, lead)
+        res = _unscaled(_unscaled(res, scale, lead, max_error_bound), pre, None, max_error_bound)
+        _warn_if_uncertified(res, max_error_bound)
+        return res
 
     refine = (obs.dtype == torch.float32 and method in ("auto", "cg", "direct")) if refine is None else refine
     if refine and method in ("lbfgs", "adam"):
@@ -671,10 +701,14 @@ def reconstruct(obs: Observer, y, lam=None, method: str = "auto", prior=None, x_
     operator = options.get("operator", "auto")
     form = "matrix" if method == "direct" else obs._operator_form(operator) if method == "cg" else "auto"
     ne = normal_equations(obs, lam, form, reg)
+    if ne.form == "sweep":  # matrix-free: a forward and an adjoint sweep per iteration
+        check_solve_work(obs.propagator, f"reconstruct(method={method!r}) by matrix-free sweeps",
+                         options.get("max_iter"))
     with torch.no_grad():
         if refine and obs.dtype != torch.float64:
             obs64 = obs.astype(torch.float64)
-            y64, p64 = y3.double(), p3.double()  # once: the float64 data sweep is memoised on them
+            # once: the float64 data sweep is memoised on them
+            y64, p64 = y3.double() if y3w is None else y3w, p3.double()
             x64, iters, extra, ne64 = _refined(method, obs, obs64, y3, lam, p3, x3, ne, options, y64, p64)
             history = []
             x = x64.to(obs.dtype)
@@ -682,6 +716,10 @@ def reconstruct(obs: Observer, y, lam=None, method: str = "auto", prior=None, x_
         else:
             x, iters, history, extra = SOLVERS[method](obs, y3, lam, p3, x3, ne, **options)
             obs_c, ne_c, y3c, p3c, x_c = obs, ne, y3, p3, x
+            if y3w is not None:  # certified against the float64 data as given, in float64
+                obs_c = obs.astype(torch.float64)
+                ne_c = normal_equations(obs_c, lam, ne.form, reg)
+                y3c, p3c, x_c = y3w, p3.double(), x.double()
         if mask.any() and reg is None:  # exactly the prior where nothing was observed
             m3 = mask.to(x.device)[:, None, :]
             x = torch.where(m3, p3, x)
@@ -730,8 +768,9 @@ def reconstruct(obs: Observer, y, lam=None, method: str = "auto", prior=None, x_
               **extra, "prior": prior if isinstance(prior, (str, type(None))) else "tensor",
               "prior_cov": reg is not None},
     )
+    res = _unscaled(_unscaled(res, scale, lead, max_error_bound), pre, None, max_error_bound)
     _warn_if_uncertified(res, max_error_bound)
-    return _unscaled(res, scale, lead)
+    return res
 
 
 def _prior_precision(obs: Observer, lam, sigma, prior_cov, method="auto") -> PriorPrecision:
@@ -762,21 +801,116 @@ def _data_scale(y3, p3, x3):
     return torch.pow(2.0, e).to(y3.dtype)
 
 
-def _unscaled(res: Reconstruction, scale, lead) -> Reconstruction:
-    """A reconstruction of scaled data (:func:`_data_scale`) in the data's own units; relative
-    quantities (residual, error_bound, converged) are scale-free."""
+def _wide_series(obs: Observer, y):
+    """``y`` as a float64 tensor where it comes in float64 for an observer of narrower dtype
+    (the cast would round it), else None."""
+    t = y if isinstance(y, torch.Tensor) else None
+    if t is None and getattr(getattr(y, "dtype", None), "kind", None) == "f":  # a numpy array
+        t = torch.as_tensor(y)
+    if t is None or t.dtype != torch.float64 or obs.dtype == torch.float64:
+        return None
+    return t.to(obs.device)
+
+
+def _wide_layout(obs: Observer, wide, start, y3):
+    """The float64 series ``wide`` in the (G, B, M+1, k) layout of ``y3`` (lost samples 0, as
+    :func:`~torchfield.layout.received` makes them), or None where the cast lost nothing."""
+    if wide is None:
+        return None
+    wide = torch.where(torch.isnan(wide), torch.zeros((), dtype=wide.dtype, device=wide.device), wide)
+    obs64 = obs.astype(torch.float64)
+    _, y3w, _, _, _ = obs64._pair(torch.as_tensor(start).double(), wide, 0.0, None)
+    return None if torch.equal(y3w, y3.double()) else y3w
+
+
+def _wide_data_scale(obs: Observer, y, per_field: bool = True):
+    """None, or per field of ``y`` (its batch shape, float64) the power of two that brings
+    ``max |y|`` to [0.5, 1) where ``y`` comes in a dtype of wider range than the observer's and
+    that maximum lies beyond ``2^(+-100)`` (1 for the other fields): the cast to the observer's
+    dtype would otherwise round it (to subnormals, or to inf). ``per_field=False`` (a prior or
+    ``x_init`` with batch dimensions of its own, laid out later): one power of two, that of the
+    largest field."""
+    t = y if isinstance(y, torch.Tensor) else None
+    if t is None and getattr(getattr(y, "dtype", None), "kind", None) == "f":  # a numpy array
+        t = torch.as_tensor(y)
+    if t is None or not t.is_floating_point() or t.dim() < 2 or \
+            torch.finfo(t.dtype).max <= torch.finfo(obs.dtype).max:
+        return None
+    a = torch.nan_to_num(t.detach().abs().double(), nan=0.0, posinf=0.0).amax((-2, -1))
+    a = a if per_field else a.max()
+    far = (a > 0) & ((a < 2.0 ** -100) | (a > 2.0 ** 100))
+    if not bool(far.any()):
+        return None
+    e = torch.frexp(a).exponent.to(torch.float64)
+    return torch.where(far, torch.pow(2.0, e), torch.ones_like(a)).cpu()
+
+
+def _prescaled(pre, y, prior, x_init, sigma, scale_sigma: bool):
+    """``y``, a prior field, ``x_init`` and (for the lam rules) ``sigma`` divided by the per-field
+    powers of two ``pre`` (exact in float64; a string prior is linear in y and needs none).
+    Returns ``(pre, y, prior, x_init, sigma)``."""
+    t = torch.as_tensor(y)
+    y = t / pre.to(t.device, t.dtype)[..., None, None]
+
+    def fields(v):
+        if v is None or isinstance(v, str):
+            return v
+        v = torch.as_tensor(v)
+        v = v.double() if v.dtype != torch.float64 and not v.is_complex() else v  # pre: no float32
+        return v / pre.to(v.device, v.dtype)[..., None]
+
+    sig = sigma
+    if sigma is not None and scale_sigma:
+        sig = torch.as_tensor(sigma, dtype=torch.float64) / pre
+    return pre, y, fields(prior), fields(x_init), sig
+
+
+def _unscaled(res: Reconstruction, scale, lead, max_error_bound: float = math.inf) -> Reconstruction:
+    """A reconstruction of scaled data (:func:`_data_scale`, ``scale`` (G, B); with ``lead``
+    None :func:`_wide_data_scale`, of the batch shape) in the data's own units; relative
+    quantities (residual, error_bound, converged) are scale-free, except where ``x0 * scale``
+    leaves the normal range of the dtype: :func:`_rounding_out_of_range` is then added to
+    ``error_bound`` and ``converged`` is re-tested against ``max_error_bound``."""
     if scale is None:
         return res
-    s = lead.out(scale, tail=0).to(res.x0.device)
+    s = (lead.out(scale, tail=0) if lead is not None else
+         torch.broadcast_to(scale.to(torch.float64), res.x0.shape[:-1])).to(res.x0.device)
+    x_scaled = res.x0
     res.x0 = res.x0 * s[..., None].to(res.x0.dtype)
+    rel = _rounding_out_of_range(x_scaled, res.x0)
+    if bool((rel > 0).any()):
+        res.error_bound = torch.where(rel > 0, res.error_bound + rel.to(res.error_bound.dtype) *
+                                      (1 + res.error_bound), res.error_bound)
+        res.converged = res.converged & (res.error_bound <= max_error_bound)
+        res.info["output_rounding"] = rel
     sq = lambda t: (t.double() * s.double() * s.double()).to(t.dtype)  # s^2 may overflow float32
     res.objective = sq(res.objective)
     res.grad_norm = res.grad_norm * s.to(res.grad_norm.dtype)
     res.history = sq(res.history)
     if res.info.get("sigma") is not None:
         res.info["sigma"] = res.info["sigma"] * s.to(res.info["sigma"].dtype)
-    res.info["data_scale"] = s
+    res.info["data_scale"] = s if res.info.get("data_scale") is None else \
+        res.info["data_scale"].double() * s.double()
     return res
+
+
+def _rounding_out_of_range(x_scaled, x):
+    """A bound on ``||x - x_scaled s|| / ||x_scaled s||`` per field for ``x = fl(x_scaled s)``,
+    ``s`` a power of two: exact in the normal range, off by at most half the least subnormal
+    per entry below it (a float32 field under 1.2e-38 keeps only the bits above 1.4e-45: the
+    minimiser of such data has no closer float32 representation), ``inf`` where it overflowed
+    or underflowed to zero while ``x_scaled`` was not."""
+    fi = torch.finfo(x.dtype)
+    below = ((x.abs() < fi.tiny) & (x_scaled != 0)).sum(-1).double()  # an exact zero stays exact
+    # in units of m = max |x| (half the least subnormal, 2^-1075, is no float64 number)
+    m = x.double().abs().amax(-1)
+    unit = (fi.eps / 2) * (fi.tiny / m.clamp_min(torch.finfo(torch.float64).tiny))
+    err = below.sqrt() * unit
+    xn = (x.double() / m.clamp_min(torch.finfo(torch.float64).tiny)[..., None]).norm(dim=-1)
+    rel = torch.where((m > 0) & (xn > err), err / (xn - err).clamp_min(torch.finfo(torch.float64).tiny),
+                      torch.full_like(xn, math.inf))
+    rel = torch.where(below == 0, torch.zeros_like(rel), rel)
+    return torch.where(torch.isfinite(x).all(-1), rel, torch.full_like(rel, math.inf))
 
 
 def _label(form: str) -> str:
@@ -791,27 +925,93 @@ def _warn_if_uncertified(res: Reconstruction, max_error_bound: float):
         warnings.warn(
             f"{int(bad.sum())}/{bad.numel()} field(s) not certified: error bound on the distance "
             f"to the exact minimiser up to {worst:.2g} (threshold {max_error_bound:g}, relative "
-            f"residual up to {float(res.residual[bad].max()):.2g}). Raise lam, use float64, or "
-            "give the solver more iterations", AccuracyWarning, stacklevel=3)
+            f"residual up to {float(res.residual[bad].max()):.2g}). {_advice(res, bad, max_error_bound)}",
+            AccuracyWarning, stacklevel=3)
+
+
+def _advice(res: Reconstruction, bad, max_error_bound: float) -> str:
+    """What would certify the fields ``bad``: only remedies that apply to this run (float64
+    is no advice to a float64 run, nor more iterations to a direct solve)."""
+    float32 = res.x0.dtype != torch.float64
+    rounding = res.info.get("output_rounding")
+    if not bool(torch.isfinite(res.x0[bad]).all()):
+        return (f"The field exceeds the range of {str(res.x0.dtype)[6:]}: "
+                f"{'use float64, or ' if float32 else ''}give the data in smaller units")
+    if rounding is not None and float(rounding.to(bad.device)[bad].max()) > max_error_bound / 2:
+        # the solve was fine; the answer has no closer representation in this dtype
+        return (f"The field lies below the normal range of {str(res.x0.dtype)[6:]} (its entries "
+                "are subnormal, with few significant bits): "
+                f"{'use float64, or ' if float32 else ''}give the data in larger units")
+    if res.lam_rule is not None:  # solved in float64 by a factorisation, whatever the dtype
+        return (f"The {res.lam_rule} rule chose lam down to {float(res.lam[bad].min()):.3g}, where "
+                "G + lam I is too ill-conditioned to certify the answer: the rule may be unreliable "
+                "for these data; try another rule, or give lam" +
+                (" (or use float64: the answer was rounded to float32)" if float32 else ""))
+    remedies = ["raise lam"]
+    if float32:
+        remedies.append("use float64")
+    if res.method in ("cg", "lbfgs", "adam") or bool((res.iterations[bad] > 0).any()):
+        remedies.append("give the solver more iterations")
+    text = ", ".join(remedies[:-1]) + (" or " if len(remedies) > 1 else "") + remedies[-1]
+    return text[0].upper() + text[1:]
+
+
+def _rule_per_field(obs, y3, p3, rule, sigma, lead, method, t0, max_error_bound, unobservable):
+    """``lam=rule`` on an observer with per-field masks (one Gramian per field): every field is
+    reconstructed alone on its own observer (:func:`~torchfield.noise.field_observer`), at the
+    lam the rule chooses for it, exactly as ``reconstruct(field_observer(obs, g, b), y[g, b],
+    lam=rule)`` would; the results are gathered into one :class:`Reconstruction`."""
+
+    _, _, sig, _ = field_by_field(obs, lead.out(y3, tail=2), lead.out(p3, tail=1), sigma)
+    G, B = y3.shape[:2]
+    subs = []
+    for g in range(G):
+        for b in range(B):
+            with warnings.catch_warnings(record=True) as caught:
+                warnings.simplefilter("always")
+                subs.append(reconstruct(field_observer(obs, g, b), y3[g, b], lam=rule, method=method,
+                                        prior=p3[g, b], sigma=None if sig is None else float(sig[g, b]),
+                                        max_error_bound=max_error_bound, unobservable=unobservable))
+            where = f"field {(g, b) if obs.batched else b} (its own mask)"
+            for w in caught:  # the batch says once below which fields are not certified
+                if not (issubclass(w.category, AccuracyWarning) and "not certified" in str(w.message)):
+                    warnings.warn(f"{where}: {w.message}", w.category, stacklevel=3)
+
+    def each(get, dtype=None):
+        t = torch.stack([torch.as_tensor(get(r)).reshape(()) for r in subs]).reshape(G, B)
+        return lead.out(t if dtype is None else t.to(dtype), tail=0)
+
+    x = torch.stack([r.x0.reshape(-1) for r in subs]).reshape(G, B, -1)
+    J = each(lambda r: r.objective)
+    routes = sorted({r.route for r in subs})
+    sigmas = None if subs[0].info.get("sigma") is None else each(lambda r: r.info["sigma"], torch.float64)
+    return Reconstruction(
+        x0=lead.out(x, tail=1), method=method, objective=J, grad_norm=each(lambda r: r.grad_norm),
+        residual=each(lambda r: r.residual), error_bound=each(lambda r: r.error_bound),
+        iterations=each(lambda r: r.iterations), converged=each(lambda r: r.converged),
+        history=J[None], seconds=time.perf_counter() - t0, lam=each(lambda r: r.lam, torch.float64),
+        lam_rule=rule, unobservable=None,
+        info={"route": routes[0] if len(routes) == 1 else "/".join(routes),
+              "propagator": obs.propagator_name, "form": subs[0].info.get("form"), "rule": rule,
+              "sigma": sigmas, "masks": "per-field", "per_field": [r.info for r in subs]})
 
 
 def _reconstruct_with_rule(obs, y, y3, rule, sigma, p3, lead, mask, method, t0, max_error_bound,
-                           prior):
-    """Choose lam per field by ``rule`` (SPEC §7) and solve each field at its own lam."""
-    from .noise import choose_lam
+                           prior, y3_wide=None):
+    """Choose lam per field by ``rule`` (SPEC §7) and solve each field at its own lam (with
+    ``y3_wide``, the float64 data as given, where ``y3`` holds them rounded to float32)."""
 
     if method not in ("auto", "direct"):
         raise ValueError(f"lam={rule!r} chooses lam from G's spectrum: use method 'auto' or 'direct'")
     choice = choose_lam(obs, y, rule=rule, sigma=sigma, prior=prior)
     out_dtype = obs.dtype
     if obs.dtype != torch.float64:  # one eigendecomposition serves every lam: in float64
-        obs, y3, p3 = obs.astype(torch.float64), y3.double(), p3.double()
+        obs, y3, p3 = obs.astype(torch.float64), y3.double() if y3_wide is None else y3_wide, p3.double()
     lam_f = choice.lam.reshape(obs.G, -1).to(torch.float64).to(y3.device)  # (G, B)
     lowrank = choice.info.get("route") == "lowrank"
     iters = torch.zeros_like(lam_f, dtype=torch.long)
     with torch.no_grad():
         if lowrank:  # CG on G, preconditioned by the rank-r Gramian the rule used
-            from .noise import lowrank_gram
 
             lr = lowrank_gram(obs)
             ne = lr.ne
@@ -850,5 +1050,4 @@ def _reconstruct_with_rule(obs, y, y3, rule, sigma, p3, lead, mask, method, t0, 
               "propagator": obs.propagator_name, "form": ne.form,
               "rule": rule, "sigma": None if choice.sigma is None else choice.sigma,
               "prior": prior if isinstance(prior, (str, type(None))) else "tensor"})
-    _warn_if_uncertified(res, max_error_bound)
-    return res
+    return res  # reconstruct warns once the result is back in the data's units

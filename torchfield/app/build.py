@@ -16,8 +16,8 @@ import torch
 
 import torchfield as tf
 from torchfield.memory import check_memory, estimate_bytes
-from torchfield.normal import MATRIX_MAX_N
-from torchfield.propagators import EIGH_GENERAL_MAX_N, EIGH_MAX_N
+from torchfield.plan import NetworkTraits, Plan
+from torchfield.sampling import sample_count
 
 from .config import (
     AppConfig,
@@ -34,8 +34,8 @@ from .config import (
 log = logging.getLogger("torchfield.app")
 
 __all__ = ["Field", "build_accessible", "build_field", "build_mask", "build_network", "build_observer",
-           "build_schedule",
-           "check_job_memory", "job_memory", "optional_module", "reference_memory"]
+           "build_schedule", "check_job_memory", "gramian_form", "job_memory", "job_plan", "optional_module",
+           "propagator_kind", "propagator_name", "reference_memory"]
 
 
 def optional_module(name: str, feature: str):
@@ -168,6 +168,8 @@ def build_mask(conf: AppConfig, obs: tf.Observer):
 
 def build_observer(conf: AppConfig, net, accessible) -> tf.Observer:
     opts = {} if conf.propagator.tol is None else {"tol": conf.propagator.tol}
+    if conf.propagator.allow_slow:
+        opts["allow_slow"] = True
     return tf.Observer(net, accessible, T=conf.T, rate=conf.rate, propagator=conf.propagator.name.name,
                        dtype=conf.torch_dtype, device=resolve_device(conf.device), **opts)
 
@@ -198,46 +200,55 @@ def _sensor_count(conf: AppConfig) -> int:
     return conf.sensors.count if conf.sensors.count is not None else tf.sensor_count(conf.sensors.ratio, n)
 
 
+def job_plan(conf: AppConfig) -> Plan:
+    """The library's plan for this job (:meth:`torchfield.plan.Plan.describe`), from the config
+    alone (nothing is built): the network and a moving swarm's proximity graphs are described by
+    their kind, size and grid shape; the accessible set is known where it is the first k robots,
+    else it is taken as scattered (never whole rows)."""
+    n, k = conf.network.size(), _sensor_count(conf)
+    moving = conf.motion.kind.name != "none"
+    if moving:  # the intervals' proximity graphs are no lattices
+        nets = [NetworkTraits("proximity", n)]
+    else:
+        shape = conf.network.shape() if conf.network.kind in (NetworkKind.grid, NetworkKind.torus) else None
+        nets = [NetworkTraits(conf.network.kind.name, n, shape)]
+    # the first k robots (row-major on a grid) are known before anything is built
+    acc = torch.arange(k) if conf.sensors.kind is SensorKind.first and not moving else k
+    return Plan.describe(nets, acc, conf.propagator.name.name, switching=moving,
+                         lost_samples=conf.loss > 0, device=torch.device(conf.device))
+
+
 def propagator_kind(conf: AppConfig) -> str:
-    """The propagator the library will run (``torchfield.propagators.resolve_propagator``, from
-    the config alone): ``lattice`` (the spectral transforms of chains, rings, grids, tori),
-    ``eigh``, ``expm``, ``rk4`` or ``chebyshev``."""
-    name = conf.propagator.name.name
-    lattice = conf.network.kind in LATTICES
-    if name == "spectral":
-        return "lattice" if lattice else "eigh"
-    if name == "auto":
-        n = conf.network.size()
-        if n <= EIGH_MAX_N:
-            return "eigh"
-        if lattice:
-            return "lattice"
-        return "eigh" if n <= EIGH_GENERAL_MAX_N else "chebyshev"
-    return name
+    """The propagator the library will run (``lattice``, ``eigh``, ``expm``, ``rk4`` or
+    ``chebyshev``; for a moving swarm, that of its intervals), as the job's plan says."""
+    return job_plan(conf).propagator.removeprefix("switching/")
+
+
+def propagator_name(conf: AppConfig) -> str:
+    """The name the library reports for the job's propagator (``Observer.propagator_name``):
+    :func:`propagator_kind`, or ``switching/<kind>`` for a moving swarm."""
+    return job_plan(conf).propagator
 
 
 def gramian_form(conf: AppConfig, form: str) -> str:
-    """The form of G that ``form`` (``auto`` or ``matrix``) means for this job, as
-    ``torchfield.normal.resolve_form`` decides it: ``rows`` (a grid read on whole rows by an
-    exact propagator), ``modal``, ``dense``, ``kernel`` or ``sweep``."""
-    prop = propagator_kind(conf)
-    exact = prop in ("lattice", "eigh", "expm")
-    modal = prop in ("lattice", "eigh")
-    if conf.network.kind is NetworkKind.grid and exact and conf.sensors.kind is SensorKind.first:
-        l1, _ = conf.network.shape()
-        if _sensor_count(conf) % l1 == 0:
-            return "rows"
-    if modal and (form == "matrix" or conf.network.size() <= MATRIX_MAX_N):
-        return "modal"
-    if form == "matrix":
-        return "dense"
-    return "kernel" if modal else "sweep"
+    """The form of G that ``form`` (``auto`` or ``matrix``) means for this job, as the job's
+    plan decides it (``torchfield.plan.Plan.form``); ``tests/test_app.py`` checks it against
+    the route the library reports."""
+    return job_plan(conf).form(form)
 
 
 def _solve_form(conf: AppConfig) -> str:
     """The form of G the job's solve holds: a lam rule and ``solver=direct`` need G as a
     matrix; ``auto`` (solver or operator) takes the matrix where it is cheap."""
-    if isinstance(conf.lam, str) or conf.solver.method is Method.direct:
+    if isinstance(conf.lam, str):
+        plan = job_plan(conf)
+        # the rule's route (SPEC §7); the kernel form's rank is not known before the observer
+        # exists: taken as r k >= N, where the exact routes hold the matrix (the larger estimate)
+        route, _ = plan.lam_route("auto", rules_only=True, kernel_rank=lambda: plan.n)
+        if route == "lowrank":
+            return "kernel" if plan.modal and not plan.masked else "sweep"
+        return plan.form("matrix")
+    if conf.solver.method is Method.direct:
         return gramian_form(conf, "matrix")
     if conf.solver.method is Method.auto or conf.solver.operator is Operator.auto:
         return gramian_form(conf, "auto")
@@ -257,7 +268,7 @@ def job_memory(conf: AppConfig) -> list[tuple[str, int, str]]:
     posterior covariance."""
     n = conf.network.size()
     k = _sensor_count(conf)
-    M = round(conf.T * conf.rate)
+    M = sample_count(conf.T, conf.rate)
     item = 4 if conf.dtype.name == "float32" else 8
     out = []
     if conf.network.kind is NetworkKind.random_geometric:
@@ -297,7 +308,7 @@ def job_memory(conf: AppConfig) -> list[tuple[str, int, str]]:
                     estimate_bytes(n, n, itemsize=item, copies=3),
                     "solver=cg solver.operator=sweep (matrix-free), or fewer robots"))
     if conf.sensors.kind is SensorKind.placed and conf.motion.kind.name != "none":
-        samples = round(conf.T * conf.rate) + 1  # the schedule: every robot's Gramian factor
+        samples = sample_count(conf.T, conf.rate) + 1  # the schedule: every robot's Gramian factor
         out.append(((f"choosing the sensors by {conf.sensors.criterion.name} on the motion's schedule "
                     f"(N x N x r per-robot factors, r <= min(N, M+1), N={n})"),
                     estimate_bytes(n, n, min(n, samples)), ("sensors=first or sensors=random, or "

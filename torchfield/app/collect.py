@@ -18,6 +18,8 @@ keep):
   ``multirun.yaml`` asks for under that number (two sweeps into one folder);
 - *corrupt*: a file that cannot be read or is not what it should be, or a job folder that
   is not a folder (what is wrong is said);
+- *damaged*: a file of the result whose content is not what the job wrote: its SHA-256
+  differs from the one ``run.json`` recorded when the job finished (the file is named);
 - *missing*: asked for by ``multirun.yaml`` but without a folder (queued, or never launched).
 
 Only finished jobs enter the statistics, and of those only jobs whose solver converged
@@ -67,6 +69,7 @@ from .jobs import (
     read_json_object,
     read_yaml,
     same_overrides,
+    what_is,
 )
 
 __all__ = ["STATUSES", "Job", "classify", "collect", "expected_job_list", "expected_jobs", "find_jobs",
@@ -409,7 +412,9 @@ def collect(root, out=None, over=("seed",), confidence: float = 0.95, plot: bool
     written are listed in ``res["write_errors"]``."""
     root = Path(root)
     if not root.is_dir():
-        raise FileNotFoundError(f"no such sweep folder: {root}")
+        if not os.path.lexists(root):
+            raise FileNotFoundError(f"no such sweep folder: {root}")
+        raise NotADirectoryError(f"{root} is {what_is(root)}, not a sweep folder")
     out = Path(out) if out else root
     jobs = find_jobs(root)
     if not jobs:
@@ -443,7 +448,14 @@ def report(res: dict, root: Path, confidence: float) -> str:
     if c["missing"]:
         lines.append(f"the sweep asked for {res['expected']} jobs: {c['missing']} have no folder yet "
                      "(queued or never launched)")
-    listed = [j for j in jobs if j.status != "finished" or j.problem]
+    # Jobs of an older version that recorded no hashes: one line for all, not one each.
+    unverified = [j for j in jobs if j.status == "finished" and j.problem.startswith("unverified")]
+    if unverified:
+        lines.append(f"{len(unverified)} finished job(s) are unverified: their run.json holds no "
+                     "SHA-256 of their files (written by an older torchfield), so an alteration "
+                     "cannot be detected; a resume keeps them")
+    quiet = {id(j) for j in unverified}
+    listed = [j for j in jobs if (j.status != "finished" or j.problem) and id(j) not in quiet]
     for j in listed[:REPORT_MAX_LISTED]:
         detail = j.error if j.status == "failed" else j.problem
         lines.append(f"  {j.status:10s} {_rel(j.path, root)}  [{_ov(j)}]  {detail}")

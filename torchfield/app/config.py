@@ -27,9 +27,14 @@ from typing import Any, List, Optional
 from hydra.core.config_store import ConfigStore
 from omegaconf import DictConfig, OmegaConf, open_dict, read_write
 
+from torchfield.errors import ConfigError
 from torchfield.observer import OPERATORS
 from torchfield.propagators import PROPAGATORS
+from torchfield.sampling import sample_count
 from torchfield.solvers import SOLVERS
+
+from .datalog import check_data_conf
+from .tracking_config import TrackingConf
 
 __all__ = [
     "AppConfig",
@@ -48,8 +53,6 @@ __all__ = [
 ]
 
 
-class ConfigError(ValueError):
-    """A configuration value is out of range or inconsistent; the message names the key."""
 
 
 def _choices(name: str, names) -> type[Enum]:
@@ -79,7 +82,7 @@ PropagatorName = _choices("PropagatorName", ("auto", *PROPAGATORS))
 Operator = _choices("Operator", OPERATORS)
 Prior = _choices("Prior", ("zero", "consensus"))
 DType = _choices("DType", ("float64", "float32"))
-Mode = _choices("Mode", ("reconstruct", "observability"))
+Mode = _choices("Mode", ("reconstruct", "observability", "tracking"))
 Figure = _choices("Figure", ("trace_bounds", "energy", "metrics_vs_error"))
 MotionKind = _choices("MotionKind", ("none", "random_waypoint", "lawnmower"))
 LinkWeights = _choices("LinkWeights", ("unit", "smooth"))
@@ -295,8 +298,13 @@ class PropagatorConf:
 
     name: PropagatorName = PropagatorName.auto
     tol: Optional[float] = None
+    #: run rk4/chebyshev work the library estimates at over 10 s instead of refusing it
+    allow_slow: bool = False
 
     def __post_init__(self):
+        if self.allow_slow and self.name not in (PropagatorName.rk4, PropagatorName.chebyshev):
+            raise ConfigError("propagator.allow_slow=true: only propagator=rk4 or chebyshev can "
+                              "be slow; the exact propagators need no permission")
         if self.tol is not None and self.name not in (PropagatorName.rk4, PropagatorName.chebyshev):
             raise ConfigError(f"propagator.tol={self.tol}: only propagator=rk4 or chebyshev takes "
                               "a tolerance")
@@ -375,7 +383,8 @@ _DEVICE = re.compile(r"^(cpu|cuda(:\d+)?|mps)$")
 class AppConfig:
     """The whole job. ``T`` (s), ``rate`` (Hz), ``lam`` (Tikhonov weight), ``prior``,
     ``dtype``, ``device``, ``seed`` (noise and random draws), ``threads`` (torch intra-op
-    threads; 0 keeps torch's default; 1 suits parallel sweeps on few cores),
+    threads; 0, the default: the job's share of the cores, ``max(1, cores // n_jobs)`` for a
+    launcher running ``n_jobs`` jobs at once, see :func:`torchfield.app.run.job_threads`),
     ``exact_max_n`` (largest N for the direct solve behind ``dist_to_exact``)."""
 
     network: NetworkConf = dc_field(default_factory=NetworkConf)
@@ -386,6 +395,7 @@ class AppConfig:
     noise: NoiseConf = dc_field(default_factory=NoiseConf)
     motion: MotionConf = dc_field(default_factory=MotionConf)
     observability: ObservabilityConf = dc_field(default_factory=ObservabilityConf)
+    tracking: TrackingConf = dc_field(default_factory=TrackingConf)  # mode=tracking (SPEC §12)
     mode: Mode = Mode.reconstruct
     T: float = 50.0
     rate: float = 10.0
@@ -394,7 +404,7 @@ class AppConfig:
     dtype: DType = DType.float64
     device: str = "cpu"
     seed: int = 0
-    threads: int = 1
+    threads: int = 0
     exact_max_n: int = 2500
     plot: bool = True
     # Lost samples (SPEC §9): the fraction lost, each sensor's samples through a two-state
@@ -407,6 +417,12 @@ class AppConfig:
     # With the same hydra.sweep.dir: skip every job whose folder holds a finished run of the same
     # overrides and config; run the rest.
     resume: bool = False
+    # Your own swarm's log (SPEC §13, docs/your_data.md): a folder or a CF timeSeries .nc file;
+    # the job then reconstructs from its samples (torchfield.app.owndata). data_read keeps that
+    # many of its read robots (data_pick: first | random, seeded by seed).
+    data: Optional[str] = None
+    data_read: Optional[int] = None
+    data_pick: str = "first"
 
     def __post_init__(self):
         for key in ("T", "rate"):
@@ -414,7 +430,7 @@ class AppConfig:
             if not (value > 0 and math.isfinite(value)):
                 unit = "s" if key == "T" else "Hz"
                 raise ConfigError(f"{key}={value}: must be a finite number > 0 {unit}")
-        if round(self.T * self.rate) < 1:
+        if sample_count(self.T, self.rate) < 1:
             raise ConfigError(f"T={self.T}, rate={self.rate}: T * rate < 1 gives fewer than two samples")
         rules = ", ".join(LAM_RULES)
         if isinstance(self.lam, str):
@@ -454,6 +470,7 @@ class AppConfig:
             raise ConfigError("sensors.criterion=trace is the continuous Gramian of one fixed "
                               "network with every sample; with motion or loss use dopt, aopt or "
                               "eopt")
+        check_data_conf(self)
         if not _DEVICE.match(self.device):
             raise ConfigError(f"device={self.device}: expected cpu, cuda, cuda:<index> or mps")
         _int_at_least(self.threads, "threads", 0)

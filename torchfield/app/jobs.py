@@ -21,6 +21,12 @@ ends; a second run that starts in the same folder meanwhile refuses and touches 
 (``skip`` it, ``run`` the job again, or ``keep`` it untouched). Every file it reads is read only
 when it is a regular file of bounded size (:func:`torchfield.io.read_text`): a FIFO or a device
 in place of a record is named, never opened.
+
+When a job has written its last file, ``run.json`` records the SHA-256 of every file of the
+result (``metrics.json``, ``result.npz``, ``estimate.nc``, the figures: :func:`record_hashes`);
+:func:`folder_status` checks them, so a file altered since (bytes flipped on a disk, a file
+rewritten by hand, even one that still reads) makes the job *damaged*, and a resume runs it
+again.
 """
 
 from __future__ import annotations
@@ -32,11 +38,12 @@ import os
 import re
 import secrets
 import socket
+import stat
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
-from torchfield.io import read_text, regular_file
+from torchfield.io import read_text, regular_file, write_json
 
 __all__ = [
     "ACTIONS",
@@ -46,12 +53,15 @@ __all__ = [
     "STATUSES",
     "SWEEP_RECORD",
     "FolderBusy",
+    "HASHES",
     "JobIdentity",
     "Status",
+    "blocked_job_folders",
     "clean_stray_temporaries",
     "config_hash",
     "config_hash_of_file",
     "folder_lock",
+    "file_sha256",
     "folder_status",
     "job_status",
     "move_aside",
@@ -59,9 +69,11 @@ __all__ = [
     "normalise_overrides",
     "read_json_object",
     "read_yaml",
+    "record_hashes",
     "resume_decision",
     "same_overrides",
     "semantic_overrides",
+    "what_is",
 ]
 
 #: Override keys that do not change a job's result, left out of its identity.
@@ -75,7 +87,12 @@ PREVIOUS = "previous"
 #: What a sweep launch expects of each job (overrides, config hash), in the sweep folder.
 SWEEP_RECORD = "torchfield_sweep.json"
 #: The statuses of a job folder (see :func:`folder_status`).
-STATUSES = ("finished", "failed", "unfinished", "stale", "mixed", "corrupt", "missing")
+STATUSES = ("finished", "failed", "unfinished", "stale", "mixed", "corrupt", "damaged", "missing")
+#: run.json's record of a finished run's files: ``{file name: SHA-256 hex digest}``.
+HASHES = "sha256"
+#: metrics.json's mark that its run records the hashes in run.json when it ends (a
+#: metrics.json without it was written by a version that recorded none).
+HASHED = ("content_hashes", "run.json")
 #: What ``resume=true`` does with a folder: skip it, run the job (again), keep it untouched.
 ACTIONS = ("skip", "run", "keep")
 
@@ -298,6 +315,82 @@ def folder_lock(folder, ident: JobIdentity | None = None, what: str = "folder"):
         os.close(fd)
 
 
+# ------------------------------------------------------------- what a path is, its hash
+def what_is(path) -> str:
+    """What ``path`` is, in words, without opening it: ``a folder``, ``a regular file``, ``a FIFO
+    (named pipe)``, ``a socket``, ``a device``, ``a dangling symbolic link``, ``nothing``..."""
+    path = Path(path)
+    try:
+        st = path.lstat()
+    except FileNotFoundError:
+        return "nothing (no such file or folder)"
+    except OSError as e:
+        return f"not examinable ({e.strerror or e})"
+    if stat.S_ISLNK(st.st_mode):
+        try:
+            target = path.stat()
+        except OSError:
+            return f"a dangling symbolic link (to {os.readlink(path)})"
+        return f"a symbolic link to {_kind(target.st_mode)}"
+    return _kind(st.st_mode)
+
+
+def _kind(mode: int) -> str:
+    if stat.S_ISDIR(mode):
+        return "a folder"
+    if stat.S_ISREG(mode):
+        return "a regular file"
+    if stat.S_ISFIFO(mode):
+        return "a FIFO (named pipe)"
+    if stat.S_ISSOCK(mode):
+        return "a socket"
+    if stat.S_ISCHR(mode) or stat.S_ISBLK(mode):
+        return "a device"
+    return "neither a file nor a folder"
+
+
+def file_sha256(path) -> str:
+    """The SHA-256 hex digest of a regular file's content (read in 1 MiB pieces; a FIFO or a
+    device is refused unopened, see :func:`torchfield.io.regular_file`)."""
+    path = Path(path)
+    regular_file(path, path.name)
+    h = hashlib.sha256()
+    fd = os.open(path, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0) | getattr(os, "O_BINARY", 0))
+    with os.fdopen(fd, "rb") as f:
+        for piece in iter(lambda: f.read(1 << 20), b""):
+            h.update(piece)
+    return h.hexdigest()
+
+
+def record_hashes(folder, files, extra: dict | None = None) -> dict:
+    """After a job's last write: add to its ``run.json`` the SHA-256 of ``files`` and of
+    ``metrics.json`` (:data:`HASHES`), the file list, the end time and ``extra``. Returns
+    the hashes. :func:`folder_status` checks them whenever it judges the folder."""
+    folder = Path(folder)
+    names = list(dict.fromkeys([*(str(f) for f in files), "metrics.json"]))
+    hashes = {name: file_sha256(folder / name) for name in names}
+    run, _ = read_json_object(folder / "run.json")
+    write_json(folder / "run.json", {**(run or {}), **(extra or {}), "files": names,
+                                     "finished": time.strftime("%Y-%m-%d %H:%M:%S"),
+                                     HASHES: hashes})
+    return hashes
+
+
+def blocked_job_folders(sweep_dir, jobs) -> list[str]:
+    """One line for each job of a sweep (``jobs``: the override lists, job ``i`` in folder
+    ``sweep_dir/i``) whose folder's place holds something that is not a folder (a regular
+    file, a FIFO, a dangling link): Hydra cannot make the job's folder there."""
+    out = []
+    for num, overrides in enumerate(jobs or []):
+        path = Path(sweep_dir) / str(num)
+        if os.path.lexists(path) and not path.is_dir():
+            job = " ".join(o for o in overrides
+                           if not _override_key(o).startswith(("hydra.", "hydra/")))
+            out.append(f"{path} is {what_is(path)}, not a folder: job {num} [{job}] "
+                       "cannot be written there (move it away or remove it)")
+    return out
+
+
 # ----------------------------------------------------------------------- earlier outputs
 def _earlier_files(folder: Path) -> list[Path]:
     names = set(OUTPUT_NAMES)
@@ -450,7 +543,7 @@ def _npz_run_id(path: Path) -> tuple[str | None, str]:
 
 
 def _files_status(folder: Path, m: dict, run: dict | None, want, want_hash, expected_hash,
-                  check_running: bool, source: str) -> Status:
+                  check_running: bool, source: str, run_problem: str = "") -> Status:
     """The status of a folder holding a readable metrics.json ``m``."""
     bad = _identity(m, "metrics.json", want, want_hash, expected_hash, True, source)
     if bad is not None:
@@ -486,7 +579,60 @@ def _files_status(folder: Path, m: dict, run: dict | None, want, want_hash, expe
             return Status("unfinished", f"{st.reason}, drawing field.png", "keep", m)
         return Status("unfinished", "metrics.json was written but field.png was never drawn (the "
                       "job was stopped while drawing it)", "run", m)
-    return Status("finished", f"finished before (run {m['run_id']})", "skip", m)
+    bad, note = _check_hashes(folder, m, run, run_problem, files, check_running)
+    if bad is not None:
+        bad.metrics = m
+        return bad
+    return Status("finished", f"finished before (run {m['run_id']})", "skip", m, note=note)
+
+
+def _check_hashes(folder: Path, m: dict, run: dict | None, run_problem: str, files: list,
+                  check_running: bool) -> tuple[Status | None, str]:
+    """``(Status, "")`` when the files are not what the job wrote (damaged) or their hashes were
+    never recorded; ``(None, note)`` when they are (note "") or cannot be checked because an
+    older version recorded no hashes (the note says so)."""
+    hashes = run.get(HASHES) if run is not None else None
+    marked = m.get(HASHED[0]) == HASHED[1]
+    if hashes is None:
+        if not marked:  # written before run.json held hashes: sound as far as can be told
+            return None, ("unverified: run.json holds no SHA-256 of the job's files (written by "
+                          "an older torchfield), so an alteration of them cannot be detected")
+        if run is None:
+            return Status("damaged", f"{run_problem}: it holds the SHA-256 of the job's files, "
+                          "which cannot be checked without it"), ""
+        st = _not_running(folder, check_running, run)
+        if st.action == "keep":
+            return Status("unfinished", f"{st.reason}, recording its files' hashes", "keep"), ""
+        return Status("unfinished", "metrics.json was written but the SHA-256 of the files were "
+                      "never recorded in run.json (the job was stopped right after its last "
+                      "write)"), ""
+    if not isinstance(hashes, dict) or not all(isinstance(v, str) for v in hashes.values()):
+        return Status("damaged", f"run.json's {HASHES} is not a mapping of file names to SHA-256 "
+                      "digests (overwritten?)"), ""
+    names = [n for n in dict.fromkeys([*files, "metrics.json", *hashes])
+             if isinstance(n, str) and "/" not in n]
+    damaged = []
+    for name in names:
+        want = hashes.get(name)
+        if want is None:
+            damaged.append(f"run.json records no SHA-256 of {name}")
+            continue
+        path = folder / name
+        if not os.path.lexists(path):
+            return Status("corrupt", f"{name} is missing (run.json records its SHA-256)"), ""
+        try:
+            got = file_sha256(path)
+        except FileNotFoundError:
+            return Status("corrupt", f"{name} is missing (run.json records its SHA-256)"), ""
+        except (OSError, ValueError) as e:
+            return Status("corrupt", _unreadable(path, e)), ""
+        if got != want:
+            damaged.append(f"{name} is damaged: its SHA-256 is {got[:16]}..., not the "
+                           f"{want[:16]}... recorded in run.json when the job finished (the file "
+                           "was altered or corrupted since)")
+    if damaged:
+        return Status("damaged", "; ".join(damaged)), ""
+    return None, ""
 
 
 def job_status(folder, overrides: list | None, config_hash: str | None = None, *,
@@ -496,14 +642,14 @@ def job_status(folder, overrides: list | None, config_hash: str | None = None, *
     ``config_hash`` (None: not compared); ``expected_hash`` is what the sweep's latest launch
     asked of this job (None: unknown). The folder itself is known to be a real folder."""
     folder = Path(folder)
-    run, _ = read_json_object(folder / "run.json") if os.path.lexists(folder / "run.json") \
-        else (None, "")
+    run, run_problem = read_json_object(folder / "run.json") \
+        if os.path.lexists(folder / "run.json") else (None, "run.json is missing")
     if os.path.lexists(folder / "metrics.json"):
         m, problem = read_json_object(folder / "metrics.json")
         if m is None:
             return Status("corrupt", problem)
         return _files_status(folder, m, run, overrides, config_hash, expected_hash, check_running,
-                             source)
+                             source, run_problem)
     if os.path.lexists(folder / "error.json"):
         err, problem = read_json_object(folder / "error.json")
         if err is None:
@@ -558,8 +704,9 @@ def folder_status(folder, ident: JobIdentity | None = None, *, expected: list | 
                       "the sweep made: a resume leaves it alone (replace it by a folder, or remove "
                       "it)", "keep")
     if not folder.is_dir():
-        return Status("corrupt", "the job folder is not a folder: a resume cannot run the job "
-                      "there (remove it)", "keep")
+        return Status("corrupt", f"the job folder is {what_is(folder)}, not a folder: the sweep "
+                      "cannot run the job there, and a launch into this sweep folder refuses to "
+                      "start until it is moved away or removed", "keep")
     if ident is not None:
         st = job_status(folder, ident.overrides, ident.config_hash, check_running=False)
         return st
@@ -573,7 +720,8 @@ def folder_status(folder, ident: JobIdentity | None = None, *, expected: list | 
         st = job_status(folder, normalise_overrides(expected), None, expected_hash=expected_hash,
                         source="multirun.yaml")
         if st.status == "finished":
-            st.note = f"{problem} (the job is identified by multirun.yaml)"
+            st.note = "; ".join(x for x in (f"{problem} (the job is identified by multirun.yaml)",
+                                            st.note) if x)
         else:
             st.reason = f"{problem}; {st.reason}" if st.reason else problem
         return st

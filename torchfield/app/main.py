@@ -49,10 +49,12 @@ from .jobs import (
     SWEEP_RECORD,
     FolderBusy,
     JobIdentity,
+    blocked_job_folders,
     config_hash,
     folder_lock,
     read_json_object,
     resume_decision,
+    what_is,
 )
 from .run import Interrupted, config_container, run_job, start_job, write_failure
 
@@ -146,6 +148,14 @@ def _app(cfg: DictConfig):
             except Exception as e:
                 write_failure(outdir, e, ident)
                 raise
+            if conf.data is not None:  # a swarm's own log (SPEC §13)
+                from .owndata import run_owndata_job
+
+                return run_owndata_job(conf, outdir, ident)
+            if conf.mode.name == "tracking":  # a field that changes window by window (SPEC §12)
+                from .tracking import run_tracking_job
+
+                return run_tracking_job(conf, outdir, ident)
             return run_job(conf, outdir, ident, prepared=True)
     except FolderBusy as e:
         # Hydra rewrote .hydra/ before this job could look: give the running job its own back.
@@ -336,9 +346,15 @@ def precheck(argv) -> dict:
             if args.multirun:
                 jobs, sweep_cfg = _sweep_jobs(h, config_name, overrides)
                 info["jobs"] = jobs
-                raw_dir = OmegaConf.to_container(sweep_cfg.hydra.sweep, resolve=False).get("dir")
+                raw_sweep = OmegaConf.to_container(sweep_cfg.hydra.sweep, resolve=False)
+                raw_dir = raw_sweep.get("dir")
                 if isinstance(raw_dir, str) and "${" not in raw_dir:
                     info["sweep_dir"] = raw_dir
+                    if raw_sweep.get("subdir") == "${hydra.job.num}":
+                        # what is not a folder where a job's goes: Hydra's mkdir would stop the sweep
+                        blocked = blocked_job_folders(raw_dir, jobs)
+                        if blocked:
+                            raise SystemExit(f"torchfield: {'; '.join(blocked)}; nothing was run")
                 hashes = []
                 for job in (jobs or [])[:PRECHECK_MAX_JOBS]:
                     cfg = h.compose_config(config_name, job, run_mode=RunMode.RUN,
@@ -382,6 +398,9 @@ def _interrupted(signum, frame):
 def _stopped(e: BaseException) -> str | None:
     """One line for what stops a run or sweep outside a job's own handling, or None (a bug:
     its traceback is shown)."""
+    if isinstance(e, FileExistsError) and e.filename and not os.path.isdir(e.filename):
+        return (f"{e.filename} is {what_is(e.filename)}, not a folder: nothing can be written "
+                f"there (FileExistsError: {e.strerror or e})")
     if isinstance(e, OSError):
         what = {errno.ENOSPC: "the disk is full", errno.EDQUOT: "the disk quota is exceeded",
                 errno.EROFS: "the file system is read-only",

@@ -3,7 +3,11 @@
 Files of a reconstruction job (``outdir``):
 
 - ``run.json``: written first: the job's identity (run id, overrides, config hash), its
-  composed config, process id, host and start time;
+  composed config, process id, host and start time; written again after the job's last
+  file, with the SHA-256 of every file of the result (``sha256``: metrics.json, result.npz,
+  estimate.nc, the figures), the end time and the job's threads (``torch_threads``, ``cores``,
+  ``parallel_jobs``): a file altered later makes the job *damaged*
+  (:func:`torchfield.app.jobs.folder_status`), and a resume runs it again;
 - ``result.npz``: x_true, x_hat, x_exact (when computed), positions, accessible, t, y_obs,
   edges, weights, the scalars T, rate, lam, sigma and the run id -- enough to rebuild the
   network and the observer and recompute every number in metrics.json;
@@ -54,9 +58,16 @@ from .build import (
     reference_memory,
 )
 from .config import AppConfig, Figure, Method, Mode
-from .jobs import JobIdentity, clean_stray_temporaries, folder_lock, move_aside
+from .jobs import (
+    HASHED,
+    JobIdentity,
+    clean_stray_temporaries,
+    folder_lock,
+    move_aside,
+    record_hashes,
+)
 
-__all__ = ["Interrupted", "config_container", "error_metrics", "observability_job",
+__all__ = ["Interrupted", "config_container", "error_metrics", "job_threads", "observability_job",
            "reconstruction_job", "run_job", "start_job", "write_failure"]
 
 log = logging.getLogger("torchfield.app")
@@ -93,9 +104,90 @@ def error_metrics(x_true: np.ndarray, x_hat: np.ndarray, x_exact: np.ndarray | N
     return out
 
 
-def _set_threads(n: int):
-    if n > 0 and torch.get_num_threads() != n:
+# ------------------------------------------------------------------------------ threads
+def usable_cores() -> int:
+    """The CPU cores this process may run on (its affinity: what taskset or SLURM gave it)."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except (AttributeError, OSError):  # pragma: no cover -- macOS, Windows
+        return max(1, os.cpu_count() or 1)
+
+
+def parallel_jobs(launcher, cores: int) -> int:
+    """How many jobs of the sweep share this machine's ``cores`` at once, from the Hydra
+    launcher's config (a mapping; None: a single run): joblib's ``n_jobs`` (negative counts
+    back from the cores as joblib does: -1 is all of them); 1 for the basic launcher, which
+    runs one job after another, and for submitit, whose jobs each get their own
+    ``cpus_per_task``."""
+    if not launcher:
+        return 1
+    target = str(launcher.get("_target_", ""))
+    if "joblib" in target.lower():
+        n = launcher.get("n_jobs")
+        if not isinstance(n, int) or isinstance(n, bool) or n == 0:
+            return 1
+        return n if n > 0 else max(1, cores + 1 + n)
+    return 1
+
+
+def job_threads(requested: int, launcher=None, cores: int | None = None, env=None) -> dict:
+    """The intra-op threads of one job: ``{"torch_threads", "cores", "parallel_jobs"}``.
+
+    ``requested`` > 0 is taken as given. 0 (the default, ``threads=0``) gives each job its
+    share of the cores, ``max(1, cores // parallel_jobs)``, so a sweep of ``n_jobs`` parallel
+    jobs never runs more threads than there are cores (not 2 jobs x 2 threads on 2 cores,
+    which then wait on each other); submitit's ``cpus_per_task`` caps it, and so does an
+    ``OMP_NUM_THREADS`` set in the environment (the user's choice, or joblib's own share)."""
+    cores = usable_cores() if cores is None else max(1, int(cores))
+    n_jobs = parallel_jobs(launcher, cores)
+    if requested > 0:
+        return {"torch_threads": int(requested), "cores": cores, "parallel_jobs": n_jobs}
+    n = max(1, cores // n_jobs)
+    cpus = (launcher or {}).get("cpus_per_task")
+    if isinstance(cpus, int) and not isinstance(cpus, bool) and cpus > 0:
+        n = min(n, cpus)
+    omp = (os.environ if env is None else env).get("OMP_NUM_THREADS", "")
+    if omp.strip().isdigit() and int(omp) > 0:
+        n = min(n, int(omp))
+    return {"torch_threads": n, "cores": cores, "parallel_jobs": n_jobs}
+
+
+def _hydra_launcher(outdir: Path):
+    """The launcher config of the Hydra job writing ``outdir``, or None (a direct call, or a
+    Hydra config left in this process by another job)."""
+    try:
+        from hydra.core.hydra_config import HydraConfig
+        from omegaconf import OmegaConf
+
+        if not HydraConfig.initialized():
+            return None
+        hc = HydraConfig.get()
+        if Path(str(hc.runtime.output_dir)).resolve() != Path(outdir).resolve():
+            return None
+        return OmegaConf.to_container(hc.launcher, resolve=True)
+    except Exception:  # noqa: BLE001 -- no Hydra, or a config without a launcher: one job
+        return None
+
+
+@contextlib.contextmanager
+def _threads(n: int):
+    """Run with ``n`` torch intra-op threads (and as many BLAS threads where threadpoolctl is
+    installed); the earlier counts are restored after."""
+    old = torch.get_num_threads()
+    limits = None
+    with contextlib.suppress(ImportError):
+        from threadpoolctl import threadpool_limits
+
+        limits = threadpool_limits(limits=n)
+    if old != n:
         torch.set_num_threads(n)
+    try:
+        yield
+    finally:
+        if torch.get_num_threads() != old:
+            torch.set_num_threads(old)
+        if limits is not None:
+            limits.restore_original_limits()
 
 
 def _reference(conf: AppConfig, obs, y, n: int, rec, method: Method, lam: float):
@@ -281,8 +373,10 @@ def reconstruction_job(conf: AppConfig, outdir, ident: JobIdentity | None = None
         "torch": torch.__version__,
         "torchfield": tf.__version__,
         "seed": conf.seed,
+        "torch_threads": torch.get_num_threads(),
         "units": truth.units,
         "files": files,
+        HASHED[0]: HASHED[1],  # run.json records every file's SHA-256 once the job ends
         "plot": bool(conf.plot),  # a figure is asked for: finished once it is drawn (or failed)
         "figure": None,
         "plot_error": None,
@@ -337,7 +431,8 @@ def observability_job(conf: AppConfig, outdir, ident: JobIdentity | None = None)
     metrics = {"status": "finished", **(ident.record() if ident else {}), "mode": "observability",
                "n": o.n, "T": conf.T, "rate": conf.rate, "lam": conf.lam, "figures": results,
                "wall_seconds": time.perf_counter() - t_start, "torch": torch.__version__,
-               "torchfield": tf.__version__, "seed": conf.seed, "files": written}
+               "torchfield": tf.__version__, "seed": conf.seed,
+               "torch_threads": torch.get_num_threads(), "files": written, HASHED[0]: HASHED[1]}
     write_json(outdir / "metrics.json", metrics)
     return metrics
 
@@ -384,11 +479,16 @@ def run_job(conf: AppConfig, outdir, ident: JobIdentity | None = None, *, prepar
         with folder_lock(outdir, ident):
             start_job(outdir, ident, container)
             return run_job(conf, outdir, ident, prepared=True)
-    _set_threads(conf.threads)
+    threads = job_threads(conf.threads, _hydra_launcher(outdir))
     try:
-        if conf.mode is Mode.observability:
-            return observability_job(conf, outdir, ident)
-        return reconstruction_job(conf, outdir, ident)
+        with _threads(threads["torch_threads"]):
+            if conf.mode is Mode.observability:
+                metrics = observability_job(conf, outdir, ident)
+            else:
+                metrics = reconstruction_job(conf, outdir, ident)
+        # the job's last write: from now on an altered file is detected (jobs.folder_status)
+        record_hashes(outdir, metrics.get("files", []), extra=threads)
+        return metrics
     except (Exception, Interrupted) as e:
         write_failure(outdir, e, ident)
         raise

@@ -17,6 +17,11 @@ another lam, spectrum, solve, diagonals). The forms (:data:`FORMS`):
 ``auto``    rows where it applies; modal for spectral propagators up to
             :data:`MATRIX_MAX_N` robots and kernel above; sweeps otherwise.
 
+Per-robot sample times (SPEC §13) have no closed-form time kernel: ``auto``/``matrix`` give
+``modal`` (``R^T diag(w) R`` from the modal rows R of the samples held) for the spectral
+propagators and ``dense`` otherwise; ``sweep`` and ``dense`` apply to every propagator that
+takes such times, ``kernel`` and ``rows`` to none.
+
 ``prior=`` (a :class:`~torchfield.normal.prior.PriorPrecision`) adds the precision
 ``Lam = sigma^2 h C^-1`` of a Gaussian prior covariance ``C`` to ``lam I`` (SPEC §8, "Smooth
 priors"). Solves need ``Lam`` in the form's coordinates as one block: ``dense`` and ``modal``
@@ -28,80 +33,20 @@ from __future__ import annotations
 
 import torch
 
-from ..propagators import _ModalPropagator, whole_rows
+from ..memory import check_memory
+from ..plan import CHUNK_ELEMENTS, FORMS, MATRIX_MAX_N
+from ..timekernel import sampled_kernel
 from . import forms
 from .base import DivergenceError, NormalEquations, check_lam
 from .forms import BlockForm, KernelForm, RowsForm, SweepForm
-from .kernel import sampled_kernel
 from .prior import PriorPrecision
 
 __all__ = ["FORMS", "MATRIX_MAX_N", "DivergenceError", "NormalEquations", "PriorPrecision",
            "check_lam", "normal_equations", "resolve_form", "sampled_kernel"]
 
-FORMS = ("auto", "sweep", "kernel", "dense", "modal", "rows", "matrix")
-
-#: ``auto`` holds G as one N x N matrix (modal form) up to this many robots (512 MiB in
-#: float64). Beyond it, products are sweeps.
-MATRIX_MAX_N = 8192
-
-
-def _rows(obs):
-    """The accessible rows of each topology when all are the same unweighted grid read on
-    whole rows and the propagator is exact (G itself is diagonalised by the 2-D DCT,
-    whichever exact propagator runs the sweeps), else None."""
-    first = obs.networks[0]
-    if not obs.propagator.exact:  # rk4/chebyshev: G is that of their polynomial (probed)
-        return None
-    if first.kind != "grid" or first.is_weighted or any(
-            net.kind != "grid" or net.shape != first.shape or net.is_weighted for net in obs.networks):
-        return None
-    l1, l2 = first.shape
-    return whole_rows(obs.propagator.acc, l1, l2)
-
-
 def resolve_form(obs, form: str = "auto") -> str:
-    """The concrete form ``form`` means for this observer."""
-    if form == "gramian":
-        form = "matrix"
-    if form not in FORMS:
-        raise ValueError(f"unknown form {form!r}; choose from {list(FORMS)}")
-    modal = isinstance(obs.propagator, _ModalPropagator)
-    sampling = obs.sampling
-    if sampling.mask is not None or not obs.propagator.has_step:
-        # Lost samples: G = sum_m C^T W_m C in time, not the closed-form time kernel of the
-        # modal/kernel/rows forms. Dense G (probed through the exact time reads) where one
-        # mask serves every field; per-field masks give each field its own G: sweeps only.
-        if sampling.per_field:
-            if form not in ("auto", "sweep"):
-                raise ValueError(f"per-field masks give every field its own Gramian: the {form} "
-                                 "form holds one per topology; use form='sweep' (method='cg'), or "
-                                 "one mask shared by the fields")
-            return "sweep"
-        # One mask on a spectral propagator: the modal form, the full closed form less the
-        # lost samples' terms (_ModalPropagator.masked_modal_gramian).
-        masked_modal = modal and sampling.mask is not None
-        if form in ("kernel", "rows") or (form == "modal" and not masked_modal):
-            raise ValueError(f"the {form} form sums the full time series of one network in closed "
-                             "form; with lost samples or switching networks use 'dense', 'sweep' "
-                             "or 'auto'" + (" ('modal' too, with lost samples)" if modal else ""))
-        if form == "matrix" or (form == "auto" and obs.n <= MATRIX_MAX_N):
-            return "modal" if masked_modal else "dense"
-        return "sweep" if form == "auto" else form
-    if form in ("auto", "matrix"):
-        if _rows(obs) is not None:
-            return "rows"
-        if modal and (form == "matrix" or obs.n <= MATRIX_MAX_N):
-            return "modal"
-        if form == "matrix":
-            return "dense"
-        return "kernel" if modal else "sweep"
-    if form in ("modal", "kernel") and not modal:
-        raise ValueError(f"the {form} form needs a spectral propagator (eigh or spectral), not "
-                         f"{obs.propagator_name!r}")
-    if form == "rows" and _rows(obs) is None:
-        raise ValueError("the rows form needs a grid with the spectral propagator whose accessible "
-                         "robots are whole rows")
-    return form
+    """The concrete form ``form`` means for this observer (its :attr:`~torchfield.observer.Observer.plan`)."""
+    return obs.plan.form(form)
 
 
 def _check_matrix(obs, nb: int, bs: int, form: str, chunked: bool = False):
@@ -113,7 +58,6 @@ def _check_matrix(obs, nb: int, bs: int, form: str, chunked: bool = False):
     if form == "modal" and obs.sampling.mask is not None:
         # masked_modal_gramian: the (M+1, N) decay table and a chunk of sample rows with its copy
         nbytes += ((obs.M + 1) * obs.n + 2 * (1 << 22)) * item
-    from ..memory import check_memory
 
     check_memory(nbytes, f"the {form} form of the sampled Gramian (G = {obs.G}, N = {obs.n})",
                  hint="use form='sweep' (matrix-free) or a smaller network", device=obs.device)
@@ -125,8 +69,8 @@ def _dense_builder(obs):
     def build(lo, hi):
         # closed form for the spectral propagators (every sample received), else None
         Gm = P.gramian(obs.M) if obs.sampling.mask is None else None
-        if Gm is None and obs.n * (obs.M + 1) * obs.k * obs.G <= forms.CHUNK_ELEMENTS \
-                and (obs.sampling.mask is not None or not P.has_step):
+        if Gm is None and obs.n * (obs.M + 1) * obs.k * obs.G <= CHUNK_ELEMENTS \
+                and not obs.plan.closed_form_time:
             # Lost samples, switching networks: G = Y^T W Y from the exact reads Y of the unit
             # fields (N, (M+1) k), one forward pass and one GEMM instead of N adjoint sums
             eye = torch.eye(obs.n, dtype=obs.dtype, device=obs.device).expand(obs.G, -1, -1)
@@ -189,10 +133,8 @@ def normal_equations(obs, lam: float = 0.0, form: str = "auto",
     True
     """
     lam = check_lam(lam)
-    concrete = resolve_form(obs, form)
-    if prior is not None and concrete == "rows" and form in ("auto", "matrix", "gramian"):
-        concrete = "modal" if isinstance(obs.propagator, _ModalPropagator) else "dense"
-    forms = obs.__dict__.setdefault("_forms", {})
+    concrete = obs.plan.form(form, prior=prior is not None)
+    forms = obs.cache.forms
     if concrete not in forms:
         if concrete == "sweep":
             ne = SweepForm(obs, 0.0)
@@ -201,12 +143,17 @@ def normal_equations(obs, lam: float = 0.0, form: str = "auto",
         elif concrete == "rows":
             l1, l2 = obs.network.shape
             _check_matrix(obs, l1, l2, "rows", chunked=True)
-            ne = RowsForm(obs, 0.0, _rows(obs))
+            ne = RowsForm(obs, 0.0, list(obs.plan.rows))
         elif concrete == "modal":
             _check_matrix(obs, 1, obs.n, "modal")
             P, M, mask = obs.propagator, obs.M, obs.sampling.mask
             if mask is None:
                 build = lambda lo, hi: P.modal_gramian(M)[:, None]
+            elif obs._sample_rows() is not None:  # per-robot times: sum_s w_s r_s r_s^T
+                build = lambda lo, hi: obs._sample_rows()[0].gram()[:, None]
+            elif obs.sampling.irregular:  # per-robot times: each sample's own weight W_ma
+                build = lambda lo, hi: P.masked_modal_gramian(
+                    M, mask, obs.sampling.sample_weights(), obs.times)[:, None]
             else:  # lost samples: built once here (the propagator keeps the full one)
                 build = lambda lo, hi: P.masked_modal_gramian(M, mask, obs.weights)[:, None]
             ne = BlockForm(obs, 0.0, "modal", build, 1, obs.n, encode=P.encode, decode=P.decode,

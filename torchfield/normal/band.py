@@ -40,6 +40,8 @@ import scipy.linalg as sla
 import torch
 from scipy.linalg import lapack
 
+from ..memory import check_memory
+
 __all__ = ["BAND_MIN_N", "BAND_WIDTH", "BandSpectrum"]
 
 _F64 = torch.float64
@@ -149,7 +151,6 @@ class BandSpectrum:
     def __init__(self, ne, b: torch.Tensor):
         if not getattr(ne, "has_matrix", False):
             raise ValueError(f"the band reduction needs G as a matrix, not the {ne.form!r} form")
-        from ..memory import check_memory
 
         self.G, self.B, self.n = int(b.shape[0]), int(b.shape[1]), ne.n
         self.blocks, bs = ne.nb, ne.bs

@@ -24,17 +24,14 @@ import torch
 
 from ..dct import dct, idct
 from ..networks import path_eigenvalues
+from ..plan import CACHE_ELEMENTS, CHUNK_ELEMENTS
+from ..timekernel import sampled_kernel, split_kernel, split_tables, time_factor
 from .base import DivergenceError, NormalEquations
-from .kernel import sampled_kernel, split_kernel, split_tables, time_factor
 
 __all__ = ["BlockForm", "KernelForm", "RowsForm", "SweepForm"]
 
-#: Elements of blocks formed at once (one chunk): 128 MiB in float64.
-CHUNK_ELEMENTS = 1 << 24
 #: Elements of the (G, B, terms, N) states the kernel form transforms at once.
 KERNEL_CHUNK_ELEMENTS = 1 << 16
-#: Blocks (and their factors) are kept between calls while they hold at most this many elements.
-CACHE_ELEMENTS = 1 << 28
 
 
 class SweepForm(NormalEquations):
@@ -54,13 +51,13 @@ class SweepForm(NormalEquations):
             return self._cache["trace"]
         obs, P = self.obs, self.obs.propagator
         G, n, k = obs.G, obs.n, obs.k
-        if obs.sampling.mask is not None or not P.has_step:
+        if not obs.plan.closed_form_time:
             self._cache["trace"] = total = self._probed_trace()
             return total
         acc = P.acc
         step = max(1, CHUNK_ELEMENTS // max(1, G * n))
         total = torch.zeros(G, dtype=torch.float64, device=self.device)
-        modal = P.exact and hasattr(P, "accessible_modes")
+        modal = P.modal
         with torch.inference_mode(False), torch.no_grad():
             Kdiag = self._kernel_diagonal() if modal else None  # (G|1, N)
             w = obs.weights.double()
@@ -109,7 +106,7 @@ class SweepForm(NormalEquations):
 class KernelForm(SweepForm):
     """Matrix-free for the spectral propagators: the time kernel in low rank (SPEC §4).
 
-    ``G_hat = (V_S^T V_S) o K`` with ``K ~ A A^T`` (:func:`~torchfield.normal.kernel.time_factor`,
+    ``G_hat = (V_S^T V_S) o K`` with ``K ~ A A^T`` (:func:`~torchfield.timekernel.time_factor`,
     rank r ~ 20-40), so ``G_hat s = sum_j a_j o V_S^T V_S (a_j o s)``: 2 r transforms per
     product instead of the sweeps' 2 (M + 1), the same memory per field. By the Schur product
     theorem (``(V_S^T V_S)_nn <= 1``) the products are those of a Gramian within

@@ -20,6 +20,8 @@ import math
 
 import torch
 
+from ..validate import check_covariance
+
 __all__ = ["PriorPrecision"]
 
 _F64 = torch.float64
@@ -43,9 +45,8 @@ class PriorPrecision:
     """
 
     def __init__(self, cov, s2: float, n: int):
-        from ..placement.priors import _check_cov  # the check place_sensors' prior_cov passes
 
-        C = _check_cov(cov, n)
+        C = check_covariance(cov, n)
         self.s2 = float(s2)
         if not (self.s2 > 0 and math.isfinite(self.s2)):
             raise ValueError(f"sigma^2 h (the prior precision's scale) must be finite and > 0, got {s2}")

@@ -1,7 +1,7 @@
 """The sampled Gramian of a spectral propagator from one thin factorisation (SPEC §4, §7).
 
 With ``L = V diag(mu) V^T`` and the time kernel in low rank, ``K ~ A A^T``
-(:func:`~torchfield.normal.kernel.time_factor`, columns ``a_1 .. a_r`` ordered by weight), the
+(:func:`~torchfield.timekernel.time_factor`, columns ``a_1 .. a_r`` ordered by weight), the
 kernel form's Gramian in modal coordinates is
 
     G_hat = (V_S^T V_S) o (A A^T) = sum_j diag(a_j) V_S^T V_S diag(a_j) = B^T B,
@@ -39,6 +39,7 @@ import math
 
 import torch
 
+from ..memory import check_memory
 from ..propagators import LatticePropagator, lattice_transform
 from .lowrank import _LowRankSpectrum
 
@@ -166,7 +167,6 @@ class KernelSVDGram(_LowRankSpectrum):
         J = int(min(max(J, 1), self.r))
         if J == self.J:
             return
-        from ..memory import check_memory
 
         G, N, Jk = self.G, self.n, J * self.k
         n = min(Jk, N)

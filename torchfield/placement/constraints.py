@@ -31,23 +31,14 @@ import math
 
 import numpy as np
 
+from ..errors import InfeasibleConstraintError
 from ..networks import RADIUS_RTOL, within_radius
+from ._common import _index_list
 
 __all__ = ["InfeasibleConstraintError"]
 
 #: Nodes the depth-first completion search visits at most before it gives up (heuristic).
 SEARCH_NODES = 20000
-
-
-class InfeasibleConstraintError(ValueError):
-    """No set of k robots satisfies a constraint of :func:`~torchfield.placement.place_sensors`.
-
-    ``constraint`` names it (``"budget"``, ``"min_distance"``, ``"regions"`` or ``"together"``).
-    """
-
-    def __init__(self, message: str, constraint: str):
-        super().__init__(message)
-        self.constraint = constraint
 
 
 def _hop_distances(net) -> np.ndarray:
@@ -135,8 +126,6 @@ class Constraints:
                                      f"of indices, got {item!r}")
                 if isinstance(count, bool) or not isinstance(count, (int, np.integer)) or count < 0:
                     raise ValueError(f"regions[{r}]: count must be an integer >= 0, got {count!r}")
-                from ._core import _index_list
-
                 members = _index_list(members, n, f"regions[{r}] robots")
                 if (self.region_of[members] >= 0).any():
                     raise ValueError(f"regions[{r}] overlaps an earlier region: regions must be disjoint")

@@ -14,8 +14,10 @@ from __future__ import annotations
 
 import torch
 
-from ..dct import dct_basis
+from ..dct import dct, dct_basis, idct
 from ..networks import Network
+from ..observer import Observer
+from ..sampling import as_mask, trapezoid_weights
 from .priors import _reg
 
 _F64 = torch.float64
@@ -79,7 +81,6 @@ class _Model:
         if M is not None and self.n >= _FAST_V_MIN:
             # K = F F^T with F[n, m] = w_m^(1/2) exp(-lam_n t_m) (N x (M+1)): a thin SVD of F
             # gives K's eigenpairs (U, s^2) in O(N M^2) instead of eigh's O(N^3)
-            from ..sampling import trapezoid_weights
 
             t = torch.arange(M + 1, dtype=_F64) * h
             F = torch.exp(-lam[:, None] * t[None, :]) * (
@@ -116,8 +117,6 @@ class _Model:
         if st is None:
             return (self.V.T if transpose else self.V) @ X
         if st[0] == "chain":
-            from ..dct import dct, idct
-
             return dct(X, dim=0) if transpose else idct(X, dim=0)
         U2, U1 = st[1], st[2]
         if transpose:
@@ -276,8 +275,6 @@ def check_reception(mask, M: int, n: int) -> torch.Tensor:
     """A reception pattern (M+1, N) bool (True = robot i's sample m would arrive), validated."""
     import numpy as np
 
-    from ..sampling import as_mask
-
     if isinstance(mask, np.ndarray):
         mask = torch.from_numpy(mask)
     if isinstance(mask, torch.Tensor) and mask.dim() != 2:
@@ -311,7 +308,6 @@ class _RobotGrams:
 
     def compute(self, idx: list[int]) -> torch.Tensor:
         """``G_i`` (c, N, N) for the robots ``idx``, computed afresh (and cached while room)."""
-        from ..observer import Observer
 
         m = None if self.mask is None else self.mask[:, idx]
         obs = Observer(self.source, idx, T=self.M * self.h, rate=1.0 / self.h, mask=m)

@@ -21,10 +21,10 @@ from __future__ import annotations
 
 import math
 
-import numpy as np
 import torch
 
 from ..networks import Network
+from ..validate import positive_number as _positive
 
 __all__ = ["JITTER", "prior_covariance"]
 
@@ -32,15 +32,6 @@ _F64 = torch.float64
 
 #: Relative jitter added to the squared-exponential correlation's diagonal.
 JITTER = 1e-6
-
-
-def _positive(x, what: str) -> float:
-    if isinstance(x, bool) or not isinstance(x, (int, float, np.integer, np.floating)):
-        raise TypeError(f"{what} must be a number, got {x!r}")
-    x = float(x)
-    if not (x > 0 and math.isfinite(x)):
-        raise ValueError(f"{what} must be a finite number > 0, got {x}")
-    return x
 
 
 def prior_covariance(net: Network, length: float, std: float = 1.0) -> torch.Tensor:
@@ -89,32 +80,6 @@ def prior_covariance(net: Network, length: float, std: float = 1.0) -> torch.Ten
     C = torch.exp(-d2 / (2.0 * length**2))
     C.diagonal().add_(JITTER)
     return std**2 * C
-
-
-def _check_cov(C, n: int) -> torch.Tensor:
-    """A user's prior covariance: (N, N), finite, symmetric (to 1e-10 relative), positive definite."""
-    if isinstance(C, torch.Tensor):
-        t = C.detach().to("cpu", _F64)
-    else:
-        try:
-            t = torch.as_tensor(np.asarray(C, dtype=np.float64))
-        except (TypeError, ValueError) as exc:
-            raise TypeError(f"prior_cov must be an (N, N) array of numbers, got {type(C).__name__}") from exc
-    if t.shape != (n, n):
-        raise ValueError(f"prior_cov must have shape (N, N) = ({n}, {n}), got {tuple(t.shape)}")
-    if not bool(torch.isfinite(t).all()):
-        raise ValueError("prior_cov has non-finite entries")
-    scale = float(t.abs().max())
-    if scale == 0.0:
-        raise ValueError("prior_cov is zero: it must be positive definite")
-    if float((t - t.T).abs().max()) > 1e-10 * scale:
-        raise ValueError("prior_cov must be symmetric (|C - C^T| <= 1e-10 max|C|)")
-    t = 0.5 * (t + t.T)
-    _, info = torch.linalg.cholesky_ex(t)
-    if int(info) != 0:
-        raise ValueError("prior_cov must be positive definite (its Cholesky factorisation failed); "
-                         "add a small multiple of the identity (a jitter)")
-    return t
 
 
 class _Prior:

@@ -66,7 +66,7 @@ import torch
 
 from .priors import _reg, _reg_min
 
-__all__ = ["Relaxation", "relaxation_bound"]
+__all__ = ["Relaxation"]
 
 _F64 = torch.float64
 _EPS = float(torch.finfo(_F64).eps)
@@ -74,7 +74,7 @@ _EPS = float(torch.finfo(_F64).eps)
 
 @dataclass
 class Relaxation:
-    """The relaxation of SPEC §8 and its bound (see :func:`relaxation_bound`).
+    """The relaxation of SPEC §8 and its bound (see :func:`~torchfield.placement.relaxation_bound`).
 
     Attributes
     ----------
@@ -325,36 +325,6 @@ def _relax(model, criterion: str, lam, poly: _Polytope, max_iter: int = 200,
         raise ValueError(f"no relaxation for criterion {criterion!r}")
     return Relaxation(criterion=criterion, z=z, relaxed=relaxed, bound=bound, iterations=it,
                       seconds=time.perf_counter() - t0, converged=bool(conv))
-
-
-# ============================================================================ public API
-def relaxation_bound(net, k: int, criterion: str = "dopt", T: float = 50.0, rate: float = 10.0,
-                     lam: float = 1e-6, candidates=None, fixed=None, max_iter: int = 200,
-                     tol: float = 1e-6, time_limit: float = 300.0) -> Relaxation:
-    """Bound on the best k-set of robots for ``criterion`` from the convex relaxation (SPEC §8).
-
-    Parameters
-    ----------
-    net : a torchfield Network (N robots).
-    k : number of robots read (``fixed`` included).
-    criterion : ``"dopt"`` (upper bound on the best ``log det(G_S + lam I)``), ``"aopt"``
-        (lower bound on the best ``tr (G_S + lam I)^-1``, 1/s), ``"eopt"`` (upper bound on the
-        best ``lambda_min(G_S + lam I)``, s).
-    T, rate, lam : horizon (s), sample rate (Hz), Tikhonov weight (SPEC §3).
-    candidates, fixed : as in :func:`~torchfield.placement.place_sensors`.
-    max_iter, tol, time_limit : solver limits (iterations, relative gap between bound and
-        relaxed value, seconds). The bound is rigorous whenever the solver stops.
-
-    Returns
-    -------
-    :class:`Relaxation` (``z`` the relaxed weights (N,), ``bound``, ``relaxed``).
-    """
-    from ._core import place_sensors
-
-    p = place_sensors(net, k, criterion=criterion, T=T, rate=rate, lam=lam, method="relaxation",
-                      refine=None, candidates=candidates, fixed=fixed, bound=True,
-                      bound_options={"max_iter": max_iter, "tol": tol, "time_limit": time_limit})
-    return p.info["relaxation"]
 
 
 def _poly_from(n: int, k: int, cand, fixed, regions=None, cost=None, budget=None) -> _Polytope:

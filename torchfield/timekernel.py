@@ -14,7 +14,7 @@ import math
 
 import torch
 
-from ..sampling import trapezoid_weights
+from .sampling import trapezoid_weights
 
 __all__ = ["sampled_kernel", "split_kernel", "split_tables", "time_factor"]
 

@@ -1,0 +1,157 @@
+"""``python -m torchfield data=PATH``: the main job on a swarm's own log (SPEC §13).
+
+The log (a folder of CSV files or a CF timeSeries ``.nc`` file, :func:`torchfield.read_swarm`)
+gives the network (or schedule), the read robots and their samples; nothing is simulated and
+there is no ground truth. lam is chosen by GCV unless ``lam`` is set on the command line (a
+number or a rule), sigma by the evidence unless ``noise.sigma > 0`` is given, and the prior is
+the read robots' consensus unless ``prior`` is set (a measured field is rarely near 0); ``data_read``
+keeps that many of the log's read robots (``data_pick``: the first ones or a seeded random
+set), so a sweep over lam rules or sensor subsets is an ordinary Hydra sweep, with ``resume``
+and ``torchfield-collect``.
+
+Files (``outdir``): ``metrics.json`` (no truth: the residual over the received samples, lam,
+sigma, the posterior std's summary, the received fraction, the units), ``estimate.nc`` (the
+estimate and its std with the log's units and coordinates, CF-1.8), ``result.npz`` and the map
+``map.png`` (:func:`torchfield.plots.plot_estimate_map`).
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+import torchfield as tf
+from torchfield import plots
+from torchfield.io import write_json, write_npz
+
+from .datalog import read_log
+from .jobs import HASHED, JobIdentity, record_hashes
+
+__all__ = ["owndata_job", "run_owndata_job"]
+
+log = logging.getLogger("torchfield.app")
+
+def _given(ident: JobIdentity | None, key: str) -> bool:
+    """Whether the command line set ``key`` (the app's defaults suit simulated fields at 0)."""
+    over = ident.overrides if ident else []
+    return any(o.split("=", 1)[0].lstrip("+~") == key for o in over)
+
+
+def _subset(swarm: tf.SwarmLog, conf) -> tf.SwarmLog:
+    if conf.data_read is None:
+        return swarm
+    if conf.data_read > swarm.k:
+        raise ValueError(f"data_read={conf.data_read}: the log reads only {swarm.k} robots")
+    acc = swarm.accessible
+    if conf.data_pick == "random":
+        rng = np.random.default_rng(conf.seed)
+        pick = np.sort(rng.choice(acc, conf.data_read, replace=False))
+    else:
+        pick = acc[:conf.data_read]
+    return swarm.select(pick)
+
+
+def owndata_job(conf, outdir, ident: JobIdentity | None = None, lam_given: bool | None = None) -> dict:
+    """The job of the module docstring; returns metrics.json's content."""
+    outdir = Path(outdir)
+    t_start = time.perf_counter()
+    swarm = _subset(read_log(conf.data), conf)
+    from .build import resolve_device
+
+    opts = {} if conf.propagator.tol is None else {"tol": conf.propagator.tol}
+    obs = swarm.observer(propagator=conf.propagator.name.name, dtype=conf.torch_dtype,
+                         device=resolve_device(conf.device), **opts)
+    y = swarm.y.to(dtype=obs.dtype, device=obs.device)
+    model, rate = swarm.model()
+    lam_given = _given(ident, "lam") if lam_given is None else lam_given
+    lam = conf.lam if lam_given else "gcv"
+    # a measured field is rarely near 0: the prior is the read robots' consensus unless given
+    prior = conf.prior.name if _given(ident, "prior") else "consensus"
+    sigma = conf.noise.sigma if conf.noise.sigma > 0 else None
+    units = swarm.units
+    grid = (f"on a {rate:g} Hz grid ({100 * swarm.received_fraction():.1f} % of it received)"
+            if model == "grid" else "at each robot's own times")
+    log.info("%s: %s in %s, positions in %s, N=%d robots, %d links, k=%d read, %d samples %s; "
+             "lam %s, sigma %s, prior %s", swarm.source, swarm.quantity, units or "no units",
+             swarm.position_units, swarm.n, len(swarm.links), swarm.k, len(swarm.sample_time), grid,
+             lam, "by the evidence" if sigma is None else f"{sigma:g} {units}", prior)
+    rec = tf.reconstruct(obs, y, lam=lam, prior=prior,
+                         **({"sigma": sigma} if sigma is not None and isinstance(lam, str) else {}))
+    lam_used = float(rec.lam)
+    post = tf.posterior(obs, y, lam=lam_used, sigma=sigma, prior=prior)
+    sigma_used = float(post.sigma.reshape(-1)[0])
+    std = post.std.detach().cpu().double().numpy().reshape(-1)
+    x_hat = rec.x0.detach().cpu().double().numpy()
+    pred = obs.observe(rec.x0).detach().cpu().double().numpy()
+    yn = y.detach().cpu().double().numpy()
+    got = ~np.isnan(yn)
+    resid = float(np.sqrt(np.mean((pred[got] - yn[got]) ** 2)))
+    files = []
+    write_npz(outdir / "result.npz", x_hat=x_hat, std=std, positions=swarm.positions.numpy(),
+              accessible=swarm.accessible, y_obs=yn, lam=np.float64(lam_used),
+              sigma=np.float64(sigma_used), run_id=np.array(ident.run_id if ident else ""))
+    files.append("result.npz")
+    try:
+        swarm.write_estimate(outdir / "estimate.nc", rec, post, attrs=ident.record() if ident else None)
+        files.append("estimate.nc")
+    except ImportError as e:
+        log.warning("estimate.nc not written: %s", e)
+    metrics = {
+        "status": "finished", **(ident.record() if ident else {}), "mode": "reconstruct",
+        "network": "data", "network_name": swarm.network.name, "data": str(conf.data),
+        "N": swarm.n, "k": swarm.k, "ratio": swarm.k / swarm.n, "quantity": swarm.quantity,
+        "units": units, "position_units": swarm.position_units, "sample_model": model,
+        "rate": rate, "M": obs.M, "T": float(obs.T), "samples": len(swarm.sample_time),
+        "received_fraction": swarm.received_fraction(), "lam": conf.lam if lam_given else None,
+        "lam_rule": lam if isinstance(lam, str) else None, "lam_used": lam_used,
+        "sigma": sigma_used, "sigma_rule": "given" if sigma is not None else "evidence",
+        "prior": prior, "residual_rms": resid,
+        "posterior_std_mean": float(std.mean()), "posterior_std_min": float(std.min()),
+        "posterior_std_max": float(std.max()),
+        "posterior_std_read_mean": float(std[swarm.accessible].mean()),
+        "route": getattr(rec, "route", None), "propagator": obs.propagator_name,
+        "seconds": rec.seconds, "wall_seconds": time.perf_counter() - t_start,
+        "device": str(obs.device), "dtype": conf.dtype.name, "torch": torch.__version__,
+        "torchfield": tf.__version__, "seed": conf.seed, "files": files,
+        HASHED[0]: HASHED[1], "plot": bool(conf.plot), "figure": None, "plot_error": None,
+    }
+    write_json(outdir / "metrics.json", metrics)
+    if conf.plot:
+        try:
+            plots.plot_estimate_map(swarm.positions, x_hat, outdir / "map.png", std=std,
+                                       accessible=swarm.accessible, quantity=swarm.quantity,
+                                       units=units, title=f"{swarm.quantity}: estimate at t = 0, "
+                                       f"lam = {lam_used:.3g} s, sigma = {sigma_used:.3g} {units}")
+            metrics["figure"] = "map.png"
+            metrics["files"] = [*files, "map.png"]
+        except Exception as e:  # noqa: BLE001 -- a figure never fails a job
+            metrics["plot_error"] = f"{type(e).__name__}: {e}"
+            log.warning("map.png not written: %s", metrics["plot_error"])
+        metrics["wall_seconds"] = time.perf_counter() - t_start
+        write_json(outdir / "metrics.json", metrics)
+    log.info("residual %.3g %s (RMS over received samples), lam = %.3g s, sigma = %.3g %s, "
+             "posterior std %.3g..%.3g %s (mean %.3g) -> %s", resid, units, lam_used, sigma_used, units,
+             metrics["posterior_std_min"], metrics["posterior_std_max"], units,
+             metrics["posterior_std_mean"], outdir)
+    return metrics
+
+
+def run_owndata_job(conf, outdir, ident: JobIdentity | None = None) -> dict:
+    """:func:`owndata_job` as :func:`torchfield.app.run.run_job` runs a job: the job's threads,
+    the files' hashes recorded at the end, ``error.json`` on failure."""
+    from .run import Interrupted, _hydra_launcher, _threads, job_threads, write_failure
+
+    outdir = Path(outdir)
+    threads = job_threads(conf.threads, _hydra_launcher(outdir))
+    try:
+        with _threads(threads["torch_threads"]):
+            metrics = owndata_job(conf, outdir, ident)
+        record_hashes(outdir, metrics.get("files", []), extra=threads)
+        return metrics
+    except (Exception, Interrupted) as e:
+        write_failure(outdir, e, ident)
+        raise

@@ -1,0 +1,51 @@
+"""Checks of user-given numbers and matrices, below every module that takes them (a leaf: it
+imports nothing of the package), so that one rule and one message serve every entry point."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import torch
+
+__all__ = ["check_covariance", "positive_number"]
+
+_F64 = torch.float64
+
+
+def positive_number(x, what: str) -> float:
+    """``x`` as a float, refused unless it is a finite real number > 0 (``what`` names it)."""
+    if isinstance(x, bool) or not isinstance(x, (int, float, np.integer, np.floating)):
+        raise TypeError(f"{what} must be a number, got {x!r}")
+    x = float(x)
+    if not (x > 0 and math.isfinite(x)):
+        raise ValueError(f"{what} must be a finite number > 0, got {x}")
+    return x
+
+
+def check_covariance(C, n: int, what: str = "prior_cov") -> torch.Tensor:
+    """A user's covariance matrix as a float64 CPU tensor (N, N): finite, symmetric (to 1e-10
+    relative; the symmetric part is returned) and positive definite (a Cholesky factorisation
+    succeeds), each refusal naming ``what``."""
+    if isinstance(C, torch.Tensor):
+        t = C.detach().to("cpu", _F64)
+    else:
+        try:
+            t = torch.as_tensor(np.asarray(C, dtype=np.float64))
+        except (TypeError, ValueError) as exc:
+            raise TypeError(f"{what} must be an (N, N) array of numbers, got {type(C).__name__}") from exc
+    if t.shape != (n, n):
+        raise ValueError(f"{what} must have shape (N, N) = ({n}, {n}), got {tuple(t.shape)}")
+    if not bool(torch.isfinite(t).all()):
+        raise ValueError(f"{what} has non-finite entries")
+    scale = float(t.abs().max())
+    if scale == 0.0:
+        raise ValueError(f"{what} is zero: it must be positive definite")
+    if float((t - t.T).abs().max()) > 1e-10 * scale:
+        raise ValueError(f"{what} must be symmetric (|C - C^T| <= 1e-10 max|C|)")
+    t = 0.5 * (t + t.T)
+    _, info = torch.linalg.cholesky_ex(t)
+    if int(info) != 0:
+        raise ValueError(f"{what} must be positive definite (its Cholesky factorisation failed); "
+                         "add a small multiple of the identity (a jitter)")
+    return t
