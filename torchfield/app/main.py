@@ -148,14 +148,6 @@ def _app(cfg: DictConfig):
             except Exception as e:
                 write_failure(outdir, e, ident)
                 raise
-            if conf.data is not None:  # a swarm's own log (SPEC §13)
-                from .owndata import run_owndata_job
-
-                return run_owndata_job(conf, outdir, ident)
-            if conf.mode.name == "tracking":  # a field that changes window by window (SPEC §12)
-                from .tracking import run_tracking_job
-
-                return run_tracking_job(conf, outdir, ident)
             return run_job(conf, outdir, ident, prepared=True)
     except FolderBusy as e:
         # Hydra rewrote .hydra/ before this job could look: give the running job its own back.

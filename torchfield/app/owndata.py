@@ -29,9 +29,9 @@ from torchfield import plots
 from torchfield.io import write_json, write_npz
 
 from .datalog import read_log
-from .jobs import HASHED, JobIdentity, record_hashes
+from .jobs import HASHED, JobIdentity
 
-__all__ = ["owndata_job", "run_owndata_job"]
+__all__ = ["owndata_job"]
 
 log = logging.getLogger("torchfield.app")
 
@@ -139,19 +139,3 @@ def owndata_job(conf, outdir, ident: JobIdentity | None = None, lam_given: bool 
              metrics["posterior_std_mean"], outdir)
     return metrics
 
-
-def run_owndata_job(conf, outdir, ident: JobIdentity | None = None) -> dict:
-    """:func:`owndata_job` as :func:`torchfield.app.run.run_job` runs a job: the job's threads,
-    the files' hashes recorded at the end, ``error.json`` on failure."""
-    from .run import Interrupted, _hydra_launcher, _threads, job_threads, write_failure
-
-    outdir = Path(outdir)
-    threads = job_threads(conf.threads, _hydra_launcher(outdir))
-    try:
-        with _threads(threads["torch_threads"]):
-            metrics = owndata_job(conf, outdir, ident)
-        record_hashes(outdir, metrics.get("files", []), extra=threads)
-        return metrics
-    except (Exception, Interrupted) as e:
-        write_failure(outdir, e, ident)
-        raise

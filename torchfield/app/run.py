@@ -66,6 +66,8 @@ from .jobs import (
     move_aside,
     record_hashes,
 )
+from .owndata import owndata_job
+from .tracking import tracking_job
 
 __all__ = ["Interrupted", "config_container", "error_metrics", "job_threads", "observability_job",
            "reconstruction_job", "run_job", "start_job", "write_failure"]
@@ -466,6 +468,18 @@ def start_job(outdir, ident: JobIdentity, container: dict | None = None) -> Path
     return moved
 
 
+def _job_of(conf: AppConfig):
+    """The job function ``conf`` asks for: a swarm's own log (``data=PATH``, SPEC §13), a field
+    that changes (``mode=tracking``, SPEC §12), the observability study, or a reconstruction."""
+    if conf.data is not None:
+        return owndata_job
+    if conf.mode is Mode.tracking:
+        return tracking_job
+    if conf.mode is Mode.observability:
+        return observability_job
+    return reconstruction_job
+
+
 def run_job(conf: AppConfig, outdir, ident: JobIdentity | None = None, *, prepared: bool = False) -> dict:
     """Run the job ``conf.mode`` asks for; on failure write ``error.json`` and re-raise.
 
@@ -482,10 +496,7 @@ def run_job(conf: AppConfig, outdir, ident: JobIdentity | None = None, *, prepar
     threads = job_threads(conf.threads, _hydra_launcher(outdir))
     try:
         with _threads(threads["torch_threads"]):
-            if conf.mode is Mode.observability:
-                metrics = observability_job(conf, outdir, ident)
-            else:
-                metrics = reconstruction_job(conf, outdir, ident)
+            metrics = _job_of(conf)(conf, outdir, ident)
         # the job's last write: from now on an altered file is detected (jobs.folder_status)
         record_hashes(outdir, metrics.get("files", []), extra=threads)
         return metrics

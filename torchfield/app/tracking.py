@@ -34,7 +34,7 @@ from torchfield.io import write_json
 
 from .build import build_accessible, build_network, build_observer, optional_module
 from .config import AppConfig, ConfigError
-from .jobs import HASHED, JobIdentity, record_hashes
+from .jobs import HASHED, JobIdentity
 
 __all__ = ["drifting_fields", "tracking_job", "tracking_metrics"]
 
@@ -233,18 +233,3 @@ def tracking_job(conf: AppConfig, outdir, ident: JobIdentity | None = None) -> d
     write_json(outdir / "metrics.json", metrics)
     return metrics
 
-
-def run_tracking_job(conf: AppConfig, outdir, ident: JobIdentity | None = None) -> dict:
-    """:func:`tracking_job` as :func:`torchfield.app.run.run_job` runs a job: the job's share of
-    the threads, the files' hashes recorded at the end, ``error.json`` on failure."""
-    from .run import Interrupted, _hydra_launcher, _threads, job_threads, write_failure
-
-    threads = job_threads(conf.threads, _hydra_launcher(Path(outdir)))
-    try:
-        with _threads(threads["torch_threads"]):
-            metrics = tracking_job(conf, outdir, ident)
-        record_hashes(outdir, metrics.get("files", []), extra=threads)
-        return metrics
-    except (Exception, Interrupted) as e:
-        write_failure(outdir, e, ident)
-        raise
