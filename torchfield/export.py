@@ -134,6 +134,47 @@ def _truth_and_geography(field: Any, network: Network, land: str) -> tuple[Any, 
     return field, "", None, {}
 
 
+
+def position_coords(pos: np.ndarray, position_units: str | None = None) -> dict:
+    """The robots' ``x``, ``y`` coordinates (N,) with CF attributes: "unit square, units 1" only
+    where they are (the generated networks, no units given); else the units given (the metres
+    of a swarm's log), or none where none are known."""
+    on_square = bool(((pos >= -1e-9) & (pos <= 1 + 1e-9)).all())
+    out = {}
+    for c, way in (("x", "west to east"), ("y", "south to north")):
+        if position_units is None and on_square:
+            attrs = {"long_name": f"robot position on the unit square, {way}", "units": "1"}
+        else:
+            attrs = {"long_name": f"robot position, {way}"}
+            if position_units:
+                attrs["units"] = str(position_units)
+        out[c] = ("robot", pos[:, "xy".index(c)], attrs)
+    return out
+
+
+def geographic_coords(pos: np.ndarray, extent: Sequence[float]) -> dict:
+    """``lat``, ``lon`` (N,) of unit-square positions mapped onto ``extent`` = (lon0, lon1, lat0,
+    lat1) in degrees (a gridded field's box)."""
+    lon0, lon1, lat0, lat1 = (float(e) for e in extent)
+    return {"lat": ("robot", lat0 + pos[:, 1] * (lat1 - lat0),
+                    {"standard_name": "latitude", "long_name": "latitude", "units": "degrees_north"}),
+            "lon": ("robot", lon0 + pos[:, 0] * (lon1 - lon0),
+                    {"standard_name": "longitude", "long_name": "longitude", "units": "degrees_east"})}
+
+
+def global_attrs(title: str) -> dict:
+    """The CF global attributes every file torchfield writes starts with."""
+    stamp = _dt.datetime.now(_dt.timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ")
+    return {"Conventions": "CF-1.8", "title": title, "source": f"torchfield {__version__}",
+            "history": f"{stamp} written by torchfield {__version__}"}
+
+
+def observer_attrs(obs: Observer) -> dict:
+    """``T_s`` and ``rate_hz`` of an observer, to 12 significant digits: a rate that carries a
+    rounding error (1 / 0.09999999999999964) would otherwise write T = M / rate as
+    29.999999999999893 s."""
+    return {"T_s": float(f"{obs.T:.12g}"), "rate_hz": float(f"{obs.rate:.12g}")}
+
 def to_xarray(result: Reconstruction | Posterior | ArrayLike, network: Network | Observer,
               posterior: Posterior | None = None, field: GriddedField | ArrayLike | Any = None, *,
               accessible: ArrayLike | None = None, units: str | None = None,
@@ -247,7 +288,6 @@ def to_xarray(result: Reconstruction | Posterior | ArrayLike, network: Network |
             lam, rule = posterior.lam, posterior.rule
     flag = np.zeros(n, dtype=np.int8)
     if accessible is not None:
-
         flag[as_accessible(accessible, n).reshape(-1).numpy()] = 1
         data["accessible"] = (("robot",), flag, {
             "long_name": "robot read by the observer (accessible)", "flag_values": np.array([0, 1], np.int8),
@@ -266,52 +306,25 @@ def to_xarray(result: Reconstruction | Posterior | ArrayLike, network: Network |
     coords: dict = {
         "robot": ("robot", np.arange(n), {"long_name": "robot label"}),
         "field": ("field", np.arange(B), {"long_name": "index of the reconstructed field in the batch"}),
-        "x": ("robot", pos[:, 0], {"long_name": "robot position on the unit square, west to east", "units": "1"}),
-        "y": ("robot", pos[:, 1], {"long_name": "robot position on the unit square, south to north", "units": "1"}),
+        **position_coords(pos, position_units),
     }
-    on_square = bool(((pos >= -1e-9) & (pos <= 1 + 1e-9)).all())
-    if position_units is not None or not on_square:
-        # not the unit square: the units given (metres of a swarm's log), or none known
-        for c, way in (("x", "west to east"), ("y", "south to north")):
-            pattrs = {"long_name": f"robot position, {way}"}
-            if position_units:
-                pattrs["units"] = str(position_units)
-            coords[c] = ("robot", pos[:, "xy".index(c)], pattrs)
     for cname, (cvalues, cattrs) in dict(robot_coords or {}).items():
         cv = np.asarray(cvalues)
         if cv.shape != (n,):
             raise ValueError(f"robot_coords[{cname!r}] must have shape ({n},), got {cv.shape}")
         coords[str(cname)] = ("robot", cv, dict(cattrs))
     if extent is not None:
-        lon0, lon1, lat0, lat1 = (float(e) for e in extent)
-        coords["lat"] = ("robot", lat0 + pos[:, 1] * (lat1 - lat0),
-                         {"standard_name": "latitude", "long_name": "latitude", "units": "degrees_north"})
-        coords["lon"] = ("robot", lon0 + pos[:, 0] * (lon1 - lon0),
-                         {"standard_name": "longitude", "long_name": "longitude", "units": "degrees_east"})
+        coords.update(geographic_coords(pos, extent))
         depth = meta.get("depth_m")
         if isinstance(depth, (int, float)) and math.isfinite(depth):
             coords["depth"] = ((), float(depth), {"standard_name": "depth", "long_name": "depth",
                                                   "units": "m", "positive": "down"})
     ds = xr.Dataset(data, coords=coords)
 
-
-
-    g: dict = {
-        "Conventions": "CF-1.8",
-        "title": f"torchfield reconstruction of {quantity} on {net.name}",
-        "source": f"torchfield {__version__}",
-        "history": f"{_dt.datetime.now(_dt.timezone.utc).strftime('%Y-%m-%dT%H:%M:%SZ')} "
-                   f"written by torchfield {__version__}",
-        "references": _PAPER,
-        "network": net.name,
-        "N": n,
-        "k": int(flag.sum()),
-    }
+    g: dict = {**global_attrs(f"torchfield reconstruction of {quantity} on {net.name}"),
+               "references": _PAPER, "network": net.name, "N": n, "k": int(flag.sum())}
     if obs is not None:
-        # 12 significant digits: a rate that carries a rounding error (1 / 0.09999999999999964)
-        # would otherwise write T = M / rate as 29.999999999999893 s.
-        g.update(T_s=float(f"{obs.T:.12g}"), rate_hz=float(f"{obs.rate:.12g}"),
-                 propagator=obs.propagator_name)
+        g.update(observer_attrs(obs), propagator=obs.propagator_name)
     if rule:
         g["lam_rule"] = rule
     if route:

@@ -9,14 +9,23 @@ for a geographic field), plus ``history`` for a batch. Variables: ``{name}_estim
 
 from __future__ import annotations
 
-import datetime as _dt
 import math
 from typing import Any
 
 import numpy as np
 
-from .._version import __version__
-from ..export import _attr, _is_psu, _network_and_accessible, _numpy, _truth_and_geography, _xarray
+from ..export import (
+    _attr,
+    _is_psu,
+    _network_and_accessible,
+    _numpy,
+    _truth_and_geography,
+    _xarray,
+    geographic_coords,
+    global_attrs,
+    observer_attrs,
+    position_coords,
+)
 from ..export import write_netcdf as _write
 from ..layout import as_accessible
 
@@ -24,7 +33,8 @@ __all__ = ["track_to_xarray", "write_track_netcdf"]
 
 
 def track_to_xarray(track, network, field=None, *, times=None, units: str | None = None,
-                    name: str | None = None, attrs: dict | None = None):
+                    name: str | None = None, attrs: dict | None = None,
+                    position_units: str | None = None):
     """The track on the dimensions ``(window, robot)`` (``(history, window, robot)`` for a batch).
 
     Parameters
@@ -34,7 +44,8 @@ def track_to_xarray(track, network, field=None, *, times=None, units: str | None
     field : the true fields (J, N) (or (B, J, N)), or an object with ``values`` (J, N) and
         optional ``units``, ``extent``, ``meta`` (e.g. a synthetic drift of a GriddedField).
     times : the windows' start times in seconds (J,); default 0, 1, 2, … (window index).
-    units, name, attrs : as :func:`torchfield.to_xarray`.
+    units, name, attrs, position_units : as :func:`torchfield.to_xarray` (``position_units``:
+        the units of the network's positions, e.g. ``"m"``; default: the unit square or none).
 
     Examples
     --------
@@ -106,27 +117,16 @@ def track_to_xarray(track, network, field=None, *, times=None, units: str | None
         "time": ("window", t, {"standard_name": "time", "long_name": "start of the window",
                                "units": "s" if times is not None else "1"}),
         "robot": ("robot", np.arange(n), {"long_name": "robot label"}),
-        "x": ("robot", pos[:, 0], {"long_name": "robot position on the unit square, west to east",
-                                   "units": "1"}),
-        "y": ("robot", pos[:, 1], {"long_name": "robot position on the unit square, south to north",
-                                   "units": "1"}),
+        **position_coords(pos, position_units),
     }
     if batched:
         coords["history"] = ("history", np.arange(mean.shape[0]), {"long_name": "independent history"})
     if extent is not None:
-        lon0, lon1, lat0, lat1 = (float(e) for e in extent)
-        coords["lat"] = ("robot", lat0 + pos[:, 1] * (lat1 - lat0),
-                         {"standard_name": "latitude", "long_name": "latitude", "units": "degrees_north"})
-        coords["lon"] = ("robot", lon0 + pos[:, 0] * (lon1 - lon0),
-                         {"standard_name": "longitude", "long_name": "longitude", "units": "degrees_east"})
+        coords.update(geographic_coords(pos, extent))
     ds = xr.Dataset(data, coords=coords)
 
     g: dict = {
-        "Conventions": "CF-1.8",
-        "title": f"torchfield track of {quantity} on {net.name} ({J} windows)",
-        "source": f"torchfield {__version__}",
-        "history": f"{_dt.datetime.now(_dt.timezone.utc).strftime('%Y-%m-%dT%H:%M:%SZ')} "
-                   f"written by torchfield {__version__}",
+        **global_attrs(f"torchfield track of {quantity} on {net.name} ({J} windows)"),
         "network": net.name, "N": n, "route": track.route, "route_reason": track.route_reason,
         "model": "x_{j+1} - p = a (x_j - p) + eps_j, eps_j ~ N(0, Q); SPEC 12",
     }
@@ -137,7 +137,7 @@ def track_to_xarray(track, network, field=None, *, times=None, units: str | None
     if not hasattr(track.log_likelihood, "numel"):
         g["log_likelihood"] = float(track.log_likelihood)
     if obs is not None:
-        g.update(T_s=float(obs.T), rate_hz=float(obs.rate))
+        g.update(observer_attrs(obs))
     for k, v in meta.items():
         g[f"field_{k}"] = v
     for k, v in dict(attrs or {}).items():
