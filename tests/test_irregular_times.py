@@ -289,7 +289,7 @@ def test_observer_refuses_times_of_another_count_and_schedules():
         tf.Observer(sched, [0], times=[[0.0, 0.5, 2.0]])
 
 
-def test_nan_where_a_robot_has_a_sample_is_refused_and_masks_iid_gradient_too(case):
+def test_nan_where_a_robot_has_a_sample_is_refused_and_masks_and_iid_too(case):
     net, acc, times, R, W, t, x = case
     obs = tf.Observer(net, acc, times=times)
     y = np.where(obs.mask[0, 0].numpy(), R @ x, np.nan)
@@ -302,8 +302,6 @@ def test_nan_where_a_robot_has_a_sample_is_refused_and_masks_iid_gradient_too(ca
     y = torch.from_numpy(np.nan_to_num(R @ x))
     with pytest.raises(ValueError, match="noise='iid'"):
         tf.posterior(obs, y, lam=1e-3, sigma=0.1, noise="iid")
-    with pytest.raises(ValueError, match="per-robot sample times"):
-        obs.weight_gradient(torch.from_numpy(x), y)
 
 
 def test_values_where_a_robot_has_no_sample_are_ignored(case):

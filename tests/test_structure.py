@@ -81,6 +81,67 @@ def test_weight_gradient_matches_autograd(make, prop):
     torch.testing.assert_close(one, ours[1], rtol=1e-12, atol=1e-14)
 
 
+def _autograd_sample_gradient(net, acc, x0, samples):
+    """Independent dJ/dw for J = 1/2 sum over samples (robot a, time t, weight w, value v) of
+    w (e_a^T exp(-L(w) t) x0 - v)^2: autograd through matrix_exp at every sample time."""
+    wts = net.weights.clone().requires_grad_(True)
+    L = laplacian_from_weights(net.n, net.edges, wts)
+    J = 0.0
+    for a, t, w, v in samples:
+        J = J + 0.5 * w * ((torch.linalg.matrix_exp(-L * t) @ x0)[acc[a]] - v) ** 2
+    (g,) = torch.autograd.grad(J, wts)
+    return g
+
+
+@pytest.mark.parametrize("prop", ["eigh", "spectral"])
+def test_weight_gradient_with_lost_samples_matches_autograd(prop):
+    net = tf.grid(3, 4) if prop == "spectral" else _weighted(tf.grid(3, 4), seed=5)
+    acc, T, rate = [0, 5, 10], 3.0, 4.0
+    obs = tf.Observer(net, acc, T=T, rate=rate, propagator=prop)
+    g = torch.Generator().manual_seed(4)
+    x0 = torch.randn(net.n, generator=g, dtype=F64)
+    y = obs.observe(torch.randn(net.n, generator=g, dtype=F64))
+    lost = torch.rand(y.shape, generator=g) < 0.3
+    lost[0] = False
+    y = torch.where(lost, torch.nan, y)
+    ours = obs.weight_gradient(x0, y)
+    wt = trapezoid_weights(obs.M, 1.0 / rate)  # a lost sample drops; the grid keeps its weights
+    samples = [(a, m / rate, float(wt[m]), float(y[m, a])) for m in range(obs.M + 1)
+               for a in range(len(acc)) if not lost[m, a]]
+    ref = _autograd_sample_gradient(net, acc, x0, samples)
+    torch.testing.assert_close(ours, ref, rtol=1e-10, atol=1e-12 * float(ref.abs().max()))
+
+
+def test_weight_gradient_with_per_robot_times_matches_autograd():
+    net = _weighted(tf.grid(3, 4), seed=6)
+    acc = [0, 5, 10]
+    g = torch.Generator().manual_seed(7)
+    times = [torch.sort(torch.rand(n, generator=g, dtype=F64) * 3.0).values for n in (9, 6, 11)]
+    x_true, x0 = (torch.randn(net.n, generator=g, dtype=F64) for _ in range(2))
+    samples, values = [], []
+    for a, ta in enumerate(times):
+        w = torch.zeros_like(ta)  # the robot's own trapezoid weights (SPEC §13)
+        w[1:] += 0.5 * (ta[1:] - ta[:-1])
+        w[:-1] += 0.5 * (ta[1:] - ta[:-1])
+        L = net.dense_laplacian()
+        v = torch.stack([(torch.linalg.matrix_exp(-L * t) @ x_true)[acc[a]] for t in ta])
+        v = v + 0.05 * torch.randn(len(ta), generator=g, dtype=F64)
+        values.append(v)
+        samples += [(a, float(t), float(wi), float(vi)) for t, wi, vi in zip(ta, w, v)]
+    obs = tf.Observer(net, acc, times=times)
+    _, y = tf.union_grid(times, values)
+    ours = obs.weight_gradient(x0, y)
+    ref = _autograd_sample_gradient(net, acc, x0, samples)
+    torch.testing.assert_close(ours, ref, rtol=1e-10, atol=1e-12 * float(ref.abs().max()))
+
+
+def test_weight_gradient_refuses_a_schedule():
+    sched = tf.switching([tf.chain(4), tf.ring(4)], [0.0, 0.5])
+    obs = tf.Observer(sched, [0], T=1.0, rate=5.0)
+    with pytest.raises(ValueError, match="switching schedule"):
+        obs.weight_gradient(torch.zeros(4, dtype=F64), torch.zeros(obs.M + 1, 1, dtype=F64))
+
+
 def test_weight_gradient_matches_central_differences():
     net = _weighted(tf.grid(3, 4), seed=3)
     acc, T, rate = net.first(4), 6.0, 4.0

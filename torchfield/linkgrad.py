@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import torch
 
+from .layout import received
 from .propagators import EIGH_GENERAL_MAX_N, EighPropagator
 from .sampling import trapezoid_weights
 
@@ -141,7 +142,7 @@ def _divided_sums(rw: torch.Tensor, Vc: torch.Tensor, plan) -> torch.Tensor:
 def _plan_for(obs, g: int, lam: torch.Tensor, t: torch.Tensor):
     """:func:`_divided_plan` of topology ``g``, kept on the observer (keyed by the network)."""
     cache = obs.cache.link_plans
-    key = (id(obs.networks[g]), obs.M, obs.rate)
+    key = (id(obs.networks[g]), obs.M, obs.rate, obs.sampling if obs.sampling.irregular else None)
     if key not in cache:
         if len(cache) >= 8:
             cache.clear()
@@ -174,27 +175,37 @@ def weight_gradient(obs, x0, y, lam: float = 0.0):
     is 1/s). For a topology batch: (G, [B,] E) when every topology has the same number of
     edges, else a list of G tensors ([B,] E_g).
 
+    Lost samples (NaN in ``y``, SPEC §9) and per-robot sample times (SPEC §13) weigh each
+    residual by its sample's own weight; a switching schedule is refused.
+
     Exact for the modal propagators (``eigh``, ``spectral``): the hand-written adjoint of the
     same model the observer evaluates. For ``expm``, ``rk4`` and ``chebyshev`` it is the
     gradient of the exact model (a float64 eigendecomposition), which those propagators
     approximate to their stated accuracy (``Propagator.product_error``): the derivative of their
     own discretisation differs from it by that order.
     """
-    if not obs.plan.closed_form_time:
-        raise ValueError("weight_gradient differentiates one network's links over the full series; "
-                         "lost samples, per-robot sample times and switching networks are not "
-                         "supported")
+    if not obs.plan.has_step:
+        raise ValueError("weight_gradient differentiates one network's links over the series; a "
+                         "switching schedule's links are those of its intervals: not supported")
+    obs, y = received(obs, y)  # NaN = a lost sample (SPEC §9); per-robot times keep their own
     x3, y3, _lam, _p3, lead = obs._pair(x0, y, lam, None)
     P, lam_g, Vrows = _modal_parts(obs)
     x3, y3 = x3.to(_F64), y3.to(_F64)
+    sampling = obs.sampling
     with torch.no_grad():
         s = torch.matmul(x3, Vrows)  # (G, B, N) modal field
         Vc = P.accessible_modes()  # (G, k, N)
-        yhat = P.time_reads(s, obs.M)
-        r = yhat - y3
-        w = trapezoid_weights(obs.M, 1.0 / obs.rate, _F64, obs.device)
-        rw = r * w[:, None]  # (G, B, M+1, k)
-        t = torch.arange(obs.M + 1, dtype=_F64, device=obs.device) / obs.rate
+        if sampling.irregular:  # per-robot times (SPEC §13): the union grid's times
+            t = obs.t.to(_F64)
+            yhat = P.time_reads(s, obs.M, times=t)
+        else:
+            t = torch.arange(obs.M + 1, dtype=_F64, device=obs.device) / obs.rate
+            yhat = P.time_reads(s, obs.M)
+        if sampling.mask is None:
+            W = trapezoid_weights(obs.M, 1.0 / obs.rate, _F64, obs.device)[:, None]
+        else:  # lost samples or per-robot times: each sample's own weight, 0 where none
+            W = sampling.sample_weights().to(_F64)
+        rw = (yhat - sampling.keep(y3)) * W  # (G, B, M+1, k)
         out = []
         for g, net in enumerate(obs.networks):
             H = _divided_sums(rw[g], Vc[g], _plan_for(obs, g, lam_g[g], t))
