@@ -93,6 +93,61 @@ def test_iid_loss_scales_the_gramian():
     assert abs(float(lossy) - (float(full) + 9 * np.log(1 - p))) < 1e-9 * abs(float(full))
 
 
+def _robot_times(n, seed=0):
+    """Each robot's own sorted sample times in [0, T] (SPEC §13): irregular, of its own count."""
+    rng = np.random.default_rng(seed)
+    return [np.sort(rng.uniform(0.0, T, size=int(rng.integers(3, 12)))) for _ in range(n)]
+
+
+def _time_shares(net, times):
+    """Per-robot Gramians G_i = sum_s w_is phi phi^T, scipy expm at each of robot i's own times,
+    with its own trapezoid weights (one-sided at the ends)."""
+    import scipy.linalg
+
+    L = net.dense_laplacian().numpy()
+    out = np.zeros((net.n, net.n, net.n))
+    for i, t in enumerate(times):
+        w = np.zeros_like(t)
+        w[1:] += 0.5 * np.diff(t)
+        w[:-1] += 0.5 * np.diff(t)
+        for ts, ws in zip(t, w):
+            phi = scipy.linalg.expm(-L * ts)[i]
+            out[i] += ws * np.outer(phi, phi)
+    return out
+
+
+@pytest.mark.parametrize("criterion", ["dopt", "aopt", "eopt"])
+def test_the_criterion_with_per_robot_times_matches_scipy(criterion):
+    net = tf.grid(2, 4)
+    times = _robot_times(net.n)
+    Gi = _time_shares(net, times)
+    sets = [[0, 3, 6], [1, 2, 7], [4, 5, 6]]
+    got = placement_criterion(net, sets, criterion, lam=LAM, times=times)
+    for g, w in zip(got.tolist(), _values(Gi, sets, criterion)):
+        assert abs(g - w) <= _tol(w, criterion), (g, w)
+
+
+def test_placement_with_per_robot_times_reaches_the_exhaustive_optimum():
+    net = tf.grid(2, 4)
+    times = _robot_times(net.n, seed=2)
+    best, _ = _best(_time_shares(net, times), 3, "dopt")
+    p = place_sensors(net, 3, "dopt", lam=LAM, times=times)
+    assert p.info["model"] == "per-robot"
+    assert abs(p.value - best) <= _tol(best, "dopt") and p.bound >= best - _tol(best, "dopt")
+
+
+def test_per_robot_times_are_refused_with_a_mask_a_schedule_or_trace():
+    net, times = tf.chain(8), _robot_times(8)
+    with pytest.raises(ValueError, match="not with mask= or a schedule"):
+        place_sensors(net, 2, times=times, mask=_mask(8))
+    with pytest.raises(ValueError, match="not with mask= or a schedule"):
+        place_sensors(_schedule(), 2, times=times)
+    with pytest.raises(ValueError, match="criterion 'trace'"):
+        place_sensors(net, 2, "trace", times=times)
+    with pytest.raises(ValueError, match="times holds 3 series"):
+        place_sensors(net, 2, times=times[:3])
+
+
 # ------------------------------------------------------------------ the search
 @pytest.mark.parametrize("criterion", ["dopt", "aopt"])
 @pytest.mark.parametrize("case", ["schedule", "mask"])

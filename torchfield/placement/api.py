@@ -94,7 +94,8 @@ def _one_thread_for_small(fn):
 def placement_criterion(net: Network, accessible, criterion: str = "dopt", T: float = 50.0,
                         rate: float = 10.0, lam: float | None = None, sigma: float | None = None,
                         prior_std: float | None = None, prior_length: float | None = None,
-                        prior_cov=None, mask=None, loss: float | None = None) -> torch.Tensor:
+                        prior_cov=None, mask=None, loss: float | None = None,
+                        times=None) -> torch.Tensor:
     """The criterion of SPEC §8 on one set (k,) or a batch of sets (B, k) of accessible robots.
 
     Exact and dense (float64, the untruncated time kernel): ``log det(G_S + lam I)``,
@@ -139,6 +140,9 @@ def placement_criterion(net: Network, accessible, criterion: str = "dopt", T: fl
     loss : float, optional
         Fraction of samples lost i.i.d.: the criterion of the expected Gramian
         ``(1 - loss) G_S`` (SPEC §9).
+    times : list of N 1-D arrays, optional
+        Each robot's own sample times in seconds (SPEC §13), in place of the grid ``T``,
+        ``rate``: a set's Gramian sums its robots' samples with their own trapezoid weights.
 
     Returns
     -------
@@ -172,9 +176,9 @@ def placement_criterion(net: Network, accessible, criterion: str = "dopt", T: fl
     if prior is None:
         lam = _check_lam(lam, criterion)
     M, h = _samples(T, rate)
-    scale, reception, per_robot = _check_swarm([net], criterion, mask, loss, M)
-    check_placement_memory([net], criterion, candidates=(),  # before V and K
-                           samples=M + 1 if per_robot else None)
+    scale, reception, per_robot, times = _check_swarm([net], criterion, mask, loss, M, times)
+    samples = (M + 1 if times is None else max(len(t) for t in times)) if per_robot else None
+    check_placement_memory([net], criterion, candidates=(), samples=samples)  # before V and K
     t = torch.as_tensor(accessible)
     single = t.dim() == 1
     sets = t.reshape(1, -1) if single else t
@@ -187,7 +191,7 @@ def placement_criterion(net: Network, accessible, criterion: str = "dopt", T: fl
         out = gramian_diagonal(net, T)[sets].sum(-1)
     else:
         if per_robot:  # every robot's exact Gramian from its own series
-            set_grams, basis = _RobotGrams(net, M, h, reception, scale).set_grams, None
+            set_grams, basis = _RobotGrams(net, M, h, reception, scale, times).set_grams, None
         else:
             lamv, V = _modal_bases([net])
             basis = V[0]
@@ -211,7 +215,7 @@ def place_sensors(net, k: int, criterion: str = "dopt", T: float = 50.0, rate: f
                   sigma: float | None = None, prior_std: float | None = None,
                   prior_length: float | None = None, prior_cov=None, cost=None, budget=None,
                   min_distance=None, distance: str = "euclidean", regions=None, mask=None,
-                  loss: float | None = None):
+                  loss: float | None = None, times=None):
     """Choose ``k`` accessible robots that optimise ``criterion`` (SPEC §8), with a certificate.
 
     Parameters
@@ -277,6 +281,10 @@ def place_sensors(net, k: int, criterion: str = "dopt", T: float = 50.0, rate: f
         Gramian ``E[G_S] = (1 - loss) G_S`` (with ``mask``, of the received samples). For D
         (A) this maximises an upper (minimises a lower) bound on the expected criterion
         (Jensen: ``log det`` concave, ``tr (.)^-1`` convex in G).
+    times : list of N 1-D arrays, each robot's own sample times in seconds (SPEC §13), in place
+        of the grid: robot i's Gramian sums its own samples with its own trapezoid weights
+        (the per-robot model, as ``mask``). ``T`` is then unused; ``rate`` still gives the ``h``
+        of ``s2 = sigma^2 h`` in the Bayesian criteria.
 
     With a schedule, ``min_distance`` and ``prior_length`` use the positions at t = 0 and
     ``distance="hops"`` the union graph's hops.
@@ -304,7 +312,7 @@ def place_sensors(net, k: int, criterion: str = "dopt", T: float = 50.0, rate: f
     prob = _check_problem(net, k, criterion, T, rate, lam, method, refine, candidates, fixed, seed,
                           lazy, max_passes, restarts, rank_rtol, refresh, bound, bound_options,
                           sigma, prior_std, prior_length, prior_cov, cost, budget, min_distance,
-                          distance, regions, mask, loss)
+                          distance, regions, mask, loss, times)
     t0 = time.perf_counter()
     modal = None
     if prob.need_model and not prob.per_robot:

@@ -12,6 +12,8 @@ relaxation (``factors``, ``gains``, ``gram``, ``set_grams``, ``single_grams``, `
 
 from __future__ import annotations
 
+import math
+
 import torch
 
 from ..dct import dct, dct_basis, idct
@@ -298,22 +300,29 @@ class _RobotGrams:
     reading a chunk of c robots is fed the N unit vectors, ``O(N^2 (M+1) c)`` per chunk. Results
     are cached up to :data:`_CACHE_ELEMENTS`."""
 
-    def __init__(self, source, M: int, h: float, mask=None, scale: float = 1.0):
+    def __init__(self, source, M: int, h: float, mask=None, scale: float = 1.0, times=None):
         self.source, self.M, self.h, self.mask, self.scale = source, M, h, mask, scale
+        self.times = times  # per-robot sample times (N series, SPEC §13), or None: the grid
         self.n = source.n
         self._cache: dict[int, torch.Tensor] = {}
 
     def chunk(self) -> int:
+        if self.times is not None:  # c robots' union grid holds at most c x the longest series
+            longest = max(1, max(len(t) for t in self.times))
+            return max(1, math.isqrt(max(1, _CHUNK_ELEMENTS // (self.n * longest))))
         return max(1, _CHUNK_ELEMENTS // (self.n * (self.M + 1)))
 
     def compute(self, idx: list[int]) -> torch.Tensor:
         """``G_i`` (c, N, N) for the robots ``idx``, computed afresh (and cached while room)."""
 
-        m = None if self.mask is None else self.mask[:, idx]
-        obs = Observer(self.source, idx, T=self.M * self.h, rate=1.0 / self.h, mask=m)
+        if self.times is not None:  # each robot's own times and trapezoid weights (SPEC §13)
+            obs = Observer(self.source, idx, times=[self.times[i] for i in idx])
+        else:
+            m = None if self.mask is None else self.mask[:, idx]
+            obs = Observer(self.source, idx, T=self.M * self.h, rate=1.0 / self.h, mask=m)
         y = obs.forward(torch.eye(self.n, dtype=_F64)[None])[0]  # (N, M+1, c): y[b, m, a]
         W = obs.sampling.sample_weights()  # (M+1, 1), or (1, 1, M+1, c) with a mask
-        W = W.reshape(-1, *W.shape[-2:])[0].expand(self.M + 1, len(idx))
+        W = W.reshape(-1, *W.shape[-2:])[0].expand(y.shape[1], len(idx))
         G = torch.einsum("bma,ma,cma->abc", y, W * self.scale, y)
         G = 0.5 * (G + G.transpose(1, 2))
         room = _CACHE_ELEMENTS // (self.n * self.n) - len(self._cache)

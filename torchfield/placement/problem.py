@@ -12,10 +12,12 @@ import torch
 
 from ..memory import check_placement_memory
 from ..networks import Network
+from ..sampling import check_times
 from ..schedule import Schedule
 from ._common import METHODS, _check_criterion, _check_k, _check_lam, _index_list, _plane, _samples
 from .bayes import _check_bayes
 from .constraints import Constraints
+from ..sampling import check_times
 from .models import check_reception
 from .priors import _positive as _check_positive
 
@@ -43,10 +45,11 @@ def _check_networks(net) -> tuple[list, bool]:
                     f"Networks, got {type(net).__name__}")
 
 
-def _check_swarm(nets: list, criterion: str, mask, loss, M: int):
-    """``(scale, reception, per_robot)`` of a lossy or switching swarm (SPEC §9): ``scale = 1 -
-    loss`` (i.i.d. loss: the expected Gramian), ``reception`` the checked (M+1, N) mask or
-    None, ``per_robot`` whether each robot needs its own Gramian (a schedule or a mask)."""
+def _check_swarm(nets: list, criterion: str, mask, loss, M: int, times=None):
+    """``(scale, reception, per_robot, times)`` of a lossy or switching swarm (SPEC §9, §13):
+    ``scale = 1 - loss`` (i.i.d. loss: the expected Gramian), ``reception`` the checked (M+1, N)
+    mask or None, ``per_robot`` whether each robot needs its own Gramian (a schedule, a mask or
+    per-robot sample times), ``times`` the checked N series of sample times or None."""
     scale = 1.0
     if loss is not None:
         if isinstance(loss, bool) or not isinstance(loss, (int, float, np.integer, np.floating)):
@@ -55,16 +58,23 @@ def _check_swarm(nets: list, criterion: str, mask, loss, M: int):
             raise ValueError(f"loss must be in [0, 1) (the fraction of samples lost), got {loss}")
         scale = 1.0 - float(loss)
     schedule = isinstance(nets[0], Schedule)
+    if times is not None and (mask is not None or schedule):
+        raise ValueError("times= (each robot's own sample times, SPEC §13) replaces the grid: "
+                         "not with mask= or a schedule")
     reception = None if mask is None else check_reception(mask, M, nets[0].n)
-    per_robot = schedule or reception is not None
+    if times is not None:
+        times = check_times(times, nets[0].n)
+        if not any(len(t) for t in times):
+            raise ValueError("times holds no sample time for any robot: nothing would be read")
+    per_robot = schedule or reception is not None or times is not None
     if criterion == "trace" and (per_robot or loss is not None):
         raise ValueError("criterion 'trace' is the continuous Gramian of one fixed network with "
-                         "every sample; with a schedule, a mask or loss use 'dopt', 'aopt' or "
-                         "'eopt' (the sampled Gramian of the samples received, SPEC §9)")
+                         "every sample; with a schedule, a mask, per-robot times or loss use "
+                         "'dopt', 'aopt' or 'eopt' (the sampled Gramian of the samples received, SPEC §9)")
     if per_robot and len(nets) > 1:
-        raise ValueError("mask= applies to one network or schedule, not to a topology batch: "
-                         "place on each network in turn")
-    return scale, reception, per_robot
+        raise ValueError("mask= and times= apply to one network or schedule, not to a topology "
+                         "batch: place on each network in turn")
+    return scale, reception, per_robot, times
 
 
 
@@ -107,6 +117,7 @@ class _Problem:
     sigma: float | None
     prior_std: float | None
     loss: float | None
+    times: list | None = None
 
     @property
     def constrained(self) -> bool:
@@ -126,7 +137,7 @@ class _Problem:
 def _check_problem(net, k, criterion, T, rate, lam, method, refine, candidates, fixed, seed, lazy,
                    max_passes, restarts, rank_rtol, refresh, bound, bound_options, sigma,
                    prior_std, prior_length, prior_cov, cost, budget, min_distance, distance,
-                   regions, mask, loss) -> _Problem:
+                   regions, mask, loss, times=None) -> _Problem:
     """The arguments of :func:`~torchfield.placement.place_sensors`, checked in the order of its
     documentation. Raises before building V, K or any
     per-robot factor (:class:`~torchfield.placement.InfeasibleConstraintError` for constraints no
@@ -148,9 +159,10 @@ def _check_problem(net, k, criterion, T, rate, lam, method, refine, candidates, 
         lam = _check_lam(lam, criterion)
     k = _check_k(k, n)
     M, h = _samples(T, rate)
-    scale, reception, per_robot = _check_swarm(nets, criterion, mask, loss, M)
+    scale, reception, per_robot, times = _check_swarm(nets, criterion, mask, loss, M, times)
     # before the candidate list and V, K (or the per-robot factors)
-    check_placement_memory(nets, criterion, candidates, samples=M + 1 if per_robot else None)
+    samples = (M + 1 if times is None else max(len(t) for t in times)) if per_robot else None
+    check_placement_memory(nets, criterion, candidates, samples=samples)
     cand, fixed = _check_sets(n, k, candidates, fixed)
     restarts, bopts = _check_search_options(n, max_passes, rank_rtol, restarts, refresh, bound,
                                             bound_options)
@@ -169,7 +181,8 @@ def _check_problem(net, k, criterion, T, rate, lam, method, refine, candidates, 
                                                         or n <= _AUTO_BOUND_N[criterion]))
     return _Problem(nets, batched, n, k, criterion, method, T, rate, M, h, lam, s2, prior, scale,
                     reception, per_robot, cand, fixed, seed, lazy, max_passes, restarts, rank_rtol,
-                    refresh, bound, bopts, cons_all, do_swap, want_bound, sigma, prior_std, loss)
+                    refresh, bound, bopts, cons_all, do_swap, want_bound, sigma, prior_std, loss,
+                    times=times)
 
 
 def _check_sets(n: int, k: int, candidates, fixed) -> tuple[list[int], list[int]]:

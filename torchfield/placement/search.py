@@ -74,7 +74,7 @@ def _model_for(prob: _Problem, nt, modal):
     regulariser, ``lam`` or a smooth prior's ``Lam = s2 C^-1`` in the model's coordinates."""
     model = None
     if prob.need_model and prob.per_robot:
-        model = _FactorModel(_RobotGrams(nt, prob.M, prob.h, prob.reception, prob.scale),
+        model = _FactorModel(_RobotGrams(nt, prob.M, prob.h, prob.reception, prob.scale, prob.times),
                              prob.rank_rtol)
     elif prob.need_model:
         lam_g, V_g, K_g = modal
