@@ -405,7 +405,7 @@ def test_pair_sums_of_exactly_repeated_eigenvalues_of_a_general_graph():
     times = _jittered(3, T=2.0, seed=5)
     obs = tf.Observer(net, acc, times=times, propagator="eigh")
     P = obs.propagator
-    values, ids = spectrum_atoms(obs, P.lam)
+    values, ids = spectrum_atoms(obs, P.mu)
     assert values.numel() <= net.n - 2 and ids.shape == (net.n, 1)  # 0 three times: one atom
     _, _, w, t, offsets = obs.sampling.held()
     sums = PairSums(values, ids, P.accessible_modes(), t, w, offsets)

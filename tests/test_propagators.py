@@ -395,7 +395,7 @@ def test_time_reads_for_topology_batches_with_different_accessible_sets(budget, 
     chains = tf.Observer([tf.chain(30)] * 3, torch.stack([torch.arange(4), torch.arange(10, 14),
                                                           torch.tensor([0, 9, 17, 29])]),
                          T=2.3, propagator="spectral")  # one spectrum, broadcast over G
-    assert chains.propagator._lines is None and chains.propagator.lam.stride(0) == 0
+    assert chains.propagator._lines is None and chains.propagator.mu.stride(0) == 0
     graphs = [tf.random_geometric(25, 0.4, seed=s) for s in range(3)]
     acc_e = torch.stack([torch.arange(5), torch.arange(10, 15), torch.tensor([0, 3, 9, 16, 24])])
     obs_e = tf.Observer(graphs, acc_e, T=2.3, rate=10.0, propagator="eigh")

@@ -82,7 +82,7 @@ def _modal_parts(obs):
     else:
         eye = torch.eye(obs.n, dtype=_F64, device=obs.device).expand(P.G, 1, obs.n, obs.n)
         Vrows = P.encode(eye.reshape(P.G, obs.n, obs.n))
-    return P, P.lam, Vrows
+    return P, P.mu, Vrows
 
 
 def _close_pairs(lam: torch.Tensor, gap: float = CLOSE_GAP):

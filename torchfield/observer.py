@@ -471,6 +471,12 @@ class Observer:
         return self.sampling.mask
 
     @property
+    def topologies(self) -> int:
+        """The number of topologies in the batch (1 for one network or schedule); ``G`` in the
+        library's internal shapes (G, B, N) is this count, not the Gramian."""
+        return self.G
+
+    @property
     def plan(self) -> Plan:
         """The routes this observer's computations take: propagator, form of G, lam route,
         closed-form time sums (:class:`~torchfield.plan.Plan`, decided once)."""

@@ -100,7 +100,7 @@ class Plan:
         return cls(propagator=obs.propagator_name, exact=bool(P.exact), modal=bool(P.modal),
                    has_step=bool(P.has_step), masked=sampling.mask is not None,
                    per_field=sampling.per_field, irregular=sampling.irregular, n=obs.n, k=obs.k,
-                   topologies=obs.G, rows=None if rows is None else tuple(rows),
+                   topologies=obs.topologies, rows=None if rows is None else tuple(rows),
                    device=torch.device(obs.device))
 
     @classmethod

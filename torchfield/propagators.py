@@ -824,10 +824,10 @@ class _ModalPropagator(Propagator):
 
     modal = True
 
-    _batched = ("acc", "lam", "decay")
+    _batched = ("acc", "mu", "decay")
 
     def _set_spectrum(self, lam: torch.Tensor):
-        self.lam = lam  # (G, N), in the order of the modal coordinates
+        self.mu = lam  # (G, N) Laplacian eigenvalues, in the order of the modal coordinates
         self.decay = torch.exp(-self.h * lam)[:, None, :]
 
     def step(self, s):
@@ -837,7 +837,7 @@ class _ModalPropagator(Propagator):
 
     def step_by(self, s, dt):
         """``exp(-L dt)`` on modal states: elementwise, exact for any step (SPEC §13)."""
-        return s * torch.exp(-float(dt) * self.lam)[:, None, :]
+        return s * torch.exp(-float(dt) * self.mu)[:, None, :]
 
     def block_size(self, B):
         return int(max(1, min(64, BLOCK_ELEMENTS // max(1, self.G * B * self.n))))
@@ -846,7 +846,7 @@ class _ModalPropagator(Propagator):
         """``exp(-lam h j)`` for j < c as (G, 1, c, N); cached per block length (flat in M)."""
         def build():
             j = torch.arange(c, dtype=self.dtype, device=self.device)
-            return torch.exp(-self.h * j[:, None] * self.lam[:, None, :])[:, None]
+            return torch.exp(-self.h * j[:, None] * self.mu[:, None, :])[:, None]
 
         return self._cached(c, build)
 
@@ -881,7 +881,7 @@ class _ModalPropagator(Propagator):
         A chunk's temporaries, (G, cb, k, N) and (G, cb, k, c), stay within :data:`RHS_ELEMENTS`.
         Where the whole table fits in :data:`DECAY_CACHE_ELEMENTS` it is computed once and kept:
         its exponentials cost a third of a gradient's two GEMMs (N = 1024, k = 102, M + 1 = 501)."""
-        lam = self.lam[:1] if self.lam.stride(0) == 0 else self.lam  # a lattice batch: one spectrum
+        lam = self.mu[:1] if self.mu.stride(0) == 0 else self.mu  # a lattice batch: one spectrum
         G, k, n = self.G, self.k, self.n
         cb = max(1, min(B, RHS_ELEMENTS // (G * k * n)))
         ct = max(1, min(T1, RHS_ELEMENTS // max(lam.shape[0] * n, G * cb * k)))
@@ -970,7 +970,7 @@ class _ModalPropagator(Propagator):
         """:meth:`modal_gramian` built anew (the caller may overwrite it): (G, N, N), or (N, N)
         for topology ``g`` alone."""
         with torch.inference_mode(False), torch.no_grad():
-            Vc, lam = self._cached("modes", self.accessible_modes), self.lam
+            Vc, lam = self._cached("modes", self.accessible_modes), self.mu
             if g is not None:
                 Vc, lam = Vc[g], lam[g if lam.shape[0] > 1 else 0]
             return sampled_kernel(lam, lam, M, self.h).mul_(Vc.transpose(-1, -2) @ Vc)
@@ -999,7 +999,7 @@ class _ModalPropagator(Propagator):
                 subtract = times is None and int((~got[g]).sum()) < int(got[g].sum())
                 mi, ai = (~got[g] if subtract else got[g]).nonzero(as_tuple=True)
                 # (M+1, N): one exp per sample and mode
-                E = _decay(self.lam[g if self.lam.shape[0] > 1 else 0], 0, M + 1, self.h, times=times)
+                E = _decay(self.mu[g if self.mu.shape[0] > 1 else 0], 0, M + 1, self.h, times=times)
                 part = torch.zeros(self.n, self.n, dtype=self.dtype, device=self.device)
                 for lo in range(0, len(mi), step):
                     m, a = mi[lo:lo + step], ai[lo:lo + step]
@@ -1024,7 +1024,7 @@ class EighPropagator(_ModalPropagator):
     spectrum and the orthonormal DCT/Hartley basis as a dense matrix instead."""
 
     name = "eigh"
-    _batched = ("acc", "lam", "decay", "V", "Vc", "kernel_dim")
+    _batched = ("acc", "mu", "decay", "V", "Vc", "kernel_dim")
 
     def __init__(self, networks, acc, h, dtype, device):
         super().__init__(networks, acc, h, dtype, device)
@@ -1079,13 +1079,13 @@ class EighPropagator(_ModalPropagator):
         non-zero eigenvalue): ``2 delta max_{t <= T} t exp(-mu t)``."""
         eps = torch.finfo(self.dtype).eps
         # ||L - s K K^T|| = max(lambda_max, s) = lambda_max (s is 1e-3 of Gershgorin's bound)
-        norm = max(float(self.lam.abs().amax()), 1e-3 * self._norm_L())
+        norm = max(float(self.mu.abs().amax()), 1e-3 * self._norm_L())
         delta = 2 * (8 + math.sqrt(self.n)) * eps * norm
         worst = 0.0
         for g, c in enumerate(self.kernel_dim.tolist()):
             if c == 0 or c >= self.n:  # an exact (lattice) spectrum, or nothing but the kernel
                 continue
-            mu = max(0.0, float(self.lam[g, c]) - delta)
+            mu = max(0.0, float(self.mu[g, c]) - delta)
             worst = max(worst, T * math.exp(-mu * T) if mu * T <= 1 else 1.0 / (math.e * mu))
         return delta * worst
 

@@ -306,7 +306,7 @@ class SchedulePropagator(Propagator):
             return x
         P = self._props[id(net)]
         if P.modal:  # a modal propagator: the exponent is elementwise
-            return P.decode(P.encode(x) * torch.exp(-t * P.lam)[:, None, :])
+            return P.decode(P.encode(x) * torch.exp(-t * P.mu)[:, None, :])
         if isinstance(P, _StillPropagator):
             return x
         key = ("advance", id(net), round(t / self.h, 12))
@@ -326,7 +326,7 @@ class SchedulePropagator(Propagator):
         :func:`~torchfield.timekernel.sampled_kernel`) and ``Phi_i`` the flow to its first
         sample. O(S N^3) against the probe's O(N^2 k M); None where the probe is cheaper."""
         n, k = self.n, self.k
-        if M != self.M or not all(hasattr(p, "lam") or isinstance(p, _StillPropagator)
+        if M != self.M or not all(p.modal or isinstance(p, _StillPropagator)
                                   for p in self._props.values() if isinstance(p, Propagator)):
             return None
         if len(self.segments) * (6 * n + k) >= 2 * k * (M + 1):
@@ -341,7 +341,7 @@ class SchedulePropagator(Propagator):
                     Gi = torch.zeros(1, n, n, dtype=self.dtype, device=self.device)
                     Gi[0, self.acc[0], self.acc[0]] = w
                 else:
-                    lam = P.lam
+                    lam = P.mu
                     Vc = P.accessible_modes()
                     Gm = sampled_kernel(lam, lam, seg.count - 1, self.h, ends) * (Vc.transpose(1, 2) @ Vc)
                     Gi = P.decode(P.decode(Gm).transpose(1, 2)).transpose(1, 2)

@@ -99,7 +99,7 @@ class SweepForm(NormalEquations):
 
     def _kernel_diagonal(self) -> torch.Tensor:
         """``K_nn = sum_m w_m exp(-2 lambda_n t_m)`` (G, N), float64 (spectral propagators)."""
-        r = self.obs.propagator.lam.double()[..., None]
+        r = self.obs.propagator.mu.double()[..., None]
         return sampled_kernel(r, r, self.obs.M, 1.0 / self.obs.rate)[..., 0, 0]
 
 
@@ -118,7 +118,7 @@ class KernelForm(SweepForm):
     def __init__(self, obs, lam: float = 0.0):
         super().__init__(obs, lam)
         P = obs.propagator
-        rates = P.lam[:1] if P.lam.stride(0) == 0 else P.lam  # a lattice batch: one spectrum
+        rates = P.mu[:1] if P.mu.stride(0) == 0 else P.mu  # a lattice batch: one spectrum
         A, err = time_factor(rates.double(), obs.M, 1.0 / obs.rate)
         self._a = A.transpose(-1, -2).to(obs.dtype)[:, None]  # (G|1, 1, r, N)
         self.product_error = err

@@ -366,7 +366,7 @@ def sample_rows(obs, m: torch.Tensor, a: torch.Tensor, w: torch.Tensor, max_elem
     their Gramian is formed by distinct pair sums (:class:`PairSums`) where that costs fewer
     multiply-adds than the rows' own product."""
     P = obs.propagator
-    lam = P.lam[:1] if P.lam.stride(0) == 0 else P.lam  # (G|1, N)
+    lam = P.mu[:1] if P.mu.stride(0) == 0 else P.mu  # (G|1, N)
     Vc = P.accessible_modes()  # (G, k, N)
     t = obs.times[m]
     ab = _lattice_factors(obs, t, lam, Vc, a)
