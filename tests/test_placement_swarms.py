@@ -134,6 +134,7 @@ def test_placement_with_per_robot_times_reaches_the_exhaustive_optimum():
     p = place_sensors(net, 3, "dopt", lam=LAM, times=times)
     assert p.info["model"] == "per-robot"
     assert abs(p.value - best) <= _tol(best, "dopt") and p.bound >= best - _tol(best, "dopt")
+    assert p.T == max(float(t[-1]) for t in times)  # the horizon is the last sample, not T
 
 
 def test_per_robot_times_are_refused_with_a_mask_a_schedule_or_trace():

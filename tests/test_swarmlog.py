@@ -346,3 +346,13 @@ def test_to_xarray_position_labels():
     assert "units" not in ds["x"].attrs and "unit square" not in ds["x"].attrs["long_name"]
     ds = tf.to_xarray(torch.zeros(16), big, position_units="m")
     assert ds["y"].attrs["units"] == "m"
+
+
+@pytest.mark.parametrize("ids, match", [(["a", "b", "a"], "duplicate robot id 'a'"),
+                                        (["a", " b", "c"], "would not read back"),
+                                        (["a", "NA", "c"], "would not read back"),
+                                        (["a", "", "c"], "empty robot id")])
+def test_from_arrays_checks_robot_ids_as_a_file_is(ids, match):
+    with pytest.raises(tf.SwarmLogError, match=match):
+        tf.SwarmLog.from_arrays([[0, 0], [1, 0], [2, 0]], [[0, 1], [1, 2]], [[0.0, 1.0]], [[1.0, 2.0]],
+                                accessible=[0], robots=ids)

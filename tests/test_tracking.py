@@ -277,6 +277,52 @@ def test_batch_of_histories_equals_one_by_one(chain_case):
     torch.testing.assert_close(tl.mean[0], tb.mean[0], atol=1e-10, rtol=1e-10)
 
 
+def test_evidence_on_a_batch_is_each_historys_own(chain_case):
+    """q by the evidence on a batch: each history's own choice, whatever samples another lost."""
+    net, obs, R, x, y = chain_case
+    g = torch.Generator().manual_seed(8)
+    y2 = torch.stack([obs.observe(x[0], noise=0.02, generator=g) for _ in range(len(x))])
+    Y = torch.stack([y, y2])
+    tb = tf.track(obs, Y, q="evidence", sigma=0.02, prior_std=0.7)
+    for b in range(2):
+        t1 = tf.track(obs, Y[b], q="evidence", sigma=0.02, prior_std=0.7)
+        torch.testing.assert_close(tb.mean[b], t1.mean, atol=1e-12, rtol=1e-12)
+    Y2 = Y.clone()
+    Y2[1, 3, 2, 0] = float("nan")  # history 1 loses a sample: history 0 does not move
+    tl = tf.track(obs, Y2, q="evidence", sigma=0.02, prior_std=0.7)
+    torch.testing.assert_close(tl.mean[0], tb.mean[0], atol=1e-12, rtol=1e-12)
+
+
+def test_per_robot_sample_times_against_the_dense_filter():
+    """An observer of each robot's own times (SPEC §13): every sample a robot has is a row of H
+    (scipy expm at its time), NaN drops one more; the filter and smoother are those of SPEC §12."""
+    import scipy.linalg
+
+    net, acc = tf.chain(6), [0, 5]
+    rng = np.random.default_rng(3)
+    times = [np.sort(rng.uniform(0.0, 2.0, 7)), np.sort(rng.uniform(0.0, 2.0, 5))]
+    obs = tf.Observer(net, acc, times=times)
+    L = net.dense_laplacian().numpy()
+    xs = [np.linspace(0, 1, 6) + 0.1 * j for j in range(3)]
+    ys, Hs, vs = [], [], []
+    for j, xj in enumerate(xs):
+        vals = [np.array([(scipy.linalg.expm(-L * t) @ xj)[a] for t in ta]) + 0.01 * rng.normal(size=len(ta))
+                for a, ta in zip(acc, times)]
+        t_union, yj = tf.union_grid(times, vals)
+        if j == 1:  # lost in this window: NaN in the window's series
+            yj[int(np.flatnonzero(t_union.numpy() == times[0][2])[0]), 0] = float("nan")
+            vals[0][2] = np.nan
+        ys.append(yj)
+        rows = [scipy.linalg.expm(-L * t)[a] for a, ta, va in zip(acc, times, vals) for t, v in zip(ta, va)
+                if not np.isnan(v)]
+        Hs.append(np.array(rows))
+        vs.append(np.array([v for va in vals for v in va if not np.isnan(v)]))
+    tr = tf.track(obs, torch.stack(ys), q=0.01, sigma=0.01, prior_std=1.0)
+    n = net.n
+    check_against_references(tr, Hs, vs, np.zeros(n), np.eye(n), np.eye(n), 0.01 * np.eye(n), 1e-4,
+                             tol=1e-7)
+
+
 # ------------------------------------------------------------------ online, float32, H^T H
 def test_tracker_updates_equal_the_tracks_filter_exactly(chain_case):
     net, obs, R, x, y = chain_case

@@ -160,6 +160,8 @@ def _check_problem(net, k, criterion, T, rate, lam, method, refine, candidates, 
     k = _check_k(k, n)
     M, h = _samples(T, rate)
     scale, reception, per_robot, times = _check_swarm(nets, criterion, mask, loss, M, times)
+    if times is not None:  # the horizon is the last sample time; T is not used
+        T = max(float(t[-1]) for t in times if len(t))
     # before the candidate list and V, K (or the per-robot factors)
     samples = (M + 1 if times is None else max(len(t) for t in times)) if per_robot else None
     check_placement_memory(nets, criterion, candidates, samples=samples)

@@ -364,6 +364,12 @@ class SwarmLog:
                        [str(r) for r in robots], dtype=object)
         if len(ids) != n:
             raise SwarmLogError(f"robots: {len(ids)} ids for {n} positions")
+        changed = [i for i, r in enumerate(ids) if r != r.strip() or r in ("NA", "N/A", "null", "NaN")]
+        if changed:  # a written log must read back as the same ids
+            raise SwarmLogError(f"robots entry {changed[0]}: id {ids[changed[0]]!r} would not read "
+                                "back from a CSV file as itself (surrounding spaces, or a word "
+                                "that CSV readers take as missing); give ids without them")
+        ids = V.robot_ids(V.Table("robots"), ids)
         if isinstance(times, dict):
             acc = list(times) if accessible is None else list(accessible)
             times = [times[a] for a in acc]

@@ -148,7 +148,7 @@ def positions(table: Table, cols: tuple[str, str], a: np.ndarray, b: np.ndarray,
 def flags(table: Table, column: str, a: np.ndarray) -> np.ndarray:
     bad = np.flatnonzero(~np.isin(a, (0.0, 1.0)))
     if bad.size:
-        table.fail(f"{a[bad[0]]!r} is not 0 or 1", bad[0], column)
+        table.fail(f"{float(a[bad[0]]):g} is not 0 or 1", bad[0], column)
     return a.astype(bool)
 
 

@@ -84,7 +84,8 @@ def track(obs, y, q, sigma, prior=None, prior_std=None, prior_cov=None, F=None, 
     ``prior_cov``'s Cholesky factor), O(N^3), and O(N^2) per window to map the estimates to the
     robots, memory N^2 + O(N J). General route: O(N^3) per window, memory ``3 J N^2`` float64
     (checked before anything is allocated). ``"evidence"``: the likelihood at ~50-300 parameter
-    values, O(N J) each on the fast route.
+    values, O(N J) each on the fast route. On a batch of histories every history's values are
+    chosen by its own evidence (as :func:`torchfield.choose_lam` chooses lam per field).
 
     Raises
     ------
@@ -113,8 +114,10 @@ def track(obs, y, q, sigma, prior=None, prior_std=None, prior_cov=None, F=None, 
     J, n = len(windows), observers[0].n
     model = check_model(n, q, sigma, prior, prior_std, prior_cov, F)
     B = windows[0].shape[0]
-    if batched and B > 1 and any(not bool((torch.isnan(w) == torch.isnan(w[:1])).all()) for w in windows):
-        # histories that lost different samples: each its own H^T H, tracked one by one
+    if batched and B > 1 and (model.free or any(not bool((torch.isnan(w) == torch.isnan(w[:1])).all())
+                                                 for w in windows)):
+        # histories that lost different samples (each its own H^T H), or values chosen by the
+        # evidence (each history's own, whatever samples the others lost): one by one
         return _one_by_one(observers, windows, q, sigma, prior, prior_std, prior_cov, F, smooth, route)
     plan, reason = _plan(model, observers, windows, route)
     if plan == "general":
@@ -158,5 +161,6 @@ def _one_by_one(observers, windows, q, sigma, prior, prior_std, prior_cov, F, sm
                  log_likelihood=torch.tensor([t.log_likelihood for t in parts], dtype=_F64),
                  q=one(q_), sigma=one(s_), a=None if parts[0].a is None else one(a_),
                  route=routes.pop() if len(routes) == 1 else "general",
-                 route_reason="the histories of the batch lost different samples: each tracked on "
-                              "its own (" + parts[0].route_reason + ")", info=info)
+                 route_reason="the histories of the batch were tracked one by one (different lost "
+                              "samples, or values chosen by each history's evidence): "
+                              + parts[0].route_reason, info=info)

@@ -122,10 +122,17 @@ def information_gramian(obs: Observer, mask: torch.Tensor | None, direct_element
     n, M, k = obs.n, obs.M, obs.k
     check_memory(estimate_bytes(n, n, copies=3), f"H^T H of a window (N = {n})",
                  hint="fewer robots (the tracking filter holds N x N matrices)")
-    o = obs if mask is None or bool(mask.all()) else obs.masked(mask)
-    if n * (M + 1) * k <= direct_elements:
+    # per-robot times: the union grid already says which samples exist; the NaNs of a window
+    # drop more of them through ``mask`` below (an observer of those times cannot be masked)
+    o = obs if mask is None or bool(mask.all()) or obs.sampling.irregular else obs.masked(mask)
+    if obs.sampling.irregular:
+        check_memory(estimate_bytes(n, M + 1, k), f"the reads of the unit fields at the window's "
+                     f"{M + 1} sample times (N = {n})", hint="fewer robots or samples")
+    if n * (M + 1) * k <= direct_elements or obs.sampling.irregular:
         eye = torch.eye(n, dtype=obs.dtype, device=obs.device)[None]
         Y = o.forward(eye)[0]  # (N, M+1, k): row i = the reads of the unit field e_i
+        if obs.sampling.irregular:  # only the samples each robot has
+            Y = Y * obs.mask[0, 0].to(Y.dtype).to(Y.device)
         if mask is not None:
             Y = Y * mask.to(Y.dtype).to(Y.device)
         Yf = Y.reshape(n, -1).to(_F64)
