@@ -106,3 +106,14 @@ def test_the_lam_route_beyond_the_matrix_limit(monkeypatch):
     lossy = Plan.describe([chain], [0, 7], "eigh", lost_samples=True)
     with pytest.raises(ValueError, match="does not apply here: lost samples"):
         lossy.lam_route("kernel-svd")
+
+
+def test_each_refusal_names_its_own_reason():
+    lossy_expm = Plan.describe([tf.grid(4)], [0, 5], "expm", lost_samples=True)
+    with pytest.raises(ValueError, match="modal form needs a spectral propagator"):
+        lossy_expm.form("modal")
+    switching = Plan.describe([tf.chain(6), tf.ring(6)], [0], "eigh", switching=True)
+    with pytest.raises(ValueError, match="with a switching schedule use"):
+        switching.form("kernel")
+    with pytest.raises(ValueError, match="read on whole rows by an exact propagator"):
+        Plan.describe([tf.grid(4)], [0, 5], "expm").form("rows")

@@ -589,6 +589,18 @@ def test_reconstruct_with_a_slow_polynomial_is_refused_before_it_sweeps():
         tf.reconstruct(rk4, y, lam=1e-6, method="cg", max_iter=1)
 
 
+def test_a_float32_polynomial_solve_counts_its_refinement():
+    # float32 with float64 refinement: every outer step runs up to REFINE_INNER_ITER float32 CG
+    # iterations, so the same grid that float64 solves in seconds is refused in float32
+    from torchfield.solvers import REFINE_INNER_ITER, REFINE_OUTER_ESTIMATE
+
+    o = tf.Observer(tf.grid(6), range(11), T=5.0, rate=10.0, propagator="chebyshev", dtype=torch.float32)
+    y = torch.randn(51, 11)
+    sweeps = REFINE_OUTER_ESTIMATE * (2 + 2 * REFINE_INNER_ITER)
+    with pytest.raises(ValueError, match=f"with float64 refinement .*{sweeps} sweeps"):
+        tf.reconstruct(o, y, lam=1e-6)
+
+
 def test_a_small_rk4_problem_still_runs_and_matches_eigh():
     net = tf.from_edges([(0, 1), (1, 2), (2, 3), (1, 4), (4, 5)], 6, weights=[1.0, 2.0, 0.5, 1.5, 1.0])
     x = torch.tensor([0.3, -1.0, 2.0, 0.1, 1.5, -0.4], dtype=torch.float64)

@@ -161,12 +161,15 @@ class Plan:
                 return "sweep"
             # a spectral propagator keeps its modal form: the full closed form less the lost terms
             masked_modal = self.modal and self.masked
+            if form in ("modal", "kernel") and not self.modal:
+                raise ValueError(f"the {form} form needs a spectral propagator (eigh or spectral), "
+                                 f"not {self.propagator!r}")
             if form in ("kernel", "rows") or (form == "modal" and not masked_modal):
-                what = "per-robot sample times" if self.irregular else "lost samples or switching networks"
+                what = ("per-robot sample times" if self.irregular else "lost samples" if self.has_step
+                        else "a switching schedule")
                 raise ValueError(f"the {form} form sums the full time series of one network in closed "
                                  f"form on a grid; with {what} use 'dense', 'sweep' or 'auto'"
-                                 + (" ('modal' too, with lost samples or per-robot times)"
-                                    if self.modal else ""))
+                                 + (" ('modal' too)" if self.modal and self.has_step else ""))
             if form == "matrix" or (form == "auto" and self.n <= MATRIX_MAX_N):
                 return "modal" if masked_modal else "dense"
             return "sweep" if form == "auto" else form
@@ -182,8 +185,8 @@ class Plan:
             raise ValueError(f"the {form} form needs a spectral propagator (eigh or spectral), not "
                              f"{self.propagator!r}")
         if form == "rows" and self.rows is None:
-            raise ValueError("the rows form needs a grid with the spectral propagator whose accessible "
-                             "robots are whole rows")
+            raise ValueError("the rows form needs an unweighted grid read on whole rows by an exact "
+                             "propagator (eigh, spectral or expm)")
         return form
 
     def svd_refusal(self) -> str | None:

@@ -539,14 +539,16 @@ def solve_sweeps(n: int, max_iter: int | None = None) -> int:
     return 2 * iters + 5
 
 
-def check_solve_work(P: Propagator, what: str, max_iter: int | None = None) -> None:
-    """:func:`check_work` for a matrix-free solve (:func:`solve_sweeps` sweeps of one field);
-    where forming G instead (the dense form probes it with two sweeps of N fields, in
-    chunks of 256) is estimated under :data:`SLOW_SECONDS`, the refusal names that way too."""
+def check_solve_work(P: Propagator, what: str, max_iter: int | None = None,
+                     sweeps: int | None = None) -> None:
+    """:func:`check_work` for a matrix-free solve (``sweeps``, default :func:`solve_sweeps`
+    sweeps of one field); where forming G instead (the dense form probes it with two sweeps of
+    N fields, in chunks of 256) is estimated under :data:`SLOW_SECONDS`, the refusal names that
+    way too."""
     n = P.n
     probe = 2 * math.ceil(n / 256) * P.sweep_seconds(min(n, 256))
     hint = "; or method='direct', which forms G from two sweeps of N fields" if probe <= SLOW_SECONDS else ""
-    check_work(P, solve_sweeps(n, max_iter), what, hint=hint)
+    check_work(P, solve_sweeps(n, max_iter) if sweeps is None else sweeps, what, hint=hint)
 
 
 def check_work(P: Propagator, sweeps: int, what: str, B: int = 1, hint: str = "") -> None:

@@ -60,6 +60,9 @@ log = logging.getLogger("torchfield")
 #: float32 CG refinement: each float64 outer step is preconditioned by at most this many
 #: float32 CG iterations, to this relative residual.
 REFINE_INNER_ITER = 200
+#: Float64 steps a refined matrix-free solve is estimated to take (measured: 3 to 8) when its
+#: work is checked before it starts (torchfield.propagators.check_solve_work).
+REFINE_OUTER_ESTIMATE = 5
 REFINE_INNER_TOL = 1e-6
 
 #: Where lam alone cannot certify a result, forms holding G compute its spectrum for a
@@ -702,8 +705,13 @@ def reconstruct(obs: Observer, y, lam=None, method: str = "auto", prior=None, x_
     form = "matrix" if method == "direct" else obs._operator_form(operator) if method == "cg" else "auto"
     ne = normal_equations(obs, lam, form, reg)
     if ne.form == "sweep":  # matrix-free: a forward and an adjoint sweep per iteration
-        check_solve_work(obs.propagator, f"reconstruct(method={method!r}) by matrix-free sweeps",
-                         options.get("max_iter"))
+        # refinement: every float64 step (2 sweeps) is preconditioned by up to REFINE_INNER_ITER
+        # float32 CG iterations (2 sweeps each); REFINE_OUTER_ESTIMATE steps is a floor
+        sweeps = (REFINE_OUTER_ESTIMATE * (2 + 2 * REFINE_INNER_ITER)
+                  if refine and obs.dtype != torch.float64 else None)
+        check_solve_work(obs.propagator, f"reconstruct(method={method!r}) by matrix-free sweeps"
+                         + (" with float64 refinement" if sweeps else ""), options.get("max_iter"),
+                         sweeps=sweeps)
     with torch.no_grad():
         if refine and obs.dtype != torch.float64:
             obs64 = obs.astype(torch.float64)
