@@ -161,15 +161,18 @@ class Plan:
                 return "sweep"
             # a spectral propagator keeps its modal form: the full closed form less the lost terms
             masked_modal = self.modal and self.masked
+            closed = ("kernel", "rows", "modal")
+            if form in closed and not self.has_step:
+                raise ValueError(f"the {form} form sums the full time series of one network in closed "
+                                 "form; with a switching schedule use 'dense', 'sweep' or 'auto'")
             if form in ("modal", "kernel") and not self.modal:
                 raise ValueError(f"the {form} form needs a spectral propagator (eigh or spectral), "
                                  f"not {self.propagator!r}")
             if form in ("kernel", "rows") or (form == "modal" and not masked_modal):
-                what = ("per-robot sample times" if self.irregular else "lost samples" if self.has_step
-                        else "a switching schedule")
+                what = "per-robot sample times" if self.irregular else "lost samples"
                 raise ValueError(f"the {form} form sums the full time series of one network in closed "
                                  f"form on a grid; with {what} use 'dense', 'sweep' or 'auto'"
-                                 + (" ('modal' too)" if self.modal and self.has_step else ""))
+                                 + (" ('modal' too)" if self.modal else ""))
             if form == "matrix" or (form == "auto" and self.n <= MATRIX_MAX_N):
                 return "modal" if masked_modal else "dense"
             return "sweep" if form == "auto" else form
