@@ -179,3 +179,12 @@ def python_script(path):
         runpy.run_path(str(path), run_name="__main__")
 
     return run
+
+
+@pytest.fixture
+def two_threads():
+    """torch at 2 intra-op threads for the test (the suite runs at 1), restored after."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(2)
+    yield
+    torch.set_num_threads(before)

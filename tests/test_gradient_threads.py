@@ -9,14 +9,6 @@ import torchfield as tf
 import torchfield.propagators as propagators
 
 
-@pytest.fixture
-def two_threads():
-    before = torch.get_num_threads()
-    torch.set_num_threads(2)
-    yield
-    torch.set_num_threads(before)
-
-
 @pytest.mark.parametrize("side, propagator", [(6, "eigh"), (8, "spectral")])
 def test_gradient_with_serial_passes_matches_threaded_and_autograd(two_threads, monkeypatch, side,
                                                                    propagator):

@@ -7,14 +7,6 @@ import torchfield as tf
 from torchfield.threads import SMALL_ELEMENTS, is_small, single_threaded, threads_per_job
 
 
-@pytest.fixture
-def two_threads():
-    before = torch.get_num_threads()
-    torch.set_num_threads(2)
-    yield
-    torch.set_num_threads(before)
-
-
 def test_single_threaded_restores_the_count_also_on_error(two_threads):
     with single_threaded():
         assert torch.get_num_threads() == 1
