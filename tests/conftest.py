@@ -57,8 +57,9 @@ requires_cuda = pytest.mark.skipif(not torch.cuda.is_available(), reason="needs 
 
 
 # The suite runs tiny problems on 2 shared cores: intra-op threads only add synchronisation
-# (sparse CSR products were seen 100x slower with 2 threads on a loaded machine).
-torch.set_num_threads(1)
+# (sparse CSR products were seen 100x slower with 2 threads on a loaded machine). To check that
+# results do not hang on the thread count, run with TORCHFIELD_TEST_THREADS=2 (and OMP_NUM_THREADS).
+torch.set_num_threads(int(os.environ.get("TORCHFIELD_TEST_THREADS", "1")))
 
 
 

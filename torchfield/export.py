@@ -162,6 +162,17 @@ def geographic_coords(pos: np.ndarray, extent: Sequence[float]) -> dict:
                     {"standard_name": "longitude", "long_name": "longitude", "units": "degrees_east"})}
 
 
+def quantity_names(units: str, name: str | None) -> tuple[str, str, str, str]:
+    """``(units, name, cf_units, quantity)`` of a field: the variables' prefix (``"salinity"``
+    for psu, else ``"value"``, unless ``name`` is given), the CF units (psu is ``"1"``) and the
+    quantity's long name."""
+    psu = _is_psu(units)
+    name = ("salinity" if psu else "value") if name is None else str(name)
+    quantity = ("sea water practical salinity" if psu
+                else name if name != "value" else "field value")
+    return units, name, "1" if psu else units, quantity
+
+
 def global_attrs(title: str) -> dict:
     """The CF global attributes every file torchfield writes starts with."""
     stamp = _dt.datetime.now(_dt.timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ")
@@ -253,10 +264,8 @@ def to_xarray(result: Reconstruction | Posterior | ArrayLike, network: Network |
         if truth.shape[0] not in (1, B):
             raise ValueError(f"the true field holds {truth.shape[0]} fields, the estimate {B}")
         truth = np.broadcast_to(truth, est.shape)
-    units = f_units if units is None else str(units)
+    units, name, cf_units, quantity = quantity_names(f_units if units is None else str(units), name)
     psu = _is_psu(units)
-    name = ("salinity" if psu else "value") if name is None else str(name)
-    cf_units = "1" if psu else units
 
     def var(data: np.ndarray, what: str, long_name: str,
             standard_name: str | None = None) -> tuple[str, tuple]:
@@ -269,7 +278,6 @@ def to_xarray(result: Reconstruction | Posterior | ArrayLike, network: Network |
             a["comment"] = "practical salinity (PSS-78), often written psu"
         return (f"{name}_{what}", (("field", "robot"), data, a))
 
-    quantity = "sea water practical salinity" if psu else (name if name != "value" else "field value")
     data = dict([var(est, "estimate", f"estimated {quantity} at t = 0")])
     if truth is not None:
         data.update([var(np.array(truth), "true", f"true {quantity} at t = 0")])

@@ -51,7 +51,8 @@ from .normal.svd import KernelSVDGram
 from .observer import Observer, check_choice, check_number
 from .plan import LAM_ROUTES
 
-__all__ = ["ROUTES", "RULES", "LamChoice", "choose_lam", "default_lams", "field_observer", "lowrank_gram",
+__all__ = ["ROUTES", "RULES", "LamChoice", "choose_lam", "default_lams", "each_field", "field_observer",
+           "lowrank_gram",
            "resolve_route", "select_lam", "spectral_data", "svd_gram"]
 
 #: The rules :func:`choose_lam` knows (SPEC §7).
@@ -649,12 +650,23 @@ def field_by_field(obs: Observer, y, prior, sigma):
     return y3, p3, sig, lead
 
 
-def _replayed(caught, where: str):
-    """Re-emit the warnings of one field's call once each, naming the field."""
-    for w in caught:
-        text = str(w.message)
-        text = text[len("choose_lam: "):] if text.startswith("choose_lam: ") else text
-        warnings.warn(f"{where}: {text}", w.category, stacklevel=4)
+def each_field(obs: Observer, G: int, B: int, call, keep=lambda w: True, caller: str = "") -> list:
+    """``[call(field_observer(obs, g, b), g, b)]`` for every field (g, b) in order, each call's
+    warnings (those ``keep`` accepts) re-emitted once, naming the field after ``caller``
+    (whose own ``"caller: "`` prefix is then dropped from their text)."""
+    out = []
+    for g in range(G):
+        for b in range(B):
+            with warnings.catch_warnings(record=True) as caught:
+                warnings.simplefilter("always")
+                out.append(call(field_observer(obs, g, b), g, b))
+            field = (g, b) if obs.batched else b
+            where = f"{caller + ', ' if caller else ''}field {field} (its own mask)"
+            for w in caught:
+                if keep(w):
+                    text = str(w.message).removeprefix(f"{caller}: ") if caller else str(w.message)
+                    warnings.warn(f"{where}: {text}", w.category, stacklevel=4)
+    return out
 
 
 def _choose_per_field(obs, y, rule, sigma, grid, prior, tau, unmet, route, tol) -> LamChoice:
@@ -665,16 +677,9 @@ def _choose_per_field(obs, y, rule, sigma, grid, prior, tau, unmet, route, tol) 
     is per field, (*batch, n)."""
     y3, p3, sig, lead = field_by_field(obs, y, prior, sigma)
     G, B = y3.shape[:2]
-    choices = []
-    for g in range(G):
-        for b in range(B):
-            with warnings.catch_warnings(record=True) as caught:
-                warnings.simplefilter("always")
-                c = choose_lam(field_observer(obs, g, b), y3[g, b], rule=rule,
-                               sigma=None if sig is None else float(sig[g, b]), lams=grid,
-                               prior=p3[g, b], tau=tau, unmet=unmet, route=route, lowrank_tol=tol)
-            _replayed(caught, f"choose_lam, field {(g, b) if obs.batched else b} (its own mask)")
-            choices.append(c)
+    choices = each_field(obs, G, B, lambda o, g, b: choose_lam(
+        o, y3[g, b], rule=rule, sigma=None if sig is None else float(sig[g, b]), lams=grid,
+        prior=p3[g, b], tau=tau, unmet=unmet, route=route, lowrank_tol=tol), caller="choose_lam")
     if grid is not None:
         lams, offsets = grid.to(choices[0].lams), [0] * len(choices)
     else:  # one lattice: a field's grid is a run of it

@@ -715,7 +715,8 @@ def salinity_study(outdir: str | os.PathLike[str],
                         "figure": "",
                     }
                     if figures == "all" or (figures == "clean" and sigma == 0.0):
-                        from .plots import plot_field_comparison  # matplotlib only when a figure is asked for
+                        # matplotlib only when a figure is asked for
+                        from .plots import plot_field_comparison
 
                         name = f"{topo}_N{net.n}_{prior}_noise{sigma:g}.png"
                         title = (f"{box_name} {depth_m:g} m: {net.name}, k={row['k']}, noise {sigma:g} psu, "

@@ -56,10 +56,10 @@ import torch
 
 from .dct import dct, idct
 from .networks import Network, cycle_eigenvalues, path_eigenvalues, to_csr
-from .timekernel import sampled_kernel
 from .progress import progress_bar
 from .sampling import trapezoid_weights
 from .threads import is_small, single_threaded
+from .timekernel import sampled_kernel
 
 __all__ = [
     "EIGH_MAX_N",

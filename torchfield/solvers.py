@@ -43,7 +43,7 @@ import torch
 
 from .errors import AccuracyWarning, DivergenceError
 from .layout import received
-from .noise import choose_lam, field_by_field, field_observer, lowrank_gram
+from .noise import choose_lam, each_field, field_by_field, lowrank_gram
 from .normal import PriorPrecision, normal_equations
 from .normal.base import check_lam
 from .observability import unobservable_robots
@@ -972,18 +972,13 @@ def _rule_per_field(obs, y3, p3, rule, sigma, lead, method, t0, max_error_bound,
 
     _, _, sig, _ = field_by_field(obs, lead.out(y3, tail=2), lead.out(p3, tail=1), sigma)
     G, B = y3.shape[:2]
-    subs = []
-    for g in range(G):
-        for b in range(B):
-            with warnings.catch_warnings(record=True) as caught:
-                warnings.simplefilter("always")
-                subs.append(reconstruct(field_observer(obs, g, b), y3[g, b], lam=rule, method=method,
-                                        prior=p3[g, b], sigma=None if sig is None else float(sig[g, b]),
-                                        max_error_bound=max_error_bound, unobservable=unobservable))
-            where = f"field {(g, b) if obs.batched else b} (its own mask)"
-            for w in caught:  # the batch says once below which fields are not certified
-                if not (issubclass(w.category, AccuracyWarning) and "not certified" in str(w.message)):
-                    warnings.warn(f"{where}: {w.message}", w.category, stacklevel=3)
+    # the batch says once below which fields are not certified
+    subs = each_field(obs, G, B, lambda o, g, b: reconstruct(
+        o, y3[g, b], lam=rule, method=method, prior=p3[g, b],
+        sigma=None if sig is None else float(sig[g, b]), max_error_bound=max_error_bound,
+        unobservable=unobservable),
+        keep=lambda w: not (issubclass(w.category, AccuracyWarning)
+                            and "not certified" in str(w.message)))
 
     def each(get, dtype=None):
         t = torch.stack([torch.as_tensor(get(r)).reshape(()) for r in subs]).reshape(G, B)

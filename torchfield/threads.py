@@ -23,7 +23,7 @@ from contextlib import contextmanager
 
 import torch
 
-__all__ = ["SMALL_ELEMENTS", "is_small", "single_threaded", "threads_per_job"]
+__all__ = ["SMALL_ELEMENTS", "is_small", "single_threaded", "threads_per_job", "usable_cores"]
 
 #: Tensors up to this many elements are "small": one thread does an elementwise operation or
 #: a product of such operands in microseconds, less than the hand-off to a second thread.
@@ -70,6 +70,14 @@ def single_threaded(enabled: bool = True):
         torch.set_num_threads(before)
 
 
+def usable_cores() -> int:
+    """The CPU cores this process may run on (its affinity: what taskset or SLURM gave it)."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except (AttributeError, OSError):  # pragma: no cover -- macOS, Windows
+        return max(1, os.cpu_count() or 1)
+
+
 def threads_per_job(n_jobs: int, cores: int | None = None) -> int:
     """torch threads for each of ``n_jobs`` processes sharing ``cores`` (default: the cores this
     process may run on): ``max(1, cores // n_jobs)``, so that the jobs together ask for no more
@@ -77,10 +85,7 @@ def threads_per_job(n_jobs: int, cores: int | None = None) -> int:
     if isinstance(n_jobs, bool) or not isinstance(n_jobs, int) or n_jobs < 1:
         raise ValueError(f"n_jobs must be an integer >= 1, got {n_jobs!r}")
     if cores is None:
-        try:
-            cores = len(os.sched_getaffinity(0))
-        except AttributeError:  # not on Linux
-            cores = os.cpu_count() or 1
+        cores = usable_cores()
     if isinstance(cores, bool) or not isinstance(cores, int) or cores < 1:
         raise ValueError(f"cores must be an integer >= 1, got {cores!r}")
     return max(1, cores // n_jobs)

@@ -45,6 +45,7 @@ import torch
 import torchfield as tf
 from torchfield.io import write_json, write_npz
 from torchfield.memory import MemoryLimitError, check_memory
+from torchfield.threads import threads_per_job, usable_cores
 
 from .build import (
     build_accessible,
@@ -107,14 +108,6 @@ def error_metrics(x_true: np.ndarray, x_hat: np.ndarray, x_exact: np.ndarray | N
 
 
 # ------------------------------------------------------------------------------ threads
-def usable_cores() -> int:
-    """The CPU cores this process may run on (its affinity: what taskset or SLURM gave it)."""
-    try:
-        return max(1, len(os.sched_getaffinity(0)))
-    except (AttributeError, OSError):  # pragma: no cover -- macOS, Windows
-        return max(1, os.cpu_count() or 1)
-
-
 def parallel_jobs(launcher, cores: int) -> int:
     """How many jobs of the sweep share this machine's ``cores`` at once, from the Hydra
     launcher's config (a mapping; None: a single run): joblib's ``n_jobs`` (negative counts
@@ -144,7 +137,7 @@ def job_threads(requested: int, launcher=None, cores: int | None = None, env=Non
     n_jobs = parallel_jobs(launcher, cores)
     if requested > 0:
         return {"torch_threads": int(requested), "cores": cores, "parallel_jobs": n_jobs}
-    n = max(1, cores // n_jobs)
+    n = threads_per_job(n_jobs, cores)
     cpus = (launcher or {}).get("cpus_per_task")
     if isinstance(cpus, int) and not isinstance(cpus, bool) and cpus > 0:
         n = min(n, cpus)

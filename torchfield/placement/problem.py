@@ -17,7 +17,6 @@ from ..schedule import Schedule
 from ._common import METHODS, _check_criterion, _check_k, _check_lam, _index_list, _plane, _samples
 from .bayes import _check_bayes
 from .constraints import Constraints
-from ..sampling import check_times
 from .models import check_reception
 from .priors import _positive as _check_positive
 

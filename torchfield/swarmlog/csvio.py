@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
-from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -25,9 +24,6 @@ from ..io import atomic_write, read_text, write_text
 from . import validate as V
 from .meta import parse_meta
 from .validate import SwarmLogError, Table
-
-if TYPE_CHECKING:  # pragma: no cover
-    from .log import SwarmLog
 
 __all__ = ["parse_folder", "write_folder"]
 
@@ -130,8 +126,9 @@ def _csv(path: Path, frame) -> None:
     atomic_write(path, lambda f: f.write(frame.to_csv(index=False, lineterminator="\n").encode()))
 
 
-def write_folder(log: "SwarmLog", path) -> Path:
-    """Write ``log`` as the folder ``path`` (created; its four files replaced atomically)."""
+def write_folder(log, path) -> Path:
+    """Write ``log`` (a :class:`~torchfield.SwarmLog`, not imported here: the log imports its
+    writers) as the folder ``path`` (created; its four files replaced atomically)."""
     pd = _pandas()
     folder = Path(path)
     ids = np.asarray(log.robots, dtype=object)

@@ -26,7 +26,6 @@ import json
 import os
 import secrets
 from pathlib import Path
-from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -36,9 +35,6 @@ from . import units as units_mod
 from . import validate as V
 from .meta import parse_meta
 from .validate import SwarmLogError, Table
-
-if TYPE_CHECKING:  # pragma: no cover
-    from .log import SwarmLog
 
 __all__ = ["parse_netcdf", "write_netcdf"]
 
@@ -52,7 +48,7 @@ def _xarray():
     return xr
 
 
-def to_dataset(log: "SwarmLog"):
+def to_dataset(log):
     """The log as an :class:`xarray.Dataset` in the layout of the module docstring."""
     xr = _xarray()
 
@@ -115,8 +111,9 @@ def to_dataset(log: "SwarmLog"):
     return ds
 
 
-def write_netcdf(log: "SwarmLog", path) -> Path:
-    """Write ``log`` to ``path`` atomically (NetCDF-4, the module docstring's layout)."""
+def write_netcdf(log, path) -> Path:
+    """Write ``log`` to ``path`` atomically (NetCDF-4, the module docstring's layout). ``log``: a
+    :class:`~torchfield.SwarmLog` (not imported here: the log imports its writers)."""
 
     ds = to_dataset(log)
     path = Path(path)

@@ -25,6 +25,7 @@ from ..export import (
     global_attrs,
     observer_attrs,
     position_coords,
+    quantity_names,
 )
 from ..export import write_netcdf as _write
 from ..layout import as_accessible
@@ -74,11 +75,8 @@ def track_to_xarray(track, network, field=None, *, times=None, units: str | None
         if truth.shape[-2:] != (J, n):
             raise ValueError(f"the true fields must be (J, N) = ({J}, {n}), got {truth.shape}")
         truth = np.broadcast_to(truth, mean.shape)
-    units = f_units if units is None else str(units)
+    units, name, cf_units, quantity = quantity_names(f_units if units is None else str(units), name)
     psu = _is_psu(units)
-    name = ("salinity" if psu else "value") if name is None else str(name)
-    cf_units = "1" if psu else units
-    quantity = "sea water practical salinity" if psu else (name if name != "value" else "field value")
 
     def var(data, long_name, standard=None):
         a = {"long_name": long_name}
