@@ -26,6 +26,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from benchutil import emit, median_time  # noqa: E402
 
 import torchfield as tf  # noqa: E402
+from torchfield.tracking.windows import data_terms  # noqa: E402
 
 F64 = torch.float64
 
@@ -55,15 +56,23 @@ def fixed(l: int, k: int, J: int, T: float = 50.0, rate: float = 10.0) -> str:
     x = tf.gaussian_field(net.positions).double()
     y = torch.stack([obs.observe(x * (1 + 0.01 * j), noise=0.01, generator=g) for j in range(J)])
     # the fastest of 3 runs, each on fresh observers (both sides cache their Gramians on them)
-    t_post = t_track = float("inf")
+    t_post = t_track = t_data = t_each = float("inf")
     for _ in range(3):
-        o1, o2 = make(), make()
+        o1, o2, o3, o4 = make(), make(), make(), make()
         t, _ = _timed(lambda: tf.posterior(o1, y[0], lam=1e-3, sigma=0.01, noise="iid"))
         t_post = min(t_post, t)
         t, tr = _timed(lambda: tf.track(o2, y, q=1e-4, sigma=0.01, prior_std=1.0))
         t_track = min(t_track, t)
-    return (f"| fixed | grid {l}x{l}, k = {k}, M = {obs.M} | {J} | {t_track:.2f} | {t_post:.2f} | "
-            f"{t_track / t_post:.2f} | {tr.route} |")
+        # the floor of any filter: H^T y of every window (J adjoint sums), nothing else
+        t, _ = _timed(lambda: data_terms(o3, {j: y[j][None] for j in range(J)}))
+        t_data = min(t_data, t)
+        # what the windows cost one by one: J posteriors on one observer (its Gramian kept)
+        t, _ = _timed(lambda: [tf.posterior(o4, y[j], lam=1e-3, sigma=0.01, noise="iid")
+                               for j in range(J)])
+        t_each = min(t_each, t)
+    return (f"| fixed | grid {l}x{l}, k = {k}, M = {obs.M} | {J} | {t_track:.2f} | {t_post:.3f} | "
+            f"{t_track / t_post:.1f} | {t_data:.2f} | {t_track / (t_post + t_data):.2f} | "
+            f"{t_each:.2f} | {t_track / t_each:.2f} | {tr.route} |")
 
 
 def moving(n: int, k: int, J: int, T: float = 5.0, rate: float = 10.0) -> str:
@@ -98,7 +107,7 @@ def online(l: int, k: int, T: float = 50.0, rate: float = 10.0) -> str:
     tr = tf.Tracker(obs, q=1e-4, sigma=0.01, prior_std=1.0)
     t_first, _ = _timed(lambda: tr.update(y))  # builds H^T H and its eigenbasis
     t_step, _ = median_time(lambda: tr.update(y), 5)
-    return f"| grid {l}x{l} (N = {l * l}), k = {k} | {1e3 * t_step:.1f} | {t_first:.1f} |"
+    return f"| grid {l}x{l} (N = {l * l}), k = {k} | {1e3 * t_step:.1f} | {t_first:.2f} |"
 
 
 def _anomalies(net, J, a, length, std, seed):
@@ -169,18 +178,20 @@ def main(argv=None):
     torch.set_num_threads(max(1, torch.get_num_threads()))
     parts = []
     if not args.study:
-        head = ("| case | problem | J | track (filter + smoother) s | posteriors s | ratio | route |\n"
-                "|---|---|---|---|---|---|---|")
         sizes = ((100, 1000, 100), (2500, 100, 20), (100, 1000)) if args.full else \
             ((20, 40, 100), (150, 10, 10), (30, 90))
-        print(head, flush=True)
         warm_up()
+        head_f = ("| case | problem | J | track (filter + smoother) s | one posterior s | ratio | "
+                  "J data terms H^T y s | track / (posterior + data terms) | J posteriors s | "
+                  "track / J posteriors | route |\n|---|---|---|---|---|---|---|---|---|---|---|")
         fx = fixed(*sizes[0])
-        print(fx, flush=True)
+        print(head_f + "\n" + fx, flush=True)
+        head_m = ("| case | problem | J | track (filter + smoother) s | the J windows' posteriors s | "
+                  "ratio | route |\n|---|---|---|---|---|---|---|")
         mv = moving(*sizes[1])
-        print(mv, flush=True)
+        print(head_m + "\n" + mv, flush=True)
         on = online(*sizes[2])
-        parts.append(f"torch threads: {torch.get_num_threads()}\n\n{head}\n{fx}\n{mv}")
+        parts.append(f"torch threads: {torch.get_num_threads()}\n\n{head_f}\n{fx}\n\n{head_m}\n{mv}")
         parts.append("| online: Tracker.update | ms per window (basis built) | first window s "
                      "(H^T H, eigenbasis) |\n|---|---|---|\n" + on)
     else:

@@ -13,7 +13,7 @@ from dense_reference import flows
 
 import torchfield as tf
 from torchfield.memory import MemoryLimitError
-from torchfield.tracking.windows import information_gramian
+from torchfield.tracking.windows import information_form, information_gramian
 
 F64 = torch.float64
 
@@ -383,6 +383,70 @@ def test_information_gramian_two_ways_agree():
     Ls = [a.dense_laplacian().numpy(), b.dense_laplacian().numpy()]
     R = reads(Ls, [0.0, 0.7], [0, 3], obs.M, 5.0)[mask.numpy()]
     np.testing.assert_allclose(information_gramian(obs, mask).numpy(), R.T @ R, atol=1e-12)
+
+
+# ------------------------------------------------------------------ whole rows: H^T H in blocks
+@pytest.fixture(scope="module")
+def rows_case():
+    net = tf.grid(5, 4)  # l1 = 5 columns, l2 = 4 rows: blocks of 4 x 4, not square
+    acc = list(range(5)) + list(range(10, 15))  # rows 0 and 2, whole
+    obs = tf.Observer(net, acc, T=1.5, rate=4.0)
+    R = reads([net.dense_laplacian().numpy()], [0.0], acc, obs.M, obs.rate)
+    J = 4
+    x = drifting(net, J, 0.1)
+    g = torch.Generator().manual_seed(3)
+    y = torch.stack([obs.observe(x[j], noise=0.02, generator=g) for j in range(J)])
+    return net, obs, R, y
+
+
+def test_information_in_blocks_is_the_unweighted_sum_of_the_reads(rows_case):
+    net, obs, R, y = rows_case
+    form = information_form(obs)
+    assert form is not None and (form.nb, form.bs) == (5, 4)
+    Rf = R.reshape(-1, net.n)
+    eye = torch.eye(net.n, dtype=F64)[None]
+    np.testing.assert_allclose(form.gram(eye)[0].numpy(), Rf.T @ Rf, atol=1e-12, rtol=1e-11)
+    # the eigenvalues of the blocks are those of R^T R
+    np.testing.assert_allclose(np.sort(form.eigh()[0].reshape(-1).numpy()),
+                               np.linalg.eigvalsh(Rf.T @ Rf), atol=1e-11)
+    # off whole rows (or with a lost sample) there is no block form
+    assert information_form(tf.Observer(net, [0, 7], T=1.5, rate=4.0)) is None
+
+
+def test_whole_rows_fast_route_keeps_blocks_and_equals_kalman(rows_case):
+    net, obs, R, y = rows_case
+    n = net.n
+    tr = tf.track(obs, y, q=0.02, sigma=0.02, prior=torch.full((n,), 0.2), prior_std=0.5, F=0.9)
+    assert tr.route == "fast"
+    # memory: the blocks, not an N x N basis
+    assert tr.info["memory"] < n * n * 8 + 4 * len(y) * n * 2 * 8
+    Hs, ys = zip(*[window_H(R, y[j].numpy()) for j in range(len(y))])
+    p = np.full(n, 0.2)
+    F = 0.9 * np.eye(n)
+    check_against_references(tr, Hs, ys, p, 0.25 * np.eye(n), F, 0.02 * np.eye(n), 0.02 ** 2)
+    on = tf.Tracker(obs, q=0.02, sigma=0.02, prior=torch.full((n,), 0.2), prior_std=0.5, F=0.9)
+    for j in range(len(y)):
+        mean, std = on.update(y[j])
+        assert torch.equal(mean, tr.filtered_mean[j]) and torch.equal(std, tr.filtered_std[j])
+    # a lost sample in window 2 moves on to dense covariances, exactly the general route's
+    y2 = y.clone()
+    y2[2, 1, 3] = float("nan")
+    moved = tf.track(obs, y2, q=0.02, sigma=0.02, prior_std=0.5)
+    general = tf.track(obs, y2, q=0.02, sigma=0.02, prior_std=0.5, route="general")
+    assert moved.route == "general"
+    torch.testing.assert_close(moved.mean, general.mean, atol=1e-11, rtol=1e-11)
+    torch.testing.assert_close(moved.std, general.std, atol=1e-11, rtol=1e-11)
+
+
+def test_whole_rows_evidence_equals_the_dense_basis(rows_case, monkeypatch):
+    net, obs, R, y = rows_case
+    blocks = tf.track(obs, y, q="evidence", sigma="evidence", prior_std=0.5)
+    import torchfield.tracking.windows as windows
+    monkeypatch.setattr(windows, "information_form", lambda o: None)
+    dense = tf.track(obs, y, q="evidence", sigma="evidence", prior_std=0.5)
+    assert blocks.q == pytest.approx(dense.q, rel=1e-6)
+    assert blocks.sigma == pytest.approx(dense.sigma, rel=1e-6)
+    torch.testing.assert_close(blocks.mean, dense.mean, atol=1e-9, rtol=1e-8)
 
 
 # ------------------------------------------------------------------ the evidence

@@ -387,9 +387,13 @@ class RowsForm(BlockForm):
     Reading whole rows R makes ``V_S^T V_S`` block diagonal in ``a``, with the same
     ``P = U_l2[R]^T U_l2[R]`` in every block, so block ``a`` is ``P o K_a``,
     ``(K_a)_bb' = sum_m w_m exp(-(2 mu_a + nu_b + nu_b') t_m)``.
+
+    ``unit=True`` holds the unweighted sum ``sum_m Phi_m^T Phi_m`` instead (the information
+    ``H^T H`` of i.i.d. sample noise, SPEC §12): ``w_m = 1``, i.e. ``(K_a + (h/2) (1 +
+    exp(-s T))) / h`` per entry, the trapezoid sum with its two halved end terms made whole.
     """
 
-    def __init__(self, obs, lam, rows: list[torch.Tensor]):
+    def __init__(self, obs, lam, rows: list[torch.Tensor], unit: bool = False):
         # G depends on the network, the accessible rows and the sampling only, so the 2-D
         # DCT diagonalises it whichever propagator runs the sweeps.
         l1, l2 = obs.network.shape
@@ -408,10 +412,16 @@ class RowsForm(BlockForm):
         # the per-pair tables of the block kernel, once for every chunk (P folded in for G = 1)
         tables = split_tables(self.nu, M, h, self.Prow[0] if len(rows) == 1 else None)
 
+        one = len(rows) == 1
+        eT = torch.exp(-self.nu * (M * h))
+
         def build(lo, hi):
             # (K_a)_bb' for rates mu_a + nu_b: split into 2 mu_a and nu_b + nu_b' (no exp per entry)
             K = split_kernel(2.0 * self.mu[lo:hi], self.nu, M, h, tables=tables)
-            return K[None] if len(rows) == 1 else self.Prow[:, None] * K[None]
+            if unit:  # w_0 = w_M = 1, not h/2, and every other w_m = 1, not h
+                ends = 1.0 + torch.exp(-2.0 * self.mu[lo:hi] * (M * h))[:, None, None] * torch.outer(eT, eT)
+                K = (K + (0.5 * h) * (self.Prow[0] * ends if one else ends)) / h
+            return K[None] if one else self.Prow[:, None] * K[None]
 
         def encode(x):  # mode (b, a) at b * l1 + a, as the lattice propagator orders it
             y = x.reshape(*x.shape[:-1], l2, l1)
@@ -425,7 +435,15 @@ class RowsForm(BlockForm):
                          perm=perm)
 
     def _weighted_eigvec_diag(self, f):
-        _, U = self.eigh()  # (G, l1, l2, l2): block a, eigenvectors in columns
-        W = torch.matmul(self.U2, U)  # (G, l1, l2 rows r, l2 eigvecs j)
-        D = torch.matmul(W * W, f.reshape(self.G, self.l1, self.l2, 1))[..., 0]  # (G, l1 a, l2 r)
-        return torch.einsum("ca,gar->grc", self.U1 * self.U1, D).reshape(self.G, self.n)
+        W2 = self._cache.get("eigvec_sq")  # kept with the eigendecomposition: N l2 elements
+        if W2 is None:
+            _, U = self.eigh()  # (G, l1, l2, l2): block a, eigenvectors in columns
+            W = torch.matmul(self.U2, U)  # (G, l1, l2 rows r, l2 eigvecs j)
+            W2 = self._cache["eigvec_sq"] = (W * W, self.U1 * self.U1)
+        W2, U1sq = W2
+        if self.G == 1:  # f (J, N): J spectra at once, one batched product per block a
+            fb = f.reshape(-1, self.l1, self.l2).permute(1, 2, 0)  # (l1 a, l2 j, J)
+            D = torch.bmm(W2[0], fb).permute(2, 0, 1)  # (J, l1 a, l2 r)
+        else:
+            D = torch.matmul(W2, f.reshape(self.G, self.l1, self.l2, 1))[..., 0]  # (G, l1 a, l2 r)
+        return torch.einsum("ca,gar->grc", U1sq, D).reshape(-1, self.n)

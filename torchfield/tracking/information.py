@@ -65,7 +65,7 @@ def dense_filter_step(mp, Pp, info, sigma, p):
     B = mp.shape[0]
     if info.n == 0:
         return mp, Pp, torch.zeros(B, dtype=_F64)
-    S = info.S
+    S = info.matrix()
     s2 = sigma * sigma
     Sp = S @ p
     bt = info.b - Sp  # H^T (y - H p)

@@ -73,8 +73,8 @@ class Engine:
         mean, var = h["m" + which], h["v" + which]
         if h["kind"] == "general":
             return mean, var
-        U = self._basis().U
-        return mean @ U.T, (U * var) @ U.T
+        b = self._basis()
+        return b.to_robots(mean), b.covariance(var)
 
     def _basis(self) -> Basis:
         """The shared basis; before any data, the prior's own (any basis serves then: the
@@ -82,7 +82,7 @@ class Engine:
         if self.basis is not None:
             return self.basis
         n, L = self.model.n, self.model.L
-        return Basis(U=L if L is not None else torch.eye(n, dtype=_F64), d=torch.zeros(n, dtype=_F64),
+        return Basis(U=L, d=torch.zeros(n, dtype=_F64),
                      key=None, p=self.model.prior, Sp=torch.zeros(n, dtype=_F64), pSp=0.0)
 
     def step(self, info, window: int | None = None):
@@ -101,8 +101,7 @@ class Engine:
                        "other received samples): dense covariances from there on")
                 if self.route_asked == "fast":
                     raise ValueError(f"route='fast' needs one H^T H for every window: {why}")
-                U = self.basis.U
-                mp, vp = mp @ U.T, (U * vp) @ U.T
+                mp, vp = self.basis.to_robots(mp), self.basis.covariance(vp)
                 self.mode, self.reason = "general", why
         if self.mode == "general":
             check_general_memory(self.model.n, j + 1)
@@ -136,11 +135,11 @@ class Engine:
         if all_fast:
             zf = torch.stack([h["mf"] for h in self.hist])  # (J, B, N)
             vf = torch.stack([h["vf"] for h in self.hist])  # (J, N)
-            U = self._basis().U
-            var = self._basis().to_robots_var
+            basis = self._basis()
+            var = basis.to_robots_var
             # window by window, the very products :meth:`current` makes: the online and offline
             # filters give the same numbers, not numbers equal to rounding
-            f_mean = p + torch.stack([h["mf"] @ U.T for h in self.hist])
+            f_mean = p + torch.stack([basis.to_robots(h["mf"]) for h in self.hist])
             f_std = torch.cat([var(h["vf"][None]) for h in self.hist]).clamp_min(0.0).sqrt()
             if smooth:
                 zp = torch.stack([h["mp"] for h in self.hist])
@@ -148,10 +147,10 @@ class Engine:
                 zs, vs = fast_smooth(zf, vf, zp, vp, m.a)
             else:
                 zs, vs = zf, vf
-            s_mean = p + zs @ U.T
+            s_mean = p + basis.to_robots(zs)
             s_std = var(vs).clamp_min(0.0).sqrt()
-            cov = lambda j: (U * vs[j]) @ U.T  # noqa: E731
-            memory = (n * n + 4 * J * n * (B + 1)) * 8
+            cov = lambda j: basis.covariance(vs[j])  # noqa: E731
+            memory = basis.nbytes + 4 * J * n * (B + 1) * 8
         else:
             dense = [(self._dense(h, "f"), self._dense(h, "p")) for h in self.hist]
             mf = [d[0][0] for d in dense]

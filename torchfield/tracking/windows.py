@@ -7,7 +7,10 @@ two scalars the marginal likelihood needs: ``y_j^T y_j`` and the number of recei
 ``H_j^T H_j`` is formed from the observer's own Gramian (``obs.gramian()``, trapezoid weights
 ``w_m``) and its end-sample rows: ``sum_m Phi_m^T Phi_m = (G + (h/2) E E^T) / h`` with
 ``E = [Phi_0^T, Phi_M^T]`` over the received end samples (the same identity as the posterior's
-iid downdate); for small problems, directly from the reads of the unit fields.
+iid downdate); for small problems, directly from the reads of the unit fields. On a grid read
+on whole rows with nothing lost it is never formed at all: the rows form holds it as one
+``l2 x l2`` block per column frequency (:class:`~torchfield.normal.forms.RowsForm` with unit
+weights), so its eigendecomposition costs ``O(l1 l2^3)``, not ``O(N^3)`` (SPEC §4, §12).
 """
 
 from __future__ import annotations
@@ -18,11 +21,12 @@ import torch
 
 from ..layout import _as_real
 from ..memory import check_memory, estimate_bytes
+from ..normal.forms import BlockForm, RowsForm
 from ..observer import Observer
 from ..posterior import _end_sample_rows
 
-__all__ = ["Information", "data_terms", "information_gramian", "split_windows",
-           "window_information"]
+__all__ = ["Information", "data_terms", "information_form", "information_gramian",
+           "split_windows", "window_information"]
 
 _F64 = torch.float64
 #: Up to this many elements N (M+1) k, H^T H comes from the reads of the N unit fields.
@@ -33,15 +37,49 @@ DIRECT_ELEMENTS = 1 << 22
 class Information:
     """What window j tells about its field x_j (float64, CPU; SPEC §12).
 
-    ``n``: received samples; ``S`` (N, N) ``H^T H`` (None when n = 0); ``b`` (B, N) ``H^T y``;
-    ``yy`` (B,) ``y^T y``; ``key``: equal keys mean the same ``H`` (the same observer and the same
-    received samples)."""
+    ``n``: received samples; ``S`` (N, N) ``H^T H``, or a block form of it (``form``, a
+    :class:`~torchfield.normal.forms.BlockForm` with its eigenbasis; ``S`` None then until
+    :meth:`matrix` forms it); both None when n = 0; ``b`` (B, N) ``H^T y``; ``yy`` (B,)
+    ``y^T y``; ``key``: equal keys mean the same ``H`` (the same observer and the same received
+    samples)."""
 
     n: int
     S: torch.Tensor | None
     b: torch.Tensor
     yy: torch.Tensor
     key: tuple | None
+    form: BlockForm | None = None
+
+    def matrix(self) -> torch.Tensor:
+        """``H^T H`` (N, N) float64, formed from the block form where only that is held."""
+        if self.S is None and self.form is not None:
+            n = self.form.n
+            check_memory(estimate_bytes(n, n, copies=3), f"H^T H of a window as a matrix (N = {n})",
+                         hint="fewer robots, or one observer with the same received samples in "
+                              "every window (the fast route keeps H^T H in blocks)")
+            eye = torch.eye(n, dtype=self.form.dtype, device=self.form.device)[None]
+            S = self.form.gram(eye)[0].to(_F64).cpu()
+            self.S = 0.5 * (S + S.T)
+        return self.S
+
+    def product(self, v: torch.Tensor) -> torch.Tensor:
+        """``H^T H v`` for v (..., N) float64, in whichever form is held."""
+        if self.S is not None:
+            return v @ self.S
+        f = self.form
+        out = f.gram(v.reshape(1, -1, v.shape[-1]).to(f.dtype).to(f.device))[0]
+        return out.to(_F64).cpu().reshape(v.shape)
+
+
+def information_form(obs: Observer) -> BlockForm | None:
+    """``H^T H`` of a window with nothing lost in block form, where its observer's plan takes
+    the rows form (a grid read on whole rows, uniform times, no schedule); else None."""
+    if obs.plan.form("auto") != "rows":
+        return None
+    l1, l2 = obs.network.shape
+    check_memory(estimate_bytes(l1, l2, l2, copies=4),
+                 f"the {l1} blocks of H^T H and their eigenvectors (N = {obs.n})", hint="fewer robots")
+    return RowsForm(obs, 0.0, list(obs.plan.rows), unit=True)
 
 
 def split_windows(obs, y):
@@ -215,10 +253,14 @@ def window_information(obs: Observer, y: torch.Tensor, cache: dict | None = None
         if keep is obs and (mc is None or torch.equal(mc, mask)):
             S = Sc
     if S is None:
-        S = information_gramian(o64, None if full else mask, direct_elements)
+        S = information_form(o64) if full else None
+        if S is None:
+            S = information_gramian(o64, None if full else mask, direct_elements)
         if cache is not None:
             cache[key] = (obs, S, None if full else mask.clone())
     if b is None:  # sum_m Phi_m^T C^T y_m, unweighted
         b = data_terms(obs, {0: y})[0]
     yy = (y0 * y0).sum((-2, -1))
+    if isinstance(S, BlockForm):
+        return Information(n_got, None, b, yy, key, form=S)
     return Information(n_got, S, b, yy, key)
