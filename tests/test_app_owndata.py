@@ -82,6 +82,50 @@ def test_irregular_log_runs_at_its_own_times(capfd, tmp_path):
     assert "at each robot's own times" in (out / "torchfield.log").read_text()
 
 
+def test_a_log_of_several_windows_is_tracked(capfd, tmp_path):
+    net = tf.grid(4)
+    acc = [0, 5, 10]
+    obs = tf.Observer(net, acc, T=4.0, rate=5.0)
+    g = torch.Generator().manual_seed(0)
+    times, values, windows = {a: [] for a in acc}, {a: [] for a in acc}, {a: [] for a in acc}
+    for j in range(3):
+        x = 10.0 + tf.gaussian_field(net.positions, center=(0.3 + 0.1 * j, 0.5)).double()
+        y = obs.observe(x, noise=0.01, generator=g).numpy()
+        for i, a in enumerate(acc):
+            keep = np.arange(obs.M + 1) % (3 + i) != 1  # each robot loses its own samples
+            times[a].append(obs.times.numpy()[keep])
+            values[a].append(y[keep, i])
+            windows[a].append(np.full(keep.sum(), j))
+    cat = lambda d: {a: np.concatenate(v) for a, v in d.items()}  # noqa: E731
+    log = tf.SwarmLog.from_arrays(net.positions.numpy() * 50, net.edges.numpy(), cat(times),
+                                  cat(values), windows=cat(windows), weights=np.full(net.num_edges, 1.0),
+                                  quantity="salinity", units="psu", rate=5.0)
+    path = log.write(tmp_path / "log")
+    out = tmp_path / "run"
+    p = _run(capfd, [f"data={path}", f"hydra.run.dir={out}", "plot=false", "noise.sigma=0.01",
+                     "tracking.q=1e-3", "tracking.prior_std=0.5"], tmp_path)
+    assert p.returncode == 0, p.stderr
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["mode"] == "tracking" and m["windows"] == 3 and m["units"] == "psu"
+    assert {"track.nc", "result.npz"} <= set(m["files"]) and len(m["per_window"]) == 3
+    # the job's numbers against the library called directly on the log's windows
+    back = tf.read_swarm(path)
+    parts = [back.window(j) for j in back.windows]
+    first = np.concatenate([np.asarray(v)[-1:] for v in parts[0].values])
+    p0 = torch.full((net.n,), float(first.mean()), dtype=torch.float64)
+    tr = tf.track([w.observer() for w in parts], [w.y for w in parts], q=1e-3, sigma=0.01,
+                  prior=p0, prior_std=0.5)
+    res = np.load(out / "result.npz")
+    assert np.array_equal(res["mean"], tr.mean.numpy()) and np.array_equal(res["std"], tr.std.numpy())
+    assert m["q_used"] == 1e-3 and m["sigma_used"] == 0.01 and m["route"] == tr.route
+    # each window's smoothed estimate is near its field (noise 0.01 psu, 3 of 16 robots read)
+    assert m["residual_rms"] < 0.05
+    xr = pytest.importorskip("xarray")
+    with xr.open_dataset(out / "track.nc") as ds:
+        assert ds.sizes["window"] == 3 and ds["x"].attrs["units"] == "m"
+    assert "3 windows" in (out / "torchfield.log").read_text()
+
+
 def test_given_lam_sigma_prior_and_subset(capfd, tmp_path):
     out = tmp_path / "run"
     p = _run(capfd, [f"data={EXAMPLE}", f"hydra.run.dir={out}", "lam=1e-3", "noise.sigma=0.02",

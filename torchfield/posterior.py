@@ -313,8 +313,10 @@ def _end_sample_rows(obs: Observer) -> torch.Tensor:
         return obs.adjoint(R).to(_F64)
     eye = torch.eye(obs.k, dtype=obs.dtype, device=obs.device).expand(obs.G, -1, -1).clone()
     s0 = s = P.scatter(eye)  # (G, k, N) in the propagator's state coordinates
+    if P.exact:  # exp(-L T) in one step (modal: elementwise), not M steps of k states
+        s = P.step_by(s0, float(obs.times[-1]))
     c, m = P.block_size(obs.k), 0
-    while m < obs.M:
+    while m < obs.M and not P.exact:
         step = min(c, obs.M - m)
         _, s = P.forward_block(s, step)
         m += step

@@ -13,6 +13,15 @@ Files (``outdir``): ``metrics.json`` (no truth: the residual over the received s
 sigma, the posterior std's summary, the received fraction, the units), ``estimate.nc`` (the
 estimate and its std with the log's units and coordinates, CF-1.8), ``result.npz`` and the map
 ``map.png`` (:func:`torchfield.plots.plot_estimate_map`).
+
+A log whose samples carry a ``window`` column holds a field that changes (SPEC §12): the job
+tracks it (:func:`torchfield.track`, each window its own observer) with the ``tracking`` group's
+``q`` and ``F`` (``evidence`` by default), sigma by the evidence unless ``noise.sigma > 0``, the
+prior mean the read robots' consensus in the first window and the prior std
+``tracking.prior_std`` if given, else the spread of the first window's samples. Files:
+``metrics.json`` (per window: the residual, the received samples, the smoothed std's summary),
+``track.nc`` (smoothed and filtered means and stds per window, CF-1.8), ``result.npz`` and
+``map.png`` (the last window's smoothed estimate and std).
 """
 
 from __future__ import annotations
@@ -60,6 +69,8 @@ def owndata_job(conf, outdir, ident: JobIdentity | None = None, lam_given: bool 
     outdir = Path(outdir)
     t_start = time.perf_counter()
     swarm = _subset(read_log(conf.data), conf)
+    if len(swarm.windows) > 1:
+        return _tracking(conf, swarm, outdir, ident, t_start)
     from .build import resolve_device
 
     opts = {} if conf.propagator.tol is None else {"tol": conf.propagator.tol}
@@ -139,3 +150,91 @@ def owndata_job(conf, outdir, ident: JobIdentity | None = None, lam_given: bool 
              metrics["posterior_std_mean"], outdir)
     return metrics
 
+
+
+def _tracking(conf, swarm: tf.SwarmLog, outdir: Path, ident: JobIdentity | None, t_start: float) -> dict:
+    """A log of several windows: track the field window by window (module docstring)."""
+    from .build import resolve_device
+
+    opts = {} if conf.propagator.tol is None else {"tol": conf.propagator.tol}
+    labels = list(swarm.windows)
+    parts = [swarm.window(j) for j in labels]
+    observers = [w.observer(propagator=conf.propagator.name.name, dtype=conf.torch_dtype,
+                            device=resolve_device(conf.device), **opts) for w in parts]
+    ys = [w.y.to(dtype=o.dtype, device=o.device) for w, o in zip(parts, observers)]
+    first = np.concatenate([np.asarray(v)[-1:] for v in parts[0].values])  # each robot's last
+    p = torch.full((swarm.n,), float(first.mean()), dtype=torch.float64)
+    t = conf.tracking
+    values0 = np.concatenate([np.asarray(v) for v in parts[0].values])
+    tau = float(t.prior_std) if _given(ident, "tracking.prior_std") else float(values0.std() or 1.0)
+    sigma = conf.noise.sigma if conf.noise.sigma > 0 else "evidence"
+    units = swarm.units
+    log.info("%s: %s in %s, N=%d robots, %d windows %s, k=%s read; tracking with q %s, F %s, "
+             "sigma %s, prior mean %.4g %s (first window's consensus), prior std %.3g %s",
+             swarm.source, swarm.quantity, units or "no units", swarm.n, len(labels), labels[:5],
+             sorted({o.k for o in observers}), t.q, t.F,
+             "by the evidence" if sigma == "evidence" else f"{sigma:g} {units}", float(p[0]), units,
+             tau, units)
+    t1 = time.perf_counter()
+    tr = tf.track(observers, ys, q=t.q, sigma=sigma, prior=p.to(observers[0].dtype), F=t.F,
+                  prior_std=tau)
+    seconds = time.perf_counter() - t1
+    mean = tr.mean.detach().cpu().double()
+    std = tr.std.detach().cpu().double()
+    rows = []
+    for j, (o, y) in enumerate(zip(observers, ys)):
+        pred = o.observe(mean[j].to(o.dtype)).detach().cpu().double().numpy()
+        yn = y.detach().cpu().double().numpy()
+        got = ~np.isnan(yn)
+        rows.append({"window": labels[j], "k": o.k, "received": int(got.sum()),
+                     "residual_rms": float(np.sqrt(np.mean((pred[got] - yn[got]) ** 2))),
+                     "std_mean": float(std[j].mean()), "std_max": float(std[j].max())})
+    files = []
+    write_npz(outdir / "result.npz", mean=mean.numpy(), std=std.numpy(),
+              filtered_mean=tr.filtered_mean.detach().cpu().double().numpy(),
+              filtered_std=tr.filtered_std.detach().cpu().double().numpy(),
+              positions=swarm.positions.numpy(), windows=np.asarray(labels),
+              run_id=np.array(ident.run_id if ident else ""))
+    files.append("result.npz")
+    try:
+        tf.write_track_netcdf(outdir / "track.nc", tr, swarm.network, units=units, position_units="m",
+                              attrs={**(ident.record() if ident else {}), "data": str(conf.data),
+                                     "quantity": swarm.quantity})
+        files.append("track.nc")
+    except ImportError as e:
+        log.warning("track.nc not written: %s", e)
+    metrics = {
+        "status": "finished", **(ident.record() if ident else {}), "mode": "tracking",
+        "network": "data", "network_name": swarm.network.name, "data": str(conf.data),
+        "N": swarm.n, "windows": len(labels), "quantity": swarm.quantity, "units": units,
+        "position_units": swarm.position_units, "samples": len(swarm.sample_time),
+        "q": t.q, "F": t.F, "sigma_rule": "given" if sigma != "evidence" else "evidence",
+        "q_used": float(tr.q), "sigma_used": float(tr.sigma), "a_used": tr.a,
+        "prior_mean": float(p[0]), "prior_std": tau, "route": tr.route,
+        "route_reason": tr.route_reason, "log_likelihood": tr.log_likelihood,
+        "residual_rms": float(np.sqrt(np.mean([r["residual_rms"] ** 2 for r in rows]))),
+        "posterior_std_mean": float(std.mean()), "per_window": rows, "seconds": seconds,
+        "wall_seconds": time.perf_counter() - t_start, "torch": torch.__version__,
+        "torchfield": tf.__version__, "seed": conf.seed, "files": files,
+        HASHED[0]: HASHED[1], "plot": bool(conf.plot), "figure": None, "plot_error": None,
+    }
+    write_json(outdir / "metrics.json", metrics)
+    if conf.plot:
+        try:
+            plots.plot_estimate_map(swarm.positions, mean[-1].numpy(), outdir / "map.png",
+                                    std=std[-1].numpy(), accessible=parts[-1].accessible,
+                                    quantity=swarm.quantity, units=units,
+                                    title=f"{swarm.quantity}: window {labels[-1]}, smoothed "
+                                          f"(q = {tr.q:.3g}, sigma = {tr.sigma:.3g} {units})")
+            metrics["figure"] = "map.png"
+            metrics["files"] = [*files, "map.png"]
+        except Exception as e:  # noqa: BLE001 -- a figure never fails a job
+            metrics["plot_error"] = f"{type(e).__name__}: {e}"
+            log.warning("map.png not written: %s", metrics["plot_error"])
+        metrics["wall_seconds"] = time.perf_counter() - t_start
+        write_json(outdir / "metrics.json", metrics)
+    log.info("tracked %d windows: route %s, q = %.3g, sigma = %.3g %s; residual %.3g %s (RMS over "
+             "received samples), smoothed std mean %.3g %s -> %s", len(labels), tr.route, tr.q,
+             tr.sigma, units, metrics["residual_rms"], units, metrics["posterior_std_mean"],
+             units, outdir)
+    return metrics
