@@ -289,7 +289,7 @@ def test_observer_refuses_times_of_another_count_and_schedules():
         tf.Observer(sched, [0], times=[[0.0, 0.5, 2.0]])
 
 
-def test_nan_where_a_robot_has_a_sample_is_refused_and_masks_and_iid_too(case):
+def test_nan_where_a_robot_has_a_sample_is_refused_and_masks_and_iid_with_prior_cov(case):
     net, acc, times, R, W, t, x = case
     obs = tf.Observer(net, acc, times=times)
     y = np.where(obs.mask[0, 0].numpy(), R @ x, np.nan)
@@ -300,8 +300,40 @@ def test_nan_where_a_robot_has_a_sample_is_refused_and_masks_and_iid_too(case):
     with pytest.raises(ValueError, match="a mask cannot drop more"):
         obs.masked(torch.ones(obs.M + 1, len(acc), dtype=torch.bool))
     y = torch.from_numpy(np.nan_to_num(R @ x))
-    with pytest.raises(ValueError, match="noise='iid'"):
-        tf.posterior(obs, y, lam=1e-3, sigma=0.1, noise="iid")
+    with pytest.raises(ValueError, match="noise='iid' with per-robot sample times takes lam"):
+        tf.posterior(obs, y, sigma=0.1, noise="iid", prior_cov=torch.eye(16, dtype=F64))
+
+
+@pytest.mark.parametrize("propagator, rows", [("auto", True), ("eigh", True), ("eigh", False),
+                                             ("expm", False)])
+def test_iid_posterior_with_per_robot_times_matches_the_dense_covariance(case, propagator, rows,
+                                                                          monkeypatch):
+    """noise='iid': Cov = sigma^2 A^-1 [sum_s w_s^2 r_s r_s^T + lam h I] A^-1 (SPEC §7, §13),
+    from scipy's expm per sample time and each robot's own trapezoid weights."""
+    net, acc, times, R, W, t, x = case
+    if not rows:
+        monkeypatch.setattr(tf.Observer, "SAMPLE_ROWS_ELEMENTS", 0)
+    obs = tf.Observer(net, acc, times=times, propagator=propagator)
+    assert (obs._sample_rows() is not None) == rows
+    rng = np.random.default_rng(7)
+    y = np.where(obs.mask[0, 0].numpy(), R @ x + 0.02 * rng.standard_normal((t.size, len(acc))), np.nan)
+    lam, sigma = 1e-3, 0.02
+    G = np.einsum("mak,ma,mal->kl", R, W, R)
+    G2 = np.einsum("mak,ma,mal->kl", R, W * W, R)
+    Ai = np.linalg.inv(G + lam * np.eye(16))
+    h = sum(a[-1] - a[0] for a in times) / sum(a.size - 1 for a in times)  # mean interval
+    cov = sigma ** 2 * Ai @ (G2 + lam * h * np.eye(16)) @ Ai
+    post = tf.posterior(obs, torch.from_numpy(y), lam=lam, sigma=sigma, noise="iid")
+    weighted = tf.posterior(obs, torch.from_numpy(y), lam=lam, sigma=sigma)
+    torch.testing.assert_close(post.mean, weighted.mean, rtol=0, atol=0)
+    np.testing.assert_allclose(post.std.numpy(), np.sqrt(np.diag(cov)), rtol=1e-9)
+    np.testing.assert_allclose(post.covariance().numpy(), cov, rtol=0, atol=1e-9 * np.abs(cov).max())
+    # the weighted model's variances sigma^2 h / w_s are not the i.i.d. ones
+    assert float((post.std - weighted.std).abs().max()) > 1e-3 * float(weighted.std.max())
+    # exact draws: their sample covariance approaches Cov
+    d = post.sample(20000, generator=torch.Generator().manual_seed(0)).numpy() - post.mean.numpy()
+    emp = d.T @ d / len(d)
+    assert np.abs(emp - cov).max() < 0.05 * np.abs(cov).max()
 
 
 def test_values_where_a_robot_has_no_sample_are_ignored(case):

@@ -30,6 +30,11 @@ projection of 2k vectors onto G's eigenbasis: its credible intervals are calibra
 95 % intervals contain x0 on average over the prior and the noise) where ``Sigma``'s
 over-cover.
 
+With per-robot sample times (SPEC §13) ``w_m^2 = h w_m`` no longer holds: ``noise="iid"``
+forms ``G2 = sum_s w_s^2 r_s r_s^T`` by G's own route (the samples' modal rows, the union grid's
+modal sums, or the reads of the unit fields) and reports ``Cov = sigma^2 A^-1 [G2 + lam h I]
+A^-1`` from G's eigenbasis (the exact route, G held as a matrix).
+
 With a Gaussian prior covariance ``x0 ~ N(prior, C)`` (``prior_cov=C``, SPEC §8 "Smooth priors")
 ``lam I`` is replaced by ``Lam = sigma^2 h C^-1`` throughout: ``mean = (G + Lam)^-1 (b0 + Lam
 prior)``, ``Sigma = sigma^2 h (G + Lam)^-1`` (``= (G / (sigma^2 h) + C^-1)^-1``), from the
@@ -47,6 +52,7 @@ import torch
 
 from .errors import AccuracyWarning
 from .layout import received
+from .memory import check_memory, estimate_bytes
 from .noise import (
     LOWRANK_TOL,
     RULES,
@@ -60,7 +66,7 @@ from .noise import (
     choose_lam,
     spectral_data,
 )
-from .normal import normal_equations
+from .normal import MATRIX_MAX_N, normal_equations
 from .normal.lowrank import LowRankBasis, std_factor
 from .observer import Observer, check_choice, check_number
 from .solvers import _pcg_certified
@@ -171,6 +177,10 @@ class Posterior:
             P = ne.project(eye).to(_F64)  # (G, N, N): row i = U^T e_i
             out = []
             for j in range(b):
+                if c["iid_B"] is not None:  # per-robot times: P^T B P in G's eigenbasis
+                    Cj = ne.unproject((P @ c["iid_B"][:, j]).to(ne.dtype)).to(_F64)
+                    out.append(Cj * s2[:, j, :][..., None])
+                    continue
                 Z = P / (g[:, None, :] + lam[:, j, :][:, None, :])
                 Cj = ne.unproject(Z.to(ne.dtype)).to(_F64)
                 if c["noise"] == "iid":
@@ -206,7 +216,12 @@ class Posterior:
         z = torch.randn((n, G, B, nc), generator=generator, dtype=_F64,
                         device=generator.device if generator is not None else ne.device)
         z = z.to(ne.device)
-        if c["noise"] == "iid":
+        if c["iid_B"] is not None:  # per-robot times: z -> B^(1/2) z in G's eigenbasis
+            if "sqrt_B" not in c:
+                c["sqrt_B"] = _psd_root(c["iid_B"])
+            zt = z.permute(1, 2, 0, 3)  # (G, B, n, N)
+            z = (zt @ c["sqrt_B"].transpose(-1, -2)).permute(2, 0, 1, 3) * s2.sqrt()
+        elif c["noise"] == "iid":
             if "sqrt_downdate" not in c:
                 F = (0.5 * c["h"] ** 0.5) * c["Ec"][:, None].transpose(-1, -2) / (
                     g[:, None, :, None] + lam[..., None]).sqrt()  # (G, b, N, 2k)
@@ -217,7 +232,8 @@ class Posterior:
             zt = z.permute(1, 2, 0, 3)  # (G, B, n, N): one product per field, not per draw
             proj = (zt @ Uf) * shrink[:, :, None, :]  # (G, B, n, r)
             z = (zt - proj @ Uf.transpose(-1, -2)).permute(2, 0, 1, 3)
-        z = z * (s2.sqrt() / (g[:, None, :] + lam).sqrt())  # (n, G, B, N)
+        if c["iid_B"] is None:
+            z = z * (s2.sqrt() / (g[:, None, :] + lam).sqrt())  # (n, G, B, N)
         d = ne.unproject(z.transpose(0, 1).reshape(G, n * B, nc).to(ne.dtype))
         d = d.reshape(G, n, B, c["n"]).transpose(0, 1)
         m = c["mean3"][None]
@@ -443,10 +459,9 @@ def posterior(obs: Observer, y, lam=None, sigma=None, prior=None, lams=None, noi
     noise = _check_noise(noise)
     _check_unmet(unmet)
     obs, y = received(obs, y)  # NaN samples: lost (SPEC §9)
-    if noise == "iid" and obs.sampling.irregular:
-        raise ValueError("noise='iid' is the exact covariance for the same noise on every sample of "
-                         "a grid t_m = m / rate (its end-sample downdate); with per-robot sample "
-                         "times use noise='weighted' (variances sigma^2 h / w_(a,i), SPEC §7, §13)")
+    if noise == "iid" and obs.sampling.irregular and prior_cov is not None:
+        raise ValueError("noise='iid' with per-robot sample times takes lam (the prior "
+                         "sigma^2 h / lam I), not prior_cov: use noise='weighted' with prior_cov")
     if obs.sampling.per_field:
         raise ValueError("the posterior needs one mask shared by the fields (each per-field mask "
                          "has its own Gramian): call it per field, with obs.masked(mask[b])")
@@ -535,8 +550,14 @@ def posterior(obs: Observer, y, lam=None, sigma=None, prior=None, lams=None, noi
         shared = bool((lam_f == lam_f[:, :1]).all() and (sig == sig[:, :1]).all())
         lam_s, s2 = (lam_f[:, :1], sig[:, :1] ** 2 * h) if shared else (lam_f, sig ** 2 * h)
         var = _variances(ne, g, lam_s, G)  # (G, 1 or B, N)
-        Ec = None
-        if noise == "iid":
+        Ec = iid_B = None
+        if noise == "iid" and obs.sampling.irregular:  # no end-sample downdate: the full sum
+            if route != "exact":
+                raise ValueError("noise='iid' with per-robot sample times needs G as a matrix "
+                                 f"(the exact route, N <= {MATRIX_MAX_N}); this posterior takes "
+                                 f"the {route!r} route: use noise='weighted'")
+            var, iid_B = _iid_variances(obs, ne, g, lam_s, h)
+        elif noise == "iid":
             Ec = ne.project(_end_sample_rows(obs).to(ne.dtype)).to(_F64)  # (G, 2k, r)
             down = _downdate_diagonal(ne, g, Ec, lam_s)
             if route != "exact":
@@ -555,7 +576,7 @@ def posterior(obs: Observer, y, lam=None, sigma=None, prior=None, lams=None, noi
                 torch.full_like(lam_s, 2 * eps_P * Tw), lam_lo) - 1.0
     ctx = {"ne": ne, "g": g, "lead": lead, "G": G, "B": B, "n": N, "shared": shared,
            "batched": obs.batched, "s2": s2[..., None], "lam": lam_s[..., None],
-           "mean3": mean3, "std3": std3, "noise": noise, "Ec": Ec, "h": h}
+           "mean3": mean3, "std3": std3, "noise": noise, "Ec": Ec, "h": h, "iid_B": iid_B}
     if shared:
         std = std3[:, 0] if obs.batched else std3[0, 0]
     else:
@@ -565,6 +586,48 @@ def posterior(obs: Observer, y, lam=None, sigma=None, prior=None, lams=None, noi
                      lam=lead.out(lam_f if reg is None else torch.full_like(lam_f, torch.nan), tail=0),
                      sigma=lead.out(sig, tail=0), rule=rule,
                      choice=choice, noise=noise, std_error=std_error, info=info, _ctx=ctx)
+
+
+def _squared_weight_gramian(obs: Observer, ne) -> torch.Tensor:
+    """``sum_s w_s^2 r_s r_s^T`` (G, n, n) float64 in ``ne``'s coordinates: the sampled Gramian
+    with each sample's weight squared (per-robot sample times, SPEC §13), by the same route as G."""
+    rows = obs._sample_rows()
+    if rows is not None:  # the samples' modal rows (distinct pair sums where cheaper)
+        R, _, _, w = rows
+        return R.gram(w * w).to(_F64)
+    W = obs.sampling.sample_weights()
+    if ne.form == "modal":
+        return obs.propagator.masked_modal_gramian(obs.M, obs.sampling.mask, W * W,
+                                                    obs.times).to(_F64)
+    n, G = obs.n, obs.G  # robot coordinates: the reads of the unit fields
+    check_memory(estimate_bytes(G, n, obs.M + 1, obs.k, copies=2),
+                 f"the reads of the {n} unit fields for noise='iid'", hint="noise='weighted'")
+    eye = torch.eye(n, dtype=obs.dtype, device=obs.device).expand(G, n, n)
+    Z = (obs.forward(eye) * W).reshape(G, n, -1).to(_F64)  # 0 where a robot has no sample
+    return Z @ Z.transpose(-1, -2)
+
+
+def _iid_variances(obs: Observer, ne, g, lam_s, h: float):
+    """``(var (G, b, N), B (G, b, n, n))`` of the i.i.d. noise model with per-robot times:
+    ``Cov = sigma^2 h U B U^T``, ``B = D (U^T G2 U / h + lam I) D``, ``D = (g + lam)^-1``,
+    ``G2 = sum_s w_s^2 r_s r_s^T`` (SPEC §7: ``Cov = sigma^2 A^-1 [G2 + lam h I] A^-1``; on a
+    grid ``G2 = h G - (h^2 / 4) E E^T``, the end-sample downdate)."""
+    _, U = ne.eigh()
+    U0 = U[:, 0].to(_F64)  # (G, n, n): eigenvectors in the form's coordinates, as columns
+    G2 = U0.transpose(-1, -2) @ _squared_weight_gramian(obs, ne) @ U0
+    d = 1.0 / (g[:, None, :] + lam_s[..., None])  # (G, b, n)
+    eye = torch.eye(g.shape[-1], dtype=_F64, device=g.device)
+    B = d[..., :, None] * (G2[:, None] / h + lam_s[..., None, None] * eye) * d[..., None, :]
+    B = 0.5 * (B + B.transpose(-1, -2))
+    E = ne.decode(U0.transpose(-1, -2).to(ne.dtype)).to(_F64)  # (G, n, N): eigenvector j at the robots
+    var = ((B @ E[:, None]) * E[:, None]).sum(-2)
+    return var, B
+
+
+def _psd_root(B: torch.Tensor) -> torch.Tensor:
+    """``B^(1/2)`` of symmetric positive semidefinite matrices (..., n, n), by eigh."""
+    w, V = torch.linalg.eigh(B)
+    return (V * w.clamp_min(0.0).sqrt()[..., None, :]) @ V.transpose(-1, -2)
 
 
 def _evidence_sigma(g, beta, r0sq, lam_f, n_d: int, h: float) -> torch.Tensor:

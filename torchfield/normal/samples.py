@@ -70,11 +70,13 @@ class DenseRows:
         """``sum_s c_s r_s`` (G, B, N) modal, for values (G, B, n_s)."""
         return torch.matmul(c, self.R)
 
-    def gram(self) -> torch.Tensor:
-        """``sum_s w_s r_s r_s^T`` (G, N, N), symmetric."""
+    def gram(self, w: torch.Tensor | None = None) -> torch.Tensor:
+        """``sum_s w_s r_s r_s^T`` (G, N, N), symmetric; ``w`` (n_s,): other weights than the
+        samples' own (e.g. ``w_s^2``, the i.i.d. noise model's, SPEC §7, §13)."""
         if self.pair_sums is not None:
-            return self.pair_sums.gram()
-        G = torch.matmul((self.R * self.w[:, None]).transpose(1, 2), self.R)
+            return self.pair_sums.gram(w)
+        w = self.w if w is None else w
+        G = torch.matmul((self.R * w[:, None]).transpose(1, 2), self.R)
         return 0.5 * (G + G.transpose(1, 2))
 
 
@@ -106,16 +108,16 @@ class LatticeRows:
             parts.append(torch.matmul(Ac.transpose(-1, -2), self.B[:, None]).flatten(-2))
         return parts[0] if len(parts) == 1 else torch.cat(parts, 1)
 
-    def gram(self):
+    def gram(self, w: torch.Tensor | None = None):
         if self.pair_sums is not None:
-            return self.pair_sums.gram()
+            return self.pair_sums.gram(w)
         l1, l2 = self.l1, self.l2
         dev = self.A.device
         i2, j2 = torch.triu_indices(l2, l2, device=dev)
         i1, j1 = torch.triu_indices(l1, l1, device=dev)
         # the pairs (b, b' >= b) column block by column block, in triu order: contiguous
         # products, 5x faster than gathering the pairs' columns (measured, n_s = 14 000, l = 10)
-        Aw = self.A * self.w[:, None]
+        Aw = self.A * (self.w if w is None else w)[:, None]
         AA = torch.cat([Aw[:, :, b:b + 1] * self.A[:, :, b:] for b in range(l2)], -1)  # (G, n_s, p2)
         BB = torch.cat([self.B[:, :, a:a + 1] * self.B[:, :, a:] for a in range(l1)], -1)  # (G, n_s, p1)
         H = torch.matmul(AA.transpose(1, 2), BB)  # (G, p2, p1): the symmetric pairs
@@ -271,8 +273,9 @@ class PairSums:
         run = int(np.diff(self.offsets).max()) if k else 0
         return float(2 * k * run * self.entries + 10 * self.Vc.shape[0] * k * self.plan["index"].size)
 
-    def _time_sums(self, lo: int, hi: int) -> torch.Tensor:
-        """The time sums (hi - lo, entries) of robots lo..hi-1, flattened block by block."""
+    def _time_sums(self, lo: int, hi: int, w: np.ndarray) -> torch.Tensor:
+        """The time sums (hi - lo, entries) of robots lo..hi-1 with sample weights ``w``
+        (n_s,), flattened block by block."""
         Vc, plan = self.Vc, self.plan
         dtype, dev = Vc.dtype, Vc.device
         sizes = np.diff(self.offsets[lo:hi + 1])
@@ -283,7 +286,7 @@ class PairSums:
         span = slice(self.offsets[lo], self.offsets[hi])
         T = np.zeros((hi - lo, run))
         W = np.zeros((hi - lo, run))
-        T[rows, cols], W[rows, cols] = self.t[span], self.w[span]
+        T[rows, cols], W[rows, cols] = self.t[span], w[span]
         T = torch.from_numpy(T).to(dtype=dtype, device=dev)
         W = torch.from_numpy(W).to(dtype=dtype, device=dev)
         E = torch.exp(-self.values.to(dtype)[None, :, None] * T[:, None, :])  # (robots, atoms, run)
@@ -298,9 +301,11 @@ class PairSums:
             out.append(torch.matmul(L, _take(F, right).transpose(1, 2)).flatten(1))
         return torch.cat(out, 1)
 
-    def gram(self) -> torch.Tensor:
+    def gram(self, w: torch.Tensor | None = None) -> torch.Tensor:
         """``sum_s w_s r_s r_s^T`` (G, N, N) in modal coordinates, exactly symmetric (``v_ap v_aq
-        = v_aq v_ap``, and ``index`` gives (p, q) and (q, p) the same time sum)."""
+        = v_aq v_ap``, and ``index`` gives (p, q) and (q, p) the same time sum); ``w`` (n_s,)
+        in place of the samples' own weights."""
+        w = self.w if w is None else w.double().cpu().numpy()
         Vc = self.Vc
         Gt, k, N = Vc.shape
         dev = Vc.device
@@ -312,7 +317,7 @@ class PairSums:
         step = max(1, min(k, _CHUNK // max(1, per_robot)))
         for lo in range(0, k, step):
             hi = min(k, lo + step)
-            Kt = self._time_sums(lo, hi).T.contiguous()  # (entries, robots): robots innermost
+            Kt = self._time_sums(lo, hi, w).T.contiguous()  # (entries, robots): robots innermost
             rows = max(1, _SCATTER // max(1, (hi - lo) * N))  # temporaries that stay in cache
             for p0 in range(0, N, rows):
                 p1 = min(N, p0 + rows)
