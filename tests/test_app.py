@@ -17,6 +17,7 @@ import json
 import math
 import os
 import re
+import secrets
 import shutil
 import subprocess
 import sys
@@ -1216,7 +1217,7 @@ def _main(monkeypatch, capsys, args):
 
     monkeypatch.setattr(sys, "argv", ["torchfield", *args])
     monkeypatch.setenv("HYDRA_FULL_ERROR", "1")
-    monkeypatch.setenv("TORCHFIELD_SWEEP_TOKEN", jobs_mod.secrets.token_hex(8))
+    monkeypatch.setenv("TORCHFIELD_SWEEP_TOKEN", secrets.token_hex(8))
     old = signal.getsignal(signal.SIGTERM)
     try:
         main_mod.main()

@@ -20,7 +20,7 @@ DOCS = ROOT / "docs"
 DOCTESTED = ["torchfield.dct", "torchfield.fields", "torchfield.observability",
              "torchfield.ocean", "torchfield.export", "torchfield.solvers", "torchfield.noise",
              "torchfield.posterior", "torchfield.observer", "torchfield.networks",
-             "torchfield.normal", "torchfield.propagators", "torchfield.errors",
+             "torchfield.normal", "torchfield.propagators.registry", "torchfield.errors",
              "torchfield.placement.api", "torchfield.placement.result", "torchfield.schedule",
              "torchfield.sampling", "torchfield.motion", "torchfield.tracking.api",
              "torchfield.tracking.export", "torchfield.tracking.online", "torchfield.swarmlog",

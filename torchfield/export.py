@@ -186,6 +186,70 @@ def observer_attrs(obs: Observer) -> dict:
     29.999999999999893 s."""
     return {"T_s": float(f"{obs.T:.12g}"), "rate_hz": float(f"{obs.rate:.12g}")}
 
+
+def _estimate_of(result: Any) -> tuple[Any, Any, str | None, str | None]:
+    """``(estimate, lam, lam rule, route)`` of a Reconstruction, a Posterior (no route) or the
+    estimate itself (None for the rest)."""
+    lam: Any = None
+    rule: str | None = None
+    route: str | None = None
+    raw: Any
+    if isinstance(result, Reconstruction):
+        raw, lam, rule, route = result.x0, result.lam, result.lam_rule, result.route
+    elif isinstance(result, Posterior):
+        raw, lam, rule = result.mean, result.lam, result.rule
+    else:
+        raw = result
+    return raw, lam, rule, route
+
+
+def _coords(net: Network, B: int, position_units: str | None,
+            robot_coords: Mapping[str, tuple[Any, Mapping[str, Any]]] | None,
+            extent: Any, meta: dict) -> dict:
+    """The Dataset's coordinates: ``robot``, ``field``, the positions, the ``robot_coords``
+    given and, for a geographic field, ``lat``/``lon`` and its ``depth``."""
+    n = net.n
+    pos = net.positions.detach().cpu().double().numpy()
+    coords: dict = {
+        "robot": ("robot", np.arange(n), {"long_name": "robot label"}),
+        "field": ("field", np.arange(B), {"long_name": "index of the reconstructed field in the batch"}),
+        **position_coords(pos, position_units),
+    }
+    for cname, (cvalues, cattrs) in dict(robot_coords or {}).items():
+        cv = np.asarray(cvalues)
+        if cv.shape != (n,):
+            raise ValueError(f"robot_coords[{cname!r}] must have shape ({n},), got {cv.shape}")
+        coords[str(cname)] = ("robot", cv, dict(cattrs))
+    if extent is not None:
+        coords.update(geographic_coords(pos, extent))
+        depth = meta.get("depth_m")
+        if isinstance(depth, (int, float)) and math.isfinite(depth):
+            coords["depth"] = ((), float(depth), {"standard_name": "depth", "long_name": "depth",
+                                                  "units": "m", "positive": "down"})
+    return coords
+
+
+def _dataset_attrs(net: Network, quantity: str, k: int, obs: Observer | None, rule: str | None,
+                   route: str | None, meta: dict, attrs: Mapping[str, Any] | None) -> dict:
+    """The Dataset's global attributes (before :func:`_attr` makes them storable): the CF ones,
+    the network, the observer, the lam rule and route, the field's provenance and ``attrs``."""
+    g: dict = {**global_attrs(f"torchfield reconstruction of {quantity} on {net.name}"),
+               "references": _PAPER, "network": net.name, "N": net.n, "k": k}
+    if obs is not None:
+        g.update(observer_attrs(obs), propagator=obs.propagator_name)
+    if rule:
+        g["lam_rule"] = rule
+    if route:
+        g["route"] = route
+    for key, v in meta.items():
+        g[f"field_{key}"] = v
+    if meta.get("citation"):
+        g["references"] = f"{_PAPER}; data: {meta['citation']}"
+    for key, v in dict(attrs or {}).items():
+        g[str(key)] = v
+    return g
+
+
 def to_xarray(result: Reconstruction | Posterior | ArrayLike, network: Network | Observer,
               posterior: Posterior | None = None, field: GriddedField | ArrayLike | Any = None, *,
               accessible: ArrayLike | None = None, units: str | None = None,
@@ -246,16 +310,7 @@ def to_xarray(result: Reconstruction | Posterior | ArrayLike, network: Network |
 
     net, accessible, obs = _network_and_accessible(network, accessible)
     n = net.n
-    lam: Any = None
-    rule: str | None = None
-    route: str | None = None
-    raw: Any
-    if isinstance(result, Reconstruction):
-        raw, lam, rule, route = result.x0, result.lam, result.lam_rule, result.route
-    elif isinstance(result, Posterior):
-        raw, lam, rule = result.mean, result.lam, result.rule
-    else:
-        raw = result
+    raw, lam, rule, route = _estimate_of(result)
     est = _fields(_numpy(raw, "the estimate"), n, "the estimate")
     B = est.shape[0]
     truth, f_units, extent, meta = _truth_and_geography(field, net, land)
@@ -310,39 +365,9 @@ def to_xarray(result: Reconstruction | Posterior | ArrayLike, network: Network |
         data[key] = (("field",), np.broadcast_to(a, (B,)).copy(),
                      {"long_name": long_name, **({"units": u} if u else {})})
 
-    pos = net.positions.detach().cpu().double().numpy()
-    coords: dict = {
-        "robot": ("robot", np.arange(n), {"long_name": "robot label"}),
-        "field": ("field", np.arange(B), {"long_name": "index of the reconstructed field in the batch"}),
-        **position_coords(pos, position_units),
-    }
-    for cname, (cvalues, cattrs) in dict(robot_coords or {}).items():
-        cv = np.asarray(cvalues)
-        if cv.shape != (n,):
-            raise ValueError(f"robot_coords[{cname!r}] must have shape ({n},), got {cv.shape}")
-        coords[str(cname)] = ("robot", cv, dict(cattrs))
-    if extent is not None:
-        coords.update(geographic_coords(pos, extent))
-        depth = meta.get("depth_m")
-        if isinstance(depth, (int, float)) and math.isfinite(depth):
-            coords["depth"] = ((), float(depth), {"standard_name": "depth", "long_name": "depth",
-                                                  "units": "m", "positive": "down"})
+    coords = _coords(net, B, position_units, robot_coords, extent, meta)
     ds = xr.Dataset(data, coords=coords)
-
-    g: dict = {**global_attrs(f"torchfield reconstruction of {quantity} on {net.name}"),
-               "references": _PAPER, "network": net.name, "N": n, "k": int(flag.sum())}
-    if obs is not None:
-        g.update(observer_attrs(obs), propagator=obs.propagator_name)
-    if rule:
-        g["lam_rule"] = rule
-    if route:
-        g["route"] = route
-    for k, v in meta.items():
-        g[f"field_{k}"] = v
-    if meta.get("citation"):
-        g["references"] = f"{_PAPER}; data: {meta['citation']}"
-    for k, v in dict(attrs or {}).items():
-        g[str(k)] = v
+    g = _dataset_attrs(net, quantity, int(flag.sum()), obs, rule, route, meta, attrs)
     ds.attrs = {k: a for k, v in g.items() if (a := _attr(v)) is not None}
     return ds
 

@@ -250,6 +250,61 @@ def _diagnostics(rec) -> dict:
     return out
 
 
+def _float64(t) -> np.ndarray:
+    """A tensor as a float64 numpy array on the CPU."""
+    return t.detach().cpu().double().numpy()
+
+
+def _posterior_std(conf: AppConfig, obs, y, lam_used: float, x_true_np: np.ndarray,
+                   x_hat_np: np.ndarray) -> tuple[dict, np.ndarray | None, object]:
+    """``(metrics, std (N,) or None, Posterior or None)`` of the estimate, where asked for or
+    where there is noise; a posterior that cannot run without being asked for is a note."""
+    post, std, p_out = {}, None, None
+    if conf.posterior or conf.noise.sigma > 0:
+        # SPEC §7: with noise, every robot's estimate gets its posterior std (and field.png a
+        # fourth panel); beyond the matrix forms from the low-rank route, with its stated
+        # relative error. Where even that cannot run this is skipped, with the reason.
+        try:
+            p_out = tf.posterior(obs, y, lam_used, conf.noise.sigma, prior=conf.prior.name)
+            std, std_err = _float64(p_out.std), float(p_out.std_error.max())
+        except (ValueError, MemoryError) as e:
+            if conf.posterior:
+                raise
+            post = {"posterior_note": f"posterior std not computed: {e}"}
+        if std is not None:
+            std = std.reshape(-1)
+            inside = np.abs(x_hat_np - x_true_np) <= 1.959963984540054 * std
+            post = {"posterior_std_mean": float(std.mean()), "posterior_std_max": float(std.max()),
+                    "posterior_std_error": std_err, "posterior_coverage_95": float(inside.mean())}
+    return post, std, p_out
+
+
+def _figures(conf: AppConfig, net, obs, truth, method: Method, x_true_np, x_hat_np, outdir: Path,
+             std, schedule, tracks, metrics: dict) -> None:
+    """Draw field.png (and tracks.png for moving robots) and record them in ``metrics``."""
+    figure, plot_error = _plot(conf, net, obs, truth, method, x_true_np, x_hat_np, outdir, std)
+    metrics.update(figure=figure, plot_error=plot_error)
+    if figure:
+        metrics["files"] = [*metrics["files"], figure]
+    if schedule is not None:
+        try:  # the robots' tracks and when their links switched
+            tf.plot_tracks(tracks, outdir / "tracks.png", schedule=schedule, accessible=obs.accessible)
+            metrics["files"] = [*metrics["files"], "tracks.png"]
+        except Exception as e:  # noqa: BLE001 -- a figure never fails a job
+            log.warning("tracks.png not written: %s: %s", type(e).__name__, e)
+
+
+def _log_result(metrics: dict, method: Method, outdir: Path) -> None:
+    """The job's result in one line of the log."""
+    dist = metrics["dist_to_exact"]
+    bound = metrics.get("error_bound")
+    log.info("rel_error %.3f %%, rmse %.3g, max |error| %.3g, dist_to_exact %s; %s (%s): %d iterations "
+             "in %.2f s, error bound %s, converged %s -> %s", 100 * metrics["rel_error"], metrics["rmse"],
+             metrics["max_abs_error"], "n/a" if dist is None else f"{dist:.2e}", method.name,
+             metrics.get("route", method.name), metrics["iterations"], metrics["seconds"],
+             "n/a" if bound is None else f"{bound:.1e}", metrics["converged"], outdir)
+
+
 def reconstruction_job(conf: AppConfig, outdir, ident: JobIdentity | None = None) -> dict:
     outdir = Path(outdir)
     t_start = time.perf_counter()
@@ -289,36 +344,20 @@ def reconstruction_job(conf: AppConfig, outdir, ident: JobIdentity | None = None
         log.info("lam=%s chose lam = %.3g", rule, lam_used)
 
     x_exact, exact_note = _reference(conf, obs, y, net.n, rec, method, lam_used)
-    np_ = lambda t: t.detach().cpu().double().numpy()
-    x_true_np, x_hat_np = np_(x_true), np_(rec.x0)
-    x_exact_np = None if x_exact is None else np_(x_exact)
+    x_true_np, x_hat_np = _float64(x_true), _float64(rec.x0)
+    x_exact_np = None if x_exact is None else _float64(x_exact)
     run_id = ident.run_id if ident else ""
 
-    arrays = {"x_true": x_true_np, "x_hat": x_hat_np, "positions": np_(net.positions),
-              "accessible": obs.accessible.numpy(), "t": np_(obs.t), "y_obs": np_(y),
-              "edges": net.edges.numpy(), "weights": np_(net.weights),
+    arrays = {"x_true": x_true_np, "x_hat": x_hat_np, "positions": _float64(net.positions),
+              "accessible": obs.accessible.numpy(), "t": _float64(obs.t), "y_obs": _float64(y),
+              "edges": net.edges.numpy(), "weights": _float64(net.weights),
               "T": np.float64(conf.T), "rate": np.float64(conf.rate), "lam": np.float64(lam_used),
               "sigma": np.float64(conf.noise.sigma), "run_id": np.array(run_id)}
     if x_exact_np is not None:
         arrays["x_exact"] = x_exact_np
-    post, std, p_out = {}, None, None
-    if conf.posterior or conf.noise.sigma > 0:
-        # SPEC §7: with noise, every robot's estimate gets its posterior std (and field.png a
-        # fourth panel); beyond the matrix forms from the low-rank route, with its stated
-        # relative error. Where even that cannot run this is skipped, with the reason.
-        try:
-            p_out = tf.posterior(obs, y, lam_used, conf.noise.sigma, prior=conf.prior.name)
-            std, std_err = np_(p_out.std), float(p_out.std_error.max())
-        except (ValueError, MemoryError) as e:
-            if conf.posterior:
-                raise
-            post = {"posterior_note": f"posterior std not computed: {e}"}
-        if std is not None:
-            std = std.reshape(-1)
-            arrays["std"] = std
-            inside = np.abs(x_hat_np - x_true_np) <= 1.959963984540054 * std
-            post = {"posterior_std_mean": float(std.mean()), "posterior_std_max": float(std.max()),
-                    "posterior_std_error": std_err, "posterior_coverage_95": float(inside.mean())}
+    post, std, p_out = _posterior_std(conf, obs, y, lam_used, x_true_np, x_hat_np)
+    if std is not None:
+        arrays["std"] = std
     write_npz(outdir / "result.npz", **arrays)
     files = ["result.npz"]
     if conf.field.kind.name == "salinity":  # CF-1.8 NetCDF, for xarray, ncview and Panoply
@@ -381,25 +420,11 @@ def reconstruction_job(conf: AppConfig, outdir, ident: JobIdentity | None = None
     # Written before any figure: the numbers and result.npz are the job; a figure is extra.
     write_json(outdir / "metrics.json", metrics)
     if conf.plot:
-        figure, plot_error = _plot(conf, net, obs, truth, method, x_true_np, x_hat_np, outdir, std)
-        metrics.update(figure=figure, plot_error=plot_error)
-        if figure:
-            metrics["files"] = [*metrics["files"], figure]
-        if schedule is not None:
-            try:  # the robots' tracks and when their links switched
-                tf.plot_tracks(tracks, outdir / "tracks.png", schedule=schedule, accessible=obs.accessible)
-                metrics["files"] = [*metrics["files"], "tracks.png"]
-            except Exception as e:  # noqa: BLE001 -- a figure never fails a job
-                log.warning("tracks.png not written: %s: %s", type(e).__name__, e)
+        _figures(conf, net, obs, truth, method, x_true_np, x_hat_np, outdir, std, schedule, tracks,
+                 metrics)
         metrics["wall_seconds"] = time.perf_counter() - t_start
         write_json(outdir / "metrics.json", metrics)
-    dist = metrics["dist_to_exact"]
-    bound = metrics.get("error_bound")
-    log.info("rel_error %.3f %%, rmse %.3g, max |error| %.3g, dist_to_exact %s; %s (%s): %d iterations "
-             "in %.2f s, error bound %s, converged %s -> %s", 100 * metrics["rel_error"], metrics["rmse"],
-             metrics["max_abs_error"], "n/a" if dist is None else f"{dist:.2e}", method.name,
-             metrics.get("route", method.name), metrics["iterations"], metrics["seconds"],
-             "n/a" if bound is None else f"{bound:.1e}", metrics["converged"], outdir)
+    _log_result(metrics, method, outdir)
     return metrics
 
 
