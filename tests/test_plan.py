@@ -117,3 +117,14 @@ def test_each_refusal_names_its_own_reason():
         switching.form("kernel")
     with pytest.raises(ValueError, match="read on whole rows by an exact propagator"):
         Plan.describe([tf.grid(4)], [0, 5], "expm").form("rows")
+
+
+def test_the_propagator_is_reported_by_the_name_asked_for():
+    net = tf.grid(4)
+    obs = tf.Observer(net, [0, 1], T=1.0, rate=5.0, propagator="spectral")
+    # the registry runs its lattice entry; users read the name they asked for
+    assert obs.propagator_name == "spectral" and obs.plan.propagator == "lattice"
+    assert obs.plan.propagator_name == "spectral"
+    assert tf.Observer(net, [0, 1], T=1.0, rate=5.0, propagator="eigh").propagator_name == "eigh"
+    assert propagators.reported_name("switching/lattice") == "switching/spectral"
+    assert propagators.reported_name("chebyshev") == "chebyshev"

@@ -8,10 +8,13 @@ communication topology matters. Conventions: ``SPEC.md`` (shipped as ``docs/SPEC
 from ._version import __version__  # noqa: F401  (one definition; pyproject.toml repeats it)
 from .errors import (
     AccuracyWarning,
+    ConfigError,
     DivergenceError,
+    FolderBusy,
     InfeasibleConstraintError,
     MemoryLimitError,
     ModelWarning,
+    SwarmLogError,
 )
 from .export import to_xarray, write_netcdf
 from .fields import GriddedField, gaussian_field
@@ -76,7 +79,7 @@ from .structure import (
     series_derivative,
     with_weights,
 )
-from .swarmlog import SwarmLog, SwarmLogError, read_swarm
+from .swarmlog import SwarmLog, read_swarm
 from .tracking import Track, Tracker, track, track_to_xarray, write_track_netcdf
 
 __all__ = [
@@ -84,7 +87,9 @@ __all__ = [
     "LAM_RULES",
     "AccuracyWarning",
     "Calibration",
+    "ConfigError",
     "DivergenceError",
+    "FolderBusy",
     "GriddedField",
     "InfeasibleConstraintError",
     "LamChoice",

@@ -3,8 +3,8 @@ two modules import each other for a class)."""
 
 from __future__ import annotations
 
-__all__ = ["AccuracyWarning", "ConfigError", "DivergenceError", "InfeasibleConstraintError", "MemoryLimitError",
-           "ModelWarning"]
+__all__ = ["AccuracyWarning", "ConfigError", "DivergenceError", "FolderBusy",
+           "InfeasibleConstraintError", "MemoryLimitError", "ModelWarning", "SwarmLogError"]
 
 
 class AccuracyWarning(UserWarning):
@@ -70,3 +70,12 @@ class ModelWarning(UserWarning):
 class ConfigError(ValueError):
     """A configuration value of the app (``python -m torchfield``) is out of range or
     inconsistent; the message names the key."""
+
+
+class SwarmLogError(ValueError):
+    """A swarm log that cannot be read as it is; the message names the file, row and column."""
+
+
+class FolderBusy(RuntimeError):
+    """Another run of the app holds the output folder's lock."""
+

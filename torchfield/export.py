@@ -84,7 +84,7 @@ def _network_and_accessible(network: Any, accessible: Any) -> tuple[Network, Any
         obs = network
         if obs.batched:
             raise ValueError("to_xarray writes one network; the observer holds a batch of "
-                             f"{obs.G} topologies: export each one with its own Observer")
+                             f"{obs.topologies} topologies: export each one with its own Observer")
         network = obs.network
         if accessible is None:
             accessible = obs.accessible

@@ -140,10 +140,10 @@ def fields(obs, x, what="x0") -> tuple[torch.Tensor, _Lead]:
             raise ValueError(f"{what} must be (N,) or (B, N) for one network, got {tuple(x.shape)}")
         return x.reshape(1, -1, obs.n), _Lead(tuple(x.shape[:-1]))
     if x.dim() == 1:
-        x = x.expand(obs.G, obs.n)
-    if x.dim() > 3 or x.shape[0] != obs.G:
-        raise ValueError(f"{what} must be (N,), (G, N) or (G, B, N) with G={obs.G}, got {tuple(x.shape)}")
-    return x.reshape(obs.G, -1, obs.n), _Lead(tuple(x.shape[:-1]))
+        x = x.expand(obs.topologies, obs.n)
+    if x.dim() > 3 or x.shape[0] != obs.topologies:
+        raise ValueError(f"{what} must be (N,), (G, N) or (G, B, N) with G={obs.topologies}, got {tuple(x.shape)}")
+    return x.reshape(obs.topologies, -1, obs.n), _Lead(tuple(x.shape[:-1]))
 
 
 def series(obs, y) -> tuple[torch.Tensor, _Lead]:
@@ -160,7 +160,7 @@ def series(obs, y) -> tuple[torch.Tensor, _Lead]:
                          "field's (M+1, k) series)")
     mask = obs.sampling.mask
     if mask is not None and mask.shape[1] > 1:
-        fields = y.numel() // (tail[0] * tail[1] * (obs.G if obs.batched else 1))
+        fields = y.numel() // (tail[0] * tail[1] * (obs.topologies if obs.batched else 1))
         if fields != mask.shape[1]:
             raise ValueError(f"the observer's mask holds one (M+1, k) mask for each of "
                              f"{mask.shape[1]} fields; y holds {fields} field(s)")
@@ -168,9 +168,9 @@ def series(obs, y) -> tuple[torch.Tensor, _Lead]:
         if len(lead) > 1:
             raise ValueError(f"y must be (M+1, k) or (B, M+1, k) for one network, got {tuple(y.shape)}")
         return y.reshape(1, -1, *tail), _Lead(lead)
-    if len(lead) not in (1, 2) or lead[0] != obs.G:
-        raise ValueError(f"y must be (G, M+1, k) or (G, B, M+1, k) with G={obs.G}, got {tuple(y.shape)}")
-    return y.reshape(obs.G, -1, *tail), _Lead(lead)
+    if len(lead) not in (1, 2) or lead[0] != obs.topologies:
+        raise ValueError(f"y must be (G, M+1, k) or (G, B, M+1, k) with G={obs.topologies}, got {tuple(y.shape)}")
+    return y.reshape(obs.topologies, -1, *tail), _Lead(lead)
 
 
 def prior_fields(obs, prior, y3: torch.Tensor, like: torch.Tensor) -> torch.Tensor:
@@ -226,8 +226,8 @@ def received(obs, y):
     lead = got.shape[:-2]
     if not obs.batched:
         m = got.reshape(1, -1, *tail)
-    elif len(lead) in (1, 2) and lead[0] == obs.G:
-        m = got.reshape(obs.G, -1, *tail)
+    elif len(lead) in (1, 2) and lead[0] == obs.topologies:
+        m = got.reshape(obs.topologies, -1, *tail)
     else:
         return obs, y
     if obs.sampling.mask is not None:

@@ -80,8 +80,8 @@ def _modal_parts(obs):
     if isinstance(P, EighPropagator):
         Vrows = P.V
     else:
-        eye = torch.eye(obs.n, dtype=_F64, device=obs.device).expand(P.G, 1, obs.n, obs.n)
-        Vrows = P.encode(eye.reshape(P.G, obs.n, obs.n))
+        eye = torch.eye(obs.n, dtype=_F64, device=obs.device).expand(P.topologies, 1, obs.n, obs.n)
+        Vrows = P.encode(eye.reshape(P.topologies, obs.n, obs.n))
     return P, P.mu, Vrows
 
 
@@ -216,5 +216,5 @@ def weight_gradient(obs, x0, y, lam: float = 0.0):
     shapes = {o.shape[-1] for o in out}
     tail = lead.shape[1:]
     if len(shapes) == 1:
-        return torch.stack(out).reshape(obs.G, *tail, -1)
+        return torch.stack(out).reshape(obs.topologies, *tail, -1)
     return [o.reshape(*tail, -1) for o in out]

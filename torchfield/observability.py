@@ -330,10 +330,10 @@ def unobservable_robots(obs: Observer) -> torch.Tensor:
     # A sample counts where it carries weight: received (SPEC §9), and not a lone per-robot
     # sample, whose trapezoid weight is 0 (SPEC §13). (Gm, Bm, M+1, k) after the expand.
     got = (obs.sampling.sample_weights() > 0).cpu()
-    got = got.reshape((1,) * (4 - got.dim()) + tuple(got.shape)).expand(obs.G, -1, obs.M + 1, obs.k)
+    got = got.reshape((1,) * (4 - got.dim()) + tuple(got.shape)).expand(obs.topologies, -1, obs.M + 1, obs.k)
     times = getattr(obs, "times", None)
     t_first = 0.0 if times is None else float(times[0])
-    out = torch.zeros(obs.G, obs.n, dtype=torch.bool)
+    out = torch.zeros(obs.topologies, obs.n, dtype=torch.bool)
     for g, net in enumerate(obs.networks):
         if not P.has_step:  # a schedule on the sample grid (intervals after t_M dropped)
             # a sample at an interval's start is read before that interval's links act

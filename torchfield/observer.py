@@ -50,7 +50,14 @@ from .normal import normal_equations
 from .normal.samples import sample_rows
 from .objective import ANCHOR_EVERY, OPERATORS
 from .plan import Plan
-from .propagators import Propagator, make_propagator, resolve_propagator, sweep_reads, sweep_sums
+from .propagators import (
+    Propagator,
+    make_propagator,
+    reported_name,
+    resolve_propagator,
+    sweep_reads,
+    sweep_sums,
+)
 from .sampling import Sampling, as_mask, check_times, sample_count
 from .schedule import Schedule, SchedulePropagator
 
@@ -198,7 +205,7 @@ class Observer:
             raise ValueError(f"accessible has {acc.shape[0]} rows for {G} topologies")
         self.networks = networks
         self.batched = isinstance(network, (list, tuple))
-        self.n, self.G, self.k = n, G, acc.shape[1]
+        self.n, self.topologies, self.k = n, G, acc.shape[1]
         # The horizon actually sampled: t_M = M / rate (SPEC §2 rounds T * rate).
         self.T, self.rate, self.M = (M / rate if sampling is None else float(sampling.t[-1])), rate, M
         self.dtype = dtype
@@ -216,13 +223,15 @@ class Observer:
         if schedule is not None:
             self.propagator: Propagator = SchedulePropagator(
                 schedule, acc, 1.0 / rate, M, dtype, self.device, propagator, **propagator_options)
-            self.propagator_name = self.propagator.name
+            self.propagator_entry = self.propagator.name
         else:
-            self.propagator_name = resolve_propagator(propagator, networks)
-            if self.propagator_name in ("rk4", "chebyshev"):
+            self.propagator_entry = resolve_propagator(propagator, networks)
+            if self.propagator_entry in ("rk4", "chebyshev"):
                 propagator_options.setdefault("T", self.T)
             self.propagator = make_propagator(
                 propagator, networks, acc, 1.0 / rate, dtype, self.device, **propagator_options)
+        # the registry's entry decides routes (the plan); users read the name they asked for
+        self.propagator_name = reported_name(self.propagator_entry)
         self.t = (torch.arange(M + 1, dtype=dtype, device=self.device) / rate if sampling is None
                   else sampling.t)
         # the times the sweeps pass to the propagator: None on the grid t_m = m h
@@ -471,12 +480,6 @@ class Observer:
         return self.sampling.mask
 
     @property
-    def topologies(self) -> int:
-        """The number of topologies in the batch (1 for one network or schedule); ``G`` in the
-        library's internal shapes (G, B, N) is this count, not the Gramian."""
-        return self.G
-
-    @property
     def plan(self) -> Plan:
         """The routes this observer's computations take: propagator, form of G, lam route,
         closed-form time sums (:class:`~torchfield.plan.Plan`, decided once)."""
@@ -497,7 +500,7 @@ class Observer:
             new.sampling = self.sampling
         else:
             new.sampling = Sampling(self.M, 1.0 / self.rate, self.k, self.dtype, self.device, mask,
-                                    new.G)
+                                    new.topologies)
         return new
 
     def masked(self, mask) -> Observer:
@@ -511,7 +514,7 @@ class Observer:
             raise ValueError("this observer has per-robot sample times: they say which samples "
                              "exist, a mask cannot drop more; build the observer with the times of "
                              "the samples received (SPEC §13)")
-        m = as_mask(mask, self.M, self.k, self.G)
+        m = as_mask(mask, self.M, self.k, self.topologies)
         key = (tuple(m.shape), hash(m.numpy().tobytes()))
         twins = self.__dict__.setdefault("_masked", {})
         if key not in twins or not torch.equal(twins[key].mask.cpu(), m):
@@ -560,14 +563,14 @@ class Observer:
 
     def select(self, g: int) -> Observer:
         """The observer of topology ``g`` alone (a single-network observer sharing tensors)."""
-        g = range(self.G)[g]  # negative indices; IndexError when out of range
+        g = range(self.topologies)[g]  # negative indices; IndexError when out of range
         m = self.mask
         return self._twin(None if m is None else m[g:g + 1] if m.shape[0] > 1 else m,
-                          networks=[self.networks[g]], batched=False, G=1,
+                          networks=[self.networks[g]], batched=False, topologies=1,
                           accessible=self.propagator.acc[g].cpu(), propagator=self.propagator.select(g))
 
     def __repr__(self):
-        nets = ", ".join(n.name for n in self.networks[:3]) + (", ..." if self.G > 3 else "")
+        nets = ", ".join(n.name for n in self.networks[:3]) + (", ..." if self.topologies > 3 else "")
         if self.sampling.irregular:
             return (f"Observer([{nets}], k={self.k}, per-robot times to T={self.T:g} s "
                     f"({self.sampling.received()} samples, mean interval {1 / self.rate:g} s), "

@@ -22,7 +22,7 @@ from dataclasses import dataclass
 import torch
 
 from .memory import check_memory
-from .propagators import capabilities, resolve_propagator, whole_rows
+from .propagators import capabilities, reported_name, resolve_propagator, whole_rows
 
 __all__ = ["BAND_COPIES", "CACHE_ELEMENTS", "CHUNK_ELEMENTS", "EIGH_COPIES", "FORMS", "LAM_ROUTES",
            "MATRIX_MAX_N", "NetworkTraits", "Plan"]
@@ -68,8 +68,9 @@ class Plan:
 
     Attributes
     ----------
-    propagator : the concrete propagator (``"lattice"``, ``"eigh"``, ``"expm"``, ``"rk4"``,
-        ``"chebyshev"``; ``"switching/<name>"`` on a schedule).
+    propagator : the registry's entry (``"lattice"``, ``"eigh"``, ``"expm"``, ``"rk4"``,
+        ``"chebyshev"``; ``"switching/<name>"`` on a schedule); :attr:`propagator_name` is the
+        name users read (``"spectral"`` for ``"lattice"``).
     exact, modal, has_step : the propagator's capabilities (module docstring).
     masked : some samples are missing from the uniform grid (lost samples, SPEC §9, or
         per-robot times, SPEC §13); ``per_field``: fields or topologies have masks of their own;
@@ -97,7 +98,7 @@ class Plan:
         """The plan of a built observer."""
         P, sampling = obs.propagator, obs.sampling
         rows = _whole_rows(obs.networks, P.acc, P.exact)
-        return cls(propagator=obs.propagator_name, exact=bool(P.exact), modal=bool(P.modal),
+        return cls(propagator=obs.propagator_entry, exact=bool(P.exact), modal=bool(P.modal),
                    has_step=bool(P.has_step), masked=sampling.mask is not None,
                    per_field=sampling.per_field, irregular=sampling.irregular, n=obs.n, k=obs.k,
                    topologies=obs.topologies, rows=None if rows is None else tuple(rows),
@@ -136,6 +137,11 @@ class Plan:
         """The time sums ``sum_m w_m exp(-(a + b) t_m)`` have a closed form: one step
         ``exp(-L h)`` for the whole series and every sample of the uniform grid received."""
         return self.has_step and not self.masked
+
+    @property
+    def propagator_name(self) -> str:
+        """The name the propagator is reported by (``Observer.propagator_name``)."""
+        return reported_name(self.propagator)
 
     def form(self, asked: str = "auto", prior: bool = False) -> str:
         """The concrete normal-equations form ``asked`` means here (:mod:`torchfield.normal`);

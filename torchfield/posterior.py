@@ -319,7 +319,7 @@ def _end_sample_rows(obs: Observer) -> torch.Tensor:
         # Lost samples, switching networks: the rows of the received end samples only, as
         # adjoint sums of unit series (Phi(T)^T C^T e_a is the reversed product for a schedule).
         k, M = obs.k, obs.M
-        R = torch.zeros(obs.G, 2 * k, M + 1, k, dtype=obs.dtype, device=obs.device)
+        R = torch.zeros(obs.topologies, 2 * k, M + 1, k, dtype=obs.dtype, device=obs.device)
         j = torch.arange(k)
         R[:, j, 0, j] = 1.0
         R[:, k + j, M, j] = 1.0
@@ -327,7 +327,7 @@ def _end_sample_rows(obs: Observer) -> torch.Tensor:
             got = obs.mask[:, 0].to(obs.dtype)  # (Gm, M+1, k)
             R = R * torch.cat([got[:, 0], got[:, M]], -1)[:, :, None, None]
         return obs.adjoint(R).to(_F64)
-    eye = torch.eye(obs.k, dtype=obs.dtype, device=obs.device).expand(obs.G, -1, -1).clone()
+    eye = torch.eye(obs.k, dtype=obs.dtype, device=obs.device).expand(obs.topologies, -1, -1).clone()
     s0 = s = P.scatter(eye)  # (G, k, N) in the propagator's state coordinates
     if P.exact:  # exp(-L T) in one step (modal: elementwise), not M steps of k states
         s = P.step_by(s0, float(obs.times[-1]))
@@ -599,7 +599,7 @@ def _squared_weight_gramian(obs: Observer, ne) -> torch.Tensor:
     if ne.form == "modal":
         return obs.propagator.masked_modal_gramian(obs.M, obs.sampling.mask, W * W,
                                                     obs.times).to(_F64)
-    n, G = obs.n, obs.G  # robot coordinates: the reads of the unit fields
+    n, G = obs.n, obs.topologies  # robot coordinates: the reads of the unit fields
     check_memory(estimate_bytes(G, n, obs.M + 1, obs.k, copies=2),
                  f"the reads of the {n} unit fields for noise='iid'", hint="noise='weighted'")
     eye = torch.eye(n, dtype=obs.dtype, device=obs.device).expand(G, n, n)

@@ -267,7 +267,7 @@ class SchedulePropagator(Propagator):
         and far longer where the cores are busy (docs/benchmarks.md, "Threads")."""
         n = self.n
         return torch.device(self.device or "cpu").type == "cpu" and n * n <= SMALL_ELEMENTS \
-            and self.G * B * n <= SMALL_ELEMENTS
+            and self.topologies * B * n <= SMALL_ELEMENTS
 
     def _build_batched(self, request):
         """Networks that resolve to ``eigh`` are factored as topology batches (one batched
@@ -423,7 +423,7 @@ class SchedulePropagator(Propagator):
         return p
 
     def select(self, g):
-        if range(self.G)[g] != 0:
+        if range(self.topologies)[g] != 0:
             raise IndexError(g)
         return self
 

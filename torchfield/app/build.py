@@ -226,8 +226,9 @@ def propagator_kind(conf: AppConfig) -> str:
 
 def propagator_name(conf: AppConfig) -> str:
     """The name the library reports for the job's propagator (``Observer.propagator_name``):
-    :func:`propagator_kind`, or ``switching/<kind>`` for a moving swarm."""
-    return job_plan(conf).propagator
+    :func:`propagator_kind` as users name it (``spectral`` for ``lattice``), or
+    ``switching/<name>`` for a moving swarm."""
+    return job_plan(conf).propagator_name
 
 
 def gramian_form(conf: AppConfig, form: str) -> str:

@@ -12,10 +12,6 @@ from typing import Any
 __all__ = ["TrackingConf"]
 
 
-class _Error(ValueError):
-    pass
-
-
 def _number_or(value, key: str, words, minimum: float, strict: bool):
     if isinstance(value, str):
         if value not in words:

@@ -41,7 +41,7 @@ def _choose_lowrank(obs, y, prior, rule, sigma, grid, tau, unmet, tol, route="lo
                     with warnings.catch_warnings():  # a guide for the rank, not an answer
                         warnings.simplefilter("ignore", ModelWarning)
                         guess = select_lam(obs, "lowrank", g, beta, r0sq, lead, rule, sigma, grid,
-                                           tau, unmet="gcv").lam.reshape(lr.G, -1).amin(-1).to(lr.gap)
+                                           tau, unmet="gcv").lam.reshape(lr.topologies, -1).amin(-1).to(lr.gap)
                 if rule == "lcurve":  # curvature has several maxima: the global one may lie below
                     more = more or bool((guess < floor).any())
                 if not more:

@@ -22,7 +22,7 @@ class _Spectral:
     def __init__(self, g, beta2, r0sq, n_d, h, wsum, k, form, data=None):
         self.g, self.beta2, self.r0sq, self.data = g, beta2, r0sq, data
         self.n_d, self.h, self.wsum, self.k, self.form = n_d, h, wsum, k, form
-        self.G, self.B = r0sq.shape
+        self.topologies, self.B = r0sq.shape
         self.N = g.shape[-1]
 
     # Sums sum_i beta_i^2 / (g_i + lam)^j (j = 1..4), t(lam) and sum_i log(1 + g_i / lam)
@@ -42,7 +42,7 @@ class _Spectral:
     def field_sums(self, lam: torch.Tensor, powers=(1, 2), extra=("t",)) -> dict:
         """lam (G, B, J) -> {j: (G, B, J)} (and 't', 'logdet' as asked), chunked over fields."""
         J = lam.shape[-1]
-        step = max(1, _CHUNK // max(1, self.G * J * self.N))
+        step = max(1, _CHUNK // max(1, self.topologies * J * self.N))
         data = self.data is not None
         parts = {key: [] for key in ((*extra,) if data else (*powers, *extra))}
         g = self.g[:, :, None, :]  # (G, 1, 1, N)

@@ -50,7 +50,7 @@ def resolve_form(obs, form: str = "auto") -> str:
 
 
 def _check_matrix(obs, nb: int, bs: int, form: str, chunked: bool = False):
-    elements = obs.G * nb * bs * bs
+    elements = obs.topologies * nb * bs * bs
     if chunked and elements > forms.CACHE_ELEMENTS:  # formed and factored a chunk at a time
         elements = forms.CHUNK_ELEMENTS
     item = torch.finfo(obs.dtype).bits // 8
@@ -59,7 +59,7 @@ def _check_matrix(obs, nb: int, bs: int, form: str, chunked: bool = False):
         # masked_modal_gramian: the (M+1, N) decay table and a chunk of sample rows with its copy
         nbytes += ((obs.M + 1) * obs.n + 2 * (1 << 22)) * item
 
-    check_memory(nbytes, f"the {form} form of the sampled Gramian (G = {obs.G}, N = {obs.n})",
+    check_memory(nbytes, f"the {form} form of the sampled Gramian (G = {obs.topologies}, N = {obs.n})",
                  hint="use form='sweep' (matrix-free) or a smaller network", device=obs.device)
 
 
@@ -69,18 +69,18 @@ def _dense_builder(obs):
     def build(lo, hi):
         # closed form for the spectral propagators (every sample received), else None
         Gm = P.gramian(obs.M) if obs.sampling.mask is None else None
-        if Gm is None and obs.n * (obs.M + 1) * obs.k * obs.G <= CHUNK_ELEMENTS \
+        if Gm is None and obs.n * (obs.M + 1) * obs.k * obs.topologies <= CHUNK_ELEMENTS \
                 and not obs.plan.closed_form_time:
             # Lost samples, switching networks: G = Y^T W Y from the exact reads Y of the unit
             # fields (N, (M+1) k), one forward pass and one GEMM instead of N adjoint sums
-            eye = torch.eye(obs.n, dtype=obs.dtype, device=obs.device).expand(obs.G, -1, -1)
+            eye = torch.eye(obs.n, dtype=obs.dtype, device=obs.device).expand(obs.topologies, -1, -1)
             Y = obs.forward(eye)  # (G, N, M+1, k)
             Gm = torch.matmul(obs.weighted(Y).flatten(2), Y.flatten(2).transpose(1, 2))
         elif Gm is None:
             cols, chunk = [], 256
             eye = torch.eye(obs.n, dtype=obs.dtype, device=obs.device)
             for start in range(0, obs.n, chunk):
-                e = eye[start:start + chunk].expand(obs.G, -1, -1)
+                e = eye[start:start + chunk].expand(obs.topologies, -1, -1)
                 cols.append(obs.adjoint(obs.weighted(obs.forward(e))))
             Gm = torch.cat(cols, dim=1)
         return (0.5 * (Gm + Gm.transpose(1, 2)))[:, None]

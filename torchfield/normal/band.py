@@ -152,32 +152,32 @@ class BandSpectrum:
         if not getattr(ne, "has_matrix", False):
             raise ValueError(f"the band reduction needs G as a matrix, not the {ne.form!r} form")
 
-        self.G, self.B, self.n = int(b.shape[0]), int(b.shape[1]), ne.n
+        self.topologies, self.B, self.n = int(b.shape[0]), int(b.shape[1]), ne.n
         self.blocks, bs = ne.nb, ne.bs
         self.device = b.device
-        check_memory(8 * (bs * bs + 2 * self.G * self.n * (self.B + 2 + BAND_WIDTH)),
-                     f"the band reduction of G ({bs} x {bs} blocks, G = {self.G})",
+        check_memory(8 * (bs * bs + 2 * self.topologies * self.n * (self.B + 2 + BAND_WIDTH)),
+                     f"the band reduction of G ({bs} x {bs} blocks, G = {self.topologies})",
                      hint="use route='lowrank'", device=ne.device)
         sb = ne.to_blocks(b.to(_F64)).cpu().numpy()  # (G, B, nb, bs)
-        self._ab = [[None] * self.blocks for _ in range(self.G)]
-        self._w = [[None] * self.blocks for _ in range(self.G)]
+        self._ab = [[None] * self.blocks for _ in range(self.topologies)]
+        self._w = [[None] * self.blocks for _ in range(self.topologies)]
         P = ne.obs.propagator
         if ne.form == "modal" and ne.obs.sampling.mask is None:  # built for the reduction alone
-            for gi in range(self.G):
+            for gi in range(self.topologies):
                 self._set(gi, 0, *_reduce(P._build_modal_gramian(ne.obs.M, gi), sb[gi, :, 0].T, True))
         else:
             with torch.inference_mode(False), torch.no_grad():
                 for lo, hi in ne._chunks():
                     mats = ne.blocks(lo, hi)  # (G | 1, hi - lo, bs, bs), shared: not overwritten
-                    for gi in range(self.G):
+                    for gi in range(self.topologies):
                         for j in range(hi - lo):
                             m = mats[gi if mats.shape[0] > 1 else 0, j]
                             self._set(gi, lo + j, *_reduce(m, sb[gi, :, lo + j].T, False))
                     del mats
         self.width = max(ab.shape[0] - 1 for row in self._ab for ab in row)
-        g = np.empty((self.G, self.blocks, bs))
-        delta = np.empty((self.G, self.blocks))
-        for gi in range(self.G):
+        g = np.empty((self.topologies, self.blocks, bs))
+        delta = np.empty((self.topologies, self.blocks))
+        for gi in range(self.topologies):
             for j in range(self.blocks):
                 ab = self._ab[gi][j]
                 if ab.shape[0] == 2:  # tridiagonal
@@ -190,7 +190,7 @@ class BandSpectrum:
                 # The shift that keeps H + lam I positive definite for every lam > 0.
                 delta[gi, j] = 2.0 * max(0.0, -float(vals.min()))
         self._delta = delta
-        self.g = torch.from_numpy(g.reshape(self.G, self.n)).to(self.device)
+        self.g = torch.from_numpy(g.reshape(self.topologies, self.n)).to(self.device)
 
     def _set(self, gi, j, ab, w):
         self._ab[gi][j], self._w[gi][j] = ab, w
@@ -216,8 +216,8 @@ class BandSpectrum:
     def grid_sums(self, lams: torch.Tensor, powers=(1, 2)) -> dict:
         """lams (n,) shared by every field -> ``{j: (G, B, n)}`` (float64, on the data's device)."""
         lv = lams.detach().to(_F64).cpu().numpy()
-        out = {p: np.zeros((self.G, self.B, lv.size)) for p in powers}
-        for gi in range(self.G):
+        out = {p: np.zeros((self.topologies, self.B, lv.size)) for p in powers}
+        for gi in range(self.topologies):
             for j in range(self.blocks):
                 w = self._w[gi][j]
                 for i, lam in enumerate(lv):
@@ -230,8 +230,8 @@ class BandSpectrum:
         """lam (G, B, J), one value per field and point -> ``{j: (G, B, J)}``."""
         lv = lam.detach().to(_F64).cpu().numpy()
         J = lv.shape[-1]
-        out = {p: np.zeros((self.G, self.B, J)) for p in powers}
-        for gi in range(self.G):
+        out = {p: np.zeros((self.topologies, self.B, J)) for p in powers}
+        for gi in range(self.topologies):
             for f in range(self.B):
                 for i in range(J):
                     value = float(lv[gi if lv.shape[0] > 1 else 0, f if lv.shape[1] > 1 else 0, i])

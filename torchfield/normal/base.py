@@ -73,7 +73,7 @@ class NormalEquations:
     def __init__(self, obs, lam: float = 0.0):
         self.obs = obs
         self.lam = check_lam(lam)
-        self.n, self.G = obs.n, obs.G
+        self.n, self.topologies = obs.n, obs.topologies
         self.dtype, self.device = obs.dtype, obs.device
         self._cache: dict = {}  # factors shared by every shift(); keys name lam where they depend on it
 
@@ -133,7 +133,7 @@ class NormalEquations:
         if "eigh" in self._cache and self.obs.sampling.mask is None:
             g = self._cache["eigh"][0]
             return g.amax(-1).clamp_min(0.0) * (1 + 8 * self.n * torch.finfo(self.dtype).eps)
-        return torch.full((self.G,), float(self.obs.weights.sum()), dtype=self.dtype,
+        return torch.full((self.topologies,), float(self.obs.weights.sum()), dtype=self.dtype,
                           device=self.device)
 
     def lower_bound(self) -> torch.Tensor:
@@ -143,11 +143,11 @@ class NormalEquations:
         precision (Weyl), raised by G's smallest eigenvalue less its rounding error when the
         spectrum is known."""
         reg = self.lam + (self.prior.min if self.prior is not None else 0.0)
-        lo = torch.full((self.G,), reg, dtype=torch.float64, device=self.device)
+        lo = torch.full((self.topologies,), reg, dtype=torch.float64, device=self.device)
         # With lost samples G may be formed as G_full less the lost terms, whose rounding is
         # relative to ||G_full|| <= sum_m w_m: keep that bound (SPEC §9).
         if "eigh" in self._cache and self.obs.sampling.mask is None:
-            g = self._cache["eigh"][0].double().reshape(self.G, -1)
+            g = self._cache["eigh"][0].double().reshape(self.topologies, -1)
             slack = 8 * self.n * torch.finfo(self.dtype).eps * g.abs().amax(-1)
             lo = lo + (g.amin(-1) - slack).clamp_min(0.0)
         return lo
@@ -164,7 +164,7 @@ class NormalEquations:
 
     def eigvalsh(self) -> torch.Tensor:
         """Eigenvalues of G, (G, N) ascending."""
-        return self.eigh()[0].reshape(self.G, self.n).sort(-1).values
+        return self.eigh()[0].reshape(self.topologies, self.n).sort(-1).values
 
     def project(self, v: torch.Tensor) -> torch.Tensor:
         """``U^T v``: v (G, B, N) in G's eigenbasis (orthonormal)."""
@@ -199,4 +199,4 @@ class NormalEquations:
 
     def __repr__(self):
         prior = "" if self.prior is None else f", prior={self.prior}"
-        return f"{type(self).__name__}(form={self.form}, G={self.G}, N={self.n}, lam={self.lam:g}{prior})"
+        return f"{type(self).__name__}(form={self.form}, G={self.topologies}, N={self.n}, lam={self.lam:g}{prior})"

@@ -50,7 +50,7 @@ class SweepForm(NormalEquations):
         if "trace" in self._cache:
             return self._cache["trace"]
         obs, P = self.obs, self.obs.propagator
-        G, n, k = obs.G, obs.n, obs.k
+        G, n, k = obs.topologies, obs.n, obs.k
         if not obs.plan.closed_form_time:
             self._cache["trace"] = total = self._probed_trace()
             return total
@@ -80,7 +80,7 @@ class SweepForm(NormalEquations):
         """``tr G = sum_j sum_{m,a} W_ma (C Phi(t_m) e_j)_a^2`` from the reads of unit fields
         (lost samples, switching networks), float64 (G,); per-field masks: the largest."""
         obs = self.obs
-        G, n = obs.G, obs.n
+        G, n = obs.topologies, obs.n
         total = torch.zeros(G, dtype=torch.float64, device=self.device)
         step = max(1, CHUNK_ELEMENTS // max(1, G * (obs.M + 1) * obs.k))
         W = obs.sampling.sample_weights().double()
@@ -159,7 +159,7 @@ class BlockForm(NormalEquations):
         self.encode, self.decode = encode or ident, decode or ident
         self.perm = perm
         self.inv_perm = None if perm is None else torch.argsort(perm)
-        fits = self.G * nb * bs * bs <= CACHE_ELEMENTS
+        fits = self.topologies * nb * bs * bs <= CACHE_ELEMENTS
         self._keep = cache_blocks and fits  # the blocks (False where the builder caches them)
         # the builder returns new tensors (True) or views of what it caches itself (False)
         self._fresh = cache_blocks
@@ -180,7 +180,7 @@ class BlockForm(NormalEquations):
         return self.decode(s)
 
     def _chunks(self):
-        step = max(1, CHUNK_ELEMENTS // max(1, self.G * self.bs * self.bs))
+        step = max(1, CHUNK_ELEMENTS // max(1, self.topologies * self.bs * self.bs))
         for lo in range(0, self.nb, step):
             yield lo, min(self.nb, lo + step)
 
@@ -228,7 +228,7 @@ class BlockForm(NormalEquations):
             for old in [k for k in self._cache if isinstance(k, tuple) and k[0] == "prior"]:
                 del self._cache[old]
             n = self.n
-            Lam = self.prior.matrix(self.dtype, self.device).expand(self.G, n, n)
+            Lam = self.prior.matrix(self.dtype, self.device).expand(self.topologies, n, n)
             S = self.encode(self.encode(Lam).transpose(-1, -2))  # E (Lam E^T)
             self._cache[key] = (0.5 * (S + S.transpose(-1, -2)))[:, None]
         return self._cache[key]
@@ -331,7 +331,7 @@ class BlockForm(NormalEquations):
             if not self._keep_factors:
                 raise ValueError(
                     f"the eigendecomposition of the {self.form!r} form needs "
-                    f"{self.G * self.nb * self.bs ** 2 * 8 / 2**30:.1f} GiB; use a smaller network "
+                    f"{self.topologies * self.nb * self.bs ** 2 * 8 / 2**30:.1f} GiB; use a smaller network "
                     "or the matrix-free routes")
             gs, Us = [], []
             with torch.inference_mode(False), torch.no_grad():
@@ -339,7 +339,7 @@ class BlockForm(NormalEquations):
                     g, U = torch.linalg.eigh(self.blocks(lo, hi))
                     gs.append(g)
                     Us.append(U)
-            self._cache["eigh"] = (torch.cat(gs, 1).reshape(self.G, self.n), torch.cat(Us, 1))
+            self._cache["eigh"] = (torch.cat(gs, 1).reshape(self.topologies, self.n), torch.cat(Us, 1))
         return self._cache["eigh"]
 
     def project(self, v):
@@ -372,7 +372,7 @@ class BlockForm(NormalEquations):
 
     def logdet(self):
         if self.prior is not None or self.lam > 0 and self.factor_cached() or "eigh" not in self._cache:
-            total = torch.zeros(self.G, dtype=torch.float64, device=self.device)
+            total = torch.zeros(self.topologies, dtype=torch.float64, device=self.device)
             for lo, hi in self._chunks():
                 L = self._cholesky(lo, hi)
                 total += 2 * torch.log(torch.diagonal(L, dim1=-2, dim2=-1).double()).sum((-2, -1))
@@ -441,9 +441,9 @@ class RowsForm(BlockForm):
             W = torch.matmul(self.U2, U)  # (G, l1, l2 rows r, l2 eigvecs j)
             W2 = self._cache["eigvec_sq"] = (W * W, self.U1 * self.U1)
         W2, U1sq = W2
-        if self.G == 1:  # f (J, N): J spectra at once, one batched product per block a
+        if self.topologies == 1:  # f (J, N): J spectra at once, one batched product per block a
             fb = f.reshape(-1, self.l1, self.l2).permute(1, 2, 0)  # (l1 a, l2 j, J)
             D = torch.bmm(W2[0], fb).permute(2, 0, 1)  # (J, l1 a, l2 r)
         else:
-            D = torch.matmul(W2, f.reshape(self.G, self.l1, self.l2, 1))[..., 0]  # (G, l1 a, l2 r)
+            D = torch.matmul(W2, f.reshape(self.topologies, self.l1, self.l2, 1))[..., 0]  # (G, l1 a, l2 r)
         return torch.einsum("ca,gar->grc", U1sq, D).reshape(-1, self.n)

@@ -85,7 +85,7 @@ class _LowRankSpectrum:
         """``[theta, 0 x zeros]``: (G, r + zeros), the Ritz values and the complement's
         eigenvalue, once for :meth:`coordinates` or N times for :class:`LowRankBasis`."""
         th = self.theta
-        return torch.cat([th, th.new_zeros(self.G, zeros)], -1)
+        return torch.cat([th, th.new_zeros(self.topologies, zeros)], -1)
 
     def _split(self, v):
         """``(V v, v - V^T V v)``, the complement orthogonalised twice (CGS2)."""
@@ -104,7 +104,7 @@ class _LowRankSpectrum:
 
     def inverse_diagonal(self, lam: torch.Tensor) -> torch.Tensor:
         """``diag((G_r + lam I)^-1)`` for lam (G, U) distinct values: (G, U, N)."""
-        lam = torch.as_tensor(lam, dtype=_F64, device=self.device).reshape(self.G, -1)
+        lam = torch.as_tensor(lam, dtype=_F64, device=self.device).reshape(self.topologies, -1)
         V = self.V
         q = V * V  # (G, r, N)
         rest = (1.0 - q.sum(1)).clamp_min(0.0)  # the complement's share of each robot
@@ -113,8 +113,8 @@ class _LowRankSpectrum:
 
     def dense_inverse(self, lam: float) -> torch.Tensor:
         """``(G_r + lam I)^-1`` as (G, N, N) (small N only)."""
-        eye = torch.eye(self.n, dtype=_F64, device=self.device).expand(self.G, -1, -1)
-        return self.apply_inverse(eye, torch.full((self.G, self.n), float(lam), dtype=_F64,
+        eye = torch.eye(self.n, dtype=_F64, device=self.device).expand(self.topologies, -1, -1)
+        return self.apply_inverse(eye, torch.full((self.topologies, self.n), float(lam), dtype=_F64,
                                                   device=self.device))
 
 
@@ -138,25 +138,25 @@ class LowRankGram(_LowRankSpectrum):
                  generator: torch.Generator | None = None):
         if ne.dtype != _F64:
             raise ValueError("the low-rank Gramian is built in float64 (use obs.astype(torch.float64))")
-        self.ne, self.n, self.G = ne, ne.n, ne.G
+        self.ne, self.n, self.topologies = ne, ne.n, ne.topologies
         self.device = ne.device
-        cap = BASIS_BYTES // (2 * 8 * self.G * self.n)
+        cap = BASIS_BYTES // (2 * 8 * self.topologies * self.n)
         self.cap = int(min(self.n, cap if max_rank is None else max_rank))
         if self.cap < 1:
             raise ValueError(f"max_rank must be >= 1, got {max_rank}" if max_rank is not None else
-                             f"no basis vector fits in BASIS_BYTES = {BASIS_BYTES} for G = {self.G} "
+                             f"no basis vector fits in BASIS_BYTES = {BASIS_BYTES} for G = {self.topologies} "
                              f"topologies of N = {self.n} robots")
         self.block = int(max(1, min(block, self.cap)))
         self.trace = ne.trace().to(_F64)
-        self._Q = torch.empty(self.G, self.cap, self.n, dtype=_F64, device=self.device)
-        self._H = torch.zeros(self.G, self.cap, self.cap, dtype=_F64, device=self.device)
+        self._Q = torch.empty(self.topologies, self.cap, self.n, dtype=_F64, device=self.device)
+        self._H = torch.zeros(self.topologies, self.cap, self.cap, dtype=_F64, device=self.device)
         self._stored = 0  # rows of Q held (the last block's products may be pending)
         self.rank = 0  # rows whose products are in H
-        self.leak = torch.full((self.G,), math.inf, dtype=_F64, device=self.device)
-        self._dropped = torch.zeros(self.G, dtype=_F64, device=self.device)
+        self.leak = torch.full((self.topologies,), math.inf, dtype=_F64, device=self.device)
+        self._dropped = torch.zeros(self.topologies, dtype=_F64, device=self.device)
         self.products = 0
         gen = generator or torch.Generator(device="cpu").manual_seed(0)
-        start = torch.randn(self.G, self.block, self.n, generator=gen, dtype=_F64).to(self.device)
+        start = torch.randn(self.topologies, self.block, self.n, generator=gen, dtype=_F64).to(self.device)
         self._store(self._orth(start))
         self._ritz = None
 
@@ -234,7 +234,7 @@ class LowRankGram(_LowRankSpectrum):
     def gap(self) -> torch.Tensor:
         """A bound on ``||G - G_r||_2`` per topology (G,), seconds (inf before the first step)."""
         if not self.rank:
-            return torch.full((self.G,), math.inf, dtype=_F64, device=self.device)
+            return torch.full((self.topologies,), math.inf, dtype=_F64, device=self.device)
         neg = (-self._spectrum()[0].amin(-1)).clamp_min(0.0)  # Ritz values clamped at 0
         return self._basis_gap() + neg
 
@@ -273,7 +273,7 @@ class LowRankGram(_LowRankSpectrum):
 
     def __repr__(self):
         gap = self.gap if self.rank else torch.tensor([math.inf])
-        return (f"LowRankGram(N={self.n}, G={self.G}, rank={self.rank}, gap<={float(gap.max()):.2e}, "
+        return (f"LowRankGram(N={self.n}, G={self.topologies}, rank={self.rank}, gap<={float(gap.max()):.2e}, "
                 f"products={self.products})")
 
 
@@ -293,7 +293,7 @@ class LowRankBasis:
 
     def __init__(self, lr: LowRankGram, lam: float = 0.0):
         self.lr, self.ne, self.lam = lr, lr.ne, float(lam)
-        self.n, self.G, self.dtype, self.device = lr.n, lr.G, _F64, lr.device
+        self.n, self.topologies, self.dtype, self.device = lr.n, lr.topologies, _F64, lr.device
 
     def shift(self, lam: float) -> LowRankBasis:
         return LowRankBasis(self.lr, lam)
@@ -313,7 +313,7 @@ class LowRankBasis:
         return torch.matmul(c[..., :r].to(_F64), V) + rest
 
     def inverse_diagonal(self):
-        return self.lr.inverse_diagonal(torch.full((self.G, 1), self.lam, dtype=_F64,
+        return self.lr.inverse_diagonal(torch.full((self.topologies, 1), self.lam, dtype=_F64,
                                                    device=self.device))[:, 0]
 
     def gram(self, v):

@@ -93,7 +93,7 @@ class KernelSVDGram(_LowRankSpectrum):
         if getattr(ne, "form", None) != "kernel":
             raise ValueError(f"the kernel-SVD Gramian needs the kernel form, got {ne.form!r}")
         self.ne, self.obs, self.P = ne, obs, obs.propagator
-        self.n, self.G, self.k = ne.n, ne.G, obs.k
+        self.n, self.topologies, self.k = ne.n, ne.topologies, obs.k
         self.device = ne.device
         self.products = 0
         self._a = ne._a[:, 0].to(_F64)  # (G|1, r, N): a_j(mu_n), one row per time term
@@ -102,18 +102,18 @@ class KernelSVDGram(_LowRankSpectrum):
         self._Vs = Vs
         Pnn = (Vs * Vs).sum(1)  # (G, N): ||V_S e_n||^2 <= 1
         mass = torch.matmul(self._a * self._a, Pnn[..., None])[..., 0]  # (G, r): trace of term j
-        mass = mass.expand(self.G, -1)
+        mass = mass.expand(self.topologies, -1)
         # tail[:, J] = sum_{j >= J} mass_j (0-based: the terms a J-term factor leaves out)
         suffix = lambda t: torch.flip(torch.cumsum(torch.flip(t, [-1]), -1), [-1])
         tail = suffix(mass)
-        self.tail = torch.cat([tail, tail.new_zeros(self.G, 1)], -1)  # (G, r + 1)
+        self.tail = torch.cat([tail, tail.new_zeros(self.topologies, 1)], -1)  # (G, r + 1)
         self.trace = tail[:, 0].clone()  # tr G_hat (all r terms)
         # The 2-norm of the left-out part P o (A_>J A_>J^T), P = V_S^T V_S: by Schur's bound
         # with the roles swapped, at most ||P||_2 max_n sum_{j>=J} a_j(mu_n)^2, and ||P||_2 =
         # ||V_S V_S^T||_2 = 1 (orthonormal rows of V; 1e-8 allowed for their rounding). Often
         # far below the trace (k/N of it for well-spread modes).
-        peak = suffix((self._a * self._a).mT).amax(-2).expand(self.G, -1) * (1 + 1e-8)  # (G, r)
-        self.norm_tail = torch.minimum(self.tail, torch.cat([peak, peak.new_zeros(self.G, 1)], -1))
+        peak = suffix((self._a * self._a).mT).amax(-2).expand(self.topologies, -1) * (1 + 1e-8)  # (G, r)
+        self.norm_tail = torch.minimum(self.tail, torch.cat([peak, peak.new_zeros(self.topologies, 1)], -1))
         eps = torch.finfo(_F64).eps
         poly = 2 * self.P.product_error(obs.T) * obs.T  # the propagator's own spectrum error
         # Rounding of the QR and of eigh(R R^T): the same model as the low-rank deficit's.
@@ -168,7 +168,7 @@ class KernelSVDGram(_LowRankSpectrum):
         if J == self.J:
             return
 
-        G, N, Jk = self.G, self.n, J * self.k
+        G, N, Jk = self.topologies, self.n, J * self.k
         n = min(Jk, N)
         check_memory(8 * G * (2 * N * Jk + 2 * n * n), f"the kernel-SVD factorisation of G "
                      f"(B: {Jk} x {N} per topology, G = {G})",
@@ -190,7 +190,7 @@ class KernelSVDGram(_LowRankSpectrum):
         and ``rank >= rank``, never fewer than now; all of them where none suffices."""
         J = self.J
         if target_gap is not None:
-            want = torch.as_tensor(target_gap, dtype=_F64, device=self.device).expand(self.G)
+            want = torch.as_tensor(target_gap, dtype=_F64, device=self.device).expand(self.topologies)
             ok = torch.stack([(self.gap_at(j) <= want).all() for j in range(self.r + 1)])
             hits = ok.nonzero()
             J = max(J, int(hits[0]) if hits.numel() else self.r)
@@ -229,5 +229,5 @@ class KernelSVDGram(_LowRankSpectrum):
         return torch.cat([c.mT, perp[..., None]], -1)
 
     def __repr__(self):
-        return (f"KernelSVDGram(N={self.n}, G={self.G}, k={self.k}, time terms {self.J}/{self.r}, "
+        return (f"KernelSVDGram(N={self.n}, G={self.topologies}, k={self.k}, time terms {self.J}/{self.r}, "
                 f"rank={self.rank}, gap<={float(self.gap.max()):.2e})")

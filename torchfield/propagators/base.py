@@ -65,7 +65,7 @@ class Propagator:
     def __init__(self, networks: list[Network], acc: torch.Tensor, h: float, dtype, device):
         self.networks = list(networks)
         self.n = networks[0].n
-        self.G = len(networks)
+        self.topologies = len(networks)
         self.acc = acc.to(device)
         self.k = acc.shape[1]
         self.h = float(h)
@@ -211,18 +211,18 @@ class Propagator:
 
     def select(self, g: int) -> Propagator:
         """The same propagator restricted to topology ``g`` (shares its tensors)."""
-        g = range(self.G)[g]  # negative indices; IndexError when out of range
+        g = range(self.topologies)[g]  # negative indices; IndexError when out of range
         new = object.__new__(type(self))
         new.__dict__.update(self.__dict__)
         new.__dict__.pop("_ops", None)  # cached block operators of the whole batch
         for name in self._batched:
             setattr(new, name, getattr(self, name)[g : g + 1])
         new.networks = [self.networks[g]]
-        new.G = 1
+        new.topologies = 1
         return new
 
     def __repr__(self):
-        return f"{type(self).__name__}(G={self.G}, N={self.n}, k={self.k}, h={self.h:g})"
+        return f"{type(self).__name__}(G={self.topologies}, N={self.n}, k={self.k}, h={self.h:g})"
 
 
 def sweep_reads(P: Propagator, s: torch.Tensor, M: int, times: torch.Tensor | None = None

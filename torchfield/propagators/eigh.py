@@ -67,7 +67,7 @@ class EighPropagator(_ModalPropagator):
         self.kernel_dim = torch.tensor(self.kernel_dim)  # (G,) components per topology (0: exact)
         self.V = V
         self._set_spectrum(lam)
-        self.Vc = torch.gather(V, 1, self.acc[:, :, None].expand(self.G, self.k, self.n))
+        self.Vc = torch.gather(V, 1, self.acc[:, :, None].expand(self.topologies, self.k, self.n))
 
     def product_error(self, T: float) -> float:
         """The eigensolver's backward error ``delta = (8 + sqrt N) eps ||L||`` (twice: the exact
@@ -94,7 +94,7 @@ class EighPropagator(_ModalPropagator):
         return torch.matmul(s, self.V.transpose(1, 2))
 
     def _Vc(self, dim):
-        return self.Vc.reshape(self.G, *([1] * (dim - 3)), self.k, self.n)
+        return self.Vc.reshape(self.topologies, *([1] * (dim - 3)), self.k, self.n)
 
     def read(self, s):
         return torch.matmul(s, self._Vc(s.dim()).transpose(-1, -2))

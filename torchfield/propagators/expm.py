@@ -59,7 +59,7 @@ class ExpmPropagator(Propagator):
 
     def block_size(self, B):
         # The block holds C Phi^j for j < c: (G, N, c * k).
-        return int(max(1, min(32, BLOCK_ELEMENTS // max(1, self.G * self.k * self.n))))
+        return int(max(1, min(32, BLOCK_ELEMENTS // max(1, self.topologies * self.k * self.n))))
 
     def _read_ops(self, c):
         """(C Phi^j)^T for j = 0..c-1 as (G, N, c*k), and Phi^c; cached per block length.
@@ -70,11 +70,11 @@ class ExpmPropagator(Propagator):
             # Phi^j is symmetric, so its accessible columns (C Phi^j)^T = Phi^j C^T: advance
             # only those k columns (N^2 k per power), never the N x N powers themselves.
             cols = [_scatter(torch.eye(self.k, dtype=self.dtype, device=self.device)
-                             .expand(self.G, -1, -1), self.acc, self.n).transpose(1, 2)]
+                             .expand(self.topologies, -1, -1), self.acc, self.n).transpose(1, 2)]
             for _ in range(c - 1):
                 cols.append(self.phi @ cols[-1])
             # One N x N power to jump a block: log2(c) products once, not c steps per block.
-            R = torch.stack(cols, 2).reshape(self.G, self.n, c * self.k)  # (G, N, c, k) flattened
+            R = torch.stack(cols, 2).reshape(self.topologies, self.n, c * self.k)  # (G, N, c, k) flattened
             return R, torch.linalg.matrix_power(self.phi, c)
 
         return self._cached(c, build)

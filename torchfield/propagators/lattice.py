@@ -164,7 +164,7 @@ class LatticePropagator(_ModalPropagator):
                              "same lattice; use 'eigh' or 'expm' for mixed batches")
         self.kind, self.shape = first.kind, first.shape
         lam = first.analytic_eigenvalues(dtype, device)
-        self._set_spectrum(lam.expand(self.G, self.n))
+        self._set_spectrum(lam.expand(self.topologies, self.n))
         self._rows = None
         if self.kind == "grid":
             l1, l2 = self.shape
@@ -175,7 +175,7 @@ class LatticePropagator(_ModalPropagator):
                 U2 = dct(torch.eye(l2, dtype=dtype, device=device), -1)  # U2[r, b]
                 self._rows = torch.stack([U2[r.to(device)] for r in rows])  # (G, R, l2)
                 R = rows[0].numel()
-                slot = torch.empty(self.G, l2, dtype=torch.long)
+                slot = torch.empty(self.topologies, l2, dtype=torch.long)
                 for g, r in enumerate(rows):
                     slot[g, r] = torch.arange(R)
                 a = self.acc.cpu()
@@ -202,15 +202,15 @@ class LatticePropagator(_ModalPropagator):
     def select(self, g):
         new = super().select(g)
         if self._rows is not None:
-            g = range(self.G)[g]
+            g = range(self.topologies)[g]
             new._rows, new._slots = self._rows[g : g + 1], self._slots[g : g + 1]
         if self._lines is not None:
-            new._lines = self._lines.select(range(self.G)[g])
+            new._lines = self._lines.select(range(self.topologies)[g])
         return new
 
     def _row_ops(self, dim):
-        U = self._rows.reshape(self.G, *([1] * (dim - 2)), *self._rows.shape[1:])  # (G, .., R, l2)
-        return U, self._slots.reshape(self.G, *([1] * (dim - 2)), self.k)
+        U = self._rows.reshape(self.topologies, *([1] * (dim - 2)), *self._rows.shape[1:])  # (G, .., R, l2)
+        return U, self._slots.reshape(self.topologies, *([1] * (dim - 2)), self.k)
 
     def read(self, s):
         if self._rows is None:
@@ -242,7 +242,7 @@ class LatticePropagator(_ModalPropagator):
         budget = RHS_CACHE_ELEMENTS if torch.device(device).type == "cpu" else RHS_ELEMENTS
         ct = max(1, min(T1, budget // width))
         cb = max(1, min(B, budget // (ct * width))) if ct == T1 else 1
-        for g in range(self.G):
+        for g in range(self.topologies):
             for m0, m1 in _spans(T1, ct):
                 with single_threaded(serial(lines.U_other, (m1 - m0) * width)):  # elementwise
                     W, F = lines.factors(g, m0, m1, self.h, weights, times)

@@ -104,7 +104,7 @@ class _ModalPropagator(Propagator):
         return s * torch.exp(-float(dt) * self.mu)[:, None, :]
 
     def block_size(self, B):
-        return int(max(1, min(64, BLOCK_ELEMENTS // max(1, self.G * B * self.n))))
+        return int(max(1, min(64, BLOCK_ELEMENTS // max(1, self.topologies * B * self.n))))
 
     def _powers(self, c):
         """``exp(-lam h j)`` for j < c as (G, 1, c, N); cached per block length (flat in M)."""
@@ -146,7 +146,7 @@ class _ModalPropagator(Propagator):
         Where the whole table fits in :data:`DECAY_CACHE_ELEMENTS` it is computed once and kept:
         its exponentials cost a third of a gradient's two GEMMs (N = 1024, k = 102, M + 1 = 501)."""
         lam = self.mu[:1] if self.mu.stride(0) == 0 else self.mu  # a lattice batch: one spectrum
-        G, k, n = self.G, self.k, self.n
+        G, k, n = self.topologies, self.k, self.n
         cb = max(1, min(B, RHS_ELEMENTS // (G * k * n)))
         ct = max(1, min(T1, RHS_ELEMENTS // max(lam.shape[0] * n, G * cb * k)))
         # one table per series length (the chunks, which vary with B, are slices of it)
@@ -216,7 +216,7 @@ class _ModalPropagator(Propagator):
 
     def accessible_modes(self) -> torch.Tensor:
         """Rows of V at the accessible robots in modal coordinates, ``C V`` of shape (G, k, N)."""
-        eye = torch.zeros(self.G, self.k, self.n, dtype=self.dtype, device=self.device)
+        eye = torch.zeros(self.topologies, self.k, self.n, dtype=self.dtype, device=self.device)
         eye.scatter_(2, self.acc[:, :, None], 1.0)
         return self.encode(eye)
 
@@ -256,10 +256,10 @@ class _ModalPropagator(Propagator):
         is that of a grid)."""
         with torch.inference_mode(False), torch.no_grad():
             Vc = self.accessible_modes()  # (G, k, N)
-            got = mask[:, 0].expand(self.G, -1, -1)
+            got = mask[:, 0].expand(self.topologies, -1, -1)
             step = max(1, (1 << 22) // self.n)
             out = []
-            for g in range(self.G):
+            for g in range(self.topologies):
                 subtract = times is None and int((~got[g]).sum()) < int(got[g].sum())
                 mi, ai = (~got[g] if subtract else got[g]).nonzero(as_tuple=True)
                 # (M+1, N): one exp per sample and mode

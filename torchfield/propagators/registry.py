@@ -130,6 +130,14 @@ def resolve_propagator(name: str, networks: list[Network]) -> str:
     return name
 
 
+def reported_name(entry: str) -> str:
+    """The name a propagator is reported by (``Observer.propagator_name``, metrics): the one a
+    user asks for. ``lattice`` is the registry's entry for what ``spectral`` runs on a lattice,
+    so it is reported as ``spectral``; a schedule's ``switching/<entry>`` keeps its prefix."""
+    head, sep, tail = entry.rpartition("/")
+    return head + sep + ("spectral" if tail == "lattice" else tail)
+
+
 def capabilities(name: str) -> dict:
     """What the concrete registry entry ``name`` (:func:`resolve_propagator`'s answer) can do,
     without building it: ``{"exact": bool, "modal": bool}`` (the class attributes of the same

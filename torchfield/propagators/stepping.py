@@ -82,7 +82,7 @@ class _SparsePropagator(Propagator):
         blocks = [net.laplacian(dtype) for net in networks]
         idx = torch.cat([b.indices() + g * n for g, b in enumerate(blocks)], dim=1)
         val = torch.cat([b.values() for b in blocks])
-        L = torch.sparse_coo_tensor(idx, val, (self.G * n, self.G * n), check_invariants=False).coalesce()
+        L = torch.sparse_coo_tensor(idx, val, (self.topologies * n, self.topologies * n), check_invariants=False).coalesce()
         self.L = to_csr(L).to(device)
         # Gershgorin: the spectrum of L lies in [0, 2 * max weighted degree] (of the whole
         # batch; select() passes it on so that a topology keeps the batch's polynomial).
@@ -98,7 +98,7 @@ class _SparsePropagator(Propagator):
 
     def decode(self, s):
         B = s.shape[1]
-        return s.reshape(self.G, self.n, B).permute(0, 2, 1)
+        return s.reshape(self.topologies, self.n, B).permute(0, 2, 1)
 
     def _norm_L(self) -> float:
         return self.lam_max
@@ -133,7 +133,7 @@ class _SparsePropagator(Propagator):
     def select(self, g):
         # Rebuild: the block-diagonal matrix cannot be sliced cheaply. The same polynomial
         # (spectrum bound) as the batch, so that the result is the batch's topology g exactly.
-        g = range(self.G)[g]
+        g = range(self.topologies)[g]
         new = type(self)([self.networks[g]], self.acc[g : g + 1], self.h, self.dtype,
                          self.device, T=self.T, tol=self.tol, lam_max=self.lam_max,
                          allow_slow=self.allow_slow)

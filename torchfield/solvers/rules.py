@@ -24,7 +24,7 @@ def _reconstruct_with_rule(obs, y, y3, rule, sigma, p3, lead, mask, method, t0, 
     out_dtype = obs.dtype
     if obs.dtype != torch.float64:  # one eigendecomposition serves every lam: in float64
         obs, y3, p3 = obs.astype(torch.float64), y3.double() if y3_wide is None else y3_wide, p3.double()
-    lam_f = choice.lam.reshape(obs.G, -1).to(torch.float64).to(y3.device)  # (G, B)
+    lam_f = choice.lam.reshape(obs.topologies, -1).to(torch.float64).to(y3.device)  # (G, B)
     lowrank = choice.info.get("route") == "lowrank"
     iters = torch.zeros_like(lam_f, dtype=torch.long)
     with torch.no_grad():

@@ -17,7 +17,7 @@ from pathlib import Path
 from .csvio import parse_folder
 from .log import SwarmLog, assemble
 from .netcdfio import parse_netcdf
-from .validate import SwarmLogError
+from ..errors import SwarmLogError
 
 __all__ = ["EXAMPLE", "SwarmLog", "SwarmLogError", "read_swarm"]
 

@@ -13,11 +13,9 @@ import math
 
 import numpy as np
 
+from ..errors import SwarmLogError
+
 __all__ = ["SwarmLogError", "Table", "check_columns"]
-
-
-class SwarmLogError(ValueError):
-    """A swarm log that cannot be read as it is; the message names the file, row and column."""
 
 
 class Table:

@@ -114,7 +114,7 @@ class BlockBasis(Basis):
     def nbytes(self) -> int:
         """The blocks, their eigenvectors and those squared at the robots' rows: 3 N l2."""
         f = self.form
-        return 3 * f.G * f.nb * f.bs * f.bs * (torch.finfo(f.dtype).bits // 8)
+        return 3 * f.topologies * f.nb * f.bs * f.bs * (torch.finfo(f.dtype).bits // 8)
 
     def matrix(self) -> torch.Tensor:
         n = self.p.shape[0]

@@ -132,7 +132,7 @@ def split_windows(obs, y):
         raise TypeError(f"obs must be an Observer or a list of J Observers, got {type(obs).__name__}")
     for j, o in enumerate(observers):
         if o.batched:
-            raise ValueError(f"the observer of window {j} holds a batch of {o.G} topologies: track "
+            raise ValueError(f"the observer of window {j} holds a batch of {o.topologies} topologies: track "
                              "one network (or schedule) per window")
         w = wins[j]
         if w.shape[-1] != o.k:

@@ -9,6 +9,7 @@ import socket
 import time
 from pathlib import Path
 
+from torchfield.errors import FolderBusy
 from torchfield.io import read_text
 
 from .identity import JobIdentity
@@ -17,10 +18,6 @@ __all__ = ["LOCK_NAME", "FolderBusy", "folder_lock"]
 
 #: The lock file a running job holds in its folder.
 LOCK_NAME = ".torchfield.lock"
-
-
-class FolderBusy(RuntimeError):
-    """Another run holds the folder's lock."""
 
 
 def _lock_info(ident: JobIdentity | None) -> str:
