@@ -5,8 +5,10 @@
     python scripts/bench_tracking.py --study         # which model choices are safe
 
 ``fixed``: one observer on an l x l grid (the first k robots read, T = 50 s at 10 Hz), J windows:
-``tf.track`` (filter + smoother) against one ``tf.posterior`` of one window (noise="iid"), each
-on a fresh observer, the fastest of 3 runs. ``moving``: a random-waypoint swarm, each window its own proximity schedule:
+``tf.track`` (filter + smoother) against one ``tf.posterior`` of one window, with the tracker's
+noise model (noise="iid") and with the default one, each on a fresh observer; against the J
+windows' data terms ``H^T y_j`` alone (the floor of any filter); and against J default posteriors
+on one observer (the windows one by one). The fastest of 3 runs each. ``moving``: a random-waypoint swarm, each window its own proximity schedule:
 ``tf.track`` on the J observers against the J windows' own posteriors. ``online``: one
 ``Tracker.update`` after the basis is built (median of repeats). ``study``: anomalies about a
 known climatology that revert towards it; per-window posteriors (GCV) against random-walk and
@@ -56,23 +58,27 @@ def fixed(l: int, k: int, J: int, T: float = 50.0, rate: float = 10.0) -> str:
     x = tf.gaussian_field(net.positions).double()
     y = torch.stack([obs.observe(x * (1 + 0.01 * j), noise=0.01, generator=g) for j in range(J)])
     # the fastest of 3 runs, each on fresh observers (both sides cache their Gramians on them)
-    t_post = t_track = t_data = t_each = float("inf")
+    t_post = t_weighted = t_track = t_data = t_each = float("inf")
     for _ in range(3):
-        o1, o2, o3, o4 = make(), make(), make(), make()
+        o1, o2, o3, o4, o5 = make(), make(), make(), make(), make()
+        # the same noise model as the tracker's (i.i.d. on every sample, SPEC §7 noise="iid")
         t, _ = _timed(lambda: tf.posterior(o1, y[0], lam=1e-3, sigma=0.01, noise="iid"))
         t_post = min(t_post, t)
+        # the default posterior (trapezoid-weighted noise): no rank-2k downdate
+        t, _ = _timed(lambda: tf.posterior(o5, y[0], lam=1e-3, sigma=0.01))
+        t_weighted = min(t_weighted, t)
         t, tr = _timed(lambda: tf.track(o2, y, q=1e-4, sigma=0.01, prior_std=1.0))
         t_track = min(t_track, t)
         # the floor of any filter: H^T y of every window (J adjoint sums), nothing else
         t, _ = _timed(lambda: data_terms(o3, {j: y[j][None] for j in range(J)}))
         t_data = min(t_data, t)
-        # what the windows cost one by one: J posteriors on one observer (its Gramian kept)
-        t, _ = _timed(lambda: [tf.posterior(o4, y[j], lam=1e-3, sigma=0.01, noise="iid")
-                               for j in range(J)])
+        # what the windows cost one by one: J default posteriors on one observer (G kept)
+        t, _ = _timed(lambda: [tf.posterior(o4, y[j], lam=1e-3, sigma=0.01) for j in range(J)])
         t_each = min(t_each, t)
-    return (f"| fixed | grid {l}x{l}, k = {k}, M = {obs.M} | {J} | {t_track:.2f} | {t_post:.3f} | "
-            f"{t_track / t_post:.1f} | {t_data:.2f} | {t_track / (t_post + t_data):.2f} | "
-            f"{t_each:.2f} | {t_track / t_each:.2f} | {tr.route} |")
+    return (f"| grid {l}x{l}, k = {k}, M = {obs.M} | {J} | {t_track:.2f} | {t_post:.2f} | "
+            f"{t_track / t_post:.2f} | {t_weighted:.3f} | {t_track / t_weighted:.1f} | {t_data:.2f} | "
+            f"{t_track / (t_weighted + t_data):.2f} | {t_each:.2f} | {t_track / t_each:.2f} | "
+            f"{tr.route} |")
 
 
 def moving(n: int, k: int, J: int, T: float = 5.0, rate: float = 10.0) -> str:
@@ -172,18 +178,24 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--full", action="store_true", help="the full sizes (slow on a shared machine)")
     ap.add_argument("--study", action="store_true", help="only the model-choice study")
+    ap.add_argument("--fixed", default=None, help="l,k,J of the fixed-observer case (overrides the size)")
+    ap.add_argument("--moving", default=None, help="N,k,J of the moving-swarm case (overrides the size)")
     ap.add_argument("--seeds", type=int, default=3, help="seeds of the study (default 3)")
     ap.add_argument("--out", default=None, help="also write the tables here")
     args = ap.parse_args(argv)
     torch.set_num_threads(max(1, torch.get_num_threads()))
     parts = []
     if not args.study:
-        sizes = ((100, 1000, 100), (2500, 100, 20), (100, 1000)) if args.full else \
-            ((20, 40, 100), (150, 10, 10), (30, 90))
+        sizes = [(100, 1000, 100), (2500, 100, 20), (100, 1000)] if args.full else \
+            [(20, 40, 100), (150, 10, 10), (30, 90)]
+        for i, given in ((0, args.fixed), (1, args.moving)):
+            if given:
+                sizes[i] = tuple(int(v) for v in given.split(","))
         warm_up()
-        head_f = ("| case | problem | J | track (filter + smoother) s | one posterior s | ratio | "
-                  "J data terms H^T y s | track / (posterior + data terms) | J posteriors s | "
-                  "track / J posteriors | route |\n|---|---|---|---|---|---|---|---|---|---|---|")
+        head_f = ("| fixed observer | J | track (filter + smoother) s | one posterior, noise='iid' s | "
+                  "ratio | one posterior, weighted s | ratio | J data terms H^T y s | "
+                  "track / (weighted posterior + data terms) | J weighted posteriors s | "
+                  "track / J posteriors | route |\n|---|---|---|---|---|---|---|---|---|---|---|---|")
         fx = fixed(*sizes[0])
         print(head_f + "\n" + fx, flush=True)
         head_m = ("| case | problem | J | track (filter + smoother) s | the J windows' posteriors s | "

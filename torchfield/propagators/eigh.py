@@ -9,6 +9,7 @@ import math
 
 import torch
 
+from ..spectra import laplacian_eigh
 from .expm import _dense_laplacians
 from .lattice import lattice_transform
 from .modal import _ModalPropagator
@@ -28,42 +29,24 @@ class EighPropagator(_ModalPropagator):
         super().__init__(networks, acc, h, dtype, device)
         n = self.n
         with torch.no_grad():
-            # The kernel of a Laplacian is known exactly (a constant per component): put it in
-            # exactly, so that the slowest modes, which never decay, carry no eigensolver error
-            # (product_error then needs no factor T for them). The kernel K is moved just below
-            # the spectrum (L - s K K^T, s = 1e-3 of ||L||'s Gershgorin bound, far above eigh's
-            # error and below lambda_max, so the norm is unchanged; K commutes with L), so eigh
-            # returns the rest of the spectrum apart from it, however close to 0 a slow mode
-            # lies. A
+            # The kernel put in exactly (torchfield.spectra): the slowest modes, which never
+            # decay, carry no eigensolver error (product_error needs no factor T for them). A
             # lattice's whole spectrum is known: its analytic eigenvalues (relative-accurate)
             # and orthonormal basis.
             L = _dense_laplacians(networks, dtype, device)
-            kernels = []
+            lam = torch.empty(L.shape[:2], dtype=dtype, device=device)
+            V = torch.empty_like(L)
+            self.kernel_dim = [0] * len(networks)  # 0: the whole spectrum is exact
+            general = [g for g, net in enumerate(networks) if not (net.is_lattice and not net.is_weighted)]
+            if general:
+                lg, Vg, dims = laplacian_eigh(L[general], [networks[g].component_labels() for g in general])
+                for j, g in enumerate(general):
+                    lam[g], V[g], self.kernel_dim[g] = lg[j], Vg[j], int(dims[j])
+            eye = torch.eye(n, dtype=dtype, device=device)
             for g, net in enumerate(networks):
-                if net.is_lattice and not net.is_weighted:
-                    kernels.append(None)
-                    continue
-                labels = net.component_labels().to(device)
-                K = torch.nn.functional.one_hot(labels, int(labels.max()) + 1).to(dtype)
-                K = K / K.sum(0).sqrt()
-                L[g] -= 1e-3 * max(2 * float(net.degrees.max()), 1.0) * (K @ K.T)
-                kernels.append(K)
-            lam, V = torch.linalg.eigh(L)
-            self.kernel_dim = []
-            for g, (net, K) in enumerate(zip(networks, kernels)):
-                if K is None:
-                    eye = torch.eye(n, dtype=dtype, device=device)
+                if g not in general:
                     V[g] = lattice_transform(eye, net.kind, net.shape)  # rows: encode(e_i)
                     lam[g] = net.analytic_eigenvalues(dtype, device)
-                    self.kernel_dim.append(0)  # 0: the whole spectrum is exact
-                    continue
-                c = K.shape[1]
-                rest, lam_rest = V[g, :, c:], lam[g, c:].clamp_min(0.0)  # L >= 0
-                for _ in range(2):  # twice: orthogonal to K to rounding
-                    rest = rest - K @ (K.T @ rest)
-                V[g] = torch.cat([K, rest / rest.norm(dim=0).clamp_min(torch.finfo(dtype).tiny)], 1)
-                lam[g] = torch.cat([torch.zeros(c, dtype=dtype, device=device), lam_rest])
-                self.kernel_dim.append(c)
         self.kernel_dim = torch.tensor(self.kernel_dim)  # (G,) components per topology (0: exact)
         self.V = V
         self._set_spectrum(lam)
