@@ -54,7 +54,7 @@ print(json.dumps(row))
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--sizes", default="100,320,1000", help="grid sides l (N = l^2; 10 % must be whole rows: l a multiple of 10)")
+    ap.add_argument("--sizes", default="100,320,1000", help="grid sides l (N = l^2; 10 %% must be whole rows: l a multiple of 10)")
     ap.add_argument("--reference", default="100", help="sides at which to solve the dense reference too")
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--floor", action="store_true",

@@ -9,7 +9,7 @@ noise sigma = 0.01 degC; 7 % of the samples lost at random (rows left out of sam
 
 from __future__ import annotations
 
-import sys
+import argparse
 from pathlib import Path
 
 import numpy as np
@@ -49,9 +49,15 @@ def make(seed: int = 7) -> tf.SwarmLog:
         meta={"synthetic": True, "truth_degC": [round(float(v), 6) for v in truth]})
 
 
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("out", nargs="?", type=Path,
+                    default=Path(__file__).resolve().parents[1] / "torchfield" / "data" / "example_swarm",
+                    help="the folder to write (default: the shipped example, torchfield/data/example_swarm)")
+    args = ap.parse_args(argv)
+    make().write(args.out)
+    print(f"wrote {args.out}")
+
+
 if __name__ == "__main__":
-    out = Path(sys.argv[1]) if len(sys.argv) > 1 else \
-        Path(__file__).resolve().parents[1] / "torchfield" / "data" / "example_swarm"
-    log = make()
-    log.write(out)
-    print(f"wrote {out}: {log}")
+    main()

@@ -147,3 +147,27 @@ def test_every_module_imports_first_with_an_empty_package_init(tmp_path):
     out = subprocess.run([sys.executable, "-c", _CHILD, json.dumps(names)], cwd=tmp_path, env=env,
                          capture_output=True, text=True, timeout=600, check=True)
     assert json.loads(out.stdout.strip().splitlines()[-1]) == {}
+
+
+#: A file is one idea (about 600 lines at most) and a function one screen (150 lines at most),
+#: unless its module docstring gives the reason in a line starting with "Size:".
+MAX_FILE_LINES, MAX_FUNCTION_LINES = 600, 150
+
+
+def test_rooms_are_small():
+    too_long = []
+    for name, path in _modules().items():
+        src = path.read_text()
+        tree = ast.parse(src)
+        doc = ast.get_docstring(tree) or ""
+        if any(line.startswith("Size:") for line in doc.splitlines()):
+            continue
+        lines = src.count("\n")
+        if lines > MAX_FILE_LINES:
+            too_long.append(f"{name}: {lines} lines")
+        for node in ast.walk(tree):
+            if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
+                length = node.end_lineno - node.lineno + 1
+                if length > MAX_FUNCTION_LINES:
+                    too_long.append(f"{name}.{node.name}: {length} lines")
+    assert not too_long, "over the size budget (or give a 'Size:' reason): " + "; ".join(too_long)

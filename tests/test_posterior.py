@@ -12,8 +12,8 @@ import torchfield as tf
 from torchfield.noise import choose_lam
 from torchfield.posterior import posterior
 
-# the module, not tf.posterior (the function of the same name)
-tp = importlib.import_module("torchfield.posterior")
+# the module that reads COV_MAX_N, not tf.posterior (the function of the same name)
+tp = importlib.import_module("torchfield.posterior.result")
 
 F64 = torch.float64
 

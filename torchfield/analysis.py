@@ -33,6 +33,7 @@ from .placement import place_sensors, placement_criterion
 from .plots import _save
 from .sampling import sample_count
 from .solvers import reconstruct
+from .spectra import laplacian_eigh
 from .timekernel import sampled_kernel
 
 __all__ = ["energy_figure", "metrics_vs_error_figure", "trace_bounds_figure"]
@@ -285,7 +286,7 @@ def _dense_errors(net, acc, X: torch.Tensor, T: float, rate: float, lam: float) 
     ``x* = (G + lam I)^-1 G x0``; float64, one eigendecomposition of G per set.
     """
 
-    lam_v, V = torch.linalg.eigh(net.dense_laplacian())
+    lam_v, V, _ = laplacian_eigh(net.dense_laplacian(), net.component_labels())
     M = sample_count(T, rate)
     K = sampled_kernel(lam_v, lam_v, M, 1.0 / rate)
     VS = V[torch.as_tensor(acc, dtype=torch.long)]

@@ -37,6 +37,8 @@ import torch
 from .memory import check_gramian_trace_memory, check_laplacian_energy_memory
 from .networks import Network, path_eigenvalues
 from .observer import Observer, as_accessible
+from .spectra import laplacian_eigh
+from .validate import renamed_keyword
 
 __all__ = [
     "gramian",
@@ -179,11 +181,12 @@ def _squared_dct_axis_(d: torch.Tensor, axis: int) -> torch.Tensor:
     return d
 
 
-def gramian_diagonal(net: Network, T: float) -> torch.Tensor:
+@renamed_keyword("net", "network")
+def gramian_diagonal(network: Network, T: float) -> torch.Tensor:
     """``diag(M)``, ``M = V diag(c) V^T = int_0^T exp(-2 L t) dt`` (SPEC §4): (N,) float64, seconds.
 
     Entry ``i`` is what robot ``i`` adds to ``tr W_O`` when it is read, so
-    ``tr W_O = gramian_diagonal(net, T)[accessible].sum()``. Chains and grids: the squared-DCT
+    ``tr W_O = gramian_diagonal(network, T)[accessible].sum()``. Chains and grids: the squared-DCT
     transform, ``O(N log N)`` time and ``O(N)`` memory at any N; rings and tori: ``tr M / N``
     (M is circulant); other graphs: dense ``eigh``, ``O(N^3)``.
 
@@ -193,31 +196,32 @@ def gramian_diagonal(net: Network, T: float) -> torch.Tensor:
     >>> tf.gramian_diagonal(tf.chain(4), T=1.0)
     tensor([0.5735, 0.4169, 0.4169, 0.5735], dtype=torch.float64)
     """
-    net, T = _check_net(net), _check_T(T)
-    if net.kind == "chain":
-        c = _modal_weights_(_fresh_lattice_eigenvalues(net), T)
+    network, T = _check_net(network), _check_T(T)
+    if network.kind == "chain":
+        c = _modal_weights_(_fresh_lattice_eigenvalues(network), T)
         return _squared_dct_long_(c) if c.numel() > _BLOCK else _squared_dct_rows(c[None])[0]
-    if net.kind == "grid":
-        c = _modal_weights_(_fresh_lattice_eigenvalues(net), T)  # (l2, l1): mode (b, a)
+    if network.kind == "grid":
+        c = _modal_weights_(_fresh_lattice_eigenvalues(network), T)  # (l2, l1): mode (b, a)
         _squared_dct_axis_(c, 1)  # mode a -> column
         _squared_dct_axis_(c, 0)  # mode b -> row
         return c.view(-1)
-    if net.kind in ("ring", "torus"):
-        c = modal_weights(net.analytic_eigenvalues(), T)
-        return torch.full((net.n,), float(c.sum()) / net.n, dtype=_F64)
-    if net.n > _MAX_DENSE_N:
-        raise ValueError(f"{net.name}: a general graph needs a dense eigh (O(N^2) memory); "
-                         f"N = {net.n} exceeds {_MAX_DENSE_N}")
-    lam, V = torch.linalg.eigh(net.dense_laplacian(_F64))
+    if network.kind in ("ring", "torus"):
+        c = modal_weights(network.analytic_eigenvalues(), T)
+        return torch.full((network.n,), float(c.sum()) / network.n, dtype=_F64)
+    if network.n > _MAX_DENSE_N:
+        raise ValueError(f"{network.name}: a general graph needs a dense eigh (O(N^2) memory); "
+                         f"N = {network.n} exceeds {_MAX_DENSE_N}")
+    lam, V, _ = laplacian_eigh(network.dense_laplacian(_F64), network.component_labels())
     return (V * V) @ modal_weights(lam, T)
 
 
-def gramian_trace(net: Network, accessible: torch.Tensor | list[int], T: float = 50.0) -> torch.Tensor:
+@renamed_keyword("net", "network")
+def gramian_trace(network: Network, accessible: torch.Tensor | list[int], T: float = 50.0) -> torch.Tensor:
     """Exact ``tr W_O(0, T)`` for the robots in ``accessible`` (SPEC §4 [trace_gram]).
 
     Parameters
     ----------
-    net : Network.
+    network : Network.
     accessible : index list (k,) (or a boolean mask (N,)), or (B, k) for B sets at once.
     T : horizon in seconds (> 0).
 
@@ -234,11 +238,11 @@ def gramian_trace(net: Network, accessible: torch.Tensor | list[int], T: float =
     >>> round(float(tf.gramian_trace(net, net.first(30), T=50.0)), 2)
     26.36
     """
-    net = _check_net(net)
+    network = _check_net(network)
 
-    check_gramian_trace_memory(net)  # before the O(N) (or dense) diagonal is built
-    acc = as_accessible(accessible, net.n)
-    return gramian_diagonal(net, T)[acc].sum(-1)
+    check_gramian_trace_memory(network)  # before the O(N) (or dense) diagonal is built
+    acc = as_accessible(accessible, network.n)
+    return gramian_diagonal(network, T)[acc].sum(-1)
 
 
 # ---------------------------------------------------------------------------- Theorem 1
@@ -265,13 +269,14 @@ def _check_ks(k, n: int) -> torch.Tensor:
     return kt
 
 
-def trace_bounds(net: Network, k: int | list[int] | torch.Tensor,
+@renamed_keyword("net", "network")
+def trace_bounds(network: Network, k: int | list[int] | torch.Tensor,
                  T: float = 50.0) -> tuple[torch.Tensor, torch.Tensor]:
     """Theorem 1: ``sum of the k smallest c_j <= tr W_O <= sum of the k largest c_j`` (SPEC §4).
 
     Parameters
     ----------
-    net : Network (analytic spectrum for the lattices; eigvalsh otherwise).
+    network : Network (analytic spectrum for the lattices; eigvalsh otherwise).
     k : int or 1-D list/tensor of ints in ``1..N`` — a whole sensor-ratio curve in one call.
     T : horizon in seconds (> 0).
 
@@ -287,14 +292,14 @@ def trace_bounds(net: Network, k: int | list[int] | torch.Tensor,
     >>> round(float(lower), 2), round(float(upper), 2)
     (2.57, 75.37)
     """
-    net, T = _check_net(net), _check_T(T)
-    ks = _check_ks(k, net.n)
-    if net.kind in ("chain", "grid"):
-        lam = _fresh_lattice_eigenvalues(net).reshape(-1)  # a chain's are already ascending
-        if net.kind == "grid":
+    network, T = _check_net(network), _check_T(T)
+    ks = _check_ks(k, network.n)
+    if network.kind in ("chain", "grid"):
+        lam = _fresh_lattice_eigenvalues(network).reshape(-1)  # a chain's are already ascending
+        if network.kind == "grid":
             lam.numpy().sort()  # in place: torch.sort would add values and int64 indices (16 B/robot)
     else:
-        lam = net.eigenvalues().clone()
+        lam = network.eigenvalues().clone()
     c = _modal_weights_(lam, T)  # descending, since c falls with lambda
     ascending = c.flip(0)
     lower = ascending.cumsum_(0)[ks - 1]
@@ -379,7 +384,8 @@ def _at_sensors(read: torch.Tensor, acc: torch.Tensor, n: int) -> torch.Tensor:
 
 
 # --------------------------------------------------------------------------- SPEC §5
-def laplacian_energy(net: Network) -> float:
+@renamed_keyword("net", "network")
+def laplacian_energy(network: Network) -> float:
     """First-order Laplacian energy ``H = sum_{lambda_i > 0} 1 / (2 lambda_i)`` (SPEC §5), seconds.
 
     The squared H2 norm of ``dX/dt = -L X + W`` (unit white noise at every robot) seen through
@@ -396,24 +402,24 @@ def laplacian_energy(net: Network) -> float:
     >>> tf.laplacian_energy(tf.chain(100)), round(tf.laplacian_energy(tf.grid(10)), 3)
     (833.25, 33.656)
     """
-    net = _check_net(net)
+    network = _check_net(network)
 
-    check_laplacian_energy_memory(net)  # before the spectrum (or the dense Laplacian) is built
-    n = net.n
-    if net.kind == "chain":
+    check_laplacian_energy_memory(network)  # before the spectrum (or the dense Laplacian) is built
+    n = network.n
+    if network.kind == "chain":
         return (n * n - 1) / 12.0
-    if net.kind == "ring":
+    if network.kind == "ring":
         return (n * n - 1) / 24.0
-    if net.kind in ("grid", "torus"):
-        lam = net.analytic_eigenvalues()[1:]  # flat index 0 is the (0, 0) consensus mode
+    if network.kind in ("grid", "torus"):
+        lam = network.analytic_eigenvalues()[1:]  # flat index 0 is the (0, 0) consensus mode
         return float((0.5 / lam).sum())
-    if not net.is_connected:
-        raise ValueError(f"{net.name} is disconnected ({net.components()} components): the "
+    if not network.is_connected:
+        raise ValueError(f"{network.name} is disconnected ({network.components()} components): the "
                          "Laplacian energy is infinite (undamped zero modes); it is defined "
                          "for connected networks only")
     if n > _MAX_DENSE_N:
-        raise ValueError(f"{net.name}: a general graph needs a dense eigvalsh; N = {n} exceeds {_MAX_DENSE_N}")
-    lam = torch.linalg.eigvalsh(net.dense_laplacian(_F64))[1:]  # connected: one zero, the smallest
+        raise ValueError(f"{network.name}: a general graph needs a dense eigvalsh; N = {n} exceeds {_MAX_DENSE_N}")
+    lam = torch.linalg.eigvalsh(network.dense_laplacian(_F64))[1:]  # connected: one zero, the smallest
     return float((0.5 / lam).sum())
 
 
@@ -441,7 +447,7 @@ def gramian(obs: Observer, sampled: bool = False) -> torch.Tensor:
     dtype, dev = obs.dtype, obs.device
     L = torch.stack([net.dense_laplacian(dtype, dev) for net in obs.networks])
     acc = obs.accessible.reshape(-1, obs.k) if obs.batched else obs.accessible[None]
-    lam, V = torch.linalg.eigh(L)
+    lam, V, _ = laplacian_eigh(L, [net.component_labels() for net in obs.networks])
     CV = torch.gather(V, 1, acc.to(dev)[:, :, None].expand(-1, -1, obs.n))  # (G, k, N) = C V
     K = _phi(lam[:, :, None] + lam[:, None, :], obs.T)
     W = V @ ((CV.transpose(1, 2) @ CV) * K) @ V.transpose(1, 2)

@@ -1,16 +1,22 @@
-"""Checks of user-given numbers and matrices, below every module that takes them (a leaf: it
-imports nothing of the package), so that one rule and one message serve every entry point."""
+"""Checks of user-given arguments, below every module that takes them (a leaf: it imports
+nothing of the package), so that one rule and one message serve every entry point: numbers,
+matrices, and keywords renamed in the public API."""
 
 from __future__ import annotations
 
+import functools
 import math
+import warnings
+from collections.abc import Callable
+from typing import Any, TypeVar, cast
 
 import numpy as np
 import torch
 
-__all__ = ["check_covariance", "positive_number"]
+__all__ = ["check_covariance", "positive_number", "renamed_keyword"]
 
 _F64 = torch.float64
+_Fn = TypeVar("_Fn", bound=Callable[..., Any])
 
 
 def positive_number(x, what: str) -> float:
@@ -49,3 +55,23 @@ def check_covariance(C, n: int, what: str = "prior_cov") -> torch.Tensor:
         raise ValueError(f"{what} must be positive definite (its Cholesky factorisation failed); "
                          "add a small multiple of the identity (a jitter)")
     return t
+
+
+def renamed_keyword(old: str, new: str) -> Callable[[_Fn], _Fn]:
+    """Decorator: the keyword ``old=`` still reaches the parameter ``new``, with a
+    ``DeprecationWarning`` naming both; passing both is a ``TypeError``. Positional calls and
+    ``new=`` are untouched, and the signature shown (``inspect.signature``) is the function's."""
+
+    def decorate(f: _Fn) -> _Fn:
+        @functools.wraps(f)
+        def wrapper(*args: Any, **kwargs: Any) -> Any:
+            if old in kwargs:
+                if new in kwargs:
+                    raise TypeError(f"{f.__name__}() got both {old}= and {new}=; pass only {new}=")
+                warnings.warn(f"{old}= is deprecated; use {new}=", DeprecationWarning, stacklevel=2)
+                kwargs[new] = kwargs.pop(old)
+            return f(*args, **kwargs)
+
+        return cast(_Fn, wrapper)
+
+    return decorate

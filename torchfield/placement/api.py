@@ -46,6 +46,7 @@ from ..networks import Network
 from ..observability import gramian_diagonal
 from ..schedule import Schedule
 from ..timekernel import sampled_kernel
+from ..validate import renamed_keyword
 from ._common import (
     _F64,
     CRITERIA,
@@ -74,15 +75,15 @@ _ONE_THREAD_N = 256
 
 def _one_thread_for_small(fn):
     @functools.wraps(fn)
-    def wrapper(net, *args, **kwargs):
-        first = net[0] if isinstance(net, (list, tuple)) and net else net
+    def wrapper(network, *args, **kwargs):
+        first = network[0] if isinstance(network, (list, tuple)) and network else network
         small = isinstance(getattr(first, "n", None), int) and first.n <= _ONE_THREAD_N
         before = torch.get_num_threads()
         if not small or before == 1:
-            return fn(net, *args, **kwargs)
+            return fn(network, *args, **kwargs)
         torch.set_num_threads(1)
         try:
-            return fn(net, *args, **kwargs)
+            return fn(network, *args, **kwargs)
         finally:
             torch.set_num_threads(before)
 
@@ -90,8 +91,9 @@ def _one_thread_for_small(fn):
 
 
 
+@renamed_keyword("net", "network")
 @_one_thread_for_small
-def placement_criterion(net: Network, accessible, criterion: str = "dopt", T: float = 50.0,
+def placement_criterion(network: Network, accessible, criterion: str = "dopt", T: float = 50.0,
                         rate: float = 10.0, lam: float | None = None, sigma: float | None = None,
                         prior_std: float | None = None, prior_length: float | None = None,
                         prior_cov=None, mask=None, loss: float | None = None,
@@ -113,7 +115,7 @@ def placement_criterion(net: Network, accessible, criterion: str = "dopt", T: fl
 
     Parameters
     ----------
-    net : Network or Schedule
+    network : Network or Schedule
         The communication network, or links that switch (:func:`~torchfield.switching`).
     accessible : index list (k,) or (B, k)
         One set of accessible robots, or a batch of sets of the same size.
@@ -152,7 +154,7 @@ def placement_criterion(net: Network, accessible, criterion: str = "dopt", T: fl
     Raises
     ------
     TypeError
-        If an argument has the wrong type (e.g. ``net`` not a :class:`~torchfield.Network`).
+        If an argument has the wrong type (e.g. ``network`` not a :class:`~torchfield.Network`).
     ValueError
         On bad input (criterion, robots, lam, T, rate, sigma, the prior; ``lam`` and ``sigma``
         together; a prior without ``sigma``).
@@ -166,48 +168,49 @@ def placement_criterion(net: Network, accessible, criterion: str = "dopt", T: fl
     >>> crit.shape, [round(v, 1) for v in crit.tolist()]
     (torch.Size([2]), [-54.6, -54.2])
     """
-    if not isinstance(net, (Network, Schedule)):
-        raise TypeError(f"net must be a torchfield Network or a Schedule (tf.switching), got "
-                        f"{type(net).__name__}")
+    if not isinstance(network, (Network, Schedule)):
+        raise TypeError(f"network must be a torchfield Network or a Schedule (tf.switching), got "
+                        f"{type(network).__name__}")
     criterion = _check_criterion(criterion)
     T, rate = _check_positive(T, "horizon T (s)"), _check_positive(rate, "sample rate (Hz)")
     lam, s2, prior = _check_bayes(sigma, prior_std, lam, criterion, 1.0 / rate, prior_length,
-                                  prior_cov, net.n)
+                                  prior_cov, network.n)
     if prior is None:
         lam = _check_lam(lam, criterion)
     M, h = _samples(T, rate)
-    scale, reception, per_robot, times = _check_swarm([net], criterion, mask, loss, M, times)
+    scale, reception, per_robot, times = _check_swarm([network], criterion, mask, loss, M, times)
     samples = (M + 1 if times is None else max(len(t) for t in times)) if per_robot else None
-    check_placement_memory([net], criterion, candidates=(), samples=samples)  # before V and K
+    check_placement_memory([network], criterion, candidates=(), samples=samples)  # before V and K
     t = torch.as_tensor(accessible)
     single = t.dim() == 1
     sets = t.reshape(1, -1) if single else t
     if sets.dim() != 2 or sets.shape[1] < 1:
         raise ValueError(f"accessible must be (k,) or (B, k) robot indices, got shape {tuple(t.shape)}")
     for row in sets:
-        _index_list(row, net.n, "accessible")
+        _index_list(row, network.n, "accessible")
     sets = sets.long()
     if criterion == "trace":
-        out = gramian_diagonal(net, T)[sets].sum(-1)
+        out = gramian_diagonal(network, T)[sets].sum(-1)
     else:
         if per_robot:  # every robot's exact Gramian from its own series
-            set_grams, basis = _RobotGrams(net, M, h, reception, scale, times).set_grams, None
+            set_grams, basis = _RobotGrams(network, M, h, reception, scale, times).set_grams, None
         else:
-            lamv, V = _modal_bases([net])
+            lamv, V = _modal_bases([network])
             basis = V[0]
             set_grams = functools.partial(modal_set_grams, basis,
                                           sampled_kernel(lamv[0], lamv[0], M, h) * scale)
         if prior is not None:
-            lam = _make_prior(prior, s2, _plane(net),
-                              torch.eye(net.n, dtype=_F64) if basis is None else basis)
-        out = _bayes_value(criterion_values(set_grams, sets, net.n, criterion, lam), criterion,
-                           s2, net.n)
+            lam = _make_prior(prior, s2, _plane(network),
+                              torch.eye(network.n, dtype=_F64) if basis is None else basis)
+        out = _bayes_value(criterion_values(set_grams, sets, network.n, criterion, lam), criterion,
+                           s2, network.n)
     return out[0] if single else out
 
 
 
+@renamed_keyword("net", "network")
 @_one_thread_for_small
-def place_sensors(net, k: int, criterion: str = "dopt", T: float = 50.0, rate: float = 10.0,
+def place_sensors(network, k: int, criterion: str = "dopt", T: float = 50.0, rate: float = 10.0,
                   lam: float | None = None, method: str = "greedy", refine: str | None = "auto",
                   candidates=None, fixed=None, seed: int | None = None, lazy: bool | None = None,
                   max_passes: int = 50, restarts="auto", rank_rtol: float = 1e-15,
@@ -220,7 +223,7 @@ def place_sensors(net, k: int, criterion: str = "dopt", T: float = 50.0, rate: f
 
     Parameters
     ----------
-    net : Network, a list of networks with the same N (a topology batch: one result each;
+    network : Network, a list of networks with the same N (a topology batch: one result each;
         their eigendecompositions and time kernels are computed together), or a
         :class:`~torchfield.schedule.Schedule` (switching links, SPEC §9).
     k : number of robots to read, ``1 <= k <= len(candidates)`` (``fixed`` counts in k).
@@ -260,7 +263,7 @@ def place_sensors(net, k: int, criterion: str = "dopt", T: float = 50.0, rate: f
         or its smallest eigenvalue (eopt). Reconstruct with ``lam = sigma^2 h / prior_std^2``.
     prior_length : with ``sigma``, a smooth prior instead of the white one (SPEC §8, smooth
         priors): the squared-exponential covariance ``C`` of correlation length
-        ``prior_length`` (the units of ``net.positions``, the unit square) and standard
+        ``prior_length`` (the units of ``network.positions``, the unit square) and standard
         deviation ``prior_std`` (:func:`~torchfield.placement.prior_covariance`); the posterior
         precision is ``G_S / (sigma^2 h) + C^-1``. With ``criterion="aopt"`` the value is the
         expected squared error ``E ||x_hat - x0||^2`` of the posterior mean ``x_hat`` with that
@@ -309,7 +312,7 @@ def place_sensors(net, k: int, criterion: str = "dopt", T: float = 50.0, rate: f
     >>> p.accessible.tolist(), p.k, round(p.value, 2), bool(p.gap >= 0)
     ([3, 6], 2, -54.2, True)
     """
-    prob = _check_problem(net, k, criterion, T, rate, lam, method, refine, candidates, fixed, seed,
+    prob = _check_problem(network, k, criterion, T, rate, lam, method, refine, candidates, fixed, seed,
                           lazy, max_passes, restarts, rank_rtol, refresh, bound, bound_options,
                           sigma, prior_std, prior_length, prior_cov, cost, budget, min_distance,
                           distance, regions, mask, loss, times)
@@ -329,14 +332,15 @@ def place_sensors(net, k: int, criterion: str = "dopt", T: float = 50.0, rate: f
     return results if prob.batched else results[0]
 
 
-def relaxation_bound(net, k: int, criterion: str = "dopt", T: float = 50.0, rate: float = 10.0,
+@renamed_keyword("net", "network")
+def relaxation_bound(network, k: int, criterion: str = "dopt", T: float = 50.0, rate: float = 10.0,
                      lam: float = 1e-6, candidates=None, fixed=None, max_iter: int = 200,
                      tol: float = 1e-6, time_limit: float = 300.0) -> Relaxation:
     """Bound on the best k-set of robots for ``criterion`` from the convex relaxation (SPEC §8).
 
     Parameters
     ----------
-    net : a torchfield Network (N robots).
+    network : a torchfield Network (N robots).
     k : number of robots read (``fixed`` included).
     criterion : ``"dopt"`` (upper bound on the best ``log det(G_S + lam I)``), ``"aopt"``
         (lower bound on the best ``tr (G_S + lam I)^-1``, 1/s), ``"eopt"`` (upper bound on the
@@ -350,7 +354,7 @@ def relaxation_bound(net, k: int, criterion: str = "dopt", T: float = 50.0, rate
     -------
     :class:`Relaxation` (``z`` the relaxed weights (N,), ``bound``, ``relaxed``).
     """
-    p = place_sensors(net, k, criterion=criterion, T=T, rate=rate, lam=lam, method="relaxation",
+    p = place_sensors(network, k, criterion=criterion, T=T, rate=rate, lam=lam, method="relaxation",
                       refine=None, candidates=candidates, fixed=fixed, bound=True,
                       bound_options={"max_iter": max_iter, "tol": tol, "time_limit": time_limit})
     return p.info["relaxation"]

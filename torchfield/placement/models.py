@@ -20,6 +20,7 @@ from ..dct import dct, dct_basis, idct
 from ..networks import Network
 from ..observer import Observer
 from ..sampling import as_mask, trapezoid_weights
+from ..spectra import laplacian_eigh
 from .priors import _reg
 
 _F64 = torch.float64
@@ -52,7 +53,7 @@ def _modal_bases(nets: list[Network]) -> tuple[torch.Tensor, torch.Tensor]:
             general.append(g)
     if general:
         L = torch.stack([nets[g].dense_laplacian(_F64) for g in general])
-        lam, V = torch.linalg.eigh(L)
+        lam, V, _ = laplacian_eigh(L, [nets[g].component_labels() for g in general])
         for j, g in enumerate(general):
             lams[g], Vs[g] = lam[j].clamp_min(0.0), V[j]
     return torch.stack(lams), torch.stack(Vs)

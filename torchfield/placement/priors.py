@@ -25,6 +25,7 @@ import torch
 
 from ..networks import Network
 from ..validate import positive_number as _positive
+from ..validate import renamed_keyword
 
 __all__ = ["JITTER", "prior_covariance"]
 
@@ -34,17 +35,18 @@ _F64 = torch.float64
 JITTER = 1e-6
 
 
-def prior_covariance(net: Network, length: float, std: float = 1.0) -> torch.Tensor:
+@renamed_keyword("net", "network")
+def prior_covariance(network: Network, length: float, std: float = 1.0) -> torch.Tensor:
     """The squared-exponential prior covariance of a field on the robots' positions (SPEC §8).
 
     ``C_ij = std^2 (exp(-|p_i - p_j|^2 / (2 length^2)) + JITTER delta_ij)`` with ``p_i`` the
-    robots' positions (``net.positions``, unit square, SPEC §1) and ``JITTER = 1e-6``. It is the
+    robots' positions (``network.positions``, unit square, SPEC §1) and ``JITTER = 1e-6``. It is the
     prior that ``place_sensors(..., sigma=..., prior_std=std, prior_length=length)`` places by;
     the matching reconstruction is the posterior mean with the same ``C`` (docs/placement.md).
 
     Parameters
     ----------
-    net : Network
+    network : Network
         The network (its positions).
     length : float
         Correlation length ``ell`` (> 0), in the units of the positions. For Gaussian bumps of
@@ -62,7 +64,7 @@ def prior_covariance(net: Network, length: float, std: float = 1.0) -> torch.Ten
     Raises
     ------
     TypeError, ValueError
-        If ``net`` is not a Network or ``length`` / ``std`` are not finite numbers > 0.
+        If ``network`` is not a Network or ``length`` / ``std`` are not finite numbers > 0.
 
     Examples
     --------
@@ -71,11 +73,11 @@ def prior_covariance(net: Network, length: float, std: float = 1.0) -> torch.Ten
     >>> C.shape, round(float(C[0, 0]), 6), round(float(C[0, 1]), 4)
     (torch.Size([4, 4]), 0.25, 0.0338)
     """
-    if not isinstance(net, Network):
-        raise TypeError(f"net must be a torchfield Network, got {type(net).__name__}")
+    if not isinstance(network, Network):
+        raise TypeError(f"network must be a torchfield Network, got {type(network).__name__}")
     length = _positive(length, "prior correlation length prior_length")
     std = _positive(std, "prior standard deviation prior_std")
-    p = net.positions.to(_F64)
+    p = network.positions.to(_F64)
     d2 = ((p[:, None, :] - p[None, :, :]) ** 2).sum(-1)
     C = torch.exp(-d2 / (2.0 * length**2))
     C.diagonal().add_(JITTER)

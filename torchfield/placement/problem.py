@@ -31,16 +31,16 @@ def _check_networks(net) -> tuple[list, bool]:
         return [net], False
     if isinstance(net, (list, tuple)):
         if not net:
-            raise ValueError("net is an empty list: give at least one network")
+            raise ValueError("network is an empty list: give at least one network")
         bad = [type(x).__name__ for x in net if not isinstance(x, Network)]
         if bad:
-            raise TypeError(f"net must be a torchfield Network, a Schedule (tf.switching) or a "
+            raise TypeError(f"network must be a torchfield Network, a Schedule (tf.switching) or a "
                             f"list of Networks, got {bad[0]} in the list")
         if len({x.n for x in net}) > 1:
             raise ValueError(f"a topology batch needs networks of the same N, got "
                              f"{sorted({x.n for x in net})}")
         return list(net), True
-    raise TypeError(f"net must be a torchfield Network, a Schedule (tf.switching) or a list of "
+    raise TypeError(f"network must be a torchfield Network, a Schedule (tf.switching) or a list of "
                     f"Networks, got {type(net).__name__}")
 
 

@@ -14,6 +14,7 @@ import torch
 from ..networks import Network
 from ..observer import as_accessible, check_number
 from ..sampling import sample_count, trapezoid_weights
+from ..validate import renamed_keyword
 from .model import _check_edge_weights, _Model
 
 __all__ = ["Calibration", "calibrate"]
@@ -57,7 +58,8 @@ class Calibration:
                 f"iterations={self.iterations}, J={self.objective:.3g}, step={self.step:.2g})")
 
 
-def calibrate(net: Network, accessible, y, x0=None, T: float = 50.0, rate: float = 10.0,
+@renamed_keyword("net", "network")
+def calibrate(network: Network, accessible, y, x0=None, T: float = 50.0, rate: float = 10.0,
               lam: float = 0.0, prior=None, weights0=None, sigma: float | None = None,
               max_iter: int = 100, xtol: float = 1e-7, nonnegative: bool = True) -> Calibration:
     """Fit the edge weights (and optionally the fields) to measured series (docs/structure.md).
@@ -69,7 +71,7 @@ def calibrate(net: Network, accessible, y, x0=None, T: float = 50.0, rate: float
 
     Parameters
     ----------
-    net : the network whose edges are calibrated; its weights are the start unless ``weights0``.
+    network : the network whose edges are calibrated; its weights are the start unless ``weights0``.
     accessible : the read robots (k,).
     y : (M+1, k) or (B, M+1, k), field units; ``M = sample_count(T, rate)``.
     x0 : the true fields (N,) or (B, N), or None to estimate them jointly.
@@ -85,7 +87,7 @@ def calibrate(net: Network, accessible, y, x0=None, T: float = 50.0, rate: float
     Dense: O(N^3) per iteration plus the Jacobian's O(B M E N^2); for N up to a few hundred.
     """
     t0 = time.perf_counter()
-    fit = _Fit(net, accessible, y, x0, T, rate, lam, prior, xtol, max_iter, weights0, nonnegative)
+    fit = _Fit(network, accessible, y, x0, T, rate, lam, prior, xtol, max_iter, weights0, nonnegative)
     mod = fit.model(fit.w0)
     x = fit.fields_for(mod) if fit.joint else fit.x_given
     state, history, mu, it = _levenberg_marquardt(fit, mod, x, max_iter, nonnegative)

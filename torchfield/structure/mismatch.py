@@ -14,6 +14,7 @@ from ..networks import Network, from_edges
 from ..observer import Observer, as_accessible
 from ..sampling import sample_count
 from ..solvers import reconstruct
+from ..validate import renamed_keyword
 from .model import _Model, laplacian_from_weights, with_weights
 
 __all__ = ["Mismatch", "model_mismatch", "series_derivative"]
@@ -21,24 +22,25 @@ __all__ = ["Mismatch", "model_mismatch", "series_derivative"]
 _F64 = torch.float64
 
 
-def series_derivative(net: Network, accessible, x0, delta, T: float = 50.0, rate: float = 10.0):
+@renamed_keyword("net", "network")
+def series_derivative(network: Network, accessible, x0, delta, T: float = 50.0, rate: float = 10.0):
     """The first-order change of the series ``y_m = C exp(-L(w) t_m) x0`` along a weight change
     ``delta`` (E,): ``sum_e delta_e dy_m/dw_e = C V (F(t_m) o (V^T L(delta) V)) V^T x0``
     (Daleckii-Krein, :mod:`torchfield.linkgrad`). ``x0`` (N,) or (B, N); returns (M+1, k) or
     (B, M+1, k)."""
     M = sample_count(T, rate)
-    acc = as_accessible(accessible, net.n)
+    acc = as_accessible(accessible, network.n)
     x = torch.as_tensor(np.asarray(x0, dtype=np.float64))
     one = x.dim() == 1
-    if x.dim() not in (1, 2) or x.shape[-1] != net.n:
-        raise ValueError(f"x0 must be (N,) or (B, N) with N = {net.n}, got shape {tuple(x.shape)}")
-    x = x.reshape(-1, net.n)
+    if x.dim() not in (1, 2) or x.shape[-1] != network.n:
+        raise ValueError(f"x0 must be (N,) or (B, N) with N = {network.n}, got shape {tuple(x.shape)}")
+    x = x.reshape(-1, network.n)
     d = torch.as_tensor(np.asarray(delta, dtype=np.float64))
-    if d.shape != (net.num_edges,):
-        raise ValueError(f"delta must have one entry per edge, shape ({net.num_edges},), got {tuple(d.shape)}")
-    mod = _Model(net.n, net.edges, net.weights.to(_F64), acc, M, 1.0 / rate)
-    n = net.n
-    Lm = mod.V.T @ laplacian_from_weights(n, net.edges, d) @ mod.V
+    if d.shape != (network.num_edges,):
+        raise ValueError(f"delta must have one entry per edge, shape ({network.num_edges},), got {tuple(d.shape)}")
+    mod = _Model(network.n, network.edges, network.weights.to(_F64), acc, M, 1.0 / rate)
+    n = network.n
+    Lm = mod.V.T @ laplacian_from_weights(n, network.edges, d) @ mod.V
     s = x @ mod.V  # (B, N)
     # (F(t) o Lm) s = e^{-lam t} o (K s) - K (e^{-lam t} o s), K = Lm / (lam_i - lam_j), for the
     # separated pairs; the close pairs and the diagonal by the stable kernel.
@@ -77,10 +79,11 @@ class Mismatch:
             f"| {r['baseline']:.3e} |\n" for r in self.rows)
 
 
-def model_mismatch(net: Network, accessible, x0, perturbations=(0.001, 0.01, 0.03, 0.1, 0.3),
+@renamed_keyword("net", "network")
+def model_mismatch(network: Network, accessible, x0, perturbations=(0.001, 0.01, 0.03, 0.1, 0.3),
                    cuts=(1, 3), T: float = 50.0, rate: float = 10.0, lam: float = 1e-6,
                    trials: int = 3, seed: int = 0) -> Mismatch:
-    """Reconstruct with the nominal weights ``net.weights`` when the data came from other ones.
+    """Reconstruct with the nominal weights ``network.weights`` when the data came from other ones.
 
     For each relative perturbation ``p``: the true weights are ``w_e (1 + p s_e)`` with random
     signs ``s_e`` (seeded); for each entry of ``cuts``: that many links, drawn at random, are set
@@ -92,14 +95,14 @@ def model_mismatch(net: Network, accessible, x0, perturbations=(0.001, 0.01, 0.0
     E - 1 links cut); perturbations lie in [0, 1], so that every weight stays >= 0.
     """
     x = torch.as_tensor(np.asarray(x0, dtype=np.float64))
-    if x.shape != (net.n,):
-        raise ValueError(f"x0 must be one field of shape ({net.n},), got {tuple(x.shape)}")
-    E = net.num_edges
+    if x.shape != (network.n,):
+        raise ValueError(f"x0 must be one field of shape ({network.n},), got {tuple(x.shape)}")
+    E = network.num_edges
     for c in cuts:
         if isinstance(c, bool) or not isinstance(c, (int, np.integer)) or c < 0:
             raise ValueError(f"cuts must be counts of links (integers >= 0), got {c!r}")
         if c >= E:
-            raise ValueError(f"cuts: {c} links cut of {net.name}'s {E}; at most {E - 1} (with every "
+            raise ValueError(f"cuts: {c} links cut of {network.name}'s {E}; at most {E - 1} (with every "
                              "link cut the data come from robots that do not communicate)")
     for p in perturbations:
         if isinstance(p, (bool, str)) or not (0.0 <= float(p) <= 1.0):
@@ -107,8 +110,8 @@ def model_mismatch(net: Network, accessible, x0, perturbations=(0.001, 0.01, 0.0
                              f"of weight w becomes w (1 +- p) >= 0), got {p!r}")
     if isinstance(trials, bool) or not isinstance(trials, (int, np.integer)) or trials < 1:
         raise ValueError(f"trials must be an integer >= 1, got {trials!r}")
-    nominal = net if not net.is_lattice else from_edges(net.edges, net.n, net.weights,
-                                                        net.positions, net.name)
+    nominal = network if not network.is_lattice else from_edges(
+        network.edges, network.n, network.weights, network.positions, network.name)
     obs = Observer(nominal, accessible, T=T, rate=rate)
     xn = x.norm()
     base = reconstruct(obs, obs.observe(x), lam=lam).x0
@@ -139,4 +142,4 @@ def model_mismatch(net: Network, accessible, x0, perturbations=(0.001, 0.01, 0.0
             preds.append(b)
         rows.append({"perturbation": p, "cut": c, "error": float(np.mean(errs)),
                      "predicted": float(np.mean(preds)), "baseline": baseline})
-    return Mismatch(net.name, rows, {"lam": lam, "T": T, "rate": rate, "trials": trials, "seed": seed})
+    return Mismatch(network.name, rows, {"lam": lam, "T": T, "rate": rate, "trials": trials, "seed": seed})

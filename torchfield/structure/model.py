@@ -10,6 +10,8 @@ import torch
 from ..linkgrad import exp_derivative_kernel
 from ..networks import Network, from_edges
 from ..sampling import trapezoid_weights
+from ..spectra import laplacian_eigh
+from ..validate import renamed_keyword
 
 __all__ = ["laplacian_from_weights", "with_weights"]
 
@@ -27,21 +29,23 @@ def laplacian_from_weights(n: int, edges: torch.Tensor, weights: torch.Tensor) -
     return L + torch.diag(deg)
 
 
-def with_weights(net: Network, weights, name: str | None = None) -> Network:
-    """``net`` with new edge weights (E,) on the same edges; edges of weight 0 are dropped
+@renamed_keyword("net", "network")
+def with_weights(network: Network, weights, name: str | None = None) -> Network:
+    """``network`` with new edge weights (E,) on the same edges; edges of weight 0 are dropped
     (a cut link). Negative or non-finite weights are refused, naming the edge."""
     w = torch.as_tensor(np.asarray(weights, dtype=np.float64))
-    if w.shape != (net.num_edges,):
-        raise ValueError(f"weights must have one entry per edge of {net.name}: shape "
-                         f"({net.num_edges},), got {tuple(w.shape)}")
+    if w.shape != (network.num_edges,):
+        raise ValueError(f"weights must have one entry per edge of {network.name}: shape "
+                         f"({network.num_edges},), got {tuple(w.shape)}")
     bad = ~torch.isfinite(w) | (w < 0)
     if bad.any():
         e = int(bad.nonzero()[0, 0])
-        i, j = net.edges[e].tolist()
+        i, j = network.edges[e].tolist()
         raise ValueError(f"edge ({i}, {j}) would get weight {float(w[e]):g}: weights must be finite "
                          "and >= 0 (0 cuts the link)")
     keep = w > 0
-    return from_edges(net.edges[keep], net.n, w[keep], net.positions, name or f"{net.name}*")
+    return from_edges(network.edges[keep], network.n, w[keep], network.positions,
+                      name or f"{network.name}*")
 
 
 class _Model:
@@ -51,7 +55,8 @@ class _Model:
     def __init__(self, n, edges, w, acc, M, h):
         self.n, self.edges, self.acc, self.M, self.h = n, edges, acc, M, h
         self.w = w
-        self.lam, self.V = torch.linalg.eigh(laplacian_from_weights(n, edges, w))
+        # a link at weight 0 is no link: the kernel follows the weights (torchfield.spectra)
+        self.lam, self.V, _ = laplacian_eigh(laplacian_from_weights(n, edges, w))
         self.Vc = self.V[acc]  # (k, N)
         self.beta = self.V[edges[:, 0]] - self.V[edges[:, 1]]  # (E, N)
         self.t = torch.arange(M + 1, dtype=_F64) * h

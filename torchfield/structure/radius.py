@@ -14,6 +14,8 @@ import torch
 
 from ..networks import Network
 from ..observer import as_accessible
+from ..spectra import laplacian_eigh
+from ..validate import renamed_keyword
 from .model import _check_edge_weights, laplacian_from_weights
 
 __all__ = ["RHO_STAGES", "ObservabilityRadius", "observability_radius"]
@@ -299,7 +301,8 @@ def _polish(v, x, mu, n, edges, acc, fixed=None, steps: int = 10):
     return v, x, mu, float((u - mu * x).norm())
 
 
-def observability_radius(net: Network, accessible, nonnegative: bool = False, restarts: int = 24,
+@renamed_keyword("net", "network")
+def observability_radius(network: Network, accessible, nonnegative: bool = False, restarts: int = 24,
                          seed: int = 0, max_iter: int = 200, residual_tol: float = 1e-8,
                          cuts: bool = True) -> ObservabilityRadius:
     """The observability radius of ``(L(w), C)`` over changes of the existing edge weights
@@ -324,11 +327,12 @@ def observability_radius(net: Network, accessible, nonnegative: bool = False, re
     Returns an :class:`ObservabilityRadius`; ``radius >= lower_bound`` always.
     """
     t0 = time.perf_counter()
-    n, edges = net.n, net.edges
+    n, edges = network.n, network.edges
     acc = as_accessible(accessible, n)
     if acc.dim() != 1:
         raise ValueError("observability_radius takes one accessible set (k,)")
-    w_raw = _check_edge_weights(net.weights, len(edges), f"the weights of {net.name}", nonnegative, edges)
+    w_raw = _check_edge_weights(network.weights, len(edges), f"the weights of {network.name}",
+                                nonnegative, edges)
     scale = float(w_raw.mean())
     w = w_raw / scale  # the problem is homogeneous in w: solve at mean weight 1
     L = laplacian_from_weights(n, edges, w).numpy()
@@ -353,7 +357,7 @@ def observability_radius(net: Network, accessible, nonnegative: bool = False, re
         x[sorted(S)] = 1.0
         cands.append((val, -w * cut.to(_F64), x / x.norm(), 0.0, 0.0, "cut"))
     # Starting modes: eigenvectors of L least seen by the sensors, and those of L on the unread robots.
-    _, V = torch.linalg.eigh(torch.as_tensor(L))
+    _, V, _ = laplacian_eigh(torch.as_tensor(L))
     seen = (V[acc] ** 2).sum(0)
     starts = [V[free, j] for j in torch.argsort(seen)[: max(1, restarts // 3)].tolist()]
     Lff = torch.as_tensor(L)[free][:, free]
