@@ -444,9 +444,14 @@ def test_whole_rows_evidence_equals_the_dense_basis(rows_case, monkeypatch):
     import torchfield.tracking.windows as windows
     monkeypatch.setattr(windows, "information_form", lambda o: None)
     dense = tf.track(obs, y, q="evidence", sigma="evidence", prior_std=0.5)
+    # the same evidence: the optimum agrees to the optimiser's tolerance, its value closer
     assert blocks.q == pytest.approx(dense.q, rel=1e-6)
     assert blocks.sigma == pytest.approx(dense.sigma, rel=1e-6)
-    torch.testing.assert_close(blocks.mean, dense.mean, atol=1e-9, rtol=1e-8)
+    assert blocks.log_likelihood == pytest.approx(dense.log_likelihood, rel=1e-10)
+    # and at the same values the same track, to rounding
+    again = tf.track(obs, y, q=blocks.q, sigma=blocks.sigma, prior_std=0.5)
+    torch.testing.assert_close(again.mean, blocks.mean, atol=1e-10, rtol=1e-10)
+    torch.testing.assert_close(again.std, blocks.std, atol=1e-10, rtol=1e-10)
 
 
 # ------------------------------------------------------------------ the evidence
