@@ -5,6 +5,7 @@ network ``network`` and the read robots ``accessible``."""
 import inspect
 import warnings
 
+import numpy as np
 import pytest
 import torch
 
@@ -95,3 +96,34 @@ def test_public_signatures_spell_network_and_accessible_one_way():
     assert len(seen) > 100
     bad = [(label, p) for label, sig in seen for p in sig.parameters if p in ("net", "sensors")]
     assert not bad, f"use network= / accessible=: {bad}"
+
+
+# ------------------------------------------------------------------ one rule per kind of number
+def test_k_has_one_rule_wherever_it_is_given():
+    from torchfield.validate import check_k
+
+    net = tf.grid(4)
+    for bad, err in ((3.0, TypeError), (True, TypeError), (0, ValueError), (17, ValueError)):
+        with pytest.raises(err, match="number of accessible robots k"):
+            check_k(bad, net.n)
+        with pytest.raises(err, match="number of accessible robots k"):
+            net.first(bad)
+        with pytest.raises(err, match="number of accessible robots k"):
+            tf.place_sensors(net, bad, T=1.0, rate=5.0)
+    assert check_k(np.int64(3), 16) == 3 and net.first(np.int32(2)).tolist() == [0, 1]
+
+
+def test_lam_and_index_lists_have_one_rule():
+    from torchfield.validate import check_lam, index_list
+
+    assert check_lam(np.float32(0.5)) == 0.5 and check_lam(torch.tensor(2.0)) == 2.0
+    for bad, err in (("1e-3", TypeError), (True, TypeError), (-1.0, ValueError), (float("inf"), ValueError)):
+        with pytest.raises(err, match="regularisation lam"):
+            check_lam(bad)
+        with pytest.raises(err, match="regularisation lam"):
+            tf.Observer(tf.chain(5), [0], T=1.0, rate=5.0).normal_equations(bad)
+    assert index_list([3, 1], 4, "fixed") == [3, 1]
+    for bad, match in (([1, 1], "duplicate"), ([4], "out-of-range"), ([0.5], "integer"),
+                       (torch.tensor([True, False]), "boolean")):
+        with pytest.raises((TypeError, ValueError), match=match):
+            index_list(bad, 4, "fixed")

@@ -1,5 +1,6 @@
 """Checks of user-given arguments, below every module that takes them (a leaf: it imports
 nothing of the package), so that one rule and one message serve every entry point: numbers,
+the Tikhonov weight lam, the number of accessible robots k, lists of robot indices,
 matrices, and keywords renamed in the public API."""
 
 from __future__ import annotations
@@ -13,7 +14,8 @@ from typing import Any, TypeVar, cast
 import numpy as np
 import torch
 
-__all__ = ["check_covariance", "positive_number", "renamed_keyword"]
+__all__ = ["check_covariance", "check_k", "check_lam", "index_list", "positive_number",
+           "renamed_keyword"]
 
 _F64 = torch.float64
 _Fn = TypeVar("_Fn", bound=Callable[..., Any])
@@ -27,6 +29,52 @@ def positive_number(x, what: str) -> float:
     if not (x > 0 and math.isfinite(x)):
         raise ValueError(f"{what} must be a finite number > 0, got {x}")
     return x
+
+
+def check_lam(lam, what: str = "regularisation lam") -> float:
+    """A Tikhonov weight: a finite real number >= 0 (a Python or numpy number, or a one-element
+    real tensor; booleans and strings refused)."""
+    scalar = isinstance(lam, (int, float, np.integer, np.floating)) or (
+        isinstance(lam, torch.Tensor) and lam.numel() == 1 and not lam.dtype.is_complex
+        and lam.dtype != torch.bool)
+    if isinstance(lam, bool) or not scalar:
+        raise TypeError(f"{what} must be a number >= 0, got {lam!r}")
+    lam = float(lam)
+    if not (lam >= 0 and math.isfinite(lam)):
+        raise ValueError(f"{what} must be a finite number >= 0, got {lam}")
+    return lam
+
+
+def check_k(k, n: int) -> int:
+    """A number of accessible robots: an integer (Python or numpy; not a float, not a bool)
+    with ``1 <= k <= n``."""
+    if isinstance(k, bool) or not isinstance(k, (int, np.integer)):
+        raise TypeError(f"number of accessible robots k must be an integer, got {k!r}")
+    k = int(k)
+    if not 1 <= k <= n:
+        raise ValueError(f"number of accessible robots k must satisfy 1 <= k <= N={n}, got {k}")
+    return k
+
+
+def index_list(x, n: int, what: str) -> list[int]:
+    """Robot indices ``x`` (a sequence or 1-D tensor of integers, each in ``0..n-1``, no
+    repeats) as a list; ``what`` names them in every refusal."""
+    t = torch.as_tensor(x) if not isinstance(x, torch.Tensor) else x
+    if t.dtype == torch.bool:
+        raise TypeError(f"{what} must be a list of robot indices, not a boolean mask")
+    if (t.is_floating_point() or t.is_complex()) and not (
+            torch.isfinite(t).all() and torch.equal(t, t.round())):
+        raise TypeError(f"{what} must be integer robot indices, got {x!r}")
+    if t.dim() > 1:
+        raise ValueError(f"{what} must be a 1-D list of robot indices, got shape {tuple(t.shape)}")
+    vals = [int(v) for v in t.reshape(-1).tolist()]
+    bad = [v for v in vals if not 0 <= v < n]
+    if bad:
+        raise ValueError(f"{what} has out-of-range robot indices {bad[:10]} (robots are 0..{n - 1})")
+    if len(set(vals)) != len(vals):
+        dup = sorted({v for v in vals if vals.count(v) > 1})
+        raise ValueError(f"{what} has duplicate robot indices {dup[:10]}")
+    return vals
 
 
 def check_covariance(C, n: int, what: str = "prior_cov") -> torch.Tensor:

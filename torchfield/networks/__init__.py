@@ -40,7 +40,6 @@ from .geometry import (  # noqa: F401
 from .lattices import chain, grid, ring, torus
 from .network import (  # noqa: F401
     Network,
-    _check_k,
     _check_lattice,
     _positive_int,
     sensor_count,

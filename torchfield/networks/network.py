@@ -13,6 +13,7 @@ import numpy as np
 import torch
 
 from ..memory import check_memory, estimate_bytes
+from ..validate import check_k
 from .geometry import _LATTICE_EDGES, _LATTICE_POSITIONS, cycle_eigenvalues, path_eigenvalues
 
 _F64 = torch.float64
@@ -201,7 +202,7 @@ class Network:
     # ------------------------------------------------------------ accessible sets
     def first(self, k: int) -> torch.Tensor:
         """The first ``k`` robots ``0..k-1`` (SPEC §1: the paper's yellow region)."""
-        _check_k(k, self.n)
+        check_k(k, self.n)
         return torch.arange(int(k))
 
     def ratio(self, rho: float) -> torch.Tensor:
@@ -210,7 +211,7 @@ class Network:
 
     def random(self, k: int, seed: int = 0) -> torch.Tensor:
         """``k`` distinct robots drawn uniformly with a seeded generator, sorted."""
-        _check_k(k, self.n)
+        check_k(k, self.n)
         g = torch.Generator().manual_seed(int(seed))
         return torch.sort(torch.randperm(self.n, generator=g)[: int(k)]).values
 
@@ -231,15 +232,6 @@ def sensor_count(rho: float, n: int) -> int:
     if not (0.0 < rho <= 1.0) or math.isnan(rho):
         raise ValueError(f"sensor ratio must satisfy 0 < ratio <= 1, got {rho}")
     return max(1, round(rho * n))
-
-
-def _check_k(k, n):
-    if isinstance(k, bool) or not isinstance(k, (int, np.integer)) and not (
-        isinstance(k, float) and float(k).is_integer()
-    ):
-        raise TypeError(f"number of accessible robots k must be an integer, got {k!r}")
-    if not 1 <= int(k) <= n:
-        raise ValueError(f"number of accessible robots k must satisfy 1 <= k <= N={n}, got {k}")
 
 
 def _positive_int(value, what: str, minimum: int = 1) -> int:

@@ -34,24 +34,13 @@ and ``diagonal`` stay those of G.
 from __future__ import annotations
 
 import copy
-import math
 
 import torch
 
 from ..errors import DivergenceError
+from ..validate import check_lam
 
 __all__ = ["DivergenceError", "NormalEquations", "check_lam"]
-
-
-def check_lam(lam) -> float:
-    """A Tikhonov weight: a finite real number >= 0 (booleans and strings refused)."""
-    if isinstance(lam, bool) or not isinstance(lam, (int, float)) and not (
-            isinstance(lam, torch.Tensor) and lam.numel() == 1 and not lam.dtype.is_complex):
-        raise TypeError(f"regularisation lam must be a number >= 0, got {lam!r}")
-    lam = float(lam)
-    if not (lam >= 0 and math.isfinite(lam)):
-        raise ValueError(f"regularisation lam must be a finite number >= 0, got {lam}")
-    return lam
 
 
 class NormalEquations:

@@ -15,7 +15,6 @@ from ..io import regular_file
 from ..memory import check_memory
 from .checks import _check_bbox, _check_depth
 
-
 _LAT_NAMES = ("lat", "latitude", "nav_lat", "y", "yaxlevitr")
 _LON_NAMES = ("lon", "longitude", "nav_lon", "x", "xaxlevitr")
 _DEPTH_NAMES = ("depth", "z", "lev", "level", "deptht", "zaxlevitr")

@@ -16,7 +16,6 @@ import torch
 from ..fields import GriddedField
 from .checks import _check_depth
 
-
 #: Depths (m) the shipped extracts provide: 0 (WOA13), 20 and 30 (Levitus 1982), 25 (their mean).
 SHIPPED_DEPTHS = (0.0, 20.0, 25.0, 30.0)
 

@@ -46,14 +46,13 @@ from ..networks import Network
 from ..observability import gramian_diagonal
 from ..schedule import Schedule
 from ..timekernel import sampled_kernel
-from ..validate import renamed_keyword
+from ..validate import index_list, renamed_keyword
 from ._common import (
     _F64,
     CRITERIA,
     METHODS,
     _check_criterion,
     _check_lam,
-    _index_list,
     _plane,
     _samples,
 )
@@ -187,7 +186,7 @@ def placement_criterion(network: Network, accessible, criterion: str = "dopt", T
     if sets.dim() != 2 or sets.shape[1] < 1:
         raise ValueError(f"accessible must be (k,) or (B, k) robot indices, got shape {tuple(t.shape)}")
     for row in sets:
-        _index_list(row, network.n, "accessible")
+        index_list(row, network.n, "accessible")
     sets = sets.long()
     if criterion == "trace":
         out = gramian_diagonal(network, T)[sets].sum(-1)

@@ -33,7 +33,7 @@ import numpy as np
 
 from ..errors import InfeasibleConstraintError
 from ..networks import RADIUS_RTOL, within_radius
-from ._common import _index_list
+from ..validate import index_list
 
 __all__ = ["InfeasibleConstraintError"]
 
@@ -126,7 +126,7 @@ class Constraints:
                                      f"of indices, got {item!r}")
                 if isinstance(count, bool) or not isinstance(count, (int, np.integer)) or count < 0:
                     raise ValueError(f"regions[{r}]: count must be an integer >= 0, got {count!r}")
-                members = _index_list(members, n, f"regions[{r}] robots")
+                members = index_list(members, n, f"regions[{r}] robots")
                 if (self.region_of[members] >= 0).any():
                     raise ValueError(f"regions[{r}] overlaps an earlier region: regions must be disjoint")
                 self.region_of[members] = r

@@ -14,7 +14,8 @@ from ..memory import check_placement_memory
 from ..networks import Network
 from ..sampling import check_times
 from ..schedule import Schedule
-from ._common import METHODS, _check_criterion, _check_k, _check_lam, _index_list, _plane, _samples
+from ..validate import check_k, index_list
+from ._common import METHODS, _check_criterion, _check_lam, _plane, _samples
 from .bayes import _check_bayes
 from .constraints import Constraints
 from .models import check_reception
@@ -156,7 +157,7 @@ def _check_problem(net, k, criterion, T, rate, lam, method, refine, candidates, 
                                   prior_cov, n)
     if prior is None:
         lam = _check_lam(lam, criterion)
-    k = _check_k(k, n)
+    k = check_k(k, n)
     M, h = _samples(T, rate)
     scale, reception, per_robot, times = _check_swarm(nets, criterion, mask, loss, M, times)
     if times is not None:  # the horizon is the last sample time; T is not used
@@ -189,12 +190,12 @@ def _check_problem(net, k, criterion, T, rate, lam, method, refine, candidates, 
 def _check_sets(n: int, k: int, candidates, fixed) -> tuple[list[int], list[int]]:
     """``(cand, fixed)``: the candidates (all robots by default), sorted, and the fixed robots,
     which must be candidates and at most k."""
-    cand = list(range(n)) if candidates is None else _index_list(candidates, n, "candidates")
+    cand = list(range(n)) if candidates is None else index_list(candidates, n, "candidates")
     if not cand:
         raise ValueError("candidates is empty: give at least k robots")
     if k > len(cand):
         raise ValueError(f"k={k} exceeds the number of candidates ({len(cand)})")
-    fixed = [] if fixed is None else _index_list(fixed, n, "fixed")
+    fixed = [] if fixed is None else index_list(fixed, n, "fixed")
     if len(fixed) > k:
         raise ValueError(f"fixed has {len(fixed)} robots, more than k={k}")
     missing = sorted(set(fixed) - set(cand))

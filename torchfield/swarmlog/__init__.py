@@ -14,10 +14,10 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from ..errors import SwarmLogError
 from .csvio import parse_folder
 from .log import SwarmLog, assemble
 from .netcdfio import parse_netcdf
-from ..errors import SwarmLogError
 
 __all__ = ["EXAMPLE", "SwarmLog", "SwarmLogError", "read_swarm"]
 

@@ -25,6 +25,7 @@ A window with no received sample is a pure prediction. Memory: V (N^2) and O(N J
 from __future__ import annotations
 
 import math
+
 import torch
 
 from ..memory import check_memory, estimate_bytes
