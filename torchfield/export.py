@@ -35,7 +35,6 @@ from .layout import as_accessible
 from .networks import Network
 from .observer import Observer
 from .posterior import Posterior
-from .schedule import Schedule
 from .solvers import Reconstruction
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -89,7 +88,7 @@ def _network_and_accessible(network: Any, accessible: Any) -> tuple[Network, Any
         if accessible is None:
             accessible = obs.accessible
 
-    if isinstance(network, Schedule):  # switching links: the robots where the field was sampled
+    if getattr(network, "switching", False):  # switching links: the robots where the field was sampled
         network = network.networks[0]
     if not isinstance(network, Network):
         raise TypeError(f"network must be a torchfield Network or Observer, got {type(network).__name__}")

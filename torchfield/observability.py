@@ -340,7 +340,7 @@ def unobservable_robots(obs: Observer) -> torch.Tensor:
     t_first = 0.0 if times is None else float(times[0])
     out = torch.zeros(obs.topologies, obs.n, dtype=torch.bool)
     for g, net in enumerate(obs.networks):
-        if not P.has_step:  # a schedule on the sample grid (intervals after t_M dropped)
+        if not obs.plan.has_step:  # a schedule on the sample grid (intervals after t_M dropped)
             # a sample at an interval's start is read before that interval's links act
             # (the same test as SchedulePropagator._advance: a step of length <= 0 is none)
             spans = [(s.net, s.a, s.b, s.a * P.h - s.t0 <= 0) for s in P.segments]

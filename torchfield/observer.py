@@ -163,8 +163,8 @@ class Observer:
         if not networks or not all(isinstance(n, (Network, Schedule)) for n in networks):
             raise TypeError("network must be a Network, a Schedule (tf.switching) or a non-empty "
                             "list of Networks")
-        schedule = networks[0] if isinstance(networks[0], Schedule) else None
-        if any(isinstance(n, Schedule) for n in networks) and len(networks) > 1:
+        schedule = networks[0] if networks[0].switching else None
+        if any(n.switching for n in networks) and len(networks) > 1:
             raise ValueError("a schedule cannot be batched with other topologies: use one "
                              "Observer per schedule")
         n = networks[0].n

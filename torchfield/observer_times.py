@@ -6,7 +6,6 @@ from __future__ import annotations
 
 from .layout import as_accessible, check_number
 from .sampling import check_times
-from .schedule import Schedule
 
 
 def _grid_of_times(network, accessible, times, T, rate, mask):
@@ -16,8 +15,8 @@ def _grid_of_times(network, accessible, times, T, rate, mask):
     (SPEC §13). Refuses a ``T``, ``rate`` or ``mask`` given beside them that says otherwise."""
     import numpy as np
 
-    if isinstance(network, Schedule) or (isinstance(network, (list, tuple)) and any(
-            isinstance(n, Schedule) for n in network)):
+    nets = network if isinstance(network, (list, tuple)) else [network]
+    if any(getattr(n, "switching", False) for n in nets):
         raise ValueError("per-robot sample times are not supported with a schedule of switching "
                          "networks (its intervals are laid out on the grid t_m = m / rate): use T "
                          "and rate, with a mask for lost samples")

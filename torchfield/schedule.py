@@ -60,6 +60,10 @@ class Schedule:
     only through switching is reconstructed and one linked only after ``T`` is refused.
     """
 
+    #: A schedule of switching links (:attr:`torchfield.Network.switching` is False).
+    switching = True
+
+
     kind = "switching"
     is_lattice = False
 

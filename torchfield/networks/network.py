@@ -8,6 +8,7 @@ from __future__ import annotations
 import math
 import warnings
 from dataclasses import dataclass, field
+from typing import ClassVar
 
 import numpy as np
 import torch
@@ -55,6 +56,11 @@ class Network:
     >>> net.ratio(0.25).tolist(), net.laplacian(layout="dense").sum().item()
     ([0, 1, 2, 3], 0.0)
     """
+
+    #: Whether this is a schedule of switching links (:class:`~torchfield.Schedule`): the one
+    #: attribute consumers ask instead of the type.
+    switching: ClassVar[bool] = False
+
 
     n: int
     _edges: torch.Tensor | None

@@ -57,7 +57,7 @@ def _check_swarm(nets: list, criterion: str, mask, loss, M: int, times=None):
         if not 0.0 <= float(loss) < 1.0:
             raise ValueError(f"loss must be in [0, 1) (the fraction of samples lost), got {loss}")
         scale = 1.0 - float(loss)
-    schedule = isinstance(nets[0], Schedule)
+    schedule = nets[0].switching
     if times is not None and (mask is not None or schedule):
         raise ValueError("times= (each robot's own sample times, SPEC §13) replaces the grid: "
                          "not with mask= or a schedule")
