@@ -605,3 +605,23 @@ def test_an_uncertified_warning_advises_only_what_applies_to_the_run():
             tf.reconstruct(o, y.to(o.dtype), **kwargs)
         text = " ".join(str(w.message) for w in caught if issubclass(w.category, tf.AccuracyWarning))
         assert says in text and never not in text, (kwargs, text)
+
+
+def test_every_route_reports_the_same_info_keys():
+    from torchfield.solvers.result import INFO_KEYS
+
+    net = tf.chain(8)
+    obs = tf.Observer(net, [0, 7], T=2.0, rate=5.0)
+    x = tf.gaussian_field(net.positions).double()
+    y = torch.stack([obs.observe(x, noise=0.01, generator=torch.Generator().manual_seed(s)) for s in range(2)])
+    y[1, 3, 0] = float("nan")  # the second field lost a sample: one Gramian per field
+    results = {"direct": tf.reconstruct(obs, y[0], lam=1e-3),
+               "cg": tf.reconstruct(obs, y[0], lam=1e-3, method="cg"),
+               "rule": tf.reconstruct(obs, y[0], lam="gcv"),
+               "rule per field": tf.reconstruct(obs, y, lam="gcv")}
+    for name, r in results.items():
+        assert set(INFO_KEYS) <= set(r.info), (name, sorted(r.info))
+        assert r.info["propagator"] == obs.propagator_name and r.info["route"] == r.route, name
+    assert results["rule"].info["rule"] == "gcv" and results["direct"].info["rule"] is None
+    assert results["rule per field"].info["masks"] == "per-field"
+    assert results["rule per field"].x0.shape == (2, 8) and results["rule per field"].lam.shape == (2,)

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 
 import torch
 
-from .normal.base import check_lam
+from .validate import check_lam
 
 __all__ = ["as_accessible", "check_choice", "check_number", "fields", "pair", "prior_fields",
            "series"]

@@ -196,24 +196,16 @@ def _result(pb: _Problem, method, ne, options, extra, x, J, hist, iters, gnorm, 
     route = extra.pop("route", None) or (
         f"{'direct' if method == 'auto' and ne.has_matrix else 'cg' if method == 'auto' else method}"
         f"/{ne.form if method != 'direct' else extra.get('form', ne.form)}")
-    return Reconstruction(
-        x0=lead.out(x, tail=1),
-        method=method,
-        objective=lead.out(J, tail=0),
-        grad_norm=lead.out(gnorm.to(x.device, x.dtype), tail=0),
-        residual=lead.out(residual.to(x.device), tail=0),
-        error_bound=lead.out(bound.to(x.device), tail=0),
-        iterations=lead.out(iters, tail=0),
-        converged=lead.out(converged.to(x.device), tail=0),
-        history=hist.reshape(hist.shape[0], *lead.shape),
-        seconds=seconds,
-        lam=torch.full(lead.shape, math.nan if reg is not None else pb.lam, dtype=torch.float64,
+    return Reconstruction.from_fields(
+        lead, x=x, method=method, objective=J, grad_norm=gnorm.to(x.device, x.dtype),
+        residual=residual.to(x.device), error_bound=bound.to(x.device), iterations=iters,
+        converged=converged.to(x.device), history=hist, seconds=seconds,
+        lam=torch.full(J.shape, math.nan if reg is not None else pb.lam, dtype=torch.float64,
                        device=x.device),
         unobservable=(mask if pb.obs.batched else mask[0]).to(x.device) if mask.any() else None,
-        info={"route": route, "propagator": pb.obs.propagator_name, "options": options,
-              "form": ne.form, "operator": _label(extra.pop("operator", ne.form)),
-              **extra, "prior": _prior_label(pb.prior), "prior_cov": reg is not None},
-    )
+        **{"route": route, "propagator": pb.obs.propagator_name, "options": options,
+           "form": ne.form, "operator": _label(extra.pop("operator", ne.form)), **extra,
+           "prior": _prior_label(pb.prior), "prior_cov": reg is not None})
 
 
 def _label(form: str) -> str:
@@ -239,18 +231,20 @@ def _rule_per_field(obs, y3, p3, rule, sigma, lead, method, t0, max_error_bound,
 
     def each(get, dtype=None):
         t = torch.stack([torch.as_tensor(get(r)).reshape(()) for r in subs]).reshape(G, B)
-        return lead.out(t if dtype is None else t.to(dtype), tail=0)
+        return t if dtype is None else t.to(dtype)
 
     x = torch.stack([r.x0.reshape(-1) for r in subs]).reshape(G, B, -1)
     J = each(lambda r: r.objective)
     routes = sorted({r.route for r in subs})
-    sigmas = None if subs[0].info.get("sigma") is None else each(lambda r: r.info["sigma"], torch.float64)
-    return Reconstruction(
-        x0=lead.out(x, tail=1), method=method, objective=J, grad_norm=each(lambda r: r.grad_norm),
+    sigmas = None if subs[0].info.get("sigma") is None else lead.out(
+        each(lambda r: r.info["sigma"], torch.float64), tail=0)
+    return Reconstruction.from_fields(
+        lead, x=x, method=method, objective=J, grad_norm=each(lambda r: r.grad_norm),
         residual=each(lambda r: r.residual), error_bound=each(lambda r: r.error_bound),
         iterations=each(lambda r: r.iterations), converged=each(lambda r: r.converged),
         history=J[None], seconds=time.perf_counter() - t0, lam=each(lambda r: r.lam, torch.float64),
         lam_rule=rule, unobservable=None,
-        info={"route": routes[0] if len(routes) == 1 else "/".join(routes),
-              "propagator": obs.propagator_name, "form": subs[0].info.get("form"), "rule": rule,
-              "sigma": sigmas, "masks": "per-field", "per_field": [r.info for r in subs]})
+        route=routes[0] if len(routes) == 1 else "/".join(routes), propagator=obs.propagator_name,
+        form=subs[0].info.get("form"), operator=subs[0].info.get("operator"), rule=rule,
+        sigma=sigmas, prior=subs[0].info.get("prior"), masks="per-field",
+        per_field=[r.info for r in subs])

@@ -12,9 +12,9 @@ import torch
 
 from ..layout import received
 from ..normal import PriorPrecision
-from ..normal.base import check_lam
 from ..observability import unobservable_robots
 from ..observer import Observer, check_number
+from ..validate import check_lam
 from .cg import _cg
 from .checks import _OPTION_CHECKS
 from .methods import SOLVERS

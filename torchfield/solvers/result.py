@@ -10,6 +10,10 @@ import torch
 __all__ = ["Reconstruction"]
 
 
+#: The keys of ``Reconstruction.info`` on every route (None where a route has none).
+INFO_KEYS = ("route", "propagator", "form", "operator", "prior", "prior_cov", "rule", "sigma")
+
+
 @dataclass
 class Reconstruction:
     """The result of :func:`reconstruct`; tensors carry the batch shape of ``y`` (``lead``).
@@ -66,6 +70,24 @@ class Reconstruction:
     lam_rule: str | None = None
     unobservable: torch.Tensor | None = None
     info: dict = field(default_factory=dict)
+
+    @classmethod
+    def from_fields(cls, lead, *, x, method: str, objective, grad_norm, residual, error_bound,
+                    iterations, converged, history, seconds: float, lam, lam_rule=None,
+                    unobservable=None, **info) -> Reconstruction:
+        """The one place a Reconstruction is made. Every per-field tensor comes in the solvers'
+        (G, B) layout (``x`` (G, B, N), ``history`` (steps, G, B)) and leaves in the data's
+        batch shape (``lead``, :func:`torchfield.layout.fields`); ``info`` carries every key of
+        :data:`INFO_KEYS` (None where a route has nothing to say) and any others given."""
+        def out(t):
+            return lead.out(t, tail=0)
+
+        return cls(x0=lead.out(x, tail=1), method=method, objective=out(objective),
+                   grad_norm=out(grad_norm), residual=out(residual), error_bound=out(error_bound),
+                   iterations=out(iterations), converged=out(converged),
+                   history=history.reshape(history.shape[0], *lead.shape), seconds=seconds,
+                   lam=out(lam), lam_rule=lam_rule, unobservable=unobservable,
+                   info={**dict.fromkeys(INFO_KEYS), **info})
 
     @property
     def route(self) -> str:

@@ -10,6 +10,7 @@ import torch
 from ..noise import choose_lam, lowrank_gram
 from .certificate import _certify
 from .cg import _pcg_certified
+from .problem import _prior_label
 from .result import Reconstruction
 
 
@@ -55,16 +56,14 @@ def _reconstruct_with_rule(obs, y, y3, rule, sigma, p3, lead, mask, method, t0, 
             bound = bound + (xr.double() - x).norm(dim=-1) / x.norm(dim=-1).clamp_min(1e-300)
             x, J, gr = xr, J.to(out_dtype), gr.to(out_dtype)
     converged = bound <= max_error_bound
-    res = Reconstruction(
-        x0=lead.out(x, tail=1), method=method, objective=lead.out(J, tail=0),
-        grad_norm=lead.out((gr + lam_f[..., None].to(gr.dtype) * (x - p3)).norm(dim=-1), tail=0),
-        residual=lead.out(residual, tail=0), error_bound=lead.out(bound, tail=0),
-        iterations=lead.out(iters, tail=0),
-        converged=lead.out(converged, tail=0), history=lead.out(J, tail=0)[None],
-        seconds=time.perf_counter() - t0, lam=lead.out(lam_f, tail=0), lam_rule=rule,
+    res = Reconstruction.from_fields(
+        lead, x=x, method=method, objective=J,
+        grad_norm=(gr + lam_f[..., None].to(gr.dtype) * (x - p3)).norm(dim=-1),
+        residual=residual, error_bound=bound, iterations=iters, converged=converged,
+        history=J[None], seconds=time.perf_counter() - t0, lam=lam_f, lam_rule=rule,
         unobservable=(mask if obs.batched else mask[0]).to(x.device) if mask.any() else None,
-        info={"route": f"cg+lowrank/{ne.form}" if lowrank else f"direct/{ne.form}",
-              "propagator": obs.propagator_name, "form": ne.form,
-              "rule": rule, "sigma": None if choice.sigma is None else choice.sigma,
-              "prior": prior if isinstance(prior, (str, type(None))) else "tensor"})
+        route=f"cg+lowrank/{ne.form}" if lowrank else f"direct/{ne.form}",
+        propagator=obs.propagator_name, form=ne.form, operator="gramian", rule=rule,
+        sigma=None if choice.sigma is None else choice.sigma, prior=_prior_label(prior),
+        prior_cov=False)
     return res  # reconstruct warns once the result is back in the data's units
