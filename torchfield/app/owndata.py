@@ -50,6 +50,23 @@ def _given(ident: JobIdentity | None, key: str) -> bool:
     return any(o.split("=", 1)[0].lstrip("+~") == key for o in over)
 
 
+def _map(metrics: dict, outdir: Path, t_start: float, swarm: tf.SwarmLog, value, std, accessible,
+         title: str) -> None:
+    """``map.png`` of an estimate and its std on the swarm's area, noted in ``metrics.json``
+    (a figure never fails a job: its error is recorded instead)."""
+    try:
+        plots.plot_estimate_map(swarm.positions, value, outdir / "map.png", std=std,
+                                accessible=accessible, quantity=swarm.quantity,
+                                units=swarm.units, title=title)
+        metrics["figure"] = "map.png"
+        metrics["files"] = [*metrics["files"], "map.png"]
+    except Exception as e:  # noqa: BLE001 -- a figure never fails a job
+        metrics["plot_error"] = f"{type(e).__name__}: {e}"
+        log.warning("map.png not written: %s", metrics["plot_error"])
+    metrics["wall_seconds"] = time.perf_counter() - t_start
+    write_json(outdir / "metrics.json", metrics)
+
+
 def _subset(swarm: tf.SwarmLog, conf) -> tf.SwarmLog:
     if conf.data_read is None:
         return swarm
@@ -132,18 +149,9 @@ def owndata_job(conf, outdir, ident: JobIdentity | None = None, lam_given: bool 
     }
     write_json(outdir / "metrics.json", metrics)
     if conf.plot:
-        try:
-            plots.plot_estimate_map(swarm.positions, x_hat, outdir / "map.png", std=std,
-                                       accessible=swarm.accessible, quantity=swarm.quantity,
-                                       units=units, title=f"{swarm.quantity}: estimate at t = 0, "
-                                       f"lam = {lam_used:.3g} s, sigma = {sigma_used:.3g} {units}")
-            metrics["figure"] = "map.png"
-            metrics["files"] = [*files, "map.png"]
-        except Exception as e:  # noqa: BLE001 -- a figure never fails a job
-            metrics["plot_error"] = f"{type(e).__name__}: {e}"
-            log.warning("map.png not written: %s", metrics["plot_error"])
-        metrics["wall_seconds"] = time.perf_counter() - t_start
-        write_json(outdir / "metrics.json", metrics)
+        _map(metrics, outdir, t_start, swarm, x_hat, std, swarm.accessible,
+             f"{swarm.quantity}: estimate at t = 0, lam = {lam_used:.3g} s, sigma = "
+             f"{sigma_used:.3g} {units}")
     log.info("residual %.3g %s (RMS over received samples), lam = %.3g s, sigma = %.3g %s, "
              "posterior std %.3g..%.3g %s (mean %.3g) -> %s", resid, units, lam_used, sigma_used, units,
              metrics["posterior_std_min"], metrics["posterior_std_max"], units,
@@ -220,19 +228,9 @@ def _tracking(conf, swarm: tf.SwarmLog, outdir: Path, ident: JobIdentity | None,
     }
     write_json(outdir / "metrics.json", metrics)
     if conf.plot:
-        try:
-            plots.plot_estimate_map(swarm.positions, mean[-1].numpy(), outdir / "map.png",
-                                    std=std[-1].numpy(), accessible=parts[-1].accessible,
-                                    quantity=swarm.quantity, units=units,
-                                    title=f"{swarm.quantity}: window {labels[-1]}, smoothed "
-                                          f"(q = {tr.q:.3g}, sigma = {tr.sigma:.3g} {units})")
-            metrics["figure"] = "map.png"
-            metrics["files"] = [*files, "map.png"]
-        except Exception as e:  # noqa: BLE001 -- a figure never fails a job
-            metrics["plot_error"] = f"{type(e).__name__}: {e}"
-            log.warning("map.png not written: %s", metrics["plot_error"])
-        metrics["wall_seconds"] = time.perf_counter() - t_start
-        write_json(outdir / "metrics.json", metrics)
+        _map(metrics, outdir, t_start, swarm, mean[-1].numpy(), std[-1].numpy(), parts[-1].accessible,
+             f"{swarm.quantity}: window {labels[-1]}, smoothed (q = {tr.q:.3g}, sigma = "
+             f"{tr.sigma:.3g} {units})")
     log.info("tracked %d windows: route %s, q = %.3g, sigma = %.3g %s; residual %.3g %s (RMS over "
              "received samples), smoothed std mean %.3g %s -> %s", len(labels), tr.route, tr.q,
              tr.sigma, units, metrics["residual_rms"], units, metrics["posterior_std_mean"],
