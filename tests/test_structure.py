@@ -605,3 +605,34 @@ def test_continuum_trace_2d_diverges_like_the_lattice():
     assert growth == pytest.approx(a / (4 * math.pi), rel=0.1)  # while both grow like (a/4pi) ln l
     with pytest.raises(ValueError, match="diverges"):
         heat_strip_trace(2, a, tau)
+
+
+def test_calibrate_with_per_robot_sample_times_matches_the_dense_model():
+    """times= (SPEC §13): J at the returned weights against scipy's expm per sample time with
+    each robot's trapezoid weights, and the true weights recovered from noiseless data."""
+    import scipy.linalg as sla
+
+    net = tf.with_weights(tf.chain(6), [1.0, 0.6, 1.4, 0.8, 1.1])
+    acc = [0, 5]
+    rng = np.random.default_rng(4)
+    times = [np.unique(np.clip(np.arange(31) * 0.1 + rng.uniform(-0.03, 0.03, 31), 0, None)[rng.random(31) > 0.1])
+             for _ in acc]
+    obs = tf.Observer(net, acc, times=times)
+    x = torch.stack([tf.gaussian_field(net.positions, center=(c, 0.5)).double() for c in (0.2, 0.7)])
+    y = obs.observe(x)  # NaN where a robot has no sample
+    start = net.weights.double() * torch.tensor([1.3, 0.8, 1.1, 0.9, 1.2], dtype=torch.float64)
+    cal = tf.calibrate(net, acc, y, x0=x, times=times, weights0=start, xtol=1e-9)
+    assert cal.converged
+    np.testing.assert_allclose(cal.weights.numpy(), net.weights.numpy(), rtol=1e-7)
+    # J at the returned weights, densely: sum_a sum_i w_ai (e_a^T expm(-L t_ai) x - y_ai)^2 / 2
+    L = tf.with_weights(net, cal.weights).dense_laplacian(torch.float64).numpy()
+    J = 0.0
+    for a, ta in zip(acc, times):
+        w = np.array([(ta[min(i + 1, ta.size - 1)] - ta[max(i - 1, 0)]) / 2 for i in range(ta.size)])
+        for b in range(2):
+            pred = np.array([sla.expm(-L * t)[a] @ x[b].numpy() for t in ta])
+            col = obs.times.numpy().searchsorted(ta)
+            J += 0.5 * float((w * (pred - y[b].numpy()[col, acc.index(a)]) ** 2).sum())
+    assert cal.objective == pytest.approx(J, abs=1e-12)
+    with pytest.raises(ValueError, match="conflicts with the sample times"):
+        tf.calibrate(net, acc, y, x0=x, times=times, rate=7.0)

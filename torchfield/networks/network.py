@@ -241,7 +241,11 @@ def sensor_count(rho: float, n: int) -> int:
 
 
 def _positive_int(value, what: str, minimum: int = 1) -> int:
-    if isinstance(value, bool) or int(value) != value or int(value) < minimum:
+    scalar = isinstance(value, (int, float, np.integer, np.floating)) or (
+        isinstance(value, (torch.Tensor, np.ndarray)) and value.ndim == 0)
+    if isinstance(value, bool) or not scalar:
+        raise TypeError(f"{what} must be an integer >= {minimum}, got {type(value).__name__} {value!r}")
+    if int(value) != value or int(value) < minimum:
         raise ValueError(f"{what} must be an integer >= {minimum}, got {value!r}")
     return int(value)
 

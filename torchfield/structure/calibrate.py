@@ -13,7 +13,8 @@ import torch
 
 from ..networks import Network
 from ..observer import as_accessible, check_number
-from ..sampling import sample_count, trapezoid_weights
+from ..observer_times import _grid_of_times
+from ..sampling import Sampling, sample_count, trapezoid_weights
 from ..validate import renamed_keyword
 from .model import _check_edge_weights, _Model
 
@@ -59,9 +60,10 @@ class Calibration:
 
 
 @renamed_keyword("net", "network")
-def calibrate(network: Network, accessible, y, x0=None, T: float = 50.0, rate: float = 10.0,
-              lam: float = 0.0, prior=None, weights0=None, sigma: float | None = None,
-              max_iter: int = 100, xtol: float = 1e-7, nonnegative: bool = True) -> Calibration:
+def calibrate(network: Network, accessible, y, x0=None, T: float | None = None,
+              rate: float | None = None, lam: float = 0.0, prior=None, weights0=None,
+              sigma: float | None = None, max_iter: int = 100, xtol: float = 1e-7,
+              nonnegative: bool = True, times=None) -> Calibration:
     """Fit the edge weights (and optionally the fields) to measured series (docs/structure.md).
 
     Minimises ``J(w, x0) = sum_b [1/2 sum_m w_m ||C exp(-L(w) t_m) x0_b - y_bm||^2
@@ -73,9 +75,15 @@ def calibrate(network: Network, accessible, y, x0=None, T: float = 50.0, rate: f
     ----------
     network : the network whose edges are calibrated; its weights are the start unless ``weights0``.
     accessible : the read robots (k,).
-    y : (M+1, k) or (B, M+1, k), field units; ``M = sample_count(T, rate)``.
+    y : (M+1, k) or (B, M+1, k), field units; ``M = sample_count(T, rate)``; with ``times``,
+        the series on their union grid (:func:`torchfield.sampling.union_grid`: NaN, or any
+        value, where a robot has no sample).
     x0 : the true fields (N,) or (B, N), or None to estimate them jointly.
-    T, rate : horizon (s) and sampling rate (Hz), as for :class:`~torchfield.Observer`.
+    T, rate : horizon (s, default 50) and sampling rate (Hz, default 10), as for
+        :class:`~torchfield.Observer`; not with ``times``.
+    times : per-robot sample times (SPEC §13), as ``Observer(times=)``: k arrays of seconds;
+        each sample weighs its robot's own trapezoid weight, and ``h`` in ``std`` is the mean
+        interval between a robot's consecutive samples.
     lam, prior : Tikhonov weight and prior of the estimated fields (SPEC §3).
     sigma : the noise level for ``std`` (field units); None estimates it from the residual.
     max_iter : iteration limit (an integer >= 1).
@@ -87,7 +95,8 @@ def calibrate(network: Network, accessible, y, x0=None, T: float = 50.0, rate: f
     Dense: O(N^3) per iteration plus the Jacobian's O(B M E N^2); for N up to a few hundred.
     """
     t0 = time.perf_counter()
-    fit = _Fit(network, accessible, y, x0, T, rate, lam, prior, xtol, max_iter, weights0, nonnegative)
+    fit = _Fit(network, accessible, y, x0, T, rate, lam, prior, xtol, max_iter, weights0, nonnegative,
+               times)
     mod = fit.model(fit.w0)
     x = fit.fields_for(mod) if fit.joint else fit.x_given
     state, history, mu, it = _levenberg_marquardt(fit, mod, x, max_iter, nonnegative)
@@ -99,15 +108,25 @@ class _Fit:
     when ``joint``, the fields) and the pieces of J and of its Gauss-Newton normal equations."""
 
     def __init__(self, net, accessible, y, x0, T, rate, lam, prior, xtol, max_iter, weights0,
-                 nonnegative):
-        T = check_number(T, "observation horizon T", unit="s")
-        rate = check_number(rate, "sampling rate", unit="Hz")
+                 nonnegative, times=None):
+        per_robot = None
+        if times is not None:  # the grid they amount to, or the validated per-robot times
+            T, rate, per_robot = _grid_of_times(net, accessible, times, T, rate, None)
+        T = check_number(50.0 if T is None else T, "observation horizon T", unit="s")
+        rate = check_number(10.0 if rate is None else rate, "sampling rate", unit="Hz")
         self.lam = lam = check_number(lam, "lam", strict=False)
         self.xtol = check_number(xtol, "xtol")
         if isinstance(max_iter, bool) or not isinstance(max_iter, (int, np.integer)) or max_iter < 1:
             raise ValueError(f"max_iter must be an integer >= 1, got {max_iter!r}")
-        self.M = M = sample_count(T, rate)
         self.h = 1.0 / rate
+        if per_robot is None:
+            self.M = M = sample_count(T, rate)
+            self.t, W = None, trapezoid_weights(M, self.h, _F64)[:, None]
+        else:
+            sam = Sampling(0, self.h, len(per_robot), _F64, torch.device("cpu"), times=per_robot)
+            M, self.t = sam.M, sam.t
+            self.M = M
+            W = sam.sample_weights().to(_F64)  # (M+1, k): each sample's own weight, 0 where none
         self.n = n = net.n
         self.edges = net.edges
         self.E = len(net.edges)
@@ -121,9 +140,15 @@ class _Fit:
         if y.dim() != 3 or y.shape[1:] != (M + 1, k):
             raise ValueError(f"y must be (M+1, k) = ({M + 1}, {k}) or (B, M+1, k) for T={T:g} s at "
                              f"{rate:g} Hz, got shape {tuple(y.shape)}")
-        if not torch.isfinite(y).all():
-            raise ValueError("y contains NaN or inf values")
+        held = (W > 0).expand(M + 1, k) if per_robot is not None else None
+        bad = ~torch.isfinite(y) if held is None else ~torch.isfinite(y) & held
+        if bad.any():
+            raise ValueError("y contains NaN or inf values" + ("" if held is None else
+                             " where a robot has a sample (NaN is for the union grid's other times)"))
+        if held is not None:  # the union grid's other cells weigh 0: their values do not count
+            y = torch.where(held, y, torch.zeros((), dtype=_F64))
         self.y = y
+        self.n_data = int((W > 0).expand(M + 1, k).sum())  # samples per field
         self.B = B = y.shape[0]
         self.joint = x0 is None
         self.x_given = None if self.joint else self._given_fields(x0)
@@ -136,7 +161,7 @@ class _Fit:
         self.pr = pr
         self.w0 = _check_edge_weights(net.weights if weights0 is None else weights0, self.E,
                                       "weights0", nonnegative, self.edges).clone()
-        self.sw = trapezoid_weights(M, self.h, _F64).sqrt()[None, :, None]  # residual weights sqrt(w_m)
+        self.sw = W.sqrt()[None]  # residual weights sqrt(w_m) (1, M+1, 1), per sample (1, M+1, k)
 
     def _given_fields(self, x0):
         B, n = self.B, self.n
@@ -149,13 +174,14 @@ class _Fit:
         return x.clone()
 
     def model(self, wv):
-        return _Model(self.n, self.edges, wv, self.acc, self.M, self.h)
+        return _Model(self.n, self.edges, wv, self.acc, self.M, self.h, self.t)
 
     def fields_for(self, mod):
         """The exact minimiser of J in x0 for fixed weights (the start of a joint fit)."""
         sw, lam, n = self.sw, self.lam, self.n
-        G = torch.einsum("mkj,m,mki->ji", mod.field_jacobian(), sw[0, :, 0] ** 2, mod.field_jacobian())
-        b = torch.einsum("mkj,m,bmk->bj", mod.field_jacobian(), sw[0, :, 0] ** 2, self.y) + lam * self.pr
+        w2 = (sw[0] ** 2).expand(self.M + 1, self.k)
+        G = torch.einsum("mkj,mk,mki->ji", mod.field_jacobian(), w2, mod.field_jacobian())
+        b = torch.einsum("mkj,mk,bmk->bj", mod.field_jacobian(), w2, self.y) + lam * self.pr
         lam0 = max(lam, 1e-8 * float(torch.diagonal(G).mean()))  # a regularised start
         return torch.linalg.solve(G + lam0 * torch.eye(n, dtype=_F64), b.T).T
 
@@ -177,7 +203,7 @@ class _Fit:
         g_w = torch.einsum("bre,br->e", Jw2, rf)
         if not self.joint:
             return A_ww, g_w
-        Jx = (mod.field_jacobian() * sw[0, :, :, None]).reshape(-1, n)  # (R, N)
+        Jx = (mod.field_jacobian() * sw[0][:, :, None]).reshape(-1, n)  # (R, N)
         Gx = Jx.T @ Jx + lam * torch.eye(n, dtype=_F64)
         A = torch.zeros(E + B * n, E + B * n, dtype=_F64)
         A[:E, :E] = A_ww
@@ -267,7 +293,7 @@ def _certify(fit: _Fit, state, history, mu, it: int, sigma, t0: float) -> Calibr
         ref = float(torch.cat([w, x.reshape(-1)]).norm()) if fit.joint else float(w.norm())
         step = float(d.norm()) / max(ref, 1e-300)
         cov = Ainv
-    n_data = B * (fit.M + 1) * fit.k
+    n_data = B * fit.n_data
     p = E + (B * n if fit.joint else 0)
     if sigma is None:
         s2h = 2.0 * J / max(1, n_data - p)  # sigma^2 h, estimated: sum_m w_m r^2 ~ sigma^2 h n_d

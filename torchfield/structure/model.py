@@ -9,7 +9,6 @@ import torch
 
 from ..linkgrad import exp_derivative_kernel
 from ..networks import Network, from_edges
-from ..sampling import trapezoid_weights
 from ..spectra import laplacian_eigh
 from ..validate import renamed_keyword
 
@@ -52,15 +51,15 @@ class _Model:
     """``y_m = C exp(-L(w) t_m) x0`` for one network's edges at weights ``w`` (float64), by the
     eigendecomposition of the dense L(w), and its Jacobians (SPEC §10, docs/structure.md)."""
 
-    def __init__(self, n, edges, w, acc, M, h):
+    def __init__(self, n, edges, w, acc, M, h, t=None):
         self.n, self.edges, self.acc, self.M, self.h = n, edges, acc, M, h
         self.w = w
         # a link at weight 0 is no link: the kernel follows the weights (torchfield.spectra)
         self.lam, self.V, _ = laplacian_eigh(laplacian_from_weights(n, edges, w))
         self.Vc = self.V[acc]  # (k, N)
         self.beta = self.V[edges[:, 0]] - self.V[edges[:, 1]]  # (E, N)
-        self.t = torch.arange(M + 1, dtype=_F64) * h
-        self.tw = trapezoid_weights(M, h, _F64)
+        # the sample times: the grid m h, or the union grid of per-robot times (SPEC §13)
+        self.t = torch.arange(M + 1, dtype=_F64) * h if t is None else t.to(_F64)
         self.decay = torch.exp(-self.t[:, None] * self.lam[None, :])  # (M+1, N)
 
     def reads(self, x):
