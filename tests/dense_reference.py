@@ -11,11 +11,16 @@ import scipy.linalg as sl
 
 def flows(laplacians, times, M, h):
     """``Phi(t_m)`` (M+1, N, N) for Laplacians switching at ``times`` (times[0] = 0), by scipy."""
+    return flows_at(laplacians, times, [m * h for m in range(M + 1)])
+
+
+def flows_at(laplacians, times, ts):
+    """``Phi(t)`` (len(ts), N, N) at the sample times ``ts`` (any spacing), by scipy."""
     n = laplacians[0].shape[0]
     ends = [*times[1:], np.inf]
     out = []
-    for m in range(M + 1):
-        t, P = m * h, np.eye(n)
+    for t in ts:
+        P = np.eye(n)
         for L, t0, t1 in zip(laplacians, times, ends):
             if t <= t0 and t0 > 0:
                 break

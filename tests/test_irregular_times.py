@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 import scipy.linalg as sl
 import torch
+from dense_reference import flows_at
 
 import torchfield as tf
 from torchfield.sampling import Sampling, robot_weights, union_grid
@@ -281,12 +282,48 @@ def test_observer_refuses_what_per_robot_times_cannot_serve(kwargs, match):
         tf.Observer(tf.chain(5), [0, 4], times=times, **kwargs)
 
 
-def test_observer_refuses_times_of_another_count_and_schedules():
+def test_observer_refuses_times_of_another_count():
     with pytest.raises(ValueError, match="2 series of sample times for k = 3"):
         tf.Observer(tf.chain(5), [0, 2, 4], times=[[0.0, 1.0], [0.0, 1.0]])
-    sched = tf.switching([tf.chain(4), tf.ring(4)], [0.0, 1.0])
-    with pytest.raises(ValueError, match="not supported with a schedule"):
-        tf.Observer(sched, [0], times=[[0.0, 0.5, 2.0]])
+
+
+@pytest.mark.parametrize("propagator", ["eigh", "expm"])
+def test_a_schedule_at_per_robot_times_matches_the_dense_model(propagator):
+    """Switching links read at each robot's own times (SPEC §9, §13): reads against scipy's
+    expm per interval at every sample time, the adjoint against autograd, reconstruct against
+    the dense minimiser with each robot's trapezoid weights."""
+    a, b = tf.chain(6), tf.ring(6)
+    switch = [0.0, 0.73, 1.6]
+    sched = tf.switching([a, b, a], switch)
+    acc = [0, 3]
+    times = _jittered(len(acc), T=2.5, seed=3)
+    times[1] = np.unique(np.append(times[1], 0.73))  # a sample exactly at a switch
+    obs = tf.Observer(sched, acc, times=times, propagator=propagator)
+    t = obs.times.numpy()
+    Ls = [n.dense_laplacian(F64).numpy() for n in (a, b, a)]
+    R = flows_at(Ls, switch, t)[:, acc, :]
+    W = np.zeros((t.size, len(acc)))
+    for j, ta in enumerate(times):
+        for i, ti in enumerate(ta):
+            lo, hi = ta[max(i - 1, 0)], ta[min(i + 1, ta.size - 1)]
+            W[np.searchsorted(t, ti), j] = (hi - lo) / 2
+    x = tf.gaussian_field(a.positions).double()
+    y = obs.observe(x)
+    held = obs.mask[0, 0].numpy()
+    np.testing.assert_allclose(y.numpy()[held], (R @ x.numpy())[held], rtol=0, atol=1e-13)
+    # the adjoint: the gradient of J against autograd through the forward reads
+    x1 = (0.5 * x + 0.1).requires_grad_(True)
+    y0 = torch.nan_to_num(y)
+    Wt = torch.from_numpy(W)
+    J = 0.5 * (Wt * (obs.forward(x1[None, None])[0, 0] - y0) ** 2).sum()
+    (auto,) = torch.autograd.grad(J, x1)
+    torch.testing.assert_close(obs.gradient(x1.detach(), y), auto, atol=1e-12, rtol=1e-10)
+    lam = 1e-3
+    G = np.einsum("mak,ma,mal->kl", R, W, R)
+    xs = np.linalg.solve(G + lam * np.eye(6), np.einsum("mak,ma,ma->k", R, W, y0.numpy()))
+    rec = tf.reconstruct(obs, y, lam=lam)
+    assert bool(rec.converged)
+    np.testing.assert_allclose(rec.x0.numpy(), xs, rtol=0, atol=1e-10)
 
 
 def test_nan_where_a_robot_has_a_sample_is_refused_and_masks_and_iid_with_prior_cov(case):

@@ -153,6 +153,19 @@ def test_schedule_from_t_on_t_off_equals_switching_by_hand():
     assert torch.equal(a, b)
 
 
+def test_links_that_come_and_go_read_at_irregular_times():
+    log = _small(switching=True, jitter=True)
+    assert isinstance(log.network, tf.Schedule)
+    obs = log.observer()
+    assert obs.sampling.irregular and obs.plan.propagator.startswith("switching/")
+    hand = tf.Observer(log.network, log.accessible, times=log.times)
+    x0 = torch.randn(log.n, dtype=torch.float64)
+    torch.testing.assert_close(obs.observe(x0), hand.observe(x0), equal_nan=True, rtol=0, atol=0)
+    rec = tf.reconstruct(obs, log.y, lam=1e-3)
+    ref = tf.reconstruct(hand, log.y, lam=1e-3)
+    assert torch.equal(rec.x0, ref.x0) and bool(rec.converged)
+
+
 def test_degrees_to_metres_against_haversine():
     rng = np.random.default_rng(3)
     for lat0 in (0.0, 43.0, -65.0):

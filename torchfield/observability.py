@@ -343,7 +343,7 @@ def unobservable_robots(obs: Observer) -> torch.Tensor:
         if not obs.plan.has_step:  # a schedule on the sample grid (intervals after t_M dropped)
             # a sample at an interval's start is read before that interval's links act
             # (the same test as SchedulePropagator._advance: a step of length <= 0 is none)
-            spans = [(s.net, s.a, s.b, s.a * P.h - s.t0 <= 0) for s in P.segments]
+            spans = [(s.net, s.a, s.b, P.sample_time(s.a) - s.t0 <= 0) for s in P.segments]
         else:
             spans = [(net, 0, obs.M, t_first <= 0)]
         out[g] = ~_heard(spans, got[g], P.acc[g].cpu(), obs.n).all(0)

@@ -223,7 +223,8 @@ class Observer:
                                  "(propagator='auto' picks the fastest of them)")
         if schedule is not None:
             self.propagator: Propagator = SchedulePropagator(
-                schedule, acc, 1.0 / rate, M, dtype, self.device, propagator, **propagator_options)
+                schedule, acc, 1.0 / rate, M, dtype, self.device, propagator,
+                times=None if sampling is None else sampling.t, **propagator_options)
             self.propagator_entry = self.propagator.name
         else:
             self.propagator_entry = resolve_propagator(propagator, networks)

@@ -15,11 +15,6 @@ def _grid_of_times(network, accessible, times, T, rate, mask):
     (SPEC §13). Refuses a ``T``, ``rate`` or ``mask`` given beside them that says otherwise."""
     import numpy as np
 
-    nets = network if isinstance(network, (list, tuple)) else [network]
-    if any(getattr(n, "switching", False) for n in nets):
-        raise ValueError("per-robot sample times are not supported with a schedule of switching "
-                         "networks (its intervals are laid out on the grid t_m = m / rate): use T "
-                         "and rate, with a mask for lost samples")
     if mask is not None:
         raise ValueError("times and mask both say which samples exist: with per-robot times, leave "
                          "a sample not received out of its robot's times and give no mask")

@@ -11,6 +11,7 @@ sums; a switch between two samples costs one exact fractional step.
 
 from __future__ import annotations
 
+import bisect
 import math
 from dataclasses import dataclass
 
@@ -139,19 +140,29 @@ class Schedule:
         i = max(j for j, tau in enumerate(self.times) if tau <= t)
         return self.networks[i]
 
-    def segments(self, M: int, h: float) -> list[Segment]:
-        """The intervals against the samples ``t_m = m h`` (m = 0..M): which network reads which
-        samples, and the fractional steps from the switch to its first sample and on to the next
-        switch. The last interval ends at ``t_M``; intervals starting after it are dropped."""
-        ends = [*self.times[1:], M * h]
+    def segments(self, M: int, h: float, t=None) -> list[Segment]:
+        """The intervals against the samples ``t_m = m h`` (m = 0..M), or at the sorted times
+        ``t`` (M+1,) (per-robot sample times on their union grid, SPEC §13; ``h`` their mean
+        interval): which network reads which samples, and the fractional steps from the switch
+        to its first sample and on to the next switch. The last interval ends at ``t_M``;
+        intervals starting after it are dropped."""
+        tt = None if t is None else [float(v) for v in t]
+        t_end = M * h if tt is None else tt[-1]
+
+        def first_at_or_after(tau):  # a sample within _ON_SAMPLE steps of tau counts as at it
+            if tt is None:
+                return math.ceil(tau / h - _ON_SAMPLE)
+            return bisect.bisect_left(tt, tau - _ON_SAMPLE * h)
+
+        ends = [*self.times[1:], t_end]
         out = []
         for i, (net, t0, t1) in enumerate(zip(self.networks, self.times, ends)):
-            if t0 >= M * h and i:
+            if t0 >= t_end and i:
                 break
-            last = i == len(self.networks) - 1 or self.times[i + 1] >= M * h
-            t1 = min(t1, M * h)
-            a = math.ceil(t0 / h - _ON_SAMPLE)
-            b = M if last else math.ceil(t1 / h - _ON_SAMPLE) - 1
+            last = i == len(self.networks) - 1 or self.times[i + 1] >= t_end
+            t1 = min(t1, t_end)
+            a = first_at_or_after(t0)
+            b = M if last else first_at_or_after(t1) - 1
             out.append(Segment(net, t0, t1, a, b))
             if last:
                 break
@@ -244,10 +255,13 @@ class SchedulePropagator(Propagator):
     name = "switching"
     has_step = False
 
-    def __init__(self, schedule: Schedule, acc, h, M, dtype, device, propagator="auto", **options):
+    def __init__(self, schedule: Schedule, acc, h, M, dtype, device, propagator="auto", times=None,
+                 **options):
         super().__init__([schedule], acc, h, dtype, device)
         self.schedule, self.M = schedule, int(M)
-        self.segments = schedule.segments(M, h)
+        # the sample times: t_m = m h, or per-robot times' union grid (SPEC §13; h their mean step)
+        self.t = None if times is None else [float(v) for v in times]
+        self.segments = schedule.segments(M, h, self.t)
         self._options = options
         self._props: dict = {}  # one propagator per distinct network
         with single_threaded(self._one_thread()):
@@ -323,6 +337,17 @@ class SchedulePropagator(Propagator):
                                                        self.device, **opts)  # expm, rk4, chebyshev
         return twin.decode(twin.step(twin.encode(x)))
 
+    def sample_time(self, m: int) -> float:
+        """The time of sample m (s)."""
+        return m * self.h if self.t is None else self.t[m]
+
+    def _offsets(self, seg):
+        """Sample times of a segment from its first sample, (count,) tensor; None on the grid."""
+        if self.t is None:
+            return None
+        t = torch.tensor(self.t[seg.a:seg.b + 1], dtype=torch.float64)
+        return t - t[0]
+
     def gramian(self, M: int) -> torch.Tensor | None:
         """The sampled Gramian in closed form (1, N, N) where every interval's propagator is
         spectral and that is cheaper than probing: ``G = sum_i Phi_i^T G_i Phi_i``, with ``G_i``
@@ -330,6 +355,8 @@ class SchedulePropagator(Propagator):
         :func:`~torchfield.timekernel.sampled_kernel`) and ``Phi_i`` the flow to its first
         sample. O(S N^3) against the probe's O(N^2 k M); None where the probe is cheaper."""
         n, k = self.n, self.k
+        if self.t is not None:  # per-robot times: no closed-form time sums
+            return None
         if M != self.M or not all(p.modal or isinstance(p, _StillPropagator)
                                   for p in self._props.values() if isinstance(p, Propagator)):
             return None
@@ -384,12 +411,14 @@ class SchedulePropagator(Propagator):
                 total += 2 * P.product_error(self.h)
         return total
 
-    def time_reads(self, s, M):
-        """Reads (G, B, M+1, k) of the fields ``s`` at every sample: interval by interval."""
+    def time_reads(self, s, M, times=None):
+        """Reads (G, B, M+1, k) of the fields ``s`` at every sample: interval by interval (at
+        the times it was laid out for: ``times`` only confirms them)."""
         if M != self.M:
             raise ValueError(f"this schedule was laid out for M = {self.M} samples, not {M}")
         with single_threaded(self._one_thread(s.shape[1])):
-            out = [sweep_reads(P, P.encode(z), seg.count - 1) for seg, P, z in self._walk(s)]
+            out = [sweep_reads(P, P.encode(z), seg.count - 1, self._offsets(seg))
+                   for seg, P, z in self._walk(s)]
             return torch.cat(out, dim=2)
 
     def _walk(self, x):
@@ -401,13 +430,14 @@ class SchedulePropagator(Propagator):
             if not seg.count:
                 x = self._advance(seg.net, x, seg.t1 - seg.t0)
                 continue
-            x = self._advance(seg.net, x, seg.a * self.h - seg.t0)
+            x = self._advance(seg.net, x, self.sample_time(seg.a) - seg.t0)
             yield seg, self._props[id(seg.net)], x
             if seg is not self.segments[-1]:
-                x = self._advance(seg.net, x, seg.t1 - seg.a * self.h)
+                x = self._advance(seg.net, x, seg.t1 - self.sample_time(seg.a))
 
-    def weighted_time_sum(self, y3, weights):
-        """``sum_m w_m Phi(t_m)^T C^T y_m`` (G, B, N): the reversed product, interval by interval."""
+    def weighted_time_sum(self, y3, weights, times=None):
+        """``sum_m w_m Phi(t_m)^T C^T y_m`` (G, B, N): the reversed product, interval by interval
+        (at the times it was laid out for: ``times`` only confirms them)."""
         with single_threaded(self._one_thread(y3.shape[1])):
             return self._reversed_sum(y3, weights)
 
@@ -416,11 +446,12 @@ class SchedulePropagator(Propagator):
         for i in range(len(self.segments) - 1, -1, -1):
             seg = self.segments[i]
             P = self._props[id(seg.net)]
-            start = seg.a * self.h if seg.count else seg.t0
+            start = self.sample_time(seg.a) if seg.count else seg.t0
             if p is not None:
                 p = self._advance(seg.net, p, seg.t1 - start)
             if seg.count:
-                q = P.decode(sweep_sums(P, y3[:, :, seg.a:seg.b + 1], weights[seg.a:seg.b + 1]))
+                q = P.decode(sweep_sums(P, y3[:, :, seg.a:seg.b + 1], weights[seg.a:seg.b + 1],
+                                        self._offsets(seg)))
                 p = q if p is None else p + q
             if p is not None:
                 p = self._advance(seg.net, p, start - seg.t0)
