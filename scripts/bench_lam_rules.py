@@ -5,8 +5,8 @@ Grid l x l (default 100: N = 10^4, beyond the matrix limit of ``route="auto"``),
 the GCV rule. For each k it reports
 
 * the route ``auto`` takes and why (``info["route"]``, ``info["route_reason"]``);
-* ``choose_lam(obs, y, "gcv", route=R)`` end to end for the new route (``kernel-svd``, where
-  it applies: r k < N) and the previous one (``lowrank``, what ``auto`` took before), each on a
+* ``choose_lam(obs, y, "gcv", route=R)`` end to end for the kernel-SVD route (``kernel-svd``,
+  where it applies: r k < N) and the low-rank one (``lowrank``), each on a
   fresh observer (nothing cached: the kernel form, the factorisation or the Lanczos basis are
   part of the time), the two alternated ``--repeat`` times so that both see the same load;
   median seconds, the ratio, the chosen lam of each and their relative difference;
@@ -16,7 +16,7 @@ the GCV rule. For each k it reports
   timed after it, as often; with ``--lowrank`` also the low-rank route (minutes there);
 * with ``--exact``, the exact route's lam and std (one dense eigendecomposition of the
   N x N Gramian: minutes; kept in ``--cache`` so that reruns are quick) and the posterior std
-  of the new route at the same lam: stated ``std_error`` against the measured one.
+  of the kernel-SVD route at the same lam: stated ``std_error`` against the measured one.
 
     python scripts/bench_lam_rules.py [--l 100] [--ks 100,1000] [--repeat 2] [--threads 1]
                                       [--exact] [--force-svd] [--floor] [--lowrank]
