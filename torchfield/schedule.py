@@ -342,11 +342,15 @@ class SchedulePropagator(Propagator):
         return m * self.h if self.t is None else self.t[m]
 
     def _offsets(self, seg):
-        """Sample times of a segment from its first sample, (count,) tensor; None on the grid."""
+        """Sample times of a segment from its first sample, (count,) tensor; None on the grid.
+        Formed once per segment (every sweep walks them)."""
         if self.t is None:
             return None
-        t = torch.tensor(self.t[seg.a:seg.b + 1], dtype=torch.float64)
-        return t - t[0]
+        cache = self.__dict__.setdefault("_segment_offsets", {})
+        if id(seg) not in cache:
+            t = torch.tensor(self.t[seg.a:seg.b + 1], dtype=torch.float64)
+            cache[id(seg)] = t - t[0]
+        return cache[id(seg)]
 
     def gramian(self, M: int) -> torch.Tensor | None:
         """The sampled Gramian in closed form (1, N, N) where every interval's propagator is

@@ -37,6 +37,7 @@ import torchfield as tf
 from torchfield import plots
 from torchfield.io import write_json, write_npz
 
+from .build import resolve_device
 from .datalog import read_log
 from .jobs import HASHED, JobIdentity
 
@@ -67,6 +68,21 @@ def _map(metrics: dict, outdir: Path, t_start: float, swarm: tf.SwarmLog, value,
     write_json(outdir / "metrics.json", metrics)
 
 
+def _observer(conf, swarm: tf.SwarmLog) -> tf.Observer:
+    """The log's observer with the job's propagator, dtype and device."""
+    opts = {} if conf.propagator.tol is None else {"tol": conf.propagator.tol}
+    return swarm.observer(propagator=conf.propagator.name.name, dtype=conf.torch_dtype,
+                          device=resolve_device(conf.device), **opts)
+
+
+def _residual_rms(obs: tf.Observer, x, y) -> float:
+    """The RMS of the residual over the received samples (no truth to compare with)."""
+    pred = obs.observe(x).detach().cpu().double().numpy()
+    yn = y.detach().cpu().double().numpy()
+    got = ~np.isnan(yn)
+    return float(np.sqrt(np.mean((pred[got] - yn[got]) ** 2)))
+
+
 def _subset(swarm: tf.SwarmLog, conf) -> tf.SwarmLog:
     if conf.data_read is None:
         return swarm
@@ -88,11 +104,7 @@ def owndata_job(conf, outdir, ident: JobIdentity | None = None, lam_given: bool 
     swarm = _subset(read_log(conf.data), conf)
     if len(swarm.windows) > 1:
         return _tracking(conf, swarm, outdir, ident, t_start)
-    from .build import resolve_device
-
-    opts = {} if conf.propagator.tol is None else {"tol": conf.propagator.tol}
-    obs = swarm.observer(propagator=conf.propagator.name.name, dtype=conf.torch_dtype,
-                         device=resolve_device(conf.device), **opts)
+    obs = _observer(conf, swarm)
     y = swarm.y.to(dtype=obs.dtype, device=obs.device)
     model, rate = swarm.model()
     lam_given = _given(ident, "lam") if lam_given is None else lam_given
@@ -114,10 +126,8 @@ def owndata_job(conf, outdir, ident: JobIdentity | None = None, lam_given: bool 
     sigma_used = float(post.sigma.reshape(-1)[0])
     std = post.std.detach().cpu().double().numpy().reshape(-1)
     x_hat = rec.x0.detach().cpu().double().numpy()
-    pred = obs.observe(rec.x0).detach().cpu().double().numpy()
     yn = y.detach().cpu().double().numpy()
-    got = ~np.isnan(yn)
-    resid = float(np.sqrt(np.mean((pred[got] - yn[got]) ** 2)))
+    resid = _residual_rms(obs, rec.x0, y)
     files = []
     write_npz(outdir / "result.npz", x_hat=x_hat, std=std, positions=swarm.positions.numpy(),
               accessible=swarm.accessible, y_obs=yn, lam=np.float64(lam_used),
@@ -162,13 +172,9 @@ def owndata_job(conf, outdir, ident: JobIdentity | None = None, lam_given: bool 
 
 def _tracking(conf, swarm: tf.SwarmLog, outdir: Path, ident: JobIdentity | None, t_start: float) -> dict:
     """A log of several windows: track the field window by window (module docstring)."""
-    from .build import resolve_device
-
-    opts = {} if conf.propagator.tol is None else {"tol": conf.propagator.tol}
     labels = list(swarm.windows)
     parts = [swarm.window(j) for j in labels]
-    observers = [w.observer(propagator=conf.propagator.name.name, dtype=conf.torch_dtype,
-                            device=resolve_device(conf.device), **opts) for w in parts]
+    observers = [_observer(conf, w) for w in parts]
     ys = [w.y.to(dtype=o.dtype, device=o.device) for w, o in zip(parts, observers)]
     first = np.concatenate([np.asarray(v)[-1:] for v in parts[0].values])  # each robot's last
     p = torch.full((swarm.n,), float(first.mean()), dtype=torch.float64)
@@ -191,11 +197,8 @@ def _tracking(conf, swarm: tf.SwarmLog, outdir: Path, ident: JobIdentity | None,
     std = tr.std.detach().cpu().double()
     rows = []
     for j, (o, y) in enumerate(zip(observers, ys)):
-        pred = o.observe(mean[j].to(o.dtype)).detach().cpu().double().numpy()
-        yn = y.detach().cpu().double().numpy()
-        got = ~np.isnan(yn)
-        rows.append({"window": labels[j], "k": o.k, "received": int(got.sum()),
-                     "residual_rms": float(np.sqrt(np.mean((pred[got] - yn[got]) ** 2))),
+        rows.append({"window": labels[j], "k": o.k, "received": int((~torch.isnan(y)).sum()),
+                     "residual_rms": _residual_rms(o, mean[j].to(o.dtype), y),
                      "std_mean": float(std[j].mean()), "std_max": float(std[j].max())})
     files = []
     write_npz(outdir / "result.npz", mean=mean.numpy(), std=std.numpy(),

@@ -42,11 +42,12 @@ def _end_sample_rows(obs: Observer) -> torch.Tensor:
     s0 = s = P.scatter(eye)  # (G, k, N) in the propagator's state coordinates
     if P.exact:  # exp(-L T) in one step (modal: elementwise), not M steps of k states
         s = P.step_by(s0, float(obs.times[-1]))
-    c, m = P.block_size(obs.k), 0
-    while m < obs.M and not P.exact:
-        step = min(c, obs.M - m)
-        _, s = P.forward_block(s, step)
-        m += step
+    else:
+        c, m = P.block_size(obs.k), 0
+        while m < obs.M:
+            step = min(c, obs.M - m)
+            _, s = P.forward_block(s, step)
+            m += step
     return torch.cat([P.decode(s0), P.decode(s)], 1).to(_F64)
 
 

@@ -140,15 +140,15 @@ class _Fit:
         if y.dim() != 3 or y.shape[1:] != (M + 1, k):
             raise ValueError(f"y must be (M+1, k) = ({M + 1}, {k}) or (B, M+1, k) for T={T:g} s at "
                              f"{rate:g} Hz, got shape {tuple(y.shape)}")
-        held = (W > 0).expand(M + 1, k) if per_robot is not None else None
-        bad = ~torch.isfinite(y) if held is None else ~torch.isfinite(y) & held
+        held = (W > 0).expand(M + 1, k)  # every cell of a grid; the samples held at per-robot times
+        bad = ~torch.isfinite(y) if per_robot is None else ~torch.isfinite(y) & held
         if bad.any():
-            raise ValueError("y contains NaN or inf values" + ("" if held is None else
+            raise ValueError("y contains NaN or inf values" + ("" if per_robot is None else
                              " where a robot has a sample (NaN is for the union grid's other times)"))
-        if held is not None:  # the union grid's other cells weigh 0: their values do not count
+        if per_robot is not None:  # the union grid's other cells weigh 0: their values do not count
             y = torch.where(held, y, torch.zeros((), dtype=_F64))
         self.y = y
-        self.n_data = int((W > 0).expand(M + 1, k).sum())  # samples per field
+        self.n_data = int(held.sum())  # samples per field
         self.B = B = y.shape[0]
         self.joint = x0 is None
         self.x_given = None if self.joint else self._given_fields(x0)
