@@ -513,3 +513,52 @@ def test_times_of_consecutive_robots_need_not_follow_each_other():
     assert [a.tolist() for a in ts] == [[0.5, 1.0, 2.0], [0.0, 0.1], [3.0], []]
     with pytest.raises(ValueError, match=r"times\[1\] \(robot 1\)\[1\] = 0.1 s follows"):
         check_times([[0.0, 1.0], [0.2, 0.1]])
+
+
+def test_time_sums_stop_only_where_the_rest_is_below_two_to_the_minus_60():
+    # SPEC §13: a time sum at s may stop at tau + ln(1/(_HEAD _TAIL)) / s; what it leaves out,
+    # summed here in full, is below _TAIL of the whole sum, and the stop does cut long runs
+    from torchfield.normal.samples import _HEAD, _TAIL, _tails
+
+    rng = np.random.default_rng(4)
+    sizes = np.array([300, 120, 1, 0, 250])
+    run = int(sizes.max())
+    T, W = np.zeros((sizes.size, run)), np.zeros((sizes.size, run))
+    for r, n in enumerate(sizes):
+        t = np.sort(rng.uniform(0.0, 60.0, n))
+        T[r, :n] = t
+        W[r, :n] = np.r_[np.diff(t), 0.0] / 2 + np.r_[0.0, np.diff(t)] / 2  # trapezoid
+        W[r, :min(n, 3)] *= 1e-12  # a light head: tau moves later, the bound still holds
+    held = np.arange(run)[None, :] < sizes[:, None]
+    cut = _tails(T, W, sizes)
+    assert cut(0.0) == run and cut(1e-3) == run
+    cuts = []
+    for s in (0.05, 0.3, 1.0, 4.0, 16.0):
+        cuts.append(cut(s))
+        terms = W * np.exp(-s * T) * held
+        for r in range(sizes.size):  # each robot on its own cut, and all on the batch's
+            for c in (_tails(T[r:r + 1], W[r:r + 1], sizes[r:r + 1])(s), cuts[-1]):
+                assert terms[r, c:].sum() <= _TAIL * terms[r].sum()
+    assert cuts == sorted(cuts, reverse=True) and cuts[-1] < run // 4  # it does stop early
+    assert _HEAD * _TAIL < 1e-20
+    assert _tails(T, -W, sizes)(16.0) == run  # negative weights: no bound, every sample kept
+
+
+def test_pair_sums_gramian_of_a_long_horizon_matches_scipy_where_the_sums_stop_early():
+    net = tf.grid(4)
+    acc = [0, 5, 10, 15]
+    times = _jittered(len(acc), T=40.0, rate=4.0, seed=8)  # e^{-s t}: most sums stop early
+    R, W, _ = _dense(net, acc, times)
+    obs = tf.Observer(net, acc, times=times)
+    assert obs._sample_rows()[0].pair_sums is not None
+    Gref = np.einsum("mak,ma,mal->kl", R, W, R)
+    np.testing.assert_allclose(obs.gramian().numpy(), Gref, rtol=0, atol=1e-14 * np.abs(Gref).max())
+
+
+def test_robots_heard_with_per_robot_times():
+    # two components: robot 0's two samples hear {0, 1}; robot 3's lone sample (weight 0) hears nothing
+    two = tf.from_edges([(0, 1), (2, 3)], 4)
+    obs = tf.Observer(two, [0, 3], times=[[0.0, 0.5], [0.7]])
+    assert tf.unobservable_robots(obs).tolist() == [[False, False, True, True]]
+    obs = tf.Observer(two, [0, 3], times=[[0.0, 0.5], [0.2, 0.7]])
+    assert not tf.unobservable_robots(obs).any()

@@ -358,3 +358,14 @@ def test_the_masked_modal_form_counts_its_decay_table_before_building(monkeypatc
     mask[::3] = False
     with pytest.raises(MemoryLimitError, match="modal form"):
         normal_equations(obs.masked(mask), form="modal")
+
+
+def test_the_union_of_sorted_runs_is_numpys_unique():
+    from torchfield.sampling import _union
+
+    rng = np.random.default_rng(3)
+    runs = [np.unique(np.round(rng.uniform(0, 5, n), 2)) for n in (40, 0, 17, 60, 1)]
+    cat = np.concatenate(runs)  # repeated times across robots, an empty and a lone run
+    t, m = _union(cat)
+    t_ref, m_ref = np.unique(cat, return_inverse=True)
+    assert np.array_equal(t, t_ref) and np.array_equal(m, m_ref)

@@ -333,19 +333,25 @@ def unobservable_robots(obs: Observer) -> torch.Tensor:
     """
     P = obs.propagator
     # A sample counts where it carries weight: received (SPEC §9), and not a lone per-robot
-    # sample, whose trapezoid weight is 0 (SPEC §13). (Gm, Bm, M+1, k) after the expand.
-    got = (obs.sampling.sample_weights() > 0).cpu()
-    got = got.reshape((1,) * (4 - got.dim()) + tuple(got.shape)).expand(obs.topologies, -1, obs.M + 1, obs.k)
+    # sample, whose trapezoid weight is 0 (SPEC §13).
+    if obs.plan.has_step:  # one network: a sample at t_0 = 0, and any later sample, suffice
+        got = obs.sampling.informative_reads()  # (Gm, Bm, 2, k)
+        last = 1
+    else:  # a schedule on the sample grid (intervals after t_M dropped): every sample's interval
+        got = (obs.sampling.sample_weights() > 0).cpu()
+        got = got.reshape((1,) * (4 - got.dim()) + tuple(got.shape))
+        last = obs.M
+    got = got.expand(obs.topologies, -1, last + 1, obs.k)
     times = getattr(obs, "times", None)
     t_first = 0.0 if times is None else float(times[0])
     out = torch.zeros(obs.topologies, obs.n, dtype=torch.bool)
     for g, net in enumerate(obs.networks):
-        if not obs.plan.has_step:  # a schedule on the sample grid (intervals after t_M dropped)
+        if not obs.plan.has_step:
             # a sample at an interval's start is read before that interval's links act
             # (the same test as SchedulePropagator._advance: a step of length <= 0 is none)
             spans = [(s.net, s.a, s.b, P.sample_time(s.a) - s.t0 <= 0) for s in P.segments]
         else:
-            spans = [(net, 0, obs.M, t_first <= 0)]
+            spans = [(net, 0, last, t_first <= 0)]
         out[g] = ~_heard(spans, got[g], P.acc[g].cpu(), obs.n).all(0)
     return out
 

@@ -276,10 +276,9 @@ class Observer:
         P = self.propagator
         rows = self._sample_rows()
         if rows is not None:  # per-robot times: the samples held (0 where none)
-            R, m, a, _ = rows
             G, B = x3.shape[:2]
             out = torch.zeros(G, B, (self.M + 1) * self.k, dtype=x3.dtype, device=x3.device)
-            out = out.index_add(2, m * self.k + a, R.reads(P.encode(x3)))
+            out = out.index_add(2, self.sampling.held_index(x3.device), rows[0].reads(P.encode(x3)))
             return out.reshape(G, B, self.M + 1, self.k)
         y = sweep_reads(P, P.encode(x3), self.M, self._at)
         # per-robot times: the samples held only, as the rows route gives them
@@ -300,8 +299,7 @@ class Observer:
         # in the propagator's state coordinates (modal for spectral propagators)
         rows = self._sample_rows()
         if rows is not None:  # per-robot times: the samples held
-            R, m, a, _ = rows
-            return R.sums(r3[:, :, m, a])
+            return rows[0].sums(self.sampling.held_values(r3))
         return sweep_sums(self.propagator, r3, self._unit_weights(), self._at)
 
     #: Per-robot times on a modal propagator keep the modal rows of every sample held, (G, n_s, N),
@@ -361,8 +359,8 @@ class Observer:
         P = self.propagator
         rows = self._sample_rows()
         if rows is not None:
-            R, m, a, w = rows  # the samples held only: whatever y holds elsewhere is ignored
-            return P.decode(R.sums(y3[:, :, m, a] * w))
+            R, w = rows[0], rows[3]  # the samples held only: whatever y holds elsewhere is ignored
+            return P.decode(R.sums(self.sampling.held_values(y3) * w))
         if self._at is not None:  # per-robot weights W_ma (SPEC §13): on the series
             return P.decode(sweep_sums(P, self.sampling.weigh(self.sampling.keep(y3)),
                                        self._unit_weights(), self._at))
@@ -381,8 +379,8 @@ class Observer:
         rows = self._sample_rows()
         if rows is None:
             return objective_mod.residual_objective(self, x3, y3, lam, prior3)
-        R, m, a, w = rows
-        r = R.reads(self.propagator.encode(x3)) - y3[:, :, m, a]
+        R, w = rows[0], rows[3]
+        r = R.reads(self.propagator.encode(x3)) - self.sampling.held_values(y3)
         wr = r * w
         J = 0.5 * (wr * r).sum(-1)
         if lam:

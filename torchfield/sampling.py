@@ -121,6 +121,20 @@ def check_times(times, k: int | None = None) -> list[np.ndarray]:
     return _CheckedTimes(out)
 
 
+def _union(cat: np.ndarray):
+    """``(t, m)``: the sorted distinct values ``t`` of the robots' times concatenated robot by
+    robot, and each time's index ``m`` in ``t`` (``np.unique(cat, return_inverse=True)``). A
+    stable sort merges the robots' already sorted runs (2-3x faster than ``np.unique``'s)."""
+    order = np.argsort(cat, kind="stable")
+    ordered = cat[order]
+    new = np.empty(cat.size, dtype=bool)
+    new[:1] = True
+    np.not_equal(ordered[1:], ordered[:-1], out=new[1:])
+    m = np.empty(cat.size, dtype=np.int64)
+    m[order] = np.cumsum(new) - 1
+    return ordered[new], m
+
+
 def union_grid(times, values=None):
     """The union grid of per-robot sample times and the series on it (SPEC §13).
 
@@ -159,7 +173,7 @@ def union_grid(times, values=None):
                         "array")
     ts = check_times(times)
     k = len(ts)
-    t = np.unique(np.concatenate(ts)) if any(a.size for a in ts) else np.zeros(0)
+    t = _union(np.concatenate(ts))[0] if any(a.size for a in ts) else np.zeros(0)
     if t.size == 0:
         raise ValueError("no robot has a sample: every array in times is empty")
     if values is None:
@@ -313,7 +327,7 @@ class Sampling:
         ts = check_times(times, self.k)
         sizes = np.array([a.size for a in ts], dtype=np.int64)
         cat = np.concatenate(ts) if len(ts) > 1 else ts[0]
-        t, m = np.unique(cat, return_inverse=True)  # m: each sample's union index
+        t, m = _union(cat)  # m: each sample's union index
         if t.size == 0:
             raise ValueError("no accessible robot has a sample time: nothing was received")
         # The samples held, robot by robot (robot-major): union index m, robot a, weight w.
@@ -348,6 +362,20 @@ class Sampling:
         ``offsets[a]:offsets[a+1]``, in time order); None on a grid."""
         return self.__dict__.get("_held")
 
+    def held_index(self, device) -> torch.Tensor:
+        """The samples held as flat indices ``m k + a`` into an (M+1, k) series, on ``device``."""
+        kept = self.__dict__.get("_held_index")
+        if kept is None or kept[0] != device:
+            m, a = self._held[:2]
+            kept = self._held_index = (device, torch.from_numpy(m * self.k + a).to(device))
+        return kept[1]
+
+    def held_values(self, y: torch.Tensor) -> torch.Tensor:
+        """The values (..., n_s) of series ``y`` (..., M+1, k) at the samples held, robot by
+        robot (:meth:`held`'s order), with per-robot times (SPEC §13). One ``index_select``
+        (advanced indexing ``y[..., m, a]`` takes ~4x as long)."""
+        return y.flatten(-2).index_select(-1, self.held_index(y.device))
+
     def held_series(self, y: torch.Tensor, times: torch.Tensor) -> torch.Tensor:
         """Series ``y`` (..., M+1, k) on the union grid with per-robot times (SPEC §13) as the
         solvers take it: the values of the samples held, 0 everywhere else (whatever ``y`` holds
@@ -355,23 +383,19 @@ class Sampling:
         held, not a pass of NaN tests over the (M+1) k grid. ValueError names the first NaN
         where a robot has a sample (row, time and robot)."""
         m_np, a_np = self._held[:2]
-        kept = self.__dict__.get("_held_index")
-        if kept is None or kept[0] != y.device:
-            kept = self._held_index = (y.device, torch.from_numpy(m_np).to(y.device),
-                                       torch.from_numpy(a_np).to(y.device))
-        _, m, a = kept
-        v = y[..., m, a]  # (..., n_s)
+        v = self.held_values(y)  # (..., n_s)
         if v.numel() and not bool(torch.isfinite(v.sum())):
-            nan = torch.isnan(v.reshape(-1, m.numel()))
+            nan = torch.isnan(v.reshape(-1, m_np.size))
             if bool(nan.any()):
                 f, s = nan.nonzero(as_tuple=True)
-                first = int(torch.argmin((f * (self.M + 1) + m[s].cpu()) * self.k + a[s].cpu()))
+                first = int(torch.argmin((f.cpu() * (self.M + 1) + torch.from_numpy(m_np)[s.cpu()]) * self.k
+                                         + torch.from_numpy(a_np)[s.cpu()]))
                 row, robot = int(m_np[int(s[first])]), int(a_np[int(s[first])])
                 raise ValueError(f"y is NaN at t = {float(times[row]):g} s (row {row}) for robot "
                                  f"{robot} (column {robot}), where its times have a sample: leave "
                                  "a sample not received out of that robot's times")
-        out = torch.zeros_like(y)
-        out[..., m, a] = v
+        out = torch.zeros_like(y, memory_format=torch.contiguous_format)
+        out.flatten(-2).index_copy_(-1, self.held_index(y.device), v)
         return out
 
     @property
@@ -398,6 +422,21 @@ class Sampling:
         elif W is None:
             W = self._W = self.weights[:, None] * self.mask.to(self.weights.dtype)
         return W
+
+    def informative_reads(self) -> torch.Tensor:
+        """(Gm, Bm, 2, k) bool: whether each sensor has a sample of positive weight at the first
+        time ``t_0`` (row 0) and at any later time (row 1), the two facts observability needs on
+        one network (:func:`torchfield.observability.unobservable_robots`). With per-robot times
+        from the samples held, without the (M+1, k) table."""
+        if self.irregular:
+            m, a, w = self._held[:3]
+            out = np.zeros((2, self.k), dtype=bool)
+            pos = w > 0  # a robot's lone sample has weight 0: it informs nothing
+            out[(m[pos] > 0).astype(np.int64), a[pos]] = True
+            return torch.from_numpy(out)[None, None]
+        got = (self.sample_weights() > 0).cpu()
+        got = got.reshape((1,) * (4 - got.dim()) + tuple(got.shape))
+        return torch.stack([got[..., 0, :], got[..., 1:, :].any(-2)], -2).expand(-1, -1, -1, self.k)
 
     def weigh(self, r3: torch.Tensor) -> torch.Tensor:
         """``W_ma r_ma`` for series (G, B, M+1, k)."""

@@ -34,6 +34,9 @@ second-smallest atom, each multiset once), and scattered into the N x N table by
 ``n_s D`` multiply-adds for D distinct sums, plus ``3 k N^2`` for the scatter, against
 ``n_s p^2`` (``LatticeRows``) or ``n_s N^2`` (``DenseRows``); :func:`sample_rows` takes the
 cheaper (a general graph, whose eigenvalues are distinct floats, keeps the rows' own product).
+A block's sums, all at least ``values[0] + 3 values[c]``, stop where what is left is below
+``2^-60`` of each sum (:func:`_tails`, SPEC §13): on the paper's grid over 50 s the last blocks
+need a tenth of the samples, and the block products half the multiply-adds.
 """
 
 from __future__ import annotations
@@ -81,22 +84,24 @@ class DenseRows:
 
 
 class LatticeRows:
-    """The rows ``r_s = A_s (x) B_s`` of a two-dimensional lattice (module docstring):
-    ``A`` (G, n_s, l2), ``B`` (G, n_s, l1), weights ``w`` (n_s,); ``pair_sums`` as
-    :class:`DenseRows`'."""
+    """The rows ``r_s = A_s (x) B_s`` of a two-dimensional lattice (module docstring), held
+    sample-minor: ``At`` (G, l2, n_s) and ``Bt`` (G, l1, n_s) the factors ``A``, ``B``
+    transposed (products with a small S then run along the samples: 2x faster than the
+    (n_s, l) layout's tall-skinny GEMMs, measured at n_s = 14 000, l = 10), weights ``w``
+    (n_s,); ``pair_sums`` as :class:`DenseRows`'."""
 
-    def __init__(self, A: torch.Tensor, B: torch.Tensor, w: torch.Tensor, pair_sums=None):
-        self.A, self.B, self.w, self.pair_sums = A, B, w, pair_sums
-        self.l2, self.l1 = A.shape[-1], B.shape[-1]
+    def __init__(self, At: torch.Tensor, Bt: torch.Tensor, w: torch.Tensor, pair_sums=None):
+        self.At, self.Bt, self.w, self.pair_sums = At, Bt, w, pair_sums
+        self.l2, self.l1 = At.shape[1], Bt.shape[1]
 
     def reads(self, s):
-        G, Bf, n = s.shape
-        S = s.reshape(G, Bf, self.l2, self.l1)
-        step = max(1, _CHUNK // max(1, G * self.A.shape[1] * self.l1))
+        G, Bf, _ = s.shape
+        St = s.reshape(G, Bf, self.l2, self.l1).transpose(-1, -2)  # (G, B, l1, l2)
+        step = max(1, _CHUNK // max(1, G * self.At.shape[-1] * self.l1))
         parts = []
-        for lo in range(0, Bf, step):  # y_s = A_s^T S B_s: (A S) o B summed over a
-            Z = torch.matmul(self.A[:, None], S[:, lo:lo + step])  # (G, b, n_s, l1)
-            parts.append((Z * self.B[:, None]).sum(-1))
+        for lo in range(0, Bf, step):  # y_s = A_s^T S B_s: (S^T A^T) o B^T summed over a
+            Z = torch.matmul(St[:, lo:lo + step], self.At[:, None])  # (G, b, l1, n_s)
+            parts.append((Z * self.Bt[:, None]).sum(-2))
         return parts[0] if len(parts) == 1 else torch.cat(parts, 1)
 
     def sums(self, c):
@@ -104,23 +109,24 @@ class LatticeRows:
         step = max(1, _CHUNK // max(1, G * ns * self.l2))
         parts = []
         for lo in range(0, Bf, step):  # A^T diag(c) B per field
-            Ac = self.A[:, None] * c[:, lo:lo + step, :, None]  # (G, b, n_s, l2)
-            parts.append(torch.matmul(Ac.transpose(-1, -2), self.B[:, None]).flatten(-2))
+            Ac = self.At[:, None] * c[:, lo:lo + step, None, :]  # (G, b, l2, n_s)
+            parts.append(torch.matmul(Ac, self.Bt[:, None].transpose(-1, -2)).flatten(-2))
         return parts[0] if len(parts) == 1 else torch.cat(parts, 1)
 
     def gram(self, w: torch.Tensor | None = None):
         if self.pair_sums is not None:
             return self.pair_sums.gram(w)
         l1, l2 = self.l1, self.l2
-        dev = self.A.device
+        At, Bt = self.At, self.Bt
+        dev = At.device
         i2, j2 = torch.triu_indices(l2, l2, device=dev)
         i1, j1 = torch.triu_indices(l1, l1, device=dev)
-        # the pairs (b, b' >= b) column block by column block, in triu order: contiguous
-        # products, 5x faster than gathering the pairs' columns (measured, n_s = 14 000, l = 10)
-        Aw = self.A * (self.w if w is None else w)[:, None]
-        AA = torch.cat([Aw[:, :, b:b + 1] * self.A[:, :, b:] for b in range(l2)], -1)  # (G, n_s, p2)
-        BB = torch.cat([self.B[:, :, a:a + 1] * self.B[:, :, a:] for a in range(l1)], -1)  # (G, n_s, p1)
-        H = torch.matmul(AA.transpose(1, 2), BB)  # (G, p2, p1): the symmetric pairs
+        # the pairs (b, b' >= b) row block by row block, in triu order: contiguous products,
+        # 5x faster than gathering the pairs' rows (measured, n_s = 14 000, l = 10)
+        Aw = At * (self.w if w is None else w)
+        AA = torch.cat([Aw[:, b:b + 1] * At[:, b:] for b in range(l2)], 1)  # (G, p2, n_s)
+        BB = torch.cat([Bt[:, a:a + 1] * Bt[:, a:] for a in range(l1)], 1)  # (G, p1, n_s)
+        H = torch.matmul(AA, BB.transpose(1, 2))  # (G, p2, p1): the symmetric pairs
         # (b, b') -> its pair's index, either order
         pair2 = torch.empty(l2, l2, dtype=torch.long, device=dev)
         pair2[i2, j2] = pair2[j2, i2] = torch.arange(i2.numel(), device=dev)
@@ -194,7 +200,7 @@ def _plan(ids_bytes: bytes, N: int, r: int, n: int):
         u = ids[:, 0]
         # K[u, v] and K[v, u] round differently: one of them for both orders (G exactly symmetric)
         lo, hi = np.minimum(u[:, None], u[None, :]), np.maximum(u[:, None], u[None, :])
-        return {"r": 1, "entries": n * n, "index": lo * n + hi}
+        return {"r": 1, "entries": n * n, "index": lo * n + hi, "upper": _upper(lo * n + hi)}
     per_axis = []
     for x in range(2):
         atoms = np.unique(ids[:, x])
@@ -233,8 +239,49 @@ def _plan(ids_bytes: bytes, N: int, r: int, n: int):
         off += left.size * right.size
     cell = pid0[ids[:, 0][:, None], ids[:, 0][None, :]] * n1 + \
         pid1[ids[:, 1][:, None], ids[:, 1][None, :]]  # (N, N) -> (axis-0 pair, axis-1 pair)
-    return {"r": 2, "entries": entries, "index": pos[cell_to_d][cell], "right": right_rows,
+    index = pos[cell_to_d][cell]
+    return {"r": 2, "entries": entries, "index": index, "upper": _upper(index), "right": right_rows,
             "blocks": blocks, "factors": rcodes.size}
+
+
+#: A time sum stops where what it leaves out is below this fraction of it (SPEC §13): far below
+#: its own rounding (~n eps), so G is the exact sums' to rounding.
+_TAIL = 2.0 ** -60
+#: The share of a robot's total weight that fixes the time ``tau`` the bound starts from.
+_HEAD = 2.0 ** -10
+
+
+def _tails(T: np.ndarray, W: np.ndarray, sizes: np.ndarray):
+    """``cut(s)``: how many of the padded samples (robots, run) the time sums at ``s >= 0`` need,
+    the rest being below :data:`_TAIL` of each sum (SPEC §13). With ``tau`` the time by which a
+    robot holds :data:`_HEAD` of its total weight ``W``, ``K(s) >= _HEAD W exp(-s tau)``, and
+    the samples at ``t >= t_c`` add at most ``W exp(-s t_c)``: ``t_c = tau + ln(1 / (_HEAD
+    _TAIL)) / s`` suffices. Weights must be >= 0 (else every sample is kept)."""
+    run = T.shape[1]
+    if run == 0 or (W < 0).any():
+        return lambda s: run
+    total = W.sum(1)
+    head = np.argmax(np.cumsum(W, 1) >= _HEAD * total[:, None], 1)
+    tau = T[np.arange(T.shape[0]), head]
+    held = np.arange(run)[None, :] < sizes[:, None]
+    span = np.log(1.0 / (_HEAD * _TAIL))
+
+    def cut(s: float) -> int:
+        if not s > 0:
+            return run
+        # each robot's times ascend: the samples before t_c are a prefix of its run
+        kept = ((T < (tau + span / s)[:, None]) & held).sum(1)
+        return max(1, int(kept.max()))
+
+    return cut
+
+
+def _upper(index: np.ndarray):
+    """``(p, q, entry, p N + q, q N + p)`` of the mode pairs ``p <= q`` for a plan's (N, N)
+    ``index``: each pair once, its time sum, and its two places in the flat (N N) Gramian."""
+    N = index.shape[0]
+    p, q = np.triu_indices(N)
+    return p, q, index[p, q], p * N + q, q * N + p
 
 
 def _take(E: torch.Tensor, part) -> torch.Tensor:
@@ -284,22 +331,37 @@ class PairSums:
         rows = np.repeat(np.arange(hi - lo), sizes)
         cols = np.arange(sizes.sum()) - np.repeat(self.offsets[lo:hi] - self.offsets[lo], sizes)
         span = slice(self.offsets[lo], self.offsets[hi])
-        T = np.zeros((hi - lo, run))
-        W = np.zeros((hi - lo, run))
-        T[rows, cols], W[rows, cols] = self.t[span], w[span]
-        T = torch.from_numpy(T).to(dtype=dtype, device=dev)
-        W = torch.from_numpy(W).to(dtype=dtype, device=dev)
+        T_np = np.zeros((hi - lo, run))
+        W_np = np.zeros((hi - lo, run))
+        T_np[rows, cols], W_np[rows, cols] = self.t[span], w[span]
+        T = torch.from_numpy(T_np).to(dtype=dtype, device=dev)
+        W = torch.from_numpy(W_np).to(dtype=dtype, device=dev)
         E = torch.exp(-self.values.to(dtype)[None, :, None] * T[:, None, :])  # (robots, atoms, run)
         EW = E * W[:, None, :]
         if plan["r"] == 1:
             return torch.matmul(EW, E.transpose(1, 2)).flatten(1)
-        # the right factors e_u e_v, pairs in code order; each block's a range of them
-        F = torch.cat([E[:, u:u + 1] * _take(E, v) for u, v in plan["right"]], 1)
-        out = []
+        # the right factors e_u e_v, pairs in code order; each block's a range of them. Products
+        # written in place (out=): a cat would copy the (robots, factors, run) tables once more
+        robots = hi - lo
+        F = torch.empty(robots, plan["factors"], run, dtype=dtype, device=dev)
+        at = 0
+        for u, v in plan["right"]:
+            part = _take(E, v)
+            torch.mul(E[:, u:u + 1], part, out=F[:, at:at + part.shape[1]])
+            at += part.shape[1]
+        out = torch.empty(robots, plan["entries"], dtype=dtype, device=dev)
+        at = 0
+        horizon = _tails(T_np, W_np, sizes)
+        values = self.values.double().cpu().numpy()
         for c, left, right in plan["blocks"]:
-            L = _take(EW, left) * E[:, c:c + 1]
-            out.append(torch.matmul(L, _take(F, right).transpose(1, 2)).flatten(1))
-        return torch.cat(out, 1)
+            # every sum of this block is at least values[0] + 3 values[c] (atoms ascending)
+            cut = horizon(values[0] + 3 * values[c])
+            L = _take(EW[:, :, :cut], left) * E[:, c:c + 1, :cut]
+            R = _take(F[:, :, :cut], right)
+            size = L.shape[1] * R.shape[1]
+            out[:, at:at + size] = torch.matmul(L, R.transpose(1, 2)).flatten(1)
+            at += size
+        return out
 
     def gram(self, w: torch.Tensor | None = None) -> torch.Tensor:
         """``sum_s w_s r_s r_s^T`` (G, N, N) in modal coordinates, exactly symmetric (``v_ap v_aq
@@ -309,8 +371,9 @@ class PairSums:
         Vc = self.Vc
         Gt, k, N = Vc.shape
         dev = Vc.device
-        index = torch.from_numpy(self.plan["index"]).to(dev)
-        out = torch.zeros(Gt, N, N, dtype=Vc.dtype, device=dev)
+        # the pairs p <= q once: (q, p) gets the same value, so G is exactly symmetric
+        p, q, index, pq, qp = (torch.from_numpy(x).to(dev) for x in self.plan["upper"])
+        upper = torch.zeros(Gt, p.numel(), dtype=Vc.dtype, device=dev)
         # per robot: the factors (and a block's copies of them) over its padded run
         width = self.plan.get("factors", self.values.numel())
         per_robot = 2 * width * max(1, int(np.diff(self.offsets).max()))
@@ -318,21 +381,24 @@ class PairSums:
         for lo in range(0, k, step):
             hi = min(k, lo + step)
             Kt = self._time_sums(lo, hi, w).T.contiguous()  # (entries, robots): robots innermost
-            rows = max(1, _SCATTER // max(1, (hi - lo) * N))  # temporaries that stay in cache
-            for p0 in range(0, N, rows):
-                p1 = min(N, p0 + rows)
-                Kg = Kt.index_select(0, index[p0:p1].reshape(-1)).reshape(p1 - p0, N, hi - lo)
+            rows = max(1, _SCATTER // max(1, hi - lo))  # temporaries that stay in cache
+            vt = Vc[:, lo:hi].transpose(1, 2).contiguous()  # (G, N, robots): rows gathered below
+            for j0 in range(0, p.numel(), rows):
+                j1 = min(p.numel(), j0 + rows)
+                Kg = Kt.index_select(0, index[j0:j1])  # (pairs, robots)
                 for g in range(Gt):
-                    vt = Vc[g, lo:hi].T  # (N, robots)
-                    vv = vt[p0:p1, None, :] * vt[None, :, :]  # v_p v_q = v_q v_p: symmetric
-                    out[g, p0:p1] += (vv * Kg).sum(-1)
-        return out
+                    vv = vt[g].index_select(0, p[j0:j1]) * vt[g].index_select(0, q[j0:j1])
+                    upper[g, j0:j1] += (vv * Kg).sum(-1)
+        out = torch.empty(Gt, N * N, dtype=Vc.dtype, device=dev)
+        out.index_copy_(1, pq, upper).index_copy_(1, qp, upper)
+        return out.reshape(Gt, N, N)
 
 
 # ----------------------------------------------------------------------------- the rows
 def _lattice_factors(obs, t, lam, Vc, a):
-    """``(A, B)`` of :class:`LatticeRows` where ``obs`` is one two-dimensional lattice whose modal
-    order, spectrum and accessible rows are separable as SPEC §4 says (checked), else None."""
+    """``(At, Bt)`` of :class:`LatticeRows` where ``obs`` is one two-dimensional lattice whose
+    modal order, spectrum and accessible rows are separable as SPEC §4 says (checked), else
+    None."""
     net = obs.networks[0]
     if lam.shape[0] > 1 and bool((lam == lam[:1]).all()):  # a batch of one lattice under eigh
         lam = lam[:1]
@@ -356,9 +422,12 @@ def _lattice_factors(obs, t, lam, Vc, a):
     if not torch.allclose(sep, Vc, rtol=0, atol=64 * torch.finfo(lam.dtype).eps):
         return None
     # each robot's factor rows once, then one gather per sample (not n_s rows of U)
-    A = torch.exp(-t[:, None] * nu) * U2[rows][:, a]  # (G, n_s, l2)
-    B = torch.exp(-t[:, None] * mu) * U1[cols][:, a]  # (G, n_s, l1)
-    return A, B
+    decay = torch.exp(-mu[:, None] * t)  # (l1, n_s); a square lattice's nu is the same
+    At = decay if torch.equal(nu, mu) else torch.exp(-nu[:, None] * t)
+    # rows gathered, then transposed (index_select along the last dim is 4x slower)
+    At = At * U2[rows].index_select(1, a).transpose(1, 2)  # (G, l2, n_s)
+    Bt = decay * U1[cols].index_select(1, a).transpose(1, 2)  # (G, l1, n_s)
+    return At, Bt
 
 
 def sample_rows(obs, m: torch.Tensor, a: torch.Tensor, w: torch.Tensor, max_elements: int,
@@ -373,12 +442,12 @@ def sample_rows(obs, m: torch.Tensor, a: torch.Tensor, w: torch.Tensor, max_elem
     P = obs.propagator
     lam = P.mu[:1] if P.mu.stride(0) == 0 else P.mu  # (G|1, N)
     Vc = P.accessible_modes()  # (G, k, N)
-    t = obs.times[m]
+    t = obs.times.index_select(0, m)
     ab = _lattice_factors(obs, t, lam, Vc, a)
     if ab is not None:
         if ab[0].numel() + ab[1].numel() > max_elements:
             return None
-        l2, l1 = ab[0].shape[-1], ab[1].shape[-1]
+        l2, l1 = ab[0].shape[1], ab[1].shape[1]
         own = m.numel() * (l2 * (l2 + 1) // 2) * (l1 * (l1 + 1) // 2)
     else:
         if Vc.shape[0] * m.numel() * Vc.shape[-1] > max_elements:
@@ -393,5 +462,5 @@ def sample_rows(obs, m: torch.Tensor, a: torch.Tensor, w: torch.Tensor, max_elem
             sums = sums if sums.cost() < own * Vc.shape[0] else None
     if ab is not None:
         return LatticeRows(*ab, w, sums)
-    R = torch.exp(-t[None, :, None] * lam[:, None, :]) * Vc[:, a]
+    R = torch.exp(-t[None, :, None] * lam[:, None, :]) * Vc.index_select(1, a)
     return DenseRows(R, w, sums)

@@ -33,13 +33,14 @@ class EighPropagator(_ModalPropagator):
             # decay, carry no eigensolver error (product_error needs no factor T for them). A
             # lattice's whole spectrum is known: its analytic eigenvalues (relative-accurate)
             # and orthonormal basis.
-            L = _dense_laplacians(networks, dtype, device)
-            lam = torch.empty(L.shape[:2], dtype=dtype, device=device)
-            V = torch.empty_like(L)
-            self.kernel_dim = [0] * len(networks)  # 0: the whole spectrum is exact
+            G = len(networks)
+            lam = torch.empty(G, n, dtype=dtype, device=device)
+            V = torch.empty(G, n, n, dtype=dtype, device=device)
+            self.kernel_dim = [0] * G  # 0: the whole spectrum is exact
             general = [g for g, net in enumerate(networks) if not (net.is_lattice and not net.is_weighted)]
-            if general:
-                lg, Vg, dims = laplacian_eigh(L[general], [networks[g].component_labels() for g in general])
+            if general:  # a dense Laplacian only for these: a lattice needs none
+                L = _dense_laplacians([networks[g] for g in general], dtype, device)
+                lg, Vg, dims = laplacian_eigh(L, [networks[g].component_labels() for g in general])
                 for j, g in enumerate(general):
                     lam[g], V[g], self.kernel_dim[g] = lg[j], Vg[j], int(dims[j])
             eye = torch.eye(n, dtype=dtype, device=device)

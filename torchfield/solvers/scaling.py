@@ -16,7 +16,9 @@ def _data_scale(y3, p3, x3):
     """None where the data are of moderate size; else a power of two per field (G, B), in the
     data's dtype, that brings ``max(|y|, |prior|, |x_init|)`` to [0.5, 1). Powers of two
     scale exactly, so a scaled solve is the unscaled one, without its under- and overflow."""
-    a = torch.maximum(y3.abs().amax((-2, -1)), torch.maximum(p3.abs().amax(-1), x3.abs().amax(-1)))
+    # max |y| as max(max y, -min y): two passes over the series, no |y| copy of its size
+    ya = torch.maximum(y3.amax((-2, -1)), -y3.amin((-2, -1))) if y3.numel() else y3.abs().amax((-2, -1))
+    a = torch.maximum(ya, torch.maximum(p3.abs().amax(-1), x3.abs().amax(-1)))
     lim = 2.0 ** (16 if y3.dtype != torch.float64 else 60)
     if bool(((a == 0) | ((a >= 1 / lim) & (a <= lim))).all()):
         return None
