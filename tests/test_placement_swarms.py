@@ -137,12 +137,52 @@ def test_placement_with_per_robot_times_reaches_the_exhaustive_optimum():
     assert p.T == max(float(t[-1]) for t in times)  # the horizon is the last sample, not T
 
 
-def test_per_robot_times_are_refused_with_a_mask_a_schedule_or_trace():
+def _schedule_time_shares(sched, times):
+    """:func:`_time_shares` on a schedule: Phi(t) the product of scipy expm over the intervals
+    up to t (each link set acting from its start time to the next)."""
+    import scipy.linalg
+
+    Ls = [net.dense_laplacian().numpy() for net in sched.networks]
+    starts = list(sched.times) + [np.inf]
+    n = Ls[0].shape[0]
+    out = np.zeros((n, n, n))
+    for i, t in enumerate(times):
+        w = np.zeros_like(t)
+        w[1:] += 0.5 * np.diff(t)
+        w[:-1] += 0.5 * np.diff(t)
+        for ts, ws in zip(t, w):
+            Phi = np.eye(n)
+            for L, a, b in zip(Ls, starts[:-1], starts[1:]):
+                if ts > a:
+                    Phi = scipy.linalg.expm(-L * (min(ts, b) - a)) @ Phi
+            out[i] += ws * np.outer(Phi[i], Phi[i])
+    return out
+
+
+@pytest.mark.parametrize("criterion", ["dopt", "aopt", "eopt"])
+def test_the_criterion_on_a_schedule_with_per_robot_times_matches_scipy(criterion):
+    sched, times = _schedule(), _robot_times(8, seed=5)
+    Gi = _schedule_time_shares(sched, times)
+    sets = [[0, 3, 6], [1, 2, 7], [4, 5, 6]]
+    got = placement_criterion(sched, sets, criterion, lam=LAM, times=times)
+    for g, w in zip(got.tolist(), _values(Gi, sets, criterion)):
+        assert abs(g - w) <= _tol(w, criterion), (g, w)
+
+
+def test_placement_on_a_schedule_with_per_robot_times_reaches_the_exhaustive_optimum():
+    sched, times = _schedule(), _robot_times(8, seed=6)
+    best, _ = _best(_schedule_time_shares(sched, times), 3, "dopt")
+    p = place_sensors(sched, 3, "dopt", lam=LAM, times=times)
+    assert p.info["model"] == "per-robot"
+    assert abs(p.value - best) <= _tol(best, "dopt") and p.bound >= best - _tol(best, "dopt")
+
+
+def test_per_robot_times_are_refused_with_a_mask_or_trace():
     net, times = tf.chain(8), _robot_times(8)
-    with pytest.raises(ValueError, match="not with mask= or a schedule"):
+    with pytest.raises(ValueError, match="not with mask="):
         place_sensors(net, 2, times=times, mask=_mask(8))
-    with pytest.raises(ValueError, match="not with mask= or a schedule"):
-        place_sensors(_schedule(), 2, times=times)
+    with pytest.raises(ValueError, match="not with mask="):
+        place_sensors(_schedule(), 2, times=times, mask=_mask(8))
     with pytest.raises(ValueError, match="criterion 'trace'"):
         place_sensors(net, 2, "trace", times=times)
     with pytest.raises(ValueError, match="times holds 3 series"):

@@ -143,7 +143,8 @@ def placement_criterion(network: Network, accessible, criterion: str = "dopt", T
         ``(1 - loss) G_S`` (SPEC §9).
     times : list of N 1-D arrays, optional
         Each robot's own sample times in seconds (SPEC §13), in place of the grid ``T``,
-        ``rate``: a set's Gramian sums its robots' samples with their own trapezoid weights.
+        ``rate``: a set's Gramian sums its robots' samples with their own trapezoid weights
+        (on one network or a schedule; not with ``mask``).
 
     Returns
     -------
@@ -285,7 +286,8 @@ def place_sensors(network, k: int, criterion: str = "dopt", T: float = 50.0, rat
         (Jensen: ``log det`` concave, ``tr (.)^-1`` convex in G).
     times : list of N 1-D arrays, each robot's own sample times in seconds (SPEC §13), in place
         of the grid: robot i's Gramian sums its own samples with its own trapezoid weights
-        (the per-robot model, as ``mask``). ``T`` is then unused; ``rate`` still gives the ``h``
+        (the per-robot model, as ``mask``; on one network or a schedule, not with ``mask``).
+        ``T`` is then unused; ``rate`` still gives the ``h``
         of ``s2 = sigma^2 h`` in the Bayesian criteria.
 
     With a schedule, ``min_distance`` and ``prior_length`` use the positions at t = 0 and

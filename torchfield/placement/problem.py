@@ -58,9 +58,9 @@ def _check_swarm(nets: list, criterion: str, mask, loss, M: int, times=None):
             raise ValueError(f"loss must be in [0, 1) (the fraction of samples lost), got {loss}")
         scale = 1.0 - float(loss)
     schedule = nets[0].switching
-    if times is not None and (mask is not None or schedule):
+    if times is not None and mask is not None:
         raise ValueError("times= (each robot's own sample times, SPEC §13) replaces the grid: "
-                         "not with mask= or a schedule")
+                         "not with mask= (leave a sample not received out of its robot's times)")
     reception = None if mask is None else check_reception(mask, M, nets[0].n)
     if times is not None:
         times = check_times(times, nets[0].n)
