@@ -159,13 +159,12 @@ def spectrum_atoms(obs, lam: torch.Tensor):
         analytic = net.analytic_eigenvalues(lam.dtype, lam.device)
         if analytic is not None and torch.equal(analytic, lam):
             ring = net.kind in ("ring", "torus")
-            f = cycle_eigenvalues if ring else path_eigenvalues
             lengths = (net.n,) if len(net.shape) == 1 else (net.shape[1], net.shape[0])  # (b, a)
             axes = []
             for n in lengths:
                 j = torch.arange(n, device=lam.device)
                 canon = torch.minimum(j, n - j) if ring else j  # a ring's j and n - j: one value
-                axes.append(f(n, lam.dtype, lam.device)[canon])
+                axes.append(_axis("ring" if ring else "chain", n, lam.dtype, lam.device)[0][canon])
     if axes is None:
         values, inv = torch.unique(lam, return_inverse=True)
         return values, inv[:, None]
@@ -395,6 +394,16 @@ class PairSums:
 
 
 # ----------------------------------------------------------------------------- the rows
+@functools.lru_cache(maxsize=32)
+def _axis(line: str, n: int, dtype, device):
+    """``(eigenvalues, U)`` of one lattice axis, a ``"chain"`` or ``"ring"`` of ``n``: its
+    analytic spectrum and its 1-D transform (row i the basis at site i, as ``lattice_transform``
+    of ``e_i``). Kept for the last few axes: every observer of a lattice asks for the same
+    (read only)."""
+    f = path_eigenvalues if line == "chain" else cycle_eigenvalues
+    return f(n, dtype, device), lattice_transform(torch.eye(n, dtype=dtype, device=device), line, (n,))
+
+
 def _lattice_factors(obs, t, lam, Vc, a):
     """``(At, Bt)`` of :class:`LatticeRows` where ``obs`` is one two-dimensional lattice whose
     modal order, spectrum and accessible rows are separable as SPEC §4 says (checked), else
@@ -406,16 +415,10 @@ def _lattice_factors(obs, t, lam, Vc, a):
             and all(n.kind == net.kind and n.shape == net.shape for n in obs.networks)):
         return None
     l1, l2 = net.shape
-    f = path_eigenvalues if net.kind == "grid" else cycle_eigenvalues
-    mu, nu = f(l1, lam.dtype, lam.device), f(l2, lam.dtype, lam.device)
+    line = "chain" if net.kind == "grid" else "ring"
+    (mu, U1), (nu, U2) = _axis(line, l1, lam.dtype, lam.device), _axis(line, l2, lam.dtype, lam.device)
     if not torch.equal((nu[:, None] + mu[None, :]).reshape(-1), lam[0]):
         return None
-    kind = net.kind
-    # the 1-D transforms: row i of U is the basis at site i (as lattice_transform of e_i)
-    U1 = lattice_transform(torch.eye(l1, dtype=lam.dtype, device=lam.device), "chain" if kind == "grid"
-                           else "ring", (l1,))
-    U2 = U1 if l2 == l1 else lattice_transform(torch.eye(l2, dtype=lam.dtype, device=lam.device),
-                                               "chain" if kind == "grid" else "ring", (l2,))
     acc = obs.propagator.acc  # (G, k)
     rows, cols = acc // l1, acc % l1
     sep = (U2[rows][:, :, :, None] * U1[cols][:, :, None, :]).reshape(Vc.shape)
