@@ -46,6 +46,7 @@ import functools
 import numpy as np
 import torch
 
+from ..blocksum import sample_matmul
 from ..networks import cycle_eigenvalues, path_eigenvalues
 from ..propagators import lattice_transform
 
@@ -71,7 +72,7 @@ class DenseRows:
 
     def sums(self, c: torch.Tensor) -> torch.Tensor:
         """``sum_s c_s r_s`` (G, B, N) modal, for values (G, B, n_s)."""
-        return torch.matmul(c, self.R)
+        return sample_matmul(c, self.R)
 
     def gram(self, w: torch.Tensor | None = None) -> torch.Tensor:
         """``sum_s w_s r_s r_s^T`` (G, N, N), symmetric; ``w`` (n_s,): other weights than the
@@ -79,7 +80,7 @@ class DenseRows:
         if self.pair_sums is not None:
             return self.pair_sums.gram(w)
         w = self.w if w is None else w
-        G = torch.matmul((self.R * w[:, None]).transpose(1, 2), self.R)
+        G = sample_matmul((self.R * w[:, None]).transpose(1, 2), self.R)
         return 0.5 * (G + G.transpose(1, 2))
 
 
@@ -110,7 +111,7 @@ class LatticeRows:
         parts = []
         for lo in range(0, Bf, step):  # A^T diag(c) B per field
             Ac = self.At[:, None] * c[:, lo:lo + step, None, :]  # (G, b, l2, n_s)
-            parts.append(torch.matmul(Ac, self.Bt[:, None].transpose(-1, -2)).flatten(-2))
+            parts.append(sample_matmul(Ac, self.Bt[:, None].transpose(-1, -2)).flatten(-2))
         return parts[0] if len(parts) == 1 else torch.cat(parts, 1)
 
     def gram(self, w: torch.Tensor | None = None):
@@ -126,7 +127,7 @@ class LatticeRows:
         Aw = At * (self.w if w is None else w)
         AA = torch.cat([Aw[:, b:b + 1] * At[:, b:] for b in range(l2)], 1)  # (G, p2, n_s)
         BB = torch.cat([Bt[:, a:a + 1] * Bt[:, a:] for a in range(l1)], 1)  # (G, p1, n_s)
-        H = torch.matmul(AA, BB.transpose(1, 2))  # (G, p2, p1): the symmetric pairs
+        H = sample_matmul(AA, BB.transpose(1, 2))  # (G, p2, p1): the symmetric pairs
         # (b, b') -> its pair's index, either order
         pair2 = torch.empty(l2, l2, dtype=torch.long, device=dev)
         pair2[i2, j2] = pair2[j2, i2] = torch.arange(i2.numel(), device=dev)
@@ -338,7 +339,7 @@ class PairSums:
         E = torch.exp(-self.values.to(dtype)[None, :, None] * T[:, None, :])  # (robots, atoms, run)
         EW = E * W[:, None, :]
         if plan["r"] == 1:
-            return torch.matmul(EW, E.transpose(1, 2)).flatten(1)
+            return sample_matmul(EW, E.transpose(1, 2)).flatten(1)
         # the right factors e_u e_v, pairs in code order; each block's a range of them. Products
         # written in place (out=): a cat would copy the (robots, factors, run) tables once more
         robots = hi - lo
@@ -358,7 +359,7 @@ class PairSums:
             L = _take(EW[:, :, :cut], left) * E[:, c:c + 1, :cut]
             R = _take(F[:, :, :cut], right)
             size = L.shape[1] * R.shape[1]
-            out[:, at:at + size] = torch.matmul(L, R.transpose(1, 2)).flatten(1)
+            out[:, at:at + size] = sample_matmul(L, R.transpose(1, 2)).flatten(1)
             at += size
         return out
 

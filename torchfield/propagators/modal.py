@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import torch
 
+from ..blocksum import sample_matmul
 from ..threads import single_threaded
 from ..timekernel import sampled_kernel
 from .base import BLOCK_ELEMENTS, Propagator
@@ -181,7 +182,7 @@ class _ModalPropagator(Propagator):
             if not unit:
                 with single_threaded(serial(yw, yw.numel())):
                     yw = yw * weights[m0:m1, None]
-            P = torch.matmul(yw.transpose(-1, -2), E[:, None])  # on every thread
+            P = sample_matmul(yw.transpose(-1, -2), E[:, None])  # on every thread
             with single_threaded(serial(P, P.numel())):
                 # (G, cb, N): one pass over P, in place (the product keeps no output)
                 term = P.mul_(Vc).sum(-2)
