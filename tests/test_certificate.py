@@ -239,3 +239,16 @@ def test_long_per_robot_runs_keep_a_true_bound(lam):
     res = tf.reconstruct(obs, y, lam=lam)
     assert bool(res.converged)
     assert np.linalg.norm(res.x0.numpy() - xs) / np.linalg.norm(xs) <= float(res.error_bound)
+
+
+def test_a_stepping_propagator_counts_the_rounding_of_every_step():
+    # expm steps 1e5 samples: each product rounds, and the flow carries every rounding on
+    n, acc, rate, T, lam = 4, [0, 3], 500.0, 200.0, 1000.0
+    obs = tf.Observer(tf.chain(n), acc, T=T, rate=rate, propagator="expm")
+    rng = np.random.default_rng(1)
+    y = obs.observe(torch.from_numpy(1.0 + 0.01 * rng.standard_normal(n)))
+    y = y + 0.3 * torch.from_numpy(rng.standard_normal(tuple(y.shape)))
+    t = np.arange(obs.M + 1) / rate
+    xs = _chain_reference(n, acc, [t, t], [y[:, 0].numpy(), y[:, 1].numpy()], lam)
+    res = tf.reconstruct(obs, y, lam=lam)
+    assert np.linalg.norm(res.x0.numpy() - xs) / np.linalg.norm(xs) <= float(res.error_bound)

@@ -232,6 +232,8 @@ class Observer:
                 propagator_options.setdefault("T", self.T)
             self.propagator = make_propagator(
                 propagator, networks, acc, 1.0 / rate, dtype, self.device, **propagator_options)
+            if sampling is not None:  # its sweeps step the union grid: M steps, not T * rate
+                self.propagator.sample_steps = M
         # the registry's entry decides routes (the plan); users read the name they asked for
         self.propagator_name = reported_name(self.propagator_entry)
         self.t = (torch.arange(M + 1, dtype=dtype, device=self.device) / rate if sampling is None

@@ -131,11 +131,19 @@ class Propagator:
         A spectrum computed in working precision (``eigh``, ``expm``'s Pade step, the
         polynomial steps) is exact only to about ``eps ||L||`` *absolute*, and over time ``t``
         that moves ``exp(-lam t)`` by up to ``t eps ||L||`` for the slowest modes: for stiff
-        links (weights spanning many decades) this dominates every other error. The bound is
-        ``(8 + sqrt N) eps ||L|| T`` (the backward error of a symmetric eigensolver, carried
-        through the contractive flow). Exact closed-form spectra override it."""
+        links (weights spanning many decades) this dominates every other error. A propagator
+        that steps from sample to sample also rounds each step's product, by up to
+        ``(8 + sqrt N) eps`` of the state, and the contractive flow carries every one of them
+        on. The bound is ``(8 + sqrt N) eps (||L|| T + n_T)``, ``n_T`` the steps taken over
+        ``[0, T]``: ``T / h``, or :attr:`sample_steps` where the sweeps step more often (the union
+        grid of per-robot times). Exact closed-form spectra override it."""
         eps = torch.finfo(self.dtype).eps
-        return (8 + math.sqrt(self.n)) * eps * self._norm_L() * float(T)
+        steps = max(float(T) / self.h if self.h > 0 else 0.0, float(self.sample_steps or 0))
+        return (8 + math.sqrt(self.n)) * eps * (self._norm_L() * float(T) + steps)
+
+    #: The steps a sweep takes over the observer's horizon where it is not ``T / h`` (the union
+    #: grid of per-robot times, SPEC §13): set by the observer; None on a grid.
+    sample_steps: int | None = None
 
     def modal_gramian(self, M: int) -> torch.Tensor | None:
         """The sampled Gramian in the coordinates of the state (``encode``), or None."""
