@@ -117,10 +117,15 @@ def _time_shares(net, times):
 
 
 @pytest.mark.parametrize("criterion", ["dopt", "aopt", "eopt"])
-def test_the_criterion_with_per_robot_times_matches_scipy(criterion):
-    net = tf.grid(2, 4)
-    times = _robot_times(net.n)
-    Gi = _time_shares(net, times)
+@pytest.mark.parametrize("case", ["network", "schedule"])
+def test_the_criterion_with_per_robot_times_matches_scipy(criterion, case):
+    # one network (scipy expm at each robot's times) or a schedule (expm per interval)
+    if case == "network":
+        net, times = tf.grid(2, 4), _robot_times(8)
+        Gi = _time_shares(net, times)
+    else:
+        net, times = _schedule(), _robot_times(8, seed=5)
+        Gi = _schedule_time_shares(net, times)
     sets = [[0, 3, 6], [1, 2, 7], [4, 5, 6]]
     got = placement_criterion(net, sets, criterion, lam=LAM, times=times)
     for g, w in zip(got.tolist(), _values(Gi, sets, criterion)):
@@ -157,16 +162,6 @@ def _schedule_time_shares(sched, times):
                     Phi = scipy.linalg.expm(-L * (min(ts, b) - a)) @ Phi
             out[i] += ws * np.outer(Phi[i], Phi[i])
     return out
-
-
-@pytest.mark.parametrize("criterion", ["dopt", "aopt", "eopt"])
-def test_the_criterion_on_a_schedule_with_per_robot_times_matches_scipy(criterion):
-    sched, times = _schedule(), _robot_times(8, seed=5)
-    Gi = _schedule_time_shares(sched, times)
-    sets = [[0, 3, 6], [1, 2, 7], [4, 5, 6]]
-    got = placement_criterion(sched, sets, criterion, lam=LAM, times=times)
-    for g, w in zip(got.tolist(), _values(Gi, sets, criterion)):
-        assert abs(g - w) <= _tol(w, criterion), (g, w)
 
 
 def test_placement_on_a_schedule_with_per_robot_times_reaches_the_exhaustive_optimum():
