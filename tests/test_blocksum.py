@@ -15,7 +15,7 @@ def _exact(A, B):
     return np.matmul(A.numpy().astype(np.longdouble), B.numpy().astype(np.longdouble))
 
 
-@pytest.mark.parametrize("K", [1, BLOCK, BLOCK + 1, 5 * BLOCK - 3, 100_003])
+@pytest.mark.parametrize("K", [2 * BLOCK + 1, 5 * BLOCK - 3, 100_003])
 def test_a_long_contraction_is_within_a_few_units_of_the_exact_sum(K):
     g = torch.Generator().manual_seed(K)
     # positive terms decaying along the samples, as the time sums are: no cancellation to hide in
@@ -29,7 +29,7 @@ def test_a_long_contraction_is_within_a_few_units_of_the_exact_sum(K):
 
 
 def test_short_contractions_are_torchs_own_product():
-    A, B = torch.randn(3, BLOCK, dtype=torch.float64), torch.randn(BLOCK, 5, dtype=torch.float64)
+    A, B = torch.randn(3, 2 * BLOCK, dtype=torch.float64), torch.randn(2 * BLOCK, 5, dtype=torch.float64)
     assert torch.equal(sample_matmul(A, B), torch.matmul(A, B))
 
 

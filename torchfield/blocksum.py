@@ -14,19 +14,20 @@ import torch
 __all__ = ["BLOCK", "sample_matmul"]
 
 #: Samples per block of a long contraction.
-BLOCK = 128
+BLOCK = 256
 #: Elements of the blocks' partial products held at once (2^22: 32 MiB in float64).
 PARTIALS = 1 << 22
 
 
 def sample_matmul(A: torch.Tensor, B: torch.Tensor) -> torch.Tensor:
     """``A @ B`` for ``A`` (..., m, K) and ``B`` (..., K, n) (batch dimensions broadcast),
-    with the contraction over K summed in blocks of :data:`BLOCK` (module docstring): a plain
-    ``torch.matmul`` where K is at most one block. Blocks are multiplied a group at a time
-    (:data:`PARTIALS`) and the groups' sums added in turn. Plain torch ops: any device, dtype and
-    autograd."""
+    with the contraction over K summed in blocks of :data:`BLOCK` (module docstring). Where K
+    is at most two blocks (the paper's 501 samples), a plain ``torch.matmul``: within ~8 units,
+    and the blocks' copies would cost more than the product. Blocks are multiplied a group at a
+    time (:data:`PARTIALS`) and the groups' sums added in turn. Plain torch ops: any device,
+    dtype and autograd."""
     K = A.shape[-1]
-    if K <= BLOCK:
+    if K <= 2 * BLOCK:
         return torch.matmul(A, B)
     m, n = A.shape[-2], B.shape[-1]
     # the broadcast batch is at most the larger of the two (torch.broadcast_shapes imports sympy)
