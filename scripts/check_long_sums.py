@@ -14,7 +14,9 @@ per sum instead of the blocks, to show what the blocks are for.
 from __future__ import annotations
 
 import argparse
+import sys
 import warnings
+from pathlib import Path
 
 import numpy as np
 import torch
@@ -23,6 +25,10 @@ import torchfield as tf
 from torchfield.blocksum import sample_matmul
 from torchfield.normal import samples
 from torchfield.propagators import modal
+
+# the long-double reference the tests check the same cases against
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
+from dense_reference import chain_minimiser
 
 EPS = np.finfo(np.float64).eps
 
@@ -37,26 +43,6 @@ def _product_errors(Ks):
         exact = A.numpy().astype(np.longdouble) @ B.numpy().astype(np.longdouble)
         err = lambda C: float(np.abs(C.numpy() - exact).max() / np.abs(exact).max() / EPS)
         print(f"| {K} | {err(A @ B):.1f} | {err(sample_matmul(A, B)):.1f} |")
-
-
-def _reference(n, acc, times, rows, lam):
-    """x* of chain(n) in long double from its analytic spectrum and basis."""
-    pi = np.longdouble(np.pi)
-    j = np.arange(n, dtype=np.longdouble)
-    mu = 2 - 2 * np.cos(pi * j / n)
-    U = np.cos(pi * np.outer(j + np.longdouble(0.5), j) / n) * np.sqrt(np.longdouble(2) / n)
-    U[:, 0] = 1 / np.sqrt(np.longdouble(n))
-    G = np.zeros((n, n), dtype=np.longdouble)
-    b = np.zeros(n, dtype=np.longdouble)
-    for i, t, y in zip(acc, times, rows):
-        t = np.asarray(t, dtype=np.longdouble)
-        w = np.zeros_like(t)
-        w[1:] += np.diff(t) / 2
-        w[:-1] += np.diff(t) / 2
-        r = (U[i] * np.exp(-np.outer(t, mu))) @ U.T
-        G += (r.T * w) @ r
-        b += (r.T * w) @ np.asarray(y, dtype=np.longdouble)
-    return np.linalg.solve((G + lam * np.eye(n)).astype(np.float64), b.astype(np.float64))
 
 
 def _cases():
@@ -81,7 +67,7 @@ def _certificates(lams):
         grid = obs.times.numpy()
         rows = [y[np.searchsorted(grid, t), a].numpy() for a, t in enumerate(times)]
         for lam in lams:
-            xs = _reference(obs.n, obs.accessible.tolist(), times, rows, lam)
+            xs = chain_minimiser(obs.n, obs.accessible.tolist(), times, rows, lam)
             res = tf.reconstruct(obs, y, lam=lam)
             err = float(np.linalg.norm(res.x0.numpy() - xs) / np.linalg.norm(xs))
             bound = float(res.error_bound)

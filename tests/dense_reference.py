@@ -1,7 +1,9 @@
 """Dense float64 references for lost samples and switching networks (SPEC §9): scipy's expm
 per interval, the Gramian and right-hand side summed sample by sample, numpy solves. Shared by
 tests/test_sampling.py and tests/test_schedule.py; the cached flows of one fixed network
-(stepped_flows, sampled_gramian, sampled_rhs) by tests/test_solvers.py and tests/test_posterior.py."""
+(stepped_flows, sampled_gramian, sampled_rhs) by tests/test_solvers.py and tests/test_posterior.py;
+chain_minimiser, in long double on a chain's analytic basis, by tests/test_certificate.py and
+scripts/check_long_sums.py."""
 
 from __future__ import annotations
 
@@ -100,3 +102,26 @@ def sampled_rhs(L, acc, T, rate, y):
     w = trapezoid_weights(R.shape[0] - 1, rate)
     wy = w[:, None] * np.asarray(y, dtype=float)
     return R.reshape(-1, R.shape[-1]).T @ wy.reshape(-1)
+
+
+def chain_minimiser(n, acc, times, rows, lam):
+    """x* of chain(n) read at robots ``acc`` at per-robot ``times`` (each robot's trapezoid
+    weights, SPEC §13) with values ``rows``: G and b summed in long double from the chain's
+    analytic spectrum and basis (no eigensolver error, which over 100 s would exceed a float64
+    certificate), then one float64 solve of ``(G + lam I) x = b``."""
+    pi = np.longdouble(np.pi)
+    j = np.arange(n, dtype=np.longdouble)
+    mu = 2 - 2 * np.cos(pi * j / n)
+    U = np.cos(pi * np.outer(j + np.longdouble(0.5), j) / n) * np.sqrt(np.longdouble(2) / n)
+    U[:, 0] = 1 / np.sqrt(np.longdouble(n))
+    G = np.zeros((n, n), dtype=np.longdouble)
+    b = np.zeros(n, dtype=np.longdouble)
+    for i, t, y in zip(acc, times, rows):
+        t = np.asarray(t, dtype=np.longdouble)
+        w = np.zeros_like(t)
+        w[1:] += np.diff(t) / 2
+        w[:-1] += np.diff(t) / 2
+        r = (U[i] * np.exp(-np.outer(t, mu))) @ U.T  # (n_s, n): rows of exp(-L t)
+        G += (r.T * w) @ r
+        b += (r.T * w) @ np.asarray(y, dtype=np.longdouble)
+    return np.linalg.solve((G + lam * np.eye(n)).astype(np.float64), b.astype(np.float64))

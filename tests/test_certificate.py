@@ -12,7 +12,7 @@ from functools import lru_cache
 import numpy as np
 import pytest
 import torch
-from dense_reference import sampled_gramian, sampled_rhs
+from dense_reference import chain_minimiser, sampled_gramian, sampled_rhs
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -189,27 +189,6 @@ def test_every_method_keeps_a_true_bound_at_the_edges_of_the_range(dtype, factor
         assert not res.converged.item() or (bound <= 1e-3 and dist <= 1e-3)
 
 
-def _chain_reference(n, acc, times, y_rows, lam):
-    """x* of chain(n) read at ``acc`` at the given times, in long double from the chain's analytic
-    spectrum and basis (no eigensolver error, which over 100 s would exceed these bounds)."""
-    pi = np.longdouble(np.pi)
-    j = np.arange(n, dtype=np.longdouble)
-    mu = 2 - 2 * np.cos(pi * j / n)
-    U = np.cos(pi * np.outer(j + np.longdouble(0.5), j) / n) * np.sqrt(np.longdouble(2) / n)
-    U[:, 0] = 1 / np.sqrt(np.longdouble(n))
-    G = np.zeros((n, n), dtype=np.longdouble)
-    b = np.zeros(n, dtype=np.longdouble)
-    for i, t, y in zip(acc, times, y_rows):
-        t = np.asarray(t, dtype=np.longdouble)
-        w = np.zeros_like(t)
-        w[1:] += np.diff(t) / 2
-        w[:-1] += np.diff(t) / 2
-        r = (U[i] * np.exp(-np.outer(t, mu))) @ U.T  # (n_s, n): rows of exp(-L t)
-        G += (r.T * w) @ r
-        b += (r.T * w) @ np.asarray(y, dtype=np.longdouble)
-    return np.linalg.solve((G + lam * np.eye(n)).astype(np.float64), b.astype(np.float64))
-
-
 @pytest.mark.parametrize("lam", [50.0, 1000.0])
 def test_a_hundred_thousand_samples_keep_a_true_bound(lam):
     # the data term sums 1e5 samples: in one float64 GEMM it was off by more than the bound
@@ -219,7 +198,7 @@ def test_a_hundred_thousand_samples_keep_a_true_bound(lam):
     y = obs.observe(torch.from_numpy(1.0 + 0.01 * rng.standard_normal(n)))
     y = y + 0.3 * torch.from_numpy(rng.standard_normal(tuple(y.shape)))
     t = np.arange(obs.M + 1) / rate
-    xs = _chain_reference(n, acc, [t], [y[:, 0].numpy()], lam)
+    xs = chain_minimiser(n, acc, [t], [y[:, 0].numpy()], lam)
     res = tf.reconstruct(obs, y, lam=lam)
     assert bool(res.converged)
     assert np.linalg.norm(res.x0.numpy() - xs) / np.linalg.norm(xs) <= float(res.error_bound)
@@ -235,7 +214,7 @@ def test_long_per_robot_runs_keep_a_true_bound(lam):
     y = obs.observe(torch.from_numpy(1.0 + 0.01 * rng.standard_normal(n)))
     y = torch.where(torch.isnan(y), y, y + 0.3 * torch.from_numpy(rng.standard_normal(tuple(y.shape))))
     rows = [y[np.searchsorted(obs.times.numpy(), t), a].numpy() for a, t in enumerate(times)]
-    xs = _chain_reference(n, acc, times, rows, lam)
+    xs = chain_minimiser(n, acc, times, rows, lam)
     res = tf.reconstruct(obs, y, lam=lam)
     assert bool(res.converged)
     assert np.linalg.norm(res.x0.numpy() - xs) / np.linalg.norm(xs) <= float(res.error_bound)
@@ -249,6 +228,6 @@ def test_a_stepping_propagator_counts_the_rounding_of_every_step():
     y = obs.observe(torch.from_numpy(1.0 + 0.01 * rng.standard_normal(n)))
     y = y + 0.3 * torch.from_numpy(rng.standard_normal(tuple(y.shape)))
     t = np.arange(obs.M + 1) / rate
-    xs = _chain_reference(n, acc, [t, t], [y[:, 0].numpy(), y[:, 1].numpy()], lam)
+    xs = chain_minimiser(n, acc, [t, t], [y[:, 0].numpy(), y[:, 1].numpy()], lam)
     res = tf.reconstruct(obs, y, lam=lam)
     assert np.linalg.norm(res.x0.numpy() - xs) / np.linalg.norm(xs) <= float(res.error_bound)

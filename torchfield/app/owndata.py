@@ -133,30 +133,23 @@ def owndata_job(conf, outdir, ident: JobIdentity | None = None, lam_given: bool 
               accessible=swarm.accessible, y_obs=yn, lam=np.float64(lam_used),
               sigma=np.float64(sigma_used), run_id=np.array(ident.run_id if ident else ""))
     files.append("result.npz")
-    try:
-        swarm.write_estimate(outdir / "estimate.nc", rec, post, attrs=ident.record() if ident else None)
-        files.append("estimate.nc")
-    except ImportError as e:
-        log.warning("estimate.nc not written: %s", e)
-    metrics = {
-        "status": "finished", **(ident.record() if ident else {}), "mode": "reconstruct",
-        "network": "data", "network_name": swarm.network.name, "data": str(conf.data),
-        "N": swarm.n, "k": swarm.k, "ratio": swarm.k / swarm.n, "quantity": swarm.quantity,
-        "units": units, "position_units": swarm.position_units, "sample_model": model,
-        "rate": rate, "M": obs.M, "T": float(obs.T), "samples": len(swarm.sample_time),
-        "received_fraction": swarm.received_fraction(), "lam": conf.lam if lam_given else None,
-        "lam_rule": lam if isinstance(lam, str) else None, "lam_used": lam_used,
-        "sigma": sigma_used, "sigma_rule": "given" if sigma is not None else "evidence",
-        "prior": prior, "residual_rms": resid,
-        "posterior_std_mean": float(std.mean()), "posterior_std_min": float(std.min()),
-        "posterior_std_max": float(std.max()),
-        "posterior_std_read_mean": float(std[swarm.accessible].mean()),
-        "route": getattr(rec, "route", None), "propagator": obs.propagator_name,
-        "seconds": rec.seconds, "wall_seconds": time.perf_counter() - t_start,
-        "device": str(obs.device), "dtype": conf.dtype.name, "torch": torch.__version__,
-        "torchfield": tf.__version__, "seed": conf.seed, "files": files,
-        HASHED[0]: HASHED[1], "plot": bool(conf.plot), "figure": None, "plot_error": None,
-    }
+    _netcdf(outdir, "estimate.nc", files, lambda path: swarm.write_estimate(
+        path, rec, post, attrs=ident.record() if ident else None))
+    metrics = _metrics(
+        ident, conf, swarm, "reconstruct", files,
+        k=swarm.k, ratio=swarm.k / swarm.n, quantity=swarm.quantity,
+        units=units, position_units=swarm.position_units, sample_model=model,
+        rate=rate, M=obs.M, T=float(obs.T), samples=len(swarm.sample_time),
+        received_fraction=swarm.received_fraction(), lam=conf.lam if lam_given else None,
+        lam_rule=lam if isinstance(lam, str) else None, lam_used=lam_used,
+        sigma=sigma_used, sigma_rule="given" if sigma is not None else "evidence",
+        prior=prior, residual_rms=resid,
+        posterior_std_mean=float(std.mean()), posterior_std_min=float(std.min()),
+        posterior_std_max=float(std.max()),
+        posterior_std_read_mean=float(std[swarm.accessible].mean()),
+        route=getattr(rec, "route", None), propagator=obs.propagator_name,
+        seconds=rec.seconds, wall_seconds=time.perf_counter() - t_start,
+        device=str(obs.device), dtype=conf.dtype.name)
     write_json(outdir / "metrics.json", metrics)
     if conf.plot:
         _map(metrics, outdir, t_start, swarm, x_hat, std, swarm.accessible,
@@ -207,28 +200,20 @@ def _tracking(conf, swarm: tf.SwarmLog, outdir: Path, ident: JobIdentity | None,
               positions=swarm.positions.numpy(), windows=np.asarray(labels),
               run_id=np.array(ident.run_id if ident else ""))
     files.append("result.npz")
-    try:
-        tf.write_track_netcdf(outdir / "track.nc", tr, swarm.network, units=units, position_units="m",
-                              attrs={**(ident.record() if ident else {}), "data": str(conf.data),
-                                     "quantity": swarm.quantity})
-        files.append("track.nc")
-    except ImportError as e:
-        log.warning("track.nc not written: %s", e)
-    metrics = {
-        "status": "finished", **(ident.record() if ident else {}), "mode": "tracking",
-        "network": "data", "network_name": swarm.network.name, "data": str(conf.data),
-        "N": swarm.n, "windows": len(labels), "quantity": swarm.quantity, "units": units,
-        "position_units": swarm.position_units, "samples": len(swarm.sample_time),
-        "q": t.q, "F": t.F, "sigma_rule": "given" if sigma != "evidence" else "evidence",
-        "q_used": float(tr.q), "sigma_used": float(tr.sigma), "a_used": tr.a,
-        "prior_mean": float(p[0]), "prior_std": tau, "route": tr.route,
-        "route_reason": tr.route_reason, "log_likelihood": tr.log_likelihood,
-        "residual_rms": float(np.sqrt(np.mean([r["residual_rms"] ** 2 for r in rows]))),
-        "posterior_std_mean": float(std.mean()), "per_window": rows, "seconds": seconds,
-        "wall_seconds": time.perf_counter() - t_start, "torch": torch.__version__,
-        "torchfield": tf.__version__, "seed": conf.seed, "files": files,
-        HASHED[0]: HASHED[1], "plot": bool(conf.plot), "figure": None, "plot_error": None,
-    }
+    _netcdf(outdir, "track.nc", files, lambda path: tf.write_track_netcdf(
+        path, tr, swarm.network, units=units, position_units="m",
+        attrs={**(ident.record() if ident else {}), "data": str(conf.data), "quantity": swarm.quantity}))
+    metrics = _metrics(
+        ident, conf, swarm, "tracking", files,
+        windows=len(labels), quantity=swarm.quantity, units=units,
+        position_units=swarm.position_units, samples=len(swarm.sample_time),
+        q=t.q, F=t.F, sigma_rule="given" if sigma != "evidence" else "evidence",
+        q_used=float(tr.q), sigma_used=float(tr.sigma), a_used=tr.a,
+        prior_mean=float(p[0]), prior_std=tau, route=tr.route,
+        route_reason=tr.route_reason, log_likelihood=tr.log_likelihood,
+        residual_rms=float(np.sqrt(np.mean([r["residual_rms"] ** 2 for r in rows]))),
+        posterior_std_mean=float(std.mean()), per_window=rows, seconds=seconds,
+        wall_seconds=time.perf_counter() - t_start)
     write_json(outdir / "metrics.json", metrics)
     if conf.plot:
         _map(metrics, outdir, t_start, swarm, mean[-1].numpy(), std[-1].numpy(), parts[-1].accessible,
@@ -239,3 +224,25 @@ def _tracking(conf, swarm: tf.SwarmLog, outdir: Path, ident: JobIdentity | None,
              tr.sigma, units, metrics["residual_rms"], units, metrics["posterior_std_mean"],
              units, outdir)
     return metrics
+
+
+def _netcdf(outdir, name: str, files: list, write) -> None:
+    """``write(outdir / name)`` where the NetCDF extra is installed (listed in ``files``); a
+    warning in the log where it is not."""
+    try:
+        write(outdir / name)
+        files.append(name)
+    except ImportError as e:
+        log.warning("%s not written: %s", name, e)
+
+
+def _metrics(ident, conf, swarm, mode: str, files: list, **fields) -> dict:
+    """metrics.json of a job on a swarm log: the run's identity and the log, ``fields``, then
+    the versions, the files written and the figure's slots (filled by the map)."""
+    return {
+        "status": "finished", **(ident.record() if ident else {}), "mode": mode,
+        "network": "data", "network_name": swarm.network.name, "data": str(conf.data),
+        "N": swarm.n, **fields, "torch": torch.__version__, "torchfield": tf.__version__,
+        "seed": conf.seed, "files": files, HASHED[0]: HASHED[1], "plot": bool(conf.plot),
+        "figure": None, "plot_error": None,
+    }
